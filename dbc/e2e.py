@@ -1,0 +1,127 @@
+"""End-to-end protection of every frame: AUTOSAR E2E Profile 5.
+
+Layout of every protected frame (offset 0, as the DBC defines it)::
+
+    byte  0      1      2        3 ...  n-1
+        +------+------+--------+--------------+
+        | CRC lo CRC hi|Counter | signals      |
+        +------+------+--------+--------------+
+
+* CRC: CRC-16/CCITT-FALSE (polynomial 0x1021, initial value 0xFFFF, no
+  reflection, no final XOR), the AUTOSAR ``Crc_CalculateCRC16``. It covers
+  bytes 2..n-1 (counter and signals, padding included) and then the 16-bit
+  data id of the message, low byte first. The data id never travels on the
+  bus: a frame sent with the wrong id (masquerade, crossed wiring) fails the
+  CRC at the receiver.
+* Counter: 8 bits, +1 per frame sent, wrapping 255 -> 0. At 1 kHz it wraps
+  every 256 ms, far longer than any timeout of the bench.
+
+The sender side is :meth:`dbc.codec.MessageCodec.encode` (it takes the
+counter and fills the CRC); the receiver side is :class:`E2EReceiver`. Both
+use :func:`crc16` and nothing else computes or checks a CRC.
+"""
+
+from __future__ import annotations
+
+import enum
+from binascii import crc_hqx
+
+CRC_INIT = 0xFFFF
+COUNTER_MODULO = 256
+
+
+def crc16(body: bytes, data_id_le: bytes) -> int:
+    """Profile 5 CRC over ``body`` (frame bytes 2..end) then the data id."""
+    return crc_hqx(data_id_le, crc_hqx(body, CRC_INIT))
+
+
+class E2EStatus(enum.IntEnum):
+    """Result of checking one received frame, named as in AUTOSAR E2E."""
+
+    OK = 0  #: valid, counter advanced by 1
+    OK_SOME_LOST = 1  #: valid, counter jumped but within max_delta (frames lost)
+    REPEATED = 2  #: valid CRC, same counter as the last valid frame: not applied
+    WRONG_SEQUENCE = 3  #: valid CRC, counter jumped beyond max_delta: not applied
+    ERROR = 4  #: wrong length or CRC (corruption or wrong data id): not applied
+    NO_NEW_DATA = 5  #: nothing received in the supervision window (reported by callers)
+
+
+#: statuses whose frame may be applied
+APPLICABLE = frozenset((E2EStatus.OK, E2EStatus.OK_SOME_LOST))
+
+
+class E2EReceiver:
+    """Receive-side state machine for one message.
+
+    ``check(data)`` returns an :class:`E2EStatus`; only ``OK`` and
+    ``OK_SOME_LOST`` frames may be applied.
+
+    A frame whose counter jumps by more than ``max_delta`` is refused
+    (``WRONG_SEQUENCE``) and the receiver keeps waiting for the stream it
+    knows. It adopts a new sequence only after ``resync_frames`` consecutive
+    valid frames that follow one another (a sender that restarted): a single
+    replayed or injected frame can never move the receiver onto itself.
+    Counts of every status are kept in ``counts`` (indexed by status).
+    """
+
+    __slots__ = (
+        "length", "data_id_le", "max_delta", "resync_frames",
+        "last_counter", "counts", "_candidate", "_candidate_run",
+    )
+
+    def __init__(self, length: int, data_id: int, max_delta: int = 2, resync_frames: int = 3) -> None:
+        if not 1 <= max_delta < COUNTER_MODULO // 2:
+            raise ValueError(f"max_delta must be in 1..127, got {max_delta}")
+        if resync_frames < 1:
+            raise ValueError(f"resync_frames must be >= 1, got {resync_frames}")
+        self.length = length
+        self.data_id_le = data_id.to_bytes(2, "little")
+        self.max_delta = max_delta
+        self.resync_frames = resync_frames
+        self.last_counter = -1
+        self.counts = [0] * len(E2EStatus)
+        self._candidate = -1
+        self._candidate_run = 0
+
+    def check(self, data: bytes | bytearray) -> E2EStatus:
+        if len(data) != self.length or crc16(bytes(data[2:]), self.data_id_le) != (
+            data[0] | (data[1] << 8)
+        ):
+            status = E2EStatus.ERROR
+        elif self.last_counter < 0:
+            status = E2EStatus.OK
+            self.last_counter = data[2]
+        else:
+            counter = data[2]
+            delta = (counter - self.last_counter) % COUNTER_MODULO
+            if delta == 1:
+                status = E2EStatus.OK
+                self.last_counter = counter
+                self._candidate_run = 0
+            elif delta == 0:
+                status = E2EStatus.REPEATED
+            elif delta <= self.max_delta:
+                status = E2EStatus.OK_SOME_LOST
+                self.last_counter = counter
+                self._candidate_run = 0
+            else:
+                status = self._follow_candidate(counter)
+        self.counts[status] += 1
+        return status
+
+    def _follow_candidate(self, counter: int) -> E2EStatus:
+        if self._candidate_run and (counter - self._candidate) % COUNTER_MODULO == 1:
+            self._candidate_run += 1
+        else:
+            self._candidate_run = 1
+        self._candidate = counter
+        if self._candidate_run >= self.resync_frames:
+            self.last_counter = counter
+            self._candidate_run = 0
+            return E2EStatus.OK_SOME_LOST
+        return E2EStatus.WRONG_SEQUENCE
+
+    def reset(self) -> None:
+        """Forget the sequence (after a node restart): the next valid frame is OK."""
+        self.last_counter = -1
+        self._candidate_run = 0

@@ -1,0 +1,181 @@
+"""One node's attachment to the bus: E2E-protected transmit and receive.
+
+Every node of the bench, the loop's and the simulated ones alike, talks
+through an :class:`Endpoint`. It is the one boundary between python-can
+messages and compiled DBC codecs: :class:`TxFrame` turns physical values
+into a :class:`can.Message` (counter and CRC filled), :class:`RxFrame`
+checks a received payload with its :class:`~dbc.e2e.E2EReceiver` and keeps
+the decoded values of the last valid frame. Nothing here raises out of a
+cycle: send failures, error frames, unknown ids and refused frames are
+counted in :class:`LinkStats`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import can
+
+from dbc import MessageCodec
+from dbc.e2e import APPLICABLE, E2EReceiver, E2EStatus
+
+
+class TxFrame:
+    """Sender of one message: owns its rolling counter."""
+
+    __slots__ = ("codec", "_encode", "_id", "_fd", "_brs", "counter", "sent")
+
+    def __init__(self, codec: MessageCodec) -> None:
+        self.codec = codec
+        self._encode = codec.encode
+        self._id = codec.frame_id
+        self._fd = codec.is_fd
+        self._brs = codec.brs
+        self.counter = 0
+        self.sent = 0
+
+    def message(self, *values: float) -> can.Message:
+        """Encode ``values`` (physical units, DBC order) into the next frame."""
+        data = self._encode(self.counter, *values)
+        self.counter = (self.counter + 1) & 0xFF
+        self.sent += 1
+        return can.Message(arbitration_id=self._id, data=data, is_extended_id=False,
+                           is_fd=self._fd, bitrate_switch=self._brs)
+
+
+class RxFrame:
+    """Receiver of one message: E2E check, last valid values, freshness."""
+
+    __slots__ = ("codec", "_decode", "e2e", "values", "updates", "last_status", "handler",
+                 "timestamp")
+
+    def __init__(self, codec: MessageCodec, max_delta: int,
+                 handler: Callable[["RxFrame"], None] | None = None) -> None:
+        self.codec = codec
+        self._decode = codec.decode
+        self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
+        self.values: tuple = tuple(0 for _ in codec.signals)  # zeros until the first valid frame
+        self.updates = 0
+        self.last_status = E2EStatus.NO_NEW_DATA
+        self.handler = handler
+        self.timestamp = 0.0
+
+    def accept(self, msg: can.Message) -> E2EStatus:
+        status = self.e2e.check(msg.data)
+        self.last_status = status
+        if status in APPLICABLE:
+            self.values = self._decode(msg.data)
+            self.updates += 1
+            self.timestamp = msg.timestamp
+            if self.handler is not None:
+                self.handler(self)
+        return status
+
+    @property
+    def valid(self) -> bool:
+        """At least one valid frame has been received."""
+        return self.updates > 0
+
+
+@dataclass
+class LinkStats:
+    """Counters of everything that did not go as planned on one endpoint."""
+
+    rx_frames: int = 0
+    tx_frames: int = 0
+    tx_errors: int = 0
+    rx_errors: int = 0
+    error_frames: int = 0
+    unknown_ids: int = 0
+    e2e: dict[str, int] = field(default_factory=dict)
+    last_tx_error: str = ""
+    last_rx_error: str = ""
+
+
+class Endpoint:
+    """A node's endpoint on ``bus``.
+
+    Register the messages the node receives with :meth:`receiver` and those it
+    sends with :meth:`transmitter`, at set-up. :meth:`poll` drains the bus;
+    :meth:`send` sends a batch.
+    """
+
+    def __init__(self, bus: can.BusABC, max_delta: int = 2) -> None:
+        self.bus = bus
+        self.max_delta = max_delta
+        self._rx: dict[int, RxFrame] = {}
+        self._tx: list[TxFrame] = []
+        self.stats = LinkStats()
+        self.on_error_frame: Callable[[can.Message], None] | None = None
+
+    def receiver(self, codec: MessageCodec,
+                 handler: Callable[[RxFrame], None] | None = None) -> RxFrame:
+        if codec.frame_id in self._rx:
+            raise ValueError(f"{codec.name} is already received by this endpoint")
+        rx = RxFrame(codec, self.max_delta, handler)
+        self._rx[codec.frame_id] = rx
+        return rx
+
+    def transmitter(self, codec: MessageCodec) -> TxFrame:
+        tx = TxFrame(codec)
+        self._tx.append(tx)
+        return tx
+
+    def install_filters(self) -> None:
+        """Ask the interface (the kernel, on socketcan) to pass only our ids."""
+        self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                              for i in sorted(self._rx)])
+
+    def poll(self, timeout: float = 0.0) -> int:
+        """Receive and dispatch frames; wait up to ``timeout`` s for the first.
+
+        Returns the number of frames taken off the bus.
+        """
+        recv = self.bus.recv
+        rx_map = self._rx
+        n = 0
+        try:
+            msg = recv(timeout)
+            while msg is not None:
+                n += 1
+                if msg.is_error_frame:
+                    self.stats.error_frames += 1
+                    if self.on_error_frame is not None:
+                        self.on_error_frame(msg)
+                else:
+                    rx = rx_map.get(msg.arbitration_id)
+                    if rx is None or msg.is_extended_id or msg.is_remote_frame:
+                        self.stats.unknown_ids += 1
+                    else:
+                        rx.accept(msg)
+                msg = recv(0.0)
+        except can.CanError as exc:
+            self.stats.rx_errors += 1
+            self.stats.last_rx_error = str(exc)
+        self.stats.rx_frames += n
+        return n
+
+    def send(self, messages: list[can.Message] | tuple[can.Message, ...]) -> int:
+        """Send a batch; returns how many failed (counted, never raised)."""
+        failed = 0
+        send = self.bus.send
+        for msg in messages:
+            try:
+                send(msg)
+            except can.CanError as exc:
+                failed += 1
+                self.stats.last_tx_error = str(exc)
+        self.stats.tx_frames += len(messages) - failed
+        self.stats.tx_errors += failed
+        return failed
+
+    def e2e_counts(self) -> dict[str, dict[str, int]]:
+        """Per received message, how many frames ended in each E2E status."""
+        return {rx.codec.name: {s.name: rx.e2e.counts[s] for s in E2EStatus if rx.e2e.counts[s]}
+                for rx in self._rx.values()}
+
+    def refused(self) -> int:
+        """Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE)."""
+        bad = (E2EStatus.ERROR, E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE)
+        return sum(rx.e2e.counts[s] for rx in self._rx.values() for s in bad)

@@ -1,0 +1,123 @@
+"""A lean in-process CAN bus: the default carrier of the simulated bench.
+
+python-can's ``virtual`` interface deep-copies every frame for every
+receiver and routes it through ``queue.Queue``; at seven frames per 1 ms
+cycle that alone caps a lockstep simulation near 10x real time. This bus
+keeps python-can's contract (it is a :class:`can.BusABC`: ``recv`` with
+timeout and filters, ``send``, ``shutdown``, context manager) and differs
+only inside: a frame sent is appended, as the same object, to a deque of
+every other bus attached to the channel. Receivers must treat received
+messages as read-only, which every part of this project does.
+
+Frames are delivered in send order, a bus never receives its own frames
+(like a CAN controller without self-reception) and a full receive queue
+drops its oldest frame, counted in ``overflows`` (like a controller's
+receive FIFO).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import can
+
+_channels: dict[str, list["InProcessBus"]] = {}
+_channels_lock = threading.Lock()
+
+
+class InProcessBus(can.BusABC):
+    """python-can bus whose frames reach the other buses of the same channel.
+
+    :param channel: any name; buses that share it share a wire.
+    :param fd: accept CAN FD frames (frames longer than 8 bytes need it).
+    :param queue_size: receive queue depth in frames.
+    :param clock: timestamp source for sent frames, seconds (default
+        :func:`time.time`; a lockstep bench passes its simulated clock).
+    """
+
+    def __init__(self, channel: str = "dyrac", fd: bool = True, queue_size: int = 4096,
+                 clock: Callable[[], float] | None = None, **kwargs: Any) -> None:
+        if not isinstance(channel, str) or not channel:
+            raise ValueError("InProcessBus needs a channel name")
+        self.channel_info = f"in-process channel {channel!r}"
+        self._channel_name = channel
+        self._fd = fd
+        self._rx: deque[can.Message] = deque(maxlen=queue_size)
+        self._ready = threading.Condition()
+        self._clock = clock or time.time
+        self.overflows = 0
+        self._queue_size = queue_size
+        super().__init__(channel=channel, **kwargs)
+        with _channels_lock:
+            peers = _channels.setdefault(channel, [])
+            peers.append(self)
+            self._peers = peers
+        self._open = True
+
+    @property
+    def protocol(self) -> can.CanProtocol:
+        return can.CanProtocol.CAN_FD if self._fd else can.CanProtocol.CAN_20
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("bus is shut down")
+        if msg.is_fd and not self._fd:
+            raise can.CanOperationError("CAN FD frame on a bus opened without fd=True")
+        msg.timestamp = self._clock()
+        msg.channel = self._channel_name
+        for peer in self._peers:
+            if peer is not self:
+                peer._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        rx = self._rx
+        if len(rx) == self._queue_size:
+            self.overflows += 1
+        rx.append(msg)
+        if self._waiting:
+            with self._ready:
+                self._ready.notify()
+
+    _waiting = 0
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        rx = self._rx
+        if rx:
+            return rx.popleft(), False
+        if timeout == 0:
+            return None, False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._ready:
+            self._waiting += 1
+            try:
+                while not rx:
+                    remaining = None if deadline is None else deadline - time.monotonic()
+                    if remaining is not None and remaining <= 0:
+                        return None, False
+                    self._ready.wait(remaining)
+            finally:
+                self._waiting -= 1
+        return rx.popleft(), False
+
+    def pending(self) -> int:
+        """Frames waiting in the receive queue."""
+        return len(self._rx)
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            with _channels_lock:
+                if self in self._peers:
+                    self._peers.remove(self)
+                if not self._peers:
+                    _channels.pop(self._channel_name, None)
+        super().shutdown()
+
+
+def open_channels() -> dict[str, int]:
+    """Channels with attached buses and how many (tests check for leaks)."""
+    with _channels_lock:
+        return {name: len(peers) for name, peers in _channels.items() if peers}

@@ -1,0 +1,107 @@
+"""The teleoperation controller: pure, one call per cycle.
+
+Four-channel architecture after Hashtrudi-Zaad and Salcudean, as the paper
+tunes it (identical in every mode): C_m = -C_4 = 0.8 + 10/s, C_1 = 1,
+C_2 = 1, C_3 unused (the tool is position controlled).
+
+Reading of the block diagram, with x_m, v_m the handle position and
+velocity, x_s, v_s the joint motor's (the tool device is the position
+controlled motor; the elastic element sits behind it) and f_e the elastic
+element's torque on the end effector::
+
+    joint position set point  q_set = C_1 x_m
+    handle torque             tau_m = -C_m v_m - C_4 v_s - C_2 f_e
+                                    = 0.8 (v_s - v_m) + 10 (x_s - x_m) - f_e
+
+The summing junction of the handle command has all three inputs negative in
+the paper's figure. With C_4 = -C_m that is a PD coupling pulling the handle
+toward the motor, minus the elastic torque fed back: pushing the tool
+forward against its own inertia (or a wall) deflects the spring positively,
+and the handle pushes back on the hand. ``tests/test_end_to_end.py`` checks
+that sign on the bus.
+
+Velocities. The handle state frame carries v_m; the motor's v_s is the
+backward difference of its position. Both pass through the same
+configurable filter (``velocity_filter``: first-order low-pass at
+``velocity_cutoff_hz``, or ``none``). The impedance law reads the filtered
+|v_m|: encoder velocity is noisy, and a noisy speed would make mode A's
+stiffness chatter.
+
+``update`` takes the state and the measurements and returns the new state
+and the commands; it reads no clock and keeps nothing between calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .impedance import ImpedanceLaw
+
+FILTERS = ("lowpass", "none")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    cm_kp: float = 0.8  #: N m s/rad, proportional part of C_m (on velocity)
+    cm_ki: float = 10.0  #: N m/rad, integral part of C_m (on velocity, i.e. on position)
+    c1: float = 1.0  #: position channel, handle -> joint set point
+    c2: float = 1.0  #: force channel, elastic torque -> handle
+    velocity_filter: str = "lowpass"
+    velocity_cutoff_hz: float = 30.0
+
+
+class Measurements(NamedTuple):
+    handle_pos: float  #: rad
+    handle_vel: float  #: rad/s
+    motor_pos: float  #: rad
+    tool_pos: float  #: rad
+    tool_vel: float  #: rad/s
+    spring_torque: float  #: N m
+    k: float  #: N m/rad
+    b: float  #: N m s/rad
+
+
+class Commands(NamedTuple):
+    handle_torque: float  #: N m
+    joint_pos_set: float  #: rad
+    k_set: float  #: N m/rad
+    b_set: float  #: N m s/rad
+
+
+class ControllerState(NamedTuple):
+    handle_vel_f: float  #: filtered handle velocity, rad/s
+    motor_vel_f: float  #: filtered motor velocity, rad/s
+    motor_pos_prev: float  #: rad
+
+
+class TeleopController:
+    """C_m, C_1, C_2 and the impedance law C_Zs."""
+
+    def __init__(self, params: ControllerParams, law: ImpedanceLaw) -> None:
+        if params.velocity_filter not in FILTERS:
+            raise ValueError(f"unknown velocity filter {params.velocity_filter!r}")
+        self.p = params
+        self.law = law
+        self._lowpass = params.velocity_filter == "lowpass"
+        self._wc = 2.0 * math.pi * params.velocity_cutoff_hz
+
+    def initial_state(self, m: Measurements) -> ControllerState:
+        return ControllerState(m.handle_vel, 0.0, m.motor_pos)
+
+    def update(self, s: ControllerState, m: Measurements, t: float,
+               dt: float) -> tuple[ControllerState, Commands]:
+        p = self.p
+        motor_vel = (m.motor_pos - s.motor_pos_prev) / dt
+        if self._lowpass:
+            alpha = 1.0 - math.exp(-self._wc * dt)
+            vm = s.handle_vel_f + alpha * (m.handle_vel - s.handle_vel_f)
+            vs = s.motor_vel_f + alpha * (motor_vel - s.motor_vel_f)
+        else:
+            vm, vs = m.handle_vel, motor_vel
+        torque = (p.cm_kp * (vs - vm) + p.cm_ki * (m.motor_pos - m.handle_pos)
+                  - p.c2 * m.spring_torque)
+        k, b = self.law(vm)
+        return (ControllerState(vm, vs, m.motor_pos),
+                Commands(torque, p.c1 * m.handle_pos, k, b))

@@ -1,0 +1,218 @@
+"""Physics of the simulated bench: the Dyrac actuator and the handle.
+
+Dyrac, after the paper's system identification (hysteresis and position
+holding error removed):
+
+* joint motor, set position -> actual position: 2nd-order Butterworth
+  low-pass, 20 Hz cut-off;
+* stiffness motor, set -> actual: 2nd-order Butterworth low-pass, 10 Hz
+  cut-off. The bench commands stiffness and damping directly; both set
+  points pass through this filter (the paper models the stiffness
+  mechanism's kinematics, which it does not publish; here k itself is the
+  filtered quantity);
+* end effector of inertia m = 0.0125 kg m^2 on an elastic element between
+  motor (position q) and end effector (position x)::
+
+      m x'' = k (q - x) + b (q' - x') + tau_wall
+
+* environment: free air, or a one-sided wall at x_w (k_wall = 10000 N m/rad,
+  b_wall = 20 N m s/rad) that only pushes: tau_wall = -(k_wall (x - x_w) +
+  b_wall x') while x > x_w and that torque is negative, else 0.
+
+Integration. The two Butterworth filters are discretised exactly (zero-order
+hold on the set point, matrix exponential computed once). The end effector
+uses the trapezoidal rule, which is A-stable and adds no numerical damping;
+its frequency error is about (w h)^2 / 12. In free air one step per 1 ms
+cycle gives 0.07 % at the H setting (w = 89 rad/s). Near and in contact with
+the wall (w = 894 rad/s) the step is split into ``contact_substeps``
+sub-steps (default 10: 0.07 % again). ``tests/test_model.py`` checks both.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+
+def trapezoid_step(x0: float, v0: float, m: float, k: float, b: float,
+                   f0: float, f1: float, h: float) -> tuple[float, float]:
+    """One trapezoidal step of m x'' = -k x - b x' + f(t), f given at both ends."""
+    v1 = (m * v0 - h * k * x0 - 0.5 * h * (b + 0.5 * h * k) * v0 + 0.5 * h * (f0 + f1)) / (
+        m + 0.5 * h * b + 0.25 * h * h * k)
+    return x0 + 0.5 * h * (v0 + v1), v1
+
+
+class Butterworth2:
+    """2nd-order Butterworth low-pass, exact zero-order-hold discretisation.
+
+    State: output y and its derivative y'. ``step(u)`` advances by ``h``
+    with the input held at ``u``.
+    """
+
+    __slots__ = ("y", "yd", "_p", "h", "cutoff_hz")
+
+    def __init__(self, cutoff_hz: float, h: float, initial: float = 0.0) -> None:
+        if cutoff_hz <= 0 or h <= 0:
+            raise ValueError("cut-off and step must be positive")
+        w = 2.0 * math.pi * cutoff_hz
+        a = np.array([[0.0, 1.0], [-w * w, -math.sqrt(2.0) * w]])
+        bvec = np.array([[0.0], [w * w]])
+        aug = np.zeros((3, 3))
+        aug[:2, :2] = a * h
+        aug[:2, 2:] = bvec * h
+        e = expm(aug)
+        self._p = (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]),
+                   float(e[0, 2]), float(e[1, 2]))
+        self.h = h
+        self.cutoff_hz = cutoff_hz
+        self.y = initial
+        self.yd = 0.0
+
+    def reset(self, value: float) -> None:
+        self.y = value
+        self.yd = 0.0
+
+    def step(self, u: float) -> float:
+        a, b, c, d, g0, g1 = self._p
+        y, yd = self.y, self.yd
+        self.y = a * y + b * yd + g0 * u
+        self.yd = c * y + d * yd + g1 * u
+        return self.y
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Parameters of the simulated Dyrac (defaults: the paper's)."""
+
+    inertia: float = 0.0125  #: kg m^2, end effector
+    joint_cutoff_hz: float = 20.0
+    stiffness_cutoff_hz: float = 10.0
+    wall_stiffness: float = 10000.0  #: N m/rad
+    wall_damping: float = 20.0  #: N m s/rad
+    contact_substeps: int = 10
+    contact_margin: float = 0.02  #: rad before the wall where sub-stepping starts
+
+
+class ActuatorModel:
+    """The Dyrac actuator and its environment, stepped once per cycle."""
+
+    def __init__(self, params: ActuatorParams, period: float, k0: float, b0: float) -> None:
+        self.p = params
+        self.period = period
+        n = params.contact_substeps
+        self._joint = (Butterworth2(params.joint_cutoff_hz, period),
+                       Butterworth2(params.joint_cutoff_hz, period / n))
+        self._k = (Butterworth2(params.stiffness_cutoff_hz, period, k0),
+                   Butterworth2(params.stiffness_cutoff_hz, period / n, k0))
+        self._b = (Butterworth2(params.stiffness_cutoff_hz, period, b0),
+                   Butterworth2(params.stiffness_cutoff_hz, period / n, b0))
+        self.x = 0.0  #: end-effector position, rad
+        self.v = 0.0  #: end-effector velocity, rad/s
+        self.wall_enabled = False
+        self.wall_position = 0.0
+        self.contact = False
+
+    # the fine and coarse filter pairs always hold the same state
+    def _sync_filters(self, src: int) -> None:
+        dst = 1 - src
+        for pair in (self._joint, self._k, self._b):
+            pair[dst].y = pair[src].y
+            pair[dst].yd = pair[src].yd
+
+    def reset(self, position: float, k: float, b: float) -> None:
+        """Put motor and end effector at rest at ``position`` with impedance k, b."""
+        for f in self._joint:
+            f.reset(position)
+        for f in self._k:
+            f.reset(k)
+        for f in self._b:
+            f.reset(b)
+        self.x, self.v = position, 0.0
+
+    @property
+    def motor_position(self) -> float:
+        return self._joint[0].y
+
+    @property
+    def motor_velocity(self) -> float:
+        return self._joint[0].yd
+
+    @property
+    def stiffness(self) -> float:
+        return self._k[0].y
+
+    @property
+    def damping(self) -> float:
+        return self._b[0].y
+
+    @property
+    def spring_torque(self) -> float:
+        j = self._joint[0]
+        return self._k[0].y * (j.y - self.x) + self._b[0].y * (j.yd - self.v)
+
+    def _near_wall(self) -> bool:
+        return self.wall_enabled and self.x + abs(self.v) * self.period > (
+            self.wall_position - self.p.contact_margin)
+
+    def step(self, position_set: float, k_set: float, b_set: float) -> None:
+        """Advance one cycle with the set points held."""
+        if self._near_wall():
+            idx, n = 1, self.p.contact_substeps
+        else:
+            idx, n = 0, 1
+        joint, kf, bf = self._joint[idx], self._k[idx], self._b[idx]
+        h = joint.h
+        m = self.p.inertia
+        kw, bw = self.p.wall_stiffness, self.p.wall_damping
+        xw = self.wall_position
+        x, v = self.x, self.v
+        contact = False
+        for _ in range(n):
+            k, b = kf.y, bf.y
+            f0 = k * joint.y + b * joint.yd
+            joint.step(position_set)
+            f1 = k * joint.y + b * joint.yd
+            kf.step(k_set)
+            bf.step(b_set)
+            if self.wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
+                contact = True
+                x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
+            else:
+                x, v = trapezoid_step(x, v, m, k, b, f0, f1, h)
+        self.x, self.v = x, v
+        self.contact = contact
+        self._sync_filters(idx)
+
+
+@dataclass(frozen=True)
+class HandleParams:
+    """The simulated handle device: a rigid 1-DOF handle."""
+
+    inertia: float = 0.01  #: kg m^2, handle and hand
+    torque_limit: float = 10.0  #: N m, motor saturation
+
+
+class HandleModel:
+    """Rigid handle driven by its motor and by the operator's arm impedance.
+
+    J x'' = tau_motor + K_op (x_ref - x) + B_op (v_ref - v), trapezoidal rule.
+    """
+
+    def __init__(self, params: HandleParams, period: float) -> None:
+        self.p = params
+        self.period = period
+        self.x = 0.0
+        self.v = 0.0
+        self.torque = 0.0  #: motor torque applied in the last step (after saturation)
+
+    def step(self, torque_cmd: float, x_ref0: float, v_ref0: float, x_ref1: float, v_ref1: float,
+             k_op: float, b_op: float) -> None:
+        lim = self.p.torque_limit
+        tau = lim if torque_cmd > lim else (-lim if torque_cmd < -lim else torque_cmd)
+        self.torque = tau
+        f0 = tau + k_op * x_ref0 + b_op * v_ref0
+        f1 = tau + k_op * x_ref1 + b_op * v_ref1
+        self.x, self.v = trapezoid_step(self.x, self.v, self.p.inertia, k_op, b_op, f0, f1, self.period)

@@ -1,0 +1,140 @@
+"""What every simulated node shares with real firmware: lifecycle, SYNC, watchdog.
+
+A node starts ``DISABLED``. Requests (``NODE_CTRL``, addressed to the node
+or to ALL) move it::
+
+    DISABLED --CONFIGURE--> READY --ENABLE--> ENABLED
+    READY, ENABLED --DISABLE--> DISABLED
+    any --fault--> FAULT --FAULT_RESET--> DISABLED
+
+A request that does not apply in the current state is ignored and counted
+(``rejected_requests``). The status frame goes out every 10 ms and at once
+on every state change.
+
+Time is the SYNC tick: on each valid SYNC the node samples its state, sends
+it, then advances its physics by one period (:meth:`on_sync`). The
+set-point watchdog counts SYNC periods: in ``ENABLED``, no valid set point
+for ``watchdog_timeout`` seconds -> ``FAULT`` with ``SETPOINT_TIMEOUT``, on the
+first SYNC at least that long after the period in which the last valid set
+point arrived (so the safe state comes no later than the timeout after it).
+A node whose SYNC stops cannot count periods; the stand-alone runner then
+calls :meth:`sync_lost` from its own clock (``SYNC_LOST``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from dbc import Fault, MessageCodec, NodeCommand, NodeState, NodeTarget, Protocol
+from hal.endpoint import Endpoint, RxFrame
+
+_TRANSITIONS = {
+    (NodeState.DISABLED, NodeCommand.CONFIGURE): NodeState.READY,
+    (NodeState.READY, NodeCommand.ENABLE): NodeState.ENABLED,
+    (NodeState.READY, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.ENABLED, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.FAULT, NodeCommand.FAULT_RESET): NodeState.DISABLED,
+}
+
+
+class SimNode:
+    """Base of the simulated nodes. Subclasses implement :meth:`sample` and :meth:`advance`."""
+
+    target: NodeTarget
+
+    def __init__(self, endpoint: Endpoint, protocol: Protocol, status: MessageCodec,
+                 period: float, watchdog_timeout: float) -> None:
+        if watchdog_timeout < 2 * period:
+            raise ValueError("watchdog_timeout must be at least two periods")
+        self.endpoint = endpoint
+        self.protocol = protocol
+        self.period = period
+        self.watchdog_cycles = max(1, math.ceil(watchdog_timeout / period - 1e-9))
+        self.state = NodeState.DISABLED
+        self.faults = Fault(0)
+        self.cycle = -1  #: last SYNC cycle number
+        self.t = 0.0  #: bench time of the last SYNC, s
+        self.rejected_requests = 0
+        self.transitions: list[tuple[float, NodeState, Fault]] = []
+        self._tx_status = endpoint.transmitter(status)
+        self._status_every = max(1, round((status.cycle_time_s or 0.01) / period))
+        self._last_setpoint_cycle = -1
+        endpoint.receiver(protocol.SYNC, self._on_sync)
+        endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
+
+    # -- lifecycle -----------------------------------------------------------------
+    def _on_ctrl(self, rx: RxFrame) -> None:
+        target, command = rx.values
+        if target not in (NodeTarget.ALL, self.target):
+            return
+        try:
+            command = NodeCommand(command)
+        except ValueError:
+            self.rejected_requests += 1
+            return
+        new = _TRANSITIONS.get((self.state, command))
+        if new is None:
+            if command != NodeCommand.NONE:
+                self.rejected_requests += 1
+            return
+        if command == NodeCommand.FAULT_RESET:
+            self.faults = Fault(0)
+        self._enter(new)
+
+    def _enter(self, state: NodeState) -> None:
+        old = self.state
+        self.state = state
+        if state == NodeState.ENABLED:
+            self._last_setpoint_cycle = self.cycle  # the watchdog starts now
+        self.on_state_change(old, state)
+        self.transitions.append((self.t, state, self.faults))
+        self.endpoint.send((self._status_message(),))
+
+    def fault(self, bits: Fault) -> None:
+        """Enter (or stay in) FAULT with ``bits`` added; the safe state follows."""
+        self.faults |= bits
+        if self.state != NodeState.FAULT:
+            self._enter(NodeState.FAULT)
+
+    def sync_lost(self) -> None:
+        """Called by the stand-alone runner when SYNC stopped while enabled."""
+        if self.state == NodeState.ENABLED:
+            self.fault(Fault.SYNC_LOST)
+            self.on_sync_lost()
+
+    def setpoint_received(self) -> None:
+        self._last_setpoint_cycle = self.cycle
+
+    def _status_message(self) -> can.Message:
+        return self._tx_status.message(int(self.state), int(self.faults))
+
+    # -- the tick ------------------------------------------------------------------
+    def _on_sync(self, rx: RxFrame) -> None:
+        cycle = rx.values[0]
+        self.cycle = cycle
+        self.t = cycle * self.period
+        if self.state == NodeState.ENABLED and \
+                cycle - self._last_setpoint_cycle >= self.watchdog_cycles:
+            self.fault(Fault.SETPOINT_TIMEOUT)
+        out = self.sample()
+        if cycle % self._status_every == 0:
+            out.append(self._status_message())
+        self.endpoint.send(out)
+        self.advance()
+
+    # -- for subclasses ------------------------------------------------------------
+    def sample(self) -> list[can.Message]:
+        """State frames for the SYNC just received."""
+        raise NotImplementedError
+
+    def advance(self) -> None:
+        """Advance the physics by one period."""
+        raise NotImplementedError
+
+    def on_state_change(self, old: NodeState, new: NodeState) -> None:
+        """Hook: apply the behaviour of the new state (safe state on FAULT)."""
+
+    def on_sync_lost(self) -> None:
+        """Hook: without SYNC, emit what the node must still tell (its safe state)."""

@@ -30,7 +30,7 @@ CRC_INIT = 0xFFFF
 COUNTER_MODULO = 256
 
 
-def crc16(body: bytes, data_id_le: bytes) -> int:
+def crc16(body: bytes | bytearray, data_id_le: bytes) -> int:
     """Profile 5 CRC over ``body`` (frame bytes 2..end) then the data id."""
     return crc_hqx(data_id_le, crc_hqx(body, CRC_INIT))
 
@@ -84,7 +84,7 @@ class E2EReceiver:
         self._candidate_run = 0
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
-        if len(data) != self.length or crc16(bytes(data[2:]), self.data_id_le) != (
+        if len(data) != self.length or crc16(data[2:], self.data_id_le) != (
             data[0] | (data[1] << 8)
         ):
             status = E2EStatus.ERROR

@@ -137,6 +137,8 @@ class SimBench:
         op = operator or make_operator_from(cfg)
         act = actuator_node(Endpoint(buses[1], delta), protocol, cfg)
         hdl = handle_node(Endpoint(buses[2], delta), protocol, cfg, op)
+        for ep in (master.endpoint, act.endpoint, hdl.endpoint):
+            ep.install_filters()
         return cls(protocol, master, act, hdl, buses)
 
     def service_nodes(self) -> None:

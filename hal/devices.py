@@ -197,6 +197,12 @@ class BenchMaster:
         self._seen = [rx.updates for rx in self.cyclic_inputs]
         self.endpoint.send((self._tx_sync.message(cycle & 0xFFFFFFFF),))
 
+    def _all_fresh(self) -> bool:
+        for rx, seen in zip(self.cyclic_inputs, self._seen):
+            if rx.updates == seen:
+                return False
+        return True
+
     def read(self, timeout: float = 0.0) -> tuple[RxFrame, ...]:
         """Take frames off the bus until every cyclic input is fresh or ``timeout`` s pass.
 
@@ -204,16 +210,16 @@ class BenchMaster:
         """
         ep = self.endpoint
         ep.poll(0.0)
-        missing = self.missing()
-        if missing and timeout > 0:
+        if self._all_fresh():
+            return ()
+        if timeout > 0:
             deadline = time.monotonic() + timeout
-            while missing:
+            while not self._all_fresh():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 ep.poll(remaining)
-                missing = self.missing()
-        return missing
+        return self.missing()
 
     def missing(self) -> tuple[RxFrame, ...]:
         seen = self._seen

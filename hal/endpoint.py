@@ -18,7 +18,33 @@ from typing import Callable
 import can
 
 from dbc import MessageCodec
-from dbc.e2e import APPLICABLE, E2EReceiver, E2EStatus
+from dbc.e2e import E2EReceiver, E2EStatus
+
+
+class Frame(can.Message):
+    """A :class:`can.Message` built the short way for the 1 kHz path.
+
+    ``can.Message.__init__`` normalises a dozen optional arguments; a frame
+    this project sends always has a standard id, a payload and no flags but
+    FD and BRS, so the fields are set directly. It is a ``can.Message`` in
+    every respect (python-can buses, writers and the kernel see no difference).
+    """
+
+    __slots__ = ()
+
+    def __init__(self, arbitration_id: int, data: bytes, is_fd: bool, bitrate_switch: bool) -> None:
+        self.timestamp = 0.0
+        self.arbitration_id = arbitration_id
+        self.is_extended_id = False
+        self.is_remote_frame = False
+        self.is_error_frame = False
+        self.channel = None
+        self.is_fd = is_fd
+        self.is_rx = False
+        self.bitrate_switch = bitrate_switch
+        self.error_state_indicator = False
+        self.data = bytearray(data)
+        self.dlc = len(data)
 
 
 class TxFrame:
@@ -40,8 +66,7 @@ class TxFrame:
         data = self._encode(self.counter, *values)
         self.counter = (self.counter + 1) & 0xFF
         self.sent += 1
-        return can.Message(arbitration_id=self._id, data=data, is_extended_id=False,
-                           is_fd=self._fd, bitrate_switch=self._brs)
+        return Frame(self._id, data, self._fd, self._brs)
 
 
 class RxFrame:
@@ -62,10 +87,11 @@ class RxFrame:
         self.timestamp = 0.0
 
     def accept(self, msg: can.Message) -> E2EStatus:
-        status = self.e2e.check(msg.data)
+        data = msg.data
+        status = self.e2e.check(data)
         self.last_status = status
-        if status in APPLICABLE:
-            self.values = self._decode(msg.data)
+        if status <= E2EStatus.OK_SOME_LOST:  # the applicable statuses
+            self.values = self._decode(data)
             self.updates += 1
             self.timestamp = msg.timestamp
             if self.handler is not None:

@@ -10,8 +10,9 @@ every other bus attached to the channel. Receivers must treat received
 messages as read-only, which every part of this project does.
 
 Frames are delivered in send order, a bus never receives its own frames
-(like a CAN controller without self-reception) and a full receive queue
-drops its oldest frame, counted in ``overflows`` (like a controller's
+(like a CAN controller without self-reception) and exact-id filters
+(:meth:`set_filters`) act at delivery as a controller's acceptance filter
+does, and a full receive queue drops its oldest frame, counted in ``overflows`` (like a controller's
 receive FIFO).
 """
 
@@ -72,7 +73,23 @@ class InProcessBus(can.BusABC):
             if peer is not self:
                 peer._deliver(msg)
 
+    _accept: frozenset[int] | None = None
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        # Exact 11-bit id filters act at delivery, like a controller's acceptance
+        # filter or the kernel's on socketcan; anything else is left to BusABC.
+        accept: set[int] = set()
+        for f in filters or ():
+            if f.get("extended") or f["can_mask"] != 0x7FF:
+                self._accept = None
+                return
+            accept.add(f["can_id"] & 0x7FF)
+        self._accept = frozenset(accept) if filters else None
+
     def _deliver(self, msg: can.Message) -> None:
+        accept = self._accept
+        if accept is not None and (msg.arbitration_id not in accept or msg.is_extended_id):
+            return
         rx = self._rx
         if len(rx) == self._queue_size:
             self.overflows += 1
@@ -85,8 +102,9 @@ class InProcessBus(can.BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
+        filtered = self._accept is not None
         if rx:
-            return rx.popleft(), False
+            return rx.popleft(), filtered
         if timeout == 0:
             return None, False
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -100,7 +118,23 @@ class InProcessBus(can.BusABC):
                     self._ready.wait(remaining)
             finally:
                 self._waiting -= 1
-        return rx.popleft(), False
+        return rx.popleft(), filtered
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As :meth:`can.BusABC.recv`, with a fast path for a non-empty queue.
+
+        ``BusABC.recv`` logs every frame and re-reads the clock per call; at
+        several thousand frames per simulated second that is most of the cost
+        of a lockstep run, so the common case (no filtering left to do: a
+        frame is waiting, or none and no wait) returns at once. Everything else goes the usual way.
+        """
+        rx = self._rx
+        if self._filters is None or self._accept is not None:
+            if rx:
+                return rx.popleft()
+            if timeout == 0:
+                return None
+        return super().recv(timeout)
 
     def pending(self) -> int:
         """Frames waiting in the receive queue."""

@@ -46,6 +46,8 @@ class HandleNode(SimNode):
         self._rx_cmd = endpoint.receiver(protocol.HANDLE_CMD, self._on_command)
         self._tx_state = endpoint.transmitter(protocol.HANDLE_STATE)
         self._seen_cmd = 0
+        self._ref_next: tuple[float, float] = (0.0, 0.0)
+        self._ref_next_cycle = -1
 
     def _on_command(self, rx: RxFrame) -> None:
         if self.state == NodeState.ENABLED:
@@ -64,6 +66,8 @@ class HandleNode(SimNode):
             (tau,) = self._rx_cmd.values
         op = self.operator
         t = self.t
-        x0, v0 = op.reference(t)
-        x1, v1 = op.reference(t + self.period)
-        self.model.step(tau, x0, v0, x1, v1, op.stiffness, op.damping)
+        # the reference at the end of this step is the next step's start
+        ref0 = self._ref_next if self._ref_next_cycle == self.cycle else op.reference(t)
+        ref1 = op.reference(t + self.period)
+        self._ref_next, self._ref_next_cycle = ref1, self.cycle + 1
+        self.model.step(tau, ref0[0], ref0[1], ref1[0], ref1[1], op.stiffness, op.damping)

@@ -107,6 +107,10 @@ class SimNode:
     def setpoint_received(self) -> None:
         self._last_setpoint_cycle = self.cycle
 
+    def send_status(self) -> None:
+        """Send the status frame now (the stand-alone runner's idle heartbeat)."""
+        self.endpoint.send((self._status_message(),))
+
     def _status_message(self) -> can.Message:
         return self._tx_status.message(int(self.state), int(self.faults))
 

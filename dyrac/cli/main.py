@@ -1,0 +1,52 @@
+"""The ``dyrac`` command. One module per subcommand, each with ``add_subparser``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from dbc import DbcError, EncodeError
+from hal.bus import BusError
+
+from ..config import ConfigError
+from . import busload, run, sim, sim_ecu
+from .common import UsageError
+
+SUBCOMMANDS = (sim, run, sim_ecu, busload)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), as every other error of the tool."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="dyrac", description="Dyrac teleoperation bench: CAN-bus hardware "
+                     "interface and firmware-in-the-loop harness.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for module in SUBCOMMANDS:
+        module.add_subparser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except (UsageError, ConfigError, DbcError, BusError, EncodeError) as exc:
+        print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dyrac {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The run summary (``--json``) and its one-paragraph text form."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from loop.runner import RunResult
+from loop.trace import Trace
+
+
+def run_summary(result: RunResult, trace: Trace | None, cfg: dict[str, Any]) -> dict[str, Any]:
+    s = result.summary()
+    s["operator"] = cfg["operator"]["profile"]
+    s["interface"] = cfg["bus"]["interface"]
+    s["channel"] = cfg["bus"]["channel"]
+    if trace is not None and trace.rows:
+        d = trace.as_dict()
+        err = d["handle_pos"] - d["tool_pos"]
+        s["final"] = {"handle_pos": float(d["handle_pos"][-1]), "tool_pos": float(d["tool_pos"][-1]),
+                      "k": float(d["k"][-1]), "b": float(d["b"][-1])}
+        s["peaks"] = {"tracking_error_rad": float(np.max(np.abs(err))),
+                      "handle_torque_cmd_nm": float(np.max(np.abs(d["handle_torque_cmd"]))),
+                      "tool_vel_rad_s": float(np.max(np.abs(d["tool_vel"]))),
+                      "handle_vel_rad_s": float(np.max(np.abs(d["handle_vel"])))}
+    return s
+
+
+def describe(s: dict[str, Any]) -> str:
+    lines = [f"mode {s['mode']}, operator {s['operator']}, {s['clock']} on {s['interface']}: "
+             f"{s['cycles']} cycles, {s['sim_time_s']:.3f} s bench time in {s['wall_time_s']:.3f} s "
+             f"({s['realtime_factor']:.1f}x real time), {s['overruns']} overruns, "
+             f"{s['missing_inputs']} missing inputs"]
+    if "final" in s:
+        f, p = s["final"], s["peaks"]
+        lines.append(f"end: handle {f['handle_pos']:+.4f} rad, tool {f['tool_pos']:+.4f} rad, "
+                     f"k {f['k']:.2f} N m/rad, b {f['b']:.4f} N m s/rad")
+        lines.append(f"peaks: tracking error {p['tracking_error_rad']:.4f} rad, handle torque "
+                     f"{p['handle_torque_cmd_nm']:.3f} N m, tool velocity {p['tool_vel_rad_s']:.3f} rad/s")
+    if s.get("clock") == "realtime":
+        t = s["timing"]
+        lines.append(f"timing: period p50 {t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, "
+                     f"lateness p99 {t['lateness_p99'] * 1e6:.0f} us, max {t['lateness_max'] * 1e6:.0f} us")
+    lines.append("nodes: " + "; ".join(s["node_states"].values()))
+    if s.get("stop_reason"):
+        lines.append(f"stopped: {s['stop_reason']}")
+    return "\n".join(lines)

@@ -1,0 +1,59 @@
+"""``dyrac run``: the loop against devices on a real bus (hardware or ``dyrac sim-ecu``)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from loop.trace import Trace
+
+from ..bench import run_on_bus
+from ..config import load_config
+from .common import UsageError, add_bus, add_run_options, check_duration, overrides, print_json
+from .report import describe, run_summary
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the loop against devices on a CAN bus",
+                       description="Run the 1 kHz loop against the handle device and the Dyrac ECU "
+                                   "on a CAN bus: the bench's real devices, or simulated nodes "
+                                   "started with `dyrac sim-ecu` on the same channel.")
+    add_bus(p, required=True)
+    add_run_options(p)
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime (default): wall-clock deadlines; lockstep: every node steps "
+                        "on SYNC as fast as the slowest allows")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    duration = check_duration(args.duration)
+    if not args.channel:
+        raise UsageError(f"--channel is required with --interface {args.interface}")
+    cfg = load_config(args.config, overrides(args))
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    trace = Trace()
+    try:
+        result = run_on_bus(cfg, duration, realtime=args.clock == "realtime", trace=trace,
+                            stop=stop.is_set)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if args.trace:
+        trace.to_csv(args.trace)
+    summary = run_summary(result, trace, cfg)
+    if args.json:
+        print_json(summary)
+    else:
+        print(describe(summary))
+    if result.stop_reason:
+        print(f"dyrac run: stopped: {result.stop_reason}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,44 @@
+"""``dyrac sim``: the whole bench simulated in one process (the main job)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from loop.trace import Trace
+from sim_ecu.operators import PROFILES
+
+from ..bench import SimBench
+from ..config import load_config
+from .common import add_run_options, check_duration, overrides, print_json
+from .report import describe, run_summary
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run the simulated bench (lockstep, in-process bus)",
+                       description="Run the loop, the simulated Dyrac ECU and the simulated handle "
+                                   "in one process on an in-process CAN FD bus, in lockstep time.")
+    add_run_options(p)
+    p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
+    p.add_argument("--interface", choices=("inproc", "virtual"),
+                   help="in-process bus: the project's inproc (default) or python-can's virtual")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    duration = check_duration(args.duration)
+    cfg = load_config(args.config, overrides(args))
+    trace = Trace()
+    with SimBench.build(cfg) as bench:
+        result = bench.run(cfg, duration, trace=trace)
+    if args.trace:
+        trace.to_csv(args.trace)
+    summary = run_summary(result, trace, cfg)
+    if args.json:
+        print_json(summary)
+    else:
+        print(describe(summary))
+    if result.stop_reason:
+        print(f"dyrac sim: stopped: {result.stop_reason}", file=sys.stderr)
+        return 1
+    return 0

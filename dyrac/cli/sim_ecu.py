@@ -1,0 +1,82 @@
+"""``dyrac sim-ecu``: the simulated nodes as a stand-alone process on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from hal.bus import open_bus
+from hal.endpoint import Endpoint
+from sim_ecu.node import SimNode
+from sim_ecu.operators import PROFILES
+from sim_ecu.runner import RunnerSettings, run_nodes
+
+from ..bench import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
+from ..config import load_config
+from .common import UsageError, add_bus, add_config, check_duration, overrides
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim-ecu", help="serve simulated nodes on a CAN bus until stopped",
+                       description="Run the simulated Dyrac ECU and/or the simulated handle device "
+                                   "on a CAN channel, as the real firmware nodes would be. Runs "
+                                   "until SIGINT/SIGTERM or for --duration seconds.")
+    add_bus(p, required=True)
+    add_config(p)
+    p.add_argument("--node", choices=("all", "actuator", "handle"), default="all",
+                   help="which simulated node(s) to run (default all)")
+    p.add_argument("--operator", choices=tuple(PROFILES),
+                   help="operator moving the simulated handle (default: the configuration's, step)")
+    p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
+    p.add_argument("--sync-timeout", type=float, default=RunnerSettings.sync_timeout,
+                   metavar="SECONDS", help="ENABLED node without SYNC this long -> FAULT "
+                   f"(default {RunnerSettings.sync_timeout:g})")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.duration is not None:
+        check_duration(args.duration)
+    if not args.channel:
+        raise UsageError(f"--channel is required with --interface {args.interface}")
+    if not args.sync_timeout > 0:
+        raise UsageError("--sync-timeout must be positive")
+    if args.operator and args.node == "actuator":
+        raise UsageError("--operator moves the handle; it does not apply to --node actuator")
+    cfg = load_config(args.config, overrides(args))
+    protocol = protocol_from(cfg)
+    bc = bus_config(cfg)
+    delta = cfg["bus"]["max_delta_counter"]
+    buses = []
+    nodes: dict[str, SimNode] = {}
+    try:
+        if args.node in ("all", "actuator"):
+            buses.append(open_bus(bc))
+            nodes["actuator"] = actuator_node(Endpoint(buses[-1], delta), protocol, cfg)
+        if args.node in ("all", "handle"):
+            buses.append(open_bus(bc))
+            nodes["handle"] = handle_node(Endpoint(buses[-1], delta), protocol, cfg,
+                                          make_operator_from(cfg))
+        for n in nodes.values():
+            n.endpoint.install_filters()
+        stop = threading.Event()
+
+        def on_signal(signum: int, frame: object) -> None:
+            stop.set()
+
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, on_signal)
+        print(f"dyrac sim-ecu: {', '.join(nodes)} on {bc.interface} {bc.channel}", file=sys.stderr,
+              flush=True)
+        errors = run_nodes(nodes, RunnerSettings(sync_timeout=args.sync_timeout), args.duration, stop)
+    finally:
+        for b in buses:
+            b.shutdown()
+    for line in errors:
+        print(f"dyrac sim-ecu: {line}", file=sys.stderr)
+    for name, n in nodes.items():
+        print(f"dyrac sim-ecu: {name} ended {n.state.name} at cycle {n.cycle}, "
+              f"{n.endpoint.refused()} frames refused", file=sys.stderr)
+    return 1 if errors else 0

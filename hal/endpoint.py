@@ -119,6 +119,19 @@ class LinkStats:
     last_rx_error: str = ""
 
 
+def _prefiltering_buses() -> tuple[type, ...]:
+    from .inproc import InProcessBus
+
+    kinds: list[type] = [InProcessBus]
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+
+        kinds.append(SocketcanBus)
+    except ImportError:  # not on Linux
+        pass
+    return tuple(kinds)
+
+
 class Endpoint:
     """A node's endpoint on ``bus``.
 
@@ -148,10 +161,21 @@ class Endpoint:
         self._tx.append(tx)
         return tx
 
-    def install_filters(self) -> None:
-        """Ask the interface (the kernel, on socketcan) to pass only our ids."""
+    def install_filters(self) -> bool:
+        """Ask the interface to pass only the ids this endpoint receives.
+
+        Done where the filter acts before frames are queued: the kernel on
+        ``socketcan``, delivery on ``inproc``. Elsewhere python-can filters in
+        software inside ``recv``, where a filtered-out frame makes ``recv(0)``
+        return None with more frames still queued; there the endpoint keeps
+        dispatching by id itself (other ids are counted in ``unknown_ids``).
+        Returns whether filters were installed.
+        """
+        if not isinstance(self.bus, _prefiltering_buses()):
+            return False
         self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
                               for i in sorted(self._rx)])
+        return True
 
     def poll(self, timeout: float = 0.0) -> int:
         """Receive and dispatch frames; wait up to ``timeout`` s for the first.

@@ -43,8 +43,10 @@ setup_failed() {
 mount -t proc proc /proc || setup_failed "cannot mount /proc"
 mount -t sysfs sysfs /sys || setup_failed "cannot mount /sys"
 
-# shellcheck source=/dev/null
+# Settings of this run, written by scripts/vcan-guest (defaults first, in case one is missing).
+modules_dir="" guest_cwd=/ guest_cmd=(true) host_stdout_is_tty=0 guest_umask=022 guest_hostname=""
 source "$RUN/guest.conf" || setup_failed "cannot read $RUN/guest.conf"
+[ -d "$modules_dir" ] || setup_failed "no modules folder '$modules_dir'"
 
 # The console is a tty in the guest. When the host side reads it through a pipe (always, see
 # scripts/vcan-guest), newline translation must be off or every line would end in "\r\n".
@@ -85,9 +87,9 @@ done
 # stdout is not a terminal, the command's stdout is a pipe too, so that isatty() answers as it
 # would on the host (no colour codes in log files).
 (
-    # shellcheck source=/dev/null
     source "$RUN/env"
-    [ -n "${XDG_RUNTIME_DIR:-}" ] && mkdir -p -m 700 "$XDG_RUNTIME_DIR" 2>/dev/null
+    # The private /run hides the host's runtime folder; give the command an empty one.
+    [ -n "${XDG_RUNTIME_DIR:-}" ] && mkdir -p "$XDG_RUNTIME_DIR" 2>/dev/null && chmod 700 "$XDG_RUNTIME_DIR"
     umask "$guest_umask"
     cd -- "$guest_cwd" || { echo "vcan-guest: cannot enter $guest_cwd in the guest" >&2; exit 125; }
     # Report a missing command in the caller's terms rather than as a line of this script.

@@ -25,7 +25,8 @@ uses the trapezoidal rule, which is A-stable and adds no numerical damping;
 its frequency error is about (w h)^2 / 12. In free air one step per 1 ms
 cycle gives 0.07 % at the H setting (w = 89 rad/s). Near and in contact with
 the wall (w = 894 rad/s) the step is split into ``contact_substeps``
-sub-steps (default 10: 0.07 % again). ``tests/test_model.py`` checks both.
+sub-steps (default 10: 0.07 % again), and the sub-step in which contact begins is
+split at the crossing. ``tests/test_model.py`` checks all three.
 """
 
 from __future__ import annotations
@@ -180,8 +181,21 @@ class ActuatorModel:
             if self.wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
                 contact = True
                 x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
+                continue
+            x1, v1 = trapezoid_step(x, v, m, k, b, f0, f1, h)
+            if self.wall_enabled and x1 > xw >= x:
+                # contact begins inside this sub-step: free flight up to the crossing
+                # (located linearly), then contact for the rest. Without this split the
+                # impulsive onset of wall damping (b_wall v) lands up to a whole
+                # sub-step late or early.
+                contact = True
+                theta = (xw - x) / (x1 - x)
+                fc = f0 + theta * (f1 - f0)
+                x, v = trapezoid_step(x, v, m, k, b, f0, fc, theta * h)
+                x, v = trapezoid_step(x, v, m, k + kw, b + bw, fc + kw * xw, f1 + kw * xw,
+                                      (1.0 - theta) * h)
             else:
-                x, v = trapezoid_step(x, v, m, k, b, f0, f1, h)
+                x, v = x1, v1
         self.x, self.v = x, v
         self.contact = contact
         self._sync_filters(idx)

@@ -1,0 +1,48 @@
+"""Small helpers shared by the bus-level tests."""
+
+from __future__ import annotations
+
+import itertools
+
+import can
+
+from dbc import NodeCommand, NodeTarget, Protocol
+from hal.bus import BusConfig, open_bus
+from hal.endpoint import Endpoint
+
+_n = itertools.count()
+
+
+def channel(prefix: str = "t") -> str:
+    return f"{prefix}-{next(_n)}"
+
+
+class Driver:
+    """A hand-driven master: sends SYNC, set points and lifecycle frames one by one."""
+
+    def __init__(self, protocol: Protocol, bus: can.BusABC) -> None:
+        self.p = protocol
+        self.ep = Endpoint(bus)
+        self.sync_tx = self.ep.transmitter(protocol.SYNC)
+        self.ctrl_tx = self.ep.transmitter(protocol.NODE_CTRL)
+        self.joint_tx = self.ep.transmitter(protocol.JOINT_CMD)
+        self.stiff_tx = self.ep.transmitter(protocol.STIFF_CMD)
+        self.torque_tx = self.ep.transmitter(protocol.HANDLE_CMD)
+        self.env_tx = self.ep.transmitter(protocol.ENV_CFG)
+        self.act_status = self.ep.receiver(protocol.ACTUATOR_STATUS)
+        self.hdl_status = self.ep.receiver(protocol.HANDLE_STATUS)
+        self.joint = self.ep.receiver(protocol.JOINT_STATE)
+        self.stiff = self.ep.receiver(protocol.STIFF_STATE)
+        self.handle = self.ep.receiver(protocol.HANDLE_STATE)
+        self.cycle = 0
+
+    def ctrl(self, command: NodeCommand, target: NodeTarget = NodeTarget.ALL) -> None:
+        self.ep.send([self.ctrl_tx.message(int(target), int(command))])
+
+    def sync(self) -> None:
+        self.ep.send([self.sync_tx.message(self.cycle)])
+        self.cycle += 1
+
+
+def inproc_bus(name: str) -> can.BusABC:
+    return open_bus(BusConfig(interface="inproc", channel=name))

@@ -1,0 +1,94 @@
+"""The DBC is the protocol: complete, documented, parseable, and within its bus-load budget."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dbc import DEFAULT_DBC, DbcError, load_protocol
+from dbc.busload import bus_load, classic_frame_bits, fd_frame_bits
+
+PHYSICAL_UNITS = {"rad", "rad/s", "N.m", "N.m/rad", "N.m.s/rad"}
+
+
+def test_every_message_is_protected_timed_and_addressed(protocol):
+    ids = set()
+    for c in protocol.messages:
+        assert c.signal_names, c.name
+        assert c.cycle_time_s or c.min_interval_s, f"{c.name} has no cycle or delay time"
+        assert c.senders and c.receivers, c.name
+        assert c.is_fd and c.brs, c.name
+        assert c.data_id not in ids, f"{c.name} reuses data id {c.data_id}"
+        ids.add(c.data_id)
+        for s in c.signals:
+            assert s.minimum < s.maximum, (c.name, s.name)
+            if s.scale != 1:
+                assert s.unit in PHYSICAL_UNITS, (c.name, s.name, s.unit)
+
+
+def test_loop_messages_run_at_1khz_and_states_have_value_tables(protocol):
+    for name in ("SYNC", "JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "STIFF_STATE",
+                 "HANDLE_STATE"):
+        assert getattr(protocol, name).cycle_time_s == 0.001
+    for name in ("MASTER_STATUS", "ACTUATOR_STATUS", "HANDLE_STATUS"):
+        state = getattr(protocol, name).signals[0]
+        assert state.choices == {0: "BOOT", 1: "DISABLED", 2: "READY", 3: "ENABLED", 4: "FAULT"}
+
+
+def test_cantools_dump_is_clean():
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DEFAULT_DBC)],
+                         capture_output=True, text=True, check=True)
+    assert "JOINT_STATE" in out.stdout and "SpringTorque" in out.stdout
+    assert out.stderr == ""
+
+
+def test_frame_bit_formulas():
+    # classic, 8 bytes, worst case: 47 + 64 + 24 = 135 bits (Tindell)
+    assert classic_frame_bits(8) == 135
+    assert classic_frame_bits(0) == 55
+    nominal, data = fd_frame_bits(8)
+    assert nominal == 34  # 17 arbitration + 4 stuff + 13 from the CRC delimiter on
+    assert data == 1 + 4 + 64 + 17 + 4 + 17 + 6
+    assert fd_frame_bits(20)[1] == 1 + 4 + 160 + 41 + 4 + 21 + 7
+
+
+def test_worst_case_load_is_within_half_the_bus(protocol):
+    load = bus_load(protocol)
+    assert 0.3 < load.total <= 0.5
+    assert not load.unbounded
+    # the same traffic without bit-rate switching would not fit
+    assert bus_load(protocol, data_bitrate=protocol.timing.bitrate).total > 0.9
+
+
+def test_busload_command_json():
+    out = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "busload", "--json"],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["within_limit"] and data["worst_case_load"] <= 0.5
+    assert {m["name"] for m in data["messages"]} >= {"SYNC", "JOINT_STATE", "HANDLE_STATE"}
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda t: t.replace("BO_ 256 JOINT_CMD", "BO_ 256 JOINT_COMMAND"), "message JOINT_CMD is missing"),
+    (lambda t: t.replace('BA_ "E2EDataID" BO_ 272 4368;', ""), "STIFF_CMD: needs an E2EDataID"),
+    (lambda t: t.replace("SG_ PosSet : 24|32@1-", "SG_ PosSet : 25|31@1-"), "byte-aligned"),
+    (lambda t: t.replace("BO_ 416 HANDLE_STATE: 12", "BO_ 416 HANDLE_STATE: 11"), "HANDLE_STATE"),
+    (lambda t: t.replace("SG_ Cycle : 24|32@1+", "SG_ Cycle 24|32@1+"), "does not parse"),
+])
+def test_malformed_dbc_gives_one_line_error(tmp_path: Path, edit, message):
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(edit(DEFAULT_DBC.read_text()))
+    with pytest.raises(DbcError) as info:
+        load_protocol(bad)
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_dbc():
+    with pytest.raises(DbcError, match="no such DBC file"):
+        load_protocol("/nonexistent/x.dbc")

@@ -1,0 +1,47 @@
+"""The impedance law C_Zs, against values computed by hand from the paper's equations.
+
+k(v) = min(100, 90 exp(-6 (v - 1)/5) + 10); D(v) = 0.69 exp(-6 (v - 1)/5) + 0.01;
+b(v) = min(2 D sqrt(0.0125 k), 0.8). With e = exp(-6 (v - 1)/5):
+
+  |v| = 0:   e = 3.3201  -> k = min(100, 308.8) = 100,   b = min(5.14, 0.8) = 0.8
+  |v| = 1:   e = 1       -> k = 100,                      b = min(1.565, 0.8) = 0.8
+  |v| = 3.5: e = 0.049787 -> k = 14.48084, D = 0.044353, b = 2 * 0.044353 * 0.425452 = 0.037740
+  |v| = 6:   e = 0.0024788 -> k = 10.22309, D = 0.011710, b = 2 * 0.011710 * 0.357478 = 0.0083723
+  |v| = 10:  e = 2.04e-5 -> k = 10.00184, D = 0.0100141, b = 2 * 0.0100141 * 0.353579 = 0.0070817
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from loop.impedance import ImpedanceLaw
+
+HAND = [(0.0, 100.0, 0.8), (1.0, 100.0, 0.8), (3.5, 14.48084, 0.037740),
+        (6.0, 10.22309, 0.0083723), (10.0, 10.00184, 0.0070817)]
+
+
+@pytest.mark.parametrize("speed,k,b", HAND)
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_adaptive_law_matches_hand_values(speed, k, b, sign):
+    law = ImpedanceLaw("A")
+    k_got, b_got = law(sign * speed)
+    assert k_got == pytest.approx(k, rel=2e-6)
+    assert b_got == pytest.approx(b, rel=2e-5)
+
+
+def test_adaptive_is_stiff_slow_and_soft_fast():
+    law = ImpedanceLaw("A")
+    ks = [law(v)[0] for v in (0.5, 1.5, 2.5, 4.0, 10.0)]
+    assert ks == sorted(ks, reverse=True)
+    assert law(0.5)[0] == 100.0 and law(10.0)[0] < 10.01
+
+
+@pytest.mark.parametrize("mode,k,b", [("H", 100.0, 0.8), ("L", 10.0, 0.01)])
+@pytest.mark.parametrize("speed", [0.0, 3.5, -10.0])
+def test_fixed_modes_ignore_speed(mode, k, b, speed):
+    assert ImpedanceLaw(mode)(speed) == (k, b)
+
+
+def test_unknown_mode_is_rejected():
+    with pytest.raises(ValueError, match="unknown mode"):
+        ImpedanceLaw("X")

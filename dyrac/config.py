@@ -48,6 +48,10 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "impedance.inertia": (0, 100, False, True),
     "impedance.v_min": (0, 1000, True, True),
     "impedance.v_max": (0, 1000, False, True),
+    "limits.joint_min": (-3.2, 3.2, True, True),
+    "limits.joint_max": (-3.2, 3.2, True, True),
+    "limits.joint_slew_rate": (0, 1000, False, True),
+    "limits.handle_torque": (0, 1000, False, True),
     "limits.halt_stiffness": (0, 10000, True, True),
     "limits.halt_damping": (0, 100, True, True),
     "actuator.inertia": (0, 100, False, True),
@@ -70,12 +74,21 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 # pairs (a, b) with a < b required
 _ORDERED = (("impedance.k_min", "impedance.k_max"), ("impedance.d_min", "impedance.d_max"),
-            ("impedance.v_min", "impedance.v_max"))
+            ("impedance.v_min", "impedance.v_max"), ("limits.joint_min", "limits.joint_max"))
+
+
+#: tables whose keys are free (passed through to another library)
+_OPEN_TABLES = ("bus.options",)
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any], where: str) -> None:
     for key, value in over.items():
         name = f"{where}{key}"
+        if name in _OPEN_TABLES:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name}: must be a table")
+            base[key] = dict(value)
+            continue
         if key not in base:
             raise ConfigError(f"{name}: unknown {'table' if isinstance(value, dict) else 'key'}")
         if isinstance(base[key], dict):
@@ -106,6 +119,8 @@ def _check(name: str, default: Any, value: Any) -> Any:
 def _validate(cfg: dict[str, Any], where: str = "") -> None:
     for key, value in cfg.items():
         name = f"{where}{key}"
+        if name in _OPEN_TABLES:
+            continue
         if isinstance(value, dict):
             _validate(value, name + ".")
             continue

@@ -78,6 +78,11 @@ class RemoteNode:
     def status_updates(self) -> int:
         return self._status.updates
 
+    @property
+    def rx_status(self) -> RxFrame:
+        """The receiver of the node's status frame (telemetry hooks its ``handler``)."""
+        return self._status
+
     def configure(self) -> None:
         self._master.request(self.target, NodeCommand.CONFIGURE)
 
@@ -169,11 +174,13 @@ class BenchMaster:
         self.actuator = DyracActuator(self, protocol)
         self.state = NodeState.DISABLED
         self.faults = Fault(0)
+        self.cycle = 0  #: the cycle in progress (last SYNC sent)
         self._requests: deque[tuple[NodeTarget, NodeCommand]] = deque()
         self._status_every = self._cycles(protocol.MASTER_STATUS.cycle_time_s)
         self._ctrl_gap = self._cycles(protocol.NODE_CTRL.min_interval_s)
         self._env_every = self._cycles(protocol.ENV_CFG.cycle_time_s)
-        self._last_ctrl_cycle = -(10**9)
+        self._writes = 0
+        self._last_ctrl_write = -(10**9)
         self._env = (0.0, False)
         self._env_due = True
         self._seen: list[int] = []
@@ -194,6 +201,7 @@ class BenchMaster:
     # -- the cycle -----------------------------------------------------------------
     def sync(self, cycle: int) -> None:
         """Start cycle ``cycle``: send SYNC; every node samples on it."""
+        self.cycle = cycle
         self._seen = [rx.updates for rx in self.cyclic_inputs]
         self.endpoint.send((self._tx_sync.message(cycle & 0xFFFFFFFF),))
 
@@ -228,10 +236,11 @@ class BenchMaster:
     def write(self, cycle: int, commands: list[can.Message]) -> None:
         """Send this cycle's commands, then due heartbeat, lifecycle and environment frames."""
         out = commands
-        if self._requests and cycle - self._last_ctrl_cycle >= self._ctrl_gap:
+        self._writes += 1  # counts across runs (a new run restarts the cycle numbers)
+        if self._requests and self._writes - self._last_ctrl_write >= self._ctrl_gap:
             target, command = self._requests.popleft()
             out = out + [self._tx_ctrl.message(int(target), int(command))]
-            self._last_ctrl_cycle = cycle
+            self._last_ctrl_write = self._writes
         if self._env_due or cycle % self._env_every == 0:
             out = out + [self.actuator.environment_command(*self._env)]
             self._env_due = False

@@ -20,6 +20,8 @@ import can
 from dbc import MessageCodec
 from dbc.e2e import E2EReceiver, E2EStatus
 
+from .events import SafetyLog
+
 
 class Frame(can.Message):
     """A :class:`can.Message` built the short way for the 1 kHz path.
@@ -73,7 +75,7 @@ class RxFrame:
     """Receiver of one message: E2E check, last valid values, freshness."""
 
     __slots__ = ("codec", "_decode", "e2e", "values", "updates", "last_status", "handler",
-                 "timestamp")
+                 "timestamp", "refusing")
 
     def __init__(self, codec: MessageCodec, max_delta: int,
                  handler: Callable[["RxFrame"], None] | None = None) -> None:
@@ -85,6 +87,7 @@ class RxFrame:
         self.last_status = E2EStatus.NO_NEW_DATA
         self.handler = handler
         self.timestamp = 0.0
+        self.refusing = False  #: the last frame was refused (for edge-triggered events)
 
     def accept(self, msg: can.Message) -> E2EStatus:
         data = msg.data
@@ -140,9 +143,12 @@ class Endpoint:
     :meth:`send` sends a batch.
     """
 
-    def __init__(self, bus: can.BusABC, max_delta: int = 2) -> None:
+    def __init__(self, bus: can.BusABC, max_delta: int = 2, name: str = "",
+                 events: SafetyLog | None = None) -> None:
         self.bus = bus
         self.max_delta = max_delta
+        self.name = name
+        self.events = events
         self._rx: dict[int, RxFrame] = {}
         self._tx: list[TxFrame] = []
         self.stats = LinkStats()
@@ -171,7 +177,8 @@ class Endpoint:
         dispatching by id itself (other ids are counted in ``unknown_ids``).
         Returns whether filters were installed.
         """
-        if not isinstance(self.bus, _prefiltering_buses()):
+        inner = getattr(self.bus, "inner", self.bus)  # a fault-injection wrapper passes them on
+        if not isinstance(inner, _prefiltering_buses()):
             return False
         self.bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
                               for i in sorted(self._rx)])
@@ -197,8 +204,14 @@ class Endpoint:
                     rx = rx_map.get(msg.arbitration_id)
                     if rx is None or msg.is_extended_id or msg.is_remote_frame:
                         self.stats.unknown_ids += 1
-                    else:
-                        rx.accept(msg)
+                    elif rx.accept(msg) > E2EStatus.OK_SOME_LOST:
+                        if not rx.refusing:
+                            rx.refusing = True
+                            if self.events is not None:
+                                self.events.add("detected", self.name,
+                                                f"{rx.codec.name} {rx.last_status.name}")
+                    elif rx.refusing:
+                        rx.refusing = False
                 msg = recv(0.0)
         except can.CanError as exc:
             self.stats.rx_errors += 1
@@ -224,6 +237,13 @@ class Endpoint:
         """Per received message, how many frames ended in each E2E status."""
         return {rx.codec.name: {s.name: rx.e2e.counts[s] for s in E2EStatus if rx.e2e.counts[s]}
                 for rx in self._rx.values()}
+
+    def tx_counts(self) -> dict[str, int]:
+        """Per sent message, how many frames were built for sending."""
+        out: dict[str, int] = {}
+        for tx in self._tx:
+            out[tx.codec.name] = out.get(tx.codec.name, 0) + tx.sent
+        return out
 
     def refused(self) -> int:
         """Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE)."""

@@ -94,6 +94,15 @@ class RealTimeClock:
         self._wake[self._n] = now - self._t0
         self._n += 1
 
+    def wake_times(self, start: int = 0) -> np.ndarray:
+        """Wake-up times (s since ``start()``) of cycles ``start`` onward, a copy.
+
+        Cycle k's lateness is ``wake[k] - k * period``. Safe to call from another thread.
+        """
+        n = self._n
+        wake = self._wake
+        return wake[start:min(n, len(wake))].copy()
+
     def stats(self, cycles: int) -> TimingStats:
         wake = self._wake[: self._n]
         if len(wake) < 2:

@@ -69,6 +69,26 @@ class Trace:
         full = self._chunks[:-1] + [self._chunks[-1][: self._i]]
         return np.concatenate(full)
 
+    def rows_since(self, start: int) -> np.ndarray:
+        """Rows ``start`` to ``rows - 1`` as a new (n, columns) array.
+
+        Safe from another thread while the loop appends (the telemetry
+        consumer reads this way): only rows already written are copied,
+        since ``rows`` is counted after the row is in place.
+        """
+        end = self.rows
+        if start >= end:
+            return np.empty((0, len(self.columns)))
+        chunks = self._chunks
+        parts = []
+        i = start
+        while i < end:
+            c, off = divmod(i, CHUNK)
+            n = min(end - i, CHUNK - off)
+            parts.append(chunks[c][off:off + n])
+            i += n
+        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+
     def column(self, name: str) -> np.ndarray:
         return self.array()[:, self.columns.index(name)]
 

@@ -25,6 +25,7 @@ import can
 
 from dbc import NodeState, NodeTarget, Protocol
 from hal.endpoint import Endpoint, RxFrame
+from hal.events import SafetyLog
 
 from .model import ActuatorModel, ActuatorParams
 from .node import SimNode
@@ -45,8 +46,10 @@ class ActuatorNode(SimNode):
     target = NodeTarget.ACTUATOR
 
     def __init__(self, endpoint: Endpoint, protocol: Protocol, period: float,
-                 config: ActuatorNodeConfig = ActuatorNodeConfig()) -> None:
-        super().__init__(endpoint, protocol, protocol.ACTUATOR_STATUS, period, config.watchdog_timeout)
+                 config: ActuatorNodeConfig = ActuatorNodeConfig(),
+                 events: SafetyLog | None = None) -> None:
+        super().__init__(endpoint, protocol, protocol.ACTUATOR_STATUS, period,
+                         config.watchdog_timeout, events)
         self.config = config
         self.model = ActuatorModel(config.model, period, config.safe_stiffness, config.safe_damping)
         self.model.reset(config.initial_position, config.safe_stiffness, config.safe_damping)
@@ -59,10 +62,17 @@ class ActuatorNode(SimNode):
         self._tracking = False
         self._seen_joint = 0
         self._seen_stiff = 0
+        self._joint_cycle = -1
+        self._stiff_cycle = -1
 
     def _on_setpoint(self, rx: RxFrame) -> None:
+        # the watchdog needs both set points: it is fed with the older one's arrival
+        if rx is self._rx_joint:
+            self._joint_cycle = self.cycle
+        else:
+            self._stiff_cycle = self.cycle
         if self.state == NodeState.ENABLED:
-            self.setpoint_received()
+            self.setpoint_received(min(self._joint_cycle, self._stiff_cycle))
 
     def _on_env(self, rx: RxFrame) -> None:
         wall_pos, enabled = rx.values
@@ -70,6 +80,7 @@ class ActuatorNode(SimNode):
         self.model.wall_enabled = bool(enabled)
 
     def on_state_change(self, old: NodeState, new: NodeState) -> None:
+        self._joint_cycle = self._stiff_cycle = self.cycle  # the watchdog starts afresh
         self._hold = self.model.motor_position
         self._tracking = False
         self._seen_joint = self._rx_joint.updates

@@ -16,6 +16,7 @@ import can
 
 from dbc import NodeState, NodeTarget, Protocol
 from hal.endpoint import Endpoint, RxFrame
+from hal.events import SafetyLog
 
 from .model import HandleModel, HandleParams
 from .node import SimNode
@@ -35,9 +36,10 @@ class HandleNode(SimNode):
     target = NodeTarget.HANDLE
 
     def __init__(self, endpoint: Endpoint, protocol: Protocol, period: float,
-                 config: HandleNodeConfig | None = None) -> None:
+                 config: HandleNodeConfig | None = None, events: SafetyLog | None = None) -> None:
         config = config or HandleNodeConfig()
-        super().__init__(endpoint, protocol, protocol.HANDLE_STATUS, period, config.watchdog_timeout)
+        super().__init__(endpoint, protocol, protocol.HANDLE_STATUS, period,
+                         config.watchdog_timeout, events)
         self.config = config
         self.operator = config.operator
         self.model = HandleModel(config.model, period)

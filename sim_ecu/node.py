@@ -29,6 +29,7 @@ import can
 
 from dbc import Fault, MessageCodec, NodeCommand, NodeState, NodeTarget, Protocol
 from hal.endpoint import Endpoint, RxFrame
+from hal.events import SafetyLog
 
 _TRANSITIONS = {
     (NodeState.DISABLED, NodeCommand.CONFIGURE): NodeState.READY,
@@ -45,10 +46,11 @@ class SimNode:
     target: NodeTarget
 
     def __init__(self, endpoint: Endpoint, protocol: Protocol, status: MessageCodec,
-                 period: float, watchdog_timeout: float) -> None:
+                 period: float, watchdog_timeout: float, events: SafetyLog | None = None) -> None:
         if watchdog_timeout < 2 * period:
             raise ValueError("watchdog_timeout must be at least two periods")
         self.endpoint = endpoint
+        self.events = events
         self.protocol = protocol
         self.period = period
         self.watchdog_cycles = max(1, math.ceil(watchdog_timeout / period - 1e-9))
@@ -90,6 +92,9 @@ class SimNode:
             self._last_setpoint_cycle = self.cycle  # the watchdog starts now
         self.on_state_change(old, state)
         self.transitions.append((self.t, state, self.faults))
+        if state == NodeState.FAULT and self.events is not None:
+            bits = "|".join(f.name for f in Fault if f in self.faults)
+            self.events.add("safe_state", self.target.name.lower(), f"FAULT ({bits})", self.t)
         self.endpoint.send((self._status_message(),))
 
     def fault(self, bits: Fault) -> None:
@@ -104,8 +109,9 @@ class SimNode:
             self.fault(Fault.SYNC_LOST)
             self.on_sync_lost()
 
-    def setpoint_received(self) -> None:
-        self._last_setpoint_cycle = self.cycle
+    def setpoint_received(self, cycle: int | None = None) -> None:
+        """Feed the watchdog: a valid set point arrived (in SYNC period ``cycle``)."""
+        self._last_setpoint_cycle = self.cycle if cycle is None else cycle
 
     def send_status(self) -> None:
         """Send the status frame now (the stand-alone runner's idle heartbeat)."""
@@ -119,9 +125,13 @@ class SimNode:
         cycle = rx.values[0]
         self.cycle = cycle
         self.t = cycle * self.period
-        if self.state == NodeState.ENABLED and \
-                cycle - self._last_setpoint_cycle >= self.watchdog_cycles:
-            self.fault(Fault.SETPOINT_TIMEOUT)
+        if self.state == NodeState.ENABLED:
+            gap = cycle - self._last_setpoint_cycle
+            if gap == 2 and self.events is not None:  # the first period without a set point
+                self.events.add("detected", self.target.name.lower(),
+                                "NO_NEW_DATA: set point", self.t)
+            if gap >= self.watchdog_cycles:
+                self.fault(Fault.SETPOINT_TIMEOUT)
         out = self.sample()
         if cycle % self._status_every == 0:
             out.append(self._status_message())

@@ -25,3 +25,34 @@ def protocol():
 @pytest.fixture
 def cfg():
     return load_config()
+
+
+def _vcan_available() -> str | None:
+    """None when AF_CAN raw sockets work and vcan0/vcan1 exist, else why not."""
+    import os
+    import socket
+
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+        s.close()
+    except (AttributeError, OSError) as exc:
+        return f"no AF_CAN sockets here ({exc})"
+    for name in ("vcan0", "vcan1"):
+        if not os.path.exists(f"/sys/class/net/{name}"):
+            return f"{name} does not exist"
+    return None
+
+
+@pytest.fixture(scope="session")
+def vcan():
+    """The vcan tier's precondition. Skips with instructions, or fails under DYRAC_REQUIRE_VCAN=1."""
+    import os
+
+    why = _vcan_available()
+    if why is not None:
+        msg = (f"vcan tier: {why}; run it with `scripts/vcan-guest .venv/bin/python -m pytest -m vcan` "
+               "(native vcan: `sudo modprobe vcan`, or a guest kernel otherwise)")
+        if os.environ.get("DYRAC_REQUIRE_VCAN") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return "vcan0"

@@ -71,7 +71,7 @@ def test_wall_blocks_the_tool_and_the_handle_feels_it():
     # the spring is deflected by ~0.2 rad: about k * 0.2 = 20 N m on the tool,
     # and the handle pushes back on the hand (negative torque, saturated at the device)
     assert np.mean(d["spring_torque"][late]) == pytest.approx(100 * 0.2, rel=0.05)
-    assert np.mean(d["handle_torque_cmd"][late]) < -10.0
+    assert np.all(d["handle_torque_cmd"][late] == pytest.approx(-10.0))  # at the command limit
     assert np.all(d["handle_torque"][late] == pytest.approx(-10.0))
 
 

@@ -18,10 +18,6 @@ import struct
 
 import pytest
 
-VCAN_SKIP_REASON = (
-    "needs AF_CAN sockets and vcan0; run it via `scripts/vcan-guest python -m pytest -m vcan`"
-)
-
 # struct canfd_frame from <linux/can.h>: can_id (u32), len (u8), flags (u8), two reserved bytes,
 # data[64]. Native byte order, 72 bytes in all: the CAN FD mtu.
 CANFD_FRAME = struct.Struct("=IBBxx64s")
@@ -38,16 +34,6 @@ PAYLOAD = bytes(range(0xA0, 0xAC))
 RECV_TIMEOUT_S = 5.0  # generous: timing inside the guest kernel is not real time
 
 
-def _af_can_works() -> bool:
-    if not hasattr(socket, "AF_CAN"):
-        return False
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except OSError:
-        return False
-    return True
-
-
 def _interface_exists(name: str) -> bool:
     return os.path.exists(f"/sys/class/net/{name}")
 
@@ -57,12 +43,9 @@ def _interface_mtu(name: str) -> int:
         return int(f.read())
 
 
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not (_af_can_works() and _interface_exists("vcan0")), reason=VCAN_SKIP_REASON
-    ),
-]
+# the `vcan` fixture (tests/conftest.py) skips with instructions where there is no vcan,
+# and fails instead under DYRAC_REQUIRE_VCAN=1 (scripts/test sets it: CI never skips the tier)
+pytestmark = [pytest.mark.vcan, pytest.mark.usefixtures("vcan")]
 
 
 def _open_canfd_socket(channel: str, accept_id: int | None = None) -> socket.socket:

@@ -34,6 +34,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wall", type=float, metavar="RAD",
                    help="render a wall at RAD (dynamic task; default: free air)")
     p.add_argument("--trace", metavar="FILE.csv", help="write one row per cycle")
+    p.add_argument("--log", metavar="FILE", help="record every CAN frame (.blf, .asc, .log, .csv, .trc)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, e.g. drop:JOINT_CMD@1.0-1.2 (repeatable; grammar in "
+                        "the README and hal/faults.py)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
 

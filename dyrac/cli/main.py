@@ -8,12 +8,13 @@ from typing import Sequence
 
 from dbc import DbcError, EncodeError
 from hal.bus import BusError
+from telemetry import TelemetryError
 
 from ..config import ConfigError
-from . import busload, run, sim, sim_ecu
+from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
 from .common import UsageError
 
-SUBCOMMANDS = (sim, run, sim_ecu, busload)
+SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, analyze)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,7 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except (UsageError, ConfigError, DbcError, BusError, EncodeError) as exc:
+    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError) as exc:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

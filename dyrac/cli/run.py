@@ -8,6 +8,7 @@ import sys
 import threading
 
 from loop.trace import Trace
+from telemetry.options import add_telemetry_options, run_telemetry
 
 from ..bench import run_on_bus
 from ..config import load_config
@@ -25,6 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime (default): wall-clock deadlines; lockstep: every node steps "
                         "on SYNC as fast as the slowest allows")
+    add_telemetry_options(p)
     p.set_defaults(run=run)
 
 
@@ -40,9 +42,16 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     trace = Trace()
+    result = None
     try:
-        result = run_on_bus(cfg, duration, realtime=args.clock == "realtime", trace=trace,
-                            stop=stop.is_set)
+        tele = run_telemetry(args, realtime=args.clock == "realtime")
+        try:
+            result = run_on_bus(cfg, duration, realtime=args.clock == "realtime", trace=trace,
+                                stop=stop.is_set, log=args.log, faults=args.fault,
+                                observer=tele.attach if tele is not None else None)
+        finally:
+            if tele is not None:
+                tele.finish(result)
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -7,6 +7,7 @@ import sys
 
 from loop.trace import Trace
 from sim_ecu.operators import PROFILES
+from telemetry.options import add_telemetry_options, run_telemetry
 
 from ..bench import SimBench
 from ..config import load_config
@@ -22,6 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
     p.add_argument("--interface", choices=("inproc", "virtual"),
                    help="in-process bus: the project's inproc (default) or python-can's virtual")
+    add_telemetry_options(p)
     p.set_defaults(run=run)
 
 
@@ -29,8 +31,17 @@ def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     cfg = load_config(args.config, overrides(args))
     trace = Trace()
-    with SimBench.build(cfg) as bench:
-        result = bench.run(cfg, duration, trace=trace)
+    tele = run_telemetry(args, realtime=False)
+    result = None
+    try:
+        if tele is not None:
+            tele.show_sim_task(cfg)
+        with SimBench.build(cfg, log=args.log, faults=args.fault) as bench:
+            result = bench.run(cfg, duration, trace=trace,
+                               observer=tele.attach if tele is not None else None)
+    finally:
+        if tele is not None:
+            tele.finish(result)
     if args.trace:
         trace.to_csv(args.trace)
     summary = run_summary(result, trace, cfg)

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--operator moves the handle; it does not apply to --node actuator")
     cfg = load_config(args.config, overrides(args))
     protocol = protocol_from(cfg)
-    bc = bus_config(cfg)
+    bc = bus_config(cfg, protocol)
     delta = cfg["bus"]["max_delta_counter"]
     buses = []
     nodes: dict[str, SimNode] = {}

@@ -1,0 +1,158 @@
+"""What Rerun telemetry costs the loop, measured side by side in one run.
+
+The same lockstep run of the in-process bench (same configuration, same
+operator, same bench time), repeated with telemetry off and on, in
+alternation, so that the machine's load hits every variant alike (the
+machines are shared: read differences and ratios, not absolute times).
+Variants with telemetry write an ``.rrd`` file in a temporary folder:
+
+* ``off``: the trace only (what the loop does anyway);
+* ``end``: consumer without a thread; everything is sent after the run
+  (``dyrac sim --rrd`` does this);
+* ``thread``: the consumer thread sending a batch every ``--interval`` s of
+  wall time while the loop runs (``--viewer``, and every real-time run).
+
+Per variant: the loop's wall time per cycle (the run alone) and the total per
+cycle (attach + run + last batch + closing the file), the best of
+``--repeat`` runs (the one least disturbed by the rest of the machine). The cost of telemetry is the difference to ``off``, in
+us per cycle, and the ratio. Target: <= 5 us per cycle for the loop.
+
+``--realtime`` adds runs of the in-process bench on the real-time clock (the
+nodes answer within the cycle, no node threads), with and without the
+consumer thread, and prints the wake-up lateness (best of two runs each):
+in real time the question is whether the loop still meets its deadlines
+while the consumer works in the gaps between cycles.
+
+Run: ``python bench/bench_telemetry.py [--seconds 10] [--repeat 5] [--realtime] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from dyrac.bench import SimBench  # noqa: E402
+from dyrac.config import load_config  # noqa: E402
+from loop.trace import Trace  # noqa: E402
+from telemetry.options import Sinks  # noqa: E402
+from telemetry.session import RunTelemetry  # noqa: E402
+
+VARIANTS = ("off", "end", "thread")
+
+
+def one_run(cfg: dict, seconds: float, variant: str, interval: float, folder: Path) -> dict:
+    trace = Trace()
+    t0 = time.perf_counter()
+    tele = None
+    if variant != "off":
+        tele = RunTelemetry(Sinks(rrd=folder / f"{variant}.rrd"),
+                            interval=None if variant == "end" else interval)
+        tele.show_sim_task(cfg)
+    with SimBench.build(cfg) as bench:
+        result = bench.run(cfg, seconds, trace=trace, observer=tele.attach if tele else None)
+    if tele is not None:
+        tele.finish(result)
+    total = time.perf_counter() - t0
+    if result.stop_reason:
+        raise SystemExit(f"run stopped: {result.stop_reason}")
+    return {"cycles": result.cycles, "loop_us": result.wall_time_s / result.cycles * 1e6,
+            "total_us": total / result.cycles * 1e6,
+            "batches": tele.consumer.batches if tele else 0,
+            "consumer_cpu_us": tele.consumer.cpu_s / result.cycles * 1e6 if tele else 0.0}
+
+
+def bench_lockstep(seconds: float, repeat: int, interval: float) -> dict:
+    cfg = load_config(overrides={"operator.profile": "step"})
+    runs: dict[str, list[dict]] = {v: [] for v in VARIANTS}
+    with tempfile.TemporaryDirectory() as tmp:
+        one_run(cfg, 0.5, "thread", interval, Path(tmp))  # warm-up: imports, first file
+        for i in range(repeat):
+            for j in range(len(VARIANTS)):  # rotate the order: no variant always runs first
+                v = VARIANTS[(i + j) % len(VARIANTS)]
+                runs[v].append(one_run(cfg, seconds, v, interval, Path(tmp)))
+    out: dict = {"seconds": seconds, "repeat": repeat, "interval_s": interval, "variants": {}}
+    # the best of the repeats: the run least disturbed by the rest of the machine
+    base_loop = min(r["loop_us"] for r in runs["off"])
+    base_total = min(r["total_us"] for r in runs["off"])
+    for v in VARIANTS:
+        loop_us = min(r["loop_us"] for r in runs[v])
+        total_us = min(r["total_us"] for r in runs[v])
+        out["variants"][v] = {
+            "cycles": runs[v][0]["cycles"], "batches": runs[v][0]["batches"],
+            "consumer_cpu_us_per_cycle": min(r["consumer_cpu_us"] for r in runs[v]),
+            "loop_us_per_cycle": loop_us, "total_us_per_cycle": total_us,
+            "loop_cost_us": loop_us - base_loop, "total_cost_us": total_us - base_total,
+            "loop_ratio": loop_us / base_loop, "total_ratio": total_us / base_total}
+    return out
+
+
+def bench_realtime(seconds: float, interval: float) -> dict:
+    """The in-process bench on the real-time clock, consumer thread off and on."""
+    from dyrac.bench import loop_settings, make_controller
+    from loop.clock import RealTimeClock
+    from loop.runner import TeleopLoop
+
+    cfg = load_config(overrides={"operator.profile": "step"})
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for variant in ("off", "thread", "off", "thread"):
+            tele = RunTelemetry(Sinks(rrd=Path(tmp) / "rt.rrd"), interval) if variant == "thread" else None
+            with SimBench.build(cfg) as bench:
+                period = bench.master.period
+                loop = TeleopLoop(bench.master, make_controller(cfg), RealTimeClock(period, cfg["loop"]["spin"]),
+                                  loop_settings(cfg, realtime=True), Trace(), after_sync=bench.service_nodes)
+                if tele is not None:
+                    tele.attach(loop)
+                result = loop.run(round(seconds / period))
+            if tele is not None:
+                tele.finish(result)
+            t = result.timing
+            r = {"cycles": result.cycles, "overruns": t.overruns,
+                 "lateness_p50_us": t.lateness_p50 * 1e6, "lateness_p99_us": t.lateness_p99 * 1e6,
+                 "lateness_max_us": t.lateness_max * 1e6, "period_p99_us": t.period_p99 * 1e6}
+            best = out.get(variant)
+            if best is None or r["lateness_p99_us"] < best["lateness_p99_us"]:
+                out[variant] = r
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="bench time per run (default 10)")
+    ap.add_argument("--repeat", type=int, default=5, help="runs per variant (default 5)")
+    ap.add_argument("--interval", type=float, default=0.25, help="consumer thread interval, s")
+    ap.add_argument("--realtime", action="store_true", help="also measure a real-time run")
+    ap.add_argument("--json", action="store_true", help="print JSON")
+    args = ap.parse_args()
+    result = {"lockstep": bench_lockstep(args.seconds, args.repeat, args.interval)}
+    if args.realtime:
+        result["realtime"] = bench_realtime(min(args.seconds, 5.0), args.interval)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    lk = result["lockstep"]
+    print(f"lockstep, {lk['seconds']:g} s of bench time per run, best of {lk['repeat']} runs "
+          f"per variant (thread interval {lk['interval_s']:g} s); target <= 5 us/cycle")
+    print(f"  {'variant':<8} {'loop us/cycle':>14} {'cost':>9} {'ratio':>6}   "
+          f"{'total us/cycle':>14} {'cost':>9} {'ratio':>6}  batches  consumer CPU us/cycle")
+    for v, r in lk["variants"].items():
+        print(f"  {v:<8} {r['loop_us_per_cycle']:14.2f} {r['loop_cost_us']:+9.2f} {r['loop_ratio']:6.3f}   "
+              f"{r['total_us_per_cycle']:14.2f} {r['total_cost_us']:+9.2f} {r['total_ratio']:6.3f}  "
+              f"{r['batches']:>7}  {r['consumer_cpu_us_per_cycle']:8.2f}")
+    if "realtime" in result:
+        print("real time (in-process bench on the real-time clock), wake-up lateness:")
+        for v, r in result["realtime"].items():
+            print(f"  telemetry {v:<7} p50 {r['lateness_p50_us']:7.1f} us  p99 {r['lateness_p99_us']:8.1f} us"
+                  f"  max {r['lateness_max_us']:8.1f} us  overruns {r['overruns']}  cycles {r['cycles']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

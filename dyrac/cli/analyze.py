@@ -1,0 +1,59 @@
+"""``dyrac analyze``: the paper's statistics of a study folder: tables and per-participant plots."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .common import UsageError, print_json
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "analyze", help="the paper's analysis of a study (tables, hypotheses, plots)",
+        description="Read DIR/trials.csv (from dyrac experiment) and write the paper's analysis: "
+                    "per-participant medians and 10th/90th percentiles, Wilcoxon signed-rank tests "
+                    "for Low-High, Adaptive-High, Adaptive-Low, Adaptive*-High and Adaptive*-Low, "
+                    "median differences with 95 % bootstrap CIs, the verdicts on B1, B2, H1.1-H1.4 "
+                    "and H2.1-H2.4; as tables.md, tables.csv, participants.csv and PNG plots.")
+    p.add_argument("dir", metavar="DIR", help="study folder holding trials.csv (or the CSV itself)")
+    p.add_argument("--out", metavar="DIR", help="where to write (default DIR/analysis)")
+    p.add_argument("--unsettled", choices=("bound", "drop"), default="bound",
+                   help="counted precision trials that never settled: enter with the lower bound "
+                        "they prove (default) or leave them out")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap CIs (default 0)")
+    p.add_argument("--no-plots", action="store_true", help="tables only")
+    p.add_argument("--json", action="store_true", help="print the verdicts and tests as JSON")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiment.analysis import analyze, pair_rows, write_report
+    from experiment.store import read_trials
+
+    src = Path(args.dir)
+    csv_path = src if src.suffix == ".csv" else src / "trials.csv"
+    if not csv_path.is_file():
+        raise UsageError(f"{csv_path}: no such file (run dyrac experiment --out {src} first)")
+    try:
+        rows = read_trials(csv_path)
+    except (ValueError, KeyError) as exc:
+        raise UsageError(f"{csv_path}: {exc}") from None
+    if not rows:
+        raise UsageError(f"{csv_path}: no trials")
+    out = Path(args.out) if args.out else (csv_path.parent / "analysis")
+    a = analyze(rows, unsettled=args.unsettled, seed=args.seed)
+    written = write_report(a, out, plots=not args.no_plots)
+    if args.json:
+        print_json({"participants": a.participants, "counts": a.counts,
+                    "verdicts": a.verdicts(), "tests": pair_rows(a),
+                    "files": [str(p) for p in written]})
+        return 0
+    print(f"{len(a.participants)} participants, {a.counts['trials']} trials -> {out}/")
+    for r in a.pairs:
+        if r.statistic != "median":
+            continue
+        print(f"  {r.hypothesis:5s} {r.measure:20s} {r.first:>9s} - {r.second:<4s} "
+              f"p = {r.p:.3g}  {r.verdict}" if r.p == r.p else
+              f"  {r.hypothesis:5s} {r.measure:20s} {r.first:>9s} - {r.second:<4s} n/a")
+    return 0

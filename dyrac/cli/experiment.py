@@ -1,0 +1,197 @@
+"""``dyrac experiment``: run the paper's study, simulated (default) or on the bench with a person."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from typing import Any
+
+from ..config import ConfigError, load_config
+from .common import UsageError, add_bus, add_config, print_json
+
+DEFAULT_OUT = "out/experiment"
+PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization", "I": "familiarization",
+                 "training": "training", "train": "training", "II": "training",
+                 "reference": "reference", "ref": "reference", "III": "reference",
+                 "task_switch": "task_switch", "switch": "task_switch", "IV": "task_switch"}
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment", help="run the paper's study (simulated participants, or --bench with a person)",
+        description="Run the study protocol (experiment/protocol.toml): familiarization, training, "
+                    "reference and task-switch phases of precision and dynamic blocks under high, "
+                    "low and self-adapting impedance, with the measures computed on the fly. By "
+                    "default synthetic participants run in lockstep simulation; --bench runs one "
+                    "participant's session on a CAN bus with a person on the handle. Writes "
+                    "OUT/trials.csv (one row per trial) and OUT/traces/; a second run with the "
+                    "same OUT resumes where the first stopped.")
+    add_config(p)
+    p.add_argument("--protocol", metavar="FILE", help="TOML file over the shipped protocol")
+    p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT,
+                   help=f"study folder (default {DEFAULT_OUT}; created; resumed if it holds this study)")
+    p.add_argument("--participants", type=int, metavar="N",
+                   help="simulate participants 1..N (default: the protocol's, 24)")
+    p.add_argument("--seed", type=int, default=1, metavar="S",
+                   help="seed of the synthetic participants and their trials (default 1)")
+    p.add_argument("--phases", metavar="LIST", default="all",
+                   help="comma-separated phases to run: familiarization, training, reference, "
+                        "task_switch (or I, II, III, IV; default all)")
+    p.add_argument("--trials-per-block", type=int, metavar="N",
+                   help="run only the first N trials of every block (quick studies; even N keeps "
+                        "the counted precision pairs whole)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="simulate blocks in N processes (default 1; results are the same)")
+    p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    g = p.add_argument_group("bench (a person on the real handle)")
+    g.add_argument("--bench", action="store_true",
+                   help="run on a CAN bus in real time, a person on the handle, a prompt before "
+                        "each block")
+    g.add_argument("--participant", type=int, metavar="P",
+                   help="with --bench: the participant (1-based) whose plan to run")
+    add_bus(g, required=False)
+    t = p.add_argument_group("telemetry (Rerun task view per block; one process)")
+    t.add_argument("--viewer", action="store_true",
+                   help="show each block live in a Rerun viewer (spawned, or the one on port 9876)")
+    t.add_argument("--connect", metavar="URL", nargs="?", const="default",
+                   help="stream each block to a Rerun viewer already running")
+    t.add_argument("--recordings", action="store_true",
+                   help="write one Rerun recording per block to OUT/rerun/")
+    p.set_defaults(run=run)
+
+
+def parse_phases(text: str) -> tuple[str, ...]:
+    from experiment.protocol import PHASES
+
+    if text.strip().lower() == "all":
+        return PHASES
+    out = []
+    for part in (x.strip() for x in text.split(",")):
+        if not part:
+            continue
+        name = PHASE_ALIASES.get(part, PHASE_ALIASES.get(part.lower()))
+        if name is None:
+            raise UsageError(f"--phases: unknown phase {part!r} (choose from {', '.join(PHASES)})")
+        if name not in out:
+            out.append(name)
+    if not out:
+        raise UsageError("--phases: no phase given")
+    return tuple(p for p in PHASES if p in out)
+
+
+def _telemetry_factory(args: argparse.Namespace, out: str, realtime: bool) -> Any:
+    if not (args.viewer or args.connect or args.recordings):
+        return None
+    from pathlib import Path
+
+    from telemetry.options import DEFAULT_URL, Sinks
+    from telemetry.session import RunTelemetry
+
+    connect = DEFAULT_URL if args.connect == "default" else args.connect
+    rdir = Path(out) / "rerun"
+    if args.recordings:
+        rdir.mkdir(parents=True, exist_ok=True)
+    live = bool(args.viewer or connect)
+
+    def make(participant: int, spec: Any) -> Any:
+        rrd = rdir / f"P{participant:02d}_{spec.key}.rrd" if args.recordings else None
+        interval = 0.25 if (realtime or live) else None
+        return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval)
+
+    return make
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiment.protocol import load_protocol
+    from experiment.store import StudyMismatch
+    from experiment.study import StudyOptions, run_simulated_study
+
+    protocol = load_protocol(args.protocol)
+    phases = parse_phases(args.phases)
+    if args.trials_per_block is not None and args.trials_per_block < 1:
+        raise UsageError(f"--trials-per-block must be at least 1, got {args.trials_per_block}")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+    traces = not args.no_traces
+    telemetry_wanted = bool(args.viewer or args.connect or args.recordings)
+    if args.bench:
+        return _run_bench(args, protocol, phases, traces)
+    if args.participant is not None or args.interface or args.channel:
+        raise UsageError("--participant, --interface and --channel go with --bench")
+    n = args.participants if args.participants is not None else protocol.table("study")["participants"]
+    if n < 1:
+        raise UsageError(f"--participants must be at least 1, got {n}")
+    if telemetry_wanted and args.jobs != 1:
+        raise UsageError("the Rerun options need --jobs 1")
+    cfg = load_config(args.config)
+    if cfg["bus"]["interface"] not in ("inproc", "virtual"):
+        raise ConfigError(f"bus.interface: a simulated study runs on inproc or virtual, not "
+                          f"{cfg['bus']['interface']!r} (use --bench for a real bus)")
+    options = StudyOptions(participants=tuple(range(1, n + 1)), seed=args.seed, phases=phases,
+                           trials_per_block=args.trials_per_block, traces=traces, jobs=args.jobs)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # as Ctrl-C: finished blocks are on disk, run again to resume
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        summary = run_simulated_study(args.out, cfg, protocol, options, progress=not args.quiet,
+                                      telemetry=_telemetry_factory(args, args.out, realtime=False))
+    except StudyMismatch as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    result = {"out": args.out, "participants": n, "seed": args.seed, "phases": list(phases),
+              "blocks_run": summary.blocks_run, "blocks_skipped": summary.blocks_skipped,
+              "trials": summary.trials, "sim_time_s": round(summary.sim_time_s, 3),
+              "wall_time_s": round(summary.wall_time_s, 3),
+              "realtime_factor": round(summary.realtime_factor, 2) if summary.wall_time_s else None}
+    if args.json:
+        print_json(result)
+    else:
+        done = f", {summary.blocks_skipped} already done" if summary.blocks_skipped else ""
+        speed = f" ({summary.realtime_factor:.1f}x real time)" if summary.wall_time_s > 0 and summary.blocks_run else ""
+        print(f"{summary.blocks_run} blocks, {summary.trials} trials{done}: "
+              f"{summary.sim_time_s:.0f} s of bench time in {summary.wall_time_s:.1f} s{speed}; "
+              f"trials in {args.out}/trials.csv (analyze with: dyrac analyze {args.out})")
+    return 0
+
+
+def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...], traces: bool) -> int:
+    from experiment.bench_session import run_bench_session
+    from experiment.display import ConsoleListener
+    from experiment.store import StudyMismatch
+    from experiment.study import StudyOptions
+
+    if args.participant is None or args.participant < 1:
+        raise UsageError("--bench needs --participant P (1-based)")
+    if not args.interface or not args.channel:
+        raise UsageError("--bench needs --interface and --channel (the bench's CAN bus)")
+    if args.interface in ("inproc",):
+        raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
+    if args.participants is not None or args.jobs != 1:
+        raise UsageError("--participants and --jobs are for simulated studies; --bench runs "
+                         "one --participant")
+    cfg = load_config(args.config, {"bus.interface": args.interface, "bus.channel": args.channel})
+    options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
+                           trials_per_block=args.trials_per_block, traces=traces)
+    try:
+        s = run_bench_session(args.out, cfg, protocol, args.participant, options,
+                              listeners=[ConsoleListener()],
+                              telemetry=_telemetry_factory(args, args.out, realtime=True))
+    except StudyMismatch as exc:
+        raise UsageError(str(exc)) from None
+    except EOFError:
+        print("dyrac experiment: no more input: session ended", file=sys.stderr)
+        return 1
+    if args.json:
+        print_json({"out": args.out, "participant": args.participant, "blocks_run": s.blocks_run,
+                    "blocks_skipped": s.blocks_skipped, "trials": s.trials,
+                    "interrupted": s.interrupted, "quit": s.quit})
+    else:
+        print(f"participant {args.participant}: {s.blocks_run} blocks, {s.trials} trials this session"
+              f"{', interrupted' if s.interrupted else ''}; trials in {args.out}/trials.csv")
+    return 130 if s.interrupted else 0

@@ -1,0 +1,120 @@
+"""``dyrac monitor``: watch a bus (or a frame log) through the DBC, in Rerun; never sends."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from hal.bus import open_bus
+from hal.log import read_log
+from telemetry.options import add_telemetry_options, sinks_from
+
+from ..bench import bus_config, protocol_from
+from ..config import load_config
+from .common import UsageError, add_bus, add_config, check_duration, overrides, print_json
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("monitor", help="decode every frame of a bus or a log into Rerun (passive)",
+                       description="Attach to a live CAN bus (any python-can interface) or read a "
+                                   "frame log, decode every frame with the DBC, check its E2E "
+                                   "counter and CRC, and stream all signals and the bus health to "
+                                   "Rerun (--viewer, --connect, --rrd). Never sends a frame. Runs "
+                                   "until SIGINT/SIGTERM, --duration, or the end of the log.")
+    add_bus(p, required=False)
+    p.add_argument("--log", metavar="FILE", help="read a frame log (.blf, .asc, .log, .csv, .trc) "
+                   "instead of a bus")
+    add_config(p)
+    p.add_argument("--duration", type=float, metavar="SECONDS",
+                   help="stop after this long (wall time on a bus, capture time in a log)")
+    p.add_argument("--classic", action="store_true", help="open the bus as classic CAN (no FD)")
+    add_telemetry_options(p)
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.set_defaults(run=run)
+
+
+def _describe(s: dict) -> str:
+    lines = [f"{s['frames']} frames over {s['capture_time_s']:.3f} s, last SYNC cycle {s['last_cycle']}"]
+    for name, m in s["messages"].items():
+        bad = {k: v for k, v in m["e2e"].items() if k != "OK"}
+        extra = f", {', '.join(f'{k} {v}' for k, v in bad.items())}" if bad else ""
+        if m["timeouts"]:
+            extra += f", {m['timeouts']} timeouts"
+        lines.append(f"  {name:<16} {m['frames']:>8} frames, {m['valid']:>8} valid{extra}")
+    e = s["errors"]
+    lines.append("errors: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in e.items()))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log and args.interface:
+        raise UsageError("give either --interface/--channel (a live bus) or --log FILE, not both")
+    if not args.log and not args.interface:
+        raise UsageError("give --interface and --channel (a live bus) or --log FILE")
+    if args.interface and not args.channel:
+        raise UsageError(f"--channel is required with --interface {args.interface}")
+    if args.duration is not None:
+        check_duration(args.duration)
+    interval = args.telemetry_interval if args.telemetry_interval is not None else 0.25
+    if not interval > 0:
+        raise UsageError("--telemetry-interval must be positive")
+    over = overrides(args)
+    if args.classic:
+        over["bus.fd"] = False
+    cfg = load_config(args.config, over)
+    protocol = protocol_from(cfg)
+    sinks = sinks_from(args)
+
+    from telemetry.monitor import BusMonitor, enlarge_receive_buffer, monitor_bus, monitor_frames
+
+    rec = None
+    if sinks.any:
+        from telemetry.blueprint import monitor_blueprint
+        from telemetry.recording import open_recording
+
+        probe = BusMonitor(protocol, None)
+        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor")
+    try:
+        monitor = BusMonitor(protocol, rec, max_delta=cfg["bus"]["max_delta_counter"])
+        stop = threading.Event()
+
+        def on_signal(signum: int, frame: object) -> None:
+            stop.set()
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if args.log:
+                frames = read_log(args.log)
+
+                def until_stopped():
+                    for m in frames:
+                        if stop.is_set():
+                            return
+                        yield m
+
+                monitor_frames(monitor, until_stopped(), until=args.duration)
+            else:
+                bus = open_bus(bus_config(cfg))
+                enlarge_receive_buffer(bus)
+                print(f"dyrac monitor: listening on {args.interface} {args.channel}", file=sys.stderr,
+                      flush=True)
+                try:
+                    monitor_bus(monitor, bus, stop.is_set, duration=args.duration, interval=interval)
+                finally:
+                    bus.shutdown()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    finally:
+        if rec is not None:
+            from telemetry.recording import close_recording
+
+            close_recording(rec)
+    summary = monitor.summary()
+    if args.json:
+        print_json(summary)
+    else:
+        print(_describe(summary))
+    return 0

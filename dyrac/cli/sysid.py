@@ -1,0 +1,101 @@
+"""``dyrac sysid``: identify the perceived impedance per mode and draw the paper's Bode figure."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from loop.impedance import MODES
+
+from ..config import load_config
+from .common import UsageError, add_config, print_json
+
+DEFAULT_OUT = "out/sysid"
+PAPER_A_RESONANCE_HZ = 6.5
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sysid", help="identify the perceived impedance per mode (Bode plot)",
+                       description="Excite the closed loop through the bus with a handle chirp "
+                                   "(simulated bench, lockstep), estimate the perceived impedance "
+                                   "-handle torque/handle position and the tool/handle motion "
+                                   "per mode, overlay the analytic curves for H and L, and write "
+                                   "OUT/bode.png and OUT/bode.csv.")
+    add_config(p)
+    p.add_argument("--mode", nargs="+", choices=MODES, default=list(MODES), metavar="MODE",
+                   help="modes to identify: H, L and/or A (default: all three)")
+    p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT,
+                   help=f"folder for bode.png and bode.csv (default {DEFAULT_OUT}, created)")
+    p.add_argument("--amplitude", type=float, metavar="RAD",
+                   help="chirp amplitude for every mode (default per mode: H 0.02, L 0.005, A 0.05)")
+    p.add_argument("--f0", type=float, default=1.0, metavar="HZ", help="sweep start (default 1)")
+    p.add_argument("--f1", type=float, default=30.0, metavar="HZ", help="sweep end (default 30)")
+    p.add_argument("--sweep-time", type=float, default=30.0, metavar="SECONDS",
+                   help="sweep duration in bench time (default 30)")
+    p.add_argument("--tail", type=float, default=10.0, metavar="SECONDS",
+                   help="ring-down recorded after the sweep (default 10)")
+    p.add_argument("--resolution", type=float, default=0.05, metavar="HZ",
+                   help="frequency resolution of the estimate (default 0.05)")
+    p.add_argument("--interface", choices=("inproc", "virtual"), default="inproc",
+                   help="in-process bus carrying the frames (default inproc)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
+    from sysid.plot import write_csv, write_png
+
+    for name in ("f0", "f1", "sweep_time", "resolution"):
+        v = getattr(args, name)
+        if not (v > 0 and v < float("inf")):
+            raise UsageError(f"--{name.replace('_', '-')} must be a positive number, got {v:g}")
+    if not args.f0 < args.f1:
+        raise UsageError(f"--f0 must be below --f1 ({args.f0:g} >= {args.f1:g})")
+    if args.f1 >= 250.0:
+        raise UsageError("--f1 must stay well below the loop's Nyquist frequency (500 Hz): < 250")
+    if not args.tail >= 0:
+        raise UsageError("--tail must be >= 0")
+    if args.amplitude is not None and not (0 < args.amplitude <= 1.0):
+        raise UsageError("--amplitude must be in (0, 1] rad")
+    modes = list(dict.fromkeys(args.mode))
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot create {out}: {exc.strerror}") from None
+    cfg = load_config(args.config)
+    base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
+                      tail=args.tail, resolution=args.resolution)
+    results = []
+    for mode in modes:
+        ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
+        try:
+            results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
+        except SysidError as exc:
+            raise UsageError(str(exc)) from None
+    png, csv = out / "bode.png", out / "bode.csv"
+    write_csv(results, csv)
+    write_png(results, png)
+    summary = {"modes": {r.mode: r.summary() for r in results},
+               "files": {"png": str(png), "csv": str(csv)}}
+    if "A" in summary["modes"]:
+        summary["modes"]["A"]["paper_resonance_hz"] = PAPER_A_RESONANCE_HZ
+    if args.json:
+        print_json(summary)
+        return 0
+    for r in results:
+        s = summary["modes"][r.mode]
+        line = f"mode {r.mode}: resonance {s['resonance_hz']:.3f} Hz (perceived impedance peak)"
+        if r.model is not None:
+            line += (f", analytic {s['analytic_resonance_hz']:.3f} Hz ({s['error_pct']:+.2f} %), "
+                     f"sqrt(k/m)/2pi {s['natural_hz']:.3f} Hz")
+        else:
+            line += f", paper about {PAPER_A_RESONANCE_HZ:g} Hz (amplitude dependent)"
+        line += f"; tool/handle peak {s['tool_resonance_hz']:.3f} Hz; chirp {s['amplitude_rad']:g} rad"
+        if s["clipped"]:
+            line += ", CLIPPED (torque or frame range saturated)"
+        print(line)
+    print(f"wrote {png} and {csv}")
+    return 0

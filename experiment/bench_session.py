@@ -1,0 +1,255 @@
+"""The study on the bench: a person on the real handle, one session per participant.
+
+``dyrac experiment --bench --interface socketcan --channel can0 --participant 7``
+runs participant 7's plan on the bus: the handle device and the Dyrac ECU
+(or ``dyrac sim-ecu`` nodes) answer there, the loop runs in real time.
+Before every block the console names the block and asks the participant to
+bring the handle to zero and press Enter when ready (the paper's key press
+before the first trial of a block; ``s`` skips the block, ``q`` ends the
+session). The block then runs exactly as in simulation
+(:class:`experiment.task.BlockTask` as the loop's ``on_cycle``): it waits for
+the handle at zero, runs the trials, computes each measure on the fly and
+shows the result after each trial (the Rerun task view with ``--viewer`` or
+``--connect``, and the console).
+
+Writing. Trial rows are queued by the loop's thread and appended to
+``trials.csv`` by a writer thread (file I/O never runs inside the 1 kHz
+cycle); a block's row in ``blocks.csv`` follows when the block finished.
+Ctrl-C halts the loop at once (devices disabled, soft tool), keeps the
+trials done, and ends the session; run the same command again to go on
+from the next trial of that block (for the precision task, from the first
+trial of the unfinished pair: a counted trial is measured from the target
+before it; the trial already written is not written again).
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, TextIO
+
+from dyrac.bench import (bus_config, cycles_for, limiter_from, loop_settings, make_controller,
+                         protocol_from)
+from hal.bus import open_bus
+from hal.devices import BenchMaster
+from hal.endpoint import Endpoint
+from hal.events import SafetyLog
+from loop.clock import LockstepClock, RealTimeClock
+from loop.runner import RunResult, TeleopLoop
+from loop.trace import Trace
+
+from .protocol import BlockSpec, Protocol
+from .store import StudyDir, save_trace
+from .study import StudyOptions, cfg_period, study_meta
+from .task import INSTRUCTIONS, BlockTask, TaskEvent, TrialRecord
+
+
+@dataclass
+class SessionSummary:
+    blocks_run: int = 0
+    blocks_skipped: int = 0
+    trials: int = 0
+    interrupted: bool = False
+    quit: bool = False
+
+
+class BenchLink:
+    """One connection to the bench's bus for a whole session.
+
+    The session keeps its bus, endpoint and master from block to block, so
+    every frame's rolling counter runs on: nodes that E2E-check the
+    lifecycle frames (``NODE_CTRL``) accept them. A new connection per block
+    would restart the counters at 0, and a node keeps refusing such frames
+    (``WRONG_SEQUENCE``) until three in a row arrive, which a start-up never
+    sends. Built as :func:`dyrac.bench.run_on_bus` builds its loop (the
+    command limiter and the safety log included; no frame log, no fault
+    injection).
+    """
+
+    def __init__(self, cfg: dict[str, Any], realtime: bool) -> None:
+        self.cfg = cfg
+        self.realtime = realtime
+        protocol = protocol_from(cfg)
+        self.bus = open_bus(bus_config(cfg, protocol))
+        t0 = time.monotonic()
+        self.events = SafetyLog(lambda: time.monotonic() - t0)
+        ep = Endpoint(self.bus, cfg["bus"]["max_delta_counter"], "loop", self.events)
+        self.master = BenchMaster(ep, protocol)
+        ep.install_filters()
+
+    def run(self, mode: str, duration: float, trace: Trace, stop: Callable[[], bool],
+            observer: Callable[[TeleopLoop], None]) -> RunResult:
+        cfg, period = self.cfg, self.master.period
+        clock = RealTimeClock(period, cfg["loop"]["spin"]) if self.realtime else LockstepClock(period)
+        loop = TeleopLoop(self.master, make_controller(cfg, mode), clock,
+                          loop_settings(cfg, self.realtime), trace,
+                          limiter=limiter_from(cfg, period), events=self.events)
+        observer(loop)
+        result = loop.run(cycles_for(duration, period), stop=stop)
+        result.safety_events = self.events.as_list()
+        return result
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class _TrialWriter:
+    """Appends trial rows from a queue, off the loop's thread."""
+
+    def __init__(self, store: StudyDir, participant: int, group: int, skip_upto: int = 0) -> None:
+        self.store, self.participant, self.group = store, participant, group
+        self.skip_upto = skip_upto  # trials already in trials.csv (a resumed block)
+        self.q: queue.Queue[TrialRecord | None] = queue.Queue()
+        self.written = 0
+        self.error: BaseException | None = None
+        self._th = threading.Thread(target=self._run, name="dyrac-trials", daemon=True)
+        self._th.start()
+
+    def __call__(self, ev: TaskEvent) -> None:
+        if ev.kind == "result" and ev.record is not None and ev.record.trial > self.skip_upto:
+            self.q.put(ev.record)
+
+    def _run(self) -> None:
+        while True:
+            rec = self.q.get()
+            if rec is None:
+                return
+            try:
+                self.store.append_trials(self.participant, self.group, [rec])
+                self.written += 1
+            except BaseException as exc:  # reported by close()
+                self.error = exc
+
+    def close(self) -> None:
+        self.q.put(None)
+        self._th.join()
+        if self.error is not None:
+            raise RuntimeError(f"writing trials.csv failed: {self.error}") from self.error
+
+
+def block_prompt(spec: BlockSpec, first_trial: int) -> str:
+    resume = f", from trial {first_trial}" if first_trial > 1 else ""
+    n = f"{spec.trials} trials" if spec.task != "free" else f"{spec.duration:g} s"
+    return (f"{spec.phase} block {spec.block}: {spec.condition} ({n}{resume}). "
+            f"{INSTRUCTIONS[spec.task]}\nBring the handle to zero and press Enter when ready "
+            f"(s: skip the block, q: quit): ")
+
+
+def run_bench_session(out: str | Path, cfg: dict[str, Any], protocol: Protocol, participant: int,
+                      options: StudyOptions, prompt: Callable[[str], str] = input,
+                      listeners: list[Callable[[TaskEvent], None]] | None = None,
+                      observers: list[Callable[[tuple[float, ...]], None]] | None = None,
+                      telemetry: Callable[[int, BlockSpec], Any] | None = None,
+                      realtime: bool = True, console: TextIO | None = None) -> SessionSummary:
+    """Run (or resume) ``participant``'s plan on the configured bus with a person.
+
+    :param prompt: asks before each block (``input``; tests pass a fake).
+    :param listeners: more task-event listeners (a console, a task view).
+    :param observers: called with every cycle's row (tests put a synthetic
+        operator's eyes here).
+    :param telemetry: ``(participant, block) -> session`` as in
+        :func:`experiment.study.run_simulated_study`.
+    :param realtime: False runs the loop in lockstep (against simulated nodes).
+    """
+    out_stream = console or sys.stdout
+    store = StudyDir(out)
+    meta = study_meta(cfg, protocol, options, "bench")
+    meta["participants"] = [participant]
+    store.open(meta, keep_partial=True)
+    done = store.done_blocks()
+    group = protocol.group_of(participant)
+    summary = SessionSummary()
+    link = BenchLink(cfg, realtime)
+    try:
+        _session(link, store, cfg, protocol, participant, group, options, prompt, listeners,
+                 observers, telemetry, done, summary, out_stream)
+    finally:
+        link.close()
+    return summary
+
+
+def _session(link: BenchLink, store: StudyDir, cfg: dict[str, Any], protocol: Protocol,
+             participant: int, group: int, options: StudyOptions, prompt: Callable[[str], str],
+             listeners: list[Callable[[TaskEvent], None]] | None,
+             observers: list[Callable[[tuple[float, ...]], None]] | None,
+             telemetry: Callable[[int, BlockSpec], Any] | None, done: set,
+             summary: SessionSummary, out_stream: TextIO) -> None:
+    stop = threading.Event()
+    for spec in protocol.blocks(participant, options.phases, options.trials_per_block):
+        if (participant, spec.phase, spec.block) in done:
+            summary.blocks_skipped += 1
+            continue
+        written = store.trials_of(participant, spec.phase, spec.block)
+        last = max(written, default=0)
+        first = last + 1
+        if spec.task == "precision" and first % 2 == 0:
+            first -= 1  # a counted trial is measured from its pair's first target: redo that one
+        if spec.task != "free" and last >= spec.trials:
+            store.block_done(participant, group, spec.phase, spec.block, spec.condition,
+                             len(written), 0.0, 0.0, "bench")
+            continue
+        answer = prompt(block_prompt(spec, first)).strip().lower()
+        if answer.startswith("q"):
+            summary.quit = True
+            break
+        if answer.startswith("s"):
+            print(f"  skipped {spec.key}", file=out_stream, flush=True)
+            continue
+        writer = _TrialWriter(store, participant, group, skip_upto=last)
+        task = BlockTask(spec, protocol, lambda pos, on: None,
+                         listeners=[writer, *(listeners or [])], observers=list(observers or []),
+                         first_trial=first)
+        session = telemetry(participant, spec) if telemetry is not None else None
+        if session is not None:
+            from .display import TaskViewListener
+            task.listeners.append(TaskViewListener(session.task, f"P{participant:02d}"))
+
+        def attach(loop: TeleopLoop) -> None:
+            loop.on_cycle = task.on_cycle
+            task.set_wall = loop.master.set_environment
+            if session is not None:
+                session.attach(loop)
+
+        def on_signal(signum: int, frame: object) -> None:
+            stop.set()
+
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        trace = Trace()
+        t0 = time.perf_counter()
+        result = None
+        try:
+            result = link.run(spec.mode, task.max_duration(), trace,
+                              stop=lambda: task.done() or stop.is_set(), observer=attach)
+        finally:
+            for s, h in handlers.items():
+                signal.signal(s, h)
+            writer.close()
+            if session is not None:
+                session.finish(result)
+        summary.trials += writer.written
+        if options.traces and task.records and result is not None:
+            save_trace(store.trace_path(participant, f"{spec.key}_from{first}" if first > 1 else spec.key),
+                       trace, task.records, cfg_period(cfg))
+        if task.error is not None:
+            raise RuntimeError(f"{spec.key}: the task failed: {task.error}") from task.error
+        if stop.is_set():
+            summary.interrupted = True
+            print(f"  interrupted in {spec.key}: {writer.written} trials kept; run again to go on",
+                  file=out_stream, flush=True)
+            break
+        if result is not None and result.stop_reason:
+            raise RuntimeError(f"{spec.key}: the loop stopped: {result.stop_reason} "
+                               f"({writer.written} trials kept)")
+        if task.done():
+            store.block_done(participant, group, spec.phase, spec.block, spec.condition,
+                             len(set(written) | {r.trial for r in task.records}),
+                             result.sim_time_s if result else 0.0,
+                             time.perf_counter() - t0, "bench")
+            summary.blocks_run += 1

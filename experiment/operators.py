@@ -1,0 +1,377 @@
+"""Synthetic participants: a human operator model that runs the study in simulation.
+
+A participant holds the handle through an **arm impedance** and moves an
+**intent** (the hand's equilibrium point, Feldman's lambda model / the
+"virtual trajectory" of Flash 1987): the hand's torque on the handle is
+``K (x_intent - x) + B (v_intent - v)`` (:class:`sim_ecu.operators.Operator`;
+the handle's inertia, hand included, is ``handle.inertia``). The intent is a
+sum of minimum-jerk sub-movements (Flash and Hogan 1985), superimposed when
+a correction starts before the previous one ended (Flash and Henis 1991).
+
+What the participant sees is what the paper's screen shows: the target (a
+ring, a start marker, a box), one instruction line, the result after the
+trial, and the **tool** as a cursor. The cursor reaches the eye late
+(``visual_delay``) and smoothed (``perception_tau``, first order): the visual
+system cannot follow a 4.5 Hz oscillation cycle by cycle, it sees its
+middle. The loop feeds the cursor in once per cycle (:meth:`observe`, from
+the task's ``on_cycle`` hook); task events come from
+:class:`experiment.task.BlockTask` (:meth:`on_event`).
+
+Precision trials and the dynamic task's approach to its start position:
+closed-loop, intermittent reaching (Meyer et al. 1988's stochastic optimized
+sub-movements; intermittent control as in Gawthrop, Loram et al. 2011):
+
+1. ``reaction_time`` after the target appears, a primary sub-movement toward
+   it, of duration ``reach_time`` for 0.3 rad (slowly growing with distance),
+   undershooting by ``undershoot`` with signal-dependent endpoint scatter
+   ``endpoint_cv`` (Harris and Wolpert 1998);
+2. once the cursor shows the result (primary's end + ``visual_delay``), and
+   then at intervals, if the perceived cursor is off the target by more
+   than ``tolerance``, a corrective sub-movement of ``correction_time`` by
+   the perceived error (scatter ``endpoint_cv`` again); after a correction
+   the next decision waits for its visual result; otherwise the participant
+   checks again after ``check_interval``.
+
+The operator corrects from the **tool** cursor, not its own hand. With high
+impedance the tool follows the hand (14 Hz, well damped) and the first or
+second sub-movement lands in the band; with low impedance the tool rings at
+4.5 Hz with almost no damping of its own, the hand's damping and the
+coupling take a while to quiet it, and a correction made from an
+oscillating cursor may miss: that, not a rule written here, is why
+settling takes longer with L.
+
+Dynamic trials: ``reaction_time`` after the box appears a backward-forward
+strike: back by ``backswing`` in ``backswing_time``, a ``pause``, then
+forward, aiming ``overshoot`` beyond the target (people hammer through the
+nail), with a peak intent speed of ``strike_speed``: the human limit. The
+elastic tool's resonance can turn that into a larger output speed (gain >
+1); a stiff tool cannot.
+
+Familiarization: self-paced reaches to random places and a free swing now
+and then; no objective, nothing measured.
+
+Parameters. :data:`POPULATION` gives each one's population mean and
+between-participant standard deviation (and a clip range);
+:meth:`Participant.draw` draws a participant from ``(seed, number)``. Within
+a participant, each trial's values scatter with ``*_jitter`` (a coefficient
+of variation, or an s.d. in seconds) from a generator seeded by ``(seed,
+participant, phase, block, trial)``. Sources:
+
+* reaction time to a visual step, 0.20-0.30 s, within-person s.d. ~0.03-0.05
+  s (Luce 1986, "Response Times"; Welford 1980): mean 0.25, s.d. 0.03;
+* visual feedback delay of on-line corrections ~0.1-0.15 s (Saunders and
+  Knill 2003; Franklin and Wolpert 2011): mean 0.12 s;
+* perceptual smoothing: temporal integration of vision ~0.05-0.1 s (Burr
+  1981): 0.08 s;
+* primary sub-movement of a 0.3 rad wrist/forearm rotation onto a 0.06 rad
+  wide target (index of difficulty 3.3 bit): 0.3-0.5 s (Fitts' law slopes
+  of ~0.1 s/bit for the wrist; Meyer et al. 1988): mean 0.38 s;
+  primary movements undershoot by a few percent (Elliott et al. 2010,
+  Psychol. Bull. 136:1023): 4 %; endpoint scatter ~5-8 % of the distance
+  (Meyer et al. 1988; signal-dependent noise, Harris and Wolpert 1998): 6 %;
+* corrective sub-movements 0.15-0.25 s (Meyer et al. 1988; Novak et al.
+  2000): 0.2 s; checks every ~0.2-0.3 s (the psychological refractory
+  period; Loram et al. 2011): 0.25 s; a correction is skipped when the
+  cursor looks inside the ring (``tolerance`` 0.018 rad, inside the 0.03 rad
+  band the paper scores);
+* arm impedance at the handle: hand endpoint stiffness ~300-1000 N/m when
+  holding a posture (Mussa-Ivaldi, Hogan and Bizzi 1985; Perreault et al.
+  2004) at a handle radius of ~0.15-0.2 m (the paper does not give the
+  joystick's geometry) gives ~10-40 N m/rad; damping ratios of the human
+  arm 0.2-0.5 (Tsuji et al. 1995), here relative to the handle's inertia
+  (``handle.inertia``, 0.01 kg m^2, hand included): precision K 25 N m/rad,
+  zeta 0.45; strikes co-contract more (Hogan 1984): K 30 N m/rad;
+* strikes: wrist/forearm peak speeds of fast aimed swings 10-20 rad/s; the
+  paper's participants reached median output speeds of 8-20 rad/s with the
+  stiff tool (gain ~1, so the handle moved about as fast): peak intent speed
+  14 rad/s, s.d. 3 between participants; backswing 0.2-0.3 rad in 0.2-0.3 s
+  (the paper's start position "close below" the target makes a backswing
+  necessary): 0.25 rad, 0.25 s; aiming 0.2 rad through the target.
+
+The model has no learning or fatigue: every block of a participant is drawn
+from the same person (so blocks can be simulated independently and in any
+order).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any, Callable
+
+import numpy as np
+
+from sim_ecu.operators import Operator
+
+ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
+STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
+MAX_WAIT = 0.6  #: s: a participant waits at most this long for the cursor to look still
+
+#: name: (population mean, between-participant s.d., low clip, high clip)
+POPULATION: dict[str, tuple[float, float, float, float]] = {
+    "reaction_time": (0.25, 0.03, 0.16, 0.40),  # s
+    "reaction_jitter": (0.035, 0.008, 0.015, 0.07),  # s, within-participant s.d.
+    "visual_delay": (0.12, 0.02, 0.08, 0.20),  # s
+    "perception_tau": (0.08, 0.015, 0.04, 0.15),  # s
+    "reach_time": (0.45, 0.07, 0.30, 0.65),  # s, primary sub-movement for 0.3 rad
+    "reach_jitter": (0.10, 0.02, 0.04, 0.2),  # CV of the duration
+    "undershoot": (0.04, 0.02, 0.0, 0.12),  # fraction of the distance
+    "endpoint_cv": (0.06, 0.015, 0.03, 0.12),  # endpoint s.d. / distance
+    "correction_time": (0.20, 0.03, 0.12, 0.30),  # s
+    "check_interval": (0.25, 0.04, 0.15, 0.40),  # s
+    "tolerance": (0.018, 0.004, 0.008, 0.027),  # rad
+    "arm_stiffness": (25.0, 6.0, 10.0, 45.0),  # N m/rad, precision and approach
+    "arm_damping_ratio": (0.45, 0.1, 0.2, 0.8),  # -, relative to handle.inertia
+    "strike_stiffness": (30.0, 7.0, 12.0, 55.0),  # N m/rad
+    "strike_speed": (14.0, 3.0, 7.0, 24.0),  # rad/s, peak intent speed forward
+    "strike_jitter": (0.10, 0.03, 0.03, 0.2),  # CV of the strike's speed and sizes
+    "backswing": (0.30, 0.06, 0.15, 0.45),  # rad
+    "backswing_time": (0.20, 0.04, 0.12, 0.35),  # s
+    "pause": (0.01, 0.015, 0.0, 0.06),  # s between backswing and strike
+    "overshoot": (0.30, 0.07, 0.10, 0.50),  # rad aimed beyond the target
+}
+
+
+@dataclass(frozen=True)
+class Participant:
+    """One synthetic participant's parameters (see :data:`POPULATION` for units)."""
+
+    number: int
+    reaction_time: float
+    reaction_jitter: float
+    visual_delay: float
+    perception_tau: float
+    reach_time: float
+    reach_jitter: float
+    undershoot: float
+    endpoint_cv: float
+    correction_time: float
+    check_interval: float
+    tolerance: float
+    arm_stiffness: float
+    arm_damping_ratio: float
+    strike_stiffness: float
+    strike_speed: float
+    strike_jitter: float
+    backswing: float
+    backswing_time: float
+    pause: float
+    overshoot: float
+
+    @classmethod
+    def draw(cls, number: int, seed: int,
+             population: dict[str, tuple[float, float, float, float]] | None = None) -> "Participant":
+        """Participant ``number`` of the population, from a generator seeded by (seed, number)."""
+        pop = POPULATION if population is None else population
+        rng = np.random.default_rng([seed, number, 0x5EED])
+        values: dict[str, Any] = {"number": number}
+        for f in fields(cls):
+            if f.name == "number":
+                continue
+            mean, sd, lo, hi = pop[f.name]
+            values[f.name] = float(np.clip(rng.normal(mean, sd), lo, hi))
+        return cls(**values)
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def trial_rng(seed: int, participant: int, phase_index: int, block: int, trial: int) -> np.random.Generator:
+    """The generator of one trial's scatter, independent of every other trial's."""
+    return np.random.default_rng([seed, participant, phase_index, block, trial])
+
+
+class SyntheticOperator:
+    """A participant on the handle for one block: intent, arm impedance, eyes on the cursor.
+
+    :param person: the participant.
+    :param task: the block's task (precision, dynamic or free): the arm's
+        stiffness for the block (co-contraction is set per task).
+    :param handle_inertia: kg m^2, for the arm damping from its ratio.
+    :param period: s, the loop period (the cursor arrives once per cycle).
+    :param rng_for_trial: trial number -> that trial's generator (trial 0:
+        the block's own, used by free motion).
+    """
+
+    def __init__(self, person: Participant, task: str, handle_inertia: float, period: float,
+                 rng_for_trial: Callable[[int], np.random.Generator]) -> None:
+        self.p = person
+        self.task = task
+        self.period = period
+        self._rng_for = rng_for_trial
+        k = person.strike_stiffness if task == "dynamic" else person.arm_stiffness
+        b = 2.0 * person.arm_damping_ratio * math.sqrt(k * handle_inertia)
+        #: what the simulated handle node needs: intent and arm impedance
+        self.operator = Operator(f"participant {person.number}", self.reference, k, b)
+        self._base = 0.0  # intent of the finished sub-movements
+        self._segs: list[tuple[float, float, float]] = []  # (t0, duration, displacement)
+        n = max(1, round(person.visual_delay / period))
+        self._delay: deque[float] = deque(maxlen=n)
+        self._alpha = 1.0 - math.exp(-period / person.perception_tau)
+        self._seen: float | None = None  # perceived cursor
+        self._seen_vel = 0.0  # its rate of change, rad/s
+        self._goal: float | None = None
+        self._kind: str | None = None  # ring, start, box, free
+        self._tol = person.tolerance
+        self._plan_at: float | None = None  # s: the reaction to the goal is due
+        self._decide_at: float | None = None  # s: next correction decision
+        self._waiting_since = 0.0  # s: when that decision became due
+        self._rng: np.random.Generator = rng_for_trial(0)
+        self._free_next = 0.0
+        self._free_count = 0
+
+    # -- the intent -------------------------------------------------------------------
+    def reference(self, t: float) -> tuple[float, float]:
+        """Intent position and velocity at bench time ``t`` (the handle node asks)."""
+        x, v = self._base, 0.0
+        for t0, dur, d in self._segs:
+            if t <= t0:
+                continue
+            if t >= t0 + dur:
+                x += d
+                continue
+            s = (t - t0) / dur
+            x += d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+            v += d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / dur
+        return x, v
+
+    @property
+    def intent_end(self) -> float:
+        """Where the planned sub-movements end."""
+        return self._base + sum(d for _, _, d in self._segs)
+
+    def _move(self, t0: float, duration: float, displacement: float) -> None:
+        self._segs.append((t0, max(duration, 0.05), displacement))
+
+    def _fold(self, t: float) -> None:
+        if self._segs and any(t0 + dur <= t for t0, dur, _ in self._segs):
+            keep = []
+            for seg in self._segs:
+                if seg[0] + seg[1] <= t:
+                    self._base += seg[2]
+                else:
+                    keep.append(seg)
+            self._segs = keep
+
+    # -- what the participant sees ------------------------------------------------------
+    def on_event(self, ev: Any) -> None:
+        """A task event (:class:`experiment.task.TaskEvent`): a target appears, or a block starts."""
+        kind = ev.kind
+        t = ev.t
+        if kind == "block_start":
+            # a new block is a new run: its clock starts again, so nothing planned carries over
+            self._base, self._segs = self.intent_end, []
+            self._rng = self._rng_for(0)
+            # every block starts with the handle brought to the zero position
+            self._goal, self._kind, self._tol = 0.0, "start", 0.6 * ZERO_TOLERANCE
+            self._plan_at, self._decide_at = t + self._reaction(), None
+            if ev.task == "free":
+                self._kind = "free"
+                self._free_next = t + 0.5
+            return
+        if kind in ("target", "start", "strike"):
+            self._rng = self._rng_for(ev.trial)
+            self._goal = ev.target if kind != "start" else ev.marker_position
+            self._kind = {"target": "ring", "start": "start", "strike": "box"}[kind]
+            self._tol = self.p.tolerance if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
+            self._plan_at = t + self._reaction()
+            self._decide_at = None
+
+    def _reaction(self) -> float:
+        p = self.p
+        return max(0.12, p.reaction_time + self._rng.normal(0.0, p.reaction_jitter))
+
+    def observe(self, row: tuple[float, ...]) -> None:
+        """One loop cycle's row: the cursor (tool position) enters the eye."""
+        t, tool = row[0], row[8]
+        d = self._delay
+        if len(d) == d.maxlen:
+            seen = d[0]
+            if self._seen is None:
+                self._seen = seen
+            else:
+                step = self._alpha * (seen - self._seen)
+                self._seen += step
+                self._seen_vel += self._alpha * (step / self.period - self._seen_vel)
+        d.append(tool)
+        self._fold(t)
+        if self._kind == "free":
+            self._free(t)
+        if self._plan_at is not None and t >= self._plan_at:
+            self._plan_at = None
+            if self._kind == "box":
+                self._strike(t)
+            else:
+                self._primary(t)
+        elif self._decide_at is not None and t >= self._decide_at:
+            self._correct(t)
+
+    # -- movements ----------------------------------------------------------------------
+    def _primary(self, t: float) -> None:
+        p, rng = self.p, self._rng
+        goal = self._goal if self._goal is not None else self.intent_end
+        dist = goal - self.intent_end
+        start = t + self.period
+        if abs(dist) > 1e-3:
+            d = dist * (1.0 - p.undershoot) + rng.normal(0.0, p.endpoint_cv * abs(dist))
+            dur = p.reach_time * (abs(dist) / 0.3) ** 0.33 * math.exp(rng.normal(0.0, p.reach_jitter))
+            self._move(start, dur, d)
+            self._decide_at = start + dur + p.visual_delay
+        else:
+            self._decide_at = start + p.visual_delay
+        self._waiting_since = self._decide_at
+
+    def _correct(self, t: float) -> None:
+        p = self.p
+        if self._goal is None or self._seen is None or self._kind not in ("ring", "start"):
+            self._decide_at = None
+            return
+        if abs(self._seen_vel) > STILL_SPEED and t < self._waiting_since + MAX_WAIT:
+            return  # the cursor still moves: wait until it looks still
+        err = self._goal - self._seen
+        if abs(err) <= self._tol:
+            self._decide_at = t + p.check_interval
+            self._waiting_since = self._decide_at
+            return
+        start = t + self.period
+        d = err + self._rng.normal(0.0, p.endpoint_cv * abs(err))
+        dur = p.correction_time * math.exp(self._rng.normal(0.0, p.reach_jitter))
+        self._move(start, dur, d)
+        self._decide_at = start + dur + p.visual_delay
+        self._waiting_since = self._decide_at
+
+    def _strike(self, t: float) -> None:
+        p, rng = self.p, self._rng
+        goal = self._goal if self._goal is not None else self.intent_end
+        j = p.strike_jitter
+        back = p.backswing * math.exp(rng.normal(0.0, j))
+        tb = p.backswing_time * math.exp(rng.normal(0.0, j))
+        pause = max(0.0, p.pause + rng.normal(0.0, 0.01))
+        speed = p.strike_speed * math.exp(rng.normal(0.0, j))
+        over = p.overshoot * math.exp(rng.normal(0.0, j))
+        x0 = self.intent_end
+        forward = goal + over - (x0 - back)
+        start = t + self.period
+        self._move(start, tb, -back)
+        # minimum jerk: peak speed = 1.875 distance / duration
+        self._move(start + tb + pause, 1.875 * forward / speed, forward)
+        self._decide_at = None
+
+    def _free(self, t: float) -> None:
+        if t < self._free_next:
+            return
+        rng, p = self._rng, self.p
+        self._free_count += 1
+        goal = float(rng.uniform(-0.35, 0.5))
+        start = t + self.period
+        if self._free_count % 3 == 0:
+            back = p.backswing
+            x0 = self.intent_end
+            self._move(start, p.backswing_time, -back)
+            fwd = goal - (x0 - back)
+            self._move(start + p.backswing_time + p.pause, max(0.08, 1.875 * abs(fwd) / p.strike_speed), fwd)
+        else:
+            dist = goal - self.intent_end
+            self._move(start, p.reach_time * (max(abs(dist), 0.01) / 0.3) ** 0.33, dist)
+        self._free_next = t + float(rng.uniform(1.5, 2.5))

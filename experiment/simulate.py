@@ -1,0 +1,70 @@
+"""One block with a synthetic participant on the in-process lockstep bench.
+
+Each block runs on a fresh :class:`dyrac.bench.SimBench` (the handle and the
+actuator start at rest at the zero position, where the paper's participants
+brought the handle before every block) with the block's impedance mode, the
+participant's arm on the handle and the block's :class:`~experiment.task.BlockTask`
+as the loop's ``on_cycle`` hook. Lockstep time makes a block a pure function
+of (configuration, protocol, participant, seed, block): the same inputs give
+the same trials, in any process, in any order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from dyrac.bench import SimBench, protocol_from
+from loop.runner import RunResult, TeleopLoop
+from loop.trace import Trace
+
+from .operators import Participant, SyntheticOperator, trial_rng
+from .protocol import PHASES, BlockSpec, Protocol
+from .task import BlockTask, Listener, TrialRecord
+
+
+@dataclass
+class BlockOutcome:
+    records: list[TrialRecord]
+    result: RunResult
+    trace: Trace | None
+
+
+class BlockFailed(RuntimeError):
+    """A block's run stopped before its script ended (a halt, a fault, a bug)."""
+
+
+def run_block(cfg: dict[str, Any], protocol: Protocol, spec: BlockSpec, person: Participant,
+              seed: int, listeners: list[Listener] | None = None,
+              record_trace: bool = True,
+              observer: Callable[[TeleopLoop], None] | None = None) -> BlockOutcome:
+    """Run ``spec`` with ``person`` in lockstep; the block's trial records and its trace.
+
+    :param listeners: also told every task event (a task view, a console).
+    :param observer: called with the loop just before it runs (telemetry attaches there;
+        it needs the trace, so ``record_trace`` is forced on).
+    """
+    phase_index = PHASES.index(spec.phase)
+    period = protocol_from(cfg).SYNC.cycle_time_s
+    op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
+                           lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial))
+    with SimBench.build(cfg, op.operator) as bench:
+        task = BlockTask(spec, protocol, bench.master.set_environment,
+                         listeners=[op.on_event, *(listeners or [])], observers=[op.observe])
+        trace = Trace() if (record_trace or observer is not None) else None
+        duration = task.max_duration()
+
+        def attach(loop: TeleopLoop) -> None:
+            loop.on_cycle = task.on_cycle
+            if observer is not None:
+                observer(loop)
+
+        result = bench.run(cfg, duration, mode=spec.mode, trace=trace, observer=attach,
+                           stop=task.done)
+    if task.error is not None:
+        raise BlockFailed(f"{spec.key}: {type(task.error).__name__}: {task.error}") from task.error
+    if result.stop_reason:
+        raise BlockFailed(f"{spec.key}: the loop stopped: {result.stop_reason}")
+    if not task.done():
+        raise BlockFailed(f"{spec.key}: the block did not finish in {duration:g} s")
+    return BlockOutcome(task.records, result, trace)

@@ -1,0 +1,79 @@
+"""Limits applied after the controller: the commands that leave the loop, never trusted to it.
+
+Every cycle the controller's commands pass through :class:`CommandLimiter`
+before they are encoded:
+
+* stiffness within [k_min, k_max] and damping within [0, b_max] (the
+  impedance law's range: the actuator is never asked for more than the
+  highest stable setting);
+* joint set point within the soft limits [joint_min, joint_max] and moving
+  at most ``joint_slew_rate`` per second from the last set point sent;
+* handle torque saturated at +-``handle_torque``.
+
+A non-finite number (NaN, inf) in any command never leaves: the limiter
+reports it and the loop halts into its safe commands (zero torque, joint
+hold, soft impedance) instead. The limiter keeps one value of state, the
+last joint set point, so the slew limit holds across cycles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .controller import Commands
+
+
+@dataclass(frozen=True)
+class Limits:
+    k_min: float = 10.0  #: N m/rad
+    k_max: float = 100.0  #: N m/rad
+    b_max: float = 0.8  #: N m s/rad
+    joint_min: float = -2.5  #: rad
+    joint_max: float = 2.5  #: rad
+    joint_slew_rate: float = 30.0  #: rad/s
+    handle_torque: float = 10.0  #: N m
+
+    def __post_init__(self) -> None:
+        vals = (self.k_min, self.k_max, self.b_max, self.joint_min, self.joint_max,
+                self.joint_slew_rate, self.handle_torque)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError("limits must be finite")
+        if not (0 < self.k_min <= self.k_max and self.b_max >= 0 and self.joint_min < self.joint_max
+                and self.joint_slew_rate > 0 and self.handle_torque > 0):
+            raise ValueError("limits: need 0 < k_min <= k_max, b_max >= 0, joint_min < joint_max, "
+                             "joint_slew_rate > 0, handle_torque > 0")
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else (hi if x > hi else x)
+
+
+class CommandLimiter:
+    """Applies :class:`Limits`; ``apply`` returns limited commands, or None if any was not finite."""
+
+    def __init__(self, limits: Limits, period: float, initial_joint: float = 0.0) -> None:
+        self.limits = limits
+        self.max_step = limits.joint_slew_rate * period
+        self.last_joint = _clamp(initial_joint, limits.joint_min, limits.joint_max)
+        self.limited = 0  #: cycles in which at least one command was changed
+
+    def reset(self, joint: float) -> None:
+        """Start the slew limit from ``joint`` (the motor's position at start-up)."""
+        if math.isfinite(joint):
+            self.last_joint = _clamp(joint, self.limits.joint_min, self.limits.joint_max)
+
+    def apply(self, cmd: Commands) -> Commands | None:
+        tau, q, k, b = cmd
+        # NaN fails every comparison: test finiteness explicitly (inf - inf is NaN too)
+        if not (math.isfinite(tau) and math.isfinite(q) and math.isfinite(k) and math.isfinite(b)):
+            return None
+        lim = self.limits
+        last = self.last_joint
+        q2 = _clamp(_clamp(q, lim.joint_min, lim.joint_max), last - self.max_step, last + self.max_step)
+        out = Commands(_clamp(tau, -lim.handle_torque, lim.handle_torque), q2,
+                       _clamp(k, lim.k_min, lim.k_max), _clamp(b, 0.0, lim.b_max))
+        self.last_joint = q2
+        if out != cmd:
+            self.limited += 1
+        return out

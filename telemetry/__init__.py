@@ -1,0 +1,39 @@
+"""Rerun telemetry of the bench: live viewer, recordings, the passive bus monitor.
+
+How the pieces fit (the loop never calls Rerun)::
+
+    TeleopLoop --row per cycle--> loop.trace.Trace
+        |                              |
+        | status handler (state        | rows_since(n), every `interval` s wall
+        | changes, a list append)      v
+        +-----------------------> LoopTelemetry (its own thread)  --send_columns-->  Rerun
+                                   + endpoint counters, clock wake times,            (.rrd file,
+                                     TaskView events                                  live viewer)
+
+* :mod:`telemetry.session`: what ``dyrac sim`` and ``dyrac run`` use: the
+  options, then a recording and its consumer for one run;
+* :mod:`telemetry.recording`: opening a recording with its sinks (``--rrd``,
+  ``--viewer``, ``--connect``);
+* :mod:`telemetry.blueprint`: the default layouts;
+* :mod:`telemetry.consumer`: :class:`LoopTelemetry`, the consumer of a running loop;
+* :mod:`telemetry.taskview`: :class:`TaskView`, the participant's screen
+  (cursor, target ring or box, instruction and result lines) that a task
+  runner drives;
+* :mod:`telemetry.monitor`: :class:`BusMonitor`, the passive decoder of a
+  live bus or a frame log;
+* :mod:`telemetry.paths`: the entity paths and the timeline, in one place;
+* :mod:`telemetry.readback`: reading a recording back with the Rerun SDK.
+
+Rerun is imported by these modules only, and only when telemetry is asked
+for (importing this package or :mod:`telemetry.options` does not import
+it); nothing in ``hal``, ``dbc``, ``sim_ecu`` or ``loop`` depends on it.
+"""
+
+from __future__ import annotations
+
+
+class TelemetryError(RuntimeError):
+    """Telemetry cannot start as asked (one-line message)."""
+
+
+__all__ = ["TelemetryError"]

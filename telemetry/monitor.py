@@ -1,0 +1,404 @@
+"""The passive bus monitor: every frame decoded with the DBC, its health, into Rerun.
+
+:class:`BusMonitor` takes frames (from a live bus or a frame log), never
+sends one, and for each frame:
+
+* looks its id up in the compiled protocol (unknown ids are counted);
+* checks it with an :class:`~dbc.e2e.E2EReceiver` of its own per message,
+  exactly as a receiving node would (CRC and rolling counter);
+* decodes the frames that pass into physical signal values.
+
+Time. A frame gets ``capture_time``: its timestamp from the first frame on
+(the kernel's or the adapter's on a live bus, the file's for a log). Once a
+SYNC frame has been seen it also gets ``bench_time``: the last SYNC's cycle
+times the cycle period, the same timeline the loop's own recording uses
+(state frames sampled on SYNC k and commands of cycle k land at k * period).
+
+Health, per batch: frames per second per message (over the batch's capture
+time), and cumulative counts of CRC errors (E2E ERROR: corruption or wrong
+data id), counter errors (REPEATED, WRONG_SEQUENCE), counter gaps (frames
+lost, OK_SOME_LOST), timeouts and error frames, unknown ids. A timeout is an
+outage of a cyclic message longer than :data:`TIMEOUT_PERIODS` cycle times,
+counted once per outage: when the message comes back, or at a batch while
+the rest of the bus goes on without it. Gaps are measured in bench time
+while the SYNC counter advances (a lockstep run slower or faster than real
+time is judged on its own clock), else in capture time (SYNC stopped). Node state changes (the ``*_STATUS`` frames) are logged as
+events.
+
+On a real CAN bus a listening controller still acknowledges frames; put the
+adapter in listen-only mode if even that must not happen (on SocketCAN:
+``ip link set can0 type can ... listen-only on``).
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import can
+import numpy as np
+import rerun as rr
+
+from dbc import MessageCodec, NodeState, Protocol
+from dbc.e2e import E2EReceiver, E2EStatus
+
+from . import paths
+
+TIMEOUT_PERIODS = 3.0  #: a cyclic message missing this many cycle times is a timeout
+_APPLICABLE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST)
+
+
+@dataclass
+class MessageStats:
+    """Counters of one message as the monitor saw it."""
+
+    frames: int = 0
+    valid: int = 0
+    statuses: dict[str, int] = field(default_factory=dict)
+    timeouts: int = 0
+
+
+class _Track:
+    """Per message: E2E state, pending rows, counters."""
+
+    __slots__ = ("codec", "e2e", "decode", "cap", "bench", "status", "values", "stats",
+                 "last_time", "last_bench", "is_status", "node", "last_state", "period_s",
+                 "batch_frames", "out")
+
+    def __init__(self, codec: MessageCodec, max_delta: int) -> None:
+        self.codec = codec
+        self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
+        self.decode = codec.decode
+        self.cap: list[float] = []
+        self.bench: list[float] = []
+        self.status: list[int] = []
+        self.values: list[tuple] = []
+        self.stats = MessageStats()
+        self.last_time: float | None = None
+        self.last_bench: float | None = None
+        self.is_status = codec.name.endswith("_STATUS") and codec.signal_names[:1] == ("State",)
+        self.node = codec.name[: -len("_STATUS")].lower() if self.is_status else ""
+        self.last_state: tuple | None = None
+        self.period_s = codec.cycle_time_s
+        self.batch_frames = 0
+        self.out = False  #: an outage is going on, already counted
+
+
+class BusMonitor:
+    """Decodes frames into ``rec``; call :meth:`feed` per frame and :meth:`flush` now and then.
+
+    :param protocol: the compiled DBC.
+    :param rec: the recording (``None``: decode and count only).
+    :param max_delta: largest counter jump accepted as frames lost (the bench's setting).
+    """
+
+    def __init__(self, protocol: Protocol, rec: rr.RecordingStream | None,
+                 max_delta: int = 2) -> None:
+        self.protocol = protocol
+        self.rec = rec
+        self.period = protocol.SYNC.cycle_time_s or 0.001
+        self._period_ns = int(round(self.period * 1e9))
+        self._tracks = {c.frame_id: _Track(c, max_delta) for c in protocol.messages}
+        self._sync_id = protocol.SYNC.frame_id
+        self._names = tuple(sorted(t.codec.name for t in self._tracks.values()))
+        self.frames = 0
+        self.unknown_ids = 0
+        self.error_frames = 0
+        self.cycle: int | None = None  #: cycle of the last valid SYNC
+        self._t0: float | None = None
+        self._batch_t0: float | None = None
+        self._last_cap = 0.0
+        self._events: list[tuple[float, float, str, str, str]] = []
+        if rec is not None:
+            self._static()
+
+    # -- static --------------------------------------------------------------------------
+    def _static(self) -> None:
+        rec = self.rec
+        for t in self._tracks.values():
+            for s in t.codec.signals:
+                rec.log(paths.signal_path(t.codec.name, s.name),
+                        rr.SeriesLines(names=[f"{s.name} ({s.unit})" if s.unit else s.name]),
+                        static=True)
+            rec.log(f"{paths.BUS}/{t.codec.name}/e2e", rr.SeriesPoints(names=["E2E status"]),
+                    static=True)
+        rec.log(paths.BUS_RX_FPS, rr.SeriesLines(names=list(self._names)), static=True)
+        rec.log(paths.BUS_ERRORS, rr.SeriesLines(names=list(paths.ERROR_SERIES)), static=True)
+
+    @property
+    def messages(self) -> list[tuple[str, tuple[str, ...]]]:
+        """(message, signal names) of every message, for the blueprint."""
+        return [(t.codec.name, t.codec.signal_names) for t in self._tracks.values()]
+
+    # -- per frame -----------------------------------------------------------------------
+    def feed(self, msg: can.Message) -> None:
+        """Take one frame (never sent anywhere)."""
+        self.frames += 1
+        if self._t0 is None:
+            self._t0 = msg.timestamp
+            self._batch_t0 = 0.0
+        cap = msg.timestamp - self._t0
+        self._last_cap = cap
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        track = self._tracks.get(msg.arbitration_id)
+        if track is None or msg.is_extended_id or msg.is_remote_frame:
+            self.unknown_ids += 1
+            return
+        data = msg.data
+        status = track.e2e.check(data)
+        st = track.stats
+        st.frames += 1
+        track.batch_frames += 1
+        name = status.name
+        st.statuses[name] = st.statuses.get(name, 0) + 1
+        values = None
+        if status in _APPLICABLE:
+            values = track.decode(data)
+            st.valid += 1
+            if msg.arbitration_id == self._sync_id:
+                self.cycle = int(values[0])
+        bench = self.cycle * self.period if self.cycle is not None else math.nan
+        self._timeout_check(track, cap, bench)
+        track.cap.append(cap)
+        track.bench.append(bench)
+        track.status.append(int(status))
+        track.values.append(values)
+        if values is not None and track.is_status and values != track.last_state:
+            track.last_state = values
+            self._state_event(track, cap, bench, values)
+
+    @staticmethod
+    def _gap(track: _Track, cap: float, bench: float) -> float:
+        """Time since the message's last frame: bench time while SYNC advances, else capture time."""
+        if track.last_time is None:
+            return 0.0
+        lb = track.last_bench
+        if lb is not None and not math.isnan(lb) and not math.isnan(bench) and bench > lb:
+            return bench - lb
+        return cap - track.last_time
+
+    def _timeout_check(self, track: _Track, cap: float, bench: float) -> None:
+        if track.period_s and not track.out and \
+                self._gap(track, cap, bench) > TIMEOUT_PERIODS * track.period_s + 1e-9:
+            track.stats.timeouts += 1
+        track.out = False
+        track.last_time, track.last_bench = cap, bench
+
+    def _outages(self) -> None:
+        """Count cyclic messages silent for too long while the bus goes on (once per outage)."""
+        bench = self.cycle * self.period if self.cycle is not None else math.nan
+        for track in self._tracks.values():
+            if track.period_s and not track.out and track.last_time is not None and \
+                    self._gap(track, self._last_cap, bench) > TIMEOUT_PERIODS * track.period_s + 1e-9:
+                track.stats.timeouts += 1
+                track.out = True
+
+    def _state_event(self, track: _Track, cap: float, bench: float, values: tuple) -> None:
+        state, faults = int(values[0]), int(values[1])
+        try:
+            text = NodeState(state).name
+        except ValueError:
+            text = f"state {state}"
+        if faults:
+            text += f" (faults 0x{faults:04X})"
+        level = "ERROR" if state == NodeState.FAULT else "INFO"
+        self._events.append((cap, bench, track.node, text, level))
+
+    # -- batches -------------------------------------------------------------------------
+    def _index(self, cap: np.ndarray, bench: np.ndarray | None) -> list[rr.TimeColumn]:
+        out = [rr.TimeColumn(paths.CAPTURE_TIMELINE,
+                             duration=np.round(cap * 1e9).astype(np.int64).view("timedelta64[ns]"))]
+        if bench is not None:
+            out.append(rr.TimeColumn(paths.TIMELINE,
+                                     duration=np.round(bench * 1e9).astype(np.int64).view("timedelta64[ns]")))
+        return out
+
+    def flush(self) -> int:
+        """Send the pending rows and a health sample; returns the frames sent."""
+        if self.rec is None:
+            self._outages()
+            for track in self._tracks.values():
+                track.cap.clear(), track.bench.clear(), track.status.clear(), track.values.clear()
+                track.batch_frames = 0
+            self._events.clear()
+            return 0
+        rec = self.rec
+        sent = 0
+        self._outages()
+        for track in self._tracks.values():
+            n = len(track.cap)
+            if not n:
+                continue
+            cap = np.asarray(track.cap)
+            bench = np.asarray(track.bench)
+            status = np.asarray(track.status, dtype=float)
+            ok = np.array([v is not None for v in track.values])
+            name = track.codec.name
+            for has_bench in (True, False):
+                sel = ~np.isnan(bench) if has_bench else np.isnan(bench)
+                if not sel.any():
+                    continue
+                rec.send_columns(f"{paths.BUS}/{name}/e2e",
+                                 indexes=self._index(cap[sel], bench[sel] if has_bench else None),
+                                 columns=rr.Scalars.columns(scalars=status[sel]))
+                good = sel & ok
+                if good.any() and track.codec.signals:
+                    values = np.array([v for v, g in zip(track.values, good) if g], dtype=float)
+                    index = self._index(cap[good], bench[good] if has_bench else None)
+                    for i, s in enumerate(track.codec.signals):
+                        rec.send_columns(paths.signal_path(name, s.name), indexes=index,
+                                         columns=rr.Scalars.columns(scalars=values[:, i]))
+            sent += n
+            track.cap.clear(), track.bench.clear(), track.status.clear(), track.values.clear()
+        self._health()
+        for cap, bench, node, text, level in self._events:
+            self._time(cap, bench)
+            rec.log(paths.EVENTS, rr.TextLog(f"{node} {text}", level=level))
+            rec.log(paths.state_path(node), rr.StateChange(state=[text]))
+        self._events.clear()
+        return sent
+
+    def _time(self, cap: float, bench: float) -> None:
+        self.rec.set_time(paths.CAPTURE_TIMELINE, duration=np.timedelta64(int(round(cap * 1e9)), "ns"))
+        if not math.isnan(bench):
+            self.rec.set_time(paths.TIMELINE, duration=np.timedelta64(int(round(bench * 1e9)), "ns"))
+        else:
+            self.rec.disable_timeline(paths.TIMELINE)
+
+    def errors(self) -> dict[str, int]:
+        """The cumulative error counts, as in :data:`telemetry.paths.ERROR_SERIES`."""
+        st = [t.stats for t in self._tracks.values()]
+        return {
+            "crc_errors": sum(s.statuses.get(E2EStatus.ERROR.name, 0) for s in st),
+            "counter_errors": sum(s.statuses.get(E2EStatus.REPEATED.name, 0)
+                                  + s.statuses.get(E2EStatus.WRONG_SEQUENCE.name, 0) for s in st),
+            "lost_frames": sum(s.statuses.get(E2EStatus.OK_SOME_LOST.name, 0) for s in st),
+            "timeouts": sum(s.timeouts for s in st),
+            "error_frames": self.error_frames,
+            "unknown_ids": self.unknown_ids,
+        }
+
+    def _health(self) -> None:
+        if self._batch_t0 is None:
+            return
+        span = self._last_cap - self._batch_t0
+        by_name = {t.codec.name: t for t in self._tracks.values()}
+        if span > 0:
+            fps = [by_name[n].batch_frames / span for n in self._names]
+            bench = self.cycle * self.period if self.cycle is not None else math.nan
+            index = self._index(np.array([self._last_cap]),
+                                None if math.isnan(bench) else np.array([bench]))
+            self.rec.send_columns(paths.BUS_RX_FPS, indexes=index,
+                                  columns=rr.Scalars.columns(scalars=fps).partition([len(fps)]))
+            errors = [float(v) for v in self.errors().values()]
+            self.rec.send_columns(paths.BUS_ERRORS, indexes=index,
+                                  columns=rr.Scalars.columns(scalars=errors).partition([len(errors)]))
+            for t in self._tracks.values():
+                t.batch_frames = 0
+            self._batch_t0 = self._last_cap
+
+    def summary(self) -> dict[str, object]:
+        """What was seen: frames, per message counts and statuses, errors."""
+        return {
+            "frames": self.frames,
+            "capture_time_s": round(self._last_cap, 6),
+            "last_cycle": self.cycle,
+            "errors": self.errors(),
+            "messages": {t.codec.name: {"frames": t.stats.frames, "valid": t.stats.valid,
+                                        "e2e": dict(sorted(t.stats.statuses.items())),
+                                        "timeouts": t.stats.timeouts}
+                         for t in sorted(self._tracks.values(), key=lambda t: t.codec.frame_id)
+                         if t.stats.frames},
+        }
+
+
+def monitor_frames(monitor: BusMonitor, frames: Iterable[can.Message], flush_every: int = 100_000,
+                   until: float | None = None) -> None:
+    """Feed a finite source (a log) to ``monitor``; ``until`` limits the capture time (s)."""
+    n = 0
+    for msg in frames:
+        if until is not None and monitor._t0 is not None and msg.timestamp - monitor._t0 > until:
+            break
+        monitor.feed(msg)
+        n += 1
+        if n % flush_every == 0:
+            monitor.flush()
+    monitor.flush()
+
+
+def monitor_bus(monitor: BusMonitor, bus: can.BusABC, stop: Callable[[], bool], duration: float | None = None,
+                interval: float = 0.25, poll: float = 0.05) -> None:
+    """Feed a live bus to ``monitor`` until ``stop()`` or ``duration`` s of wall time.
+
+    A reader thread does nothing but take frames off the bus into a queue, so
+    that the kernel's (or the adapter's) receive buffer is emptied while this
+    thread decodes and sends batches to Rerun; at 7 frames per millisecond a
+    socket buffer of a few hundred frames would otherwise overflow during a
+    batch. Only ``recv`` is ever called on ``bus``.
+    """
+    queue: deque[can.Message] = deque()
+    done = threading.Event()
+    errors: list[BaseException] = []
+
+    def reader() -> None:
+        recv = bus.recv
+        try:
+            while not done.is_set():
+                msg = recv(poll)
+                while msg is not None:
+                    queue.append(msg)
+                    msg = recv(0.0)
+        except BaseException as exc:  # reported below, never lost
+            errors.append(exc)
+
+    th = threading.Thread(target=reader, name="dyrac-monitor-rx", daemon=True)
+    th.start()
+    feed = monitor.feed
+    t_end = None if duration is None else time.monotonic() + duration
+    next_flush = time.monotonic() + interval
+    try:
+        while not stop() and th.is_alive():
+            now = time.monotonic()
+            if t_end is not None and now >= t_end:
+                break
+            n = len(queue)
+            for _ in range(n):
+                feed(queue.popleft())
+            if time.monotonic() >= next_flush:
+                monitor.flush()
+                next_flush = time.monotonic() + interval
+            elif not n:
+                time.sleep(0.002)
+    finally:
+        done.set()
+        th.join(2.0)
+        while queue:
+            feed(queue.popleft())
+        monitor.flush()
+    if errors:
+        raise errors[0]
+
+
+def enlarge_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> int | None:
+    """Ask for a large kernel receive buffer on a SocketCAN bus; returns the size granted.
+
+    SO_RCVBUFFORCE (needs CAP_NET_ADMIN) may exceed ``net.core.rmem_max``; else SO_RCVBUF.
+    None for buses without a socket.
+    """
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -1,0 +1,71 @@
+"""The telemetry options of ``dyrac sim``, ``dyrac run`` and ``dyrac monitor``.
+
+Kept apart from the Rerun code: adding the options to a parser imports no
+Rerun, so commands that do not use telemetry never pay for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_PORT = 9876
+
+
+def viewer_url(port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> str:
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+DEFAULT_URL = viewer_url()
+
+
+@dataclass(frozen=True)
+class Sinks:
+    """Where a recording goes.
+
+    :param rrd: write a recording file (``.rrd``).
+    :param viewer: spawn a live viewer (or use the one already on ``port``).
+    :param connect: stream to a viewer running at this URL.
+    :param port: the port of a spawned viewer.
+    """
+
+    rrd: str | Path | None = None
+    viewer: bool = False
+    connect: str | None = None
+    port: int = DEFAULT_PORT
+
+    @property
+    def any(self) -> bool:
+        return bool(self.rrd or self.viewer or self.connect)
+
+    @property
+    def live(self) -> bool:
+        return bool(self.viewer or self.connect)
+
+
+def add_telemetry_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("telemetry (Rerun)")
+    g.add_argument("--rrd", metavar="FILE.rrd", help="save a Rerun recording of the run")
+    g.add_argument("--viewer", action="store_true",
+                   help=f"show the run live in a Rerun viewer: the one listening on port "
+                        f"{DEFAULT_PORT}, else a new one")
+    g.add_argument("--connect", metavar="URL", nargs="?", const=DEFAULT_URL,
+                   help=f"stream to a Rerun viewer already running (default URL {DEFAULT_URL})")
+    g.add_argument("--telemetry-interval", type=float, metavar="SECONDS",
+                   help="wall time between telemetry batches (default 0.25; lockstep runs "
+                        "writing only --rrd send one batch at the end)")
+
+
+def sinks_from(args: argparse.Namespace) -> Sinks:
+    return Sinks(rrd=getattr(args, "rrd", None), viewer=bool(getattr(args, "viewer", False)),
+                 connect=getattr(args, "connect", None))
+
+
+def run_telemetry(args: argparse.Namespace, realtime: bool):  # -> RunTelemetry | None
+    """The run's telemetry for the options given, or None; Rerun is imported only then."""
+    if not sinks_from(args).any:
+        return None
+    from .session import RunTelemetry
+
+    return RunTelemetry.start(args, realtime)

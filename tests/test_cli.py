@@ -1,0 +1,120 @@
+"""The dyrac command as a user meets it: outputs, files, exit statuses, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from loop.trace import COLUMNS, read_csv
+
+DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
+
+
+def dyrac(*args, timeout=120):
+    return subprocess.run(DYRAC + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+def test_sim_json_and_trace(tmp_path):
+    trace = tmp_path / "t.csv"
+    out = dyrac("sim", "--mode", "H", "--operator", "step", "--duration", "1.5",
+                "--trace", str(trace), "--json")
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    for key in ("cycles", "sim_time_s", "wall_time_s", "realtime_factor", "mode", "overruns"):
+        assert key in s
+    assert s["cycles"] == 1500 and s["mode"] == "H" and s["overruns"] == 0
+    assert s["sim_time_s"] == pytest.approx(1.5)
+    assert s["realtime_factor"] > 1
+    header = trace.read_text().splitlines()[0].split(",")
+    assert tuple(header) == COLUMNS
+    d = read_csv(trace)
+    assert len(d["t"]) == 1500
+    assert np.allclose(np.diff(d["t"]), 0.001)
+    assert d["handle_pos"][-1] == pytest.approx(0.3, abs=1e-3)
+    assert s["final"]["handle_pos"] == pytest.approx(d["handle_pos"][-1], abs=1e-9)
+
+
+def test_sim_default_prints_a_readable_summary():
+    out = dyrac("sim", "--duration", "1")
+    assert out.returncode == 0, out.stderr
+    assert "mode A, operator step" in out.stdout and "real time" in out.stdout
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["sim", "--mode", "Q"], "argument --mode: invalid choice"),
+    (["sim", "--operator", "dance"], "argument --operator: invalid choice"),
+    (["sim", "--duration", "-1"], "--duration must be a positive"),
+    (["run", "--interface", "socketcan"], "--channel is required"),
+    (["run", "--interface", "nosuchbus", "--channel", "x", "--duration", "0.1"], "cannot open nosuchbus"),
+    (["busload", "--dbc", "/nonexistent.dbc"], "no such DBC file"),
+    (["sim-ecu", "--interface", "virtual"], "--channel is required"),
+])
+def test_bad_input_is_one_line_exit_2(args, needle):
+    out = dyrac(*args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert needle in lines[0]
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_config_and_bad_dbc(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[controller]\ncm_kp = -3\n")
+    out = dyrac("sim", "--config", str(cfg))
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "controller.cm_kp: must be >= 0" in out.stderr
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("this is not a dbc\n")
+    cfg.write_text(f"[bus]\ndbc = '{bad}'\n")
+    out = dyrac("sim", "--config", str(cfg))
+    assert out.returncode == 2 and "does not parse as DBC" in out.stderr
+    assert out.stderr.count("\n") == 1
+
+
+def test_sim_ecu_ends_cleanly_on_sigterm():
+    proc = subprocess.Popen(DYRAC + ["sim-ecu", "--interface", "virtual", "--channel", "cli-sigterm"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        assert "actuator, handle on virtual cli-sigterm" in line
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rest = proc.stderr.read()
+    assert rc == 0, rest
+    assert "actuator ended DISABLED" in rest and "Traceback" not in rest
+
+
+def test_sim_ecu_duration():
+    t0 = time.monotonic()
+    out = dyrac("sim-ecu", "--interface", "virtual", "--channel", "cli-dur", "--node", "handle",
+                "--operator", "hold", "--duration", "0.5")
+    assert out.returncode == 0, out.stderr
+    assert 0.4 < time.monotonic() - t0 < 30
+    assert "handle ended" in out.stderr and "actuator" not in out.stderr.split("\n", 1)[1]
+
+
+def test_busload_text():
+    out = dyrac("busload")
+    assert out.returncode == 0
+    assert "worst-case load" in out.stdout
+    assert "CAN FD, 1 Mbit/s arbitration, 5 Mbit/s data" in out.stdout
+    # without bit-rate switching the same frames would not fit: exit 1
+    assert dyrac("busload", "--data-bitrate", "1000000").returncode == 1
+
+
+def test_console_script_is_installed():
+    exe = os.path.join(os.path.dirname(sys.executable), "dyrac")
+    out = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "sim-ecu" in out.stdout

@@ -1,0 +1,82 @@
+"""`dyrac run`'s path: the loop against stand-alone simulated nodes on a shared bus.
+
+Here the nodes run in threads (sim_ecu.runner, as `dyrac sim-ecu` runs them) on
+python-can's `virtual` interface; the vcan tier runs the same across processes.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from dbc import NodeState
+from dyrac.bench import actuator_node, handle_node, make_operator_from, protocol_from, run_on_bus
+from dyrac.config import load_config
+from hal.bus import BusConfig, open_bus
+from hal.endpoint import Endpoint
+from loop.trace import Trace
+from sim_ecu.runner import RunnerSettings, run_nodes
+
+from .helpers import channel
+
+
+def serve(cfg, stop, settings=RunnerSettings(sync_timeout=5.0)):
+    protocol = protocol_from(cfg)
+    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
+    buses = [open_bus(bc), open_bus(bc)]
+    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
+             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
+    errors: list[str] = []
+
+    def target():
+        errors.extend(run_nodes(nodes, settings, None, stop))
+        for b in buses:
+            b.shutdown()
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    return nodes, th, errors
+
+
+@pytest.mark.parametrize("mode", ["H", "A"])
+def test_lockstep_run_against_node_threads(mode):
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("run"),
+                                 "operator.profile": "step"})
+    stop = threading.Event()
+    nodes, th, errors = serve(cfg, stop)
+    try:
+        trace = Trace()
+        result = run_on_bus(cfg, 1.0, realtime=False, mode=mode, trace=trace)
+    finally:
+        stop.set()
+        th.join(5)
+    assert not errors
+    assert result.stop_reason is None and result.cycles == 1000
+    d = trace.as_dict()
+    assert d["handle_pos"][-1] == pytest.approx(0.3, abs=2e-3)
+    assert d["joint_pos"][-1] == pytest.approx(0.3, abs=5e-3)
+    # a finished run leaves no device enabled
+    assert nodes["actuator"].state == nodes["handle"].state == NodeState.DISABLED
+
+
+def test_real_time_run_keeps_its_deadlines():
+    # node threads share the GIL with the loop here, so inputs may come late; this test
+    # is about the clock (deadlines, counts, statistics), not about staleness
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("rt"),
+                                 "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000})
+    stop = threading.Event()
+    nodes, th, errors = serve(cfg, stop)
+    try:
+        result = run_on_bus(cfg, 0.5, realtime=True)
+    finally:
+        stop.set()
+        th.join(5)
+    assert not errors
+    # absolute deadlines: 0.5 s is 500 cycles and takes at least 0.499 s of wall time
+    assert result.cycles == 500
+    assert result.wall_time_s >= 0.499
+    t = result.timing
+    assert t.period_mean == pytest.approx(0.001, rel=0.2)
+    assert np.isfinite(t.lateness_p99)

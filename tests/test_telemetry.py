@@ -1,0 +1,209 @@
+"""Rerun recordings of a run, read back with the Rerun SDK: entities, row counts, values."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from dyrac.bench import SimBench, actuator_node, handle_node, make_operator_from, protocol_from, run_on_bus
+from dyrac.cli.main import main
+from dyrac.config import load_config
+from hal.bus import BusConfig, open_bus
+from hal.endpoint import Endpoint
+from loop.trace import COLUMNS, Trace, read_csv
+from sim_ecu.runner import RunnerSettings, run_nodes
+from telemetry import paths
+from telemetry.options import Sinks
+from telemetry.readback import Recording
+from telemetry.session import RunTelemetry
+from telemetry.taskview import CURSOR_RADIUS, BOX_HALF_SIZE
+
+from .helpers import channel
+
+TRACED = [c for c in COLUMNS if c != "t"]
+
+
+def sim_with_telemetry(tmp_path, interval, seconds=1.5, operator="step", **over):
+    o = {"operator.profile": operator}
+    o.update(over)
+    cfg = load_config(overrides=o)
+    path = tmp_path / "run.rrd"
+    tele = RunTelemetry(Sinks(rrd=path), interval=interval)
+    tele.show_sim_task(cfg)
+    trace = Trace()
+    with SimBench.build(cfg) as bench:
+        result = bench.run(cfg, seconds, trace=trace, observer=tele.attach)
+    tele.finish(result)
+    return Recording(path), trace, result, tele
+
+
+@pytest.mark.parametrize("interval", [None, 0.02])
+def test_recording_holds_every_trace_column_row_for_row(tmp_path, interval):
+    rec, trace, result, tele = sim_with_telemetry(tmp_path, interval)
+    assert result.stop_reason is None and result.cycles == 1500
+    if interval is not None:
+        assert tele.consumer.batches >= 2  # the thread sent while the loop ran, then the rest
+    assert len(rec.recordings) == 1 and len(rec.blueprints) == 1
+    d = trace.as_dict()
+    for col in TRACED:
+        t, v = rec.scalars(paths.trace_path(col))
+        assert len(t) == result.cycles, col
+        assert np.array_equal(v, d[col]), col
+        # one timeline: bench time, cycle * period, exactly
+        assert np.allclose(t, d["t"], rtol=0, atol=1e-12), col
+    assert rec.static_value(paths.trace_path("tool_pos"), "SeriesLines:names") == ["tool_pos"]
+
+
+def test_events_states_timing_and_bus_health(tmp_path):
+    rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.0)
+    t, texts = rec.texts(paths.EVENTS)
+    assert texts[0].startswith("mode A") and t[0] == 0.0
+    assert texts[-1].startswith("run ended after 1000 cycles")
+    for node in ("actuator", "handle"):
+        st_t, states = rec.column(paths.state_path(node), "StateChange:state")
+        states = [s[0] for s in states]
+        # the lifecycle as the loop saw it on the bus, then the end-of-run disable
+        assert states == ["DISABLED", "READY", "ENABLED", "DISABLED"], states
+        assert st_t[0] == 0.0 and st_t[2] < 0.02 and st_t[3] == pytest.approx(1.0)
+        assert f"{node} ENABLED" in texts
+    _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
+    assert mode == [["A"]]
+    # lockstep: no wall-clock deadlines, so no per-cycle period or lateness rows
+    assert rec.rows(paths.TIMING_PERIOD) == 0 and rec.rows(paths.TIMING_LATENESS) == 0
+    _, overruns = rec.scalars(paths.TIMING_OVERRUNS)
+    assert list(overruns) == [0.0]
+    names = rec.static_value(paths.BUS_RX_FPS, "SeriesLines:names")
+    _, fps = rec.scalar_batches(paths.BUS_RX_FPS)
+    by_name = dict(zip(names, fps[-1]))
+    assert by_name["JOINT_STATE"] == pytest.approx(1000, rel=0.01)
+    assert by_name["HANDLE_STATE"] == pytest.approx(1000, rel=0.01)
+    assert by_name["ACTUATOR_STATUS"] == pytest.approx(100, rel=0.1)
+    tx_names = rec.static_value(paths.BUS_TX_FPS, "SeriesLines:names")
+    _, tx = rec.scalar_batches(paths.BUS_TX_FPS)
+    assert dict(zip(tx_names, tx[-1]))["SYNC"] == pytest.approx(1000, rel=0.01)
+    _, errors = rec.scalar_batches(paths.BUS_ERRORS)
+    assert rec.static_value(paths.BUS_ERRORS, "SeriesLines:names") == list(paths.ERROR_SERIES)
+    assert np.all(errors == 0)
+
+
+def test_task_view_cursor_ring_and_lines(tmp_path):
+    rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.2)
+    d = trace.as_dict()
+    t, pos = rec.column(paths.TASK_CURSOR, "Points2D:positions")
+    step = 10  # 100 Hz screen, 1 kHz loop
+    assert len(t) == result.cycles // step
+    xy = np.array([p[0] for p in pos])
+    # screen y points down; 2-D positions are float32 in Rerun
+    assert np.allclose(xy[:, 1], -d["tool_pos"][::step], rtol=0, atol=1e-7)
+    assert np.all(xy[:, 0] == 0)
+    assert rec.static_value(paths.TASK_CURSOR, "Points2D:radii") == [pytest.approx(CURSOR_RADIUS)]
+    # the ring: at the start position, then at the step's target when it jumps (0.5 s)
+    rt, strips = rec.column(paths.TASK_RING, "LineStrips2D:strips")
+    assert list(rt) == [0.0, 0.5]
+    centre = np.mean(np.array(strips[1][0])[:-1], axis=0)
+    assert centre == pytest.approx([0.0, -0.3], abs=1e-6)
+    _, instruction = rec.texts(paths.TASK_INSTRUCTION, "TextDocument:text")
+    assert instruction == ["Follow the target!"]
+    rt, result_line = rec.texts(paths.TASK_RESULT, "TextDocument:text")
+    assert rt[0] == pytest.approx(1.2) and "target +0.300 rad" in result_line[0]
+    assert rec.static[paths.TASK_SCREEN]
+
+
+def test_dynamic_task_shows_the_box_at_the_wall(tmp_path):
+    rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.5, operator="strike",
+                                               **{"environment.wall_enabled": True,
+                                                  "environment.wall_position": 0.3})
+    t, centres = rec.column(paths.TASK_BOX, "Boxes2D:centers")
+    assert list(t) == [0.0]
+    # the box's lower edge one cursor radius above the wall: cursor touches it at contact
+    lower = -(centres[0][0][1]) - BOX_HALF_SIZE[1]
+    assert lower == pytest.approx(0.3 + CURSOR_RADIUS)
+    _, line = rec.texts(paths.TASK_RESULT, "TextDocument:text")
+    assert line[0].startswith("hit: peak tool velocity")
+
+
+def test_cli_sim_rrd_matches_its_trace_csv(tmp_path):
+    rrd, csv = tmp_path / "sim.rrd", tmp_path / "sim.csv"
+    assert main(["sim", "--duration", "0.8", "--mode", "L", "--rrd", str(rrd), "--trace", str(csv)]) == 0
+    d = read_csv(csv)
+    rec = Recording(rrd)
+    for col in TRACED:
+        _, v = rec.scalars(paths.trace_path(col))
+        assert len(v) == len(d[col]) == 800
+        assert np.allclose(v, d[col], rtol=1e-9, atol=1e-12), col
+    _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
+    assert mode == [["L"]]
+
+
+def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
+    # `dyrac run`'s path: the loop on the real-time clock against node threads on the
+    # virtual bus, the consumer thread sending while it runs. Node threads share the GIL
+    # with the loop here, so inputs may come late; staleness is not the point.
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("tele-rt"),
+                                 "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000,
+                                 "operator.profile": "step"})
+    protocol = protocol_from(cfg)
+    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
+    buses = [open_bus(bc), open_bus(bc)]
+    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
+             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
+    stop = threading.Event()
+    th = threading.Thread(target=run_nodes, args=(nodes, RunnerSettings(sync_timeout=5.0), None, stop),
+                          daemon=True)
+    th.start()
+    path = tmp_path / "rt.rrd"
+    tele = RunTelemetry(Sinks(rrd=path), interval=0.05, realtime=True)
+    captured = {}
+
+    def attach(loop):
+        captured["clock"] = loop.clock
+        tele.attach(loop)
+
+    trace = Trace()
+    try:
+        result = run_on_bus(cfg, 0.4, realtime=True, trace=trace, observer=attach)
+    finally:
+        tele.finish(None)
+        stop.set()
+        th.join(5)
+        for b in buses:
+            b.shutdown()
+    assert result.cycles == 400 and tele.consumer.batches >= 3
+    rec = Recording(path)
+    assert rec.rows(paths.trace_path("handle_pos")) == 400
+    wake = captured["clock"].wake_times()[:400]
+    t, lateness = rec.scalars(paths.TIMING_LATENESS)
+    assert len(t) == 400
+    assert np.allclose(lateness, (wake - np.arange(400) * 0.001) * 1e6)
+    _, period = rec.scalars(paths.TIMING_PERIOD)
+    assert np.allclose(period[1:], np.diff(wake) * 1e6)
+    assert np.all(lateness >= -1e-6)
+
+
+def test_telemetry_errors_are_one_line_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    cases = [
+        (["sim", "--rrd", str(tmp_path / "missing" / "x.rrd")], "--rrd: folder"),
+        (["sim", "--connect", "http://example"], "is not a Rerun viewer URL"),
+        (["sim", "--connect", "rerun+http://127.0.0.1:9/proxy"], "no Rerun viewer is listening"),
+        (["sim", "--rrd", str(tmp_path / "x.rrd"), "--telemetry-interval", "0"], "--telemetry-interval"),
+    ]
+    for argv, text in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("dyrac sim: error: ") and text in err and err.count("\n") == 1, err
+
+
+def test_viewer_without_a_display_says_so(capsys, monkeypatch):
+    import telemetry.recording as recording
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(recording, "_listening", lambda host, port, timeout=0.5: False)
+    monkeypatch.setattr(recording.sys, "platform", "linux")
+    assert main(["sim", "--viewer", "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dyrac sim: error: --viewer: no display") and err.count("\n") == 1

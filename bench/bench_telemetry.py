@@ -50,19 +50,25 @@ VARIANTS = ("off", "end", "thread")
 def one_run(cfg: dict, seconds: float, variant: str, interval: float, folder: Path) -> dict:
     trace = Trace()
     t0 = time.perf_counter()
+    p0 = time.process_time()
     tele = None
     if variant != "off":
         tele = RunTelemetry(Sinks(rrd=folder / f"{variant}.rrd"),
                             interval=None if variant == "end" else interval)
         tele.show_sim_task(cfg)
     with SimBench.build(cfg) as bench:
+        c0 = time.thread_time()
         result = bench.run(cfg, seconds, trace=trace, observer=tele.attach if tele else None)
+        loop_cpu = time.thread_time() - c0
     if tele is not None:
         tele.finish(result)
     total = time.perf_counter() - t0
+    process_cpu = time.process_time() - p0
     if result.stop_reason:
         raise SystemExit(f"run stopped: {result.stop_reason}")
-    return {"cycles": result.cycles, "loop_us": result.wall_time_s / result.cycles * 1e6,
+    n = result.cycles
+    return {"cycles": n, "loop_us": result.wall_time_s / n * 1e6,
+            "loop_cpu_us": loop_cpu / n * 1e6, "process_cpu_us": process_cpu / n * 1e6,
             "total_us": total / result.cycles * 1e6,
             "batches": tele.consumer.batches if tele else 0,
             "consumer_cpu_us": tele.consumer.cpu_s / result.cycles * 1e6 if tele else 0.0}
@@ -87,6 +93,8 @@ def bench_lockstep(seconds: float, repeat: int, interval: float) -> dict:
         out["variants"][v] = {
             "cycles": runs[v][0]["cycles"], "batches": runs[v][0]["batches"],
             "consumer_cpu_us_per_cycle": min(r["consumer_cpu_us"] for r in runs[v]),
+            "loop_thread_cpu_us_per_cycle": min(r["loop_cpu_us"] for r in runs[v]),
+            "process_cpu_us_per_cycle": min(r["process_cpu_us"] for r in runs[v]),
             "loop_us_per_cycle": loop_us, "total_us_per_cycle": total_us,
             "loop_cost_us": loop_us - base_loop, "total_cost_us": total_us - base_total,
             "loop_ratio": loop_us / base_loop, "total_ratio": total_us / base_total}
@@ -146,6 +154,15 @@ def main() -> int:
         print(f"  {v:<8} {r['loop_us_per_cycle']:14.2f} {r['loop_cost_us']:+9.2f} {r['loop_ratio']:6.3f}   "
               f"{r['total_us_per_cycle']:14.2f} {r['total_cost_us']:+9.2f} {r['total_ratio']:6.3f}  "
               f"{r['batches']:>7}  {r['consumer_cpu_us_per_cycle']:8.2f}")
+    base = lk["variants"]["off"]
+    print("  CPU time per cycle (not disturbed by other processes' load): the loop's thread during "
+          "the run, and the whole process (all threads, Rerun's own included) from start to file closed")
+    print(f"  {'variant':<8} {'loop thread us':>14} {'cost':>9}   {'process us':>10} {'cost':>9}")
+    for v, r in lk["variants"].items():
+        print(f"  {v:<8} {r['loop_thread_cpu_us_per_cycle']:14.2f} "
+              f"{r['loop_thread_cpu_us_per_cycle'] - base['loop_thread_cpu_us_per_cycle']:+9.2f}   "
+              f"{r['process_cpu_us_per_cycle']:10.2f} "
+              f"{r['process_cpu_us_per_cycle'] - base['process_cpu_us_per_cycle']:+9.2f}")
     if "realtime" in result:
         print("real time (in-process bench on the real-time clock), wake-up lateness:")
         for v, r in result["realtime"].items():

@@ -50,6 +50,7 @@ class InProcessBus(can.BusABC):
         self._ready = threading.Condition()
         self._clock = clock or time.time
         self.overflows = 0
+        self.sent = 0  #: frames this bus put on the wire
         self._queue_size = queue_size
         super().__init__(channel=channel, **kwargs)
         with _channels_lock:
@@ -69,6 +70,7 @@ class InProcessBus(can.BusABC):
             raise can.CanOperationError("CAN FD frame on a bus opened without fd=True")
         msg.timestamp = self._clock()
         msg.channel = self._channel_name
+        self.sent += 1
         for peer in self._peers:
             if peer is not self:
                 peer._deliver(msg)

@@ -27,9 +27,9 @@ from .node import SimNode
 
 @dataclass(frozen=True)
 class RunnerSettings:
-    sync_timeout: float = 0.015  #: s without SYNC while ENABLED -> SYNC_LOST
+    sync_timeout: float = 0.010  #: s without SYNC while ENABLED -> SYNC_LOST
     idle_heartbeat: float = 0.010  #: s between status frames while no SYNC comes
-    poll: float = 0.002  #: s a node thread blocks on its bus at most
+    poll: float = 0.001  #: s a node thread blocks on its bus at most
 
 
 class NodeThread(threading.Thread):

@@ -9,6 +9,11 @@ per message, E2E outcomes, overruns) and the real-time clock's wake times
 handler on the two status receivers that appends a tuple when a node's
 state changes (every 10 ms at most, one comparison per status frame).
 
+The GIL. The consumer's Python work holds the interpreter lock, which the
+loop needs too. Between two columns it gives the lock up (``sleep(0)``), so
+a loop thread waking for its next deadline waits at most one column's send
+(a few hundred microseconds) instead of CPython's 5 ms switch interval.
+
 When it runs:
 
 * ``interval`` seconds of wall time (default :data:`DEFAULT_INTERVAL`): a
@@ -201,6 +206,7 @@ class LoopTelemetry:
                 if column != "t":
                     rec.send_columns(paths.trace_path(column), indexes=[index],
                                      columns=rr.Scalars.columns(scalars=rows[:, i]))
+                    time.sleep(0)  # let a waiting loop thread have the GIL between columns
             keep = (cycles.astype(np.int64) % self._decimate) == 0
             send_cursor(rec, cycles[keep].astype(np.int64) * self._period_ns,
                         rows[keep, cols.index("tool_pos")])

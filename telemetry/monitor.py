@@ -50,6 +50,7 @@ from dbc.e2e import E2EReceiver, E2EStatus
 from . import paths
 
 TIMEOUT_PERIODS = 3.0  #: a cyclic message missing this many cycle times is a timeout
+MIN_RATE_SPAN = 0.1  #: s of capture time at least behind a frames/s sample (shorter ones wait)
 _APPLICABLE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST)
 
 
@@ -286,20 +287,20 @@ class BusMonitor:
         }
 
     def _health(self) -> None:
+        """A health sample: errors at every batch, frames/s over windows of MIN_RATE_SPAN s or more."""
         if self._batch_t0 is None:
             return
         span = self._last_cap - self._batch_t0
-        by_name = {t.codec.name: t for t in self._tracks.values()}
-        if span > 0:
+        bench = self.cycle * self.period if self.cycle is not None else math.nan
+        index = self._index(np.array([self._last_cap]), None if math.isnan(bench) else np.array([bench]))
+        errors = [float(v) for v in self.errors().values()]
+        self.rec.send_columns(paths.BUS_ERRORS, indexes=index,
+                              columns=rr.Scalars.columns(scalars=errors).partition([len(errors)]))
+        if span >= MIN_RATE_SPAN:
+            by_name = {t.codec.name: t for t in self._tracks.values()}
             fps = [by_name[n].batch_frames / span for n in self._names]
-            bench = self.cycle * self.period if self.cycle is not None else math.nan
-            index = self._index(np.array([self._last_cap]),
-                                None if math.isnan(bench) else np.array([bench]))
             self.rec.send_columns(paths.BUS_RX_FPS, indexes=index,
                                   columns=rr.Scalars.columns(scalars=fps).partition([len(fps)]))
-            errors = [float(v) for v in self.errors().values()]
-            self.rec.send_columns(paths.BUS_ERRORS, indexes=index,
-                                  columns=rr.Scalars.columns(scalars=errors).partition([len(errors)]))
             for t in self._tracks.values():
                 t.batch_frames = 0
             self._batch_t0 = self._last_cap
@@ -319,13 +320,23 @@ class BusMonitor:
         }
 
 
-def monitor_frames(monitor: BusMonitor, frames: Iterable[can.Message], flush_every: int = 100_000,
-                   until: float | None = None) -> None:
-    """Feed a finite source (a log) to ``monitor``; ``until`` limits the capture time (s)."""
+def monitor_frames(monitor: BusMonitor, frames: Iterable[can.Message], interval: float = 0.25,
+                   until: float | None = None, flush_every: int = 100_000) -> None:
+    """Feed a finite source (a log) to ``monitor``, as fast as it reads.
+
+    A batch (and a health sample) every ``interval`` s of capture time, or
+    every ``flush_every`` frames; ``until`` limits the capture time (s).
+    """
     n = 0
+    next_flush = interval
     for msg in frames:
-        if until is not None and monitor._t0 is not None and msg.timestamp - monitor._t0 > until:
-            break
+        if monitor._t0 is not None:
+            cap = msg.timestamp - monitor._t0
+            if until is not None and cap > until:
+                break
+            if cap >= next_flush:
+                monitor.flush()
+                next_flush = cap + interval
         monitor.feed(msg)
         n += 1
         if n % flush_every == 0:

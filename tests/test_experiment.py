@@ -467,6 +467,27 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
     assert (out / "trials.csv").read_text() == (tmp_path / "whole" / "trials.csv").read_text()
 
 
+def test_each_trial_is_shown_in_the_rerun_task_view(tmp_path):
+    from telemetry.readback import Recording
+
+    rdir = tmp_path / "rrd"
+    r = dyrac("experiment", "--out", str(tmp_path / "s"), "--participants", "1", "--phases",
+              "reference", "--trials-per-block", "2", "--rrd", str(rdir), "--quiet", "--no-traces")
+    assert r.returncode == 0, r.stderr
+    assert len(list(rdir.glob("P01_reference_b*.rrd"))) == 6
+    rec = Recording(rdir / "P01_reference_b4_DR.rrd")
+    t, results = rec.texts("task/result", "TextDocument:text")
+    shown = [x for x in results if x]
+    assert len(shown) == 2 and all("output velocity" in x and "rad/s" in x for x in shown)
+    _, lines = rec.texts("task/instruction", "TextDocument:text")
+    assert "Hit the target!" in lines and "Go to the start position" in lines
+    assert rec.rows("task/target/box") >= 2 and rec.rows("task/cursor") > 0
+    pr = Recording(rdir / "P01_reference_b1_PR.rrd")
+    _, results = pr.texts("task/result", "TextDocument:text")
+    assert any("travel time" in x or "not settled" in x for x in results if x)
+    assert pr.rows("task/target/ring") >= 2
+
+
 def test_block_prompt_names_the_block_and_where_it_resumes(protocol):
     from experiment.bench_session import block_prompt
 

@@ -225,26 +225,80 @@ def test_killed_node_the_loop_halts_and_says_why(tmp_path, nodes):
     assert s["cycles"] < 60000
 
 
-def test_killed_loop_the_node_goes_to_its_safe_state(tmp_path, nodes):
-    nodes("--node", "all", "--operator", "step", "--sync-timeout", "0.05")
-    listener = can.Bus(interface="socketcan", channel="vcan0", fd=True,
-                       can_filters=[{"can_id": 0x702, "can_mask": 0x7FF, "extended": False}])
+IN_GUEST = os.environ.get("DYRAC_VCAN_GUEST") == "1"
+
+
+def _kill_loop_once(nodes_start, sync_timeout: float) -> float | None:
+    """Run the loop, SIGKILL it mid-motion; seconds from its last SYNC to the node's FAULT.
+
+    Both instants are kernel receive timestamps of an independent listener socket.
+    None if the node faulted before the kill (a guest-kernel stall longer than the
+    sync timeout), which says nothing about the reaction to a kill.
+    """
+    listener = can.Bus(interface="socketcan", channel="vcan0", fd=True, can_filters=[
+        {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x080, 0x702)])
+    ecu = nodes_start("--node", "actuator", "--sync-timeout", str(sync_timeout))
+    hdl = nodes_start("--node", "handle", "--operator", "step", "--sync-timeout", "5")
     proc = subprocess.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
                                      "--clock", "lockstep", "--duration", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    codec = PROTOCOL.ACTUATOR_STATUS
     try:
-        enabled = listen_status(listener, 0x702, time.monotonic() + 30.0, stop_on=NodeState.ENABLED)
-        assert any(s == NodeState.ENABLED for _, s, _ in enabled)
+        enabled_at = None
+        last_sync = None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            m = listener.recv(0.1)
+            if m is not None and m.arbitration_id == 0x080:
+                last_sync = m.timestamp
+            elif m is not None and m.arbitration_id == 0x702:
+                state, _ = codec.decode(bytes(m.data))
+                if state == NodeState.ENABLED and enabled_at is None:
+                    enabled_at = time.monotonic()
+                if state == NodeState.FAULT:
+                    return None
+            if enabled_at is not None and time.monotonic() - enabled_at > 1.0:
+                break  # mid-motion: the step starts at 0.5 s of bench time
+        assert enabled_at is not None, "the actuator never reported ENABLED"
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        t_kill = time.monotonic()
-        after = listen_status(listener, 0x702, t_kill + 2.0)
+        t_end = time.monotonic() + 3.0
+        while time.monotonic() < t_end:
+            m = listener.recv(0.1)
+            if m is None:
+                continue
+            if m.arbitration_id == 0x080:
+                last_sync = m.timestamp
+            elif codec.decode(bytes(m.data))[0] == NodeState.FAULT:
+                assert Fault(codec.decode(bytes(m.data))[1]) & Fault.SYNC_LOST
+                assert last_sync is not None
+                return m.timestamp - last_sync
+        raise AssertionError("the actuator never reported FAULT after the loop was killed")
     finally:
         if proc.poll() is None:
             proc.kill()
         listener.shutdown()
-    faults = [(t, f) for t, s, f in after if s == NodeState.FAULT]
-    assert faults, after[:5]
-    assert Fault.SYNC_LOST in faults[0][1]
-    # the node keeps telling its safe state without a loop (idle heartbeat)
-    assert len(faults) >= 5
+        ecu.stop()
+        hdl.stop()
+
+
+def test_killed_loop_the_node_reports_its_safe_state_within_25ms(nodes):
+    """SIGKILL of the loop mid-motion: the actuator's FAULT is on the bus within 25 ms.
+
+    The figure needs real time: on a native vcan the node runs with its default
+    SYNC supervision (10 ms) and the bound is asserted. Inside a guest kernel,
+    whose stalls exceed 10 ms, the supervision is set to 200 ms and the test
+    checks the behaviour (FAULT with SYNC_LOST, reported without a loop) and
+    prints the latency.
+    """
+    timeout = 0.2 if IN_GUEST else 0.010
+    measured = [_kill_loop_once(nodes, timeout) for _ in range(3)]
+    got = [m for m in measured if m is not None]
+    assert got, f"every try faulted before the kill: {measured}"
+    print(f"\nloop killed -> actuator FAULT on the bus after "
+          f"{', '.join(f'{x * 1e3:.1f} ms' for x in got)} (SYNC supervision {timeout * 1e3:g} ms"
+          f"{', guest kernel' if IN_GUEST else ''})")
+    if IN_GUEST:
+        assert all(timeout <= x <= timeout + 0.3 for x in got)
+    else:
+        assert max(got) <= 0.025

@@ -58,8 +58,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="show each block live in a Rerun viewer (spawned, or the one on port 9876)")
     t.add_argument("--connect", metavar="URL", nargs="?", const="default",
                    help="stream each block to a Rerun viewer already running")
-    t.add_argument("--recordings", action="store_true",
-                   help="write one Rerun recording per block to OUT/rerun/")
+    t.add_argument("--rrd", metavar="DIR",
+                   help="write one Rerun recording per block into DIR (P01_reference_b1_PR.rrd, ...)")
     p.set_defaults(run=run)
 
 
@@ -82,8 +82,8 @@ def parse_phases(text: str) -> tuple[str, ...]:
     return tuple(p for p in PHASES if p in out)
 
 
-def _telemetry_factory(args: argparse.Namespace, out: str, realtime: bool) -> Any:
-    if not (args.viewer or args.connect or args.recordings):
+def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
+    if not (args.viewer or args.connect or args.rrd):
         return None
     from pathlib import Path
 
@@ -91,13 +91,13 @@ def _telemetry_factory(args: argparse.Namespace, out: str, realtime: bool) -> An
     from telemetry.session import RunTelemetry
 
     connect = DEFAULT_URL if args.connect == "default" else args.connect
-    rdir = Path(out) / "rerun"
-    if args.recordings:
+    rdir = Path(args.rrd) if args.rrd else None
+    if rdir is not None:
         rdir.mkdir(parents=True, exist_ok=True)
     live = bool(args.viewer or connect)
 
     def make(participant: int, spec: Any) -> Any:
-        rrd = rdir / f"P{participant:02d}_{spec.key}.rrd" if args.recordings else None
+        rrd = rdir / f"P{participant:02d}_{spec.key}.rrd" if rdir is not None else None
         interval = 0.25 if (realtime or live) else None
         return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval)
 
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     traces = not args.no_traces
-    telemetry_wanted = bool(args.viewer or args.connect or args.recordings)
+    telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)
     if args.participant is not None or args.interface or args.channel:
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     old = signal.signal(signal.SIGTERM, on_term)
     try:
         summary = run_simulated_study(args.out, cfg, protocol, options, progress=not args.quiet,
-                                      telemetry=_telemetry_factory(args, args.out, realtime=False))
+                                      telemetry=_telemetry_factory(args, realtime=False))
     except StudyMismatch as exc:
         raise UsageError(str(exc)) from None
     finally:
@@ -181,7 +181,7 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
     try:
         s = run_bench_session(args.out, cfg, protocol, args.participant, options,
                               listeners=[ConsoleListener()],
-                              telemetry=_telemetry_factory(args, args.out, realtime=True))
+                              telemetry=_telemetry_factory(args, realtime=True))
     except StudyMismatch as exc:
         raise UsageError(str(exc)) from None
     except EOFError:

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                             return
                         yield m
 
-                monitor_frames(monitor, until_stopped(), until=args.duration)
+                monitor_frames(monitor, until_stopped(), interval=interval, until=args.duration)
             else:
                 bus = open_bus(bus_config(cfg))
                 enlarge_receive_buffer(bus)

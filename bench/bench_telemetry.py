@@ -14,8 +14,12 @@ Variants with telemetry write an ``.rrd`` file in a temporary folder:
 
 Per variant: the loop's wall time per cycle (the run alone) and the total per
 cycle (attach + run + last batch + closing the file), the best of
-``--repeat`` runs (the one least disturbed by the rest of the machine). The cost of telemetry is the difference to ``off``, in
-us per cycle, and the ratio. Target: <= 5 us per cycle for the loop.
+``--repeat`` runs (the one least disturbed by the rest of the machine); the
+cost of telemetry is the difference to ``off``, in us per cycle, and the
+ratio. Target: <= 5 us per cycle for the loop. Wall time on a shared machine
+moves by several us per cycle from run to run, so the script also prints CPU
+time: the loop thread's during the run, the consumer's, and the whole
+process's (Rerun's encoder threads and the file included).
 
 ``--realtime`` adds runs of the in-process bench on the real-time clock (the
 nodes answer within the cycle, no node threads), with and without the
@@ -32,7 +36,6 @@ import argparse
 import json
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -114,8 +117,10 @@ def bench_realtime(seconds: float, interval: float) -> dict:
             tele = RunTelemetry(Sinks(rrd=Path(tmp) / "rt.rrd"), interval) if variant == "thread" else None
             with SimBench.build(cfg) as bench:
                 period = bench.master.period
-                loop = TeleopLoop(bench.master, make_controller(cfg), RealTimeClock(period, cfg["loop"]["spin"]),
-                                  loop_settings(cfg, realtime=True), Trace(), after_sync=bench.service_nodes)
+                clock = RealTimeClock(period, cfg["loop"]["spin"])
+                loop = TeleopLoop(bench.master, make_controller(cfg), clock,
+                                  loop_settings(cfg, realtime=True), Trace(),
+                                  after_sync=bench.service_nodes)
                 if tele is not None:
                     tele.attach(loop)
                 result = loop.run(round(seconds / period))

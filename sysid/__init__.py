@@ -27,9 +27,9 @@ measurement.
 Mode A is not linear: its stiffness follows the handle speed, so its
 resonance depends on the excitation amplitude (a larger motion is faster,
 hence softer, hence resonates lower): about 13.9 Hz at 0.02 rad, 9.8 Hz at
-0.05 rad (the default), 7.9 Hz at 0.1 rad, and the paper's 6.5 Hz near
-0.25 rad, where the resonant torque exceeds the handle's 10 N m limit (see
-:func:`sysid.experiment.amplitude_study`).
+0.05 rad (the default, 7.3 N m peak torque), 7.9 Hz at 0.1 rad,
+and the paper's 6.5 Hz near 0.25 rad; from 0.1 rad on the resonant torque
+exceeds the handle's 10 N m limit (see :func:`sysid.experiment.amplitude_study`).
 
 Modules: :mod:`sysid.experiment` (the runs), :mod:`sysid.estimate`,
 :mod:`sysid.model`, :mod:`sysid.plot` (``bode.png``, ``bode.csv``).

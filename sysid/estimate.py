@@ -29,9 +29,12 @@ class FrequencyResponse:
     def magnitude(self) -> np.ndarray:
         return np.abs(self.h)
 
-    @property
-    def phase_deg(self) -> np.ndarray:
-        return np.degrees(np.unwrap(np.angle(self.h)))
+    def phase_deg(self, sel: np.ndarray | None = None) -> np.ndarray:
+        """Phase in degrees over the bins ``sel`` (all by default), unwrapped from the first,
+        which is kept within +-180 deg."""
+        h = self.h if sel is None else self.h[sel]
+        ph = np.degrees(np.unwrap(np.angle(h)))
+        return ph - 360.0 * np.round(ph[0] / 360.0) if len(ph) else ph
 
 
 def frf(x: np.ndarray, y: np.ndarray, fs: float, resolution: float) -> FrequencyResponse:

@@ -121,8 +121,7 @@ def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any
     ex.check()
     over = {"operator.profile": "chirp", "impedance.mode": mode, "bus.interface": interface,
             "environment.wall_enabled": False}
-    base = cfg if cfg is not None else load_config()
-    cfg = load_config(overrides=over) if cfg is None else _with(base, over)
+    cfg = load_config(overrides=over) if cfg is None else _with(cfg, over)
     arm = cfg["operator"]["chirp"]
     op = chirp(start=ex.start, amplitude=ex.amplitude, f0=ex.f0, f1=ex.f1, sweep_time=ex.sweep_time,
                arm_stiffness=arm["arm_stiffness"], arm_damping=arm["arm_damping"])

@@ -31,7 +31,7 @@ def write_csv(results: list[SysidResult], path: str | Path) -> None:
         if r.impedance.f.shape != f.shape or not np.allclose(r.impedance.f, f):
             raise ValueError("every mode must use the same frequency bins")
         z, tx = r.impedance, r.tool
-        cols += [z.magnitude[sel], z.phase_deg[sel], z.coherence[sel], tx.magnitude[sel]]
+        cols += [z.magnitude[sel], z.phase_deg(sel), z.coherence[sel], tx.magnitude[sel]]
         header += [f"{r.mode}_z_mag", f"{r.mode}_z_phase_deg", f"{r.mode}_z_coherence",
                    f"{r.mode}_tool_mag"]
         if r.model is not None:
@@ -56,7 +56,8 @@ def write_png(results: list[SysidResult], path: str | Path) -> None:
         sel = (z.f >= ex.f0) & (z.f <= ex.f1)
         label = f"{NAMES.get(r.mode, r.mode)}: measured, peak {r.resonance_hz:.2f} Hz"
         ax_m.loglog(z.f[sel], z.magnitude[sel], color=c, lw=1.4, label=label)
-        ax_p.semilogx(z.f[sel], z.phase_deg[sel], color=c, lw=1.2)
+        phase_m = z.phase_deg(sel)
+        ax_p.semilogx(z.f[sel], phase_m, color=c, lw=1.2)
         ax_t.loglog(tx.f[sel], tx.magnitude[sel], color=c, lw=1.4,
                     label=f"{r.mode}: measured, peak {r.tool_resonance_hz:.2f} Hz")
         if r.model is not None:
@@ -65,7 +66,7 @@ def write_png(results: list[SysidResult], path: str | Path) -> None:
             phase = np.degrees(np.unwrap(np.angle(r.analytic_impedance)))
             # same branch as the measured phase at the first common frequency
             shift = 360.0 * np.round((np.interp(z.f[sel][0], r.analytic_f, phase)
-                                      - z.phase_deg[sel][0]) / 360.0)
+                                      - phase_m[0]) / 360.0)
             ax_p.semilogx(r.analytic_f, phase - shift, color=c, ls="--", lw=1.0)
             ax_t.loglog(r.analytic_f, np.abs(r.analytic_tool), color=c, ls="--", lw=1.2,
                         label=f"{r.mode}: analytic, peak {r.analytic_tool_resonance_hz:.2f} Hz")

@@ -5,7 +5,7 @@ How the pieces fit (the loop never calls Rerun)::
     TeleopLoop --row per cycle--> loop.trace.Trace
         |                              |
         | status handler (state        | rows_since(n), every `interval` s wall
-        | changes, a list append)      v
+        | changes, a deque append)     v
         +-----------------------> LoopTelemetry (its own thread)  --send_columns-->  Rerun
                                    + endpoint counters, clock wake times,            (.rrd file,
                                      TaskView events                                  live viewer)

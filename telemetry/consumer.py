@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -87,7 +88,8 @@ class LoopTelemetry:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self._state_events: list[tuple[int, str, int, int]] = []
+        self._state_events: deque[tuple[int, str, int, int]] = deque()  # appended by the loop
+        self._hooks: list[tuple[Any, Any]] = []  # (receiver, its previous handler)
         self._stop_logged = False
         self._wake_sent = 0
         self._last_wake: float | None = None
@@ -95,6 +97,11 @@ class LoopTelemetry:
         self._last_wall = 0.0
         self._missing_total = 0
         self._finished = False
+
+    @property
+    def period(self) -> float:
+        """The loop's cycle period, s (known once attached)."""
+        return self._period
 
     # -- set-up ----------------------------------------------------------------------
     def attach(self, loop: TeleopLoop) -> None:
@@ -128,6 +135,7 @@ class LoopTelemetry:
 
     def _watch(self, name: str, rx: Any, trace: Any) -> None:
         previous = rx.handler
+        self._hooks.append((rx, previous))
         last: list[tuple | None] = [None]
         events = self._state_events
         rows0 = self._rows0
@@ -275,7 +283,9 @@ class LoopTelemetry:
 
     def _events(self) -> None:
         events = self._state_events
-        taken, events[:] = events[:], []
+        taken = []
+        while events:  # deque.popleft is atomic: the loop may append meanwhile
+            taken.append(events.popleft())
         for cycle, node, state, faults in taken:
             text = _node_text(state, faults)
             t = self._t(cycle)
@@ -306,6 +316,8 @@ class LoopTelemetry:
         if self._thread is not None:
             self._thread.join()
         with self._lock:
+            for rx, previous in self._hooks:
+                rx.handler = previous
             self._pump(final_cycles=None if result is None else result.cycles)
             if result is not None:
                 t = self._t(result.cycles)

@@ -22,8 +22,10 @@ outage of a cyclic message longer than :data:`TIMEOUT_PERIODS` cycle times,
 counted once per outage: when the message comes back, or at a batch while
 the rest of the bus goes on without it. Gaps are measured in bench time
 while the SYNC counter advances (a lockstep run slower or faster than real
-time is judged on its own clock), else in capture time (SYNC stopped). Node state changes (the ``*_STATUS`` frames) are logged as
-events.
+time is judged on its own clock), else in capture time (SYNC stopped), where
+a period counts as at least :data:`CAPTURE_PERIOD_FLOOR` (a lockstep loop may
+pause within one cycle for milliseconds of wall time). Node state changes
+(the ``*_STATUS`` frames) are logged as events.
 
 On a real CAN bus a listening controller still acknowledges frames; put the
 adapter in listen-only mode if even that must not happen (on SocketCAN:
@@ -51,6 +53,9 @@ from . import paths
 
 TIMEOUT_PERIODS = 3.0  #: a cyclic message missing this many cycle times is a timeout
 MIN_RATE_SPAN = 0.1  #: s of capture time at least behind a frames/s sample (shorter ones wait)
+#: s: in capture time (SYNC not advancing) a period counts as at least this long, since a
+#: lockstep loop may pause for milliseconds of wall time within one cycle
+CAPTURE_PERIOD_FLOOR = 0.1
 _APPLICABLE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST)
 
 
@@ -176,18 +181,21 @@ class BusMonitor:
             self._state_event(track, cap, bench, values)
 
     @staticmethod
-    def _gap(track: _Track, cap: float, bench: float) -> float:
-        """Time since the message's last frame: bench time while SYNC advances, else capture time."""
-        if track.last_time is None:
-            return 0.0
+    def _late(track: _Track, cap: float, bench: float) -> bool:
+        """The message's last frame is more than TIMEOUT_PERIODS periods ago.
+
+        In bench time while SYNC advances; else in capture time, with the period
+        at least CAPTURE_PERIOD_FLOOR.
+        """
+        if track.last_time is None or not track.period_s:
+            return False
         lb = track.last_bench
         if lb is not None and not math.isnan(lb) and not math.isnan(bench) and bench > lb:
-            return bench - lb
-        return cap - track.last_time
+            return bench - lb > TIMEOUT_PERIODS * track.period_s + 1e-9
+        return cap - track.last_time > TIMEOUT_PERIODS * max(track.period_s, CAPTURE_PERIOD_FLOOR)
 
     def _timeout_check(self, track: _Track, cap: float, bench: float) -> None:
-        if track.period_s and not track.out and \
-                self._gap(track, cap, bench) > TIMEOUT_PERIODS * track.period_s + 1e-9:
+        if not track.out and self._late(track, cap, bench):
             track.stats.timeouts += 1
         track.out = False
         track.last_time, track.last_bench = cap, bench
@@ -196,8 +204,7 @@ class BusMonitor:
         """Count cyclic messages silent for too long while the bus goes on (once per outage)."""
         bench = self.cycle * self.period if self.cycle is not None else math.nan
         for track in self._tracks.values():
-            if track.period_s and not track.out and track.last_time is not None and \
-                    self._gap(track, self._last_cap, bench) > TIMEOUT_PERIODS * track.period_s + 1e-9:
+            if not track.out and self._late(track, self._last_cap, bench):
                 track.stats.timeouts += 1
                 track.out = True
 

@@ -44,17 +44,19 @@ class Sinks:
         return bool(self.viewer or self.connect)
 
 
-def add_telemetry_options(p: argparse.ArgumentParser) -> None:
+def add_telemetry_options(p: argparse.ArgumentParser, subject: str = "run") -> None:
+    """``--rrd``, ``--viewer``, ``--connect``, ``--telemetry-interval`` (``subject``: run or bus)."""
     g = p.add_argument_group("telemetry (Rerun)")
-    g.add_argument("--rrd", metavar="FILE.rrd", help="save a Rerun recording of the run")
+    g.add_argument("--rrd", metavar="FILE.rrd", help=f"save a Rerun recording of the {subject}")
     g.add_argument("--viewer", action="store_true",
-                   help=f"show the run live in a Rerun viewer: the one listening on port "
+                   help=f"show the {subject} live in a Rerun viewer: the one listening on port "
                         f"{DEFAULT_PORT}, else a new one")
     g.add_argument("--connect", metavar="URL", nargs="?", const=DEFAULT_URL,
                    help=f"stream to a Rerun viewer already running (default URL {DEFAULT_URL})")
-    g.add_argument("--telemetry-interval", type=float, metavar="SECONDS",
-                   help="wall time between telemetry batches (default 0.25; lockstep runs "
-                        "writing only --rrd send one batch at the end)")
+    interval_help = ("wall time between telemetry batches (default 0.25; lockstep runs writing "
+                     "only --rrd send one batch at the end)") if subject == "run" else \
+        "time between batches: wall time on a bus, capture time in a log (default 0.25)"
+    g.add_argument("--telemetry-interval", type=float, metavar="SECONDS", help=interval_help)
 
 
 def sinks_from(args: argparse.Namespace) -> Sinks:

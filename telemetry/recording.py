@@ -78,7 +78,7 @@ def spawn_viewer(recording: rr.RecordingStream, port: int = DEFAULT_PORT,
                                                  or os.environ.get("WAYLAND_DISPLAY")):
         raise TelemetryError("--viewer: no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY "
                              "are unset); write a recording with --rrd FILE, or stream to a viewer "
-                             f"running elsewhere with --connect URL")
+                             "running elsewhere with --connect URL")
     exe = _viewer_executable()
     if exe is None:
         raise TelemetryError("--viewer: the rerun viewer executable is not installed "

@@ -93,7 +93,7 @@ class RunTelemetry:
         if self._sim is None or not trace.rows:
             return
         d = trace.as_dict()
-        t_end = result.cycles * self.consumer._period
+        t_end = result.cycles * self.consumer.period
         if self._sim["kind"] == "dynamic":
             hit = np.nonzero(d["tool_pos"] >= self._sim["wall"])[0]
             before = d["tool_vel"][: hit[0] + 1] if len(hit) else d["tool_vel"]

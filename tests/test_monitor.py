@@ -161,19 +161,19 @@ def test_health_counts_crc_counter_unknown_and_error_frames(tmp_path):
     sync = PROTOCOL.SYNC
     monitor.feed(can.Message(timestamp=0.0, arbitration_id=sync.frame_id, data=sync.encode(0, 0),
                              is_fd=True, is_extended_id=False))
+    # one SYNC only: gaps count in capture time, a period at least CAPTURE_PERIOD_FLOOR
     for i, (ctr, t, bad) in enumerate([(0, 0.001, False), (1, 0.002, False), (1, 0.003, False),
                                        (2, 0.004, True), (9, 0.005, False), (2, 0.006, False),
-                                       (4, 0.010, False)]):
+                                       (4, 0.5, False)]):
         monitor.feed(frame(ctr, t, bad))
-    monitor.feed(frame(0, 0.011, arbitration_id=0x7AB))
-    monitor.feed(can.Message(timestamp=0.012, is_error_frame=True, arbitration_id=0x20000004, data=b""))
+    monitor.feed(frame(0, 0.51, arbitration_id=0x7AB))
+    monitor.feed(can.Message(timestamp=0.52, is_error_frame=True, arbitration_id=0x20000004, data=b""))
     monitor.flush()
     close_recording(rec)
     e = monitor.errors()
     st = monitor.summary()["messages"]["JOINT_STATE"]["e2e"]
     assert st == {"OK": 3, "REPEATED": 1, "ERROR": 1, "WRONG_SEQUENCE": 1, "OK_SOME_LOST": 1}
-    # timeouts: JOINT_STATE's 4 ms gap (> 3 cycle times), and SYNC silent since 0 while the
-    # bus went on to 12 ms
+    # timeouts: JOINT_STATE's 0.494 s gap, and SYNC silent since 0 while the bus went on to 0.52 s
     assert e == {"crc_errors": 1, "counter_errors": 2, "lost_frames": 1, "timeouts": 2,
                  "error_frames": 1, "unknown_ids": 1}
     assert monitor.summary()["messages"]["SYNC"]["timeouts"] == 1

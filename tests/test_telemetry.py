@@ -207,3 +207,38 @@ def test_viewer_without_a_display_says_so(capsys, monkeypatch):
     assert main(["sim", "--viewer", "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("dyrac sim: error: --viewer: no display") and err.count("\n") == 1
+
+
+def test_cli_run_rrd_against_node_threads(tmp_path):
+    # `dyrac run --rrd` as a user runs it, the simulated nodes serving in threads on the
+    # same virtual channel (the vcan tier does the same across processes)
+    ch = channel("tele-run")
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": ch,
+                                 "operator.profile": "step"})
+    protocol = protocol_from(cfg)
+    bc = BusConfig(interface="virtual", channel=ch)
+    buses = [open_bus(bc), open_bus(bc)]
+    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
+             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
+    stop = threading.Event()
+    th = threading.Thread(target=run_nodes, args=(nodes, RunnerSettings(sync_timeout=5.0), None, stop),
+                          daemon=True)
+    th.start()
+    rrd, csv = tmp_path / "run.rrd", tmp_path / "run.csv"
+    try:
+        code = main(["run", "--interface", "virtual", "--channel", ch, "--clock", "lockstep",
+                     "--duration", "0.6", "--mode", "H", "--rrd", str(rrd), "--trace", str(csv)])
+    finally:
+        stop.set()
+        th.join(5)
+        for b in buses:
+            b.shutdown()
+    assert code == 0
+    d = read_csv(csv)
+    rec = Recording(rrd)
+    t, v = rec.scalars(paths.trace_path("handle_pos"))
+    assert len(t) == 600 and np.allclose(v, d["handle_pos"], rtol=0, atol=1e-12)
+    _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
+    assert mode == [["H"]]
+    _, texts = rec.texts(paths.EVENTS)
+    assert "lockstep clock" in texts[0] and texts[-1].startswith("run ended after 600 cycles")

@@ -30,7 +30,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
     p.add_argument("--classic", action="store_true", help="open the bus as classic CAN (no FD)")
-    add_telemetry_options(p)
+    add_telemetry_options(p, subject="bus")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(run=run)
 

@@ -51,7 +51,6 @@ def bench_codec(n: int) -> list[dict]:
     db = protocol.database
     rows = []
     for codec in protocol.messages:
-        msg = db.get_message_by_frame_id(codec.frame_id)
         values = sample_values(codec)
         data = codec.encode(7, *values)
         named = {"CRC": data[0] | (data[1] << 8), "Counter": 7}

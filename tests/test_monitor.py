@@ -162,9 +162,9 @@ def test_health_counts_crc_counter_unknown_and_error_frames(tmp_path):
     monitor.feed(can.Message(timestamp=0.0, arbitration_id=sync.frame_id, data=sync.encode(0, 0),
                              is_fd=True, is_extended_id=False))
     # one SYNC only: gaps count in capture time, a period at least CAPTURE_PERIOD_FLOOR
-    for i, (ctr, t, bad) in enumerate([(0, 0.001, False), (1, 0.002, False), (1, 0.003, False),
-                                       (2, 0.004, True), (9, 0.005, False), (2, 0.006, False),
-                                       (4, 0.5, False)]):
+    for ctr, t, bad in [(0, 0.001, False), (1, 0.002, False), (1, 0.003, False),
+                        (2, 0.004, True), (9, 0.005, False), (2, 0.006, False),
+                        (4, 0.5, False)]:
         monitor.feed(frame(ctr, t, bad))
     monitor.feed(frame(0, 0.51, arbitration_id=0x7AB))
     monitor.feed(can.Message(timestamp=0.52, is_error_frame=True, arbitration_id=0x20000004, data=b""))

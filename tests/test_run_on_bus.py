@@ -22,7 +22,8 @@ from sim_ecu.runner import RunnerSettings, run_nodes
 from .helpers import channel
 
 
-def serve(cfg, stop, settings=RunnerSettings(sync_timeout=5.0)):
+def serve(cfg, stop, settings=None):
+    settings = settings or RunnerSettings(sync_timeout=5.0)
     protocol = protocol_from(cfg)
     bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
     buses = [open_bus(bc), open_bus(bc)]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from typing import Any
 
 import numpy as np
@@ -46,3 +49,20 @@ def describe(s: dict[str, Any]) -> str:
     if s.get("stop_reason"):
         lines.append(f"stopped: {s['stop_reason']}")
     return "\n".join(lines)
+
+
+def report_run(args: argparse.Namespace, result: RunResult, trace: Trace,
+               cfg: dict[str, Any]) -> int:
+    """Write the trace, print the summary (text or ``--json``); exit status 1 if halted."""
+    if args.trace:
+        trace.to_csv(args.trace)
+    summary = run_summary(result, trace, cfg)
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(describe(summary))
+    if result.stop_reason:
+        print(f"dyrac {args.command}: stopped: {result.stop_reason}", file=sys.stderr)
+        return 1
+    return 0

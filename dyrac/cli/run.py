@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import threading
 
 from loop.trace import Trace
@@ -12,8 +11,8 @@ from telemetry.options import add_telemetry_options, run_telemetry
 
 from ..bench import run_on_bus
 from ..config import load_config
-from .common import UsageError, add_bus, add_run_options, check_duration, overrides, print_json
-from .report import describe, run_summary
+from .common import UsageError, add_bus, add_run_options, check_duration, overrides
+from .report import report_run
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -55,14 +54,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    if args.trace:
-        trace.to_csv(args.trace)
-    summary = run_summary(result, trace, cfg)
-    if args.json:
-        print_json(summary)
-    else:
-        print(describe(summary))
-    if result.stop_reason:
-        print(f"dyrac run: stopped: {result.stop_reason}", file=sys.stderr)
-        return 1
-    return 0
+    return report_run(args, result, trace, cfg)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from loop.trace import Trace
 from sim_ecu.operators import PROFILES
@@ -11,8 +10,8 @@ from telemetry.options import add_telemetry_options, run_telemetry
 
 from ..bench import SimBench
 from ..config import load_config
-from .common import add_run_options, check_duration, overrides, print_json
-from .report import describe, run_summary
+from .common import add_run_options, check_duration, overrides
+from .report import report_run
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -42,14 +41,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if tele is not None:
             tele.finish(result)
-    if args.trace:
-        trace.to_csv(args.trace)
-    summary = run_summary(result, trace, cfg)
-    if args.json:
-        print_json(summary)
-    else:
-        print(describe(summary))
-    if result.stop_reason:
-        print(f"dyrac sim: stopped: {result.stop_reason}", file=sys.stderr)
-        return 1
-    return 0
+    return report_run(args, result, trace, cfg)

@@ -274,10 +274,11 @@ def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0)
         for stat in ("median", m.best_name):
             for first, second, hp, hd in PAIRS:
                 hyp = hp if m.task == "precision" else hd
-                both = [p for p in participants if (m.name, first, p) in cells and (m.name, second, p) in cells]
+                both = [p for p in participants
+                        if (m.name, first, p) in cells and (m.name, second, p) in cells]
                 key = "median" if stat == "median" else "best"
-                d = np.array([getattr(cells[(m.name, first, p)], key) - getattr(cells[(m.name, second, p)], key)
-                              for p in both])
+                d = np.array([getattr(cells[(m.name, first, p)], key)
+                              - getattr(cells[(m.name, second, p)], key) for p in both])
                 if len(d) < 2:
                     pairs.append(PairResult(m.name, stat, first, second, hyp, len(d), math.nan,
                                             (math.nan, math.nan), math.nan, "n/a"))
@@ -320,11 +321,14 @@ def pair_rows(a: Analysis) -> list[dict[str, Any]]:
     return out
 
 
+_UNSETTLED_TEXT = {"bound": "their lower bounds", "drop": "missing"}
+
+
 def markdown(a: Analysis, title: str = "Study analysis") -> str:
     """All tables in the paper's form, and the hypotheses' verdicts."""
     lines = [f"# {title}", "",
              f"{len(a.participants)} participants. Counted precision trials that never settled: "
-             f"{a.counts['unsettled']} (entered as {'their lower bounds' if a.options['unsettled'] == 'bound' else 'missing'}); "
+             f"{a.counts['unsettled']} (entered as {_UNSETTLED_TEXT[a.options['unsettled']]}); "
              f"dynamic trials without impact: {a.counts['no_impact']}. Wilcoxon signed-rank tests "
              f"(two-sided) on per-participant statistics; median of paired differences with a "
              f"95 % bootstrap CI; alpha = {ALPHA:g}.", ""]
@@ -343,7 +347,8 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
             lines += [f"## {m.label}: per-participant {what}", "",
                       f"Median difference ({m.unit}) and 95 % CI; a {better} difference means "
                       f"the first setting performed better.", "",
-                      f"| Impedance setting pair | Median diff. ({m.unit}) | 95 % CI ({m.unit}) | p | n | Hyp. |",
+                      f"| Impedance setting pair | Median diff. ({m.unit}) | 95 % CI ({m.unit}) "
+                      "| p | n | Hyp. |",
                       "|---|---|---|---|---|---|"]
             for r in a.pairs:
                 if r.measure != m.name or r.statistic != stat:
@@ -375,7 +380,8 @@ def _stat_columns() -> list[tuple[str, str]]:
 
 def participant_rows(a: Analysis) -> list[dict[str, Any]]:
     out = []
-    for (mname, s, p), c in sorted(a.cells.items(), key=lambda kv: (kv[0][0], kv[0][2], SETTINGS.index(kv[0][1]))):
+    order = sorted(a.cells.items(), key=lambda kv: (kv[0][0], kv[0][2], SETTINGS.index(kv[0][1])))
+    for (mname, s, p), c in order:
         m = _measure(mname)
         out.append({"participant": p, "measure": mname, "setting": s, "n": c.n, "unit": m.unit,
                     "median": c.median * m.scale, "median_ci_low": c.median_ci[0] * m.scale,

@@ -132,6 +132,37 @@ class _TrialWriter:
             raise RuntimeError(f"writing trials.csv failed: {self.error}") from self.error
 
 
+def _run_block(link: BenchLink, task: BlockTask, mode: str, trace: Trace, stop: threading.Event,
+               session: Any, participant: int) -> RunResult | None:
+    """One block on the link; Ctrl-C / SIGTERM set ``stop`` (the loop halts into its safe state)."""
+    if session is not None:
+        from .display import TaskViewListener
+        task.listeners.append(TaskViewListener(session.task, f"P{participant:02d}"))
+
+    def attach(loop: TeleopLoop) -> None:
+        loop.on_cycle = task.on_cycle
+        task.set_wall = loop.master.set_environment
+        if session is not None:
+            session.attach(loop)
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.set()
+
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    result = None
+    try:
+        result = link.run(mode, task.max_duration(), trace,
+                          stop=lambda: task.done() or stop.is_set(), observer=attach)
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+        if session is not None:
+            session.finish(result)
+    return result
+
+
 def block_prompt(spec: BlockSpec, first_trial: int) -> str:
     resume = f", from trial {first_trial}" if first_trial > 1 else ""
     n = f"{spec.trials} trials" if spec.task != "free" else f"{spec.duration:g} s"
@@ -205,38 +236,16 @@ def _session(link: BenchLink, store: StudyDir, cfg: dict[str, Any], protocol: Pr
                          listeners=[writer, *(listeners or [])], observers=list(observers or []),
                          first_trial=first)
         session = telemetry(participant, spec) if telemetry is not None else None
-        if session is not None:
-            from .display import TaskViewListener
-            task.listeners.append(TaskViewListener(session.task, f"P{participant:02d}"))
-
-        def attach(loop: TeleopLoop) -> None:
-            loop.on_cycle = task.on_cycle
-            task.set_wall = loop.master.set_environment
-            if session is not None:
-                session.attach(loop)
-
-        def on_signal(signum: int, frame: object) -> None:
-            stop.set()
-
-        handlers = {}
-        if threading.current_thread() is threading.main_thread():
-            handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        trace = Trace()
         t0 = time.perf_counter()
-        result = None
+        trace = Trace()
         try:
-            result = link.run(spec.mode, task.max_duration(), trace,
-                              stop=lambda: task.done() or stop.is_set(), observer=attach)
+            result = _run_block(link, task, spec.mode, trace, stop, session, participant)
         finally:
-            for s, h in handlers.items():
-                signal.signal(s, h)
             writer.close()
-            if session is not None:
-                session.finish(result)
         summary.trials += writer.written
         if options.traces and task.records and result is not None:
-            save_trace(store.trace_path(participant, f"{spec.key}_from{first}" if first > 1 else spec.key),
-                       trace, task.records, cfg_period(cfg))
+            name = f"{spec.key}_from{first}" if first > 1 else spec.key
+            save_trace(store.trace_path(participant, name), trace, task.records, cfg_period(cfg))
         if task.error is not None:
             raise RuntimeError(f"{spec.key}: the task failed: {task.error}") from task.error
         if stop.is_set():

@@ -23,9 +23,10 @@ finished blocks are skipped. On the bench a block cut short keeps its trials
 and goes on from the next trial.
 
 Disk: a trace file holds 9 float32 columns per cycle (36 kB per second of
-bench time before compression); the full simulated 24-participant study
-(training, reference and task-switch blocks, familiarization not traced)
-writes about 24 x 600 s of blocks.
+bench time before compression, about 16 kB after). Familiarization blocks
+have no trials and are not traced; a participant's training, reference and
+task-switch blocks (570 s of bench time) take about 9 MB, the simulated
+24-participant study about 220 MB.
 """
 
 from __future__ import annotations

@@ -60,7 +60,8 @@ def study_meta(cfg: dict[str, Any], protocol: Protocol, options: StudyOptions,
     """What ``study.json`` records; a resumed study must match it (participants aside)."""
     return {"version": 1, "source": source, "seed": options.seed, "phases": list(options.phases),
             "trials_per_block": options.trials_per_block, "traces": options.traces,
-            "protocol": protocol.raw, "config": cfg, "population": {k: list(v) for k, v in POPULATION.items()},
+            "protocol": protocol.raw, "config": cfg,
+            "population": {k: list(v) for k, v in POPULATION.items()},
             "participants": list(options.participants)}
 
 
@@ -210,7 +211,8 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: Protocol
 
 
 def _run_with_telemetry(cfg: dict[str, Any], protocol: Protocol, spec: BlockSpec, person: Participant,
-                        options: StudyOptions, session: Any, trace_path: str | None) -> tuple[list, float, float]:
+                        options: StudyOptions, session: Any,
+                        trace_path: str | None) -> tuple[list, float, float]:
     from .display import TaskViewListener
 
     t0 = time.perf_counter()

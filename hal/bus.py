@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,3 +59,21 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
     except Exception as exc:  # python-can raises many kinds, all mean "cannot open"
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BusError(f"cannot open {config.interface} channel {config.channel!r}: {reason}") from None
+
+
+def enlarge_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> int | None:
+    """Ask for a large kernel receive buffer on a SocketCAN bus; returns the size granted.
+
+    SO_RCVBUFFORCE (needs CAP_NET_ADMIN) may exceed ``net.core.rmem_max``; else SO_RCVBUF.
+    None for buses without a socket.
+    """
+    sock = getattr(bus, "socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -14,12 +14,13 @@ node puts on the wire.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Iterator
 
 import can
 
-from .bus import BusConfig, BusError, open_bus
+from .bus import BusConfig, BusError, enlarge_receive_buffer, open_bus
 
 FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
 
@@ -44,6 +45,7 @@ class FrameRecorder:
     def __init__(self, path: str | Path, config: BusConfig, threaded: bool, **bus_kwargs: object) -> None:
         self.path = check_log_path(path)
         self.bus = open_bus(config, **bus_kwargs)
+        enlarge_receive_buffer(self.bus)  # a kernel socket must not drop frames while we write
         try:
             self.writer: can.Listener | None = can.Logger(str(self.path))
         except Exception as exc:
@@ -73,6 +75,13 @@ class FrameRecorder:
     def close(self) -> None:
         """Write what is left and close the file (idempotent)."""
         if self._notifier is not None:
+            # frames still in the socket are part of the run: wait until the
+            # notifier has taken them (quiet for 50 ms), at most 2 s
+            t_end = time.monotonic() + 2.0
+            seen = -1
+            while self.frames != seen and time.monotonic() < t_end:
+                seen = self.frames
+                time.sleep(0.05)
             self._notifier.stop()  # stops its listeners too: the writer is closed
             self._notifier = None
         elif self.writer is not None:

@@ -11,7 +11,8 @@ One cycle ``k`` (bench time t = k * period):
    and environment frames. Nodes apply them on SYNC(k+1).
 
 Start-up: the loop asks every node to CONFIGURE, then ENABLE, while cycling
-(commands are ignored by nodes that are not enabled). If a node has not
+(commands are ignored by nodes that are not enabled), and asks again every
+``STARTUP_RETRY_CYCLES`` for what a node still lacks. If a node has not
 reached ENABLED within ``startup_timeout``, the run stops and says why.
 
 End of a run: after the last cycle the loop holds the joint, softens the
@@ -42,6 +43,7 @@ from .limits import CommandLimiter
 from .trace import Trace
 
 HALT_CYCLES = 20  #: cycles the halt commands are sent before the run ends
+STARTUP_RETRY_CYCLES = 25  #: cycles between repeats of lifecycle requests during start-up
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,25 @@ class TeleopLoop:
         if missing_run >= self.settings.stale_cycles:
             return f"feedback stale: {missing_names} missing for {missing_run} cycles"
         return None
+
+    def _retry_startup(self) -> None:
+        """Ask again for the transitions a node still lacks (lost or refused requests).
+
+        A lifecycle request is an event frame: if it is lost, or refused (a node
+        that heard an earlier loop takes a new loop's counter only after three
+        frames in sequence), nothing would repeat it. A node in FAULT is left
+        alone: its fault is latched until someone resets it on purpose.
+        """
+        m = self.master
+        if m.pending_requests:
+            return
+        for node in (m.actuator, m.handle):
+            state = node.status.state
+            if state in (NodeState.BOOT, NodeState.DISABLED):
+                m.request(node.target, NodeCommand.CONFIGURE)
+                m.request(node.target, NodeCommand.ENABLE)
+            elif state == NodeState.READY:
+                m.request(node.target, NodeCommand.ENABLE)
 
     def _shutdown(self, k: int, hold: float) -> None:
         """After the last cycle: hold, go soft, DISABLE every node, until they say so.
@@ -261,6 +282,8 @@ class TeleopLoop:
                             m.request(NodeTarget.ALL, NodeCommand.DISABLE)
                             if events is not None:
                                 events.add("safe_state", "loop", f"halted: {reason}", t)
+                    if not enabled and halt_at is None and k % STARTUP_RETRY_CYCLES == 0 and k:
+                        self._retry_startup()
                     if not enabled and halt_at is None and k >= startup_cycles:
                         halt_at, hold = k, mp
                         self.stop_reason = "start-up: " + "; ".join(
@@ -297,6 +320,12 @@ class TeleopLoop:
             except Exception:
                 pass
         wall = time.perf_counter() - wall0
+        if not enabled and self.stop_reason is None:
+            # a run shorter than the start-up timeout must say so too
+            self.stop_reason = "start-up: " + "; ".join(
+                _node_text(n, d.status.state, d.status.faults)
+                for n, d in (("actuator", act), ("handle", handle))
+                if d.status.state != NodeState.ENABLED) + f" at the end of the run ({k} cycles)"
         if halt_at is None:
             self._shutdown(k, rx_j.values[0])
         m.state = NodeState.DISABLED

@@ -35,7 +35,6 @@ adapter in listen-only mode if even that must not happen (on SocketCAN:
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from collections import deque
@@ -404,19 +403,3 @@ def monitor_bus(monitor: BusMonitor, bus: can.BusABC, stop: Callable[[], bool], 
         raise errors[0]
 
 
-def enlarge_receive_buffer(bus: can.BusABC, size: int = 8 << 20) -> int | None:
-    """Ask for a large kernel receive buffer on a SocketCAN bus; returns the size granted.
-
-    SO_RCVBUFFORCE (needs CAP_NET_ADMIN) may exceed ``net.core.rmem_max``; else SO_RCVBUF.
-    None for buses without a socket.
-    """
-    sock = getattr(bus, "socket", None)
-    if not isinstance(sock, socket.socket):
-        return None
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, size)
-            break
-        except OSError:
-            continue
-    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)

@@ -68,7 +68,8 @@ def test_blocks_trials_targets_and_modes(protocol):
         assert b.trials == 20
         t = np.array(b.targets)
         assert t.min() == pytest.approx(-0.42) and t.max() == pytest.approx(0.5)
-        assert sorted(set(np.round(t[::2], 4)) - {-0.42}) == pytest.approx(np.linspace(-0.1789, 0.5, 9), abs=1e-4)
+        spread = sorted(set(np.round(t[::2], 4)) - {-0.42})
+        assert spread == pytest.approx(np.linspace(-0.1789, 0.5, 9), abs=1e-4)
         if b.task == "precision":
             assert sum(b.counted) == 10
             steps = np.abs(np.diff(np.concatenate([[0.0], t])))
@@ -158,7 +159,7 @@ def test_dynamic_block_script_wall_and_no_impact(protocol):
     tool[hit] = np.minimum(start1 + 5.0 * (t[hit] - 2.0), target1 + 0.001)
     vel[hit & (tool < target1)] = 5.0
     state = {"trial2": False}
-    for k, row in enumerate(rows_of(t, np.where(t < 0.5, 0.0, tool), tool, vel / 2, vel)):
+    for row in rows_of(t, np.where(t < 0.5, 0.0, tool), tool, vel / 2, vel):
         if events and events[-1].kind == "start" and events[-1].trial == 2:
             state["trial2"] = True
         if state["trial2"]:

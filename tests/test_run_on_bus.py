@@ -81,3 +81,27 @@ def test_real_time_run_keeps_its_deadlines():
     t = result.timing
     assert t.period_mean == pytest.approx(0.001, rel=0.2)
     assert np.isfinite(t.lateness_p99)
+
+
+def test_a_second_loop_against_the_same_running_nodes():
+    """A new loop process starts its counters afresh: the nodes take its requests anyway.
+
+    Lifecycle requests are event frames; the nodes' receivers adopt the new loop's
+    sequence only after three frames in a row, so the loop repeats what a node
+    still lacks during start-up.
+    """
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("again"),
+                                 "operator.profile": "hold"})
+    stop = threading.Event()
+    nodes, th, errors = serve(cfg, stop)
+    try:
+        first = run_on_bus(cfg, 0.6, realtime=False)
+        second = run_on_bus(cfg, 0.6, realtime=False)
+    finally:
+        stop.set()
+        th.join(5)
+    assert not errors
+    assert first.stop_reason is None
+    assert second.stop_reason is None, second.stop_reason
+    assert nodes["actuator"].state == NodeState.DISABLED
+    assert any(s == NodeState.ENABLED for _, s, _ in nodes["actuator"].transitions[3:])

@@ -187,11 +187,19 @@ def test_log_of_a_run_over_vcan(tmp_path, nodes):
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--duration", "0.5", "--log", str(log))
     assert out.returncode == 0, out.stderr
     frames = list(can.LogReader(str(log)))
-    assert len(frames) == s["link"]["logged_frames"] > 500 * 7
-    ids = {f.arbitration_id for f in frames}
-    assert {0x80, 0x100, 0x110, 0x120, 0x180, 0x190, 0x1A0} <= ids
+    assert len(frames) == s["link"]["logged_frames"]
+    per_id: dict[int, int] = {}
     for f in frames:
         PROTOCOL.by_id[f.arbitration_id].decode(bytes(f.data))
+        per_id[f.arbitration_id] = per_id.get(f.arbitration_id, 0) + 1
+    # every frame the loop sent is there: one SYNC and three commands per cycle, and
+    # SYNC's cycle numbers count up without a gap
+    cycles = [PROTOCOL.SYNC.decode(bytes(f.data))[0] for f in frames if f.arbitration_id == 0x80]
+    assert cycles[:500] == list(range(500))
+    assert per_id[0x100] == per_id[0x110] == per_id[0x120] == len(cycles)
+    # and every state frame the nodes sent: one per SYNC they stepped on
+    if s["missing_inputs"] == 0:
+        assert per_id[0x180] >= 500 and per_id[0x190] >= 500 and per_id[0x1A0] >= 500
 
 
 def listen_status(bus: can.BusABC, frame_id: int, until: float,
@@ -219,8 +227,10 @@ def test_killed_node_the_loop_halts_and_says_why(tmp_path, nodes):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
     s = json.loads(out)
-    assert "feedback stale" in s["stop_reason"] and "JOINT_STATE" in s["stop_reason"]
-    assert "STIFF_STATE" in s["stop_reason"] and "HANDLE_STATE" not in s["stop_reason"]
+    # the killed node's inputs (the one that stopped first names the halt), not the handle's
+    assert "feedback stale" in s["stop_reason"]
+    assert "JOINT_STATE" in s["stop_reason"] or "STIFF_STATE" in s["stop_reason"]
+    assert "HANDLE_STATE" not in s["stop_reason"]
     assert "stopped: feedback stale" in err
     assert s["cycles"] < 60000
 

@@ -153,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
         print_json(result)
     else:
         done = f", {summary.blocks_skipped} already done" if summary.blocks_skipped else ""
-        speed = f" ({summary.realtime_factor:.1f}x real time)" if summary.wall_time_s > 0 and summary.blocks_run else ""
+        ran = summary.wall_time_s > 0 and summary.blocks_run
+        speed = f" ({summary.realtime_factor:.1f}x real time)" if ran else ""
         print(f"{summary.blocks_run} blocks, {summary.trials} trials{done}: "
               f"{summary.sim_time_s:.0f} s of bench time in {summary.wall_time_s:.1f} s{speed}; "
               f"trials in {args.out}/trials.csv (analyze with: dyrac analyze {args.out})")

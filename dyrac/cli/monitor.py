@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     protocol = protocol_from(cfg)
     sinks = sinks_from(args)
 
-    from telemetry.monitor import BusMonitor, enlarge_receive_buffer, monitor_bus, monitor_frames
+    from hal.bus import enlarge_receive_buffer
+    from telemetry.monitor import BusMonitor, monitor_bus, monitor_frames
 
     rec = None
     if sinks.any:

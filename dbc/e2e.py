@@ -84,7 +84,8 @@ class E2EReceiver:
         self._candidate_run = 0
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
-        if len(data) != self.length or crc16(data[2:], self.data_id_le) != (
+        # crc16() inlined: this runs for every frame every node receives
+        if len(data) != self.length or crc_hqx(self.data_id_le, crc_hqx(data[2:], CRC_INIT)) != (
             data[0] | (data[1] << 8)
         ):
             status = E2EStatus.ERROR

@@ -204,7 +204,7 @@ class Endpoint:
                     rx = rx_map.get(msg.arbitration_id)
                     if rx is None or msg.is_extended_id or msg.is_remote_frame:
                         self.stats.unknown_ids += 1
-                    elif rx.accept(msg) > E2EStatus.OK_SOME_LOST:
+                    elif rx.accept(msg) > 1:  # not OK, not OK_SOME_LOST: refused
                         if not rx.refusing:
                             rx.refusing = True
                             if self.events is not None:

@@ -71,9 +71,20 @@ class InProcessBus(can.BusABC):
         msg.timestamp = self._clock()
         msg.channel = self._channel_name
         self.sent += 1
+        frame_id = msg.arbitration_id
         for peer in self._peers:
-            if peer is not self:
-                peer._deliver(msg)
+            if peer is self:
+                continue
+            # _deliver(), inlined for the common case (an exact-id filter, room in the queue)
+            accept = peer._accept
+            if accept is not None:
+                if frame_id not in accept or msg.is_extended_id:
+                    continue
+                rx = peer._rx
+                if len(rx) < peer._queue_size and not peer._waiting:
+                    rx.append(msg)
+                    continue
+            peer._deliver(msg)
 
     _accept: frozenset[int] | None = None
 

@@ -86,6 +86,7 @@ class TeleopController:
         self.law = law
         self._lowpass = params.velocity_filter == "lowpass"
         self._wc = 2.0 * math.pi * params.velocity_cutoff_hz
+        self._alpha_dt = (0.0, 0.0)  # (dt, alpha) of the last call: dt is constant in a run
 
     def initial_state(self, m: Measurements) -> ControllerState:
         return ControllerState(m.handle_vel, 0.0, m.motor_pos)
@@ -95,7 +96,10 @@ class TeleopController:
         p = self.p
         motor_vel = (m.motor_pos - s.motor_pos_prev) / dt
         if self._lowpass:
-            alpha = 1.0 - math.exp(-self._wc * dt)
+            last_dt, alpha = self._alpha_dt
+            if dt != last_dt:
+                alpha = 1.0 - math.exp(-self._wc * dt)
+                self._alpha_dt = (dt, alpha)
             vm = s.handle_vel_f + alpha * (m.handle_vel - s.handle_vel_f)
             vs = s.motor_vel_f + alpha * (motor_vel - s.motor_vel_f)
         else:

@@ -146,20 +146,25 @@ def get(cfg: dict[str, Any], dotted: str) -> Any:
     return node
 
 
+def read_toml(path: str | Path, kind: str = "configuration") -> dict[str, Any]:
+    """A TOML file as a dict, or :class:`ConfigError` naming the file and what is wrong."""
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such {kind} file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, not a {kind} file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+
+
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Defaults, then the TOML file ``path``, then ``overrides`` (dotted keys), checked."""
-    with DEFAULTS_PATH.open("rb") as f:
-        cfg = tomllib.load(f)
+    cfg = read_toml(DEFAULTS_PATH)
     if path is not None:
-        p = Path(path)
-        try:
-            with p.open("rb") as f:
-                user = tomllib.load(f)
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: no such configuration file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-        _merge(cfg, user, "")
+        _merge(cfg, read_toml(path), "")
     for dotted, value in (overrides or {}).items():
         *tables, key = dotted.split(".")
         node = cfg

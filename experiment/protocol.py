@@ -38,12 +38,11 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dyrac.config import ConfigError
+from dyrac.config import ConfigError, read_toml
 
 PROTOCOL_PATH = Path(__file__).with_name("protocol.toml")
 PHASES = ("familiarization", "training", "reference", "task_switch")
@@ -289,17 +288,8 @@ def _validate(p: dict[str, Any]) -> None:
 
 def load_protocol(path: str | Path | None = None) -> Protocol:
     """The shipped protocol, with the TOML file ``path`` laid over it, checked."""
-    with PROTOCOL_PATH.open("rb") as f:
-        raw = tomllib.load(f)
+    raw = read_toml(PROTOCOL_PATH, "protocol")
     if path is not None:
-        p = Path(path)
-        try:
-            with p.open("rb") as f:
-                user = tomllib.load(f)
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: no such protocol file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-        _merge(raw, user, "")
+        _merge(raw, read_toml(path, "protocol"), "")
     _validate(raw)
     return Protocol(copy.deepcopy(raw))

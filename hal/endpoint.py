@@ -74,14 +74,15 @@ class TxFrame:
 class RxFrame:
     """Receiver of one message: E2E check, last valid values, freshness."""
 
-    __slots__ = ("codec", "_decode", "e2e", "values", "updates", "last_status", "handler",
-                 "timestamp", "refusing")
+    __slots__ = ("codec", "_decode", "_check", "e2e", "values", "updates", "last_status",
+                 "handler", "timestamp", "refusing")
 
     def __init__(self, codec: MessageCodec, max_delta: int,
                  handler: Callable[["RxFrame"], None] | None = None) -> None:
         self.codec = codec
         self._decode = codec.decode
         self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
+        self._check = self.e2e.check
         self.values: tuple = tuple(0 for _ in codec.signals)  # zeros until the first valid frame
         self.updates = 0
         self.last_status = E2EStatus.NO_NEW_DATA
@@ -91,7 +92,7 @@ class RxFrame:
 
     def accept(self, msg: can.Message) -> E2EStatus:
         data = msg.data
-        status = self.e2e.check(data)
+        status = self._check(data)
         self.last_status = status
         if status <= E2EStatus.OK_SOME_LOST:  # the applicable statuses
             self.values = self._decode(data)

@@ -172,8 +172,7 @@ class FaultyBus(can.BusABC):
     """
 
     def __init__(self, inner: can.BusABC, rules: list[FaultRule], clock: Callable[[], float],
-                 node: str, log: SafetyLog | None = None, seed: int = 0,
-                 track: bool = False) -> None:
+                 node: str, log: SafetyLog | None = None, track: bool = False) -> None:
         self.inner = inner
         self.produced: list[can.Message] | None = [] if track else None
         self.rules = rules
@@ -184,7 +183,6 @@ class FaultyBus(can.BusABC):
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._held: can.Message | None = None
         self._order = itertools.count()
-        self._rng = random.Random(seed)
         self._flip_bit = itertools.count()
         super().__init__(channel=getattr(inner, "channel", None))
 
@@ -265,10 +263,6 @@ class FaultyBus(can.BusABC):
         if self._held is not None:
             held, self._held = self._held, None
             self.inner.send(held)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        self._release_due(self.clock())
-        return self.inner.recv(timeout), True
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         self._release_due(self.clock())

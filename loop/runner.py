@@ -194,7 +194,7 @@ class TeleopLoop:
         period = m.period
         handle, act = m.handle, m.actuator
         rx_h, rx_j, rx_k = handle.rx_state, act.rx_joint, act.rx_stiffness
-        st_h, st_a = handle._status, act._status
+        st_h, st_a = handle.rx_status, act.rx_status
         trace_append = self.trace.append if self.trace is not None else None
         on_cycle = self.on_cycle
         after_sync = self.after_sync

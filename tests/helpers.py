@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import threading
 
 import can
 
@@ -46,3 +47,32 @@ class Driver:
 
 def inproc_bus(name: str) -> can.BusABC:
     return open_bus(BusConfig(interface="inproc", channel=name))
+
+
+def serve_nodes(cfg: dict, stop: threading.Event, operator=None, settings=None):
+    """The simulated actuator and handle serving in threads on cfg's ``virtual`` channel.
+
+    As `dyrac sim-ecu` serves them (sim_ecu.runner), until ``stop`` is set; the buses
+    close with the threads. Returns (nodes, thread, errors).
+    """
+    from dyrac.bench import actuator_node, handle_node, make_operator_from, protocol_from
+    from hal.endpoint import Endpoint
+    from sim_ecu.runner import RunnerSettings, run_nodes
+
+    settings = settings or RunnerSettings(sync_timeout=5.0)
+    protocol = protocol_from(cfg)
+    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
+    buses = [open_bus(bc), open_bus(bc)]
+    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
+             "handle": handle_node(Endpoint(buses[1]), protocol, cfg,
+                                   operator or make_operator_from(cfg))}
+    errors: list[str] = []
+
+    def target() -> None:
+        errors.extend(run_nodes(nodes, settings, None, stop))
+        for b in buses:
+            b.shutdown()
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    return nodes, th, errors

@@ -11,7 +11,6 @@ import threading
 import numpy as np
 import pytest
 
-from dyrac.bench import actuator_node, handle_node, protocol_from
 from dyrac.config import ConfigError, load_config
 from experiment.bench_session import run_bench_session
 from experiment.operators import Participant, SyntheticOperator, trial_rng
@@ -20,12 +19,9 @@ from experiment.simulate import run_block
 from experiment.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
 from experiment.study import StudyOptions, run_simulated_study
 from experiment.task import BlockTask
-from hal.bus import BusConfig, open_bus
-from hal.endpoint import Endpoint
 from loop.trace import COLUMNS
-from sim_ecu.runner import RunnerSettings, run_nodes
 
-from .helpers import channel
+from .helpers import channel, serve_nodes
 
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 
@@ -323,20 +319,7 @@ def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
 
 # -- the bench path: the same blocks over a real python-can bus, a person replaced ----------
 def serve(cfg, operator, stop):
-    protocol = protocol_from(cfg)
-    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
-    buses = [open_bus(bc), open_bus(bc)]
-    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
-             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, operator)}
-    errors: list[str] = []
-
-    def target():
-        errors.extend(run_nodes(nodes, RunnerSettings(sync_timeout=5.0), None, stop))
-        for b in buses:
-            b.shutdown()
-
-    th = threading.Thread(target=target, daemon=True)
-    th.start()
+    _, th, errors = serve_nodes(cfg, stop, operator)
     return th, errors
 
 

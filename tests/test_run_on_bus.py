@@ -12,33 +12,11 @@ import numpy as np
 import pytest
 
 from dbc import NodeState
-from dyrac.bench import actuator_node, handle_node, make_operator_from, protocol_from, run_on_bus
+from dyrac.bench import run_on_bus
 from dyrac.config import load_config
-from hal.bus import BusConfig, open_bus
-from hal.endpoint import Endpoint
 from loop.trace import Trace
-from sim_ecu.runner import RunnerSettings, run_nodes
 
-from .helpers import channel
-
-
-def serve(cfg, stop, settings=None):
-    settings = settings or RunnerSettings(sync_timeout=5.0)
-    protocol = protocol_from(cfg)
-    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
-    buses = [open_bus(bc), open_bus(bc)]
-    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
-             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
-    errors: list[str] = []
-
-    def target():
-        errors.extend(run_nodes(nodes, settings, None, stop))
-        for b in buses:
-            b.shutdown()
-
-    th = threading.Thread(target=target, daemon=True)
-    th.start()
-    return nodes, th, errors
+from .helpers import channel, serve_nodes
 
 
 @pytest.mark.parametrize("mode", ["H", "A"])
@@ -46,7 +24,7 @@ def test_lockstep_run_against_node_threads(mode):
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("run"),
                                  "operator.profile": "step"})
     stop = threading.Event()
-    nodes, th, errors = serve(cfg, stop)
+    nodes, th, errors = serve_nodes(cfg, stop)
     try:
         trace = Trace()
         result = run_on_bus(cfg, 1.0, realtime=False, mode=mode, trace=trace)
@@ -68,7 +46,7 @@ def test_real_time_run_keeps_its_deadlines():
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("rt"),
                                  "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000})
     stop = threading.Event()
-    nodes, th, errors = serve(cfg, stop)
+    nodes, th, errors = serve_nodes(cfg, stop)
     try:
         result = run_on_bus(cfg, 0.5, realtime=True)
     finally:
@@ -93,7 +71,7 @@ def test_a_second_loop_against_the_same_running_nodes():
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("again"),
                                  "operator.profile": "hold"})
     stop = threading.Event()
-    nodes, th, errors = serve(cfg, stop)
+    nodes, th, errors = serve_nodes(cfg, stop)
     try:
         first = run_on_bus(cfg, 0.6, realtime=False)
         second = run_on_bus(cfg, 0.6, realtime=False)

@@ -7,20 +7,17 @@ import threading
 import numpy as np
 import pytest
 
-from dyrac.bench import SimBench, actuator_node, handle_node, make_operator_from, protocol_from, run_on_bus
+from dyrac.bench import SimBench, run_on_bus
 from dyrac.cli.main import main
 from dyrac.config import load_config
-from hal.bus import BusConfig, open_bus
-from hal.endpoint import Endpoint
 from loop.trace import COLUMNS, Trace, read_csv
-from sim_ecu.runner import RunnerSettings, run_nodes
 from telemetry import paths
 from telemetry.options import Sinks
 from telemetry.readback import Recording
 from telemetry.session import RunTelemetry
 from telemetry.taskview import CURSOR_RADIUS, BOX_HALF_SIZE
 
-from .helpers import channel
+from .helpers import channel, serve_nodes
 
 TRACED = [c for c in COLUMNS if c != "t"]
 
@@ -144,15 +141,8 @@ def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("tele-rt"),
                                  "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000,
                                  "operator.profile": "step"})
-    protocol = protocol_from(cfg)
-    bc = BusConfig(interface="virtual", channel=cfg["bus"]["channel"])
-    buses = [open_bus(bc), open_bus(bc)]
-    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
-             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
     stop = threading.Event()
-    th = threading.Thread(target=run_nodes, args=(nodes, RunnerSettings(sync_timeout=5.0), None, stop),
-                          daemon=True)
-    th.start()
+    _, th, _ = serve_nodes(cfg, stop)
     path = tmp_path / "rt.rrd"
     tele = RunTelemetry(Sinks(rrd=path), interval=0.05, realtime=True)
     captured = {}
@@ -168,8 +158,6 @@ def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
         tele.finish(None)
         stop.set()
         th.join(5)
-        for b in buses:
-            b.shutdown()
     assert result.cycles == 400 and tele.consumer.batches >= 3
     rec = Recording(path)
     assert rec.rows(paths.trace_path("handle_pos")) == 400
@@ -215,15 +203,8 @@ def test_cli_run_rrd_against_node_threads(tmp_path):
     ch = channel("tele-run")
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": ch,
                                  "operator.profile": "step"})
-    protocol = protocol_from(cfg)
-    bc = BusConfig(interface="virtual", channel=ch)
-    buses = [open_bus(bc), open_bus(bc)]
-    nodes = {"actuator": actuator_node(Endpoint(buses[0]), protocol, cfg),
-             "handle": handle_node(Endpoint(buses[1]), protocol, cfg, make_operator_from(cfg))}
     stop = threading.Event()
-    th = threading.Thread(target=run_nodes, args=(nodes, RunnerSettings(sync_timeout=5.0), None, stop),
-                          daemon=True)
-    th.start()
+    _, th, _ = serve_nodes(cfg, stop)
     rrd, csv = tmp_path / "run.rrd", tmp_path / "run.csv"
     try:
         code = main(["run", "--interface", "virtual", "--channel", ch, "--clock", "lockstep",
@@ -231,8 +212,6 @@ def test_cli_run_rrd_against_node_threads(tmp_path):
     finally:
         stop.set()
         th.join(5)
-        for b in buses:
-            b.shutdown()
     assert code == 0
     d = read_csv(csv)
     rec = Recording(rrd)

@@ -130,7 +130,8 @@ def test_can_fd_frames_and_kernel_filters_from_the_dbc(vcan):
     from hal.endpoint import Endpoint
     from hal.devices import BenchMaster
 
-    cfg = BusConfig(interface="socketcan", channel="vcan0")
+    # vcan1: no other node of the tier talks there, so only the frames sent here arrive
+    cfg = BusConfig(interface="socketcan", channel="vcan1")
     tx, rx = open_bus(cfg), open_bus(cfg)
     try:
         ep = Endpoint(rx)
@@ -174,6 +175,9 @@ def test_error_frames_are_counted_and_do_not_disturb_the_loop(tmp_path, nodes):
         out, err = proc.communicate(timeout=60)
     finally:
         bus.shutdown()
+        if proc.poll() is None:  # never leave a loop running into the next test
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 0, err
     s = json.loads(out)
     assert sent > 5
@@ -222,9 +226,14 @@ def test_killed_node_the_loop_halts_and_says_why(tmp_path, nodes):
     proc = subprocess.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
                                      "--clock", "lockstep", "--duration", "60", "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
-    act.proc.send_signal(signal.SIGKILL)
-    out, err = proc.communicate(timeout=60)
+    try:
+        time.sleep(3.0)
+        act.proc.send_signal(signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:  # never leave a loop running into the next test
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 1
     s = json.loads(out)
     # the killed node's inputs (the one that stopped first names the halt), not the handle's

@@ -2,8 +2,8 @@
 
 ``dbc/dyrac.dbc`` is the one source of truth for frame ids, signals, scaling,
 ranges, cycle times, senders and receivers. :func:`load_protocol` parses it
-once (with cantools) and compiles every message (:mod:`dbc.codec`); the rest
-of the project holds the resulting :class:`~dbc.codec.MessageCodec` objects
+once (with cantools) and compiles every message (:mod:`dyrac.dbc.codec`); the rest
+of the project holds the resulting :class:`~dyrac.dbc.codec.MessageCodec` objects
 and never parses text or looks a name up in the 1 kHz path.
 """
 

@@ -16,7 +16,7 @@ Layout of every protected frame (offset 0, as the DBC defines it)::
 * Counter: 8 bits, +1 per frame sent, wrapping 255 -> 0. At 1 kHz it wraps
   every 256 ms, far longer than any timeout of the bench.
 
-The sender side is :meth:`dbc.codec.MessageCodec.encode` (it takes the
+The sender side is :meth:`dyrac.dbc.codec.MessageCodec.encode` (it takes the
 counter and fills the CRC); the receiver side is :class:`E2EReceiver`. Both
 use :func:`crc16` and nothing else computes or checks a CRC.
 """

@@ -3,21 +3,21 @@
 The study compares precision and dynamic tasks under high (H), low (L) and
 self-adapting (A) tool impedance. This package makes it runnable end to end:
 
-* :mod:`experiment.measures`: travel time, ITAE, maximum output velocity and
+* :mod:`dyrac.experiment.measures`: travel time, ITAE, maximum output velocity and
   gain, computed on the fly (one update per loop cycle);
-* :mod:`experiment.protocol` (and ``protocol.toml``): conditions, phases,
+* :mod:`dyrac.experiment.study_protocol` (and ``study_protocol.toml``): conditions, phases,
   the Latin-square and group orders, target positions, task timing;
-* :mod:`experiment.task`: one block inside the 1 kHz loop (the loop's
+* :mod:`dyrac.experiment.task`: one block inside the 1 kHz loop (the loop's
   ``on_cycle`` hook): the participant's screen as events, the wall, the
   measures, the trial records;
-* :mod:`experiment.operators`: synthetic participants (arm impedance,
+* :mod:`dyrac.experiment.operators`: synthetic participants (arm impedance,
   intent, reaction and visual delays, closed-loop reaching, strikes);
-* :mod:`experiment.simulate` and :mod:`experiment.study`: blocks and whole
+* :mod:`dyrac.experiment.simulate` and :mod:`dyrac.experiment.study`: blocks and whole
   studies in lockstep simulation, resumable and in parallel;
-* :mod:`experiment.bench_session`: the same blocks on the bench, with a person;
-* :mod:`experiment.store`: the study directory (``trials.csv``, traces, state);
-* :mod:`experiment.analysis`: the paper's statistics, tables and plots;
-* :mod:`experiment.display`: the screen in the Rerun task view or a console.
+* :mod:`dyrac.experiment.lab_session`: the same blocks on the bench, with a person;
+* :mod:`dyrac.experiment.store`: the study directory (``trials.csv``, traces, state);
+* :mod:`dyrac.experiment.analysis`: the paper's statistics, tables and plots;
+* :mod:`dyrac.experiment.display`: the screen in the Rerun task view or a console.
 
 Command line: ``dyrac experiment`` and ``dyrac analyze``.
 """

@@ -1,6 +1,6 @@
 """The paper's analysis of a study: per-participant statistics, Wilcoxon tests, hypotheses.
 
-Input: ``trials.csv`` of a study (:mod:`experiment.store`), simulated or run
+Input: ``trials.csv`` of a study (:mod:`dyrac.experiment.store`), simulated or run
 on the bench. The paper's "Statistical Evaluation", step by step:
 
 1. **Settings.** Precision: High = PR, Low = PC, Adaptive = PA of the
@@ -11,7 +11,7 @@ on the bench. The paper's "Statistical Evaluation", step by step:
    second of each pair, 0.3 rad from the previous target; 10 per block).
    A counted trial that never settled has no travel time; by default
    (``unsettled="bound"``) it enters with the lower bound it proves
-   (:mod:`experiment.measures`), which ranks it among the slowest without
+   (:mod:`dyrac.experiment.measures`), which ranks it among the slowest without
    inventing a value larger than the data show (this understates how bad
    such trials were, so it works against hypothesis B1); ``"drop"`` leaves
    them out. Trials without any movement are left out. Dynamic: maximum
@@ -241,7 +241,7 @@ def _verdict(hyp: str, p: float, diff: float, lower_is_better: bool) -> str:
 
 
 def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0) -> Analysis:
-    """The paper's analysis of ``rows`` (:func:`experiment.store.read_trials`)."""
+    """The paper's analysis of ``rows`` (:func:`dyrac.experiment.store.read_trials`)."""
     if unsettled not in ("bound", "drop"):
         raise ValueError(f"unsettled must be 'bound' or 'drop', got {unsettled!r}")
     participants = sorted({r["participant"] for r in rows})

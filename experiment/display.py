@@ -1,9 +1,9 @@
 """Where the participant's screen goes: the Rerun task view, or a console.
 
-Both are :class:`~experiment.task.BlockTask` listeners (a callable per
-:class:`~experiment.task.TaskEvent`):
+Both are :class:`~dyrac.experiment.task.BlockTask` listeners (a callable per
+:class:`~dyrac.experiment.task.TaskEvent`):
 
-* :class:`TaskViewListener` drives :class:`telemetry.taskview.TaskView` (the
+* :class:`TaskViewListener` drives :class:`dyrac.telemetry.taskview.TaskView` (the
   Rerun task view: target ring or box, instruction line, result line; the
   telemetry consumer draws the cursor from the trace). The dynamic task's
   start position is shown as a ring (where to go) with its own instruction;

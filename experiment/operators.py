@@ -3,7 +3,7 @@
 A participant holds the handle through an **arm impedance** and moves an
 **intent** (the hand's equilibrium point, Feldman's lambda model / the
 "virtual trajectory" of Flash 1987): the hand's torque on the handle is
-``K (x_intent - x) + B (v_intent - v)`` (:class:`sim_ecu.operators.Operator`;
+``K (x_intent - x) + B (v_intent - v)`` (:class:`dyrac.sim_ecu.operators.Operator`;
 the handle's inertia, hand included, is ``handle.inertia``). The intent is a
 sum of minimum-jerk sub-movements (Flash and Hogan 1985), superimposed when
 a correction starts before the previous one ended (Flash and Henis 1991).
@@ -15,7 +15,7 @@ trial, and the **tool** as a cursor. The cursor reaches the eye late
 system cannot follow a 4.5 Hz oscillation cycle by cycle, it sees its
 middle. The loop feeds the cursor in once per cycle (:meth:`observe`, from
 the task's ``on_cycle`` hook); task events come from
-:class:`experiment.task.BlockTask` (:meth:`on_event`).
+:class:`dyrac.experiment.task.BlockTask` (:meth:`on_event`).
 
 Precision trials and the dynamic task's approach to its start position:
 closed-loop, intermittent reaching (Meyer et al. 1988's stochastic optimized
@@ -121,8 +121,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from loop.trace import COLUMNS
-from sim_ecu.operators import Operator
+from dyrac.loop.trace import COLUMNS
+from dyrac.sim_ecu.operators import Operator
 
 _I_T, _I_TOOL = COLUMNS.index("t"), COLUMNS.index("tool_pos")
 
@@ -278,7 +278,7 @@ class SyntheticOperator:
 
     # -- what the participant sees ------------------------------------------------------
     def on_event(self, ev: Any) -> None:
-        """A task event (:class:`experiment.task.TaskEvent`): a target appears, or a block starts."""
+        """A task event (:class:`dyrac.experiment.task.TaskEvent`): a target appears, or a block starts."""
         kind = ev.kind
         t = ev.t
         if kind == "block_start":

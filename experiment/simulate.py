@@ -1,9 +1,9 @@
 """One block with a synthetic participant on the in-process lockstep bench.
 
-Each block runs on a fresh :class:`dyrac.bench.SimBench` (the handle and the
+Each block runs on a fresh :class:`dyrac.harness.rig.SimRig` (the handle and the
 actuator start at rest at the zero position, where the paper's participants
 brought the handle before every block) with the block's impedance mode, the
-participant's arm on the handle and the block's :class:`~experiment.task.BlockTask`
+participant's arm on the handle and the block's :class:`~dyrac.experiment.task.BlockTask`
 as the loop's ``on_cycle`` hook. Lockstep time makes a block a pure function
 of (configuration, protocol, participant, seed, block): the same inputs give
 the same trials, in any process, in any order.
@@ -14,12 +14,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from dyrac.bench import SimBench, protocol_from
-from loop.runner import RunResult, TeleopLoop
-from loop.trace import Trace
+from dyrac.harness.rig import SimRig
+from dyrac.harness.parts import protocol_from
+from dyrac.loop.runner import RunResult, TeleopLoop
+from dyrac.loop.trace import Trace
 
 from .operators import Participant, SyntheticOperator, trial_rng
-from .protocol import PHASES, BlockSpec, Protocol
+from .study_protocol import PHASES, BlockSpec, StudyProtocol
 from .task import BlockTask, Listener, TrialRecord
 
 
@@ -34,7 +35,7 @@ class BlockFailed(RuntimeError):
     """A block's run stopped before its script ended (a halt, a fault, a bug)."""
 
 
-def run_block(cfg: dict[str, Any], protocol: Protocol, spec: BlockSpec, person: Participant,
+def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
               seed: int, listeners: list[Listener] | None = None,
               record_trace: bool = True,
               observer: Callable[[TeleopLoop], None] | None = None) -> BlockOutcome:
@@ -48,7 +49,7 @@ def run_block(cfg: dict[str, Any], protocol: Protocol, spec: BlockSpec, person: 
     period = protocol_from(cfg).SYNC.cycle_time_s
     op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
                            lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial))
-    with SimBench.build(cfg, op.operator) as bench:
+    with SimRig(cfg, op.operator) as bench:
         task = BlockTask(spec, protocol, bench.master.set_environment,
                          listeners=[op.on_event, *(listeners or [])], observers=[op.observe])
         trace = Trace() if (record_trace or observer is not None) else None

@@ -41,7 +41,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from loop.trace import COLUMNS, Trace
+from dyrac.loop.trace import COLUMNS, Trace
 
 from .task import TrialRecord
 

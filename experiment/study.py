@@ -2,8 +2,8 @@
 
 :func:`run_simulated_study` runs the plan (participants x their blocks, in
 the protocol's order) with synthetic participants
-(:mod:`experiment.operators`), writes the study directory
-(:mod:`experiment.store`) as blocks finish and skips what a previous run of
+(:mod:`dyrac.experiment.operators`), writes the study directory
+(:mod:`dyrac.experiment.store`) as blocks finish and skips what a previous run of
 the same study in the same directory already finished.
 
 Randomness. Participant p is drawn from ``(seed, p)``; every trial's scatter
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from .operators import POPULATION, Participant
-from .protocol import PHASES, BlockSpec, Protocol
+from .study_protocol import PHASES, BlockSpec, StudyProtocol
 from .simulate import run_block
 from .store import StudyDir, save_trace
 
@@ -55,7 +55,7 @@ class StudySummary:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("inf")
 
 
-def study_meta(cfg: dict[str, Any], protocol: Protocol, options: StudyOptions,
+def study_meta(cfg: dict[str, Any], protocol: StudyProtocol, options: StudyOptions,
                source: str) -> dict[str, Any]:
     """What ``study.json`` records; a resumed study must match it (participants aside)."""
     return {"version": 1, "source": source, "seed": options.seed, "phases": list(options.phases),
@@ -65,7 +65,7 @@ def study_meta(cfg: dict[str, Any], protocol: Protocol, options: StudyOptions,
             "participants": list(options.participants)}
 
 
-def block_estimate(spec: BlockSpec, protocol: Protocol) -> float:
+def block_estimate(spec: BlockSpec, protocol: StudyProtocol) -> float:
     """Rough bench seconds of a block (for progress before measured ones come in)."""
     if spec.task == "free":
         return spec.duration + protocol.precision["lead_in"]
@@ -127,7 +127,7 @@ def _clock(s: float) -> str:
 def _work(args: tuple) -> tuple[list, float, float]:
     """One block in a worker process (or in this one): records, bench time, wall time."""
     cfg, raw, spec, person, seed, trace_path = args
-    protocol = Protocol(raw)
+    protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
     out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None)
     if trace_path is not None and out.trace is not None and out.records:
@@ -136,11 +136,11 @@ def _work(args: tuple) -> tuple[list, float, float]:
 
 
 def cfg_period(cfg: dict[str, Any]) -> float:
-    from dyrac.bench import protocol_from
+    from dyrac.harness.parts import protocol_from
     return protocol_from(cfg).SYNC.cycle_time_s
 
 
-def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: Protocol,
+def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol,
                         options: StudyOptions, progress: bool | TextIO = True,
                         telemetry: Callable[[int, BlockSpec], Any] | None = None) -> StudySummary:
     """Run (or resume) the study in ``out``; see the module docstring.
@@ -210,7 +210,7 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: Protocol
     return summary
 
 
-def _run_with_telemetry(cfg: dict[str, Any], protocol: Protocol, spec: BlockSpec, person: Participant,
+def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
                         options: StudyOptions, session: Any,
                         trace_path: str | None) -> tuple[list, float, float]:
     from .display import TaskViewListener

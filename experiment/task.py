@@ -1,13 +1,13 @@
 """One block of the study inside the 1 kHz loop: targets, the wall, measures, results.
 
-:class:`BlockTask` is the loop's ``on_cycle`` hook (:class:`loop.runner.TeleopLoop`)
+:class:`BlockTask` is the loop's ``on_cycle`` hook (:class:`dyrac.loop.runner.TeleopLoop`)
 for one block. Every cycle it gets the cycle's row (bench time, handle and
 tool state), advances the block's script, feeds the trial's measure
-(:mod:`experiment.measures`) and, at each step of the script, tells its
+(:mod:`dyrac.experiment.measures`) and, at each step of the script, tells its
 listeners with a :class:`TaskEvent`: what the participant's screen shows
 (target ring, start marker or box, the instruction line, the result line).
 Listeners are plain callables: the synthetic operator in simulation, the
-Rerun task view (:mod:`experiment.display`), the bench's console, the trial
+Rerun task view (:mod:`dyrac.experiment.display`), the bench's console, the trial
 writer. The same object runs in lockstep simulation and on the bench.
 
 Scripts (times are bench time, from the block's loop start):
@@ -37,10 +37,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from loop.trace import COLUMNS
+from dyrac.loop.trace import COLUMNS
 
 from .measures import DynamicMeasure, DynamicResult, PrecisionMeasure, PrecisionResult
-from .protocol import BlockSpec, Protocol
+from .study_protocol import BlockSpec, StudyProtocol
 
 I_T, I_HP, I_HV, I_TP, I_TV = (COLUMNS.index(c) for c in
                                ("t", "handle_pos", "handle_vel", "tool_pos", "tool_vel"))
@@ -99,7 +99,7 @@ class TrialRecord:
         if not r.impacted and not self.note:
             self.note = "no impact"
 
-    def result_line(self, protocol: Protocol) -> str:
+    def result_line(self, protocol: StudyProtocol) -> str:
         """The line the participant reads after the trial."""
         if self.task == "precision":
             goal = protocol.precision["goal_travel_time"]
@@ -146,7 +146,7 @@ class BlockTask:
     :param spec: the block.
     :param protocol: task timing and thresholds.
     :param set_wall: ``(position, enabled)`` -> the environment the tool meets
-        (:meth:`hal.devices.BenchMaster.set_environment`).
+        (:meth:`dyrac.hal.devices.BenchMaster.set_environment`).
     :param listeners: called with every :class:`TaskEvent`.
     :param observers: called with every cycle's row after the script (the
         synthetic operator's eyes).
@@ -154,7 +154,7 @@ class BlockTask:
         after an interruption).
     """
 
-    def __init__(self, spec: BlockSpec, protocol: Protocol,
+    def __init__(self, spec: BlockSpec, protocol: StudyProtocol,
                  set_wall: Callable[[float, bool], None],
                  listeners: list[Listener] | None = None,
                  observers: list[Callable[[tuple[float, ...]], None]] | None = None,

@@ -8,7 +8,7 @@ from typing import Any
 
 import can
 
-#: name of the project's own in-process interface (see :mod:`hal.inproc`)
+#: name of the project's own in-process interface (see :mod:`dyrac.hal.inproc`)
 INPROC = "inproc"
 
 

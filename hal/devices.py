@@ -1,7 +1,7 @@
 """The loop's view of the bench devices: typed states in SI units, commands, lifecycle.
 
 The same classes drive the real handle and the real Dyrac ECU on the bench
-and the simulated nodes of :mod:`sim_ecu`: they only see frames.
+and the simulated nodes of :mod:`dyrac.sim_ecu`: they only see frames.
 
 * :class:`HandleDevice`: the haptic handle (one motor, one encoder).
 * :class:`DyracActuator`: the Dyrac VIA (joint position motor and
@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import can
 
-from dbc import Fault, NodeCommand, NodeState, NodeTarget, Protocol
+from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget, Protocol
 
 from .endpoint import Endpoint, RxFrame, TxFrame
 

@@ -4,7 +4,7 @@ Every node of the bench, the loop's and the simulated ones alike, talks
 through an :class:`Endpoint`. It is the one boundary between python-can
 messages and compiled DBC codecs: :class:`TxFrame` turns physical values
 into a :class:`can.Message` (counter and CRC filled), :class:`RxFrame`
-checks a received payload with its :class:`~dbc.e2e.E2EReceiver` and keeps
+checks a received payload with its :class:`~dyrac.dbc.e2e.E2EReceiver` and keeps
 the decoded values of the last valid frame. Nothing here raises out of a
 cycle: send failures, error frames, unknown ids and refused frames are
 counted in :class:`LinkStats`.
@@ -17,8 +17,8 @@ from typing import Callable
 
 import can
 
-from dbc import MessageCodec
-from dbc.e2e import E2EReceiver, E2EStatus
+from dyrac.dbc import MessageCodec
+from dyrac.dbc.e2e import E2EReceiver, E2EStatus
 
 from .events import SafetyLog
 

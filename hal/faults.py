@@ -48,7 +48,7 @@ from typing import Any, Callable
 
 import can
 
-from dbc import Protocol
+from dyrac.dbc import Protocol
 
 from .events import SafetyLog
 

@@ -72,16 +72,27 @@ class FrameRecorder:
         self.frames += n
         return n
 
+    def settle(self, quiet: float = 0.05, limit: float = 2.0) -> int:
+        """Wait until every frame already on the bus is written; the count so far.
+
+        Threaded: frames still in the socket are part of the run, so wait until
+        the notifier has been quiet for ``quiet`` s (at most ``limit`` s).
+        Otherwise: drain.
+        """
+        if self._notifier is None:
+            self.drain()
+            return self.frames
+        t_end = time.monotonic() + limit
+        seen = -1
+        while self.frames != seen and time.monotonic() < t_end:
+            seen = self.frames
+            time.sleep(quiet)
+        return self.frames
+
     def close(self) -> None:
         """Write what is left and close the file (idempotent)."""
         if self._notifier is not None:
-            # frames still in the socket are part of the run: wait until the
-            # notifier has taken them (quiet for 50 ms), at most 2 s
-            t_end = time.monotonic() + 2.0
-            seen = -1
-            while self.frames != seen and time.monotonic() < t_end:
-                seen = self.frames
-                time.sleep(0.05)
+            self.settle()
             self._notifier.stop()  # stops its listeners too: the writer is closed
             self._notifier = None
         elif self.writer is not None:

@@ -16,7 +16,7 @@ Modes (the paper's table of gains):
 The paper writes the law in the handle velocity v_m. A hammer strike goes
 backwards, then forwards; the law must soften the tool in both directions,
 so ``v`` here is the speed |v_m| (of the filtered handle velocity, see
-:mod:`loop.controller`).
+:mod:`dyrac.loop.controller`).
 """
 
 from __future__ import annotations

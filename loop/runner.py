@@ -33,9 +33,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from dbc import E2EStatus, Fault, NodeCommand, NodeState, NodeTarget
-from hal.devices import BenchMaster
-from hal.events import SafetyLog
+from dyrac.dbc import E2EStatus, Fault, NodeCommand, NodeState, NodeTarget
+from dyrac.hal.devices import BenchMaster
+from dyrac.hal.events import SafetyLog
 
 from .clock import LockstepClock, RealTimeClock, TimingStats
 from .controller import ControllerState, Measurements, TeleopController
@@ -111,10 +111,10 @@ class TeleopLoop:
         cycle without threads.
     :param trace: filled with one row per cycle when given.
     :param limiter: limits applied to every command after the controller
-        (:mod:`loop.limits`); a non-finite command halts the run.
+        (:mod:`dyrac.loop.limits`); a non-finite command halts the run.
     :param events: the run's safety event log.
     :param on_cycle: called at the end of every cycle with that cycle's row
-        (the trace's :data:`~loop.trace.COLUMNS`); the experiment's task logic
+        (the trace's :data:`~dyrac.loop.trace.COLUMNS`); the experiment's task logic
         and on-the-fly measures run here. It runs inside the cycle: it must be
         short and must not raise. Unset, it costs nothing.
     """

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import can
 
-from dbc import NodeState, NodeTarget, Protocol
-from hal.endpoint import Endpoint, RxFrame
-from hal.events import SafetyLog
+from dyrac.dbc import NodeState, NodeTarget, Protocol
+from dyrac.hal.endpoint import Endpoint, RxFrame
+from dyrac.hal.events import SafetyLog
 
 from .model import ActuatorModel, ActuatorParams
 from .node import SimNode

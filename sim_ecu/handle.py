@@ -4,7 +4,7 @@ Receives ``HANDLE_CMD``; sends ``HANDLE_STATE`` on every SYNC and
 ``HANDLE_STATUS``. In ``ENABLED`` the motor applies the newest valid torque
 command, saturated at the device's torque limit; in every other state (its
 safe state) the motor torque is zero, so the handle is passive and the hand
-is free. The operator (:mod:`sim_ecu.operators`) acts in every state: a
+is free. The operator (:mod:`dyrac.sim_ecu.operators`) acts in every state: a
 person does not let go of the handle because the device faulted.
 """
 
@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import can
 
-from dbc import NodeState, NodeTarget, Protocol
-from hal.endpoint import Endpoint, RxFrame
-from hal.events import SafetyLog
+from dyrac.dbc import NodeState, NodeTarget, Protocol
+from dyrac.hal.endpoint import Endpoint, RxFrame
+from dyrac.hal.events import SafetyLog
 
 from .model import HandleModel, HandleParams
 from .node import SimNode

@@ -27,9 +27,9 @@ import math
 
 import can
 
-from dbc import Fault, MessageCodec, NodeCommand, NodeState, NodeTarget, Protocol
-from hal.endpoint import Endpoint, RxFrame
-from hal.events import SafetyLog
+from dyrac.dbc import Fault, MessageCodec, NodeCommand, NodeState, NodeTarget, Protocol
+from dyrac.hal.endpoint import Endpoint, RxFrame
+from dyrac.hal.events import SafetyLog
 
 _TRANSITIONS = {
     (NodeState.DISABLED, NodeCommand.CONFIGURE): NodeState.READY,

@@ -13,8 +13,8 @@ their frames on the in-process CAN bus in lockstep, and the trace gives:
   peaks, above it the tool's spring and the PD coupling C_m take over;
 * the **tool motion over handle motion** T_x(jw) = x_tool / x_h.
 
-Both are H1 estimates (Welch cross-spectra, :mod:`sysid.estimate`). For the
-fixed modes H and L the linear closed-loop model (:mod:`sysid.model`) gives
+Both are H1 estimates (Welch cross-spectra, :mod:`dyrac.sysid.estimate`). For the
+fixed modes H and L the linear closed-loop model (:mod:`dyrac.sysid.model`) gives
 the analytic curves, drawn dashed as in the paper's figure.
 
 ``resonance_hz`` of a mode is the frequency of the most prominent local
@@ -29,10 +29,10 @@ resonance depends on the excitation amplitude (a larger motion is faster,
 hence softer, hence resonates lower): about 13.9 Hz at 0.02 rad, 9.8 Hz at
 0.05 rad (the default, 7.3 N m peak torque), 7.9 Hz at 0.1 rad,
 and the paper's 6.5 Hz near 0.25 rad; from 0.1 rad on the resonant torque
-exceeds the handle's 10 N m limit (see :func:`sysid.experiment.amplitude_study`).
+exceeds the handle's 10 N m limit (see :func:`dyrac.sysid.experiment.amplitude_study`).
 
-Modules: :mod:`sysid.experiment` (the runs), :mod:`sysid.estimate`,
-:mod:`sysid.model`, :mod:`sysid.plot` (``bode.png``, ``bode.csv``).
+Modules: :mod:`dyrac.sysid.experiment` (the runs), :mod:`dyrac.sysid.estimate`,
+:mod:`dyrac.sysid.model`, :mod:`dyrac.sysid.plot` (``bode.png``, ``bode.csv``).
 """
 
 from __future__ import annotations

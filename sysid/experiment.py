@@ -1,7 +1,7 @@
 """Identification runs: a handle chirp through the closed loop, on the bus, in lockstep.
 
 The simulated operator moves the handle with a stiff arm (a position
-source) along an exponential chirp (:func:`sim_ecu.operators.chirp`); the
+source) along an exponential chirp (:func:`dyrac.sim_ecu.operators.chirp`); the
 loop, the simulated handle and the simulated Dyrac exchange every frame on
 the in-process CAN bus as in any run. From the trace:
 
@@ -32,10 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from dyrac.bench import SimBench
-from dyrac.config import load_config
-from loop.trace import Trace
-from sim_ecu.operators import chirp
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import Trace
+from dyrac.sim_ecu.operators import chirp
 
 from .estimate import FrequencyResponse, frf, peak
 from .model import LoopModel
@@ -126,7 +126,7 @@ def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any
     op = chirp(start=ex.start, amplitude=ex.amplitude, f0=ex.f0, f1=ex.f1, sweep_time=ex.sweep_time,
                arm_stiffness=arm["arm_stiffness"], arm_damping=arm["arm_damping"])
     trace = Trace()
-    with SimBench.build(cfg, operator=op) as bench:
+    with SimRig(cfg, operator=op) as bench:
         result = bench.run(cfg, ex.duration, mode=mode, trace=trace)
         period = bench.master.period
         protocol = bench.protocol

@@ -10,22 +10,22 @@ How the pieces fit (the loop never calls Rerun)::
                                    + endpoint counters, clock wake times,            (.rrd file,
                                      TaskView events                                  live viewer)
 
-* :mod:`telemetry.session`: what ``dyrac sim`` and ``dyrac run`` use: the
+* :mod:`dyrac.telemetry.session`: what ``dyrac sim`` and ``dyrac run`` use: the
   options, then a recording and its consumer for one run;
-* :mod:`telemetry.recording`: opening a recording with its sinks (``--rrd``,
+* :mod:`dyrac.telemetry.recording`: opening a recording with its sinks (``--rrd``,
   ``--viewer``, ``--connect``);
-* :mod:`telemetry.blueprint`: the default layouts;
-* :mod:`telemetry.consumer`: :class:`LoopTelemetry`, the consumer of a running loop;
-* :mod:`telemetry.taskview`: :class:`TaskView`, the participant's screen
+* :mod:`dyrac.telemetry.blueprint`: the default layouts;
+* :mod:`dyrac.telemetry.consumer`: :class:`LoopTelemetry`, the consumer of a running loop;
+* :mod:`dyrac.telemetry.taskview`: :class:`TaskView`, the participant's screen
   (cursor, target ring or box, instruction and result lines) that a task
   runner drives;
-* :mod:`telemetry.monitor`: :class:`BusMonitor`, the passive decoder of a
+* :mod:`dyrac.telemetry.monitor`: :class:`BusMonitor`, the passive decoder of a
   live bus or a frame log;
-* :mod:`telemetry.paths`: the entity paths and the timeline, in one place;
-* :mod:`telemetry.readback`: reading a recording back with the Rerun SDK.
+* :mod:`dyrac.telemetry.paths`: the entity paths and the timeline, in one place;
+* :mod:`dyrac.telemetry.readback`: reading a recording back with the Rerun SDK.
 
 Rerun is imported by these modules only, and only when telemetry is asked
-for (importing this package or :mod:`telemetry.options` does not import
+for (importing this package or :mod:`dyrac.telemetry.options` does not import
 it); nothing in ``hal``, ``dbc``, ``sim_ecu`` or ``loop`` depends on it.
 """
 

@@ -23,7 +23,7 @@ from typing import Iterable
 
 import rerun.blueprint as rrb
 
-from loop.trace import COLUMNS
+from dyrac.loop.trace import COLUMNS
 
 from . import paths
 from .taskview import SCREEN_X, SCREEN_Y

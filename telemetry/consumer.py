@@ -1,6 +1,6 @@
 """The telemetry consumer of a running loop: batches into Rerun, off the loop's path.
 
-The loop already writes one row per cycle into its :class:`~loop.trace.Trace`.
+The loop already writes one row per cycle into its :class:`~dyrac.loop.trace.Trace`.
 :class:`LoopTelemetry` reads the rows it has not sent yet
 (:meth:`Trace.rows_since`) and sends each column with one ``send_columns``
 call per batch. It also samples, per batch, what only counters hold (frames
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dbc import Fault, NodeState
-from dbc.e2e import E2EStatus
-from loop.runner import RunResult, TeleopLoop
+from dyrac.dbc import Fault, NodeState
+from dyrac.dbc.e2e import E2EStatus
+from dyrac.loop.runner import RunResult, TeleopLoop
 
 from . import paths
 from .taskview import TaskView, draw, draw_static, send_cursor
@@ -64,7 +64,7 @@ def _node_text(state: int, faults: int) -> str:
 class LoopTelemetry:
     """Sends a loop's trace, events, timing and bus health to a recording.
 
-    :param rec: the recording (see :func:`telemetry.recording.open_recording`).
+    :param rec: the recording (see :func:`dyrac.telemetry.recording.open_recording`).
     :param interval: s of wall time between batches, or None for one batch at the end.
     :param screen_rate: Hz of the task view's cursor.
     :param task: the task view to draw (a task runner drives it); a new one by default.

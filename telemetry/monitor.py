@@ -4,7 +4,7 @@
 sends one, and for each frame:
 
 * looks its id up in the compiled protocol (unknown ids are counted);
-* checks it with an :class:`~dbc.e2e.E2EReceiver` of its own per message,
+* checks it with an :class:`~dyrac.dbc.e2e.E2EReceiver` of its own per message,
   exactly as a receiving node would (CRC and rolling counter);
 * decodes the frames that pass into physical signal values.
 
@@ -45,8 +45,8 @@ import can
 import numpy as np
 import rerun as rr
 
-from dbc import MessageCodec, NodeState, Protocol
-from dbc.e2e import E2EReceiver, E2EStatus
+from dyrac.dbc import MessageCodec, NodeState, Protocol
+from dyrac.dbc.e2e import E2EReceiver, E2EStatus
 
 from . import paths
 
@@ -280,7 +280,7 @@ class BusMonitor:
             self.rec.disable_timeline(paths.TIMELINE)
 
     def errors(self) -> dict[str, int]:
-        """The cumulative error counts, as in :data:`telemetry.paths.ERROR_SERIES`."""
+        """The cumulative error counts, as in :data:`dyrac.telemetry.paths.ERROR_SERIES`."""
         st = [t.stats for t in self._tracks.values()]
         return {
             "crc_errors": sum(s.statuses.get(E2EStatus.ERROR.name, 0) for s in st),

@@ -7,42 +7,8 @@ Rerun, so commands that do not use telemetry never pay for it.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
-from pathlib import Path
 
-DEFAULT_PORT = 9876
-
-
-def viewer_url(port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> str:
-    return f"rerun+http://{host}:{port}/proxy"
-
-
-DEFAULT_URL = viewer_url()
-
-
-@dataclass(frozen=True)
-class Sinks:
-    """Where a recording goes.
-
-    :param rrd: write a recording file (``.rrd``).
-    :param viewer: spawn a live viewer (or use the one already on ``port``).
-    :param connect: stream to a viewer running at this URL.
-    :param port: the port of a spawned viewer.
-    """
-
-    rrd: str | Path | None = None
-    viewer: bool = False
-    connect: str | None = None
-    port: int = DEFAULT_PORT
-
-    @property
-    def any(self) -> bool:
-        return bool(self.rrd or self.viewer or self.connect)
-
-    @property
-    def live(self) -> bool:
-        return bool(self.viewer or self.connect)
-
+from .sinks import DEFAULT_PORT, DEFAULT_URL, sinks_from
 
 def add_telemetry_options(p: argparse.ArgumentParser, subject: str = "run") -> None:
     """``--rrd``, ``--viewer``, ``--connect``, ``--telemetry-interval`` (``subject``: run or bus)."""
@@ -57,11 +23,6 @@ def add_telemetry_options(p: argparse.ArgumentParser, subject: str = "run") -> N
                      "only --rrd send one batch at the end)") if subject == "run" else \
         "time between batches: wall time on a bus, capture time in a log (default 0.25)"
     g.add_argument("--telemetry-interval", type=float, metavar="SECONDS", help=interval_help)
-
-
-def sinks_from(args: argparse.Namespace) -> Sinks:
-    return Sinks(rrd=getattr(args, "rrd", None), viewer=bool(getattr(args, "viewer", False)),
-                 connect=getattr(args, "connect", None))
 
 
 def run_telemetry(args: argparse.Namespace, realtime: bool):  # -> RunTelemetry | None

@@ -26,7 +26,7 @@ task/instruction           TextDocument     the instruction line (also a label o
 task/result                TextDocument     the screen), the result line
 =========================  ===============  ===========================================
 
-The passive monitor (:mod:`telemetry.monitor`) writes ``bus/<MESSAGE>/<Signal>``
+The passive monitor (:mod:`dyrac.telemetry.monitor`) writes ``bus/<MESSAGE>/<Signal>``
 (Scalars, one row per valid frame), ``bus/<MESSAGE>/e2e`` (the E2E status of
 every frame) and the same ``bus/rx_fps`` and ``bus/errors`` health series, on
 ``bench_time`` (from the SYNC frames' cycle counter) and ``capture_time``

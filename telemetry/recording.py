@@ -31,7 +31,7 @@ from urllib.parse import urlparse
 import rerun as rr
 
 from . import TelemetryError
-from .options import DEFAULT_PORT, DEFAULT_URL, Sinks, viewer_url
+from .sinks import DEFAULT_PORT, DEFAULT_URL, Sinks, viewer_url
 
 APP_ID = "dyrac"
 

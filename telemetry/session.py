@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from loop.runner import RunResult, TeleopLoop
-from loop.trace import Trace
+from dyrac.loop.runner import RunResult, TeleopLoop
+from dyrac.loop.trace import Trace
 
 from . import TelemetryError
 from .blueprint import run_blueprint
 from .consumer import DEFAULT_INTERVAL, LoopTelemetry
-from .options import Sinks, sinks_from
+from .sinks import Sinks, sinks_from
 from .recording import close_recording, open_recording
 from .taskview import TaskView
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from dbc import load_protocol
-from dyrac.config import load_config
-from hal.inproc import open_channels
+from dyrac.dbc import load_protocol
+from dyrac.harness.config import load_config
+from dyrac.hal.inproc import open_channels
 
 
 @pytest.fixture(autouse=True)

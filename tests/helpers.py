@@ -7,9 +7,9 @@ import threading
 
 import can
 
-from dbc import NodeCommand, NodeTarget, Protocol
-from hal.bus import BusConfig, open_bus
-from hal.endpoint import Endpoint
+from dyrac.dbc import NodeCommand, NodeTarget, Protocol
+from dyrac.hal.bus import BusConfig, open_bus
+from dyrac.hal.endpoint import Endpoint
 
 _n = itertools.count()
 
@@ -55,9 +55,9 @@ def serve_nodes(cfg: dict, stop: threading.Event, operator=None, settings=None):
     As `dyrac sim-ecu` serves them (sim_ecu.runner), until ``stop`` is set; the buses
     close with the threads. Returns (nodes, thread, errors).
     """
-    from dyrac.bench import actuator_node, handle_node, make_operator_from, protocol_from
-    from hal.endpoint import Endpoint
-    from sim_ecu.runner import RunnerSettings, run_nodes
+    from dyrac.harness.parts import actuator_node, handle_node, make_operator_from, protocol_from
+    from dyrac.hal.endpoint import Endpoint
+    from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
     settings = settings or RunnerSettings(sync_timeout=5.0)
     protocol = protocol_from(cfg)

@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from experiment.analysis import (PAIRS, analyze, markdown, pair_rows, percentile, quantile_ci,
+from dyrac.experiment.analysis import (PAIRS, analyze, markdown, pair_rows, percentile, quantile_ci,
                                  write_report)
-from experiment.store import TRIAL_COLUMNS, read_trials
+from dyrac.experiment.store import TRIAL_COLUMNS, read_trials
 
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 SETTING_CONDS = {  # (phase, condition) per setting and task

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from loop.trace import COLUMNS, read_csv
+from dyrac.loop.trace import COLUMNS, read_csv
 
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import EncodeError, load_protocol
-from dbc.e2e import crc16
+from dyrac.dbc import EncodeError, load_protocol
+from dyrac.dbc.e2e import crc16
 
 PROTOCOL = load_protocol()
 

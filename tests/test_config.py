@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from dyrac.bench import SimBench
-from dyrac.config import ConfigError, load_config
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import ConfigError, load_config
 
 
 def test_defaults_hold_the_papers_numbers(cfg):
@@ -54,7 +54,7 @@ def test_bad_values_are_rejected_with_the_key(tmp_path, text, message):
 def test_values_the_frames_cannot_carry_are_rejected(tmp_path):
     cfg = load_config(write(tmp_path, "[impedance]\nk_high = 500\nk_max = 600\n"))
     with pytest.raises(ConfigError, match=r"impedance.k_high: 500 is outside STIFF_CMD.KSet's range"):
-        SimBench.build(cfg)
+        SimRig(cfg)
 
 
 def test_missing_file():

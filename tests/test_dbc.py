@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from dbc import DEFAULT_DBC, DbcError, load_protocol
-from dbc.busload import bus_load, classic_frame_bits, fd_frame_bits
+from dyrac.dbc import DEFAULT_DBC, DbcError, load_protocol
+from dyrac.dbc.busload import bus_load, classic_frame_bits, fd_frame_bits
 
 PHYSICAL_UNITS = {"rad", "rad/s", "N.m", "N.m/rad", "N.m.s/rad"}
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from dbc.e2e import E2EReceiver, E2EStatus
+from dyrac.dbc.e2e import E2EReceiver, E2EStatus
 
 
 def frames(codec, n, start=0):

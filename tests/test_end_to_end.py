@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dyrac.bench import SimBench
-from dyrac.config import load_config
-from loop.trace import Trace
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import Trace
 
 BUSES = ["inproc", "virtual"]
 
@@ -17,7 +17,7 @@ def run(mode: str, interface: str, operator: str = "step", seconds: float = 3.0,
     o.update(over)
     cfg = load_config(overrides=o)
     trace = Trace()
-    with SimBench.build(cfg) as bench:
+    with SimRig(cfg) as bench:
         result = bench.run(cfg, seconds, mode=mode, trace=trace)
     return result, trace.as_dict()
 

@@ -11,15 +11,15 @@ import threading
 import numpy as np
 import pytest
 
-from dyrac.config import ConfigError, load_config
-from experiment.bench_session import run_bench_session
-from experiment.operators import Participant, SyntheticOperator, trial_rng
-from experiment.protocol import PHASES, load_protocol
-from experiment.simulate import run_block
-from experiment.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
-from experiment.study import StudyOptions, run_simulated_study
-from experiment.task import BlockTask
-from loop.trace import COLUMNS
+from dyrac.harness.config import ConfigError, load_config
+from dyrac.experiment.lab_session import run_lab_session
+from dyrac.experiment.operators import Participant, SyntheticOperator, trial_rng
+from dyrac.experiment.study_protocol import PHASES, load_study_protocol
+from dyrac.experiment.simulate import run_block
+from dyrac.experiment.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
+from dyrac.experiment.study import StudyOptions, run_simulated_study
+from dyrac.experiment.task import BlockTask
+from dyrac.loop.trace import COLUMNS
 
 from .helpers import channel, serve_nodes
 
@@ -28,7 +28,7 @@ DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 
 @pytest.fixture(scope="module")
 def protocol():
-    return load_protocol()
+    return load_study_protocol()
 
 
 # -- the protocol ---------------------------------------------------------------------------
@@ -86,15 +86,15 @@ def test_protocol_errors_are_one_line(tmp_path):
     bad = tmp_path / "p.toml"
     bad.write_text("[reference]\ntargets = [0.0, 0.1]\ntrials = 2\n")
     with pytest.raises(ConfigError, match=r"reference.targets\[1\]: a counted \(even\) trial must lie 0.3"):
-        load_protocol(bad)
+        load_study_protocol(bad)
     bad.write_text("[precision]\nbands = 1\n")
     with pytest.raises(ConfigError, match="precision.bands: unknown key"):
-        load_protocol(bad)
+        load_study_protocol(bad)
     bad.write_text("[training]\nlatin_square = [['PR', 'XX']]\n")
     with pytest.raises(ConfigError, match="unknown condition 'XX'"):
-        load_protocol(bad)
+        load_study_protocol(bad)
     with pytest.raises(ConfigError, match="no such protocol file"):
-        load_protocol(tmp_path / "missing.toml")
+        load_study_protocol(tmp_path / "missing.toml")
 
 
 # -- the task in the loop, on hand-made rows -------------------------------------------------
@@ -203,7 +203,7 @@ def test_simulated_blocks_are_deterministic_and_seeded(protocol):
 
 
 def test_synthetic_participants_stay_in_their_ranges():
-    from experiment.operators import POPULATION
+    from dyrac.experiment.operators import POPULATION
 
     for p in range(1, 40):
         person = Participant.draw(p, 1)
@@ -257,7 +257,7 @@ def test_study_resumes_after_an_interruption_with_the_same_results(tmp_path, pro
     rows = read_trials(first / "trials.csv")
     assert len(rows) == 40 and {r["condition"] for r in rows} == {"PA", "DA"}
     # another seed in the same folder is refused
-    from experiment.store import StudyMismatch
+    from dyrac.experiment.store import StudyMismatch
 
     with pytest.raises(StudyMismatch, match="another seed"):
         run_simulated_study(first, cfg, protocol, StudyOptions(participants=(1,), seed=4,
@@ -300,7 +300,7 @@ def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
     """12 synthetic participants, reference phase, 6 trials per block (3 counted precision
     trials and 6 strikes per participant and condition): B1 and B2 at p < 0.05, from the
     simulation. About 30-60 s."""
-    from experiment.analysis import analyze
+    from dyrac.experiment.analysis import analyze
 
     cfg = load_config()
     opts = StudyOptions(participants=tuple(range(1, 13)), seed=1, phases=("reference",),
@@ -349,7 +349,7 @@ def test_bench_session_prompts_before_blocks_resumes_and_skips(tmp_path, protoco
     opts = StudyOptions(participants=(1,), phases=("reference",), trials_per_block=2)
     try:
         answers[:] = ["", ""]
-        s = run_bench_session(tmp_path, cfg, protocol, 1, opts, prompt=prompt,
+        s = run_lab_session(tmp_path, cfg, protocol, 1, opts, prompt=prompt,
                               listeners=[op.on_event, ctrl_c_in_block_2], observers=[op.observe],
                               realtime=False, console=open(os.devnull, "w"))
         assert s.interrupted and s.blocks_run == 1 and s.trials == 3
@@ -358,7 +358,7 @@ def test_bench_session_prompts_before_blocks_resumes_and_skips(tmp_path, protoco
         rows = read_trials(tmp_path / "trials.csv")
         assert [(r["condition"], r["trial"]) for r in rows] == [("PR", 1), ("PR", 2), ("PC", 1)]
         assert rows[1]["dead_time"] is not None
-        # a new session (a new process: the devices are started afresh too, see BenchLink):
+        # a new session (a new process: the devices are started afresh too, see dyrac.harness.rig.BusRig):
         # block 1 is done, block 2 goes on from its pair's first trial (not written twice),
         # block 3 is skipped ("s"), then quit
         stop.set()
@@ -368,7 +368,7 @@ def test_bench_session_prompts_before_blocks_resumes_and_skips(tmp_path, protoco
         errors += more
         answers[:] = ["", "s", "q"]
         prompts.clear()
-        s2 = run_bench_session(tmp_path, cfg, protocol, 1, opts, prompt=prompt,
+        s2 = run_lab_session(tmp_path, cfg, protocol, 1, opts, prompt=prompt,
                                listeners=[op.on_event], observers=[op.observe], realtime=False,
                                console=open(os.devnull, "w"))
         assert s2.quit and s2.blocks_skipped == 1 and s2.blocks_run == 1 and s2.trials == 1
@@ -452,7 +452,7 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
 
 
 def test_each_trial_is_shown_in_the_rerun_task_view(tmp_path):
-    from telemetry.readback import Recording
+    from dyrac.telemetry.readback import Recording
 
     rdir = tmp_path / "rrd"
     r = dyrac("experiment", "--out", str(tmp_path / "s"), "--participants", "1", "--phases",
@@ -473,7 +473,7 @@ def test_each_trial_is_shown_in_the_rerun_task_view(tmp_path):
 
 
 def test_block_prompt_names_the_block_and_where_it_resumes(protocol):
-    from experiment.bench_session import block_prompt
+    from dyrac.experiment.lab_session import block_prompt
 
     spec = protocol.blocks(1, ("reference",))[4]
     text = block_prompt(spec, 7)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from loop.impedance import ImpedanceLaw
+from dyrac.loop.impedance import ImpedanceLaw
 
 HAND = [(0.0, 100.0, 0.8), (1.0, 100.0, 0.8), (3.5, 14.48084, 0.037740),
         (6.0, 10.22309, 0.0083723), (10.0, 10.00184, 0.0070817)]

@@ -7,7 +7,7 @@ import time
 
 import can
 
-from hal.inproc import InProcessBus
+from dyrac.hal.inproc import InProcessBus
 
 from .helpers import channel
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from dbc import Fault, NodeCommand, NodeState, NodeTarget
-from sim_ecu.actuator import ActuatorNode
-from sim_ecu.handle import HandleNode
+from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget
+from dyrac.sim_ecu.actuator import ActuatorNode
+from dyrac.sim_ecu.handle import HandleNode
 
 from .helpers import Driver, channel, inproc_bus
 
@@ -17,7 +17,7 @@ PERIOD = 0.001
 def rig(protocol):
     name = channel("life")
     buses = [inproc_bus(name) for _ in range(3)]
-    from hal.endpoint import Endpoint
+    from dyrac.hal.endpoint import Endpoint
     drv = Driver(protocol, buses[0])
     act = ActuatorNode(Endpoint(buses[1]), protocol, PERIOD)
     hdl = HandleNode(Endpoint(buses[2]), protocol, PERIOD)

@@ -10,10 +10,10 @@ import can
 import cantools
 import pytest
 
-from dbc import DEFAULT_DBC
-from dyrac.bench import SimBench
-from dyrac.config import load_config
-from hal.log import read_log
+from dyrac.dbc import DEFAULT_DBC
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import load_config
+from dyrac.hal.log import read_log
 
 from .helpers import channel
 
@@ -22,7 +22,7 @@ from .helpers import channel
 def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
     path = tmp_path / f"run{suffix}"
     cfg = load_config(overrides={"operator.profile": "step"})
-    with SimBench.build(cfg, log=str(path)) as bench:
+    with SimRig(cfg, log=str(path)) as bench:
         result = bench.run(cfg, 1.0)
         sent = (bench.master.endpoint.stats.tx_frames + bench.actuator.endpoint.stats.tx_frames
                 + bench.handle.endpoint.stats.tx_frames)

@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import find_peaks
 
-from sim_ecu.model import ActuatorModel, ActuatorParams, Butterworth2
+from dyrac.sim_ecu.model import ActuatorModel, ActuatorParams, Butterworth2
 
 M = 0.0125
 DT = 0.001

@@ -14,16 +14,16 @@ import can
 import numpy as np
 import pytest
 
-from dbc import load_protocol
-from dyrac.bench import SimBench
+from dyrac.dbc import load_protocol
+from dyrac.harness.rig import SimRig
 from dyrac.cli.main import main
-from dyrac.config import load_config
-from loop.trace import Trace, read_csv
-from telemetry import paths
-from telemetry.monitor import BusMonitor, monitor_bus
-from telemetry.options import Sinks
-from telemetry.readback import Recording
-from telemetry.recording import close_recording, open_recording
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import Trace, read_csv
+from dyrac.telemetry import paths
+from dyrac.telemetry.monitor import BusMonitor, monitor_bus
+from dyrac.telemetry.sinks import Sinks
+from dyrac.telemetry.readback import Recording
+from dyrac.telemetry.recording import close_recording, open_recording
 
 PROTOCOL = load_protocol()
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
@@ -42,7 +42,7 @@ class ReadOnlyBus:
 
 def bench_on_virtual(seconds: float, mode: str = "A", operator: str = "step"):
     cfg = load_config(overrides={"bus.interface": "virtual", "operator.profile": operator})
-    bench = SimBench.build(cfg)
+    bench = SimRig(cfg)
     return cfg, bench, bench.buses[0].channel_id
 
 

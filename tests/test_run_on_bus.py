@@ -11,10 +11,10 @@ import threading
 import numpy as np
 import pytest
 
-from dbc import NodeState
-from dyrac.bench import run_on_bus
-from dyrac.config import load_config
-from loop.trace import Trace
+from dyrac.dbc import NodeState
+from dyrac.harness.rig import BusRig
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import Trace
 
 from .helpers import channel, serve_nodes
 
@@ -27,7 +27,8 @@ def test_lockstep_run_against_node_threads(mode):
     nodes, th, errors = serve_nodes(cfg, stop)
     try:
         trace = Trace()
-        result = run_on_bus(cfg, 1.0, realtime=False, mode=mode, trace=trace)
+        with BusRig(cfg, realtime=False) as rig:
+            result = rig.run(cfg, 1.0, mode=mode, trace=trace)
     finally:
         stop.set()
         th.join(5)
@@ -48,7 +49,8 @@ def test_real_time_run_keeps_its_deadlines():
     stop = threading.Event()
     nodes, th, errors = serve_nodes(cfg, stop)
     try:
-        result = run_on_bus(cfg, 0.5, realtime=True)
+        with BusRig(cfg, realtime=True) as rig:
+            result = rig.run(cfg, 0.5)
     finally:
         stop.set()
         th.join(5)
@@ -73,8 +75,10 @@ def test_a_second_loop_against_the_same_running_nodes():
     stop = threading.Event()
     nodes, th, errors = serve_nodes(cfg, stop)
     try:
-        first = run_on_bus(cfg, 0.6, realtime=False)
-        second = run_on_bus(cfg, 0.6, realtime=False)
+        with BusRig(cfg, realtime=False) as rig:  # a loop, then a restarted one (a new connection)
+            first = rig.run(cfg, 0.6)
+        with BusRig(cfg, realtime=False) as rig:
+            second = rig.run(cfg, 0.6)
     finally:
         stop.set()
         th.join(5)

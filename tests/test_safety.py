@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import E2EStatus, Fault, NodeState
-from dyrac.bench import SimBench
-from dyrac.config import ConfigError, load_config
-from hal.faults import FaultSpecError, parse_fault
-from loop.controller import Commands
-from loop.limits import CommandLimiter, Limits
-from loop.trace import Trace
+from dyrac.dbc import E2EStatus, Fault, NodeState
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import ConfigError, load_config
+from dyrac.hal.faults import FaultSpecError, parse_fault
+from dyrac.loop.controller import Commands
+from dyrac.loop.limits import CommandLimiter, Limits
+from dyrac.loop.trace import Trace
 
 PERIOD = 0.001
 
@@ -23,7 +23,7 @@ PERIOD = 0.001
 def run(faults, seconds=2.0, operator="step", mode="A", **over):
     cfg = load_config(overrides={"operator.profile": operator, **over})
     trace = Trace()
-    bench = SimBench.build(cfg, faults=faults)
+    bench = SimRig(cfg, faults=faults)
     try:
         result = bench.run(cfg, seconds, mode=mode, trace=trace)
     finally:
@@ -53,7 +53,7 @@ def test_setpoint_blackout_safe_state_within_10ms_and_latched(what):
 
 def test_latched_until_fault_reset_and_reenable():
     cfg = load_config(overrides={"operator.profile": "hold"})
-    with SimBench.build(cfg, faults=["drop:HANDLE_CMD@0.5-0.6"]) as bench:
+    with SimRig(cfg, faults=["drop:HANDLE_CMD@0.5-0.6"]) as bench:
         r1 = bench.run(cfg, 1.0)
         assert bench.handle.state == NodeState.FAULT and "handle FAULT" in r1.stop_reason
         # a new run without FAULT_RESET cannot enable the node
@@ -61,7 +61,7 @@ def test_latched_until_fault_reset_and_reenable():
         r2 = bench.run(cfg2, 0.3)
         assert r2.stop_reason.startswith("handle FAULT") or "start-up" in r2.stop_reason
         assert bench.handle.state == NodeState.FAULT
-        from dbc import NodeCommand, NodeTarget
+        from dyrac.dbc import NodeCommand, NodeTarget
         # an explicit fault reset, seen through before the next run starts
         bench.master.request(NodeTarget.ALL, NodeCommand.FAULT_RESET)
         bench.master.write(0, [])
@@ -100,7 +100,7 @@ CORRUPTING = ["flip:*@1.75-1.95,every=9,node=loop", "flip:JOINT_STATE@0.6-1.6,ev
 
 
 def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
-    from hal import endpoint as ep_mod
+    from dyrac.hal import endpoint as ep_mod
 
     seen: dict[int, tuple[E2EStatus, object]] = {}
     real_accept = ep_mod.RxFrame.accept
@@ -113,7 +113,7 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
     monkeypatch.setattr(ep_mod.RxFrame, "accept", accept)
     cfg = load_config(overrides={"operator.profile": "reach", "loop.stale_cycles": 50,
                                  "actuator.watchdog_timeout": 0.05, "handle.watchdog_timeout": 0.05})
-    with SimBench(cfg, faults=CORRUPTING, track_faults=True) as bench:
+    with SimRig(cfg, faults=CORRUPTING, track_faults=True) as bench:
         result = bench.run(cfg, 2.0, mode="H")
         produced = [m for b in bench.buses if getattr(b, "produced", None) for m in b.produced]
         received_ids = {rx.codec.frame_id for ep in (bench.master.endpoint, bench.actuator.endpoint,
@@ -177,7 +177,7 @@ def test_bad_fault_specs(protocol):
         with pytest.raises(FaultSpecError, match=msg):
             parse_fault(spec, protocol)
     with pytest.raises(ConfigError):
-        SimBench.build(load_config(), faults=["drop:NOPE"])
+        SimRig(load_config(), faults=["drop:NOPE"])
 
 
 # --- limits after the controller -------------------------------------------------------
@@ -218,7 +218,7 @@ def test_limits_hold_over_sequences(seq):
 
 
 def test_nan_out_of_the_controller_halts_into_the_safe_state(monkeypatch):
-    from loop import controller as ctl_mod
+    from dyrac.loop import controller as ctl_mod
 
     real = ctl_mod.TeleopController.update
 
@@ -237,7 +237,7 @@ def test_nan_out_of_the_controller_halts_into_the_safe_state(monkeypatch):
 
 
 def test_an_exception_in_the_cycle_never_escapes(monkeypatch):
-    from loop import controller as ctl_mod
+    from dyrac.loop import controller as ctl_mod
 
     real = ctl_mod.TeleopController.update
 

@@ -10,10 +10,10 @@ import pytest
 from scipy import signal
 
 from dyrac.cli.main import main
-from dyrac.config import load_config
-from sysid.estimate import frf, peak
-from sysid.experiment import Excitation, identify
-from sysid.model import LoopModel
+from dyrac.harness.config import load_config
+from dyrac.sysid.estimate import frf, peak
+from dyrac.sysid.experiment import Excitation, identify
+from dyrac.sysid.model import LoopModel
 
 #: short sweeps around each resonance: fast, and still fine enough in frequency
 FAST_L = Excitation(amplitude=0.005, f0=2.0, f1=8.0, sweep_time=6.0, tail=4.0, resolution=0.1)

@@ -7,15 +7,15 @@ import threading
 import numpy as np
 import pytest
 
-from dyrac.bench import SimBench, run_on_bus
+from dyrac.harness.rig import BusRig, SimRig
 from dyrac.cli.main import main
-from dyrac.config import load_config
-from loop.trace import COLUMNS, Trace, read_csv
-from telemetry import paths
-from telemetry.options import Sinks
-from telemetry.readback import Recording
-from telemetry.session import RunTelemetry
-from telemetry.taskview import CURSOR_RADIUS, BOX_HALF_SIZE
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import COLUMNS, Trace, read_csv
+from dyrac.telemetry import paths
+from dyrac.telemetry.sinks import Sinks
+from dyrac.telemetry.readback import Recording
+from dyrac.telemetry.session import RunTelemetry
+from dyrac.telemetry.taskview import CURSOR_RADIUS, BOX_HALF_SIZE
 
 from .helpers import channel, serve_nodes
 
@@ -30,7 +30,7 @@ def sim_with_telemetry(tmp_path, interval, seconds=1.5, operator="step", **over)
     tele = RunTelemetry(Sinks(rrd=path), interval=interval)
     tele.show_sim_task(cfg)
     trace = Trace()
-    with SimBench.build(cfg) as bench:
+    with SimRig(cfg) as bench:
         result = bench.run(cfg, seconds, trace=trace, observer=tele.attach)
     tele.finish(result)
     return Recording(path), trace, result, tele
@@ -153,7 +153,8 @@ def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
 
     trace = Trace()
     try:
-        result = run_on_bus(cfg, 0.4, realtime=True, trace=trace, observer=attach)
+        with BusRig(cfg, realtime=True) as rig:
+            result = rig.run(cfg, 0.4, trace=trace, observer=attach)
     finally:
         tele.finish(None)
         stop.set()
@@ -186,7 +187,7 @@ def test_telemetry_errors_are_one_line_exit_2(tmp_path, capsys, monkeypatch):
 
 
 def test_viewer_without_a_display_says_so(capsys, monkeypatch):
-    import telemetry.recording as recording
+    import dyrac.telemetry.recording as recording
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)

@@ -22,8 +22,8 @@ import can
 import numpy as np
 import pytest
 
-from dbc import Fault, NodeState, load_protocol
-from loop.trace import read_csv
+from dyrac.dbc import Fault, NodeState, load_protocol
+from dyrac.loop.trace import read_csv
 
 pytestmark = pytest.mark.vcan
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
@@ -126,9 +126,9 @@ def test_a_few_seconds_of_real_time_over_vcan(tmp_path, nodes):
 
 
 def test_can_fd_frames_and_kernel_filters_from_the_dbc(vcan):
-    from hal.bus import BusConfig, open_bus
-    from hal.endpoint import Endpoint
-    from hal.devices import BenchMaster
+    from dyrac.hal.bus import BusConfig, open_bus
+    from dyrac.hal.endpoint import Endpoint
+    from dyrac.hal.devices import BenchMaster
 
     # vcan1: no other node of the tier talks there, so only the frames sent here arrive
     cfg = BusConfig(interface="socketcan", channel="vcan1")

@@ -28,8 +28,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiment.analysis import analyze, pair_rows, write_report
-    from experiment.store import read_trials
+    from dyrac.experiment.analysis import analyze, pair_rows, write_report
+    from dyrac.experiment.store import read_trials
 
     src = Path(args.dir)
     csv_path = src if src.suffix == ".csv" else src / "trials.csv"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from dbc import load_protocol
-from dbc.busload import bus_load
+from dyrac.dbc import load_protocol
+from dyrac.dbc.busload import bus_load
 
 from .common import UsageError, print_json
 

@@ -7,8 +7,8 @@ import json
 import sys
 from typing import Any
 
-from loop.impedance import MODES
-from sim_ecu.operators import PROFILES
+from dyrac.loop.impedance import MODES
+from dyrac.sim_ecu.operators import PROFILES
 
 
 class UsageError(ValueError):

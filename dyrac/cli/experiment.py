@@ -7,7 +7,7 @@ import signal
 import sys
 from typing import Any
 
-from ..config import ConfigError, load_config
+from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_bus, add_config, print_json
 
 DEFAULT_OUT = "out/experiment"
@@ -20,7 +20,7 @@ PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization",
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "experiment", help="run the paper's study (simulated participants, or --bench with a person)",
-        description="Run the study protocol (experiment/protocol.toml): familiarization, training, "
+        description="Run the study protocol (experiment/study_protocol.toml): familiarization, training, "
                     "reference and task-switch phases of precision and dynamic blocks under high, "
                     "low and self-adapting impedance, with the measures computed on the fly. By "
                     "default synthetic participants run in lockstep simulation; --bench runs one "
@@ -64,7 +64,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_phases(text: str) -> tuple[str, ...]:
-    from experiment.protocol import PHASES
+    from dyrac.experiment.study_protocol import PHASES
 
     if text.strip().lower() == "all":
         return PHASES
@@ -87,8 +87,8 @@ def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
         return None
     from pathlib import Path
 
-    from telemetry.options import DEFAULT_URL, Sinks
-    from telemetry.session import RunTelemetry
+    from dyrac.telemetry.sinks import DEFAULT_URL, Sinks
+    from dyrac.telemetry.session import RunTelemetry
 
     connect = DEFAULT_URL if args.connect == "default" else args.connect
     rdir = Path(args.rrd) if args.rrd else None
@@ -105,11 +105,11 @@ def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiment.protocol import load_protocol
-    from experiment.store import StudyMismatch
-    from experiment.study import StudyOptions, run_simulated_study
+    from dyrac.experiment.study_protocol import load_study_protocol
+    from dyrac.experiment.store import StudyMismatch
+    from dyrac.experiment.study import StudyOptions, run_simulated_study
 
-    protocol = load_protocol(args.protocol)
+    protocol = load_study_protocol(args.protocol)
     phases = parse_phases(args.phases)
     if args.trials_per_block is not None and args.trials_per_block < 1:
         raise UsageError(f"--trials-per-block must be at least 1, got {args.trials_per_block}")
@@ -162,10 +162,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...], traces: bool) -> int:
-    from experiment.bench_session import run_bench_session
-    from experiment.display import ConsoleListener
-    from experiment.store import StudyMismatch
-    from experiment.study import StudyOptions
+    from dyrac.experiment.lab_session import run_lab_session
+    from dyrac.experiment.display import ConsoleListener
+    from dyrac.experiment.store import StudyMismatch
+    from dyrac.experiment.study import StudyOptions
 
     if args.participant is None or args.participant < 1:
         raise UsageError("--bench needs --participant P (1-based)")
@@ -180,7 +180,7 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
     options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces)
     try:
-        s = run_bench_session(args.out, cfg, protocol, args.participant, options,
+        s = run_lab_session(args.out, cfg, protocol, args.participant, options,
                               listeners=[ConsoleListener()],
                               telemetry=_telemetry_factory(args, realtime=True))
     except StudyMismatch as exc:

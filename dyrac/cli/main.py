@@ -6,11 +6,11 @@ import argparse
 import sys
 from typing import Sequence
 
-from dbc import DbcError, EncodeError
-from hal.bus import BusError
-from telemetry import TelemetryError
+from dyrac.dbc import DbcError, EncodeError
+from dyrac.hal.bus import BusError
+from dyrac.telemetry import TelemetryError
 
-from ..config import ConfigError
+from ..harness.config import ConfigError
 from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
 from .common import UsageError
 

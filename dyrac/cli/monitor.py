@@ -7,12 +7,13 @@ import signal
 import sys
 import threading
 
-from hal.bus import open_bus
-from hal.log import read_log
-from telemetry.options import add_telemetry_options, sinks_from
+from dyrac.hal.bus import open_bus
+from dyrac.hal.log import read_log
+from dyrac.telemetry.options import add_telemetry_options
+from dyrac.telemetry.sinks import sinks_from
 
-from ..bench import bus_config, protocol_from
-from ..config import load_config
+from ..harness.parts import bus_config, protocol_from
+from ..harness.config import load_config
 from .common import UsageError, add_bus, add_config, check_duration, overrides, print_json
 
 
@@ -67,13 +68,13 @@ def run(args: argparse.Namespace) -> int:
     protocol = protocol_from(cfg)
     sinks = sinks_from(args)
 
-    from hal.bus import enlarge_receive_buffer
-    from telemetry.monitor import BusMonitor, monitor_bus, monitor_frames
+    from dyrac.hal.bus import enlarge_receive_buffer
+    from dyrac.telemetry.monitor import BusMonitor, monitor_bus, monitor_frames
 
     rec = None
     if sinks.any:
-        from telemetry.blueprint import monitor_blueprint
-        from telemetry.recording import open_recording
+        from dyrac.telemetry.blueprint import monitor_blueprint
+        from dyrac.telemetry.recording import open_recording
 
         probe = BusMonitor(protocol, None)
         rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor")
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
                 signal.signal(s, h)
     finally:
         if rec is not None:
-            from telemetry.recording import close_recording
+            from dyrac.telemetry.recording import close_recording
 
             close_recording(rec)
     summary = monitor.summary()

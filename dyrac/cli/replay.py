@@ -9,8 +9,8 @@ import time
 
 import can
 
-from hal.bus import BusConfig, open_bus
-from hal.log import read_log
+from dyrac.hal.bus import BusConfig, open_bus
+from dyrac.hal.log import read_log
 
 from .common import UsageError, add_bus
 

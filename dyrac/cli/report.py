@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from loop.runner import RunResult
-from loop.trace import Trace
+from dyrac.loop.runner import RunResult
+from dyrac.loop.trace import Trace
 
 
 def run_summary(result: RunResult, trace: Trace | None, cfg: dict[str, Any]) -> dict[str, Any]:

@@ -6,11 +6,11 @@ import argparse
 import signal
 import threading
 
-from loop.trace import Trace
-from telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.loop.trace import Trace
+from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
-from ..bench import run_on_bus
-from ..config import load_config
+from ..harness.rig import BusRig
+from ..harness.config import load_config
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
 from .report import report_run
 
@@ -45,9 +45,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         tele = run_telemetry(args, realtime=args.clock == "realtime")
         try:
-            result = run_on_bus(cfg, duration, realtime=args.clock == "realtime", trace=trace,
-                                stop=stop.is_set, log=args.log, faults=args.fault,
-                                observer=tele.attach if tele is not None else None)
+            with BusRig(cfg, realtime=args.clock == "realtime", log=args.log,
+                        faults=args.fault) as rig:
+                result = rig.run(cfg, duration, trace=trace, stop=stop.is_set,
+                                 observer=tele.attach if tele is not None else None)
         finally:
             if tele is not None:
                 tele.finish(result)

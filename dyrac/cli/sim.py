@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from loop.trace import Trace
-from sim_ecu.operators import PROFILES
-from telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.loop.trace import Trace
+from dyrac.sim_ecu.operators import PROFILES
+from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
-from ..bench import SimBench
-from ..config import load_config
+from ..harness.rig import SimRig
+from ..harness.config import load_config
 from .common import add_run_options, check_duration, overrides
 from .report import report_run
 
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if tele is not None:
             tele.show_sim_task(cfg)
-        with SimBench.build(cfg, log=args.log, faults=args.fault) as bench:
+        with SimRig(cfg, log=args.log, faults=args.fault) as bench:
             result = bench.run(cfg, duration, trace=trace,
                                observer=tele.attach if tele is not None else None)
     finally:

@@ -7,14 +7,14 @@ import signal
 import sys
 import threading
 
-from hal.bus import open_bus
-from hal.endpoint import Endpoint
-from sim_ecu.node import SimNode
-from sim_ecu.operators import PROFILES
-from sim_ecu.runner import RunnerSettings, run_nodes
+from dyrac.hal.bus import open_bus
+from dyrac.hal.endpoint import Endpoint
+from dyrac.sim_ecu.node import SimNode
+from dyrac.sim_ecu.operators import PROFILES
+from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
-from ..bench import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
-from ..config import load_config
+from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
+from ..harness.config import load_config
 from .common import UsageError, add_bus, add_config, check_duration, overrides
 
 

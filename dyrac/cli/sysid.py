@@ -6,9 +6,9 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from loop.impedance import MODES
+from dyrac.loop.impedance import MODES
 
-from ..config import load_config
+from ..harness.config import load_config
 from .common import UsageError, add_config, print_json
 
 DEFAULT_OUT = "out/sysid"
@@ -44,8 +44,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
-    from sysid.plot import write_csv, write_png
+    from dyrac.sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
+    from dyrac.sysid.plot import write_csv, write_png
 
     for name in ("f0", "f1", "sweep_time", "resolution"):
         v = getattr(args, name)

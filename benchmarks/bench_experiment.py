@@ -28,12 +28,11 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dyrac.cli.experiment import parse_phases  # noqa: E402
-from dyrac.config import load_config  # noqa: E402
-from experiment.protocol import load_protocol  # noqa: E402
-from experiment.study import StudyOptions, run_simulated_study  # noqa: E402
+from dyrac.cli.experiment import parse_phases
+from dyrac.harness.config import load_config
+from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.study import StudyOptions, run_simulated_study
 
 PAPER_PARTICIPANTS = 24
 
@@ -51,7 +50,7 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     cfg = load_config()
-    protocol = load_protocol()
+    protocol = load_study_protocol()
     phases = parse_phases(args.phases)
     with tempfile.TemporaryDirectory(prefix="dyrac-bench-exp-") as tmp:
         opts = StudyOptions(participants=tuple(range(1, args.participants + 1)), seed=args.seed,

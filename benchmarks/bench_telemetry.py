@@ -39,13 +39,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dyrac.bench import SimBench  # noqa: E402
-from dyrac.config import load_config  # noqa: E402
-from loop.trace import Trace  # noqa: E402
-from telemetry.options import Sinks  # noqa: E402
-from telemetry.session import RunTelemetry  # noqa: E402
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import load_config
+from dyrac.loop.trace import Trace
+from dyrac.telemetry.sinks import Sinks
+from dyrac.telemetry.session import RunTelemetry
 
 VARIANTS = ("off", "end", "thread")
 
@@ -59,7 +58,7 @@ def one_run(cfg: dict, seconds: float, variant: str, interval: float, folder: Pa
         tele = RunTelemetry(Sinks(rrd=folder / f"{variant}.rrd"),
                             interval=None if variant == "end" else interval)
         tele.show_sim_task(cfg)
-    with SimBench.build(cfg) as bench:
+    with SimRig(cfg) as bench:
         c0 = time.thread_time()
         result = bench.run(cfg, seconds, trace=trace, observer=tele.attach if tele else None)
         loop_cpu = time.thread_time() - c0
@@ -106,16 +105,16 @@ def bench_lockstep(seconds: float, repeat: int, interval: float) -> dict:
 
 def bench_realtime(seconds: float, interval: float) -> dict:
     """The in-process bench on the real-time clock, consumer thread off and on."""
-    from dyrac.bench import loop_settings, make_controller
-    from loop.clock import RealTimeClock
-    from loop.runner import TeleopLoop
+    from dyrac.harness.parts import loop_settings, make_controller
+    from dyrac.loop.clock import RealTimeClock
+    from dyrac.loop.runner import TeleopLoop
 
     cfg = load_config(overrides={"operator.profile": "step"})
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for variant in ("off", "thread", "off", "thread"):
             tele = RunTelemetry(Sinks(rrd=Path(tmp) / "rt.rrd"), interval) if variant == "thread" else None
-            with SimBench.build(cfg) as bench:
+            with SimRig(cfg) as bench:
                 period = bench.master.period
                 clock = RealTimeClock(period, cfg["loop"]["spin"])
                 loop = TeleopLoop(bench.master, make_controller(cfg), clock,

@@ -28,15 +28,14 @@ import time
 from collections import Counter
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import can  # noqa: E402
+import can
 
-from dbc import E2EStatus, NodeState  # noqa: E402
-from dyrac.bench import SimBench  # noqa: E402
-from dyrac.config import load_config  # noqa: E402
-from hal import endpoint as endpoint_mod  # noqa: E402
-from hal.faults import FaultyBus  # noqa: E402
+from dyrac.dbc import E2EStatus, NodeState
+from dyrac.harness.rig import SimRig
+from dyrac.harness.config import load_config
+from dyrac.hal import endpoint as endpoint_mod
+from dyrac.hal.faults import FaultyBus
 
 SETPOINTS = ("JOINT_CMD", "STIFF_CMD", "HANDLE_CMD")
 STATES = ("JOINT_STATE", "STIFF_STATE", "HANDLE_STATE")
@@ -102,7 +101,7 @@ def main() -> int:
             log = Path(tmp) / f"seg{i}.blf"
             seen.clear()
             try:
-                with SimBench(cfg, log=str(log), faults=[spec] if spec else [],
+                with SimRig(cfg, log=str(log), faults=[spec] if spec else [],
                               track_faults=True) as bench:
                     result = bench.run(cfg, args.segment, mode=mode)
                     sent = sum(b.inner.sent if isinstance(b, FaultyBus) else b.sent

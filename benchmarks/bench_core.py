@@ -19,15 +19,14 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dbc import load_protocol  # noqa: E402
-from dyrac.bench import SimBench, make_controller  # noqa: E402
-from dyrac.config import load_config  # noqa: E402
-from loop.controller import Measurements  # noqa: E402
-from loop.trace import Trace  # noqa: E402
+from dyrac.dbc import load_protocol
+from dyrac.harness.rig import SimRig
+from dyrac.harness.parts import make_controller
+from dyrac.harness.config import load_config
+from dyrac.loop.controller import Measurements
+from dyrac.loop.trace import Trace
 
 
 def best_of(fn, number: int, repeat: int = 5) -> float:
@@ -88,7 +87,7 @@ def bench_lockstep(seconds: float, repeat: int) -> dict:
     for mode in ("H", "L", "A"):
         walls = []
         for _ in range(repeat):
-            with SimBench.build(cfg) as bench:
+            with SimRig(cfg) as bench:
                 result = bench.run(cfg, seconds, mode=mode, trace=Trace())
             walls.append(result.wall_time_s)
         walls.sort()

@@ -7,7 +7,7 @@ Before every block the console names the block and asks the participant to
 bring the handle to zero and press Enter when ready (the paper's key press
 before the first trial of a block; ``s`` skips the block, ``q`` ends the
 session). The block then runs exactly as in simulation
-(:class:`experiment.task.BlockTask` as the loop's ``on_cycle``): it waits for
+(:class:`dyrac.experiment.task.BlockTask` as the loop's ``on_cycle``): it waits for
 the handle at zero, runs the trials, computes each measure on the fly and
 shows the result after each trial (the Rerun task view with ``--viewer`` or
 ``--connect``, and the console).
@@ -33,17 +33,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
-from dyrac.bench import (bus_config, cycles_for, limiter_from, loop_settings, make_controller,
-                         protocol_from)
-from hal.bus import open_bus
-from hal.devices import BenchMaster
-from hal.endpoint import Endpoint
-from hal.events import SafetyLog
-from loop.clock import LockstepClock, RealTimeClock
-from loop.runner import RunResult, TeleopLoop
-from loop.trace import Trace
+from dyrac.harness.rig import BusRig
+from dyrac.loop.runner import RunResult, TeleopLoop
+from dyrac.loop.trace import Trace
 
-from .protocol import BlockSpec, Protocol
+from .study_protocol import BlockSpec, StudyProtocol
 from .store import StudyDir, save_trace
 from .study import StudyOptions, cfg_period, study_meta
 from .task import INSTRUCTIONS, BlockTask, TaskEvent, TrialRecord
@@ -56,46 +50,6 @@ class SessionSummary:
     trials: int = 0
     interrupted: bool = False
     quit: bool = False
-
-
-class BenchLink:
-    """One connection to the bench's bus for a whole session.
-
-    The session keeps its bus, endpoint and master from block to block, so
-    every frame's rolling counter runs on: nodes that E2E-check the
-    lifecycle frames (``NODE_CTRL``) accept them. A new connection per block
-    would restart the counters at 0, and a node keeps refusing such frames
-    (``WRONG_SEQUENCE``) until three in a row arrive, which a start-up never
-    sends. Built as :func:`dyrac.bench.run_on_bus` builds its loop (the
-    command limiter and the safety log included; no frame log, no fault
-    injection).
-    """
-
-    def __init__(self, cfg: dict[str, Any], realtime: bool) -> None:
-        self.cfg = cfg
-        self.realtime = realtime
-        protocol = protocol_from(cfg)
-        self.bus = open_bus(bus_config(cfg, protocol))
-        t0 = time.monotonic()
-        self.events = SafetyLog(lambda: time.monotonic() - t0)
-        ep = Endpoint(self.bus, cfg["bus"]["max_delta_counter"], "loop", self.events)
-        self.master = BenchMaster(ep, protocol)
-        ep.install_filters()
-
-    def run(self, mode: str, duration: float, trace: Trace, stop: Callable[[], bool],
-            observer: Callable[[TeleopLoop], None]) -> RunResult:
-        cfg, period = self.cfg, self.master.period
-        clock = RealTimeClock(period, cfg["loop"]["spin"]) if self.realtime else LockstepClock(period)
-        loop = TeleopLoop(self.master, make_controller(cfg, mode), clock,
-                          loop_settings(cfg, self.realtime), trace,
-                          limiter=limiter_from(cfg, period), events=self.events)
-        observer(loop)
-        result = loop.run(cycles_for(duration, period), stop=stop)
-        result.safety_events = self.events.as_list()
-        return result
-
-    def close(self) -> None:
-        self.bus.shutdown()
 
 
 class _TrialWriter:
@@ -132,7 +86,7 @@ class _TrialWriter:
             raise RuntimeError(f"writing trials.csv failed: {self.error}") from self.error
 
 
-def _run_block(link: BenchLink, task: BlockTask, mode: str, trace: Trace, stop: threading.Event,
+def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, trace: Trace, stop: threading.Event,
                session: Any, participant: int) -> RunResult | None:
     """One block on the link; Ctrl-C / SIGTERM set ``stop`` (the loop halts into its safe state)."""
     if session is not None:
@@ -153,8 +107,8 @@ def _run_block(link: BenchLink, task: BlockTask, mode: str, trace: Trace, stop: 
         handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     result = None
     try:
-        result = link.run(mode, task.max_duration(), trace,
-                          stop=lambda: task.done() or stop.is_set(), observer=attach)
+        result = rig.run(cfg, task.max_duration(), mode=mode, trace=trace,
+                         stop=lambda: task.done() or stop.is_set(), observer=attach)
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
@@ -171,7 +125,7 @@ def block_prompt(spec: BlockSpec, first_trial: int) -> str:
             f"(s: skip the block, q: quit): ")
 
 
-def run_bench_session(out: str | Path, cfg: dict[str, Any], protocol: Protocol, participant: int,
+def run_lab_session(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol, participant: int,
                       options: StudyOptions, prompt: Callable[[str], str] = input,
                       listeners: list[Callable[[TaskEvent], None]] | None = None,
                       observers: list[Callable[[tuple[float, ...]], None]] | None = None,
@@ -184,7 +138,7 @@ def run_bench_session(out: str | Path, cfg: dict[str, Any], protocol: Protocol, 
     :param observers: called with every cycle's row (tests put a synthetic
         operator's eyes here).
     :param telemetry: ``(participant, block) -> session`` as in
-        :func:`experiment.study.run_simulated_study`.
+        :func:`dyrac.experiment.study.run_simulated_study`.
     :param realtime: False runs the loop in lockstep (against simulated nodes).
     """
     out_stream = console or sys.stdout
@@ -195,16 +149,15 @@ def run_bench_session(out: str | Path, cfg: dict[str, Any], protocol: Protocol, 
     done = store.done_blocks()
     group = protocol.group_of(participant)
     summary = SessionSummary()
-    link = BenchLink(cfg, realtime)
-    try:
-        _session(link, store, cfg, protocol, participant, group, options, prompt, listeners,
+    # one connection for the whole session: the frames' rolling counters run on from
+    # block to block (see dyrac.harness.rig.BusRig)
+    with BusRig(cfg, realtime) as rig:
+        _session(rig, store, cfg, protocol, participant, group, options, prompt, listeners,
                  observers, telemetry, done, summary, out_stream)
-    finally:
-        link.close()
     return summary
 
 
-def _session(link: BenchLink, store: StudyDir, cfg: dict[str, Any], protocol: Protocol,
+def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol,
              participant: int, group: int, options: StudyOptions, prompt: Callable[[str], str],
              listeners: list[Callable[[TaskEvent], None]] | None,
              observers: list[Callable[[tuple[float, ...]], None]] | None,
@@ -239,7 +192,7 @@ def _session(link: BenchLink, store: StudyDir, cfg: dict[str, Any], protocol: Pr
         t0 = time.perf_counter()
         trace = Trace()
         try:
-            result = _run_block(link, task, spec.mode, trace, stop, session, participant)
+            result = _run_block(rig, cfg, task, spec.mode, trace, stop, session, participant)
         finally:
             writer.close()
         summary.trials += writer.written

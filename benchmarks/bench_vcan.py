@@ -20,14 +20,13 @@ import os
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from dyrac.bench import protocol_from, run_on_bus  # noqa: E402
-from dyrac.config import load_config  # noqa: E402
+from dyrac.harness.rig import BusRig
+from dyrac.harness.parts import protocol_from
+from dyrac.harness.config import load_config
 
 
 def main() -> int:
@@ -70,7 +69,8 @@ def main() -> int:
         master.sync, master.read = sync, read
 
     try:
-        result = run_on_bus(cfg, args.seconds, realtime=True, observer=observer)
+        with BusRig(cfg, realtime=True) as rig:
+            result = rig.run(cfg, args.seconds, observer=observer)
     finally:
         ecu.terminate()
         ecu.wait(10)

@@ -1,11 +1,11 @@
 """The study protocol as configuration, and each participant's plan of blocks.
 
-``experiment/protocol.toml`` holds the paper's protocol: the conditions
+``experiment/study_protocol.toml`` holds the paper's protocol: the conditions
 (PR, PC, PA: precision with high, low, adaptive impedance; DR, DC, DA:
 dynamic with low, high, adaptive; FH, FL, FA: free familiarization), the
 four phases and their orders, the target positions and the tasks' timing.
-:func:`load_protocol` reads it, lays an optional user file over it and
-checks it (one-line :class:`~dyrac.config.ConfigError`).
+:func:`load_study_protocol` reads it, lays an optional user file over it and
+checks it (one-line :class:`~dyrac.harness.config.ConfigError`).
 
 Phases (the paper's "Experiment Procedure"):
 
@@ -29,7 +29,7 @@ participant, as one reference block does (``task_switch.orders`` sets it).
 
 Precision trials count for the measures when they are the second of a pair
 (even trials, 1-based) and lie ``precision.step`` (0.3 rad) from the
-previous target; :func:`load_protocol` checks that every even trial does.
+previous target; :func:`load_study_protocol` checks that every even trial does.
 The first trial of a block starts from the zero position (the participant
 brings the handle there before each block).
 """
@@ -42,9 +42,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dyrac.config import ConfigError, read_toml
+from dyrac.harness.config import ConfigError, read_toml
 
-PROTOCOL_PATH = Path(__file__).with_name("protocol.toml")
+STUDY_PROTOCOL_PATH = Path(__file__).with_name("study_protocol.toml")
 PHASES = ("familiarization", "training", "reference", "task_switch")
 TASKS = ("precision", "dynamic", "free")
 MODES = ("H", "L", "A")
@@ -74,8 +74,8 @@ class BlockSpec:
 
 
 @dataclass(frozen=True)
-class Protocol:
-    """The loaded protocol (tables of ``protocol.toml``, checked)."""
+class StudyProtocol:
+    """The loaded protocol (tables of ``study_protocol.toml``, checked)."""
 
     raw: dict[str, Any] = field(repr=False)
 
@@ -286,10 +286,10 @@ def _validate(p: dict[str, Any]) -> None:
     _num("dynamic.goal_velocity", d["goal_velocity"], 0, 1000, lo_in=False)
 
 
-def load_protocol(path: str | Path | None = None) -> Protocol:
+def load_study_protocol(path: str | Path | None = None) -> StudyProtocol:
     """The shipped protocol, with the TOML file ``path`` laid over it, checked."""
-    raw = read_toml(PROTOCOL_PATH, "protocol")
+    raw = read_toml(STUDY_PROTOCOL_PATH, "protocol")
     if path is not None:
         _merge(raw, read_toml(path, "protocol"), "")
     _validate(raw)
-    return Protocol(copy.deepcopy(raw))
+    return StudyProtocol(copy.deepcopy(raw))

@@ -1,0 +1,128 @@
+"""The parts of a rig, each built from the one configuration.
+
+Every application (the CLI, the experiment, sysid, telemetry, the tests and
+benchmarks) builds its protocol, bus settings, controller, loop settings,
+limits, fault plan and simulated nodes here, so the same configuration gives
+the same parts everywhere. :mod:`dyrac.harness.rig` puts them together.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from dyrac.dbc import DbcError, Protocol, load_protocol
+from dyrac.hal.bus import BusConfig
+from dyrac.hal.endpoint import Endpoint
+from dyrac.hal.events import SafetyLog
+from dyrac.hal.faults import FaultPlan, FaultSpecError
+from dyrac.loop.controller import ControllerParams, TeleopController
+from dyrac.loop.impedance import ImpedanceLaw, ImpedanceParams
+from dyrac.loop.limits import CommandLimiter, Limits
+from dyrac.loop.runner import LoopSettings
+from dyrac.sim_ecu.actuator import ActuatorNode, ActuatorNodeConfig
+from dyrac.sim_ecu.handle import HandleNode, HandleNodeConfig
+from dyrac.sim_ecu.model import ActuatorParams, HandleParams
+from dyrac.sim_ecu.operators import Operator, make_operator
+
+from .config import ConfigError
+
+
+def protocol_from(cfg: dict[str, Any]) -> Protocol:
+    protocol = load_protocol(cfg["bus"]["dbc"] or None)
+    check_against_dbc(cfg, protocol)
+    return protocol
+
+
+def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
+    """Reject set points the frames cannot carry (the DBC ranges are the limits)."""
+    ks = protocol.STIFF_CMD.signals
+    k_sig, b_sig = ks[0], ks[1]
+    imp = cfg["impedance"]
+    for key in ("k_high", "k_low", "k_max", "k_min"):
+        if not k_sig.minimum <= imp[key] <= k_sig.maximum:
+            raise ConfigError(f"impedance.{key}: {imp[key]:g} is outside STIFF_CMD.KSet's range "
+                              f"[{k_sig.minimum:g}, {k_sig.maximum:g}] {k_sig.unit}")
+    for key in ("b_high", "b_low", "b_max"):
+        if not b_sig.minimum <= imp[key] <= b_sig.maximum:
+            raise ConfigError(f"impedance.{key}: {imp[key]:g} is outside STIFF_CMD.BSet's range "
+                              f"[{b_sig.minimum:g}, {b_sig.maximum:g}] {b_sig.unit}")
+    if protocol.SYNC.cycle_time_s is None:
+        raise DbcError(f"{protocol.path.name}: SYNC needs a GenMsgCycleTime (the loop period)")
+
+
+def bus_config(cfg: dict[str, Any], protocol: Protocol | None = None) -> BusConfig:
+    """The configured bus; bit rates from the DBC for adapters that set their own."""
+    b = cfg["bus"]
+    timing = protocol.timing if protocol is not None else None
+    return BusConfig(interface=b["interface"], channel=b["channel"], fd=b["fd"],
+                     bitrate=timing.bitrate if timing else None,
+                     data_bitrate=timing.data_bitrate if timing and timing.fd else None,
+                     options=dict(b.get("options", {})))
+
+
+def make_controller(cfg: dict[str, Any], mode: str | None = None) -> TeleopController:
+    c = cfg["controller"]
+    i = cfg["impedance"]
+    params = ControllerParams(cm_kp=c["cm_kp"], cm_ki=c["cm_ki"], c1=c["c1"], c2=c["c2"],
+                              velocity_filter=c["velocity_filter"],
+                              velocity_cutoff_hz=c["velocity_cutoff_hz"])
+    law = ImpedanceLaw(mode or i["mode"], ImpedanceParams(**{k: v for k, v in i.items() if k != "mode"}))
+    return TeleopController(params, law)
+
+
+def loop_settings(cfg: dict[str, Any], realtime: bool) -> LoopSettings:
+    lp = cfg["loop"]
+    return LoopSettings(
+        read_timeout=lp["read_timeout_realtime"] if realtime else lp["read_timeout_lockstep"],
+        stale_cycles=lp["stale_cycles"], startup_timeout=lp["startup_timeout"],
+        halt_stiffness=cfg["limits"]["halt_stiffness"], halt_damping=cfg["limits"]["halt_damping"],
+        wall_enabled=cfg["environment"]["wall_enabled"],
+        wall_position=cfg["environment"]["wall_position"])
+
+
+def make_operator_from(cfg: dict[str, Any], name: str | None = None) -> Operator:
+    name = name or cfg["operator"]["profile"]
+    try:
+        return make_operator(name, cfg["operator"].get(name, {}))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def limiter_from(cfg: dict[str, Any], period: float) -> CommandLimiter:
+    i, lim = cfg["impedance"], cfg["limits"]
+    return CommandLimiter(Limits(k_min=i["k_min"], k_max=i["k_max"], b_max=i["b_max"],
+                                 joint_min=lim["joint_min"], joint_max=lim["joint_max"],
+                                 joint_slew_rate=lim["joint_slew_rate"],
+                                 handle_torque=lim["handle_torque"]), period)
+
+
+def fault_plan(protocol: Protocol, specs: list[str] | tuple[str, ...] | None) -> FaultPlan:
+    try:
+        return FaultPlan.parse(list(specs or ()), protocol)
+    except FaultSpecError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
+                  events: SafetyLog | None = None) -> ActuatorNode:
+    a = cfg["actuator"]
+    params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
+                            stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                            wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
+                            contact_substeps=a["contact_substeps"])
+    node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],
+                                  safe_stiffness=a["safe_stiffness"], safe_damping=a["safe_damping"])
+    return ActuatorNode(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+
+
+def handle_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
+                operator: Operator, events: SafetyLog | None = None) -> HandleNode:
+    h = cfg["handle"]
+    node_cfg = HandleNodeConfig(model=HandleParams(inertia=h["inertia"], torque_limit=h["torque_limit"]),
+                                watchdog_timeout=h["watchdog_timeout"], operator=operator)
+    return HandleNode(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+
+
+def cycles_for(duration: float, period: float) -> int:
+    """Whole cycles in ``duration`` s (at least one)."""
+    return max(1, round(duration / period))

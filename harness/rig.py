@@ -1,0 +1,259 @@
+"""A rig: the loop's node on a bus, the nodes that answer it, and one way to run the loop.
+
+Two rigs, one run path:
+
+* :class:`SimRig`: the whole bench in one process. The loop and both simulated
+  nodes on a private in-process bus (``inproc``, or python-can's ``virtual``),
+  in lockstep: the nodes are serviced right after SYNC.
+* :class:`BusRig`: the loop alone on a configured bus (a real adapter, vcan);
+  whatever answers there (the bench's devices, ``dyrac sim-ecu`` processes)
+  is driven. The rig keeps its bus, endpoint and master from run to run, so
+  the rolling counters of its frames run on: nodes that check them keep
+  accepting a later run's lifecycle requests (a new connection per run would
+  restart the counters, and a node refuses such frames until three arrive in
+  sequence).
+
+Both are context managers; :meth:`Rig.run` runs the loop for a bench time and
+returns its :class:`~dyrac.loop.runner.RunResult`. The simulated bench, a
+vcan bench and the real one differ only in the bus they open and in who
+answers on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+from typing import Any, Callable
+
+import can
+
+from dyrac.hal.bus import INPROC, BusConfig, open_bus
+from dyrac.hal.devices import BenchMaster
+from dyrac.hal.endpoint import Endpoint
+from dyrac.hal.events import SafetyLog
+from dyrac.hal.faults import Babbler, FaultPlan, FaultyBus
+from dyrac.hal.log import FrameRecorder
+from dyrac.loop.clock import LockstepClock, RealTimeClock
+from dyrac.loop.runner import LoopSettings, RunResult, TeleopLoop
+from dyrac.loop.trace import Trace
+from dyrac.sim_ecu.operators import Operator
+
+from .config import ConfigError
+from .parts import (actuator_node, bus_config, cycles_for, fault_plan, handle_node, limiter_from,
+                    loop_settings, make_controller, make_operator_from, protocol_from)
+
+_unique = itertools.count()
+
+#: called with the loop just before it runs (telemetry attaches its consumer there)
+Observer = Callable[[TeleopLoop], None]
+
+
+class Rig:
+    """What both rigs share: the loop's master, its safety log, its faults, one run path."""
+
+    master: BenchMaster
+    events: SafetyLog
+    faults: FaultPlan
+    recorder: FrameRecorder | None = None
+    realtime = False
+
+    def _clock(self, cfg: dict[str, Any]) -> LockstepClock | RealTimeClock:
+        period = self.master.period
+        return RealTimeClock(period, cfg["loop"]["spin"]) if self.realtime else LockstepClock(period)
+
+    def _settings(self, cfg: dict[str, Any]) -> LoopSettings:
+        return loop_settings(cfg, self.realtime)
+
+    def _after_sync(self) -> Callable[[], None] | None:
+        return None
+
+    def _finish(self, result: RunResult) -> None:
+        """After the loop: every frame of the run in the frame log, and counted."""
+        if self.recorder is not None:
+            result.link["logged_frames"] = self.recorder.settle()
+
+    def run(self, cfg: dict[str, Any], duration: float, mode: str | None = None,
+            trace: Trace | None = None, observer: Observer | None = None,
+            stop: Callable[[], bool] | None = None) -> RunResult:
+        """Run the loop for ``duration`` s of bench time.
+
+        :param cfg: the configuration the controller, limits and loop settings come from
+            (the rig's bus and nodes are those it was built with).
+        :param mode: impedance mode for this run (default: the configuration's).
+        :param observer: called with the :class:`TeleopLoop` just before it runs.
+        :param stop: checked every cycle; true halts the run into its safe state.
+        """
+        period = self.master.period
+        loop = TeleopLoop(self.master, make_controller(cfg, mode), self._clock(cfg),
+                          self._settings(cfg), trace, after_sync=self._after_sync(),
+                          limiter=limiter_from(cfg, period), events=self.events)
+        if observer is not None:
+            observer(loop)
+        result = loop.run(cycles_for(duration, period), stop=stop)
+        self._finish(result)
+        result.safety_events = self.events.as_list()
+        result.faults = self.faults.summary()
+        return result
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> "Rig":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SimRig(Rig):
+    """The whole bench in one process: the loop and both simulated nodes on one bus.
+
+    Buses are opened per node on a private channel (``inproc`` by default, or
+    python-can's ``virtual``), so two rigs in one process never hear each
+    other. Lockstep only. On ``inproc`` every frame is stamped with bench
+    time (cycle * period).
+
+    :param operator: the simulated operator (default: the configuration's profile).
+    :param log: a log file (.blf, .asc, .log, .csv, .trc) that receives every
+        frame on the bus.
+    :param faults: fault specs (:mod:`dyrac.hal.faults`): each node's bus is
+        wrapped with the rules that act on what it sends; babblers join the bus.
+    """
+
+    LOG_DRAIN_CYCLES = 64  #: cycles between writes of the frame log
+
+    def __init__(self, cfg: dict[str, Any], operator: Operator | None = None,
+                 log: str | None = None, faults: list[str] | tuple[str, ...] | None = None,
+                 track_faults: bool = False) -> None:
+        protocol = protocol_from(cfg)
+        self.faults = fault_plan(protocol, faults)
+        bc = bus_config(cfg)
+        if bc.interface not in (INPROC, "virtual"):
+            raise ConfigError(f"bus.interface: the in-process bench runs on inproc or virtual, "
+                              f"not {bc.interface!r} (use dyrac run with dyrac sim-ecu)")
+        period = protocol.SYNC.cycle_time_s
+        bc = BusConfig(interface=bc.interface, channel=f"{bc.channel}-{next(_unique)}", fd=bc.fd)
+        holder: dict[str, BenchMaster] = {}
+
+        def bench_time() -> float:
+            return holder["m"].cycle * period if "m" in holder else 0.0
+
+        extra = {"clock": bench_time} if bc.interface == INPROC else {}
+        self.events = SafetyLog(bench_time)
+        self.buses: list[can.BusABC] = []
+        self.babblers: list[Babbler] = []
+        try:
+            if log is not None:
+                self.recorder = FrameRecorder(log, bc, threaded=False, **extra)
+            for node in ("loop", "actuator", "handle"):
+                bus = open_bus(bc, **extra)
+                rules = self.faults.for_node(node)
+                self.buses.append(FaultyBus(bus, rules, bench_time, node, self.events,
+                                            track=track_faults) if rules else bus)
+            for i, rule in enumerate(self.faults.babblers()):
+                self.buses.append(open_bus(bc, **extra))
+                self.babblers.append(Babbler(self.buses[-1], rule, bench_time, self.events, seed=i))
+            delta = cfg["bus"]["max_delta_counter"]
+            ev = self.events
+            self.protocol = protocol
+            self.master = holder["m"] = BenchMaster(Endpoint(self.buses[0], delta, "loop", ev),
+                                                    protocol)
+            self.actuator = actuator_node(Endpoint(self.buses[1], delta, "actuator", ev),
+                                          protocol, cfg, ev)
+            self.handle = handle_node(Endpoint(self.buses[2], delta, "handle", ev), protocol, cfg,
+                                      operator or make_operator_from(cfg), ev)
+        except BaseException:
+            self.close()
+            raise
+        for ep in (self.master.endpoint, self.actuator.endpoint, self.handle.endpoint):
+            ep.install_filters()
+        self._cycles_since_drain = 0
+
+    def service_nodes(self) -> None:
+        """Let the simulated nodes (and babblers) take what the loop just sent."""
+        for b in self.babblers:
+            b.tick()
+        self.actuator.endpoint.poll(0.0)
+        self.handle.endpoint.poll(0.0)
+        if self.recorder is not None:
+            self._cycles_since_drain += 1
+            if self._cycles_since_drain >= self.LOG_DRAIN_CYCLES:
+                self._cycles_since_drain = 0
+                self.recorder.drain()
+
+    def _settings(self, cfg: dict[str, Any]) -> LoopSettings:
+        # in one process the nodes have answered once they were serviced: waiting longer
+        # for a frame that did not come cannot bring it
+        return dataclasses.replace(loop_settings(cfg, realtime=False), read_timeout=0.0)
+
+    def _after_sync(self) -> Callable[[], None]:
+        return self.service_nodes
+
+    def _finish(self, result: RunResult) -> None:
+        for b in self.buses:
+            if isinstance(b, FaultyBus):
+                b.flush()
+        self.service_nodes()
+        super()._finish(result)
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        for b in self.buses:
+            b.shutdown()
+        self.buses = []
+
+
+class BusRig(Rig):
+    """The loop's node on the configured bus; the nodes are elsewhere (devices, processes).
+
+    :param realtime: wall-clock deadlines (the bench) or lockstep (every node
+        steps on SYNC as fast as the slowest allows).
+    :param log: a frame log of everything on the bus, written by a thread.
+    :param faults: fault specs acting on what the loop sends (``node=loop``
+        rules only: the other nodes are other processes or real devices).
+    """
+
+    def __init__(self, cfg: dict[str, Any], realtime: bool = True, log: str | None = None,
+                 faults: list[str] | tuple[str, ...] | None = None) -> None:
+        protocol = protocol_from(cfg)
+        self.faults = fault_plan(protocol, faults)
+        foreign = [r.spec for r in self.faults.rules if r.node != "loop" or r.kind == "babble"]
+        if foreign:
+            raise ConfigError(f"fault {foreign[0]!r}: on a real bus only faults in what the loop "
+                              "sends apply (node=loop, no babble)")
+        self.realtime = realtime
+        self.protocol = protocol
+        bc = bus_config(cfg, protocol)
+        self.recorder = FrameRecorder(log, bc, threaded=True) if log is not None else None
+        try:
+            bus: can.BusABC = open_bus(bc)
+        except BaseException:
+            self.close()
+            raise
+        self.bus = bus
+        t0 = time.monotonic()
+        holder: dict[str, BenchMaster] = {}
+
+        def bench_time() -> float:  # real time: since the rig opened; lockstep: the cycle
+            if realtime or "m" not in holder:
+                return time.monotonic() - t0
+            return holder["m"].cycle * holder["m"].period
+
+        self.events = SafetyLog(bench_time)
+        if self.faults.rules:
+            bus = FaultyBus(bus, self.faults.rules, bench_time, "loop", self.events)
+        ep = Endpoint(bus, cfg["bus"]["max_delta_counter"], "loop", self.events)
+        self.master = holder["m"] = BenchMaster(ep, protocol)
+        ep.install_filters()
+
+    def close(self) -> None:
+        bus = getattr(self, "bus", None)
+        if bus is not None:
+            bus.shutdown()
+            self.bus = None
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None

@@ -10,7 +10,7 @@ absolute times):
 * the lockstep real-time factor of the in-process bench (``dyrac sim``'s
   main job, trace recorded), per mode (target: >= 20x).
 
-Run: ``python bench/bench_core.py [--seconds 10] [--json]``.
+Run: ``python benchmarks/bench_core.py [--seconds 10] [--json]``.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ one before quoting the numbers):
 * the disk use of a participant's traces;
 * the estimate for 24 participants with ``--jobs`` 1 and with one process per core.
 
-Run: ``python bench/bench_experiment.py [--participants 1] [--jobs 1] [--phases all] [--json]``.
+Run: ``python benchmarks/bench_experiment.py [--participants 1] [--jobs 1] [--phases all] [--json]``.
 """
 
 from __future__ import annotations

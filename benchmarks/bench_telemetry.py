@@ -27,7 +27,7 @@ consumer thread, and prints the wake-up lateness (best of two runs each):
 in real time the question is whether the loop still meets its deadlines
 while the consumer works in the gaps between cycles.
 
-Run: ``python bench/bench_telemetry.py [--seconds 10] [--repeat 5] [--realtime] [--json]``.
+Run: ``python benchmarks/bench_telemetry.py [--seconds 10] [--repeat 5] [--realtime] [--json]``.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ runs the real-time loop against it for a few seconds and prints:
 
 Only meaningful where vcan is native: inside a guest kernel (scripts/vcan-guest
 without host vcan) timing is not real time, and the script says so next to
-the figures. Run: ``python bench/bench_vcan.py [--seconds 5] [--channel vcan0]``.
+the figures. Run: ``python benchmarks/bench_vcan.py [--seconds 5] [--channel vcan0]``.
 """
 
 from __future__ import annotations

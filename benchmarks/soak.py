@@ -14,7 +14,7 @@ BLF log, runs, and then checks:
 * not one frame a fault produced (corrupted, duplicated, frozen, masqueraded)
   was applied by its receiver.
 
-Run: ``python bench/soak.py [--hours 1] [--segment 10] [--seed 1]``. It prints
+Run: ``python benchmarks/soak.py [--hours 1] [--segment 10] [--seed 1]``. It prints
 one line per failed check (none expected) and a summary of its figures.
 """
 

@@ -1,6 +1,6 @@
 """The bench's one configuration: shipped defaults, a user file over them, checked at load.
 
-``load_config(path)`` reads ``dyrac/defaults.toml``, lays the user's TOML
+``load_config(path)`` reads ``harness/defaults.toml``, lays the user's TOML
 file over it (tables merge key by key) and checks every value: unknown
 tables or keys, wrong types, non-finite numbers and values out of range are
 rejected with :class:`ConfigError`, whose message is one line naming the key

@@ -21,7 +21,7 @@ When it runs:
   needs, on the bench (real time) and in simulation.
 * ``interval=None``: no thread; everything is sent by :meth:`finish`, after
   the run. In lockstep with only a file to write this costs the loop
-  nothing at all while it runs (``bench/bench_telemetry.py`` measures both).
+  nothing at all while it runs (``benchmarks/bench_telemetry.py`` measures both).
 
 Bench health series are computed over each batch's span of bench time, so
 their resolution is the batch: ``interval`` s in real time, ``interval``

@@ -323,7 +323,7 @@ def serve(cfg, operator, stop):
     return th, errors
 
 
-def test_bench_session_prompts_before_blocks_resumes_and_skips(tmp_path, protocol):
+def test_lab_session_prompts_before_blocks_resumes_and_skips(tmp_path, protocol):
     """A session on python-can's virtual bus, simulated nodes in threads, the loop in lockstep
     and a synthetic participant in place of the person; Ctrl-C mid-block, then a new session."""
     import os

@@ -5,7 +5,7 @@ as `dyrac run`, all on vcan0: the code paths of the bench. Run with
 `scripts/vcan-guest .venv/bin/python -m pytest -m vcan` (native vcan where
 the host has it, a guest kernel otherwise). Inside a guest, timing is not
 real time, so these tests check behaviour; latency belongs to
-bench/bench_vcan.py on a native vcan.
+benchmarks/bench_vcan.py on a native vcan.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from .codec import DbcError, MessageCodec, compile_message
+from .identity import identity_of
 
 DEFAULT_DBC = Path(__file__).with_name("dyrac.dbc")
 
@@ -30,6 +31,7 @@ class NodeCommand(enum.IntEnum):
     ENABLE = 2
     DISABLE = 3
     FAULT_RESET = 4
+    IDENTIFY = 5  #: send the identity frame (no state change)
 
 
 class NodeTarget(enum.IntEnum):
@@ -68,6 +70,8 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "MASTER_STATUS": ("State", "Faults"),
     "ACTUATOR_STATUS": ("State", "Faults"),
     "HANDLE_STATUS": ("State", "Faults"),
+    "ACTUATOR_IDENTITY": ("ProtocolMajor", "ProtocolMinor", "DbcHash", "FirmwareVersion"),
+    "HANDLE_IDENTITY": ("ProtocolMajor", "ProtocolMinor", "DbcHash", "FirmwareVersion"),
 }
 
 #: message name -> (signal, enum) whose DBC value table must match the enum
@@ -107,6 +111,8 @@ class Protocol:
     MASTER_STATUS: MessageCodec
     ACTUATOR_STATUS: MessageCodec
     HANDLE_STATUS: MessageCodec
+    ACTUATOR_IDENTITY: MessageCodec
+    HANDLE_IDENTITY: MessageCodec
 
     def __init__(self, db: Any, path: Path) -> None:
         self.path = path
@@ -150,6 +156,7 @@ class Protocol:
             if not m.is_fd and m.length > 8:
                 raise DbcError(f"{path.name}: message {m.name} has {m.length} bytes on classic CAN")
         self.timing = BusTiming(fd=fd, bitrate=bitrate, data_bitrate=data_bitrate)
+        self.identity = identity_of(self)  #: what a node built from this DBC announces
 
     def __repr__(self) -> str:
         return f"Protocol({self.path.name}, {len(self.messages)} messages)"

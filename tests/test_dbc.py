@@ -92,3 +92,33 @@ def test_malformed_dbc_gives_one_line_error(tmp_path: Path, edit, message):
 def test_missing_dbc():
     with pytest.raises(DbcError, match="no such DBC file"):
         load_protocol("/nonexistent/x.dbc")
+
+
+def test_protocol_identity_follows_the_wire_layout_only(tmp_path, protocol):
+    from dyrac.dbc.identity import identity_of
+
+    ident = protocol.identity
+    assert (ident.major, ident.minor) == (1, 1)
+    text = DEFAULT_DBC.read_text()
+    # a comment does not change what goes on the wire
+    commented = tmp_path / "commented.dbc"
+    commented.write_text(text.replace('CM_ BO_ 256 "Joint position motor set point."',
+                                      'CM_ BO_ 256 "Joint motor set point (reworded)."'))
+    assert identity_of(load_protocol(commented)) == ident
+    # a scale, a range, an id or a data id does
+    for old, new in ((' SG_ ToolVel : 88|16@1- (0.001,0) [-32|32]', ' SG_ ToolVel : 88|16@1- (0.002,0) [-64|64]'),
+                     ('BA_ "E2EDataID" BO_ 256 4352;', 'BA_ "E2EDataID" BO_ 256 4353;'),
+                     ('VERSION "dyrac-bench 1.1"', 'VERSION "dyrac-bench 1.2"')):
+        assert old in text, old
+        changed = tmp_path / "changed.dbc"
+        changed.write_text(text.replace(old, new))
+        assert identity_of(load_protocol(changed)) != ident, new
+
+
+def test_identity_printed_by_python_m_dyrac_dbc(protocol):
+    out = subprocess.run([sys.executable, "-m", "dyrac.dbc"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "1", f"0x{protocol.identity.dbc_hash:08x}"]
+    bad = subprocess.run([sys.executable, "-m", "dyrac.dbc", "/nonexistent.dbc"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1

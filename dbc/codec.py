@@ -20,6 +20,8 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+
 from .e2e import crc16
 
 HEADER_SIGNALS = ("CRC", "Counter")
@@ -182,3 +184,20 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
         min_interval_s=delay_ms / 1000.0 if delay_ms else None,
         senders=tuple(message.senders), receivers=tuple(sorted(message.receivers)),
         signals=tuple(infos), fmt=fmt, encode=ns["encode"], decode=ns["decode"])
+
+
+def quantize(info: SignalInfo, value: Any) -> Any:
+    """``value`` as it arrives after a trip through a frame: saturated at the signal's range,
+    rounded to its scale (``round((phys - offset) / scale) * scale + offset``, as the compiled
+    codec and cantools do). Floats or numpy arrays alike (the batch simulator quantises every
+    signal of a batch of trials with it); NaN is the caller's to refuse."""
+    lo, hi, scale, offset = info.minimum, info.maximum, info.scale, info.offset
+    if isinstance(value, np.ndarray):
+        v = np.clip(value, lo, hi)
+        if offset == 0:
+            return np.round(v / scale) * scale
+        return np.round((v - offset) / scale) * scale + offset
+    v = lo if value < lo else (hi if value > hi else value)
+    if offset == 0:
+        return round(v / scale) * scale
+    return round((v - offset) / scale) * scale + offset

@@ -48,6 +48,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "impedance.inertia": (0, 100, False, True),
     "impedance.v_min": (0, 1000, True, True),
     "impedance.v_max": (0, 1000, False, True),
+    "impedance.hold_decay": (0, 100, False, True),
     "limits.joint_min": (-3.2, 3.2, True, True),
     "limits.joint_max": (-3.2, 3.2, True, True),
     "limits.joint_slew_rate": (0, 1000, False, True),
@@ -70,6 +71,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
 _CHOICES: dict[str, tuple[str, ...]] = {
     "controller.velocity_filter": ("lowpass", "none"),
     "impedance.mode": ("H", "L", "A"),
+    "impedance.law": ("exponential", "peak_hold"),
     "operator.profile": ("hold", "step", "chirp", "reach", "strike"),
 }
 # pairs (a, b) with a < b required

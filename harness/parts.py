@@ -16,7 +16,7 @@ from dyrac.hal.endpoint import Endpoint
 from dyrac.hal.events import SafetyLog
 from dyrac.hal.faults import FaultPlan, FaultSpecError
 from dyrac.loop.controller import ControllerParams, TeleopController
-from dyrac.loop.impedance import ImpedanceLaw, ImpedanceParams
+from dyrac.loop.impedance import ImpedanceParams, Law, make_law
 from dyrac.loop.limits import CommandLimiter, Limits
 from dyrac.loop.runner import LoopSettings
 from dyrac.sim_ecu.actuator import ActuatorNode, ActuatorNodeConfig
@@ -66,8 +66,14 @@ def make_controller(cfg: dict[str, Any], mode: str | None = None) -> TeleopContr
     params = ControllerParams(cm_kp=c["cm_kp"], cm_ki=c["cm_ki"], c1=c["c1"], c2=c["c2"],
                               velocity_filter=c["velocity_filter"],
                               velocity_cutoff_hz=c["velocity_cutoff_hz"])
-    law = ImpedanceLaw(mode or i["mode"], ImpedanceParams(**{k: v for k, v in i.items() if k != "mode"}))
-    return TeleopController(params, law)
+    return TeleopController(params, law_from(cfg, mode))
+
+
+def law_from(cfg: dict[str, Any], mode: str | None = None) -> Law:
+    """The impedance law of ``mode`` (default: ``impedance.mode``), named by ``impedance.law``."""
+    i = cfg["impedance"]
+    params = ImpedanceParams(**{k: v for k, v in i.items() if k not in ("mode", "law")})
+    return make_law(mode or i["mode"], params, i["law"])
 
 
 def loop_settings(cfg: dict[str, Any], realtime: bool) -> LoopSettings:

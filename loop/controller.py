@@ -28,16 +28,19 @@ configurable filter (``velocity_filter``: first-order low-pass at
 stiffness chatter.
 
 ``update`` takes the state and the measurements and returns the new state
-and the commands; it reads no clock and keeps nothing between calls.
+and the commands; it reads no clock and keeps nothing between calls. Its
+arithmetic is elementwise: given measurements that are numpy arrays (one
+element per trial) it computes a batch of trials with the same formula
+(:mod:`dyrac.harness.batch`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-from .impedance import ImpedanceLaw
+from .impedance import Law
 
 FILTERS = ("lowpass", "none")
 
@@ -74,12 +77,13 @@ class ControllerState(NamedTuple):
     handle_vel_f: float  #: filtered handle velocity, rad/s
     motor_vel_f: float  #: filtered motor velocity, rad/s
     motor_pos_prev: float  #: rad
+    law: Any = 0.0  #: the impedance law's own state (:meth:`dyrac.loop.impedance.Law.update`)
 
 
 class TeleopController:
     """C_m, C_1, C_2 and the impedance law C_Zs."""
 
-    def __init__(self, params: ControllerParams, law: ImpedanceLaw) -> None:
+    def __init__(self, params: ControllerParams, law: Law) -> None:
         if params.velocity_filter not in FILTERS:
             raise ValueError(f"unknown velocity filter {params.velocity_filter!r}")
         self.p = params
@@ -89,7 +93,7 @@ class TeleopController:
         self._alpha_dt = (0.0, 0.0)  # (dt, alpha) of the last call: dt is constant in a run
 
     def initial_state(self, m: Measurements) -> ControllerState:
-        return ControllerState(m.handle_vel, 0.0, m.motor_pos)
+        return ControllerState(m.handle_vel, 0.0, m.motor_pos, self.law.start(m.handle_vel))
 
     def update(self, s: ControllerState, m: Measurements, t: float,
                dt: float) -> tuple[ControllerState, Commands]:
@@ -106,6 +110,6 @@ class TeleopController:
             vm, vs = m.handle_vel, motor_vel
         torque = (p.cm_kp * (vs - vm) + p.cm_ki * (m.motor_pos - m.handle_pos)
                   - p.c2 * m.spring_torque)
-        k, b = self.law(vm)
-        return (ControllerState(vm, vs, m.motor_pos),
+        law_state, k, b = self.law.update(s.law, vm, dt)
+        return (ControllerState(vm, vs, m.motor_pos, law_state),
                 Commands(torque, p.c1 * m.handle_pos, k, b))

@@ -21,6 +21,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from .controller import Commands
 
 
@@ -77,3 +79,44 @@ class CommandLimiter:
         if out != cmd:
             self.limited += 1
         return out
+
+
+class BatchLimiter:
+    """:class:`CommandLimiter` over ``n`` lanes at once (the batch simulator's).
+
+    The same clamps in the same order, elementwise; the impedance range may
+    differ per lane (:meth:`set_lane`: a sweep varies k_min). ``apply``
+    returns the limited commands and a mask of the lanes whose commands were
+    all finite (the others would have halted a run on the bus).
+    """
+
+    def __init__(self, limits: Limits, period: float, n: int) -> None:
+        self.limits = limits
+        self.max_step = limits.joint_slew_rate * period
+        self.last_joint = np.zeros(n)
+        self.k_lo = np.full(n, limits.k_min)
+        self.k_hi = np.full(n, limits.k_max)
+        self.b_hi = np.full(n, limits.b_max)
+
+    def set_lane(self, lane: int, limits: Limits) -> None:
+        lim = self.limits
+        if (limits.joint_min, limits.joint_max, limits.joint_slew_rate, limits.handle_torque) != (
+                lim.joint_min, lim.joint_max, lim.joint_slew_rate, lim.handle_torque):
+            raise ValueError("batch lanes share the joint and torque limits")
+        self.k_lo[lane], self.k_hi[lane], self.b_hi[lane] = limits.k_min, limits.k_max, limits.b_max
+
+    def reset(self, lane: int, joint: float) -> None:
+        """Start lane ``lane``'s slew limit from ``joint`` (as :meth:`CommandLimiter.reset`)."""
+        if math.isfinite(joint):
+            self.last_joint[lane] = _clamp(joint, self.limits.joint_min, self.limits.joint_max)
+
+    def apply(self, tau: np.ndarray, q: np.ndarray, k: np.ndarray,
+              b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        lim = self.limits
+        finite = np.isfinite(tau) & np.isfinite(q) & np.isfinite(k) & np.isfinite(b)
+        last = self.last_joint
+        q2 = np.clip(np.clip(q, lim.joint_min, lim.joint_max), last - self.max_step, last + self.max_step)
+        out = (np.clip(tau, -lim.handle_torque, lim.handle_torque), q2,
+               np.clip(k, self.k_lo, self.k_hi), np.clip(b, 0.0, self.b_hi))
+        self.last_joint = np.where(finite, q2, last)
+        return (*out, finite)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -46,6 +47,27 @@ def trapezoid_step(x0: float, v0: float, m: float, k: float, b: float,
     return x0 + 0.5 * h * (v0 + v1), v1
 
 
+def butterworth_coefficients(cutoff_hz: float, h: float) -> tuple[float, ...]:
+    """Exact zero-order-hold step of a 2nd-order Butterworth low-pass: (a, b, c, d, g0, g1)."""
+    if cutoff_hz <= 0 or h <= 0:
+        raise ValueError("cut-off and step must be positive")
+    w = 2.0 * math.pi * cutoff_hz
+    a = np.array([[0.0, 1.0], [-w * w, -math.sqrt(2.0) * w]])
+    bvec = np.array([[0.0], [w * w]])
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = a * h
+    aug[:2, 2:] = bvec * h
+    e = expm(aug)
+    return (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]),
+            float(e[0, 2]), float(e[1, 2]))
+
+
+def butterworth_step(p: tuple[float, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
+    """One step of the filter with coefficients ``p``: floats or arrays alike."""
+    a, b, c, d, g0, g1 = p
+    return a * y + b * yd + g0 * u, c * y + d * yd + g1 * u
+
+
 class Butterworth2:
     """2nd-order Butterworth low-pass, exact zero-order-hold discretisation.
 
@@ -56,17 +78,7 @@ class Butterworth2:
     __slots__ = ("y", "yd", "_p", "h", "cutoff_hz")
 
     def __init__(self, cutoff_hz: float, h: float, initial: float = 0.0) -> None:
-        if cutoff_hz <= 0 or h <= 0:
-            raise ValueError("cut-off and step must be positive")
-        w = 2.0 * math.pi * cutoff_hz
-        a = np.array([[0.0, 1.0], [-w * w, -math.sqrt(2.0) * w]])
-        bvec = np.array([[0.0], [w * w]])
-        aug = np.zeros((3, 3))
-        aug[:2, :2] = a * h
-        aug[:2, 2:] = bvec * h
-        e = expm(aug)
-        self._p = (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]),
-                   float(e[0, 2]), float(e[1, 2]))
+        self._p = butterworth_coefficients(cutoff_hz, h)
         self.h = h
         self.cutoff_hz = cutoff_hz
         self.y = initial
@@ -77,10 +89,7 @@ class Butterworth2:
         self.yd = 0.0
 
     def step(self, u: float) -> float:
-        a, b, c, d, g0, g1 = self._p
-        y, yd = self.y, self.yd
-        self.y = a * y + b * yd + g0 * u
-        self.yd = c * y + d * yd + g1 * u
+        self.y, self.yd = butterworth_step(self._p, self.y, self.yd, u)
         return self.y
 
 
@@ -227,6 +236,144 @@ class HandleModel:
         lim = self.p.torque_limit
         tau = lim if torque_cmd > lim else (-lim if torque_cmd < -lim else torque_cmd)
         self.torque = tau
-        f0 = tau + k_op * x_ref0 + b_op * v_ref0
-        f1 = tau + k_op * x_ref1 + b_op * v_ref1
-        self.x, self.v = trapezoid_step(self.x, self.v, self.p.inertia, k_op, b_op, f0, f1, self.period)
+        self.x, self.v = handle_step(self.x, self.v, self.p.inertia, tau, x_ref0, v_ref0, x_ref1, v_ref1,
+                                     k_op, b_op, self.period)
+
+
+def handle_step(x: Any, v: Any, inertia: float, tau: Any, x_ref0: Any, v_ref0: Any, x_ref1: Any,
+                v_ref1: Any, k_op: Any, b_op: Any, h: float) -> tuple[Any, Any]:
+    """The handle over one step with motor torque ``tau`` (saturated): floats or arrays alike."""
+    f0 = tau + k_op * x_ref0 + b_op * v_ref0
+    f1 = tau + k_op * x_ref1 + b_op * v_ref1
+    return trapezoid_step(x, v, inertia, k_op, b_op, f0, f1, h)
+
+
+class ActuatorBatch:
+    """``n`` actuators stepped at once: :class:`ActuatorModel`'s physics on arrays.
+
+    One element per lane (an independent trial). The filters, the
+    trapezoidal rule and the wall are the same functions as the single
+    model's (:func:`butterworth_step`, :func:`trapezoid_step`); where the
+    single model branches (near the wall or not, in contact or not, contact
+    beginning inside a sub-step) the batch computes the branches and selects
+    per lane, so every lane's arithmetic is the single model's, operation for
+    operation. The stiffness motor's cut-off may differ per lane
+    (:meth:`reset`), as in a sweep over its bandwidth.
+    """
+
+    def __init__(self, params: ActuatorParams, period: float, n: int) -> None:
+        self.p = params
+        self.period = period
+        self.n = n
+        sub = params.contact_substeps
+        self._h = (period, period / sub)
+        self._jc = (butterworth_coefficients(params.joint_cutoff_hz, period),
+                    butterworth_coefficients(params.joint_cutoff_hz, period / sub))
+        # per-lane stiffness motor coefficients, coarse and fine: (6, n) each
+        self._kc = [np.empty((6, n)), np.empty((6, n))]
+        self._kc_cache: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        z = np.zeros(n)
+        self.qy, self.qyd = z.copy(), z.copy()  #: joint motor position, velocity
+        self.ky, self.kyd = z.copy(), z.copy()  #: stiffness and its rate
+        self.by, self.byd = z.copy(), z.copy()  #: damping and its rate
+        self.x, self.v = z.copy(), z.copy()  #: end effector
+        self.wall_enabled = np.zeros(n, dtype=bool)
+        self.wall_position = z.copy()
+        self.contact = np.zeros(n, dtype=bool)
+        for i in range(n):
+            self._set_cutoff(i, params.stiffness_cutoff_hz)
+
+    def _set_cutoff(self, lane: int, hz: float) -> None:
+        c = self._kc_cache.get(hz)
+        if c is None:
+            c = self._kc_cache[hz] = (butterworth_coefficients(hz, self._h[0]),
+                                      butterworth_coefficients(hz, self._h[1]))
+        self._kc[0][:, lane] = c[0]
+        self._kc[1][:, lane] = c[1]
+
+    def reset(self, lane: int, position: float, k: float, b: float,
+              stiffness_cutoff_hz: float | None = None) -> None:
+        """Lane ``lane`` at rest at ``position`` with impedance k, b (a new trial), free air."""
+        self._set_cutoff(lane, self.p.stiffness_cutoff_hz if stiffness_cutoff_hz is None
+                         else stiffness_cutoff_hz)
+        self.qy[lane], self.qyd[lane] = position, 0.0
+        self.ky[lane], self.kyd[lane] = k, 0.0
+        self.by[lane], self.byd[lane] = b, 0.0
+        self.x[lane], self.v[lane] = position, 0.0
+        self.wall_enabled[lane] = False
+        self.wall_position[lane] = 0.0
+        self.contact[lane] = False
+
+    @property
+    def spring_torque(self) -> np.ndarray:
+        return self.ky * (self.qy - self.x) + self.by * (self.qyd - self.v)
+
+    def step(self, position_set: np.ndarray, k_set: np.ndarray, b_set: np.ndarray) -> None:
+        """Advance every lane one cycle with its set points held."""
+        near = self.wall_enabled & (self.x + np.abs(self.v) * self.period
+                                    > self.wall_position - self.p.contact_margin)
+        if not near.any():
+            self._advance(None, 0, 1, position_set, k_set, b_set)
+        elif near.all():
+            self._advance(None, 1, self.p.contact_substeps, position_set, k_set, b_set)
+        else:
+            far = np.nonzero(~near)[0]
+            close = np.nonzero(near)[0]
+            self._advance(far, 0, 1, position_set, k_set, b_set)
+            self._advance(close, 1, self.p.contact_substeps, position_set, k_set, b_set)
+
+    def _advance(self, sel: np.ndarray | None, which: int, n: int, qs: np.ndarray, ks: np.ndarray,
+                 bs: np.ndarray) -> None:
+        if sel is None:
+            def g(a: np.ndarray) -> np.ndarray:
+                return a
+        else:
+            def g(a: np.ndarray) -> np.ndarray:
+                return a[sel]
+        m, kw, bw = self.p.inertia, self.p.wall_stiffness, self.p.wall_damping
+        h = self._h[which]
+        jp = self._jc[which]
+        kc = self._kc[which]
+        kp = tuple(g(kc[i]) for i in range(6))
+        qy, qyd, ky, kyd, by, byd = (g(a) for a in (self.qy, self.qyd, self.ky, self.kyd,
+                                                      self.by, self.byd))
+        x, v = g(self.x), g(self.v)
+        we, xw = g(self.wall_enabled), g(self.wall_position)
+        qs, ks, bs = g(qs), g(ks), g(bs)
+        contact = np.zeros(len(x), dtype=bool)
+        any_wall = bool(we.any())
+        for _ in range(n):
+            k, b = ky, by
+            f0 = k * qy + b * qyd
+            qy, qyd = butterworth_step(jp, qy, qyd, qs)
+            f1 = k * qy + b * qyd
+            ky, kyd = butterworth_step(kp, ky, kyd, ks)
+            by, byd = butterworth_step(kp, by, byd, bs)
+            x1, v1 = trapezoid_step(x, v, m, k, b, f0, f1, h)
+            if not any_wall:
+                x, v = x1, v1
+                continue
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                in_c = we & (x > xw) & (kw * (x - xw) + bw * v > 0.0)
+                cross = we & ~in_c & (x1 > xw) & (xw >= x)
+                nx, nv = x1, v1
+                if in_c.any():
+                    xc, vc = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
+                    nx, nv = np.where(in_c, xc, nx), np.where(in_c, vc, nv)
+                if cross.any():
+                    # contact begins inside this sub-step (see ActuatorModel.step)
+                    theta = (xw - x) / (x1 - x)
+                    fc = f0 + theta * (f1 - f0)
+                    xa, va = trapezoid_step(x, v, m, k, b, f0, fc, theta * h)
+                    xb, vb = trapezoid_step(xa, va, m, k + kw, b + bw, fc + kw * xw, f1 + kw * xw,
+                                            (1.0 - theta) * h)
+                    nx, nv = np.where(cross, xb, nx), np.where(cross, vb, nv)
+            contact |= in_c | cross
+            x, v = nx, nv
+        if sel is None:
+            self.qy, self.qyd, self.ky, self.kyd, self.by, self.byd = qy, qyd, ky, kyd, by, byd
+            self.x, self.v, self.contact = x, v, contact
+        else:
+            for name, val in (("qy", qy), ("qyd", qyd), ("ky", ky), ("kyd", kyd), ("by", by),
+                              ("byd", byd), ("x", x), ("v", v), ("contact", contact)):
+                getattr(self, name)[sel] = val

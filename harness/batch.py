@@ -1,0 +1,399 @@
+"""The batch simulator: many trials of the in-process bench at once, vectorised with numpy.
+
+:class:`BatchBench` runs ``width`` lanes side by side in lockstep; each lane
+is one run of the bench (a block of the study, a sweep's trial) and takes
+the next :class:`Lane` from a queue when its run ends. Every cycle does for
+all lanes at once what :class:`~dyrac.harness.rig.SimRig` does for one:
+
+1. every node samples its state and the loop reads it: each value
+   quantised to its DBC signal's scale and range
+   (:func:`dyrac.dbc.codec.quantize`, the codec's own rule);
+2. the nodes advance their physics by one period with the commands of the
+   previous cycle (the one-cycle command delay: nodes apply commands at the
+   next SYNC): :class:`~dyrac.sim_ecu.model.ActuatorBatch`, the handle
+   (:func:`~dyrac.sim_ecu.model.handle_step`) pulled by the lane's operator;
+3. the controller (:class:`~dyrac.loop.controller.TeleopController`, the same
+   object as on the bus: its arithmetic is elementwise) and each lane's
+   impedance law (:mod:`dyrac.loop.impedance`) turn the measurements into
+   commands, limited as on the bus (:class:`~dyrac.loop.limits.BatchLimiter`);
+   the commands are quantised as their frames would carry them;
+4. each lane's ``on_cycle`` hook gets the cycle's row (the trace's columns),
+   exactly as :class:`~dyrac.loop.runner.TeleopLoop` gives it; a task, a
+   measure, a synthetic participant run there unchanged.
+
+The bus path's start-up is reproduced cycle for cycle: the lifecycle
+requests go out one per ``NODE_CTRL`` minimum interval (CONFIGURE in cycle
+0, ENABLE in cycle ``gap``), the nodes are ENABLED on SYNC ``gap + 1`` and
+apply the loop's commands from SYNC ``gap + 2`` on; until then the actuator
+holds with the safe impedance and the handle's motor is off. An environment
+(wall) change made in cycle k's hook goes out with cycle k+1's commands and
+acts from SYNC k+2, as on the bus. ``tests/test_batch.py`` runs the same
+trials both ways and compares the traces.
+
+What the batch does not have: frames, E2E, lifecycle faults, supervision,
+halts (a lane whose commands turn non-finite ends with ``failed``), and the
+twenty halt cycles a run on the bus sends after its task ended (a lane ends
+with the cycle in which its ``stop`` turned true). It is for simulated
+studies and sweeps; the bus path stays what the bench and every fault test
+use.
+
+Why numpy and not a compiler: the numbers are the bus path's only if the
+arithmetic is the same, and numpy's elementwise float64 operations are the
+same IEEE operations Python's floats do, on the same functions (no second
+implementation to keep in step, no fused multiply-adds, no compile step or
+extra dependency). The per-cycle cost is a few dozen array operations
+shared by every lane, so wide batches make it small per trial; what stays
+per lane is the Python of the hooks (tasks and participants).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Iterator
+
+import numpy as np
+
+from dyrac.dbc import Protocol
+from dyrac.dbc.codec import quantize
+from dyrac.loop.controller import ControllerState, Measurements, TeleopController
+from dyrac.loop.impedance import Law
+from dyrac.loop.limits import BatchLimiter, Limits
+from dyrac.loop.trace import Trace
+from dyrac.sim_ecu.model import ActuatorBatch, ActuatorParams, handle_step
+from dyrac.sim_ecu.operators import Operator
+
+from .parts import law_from, limiter_from, make_controller, protocol_from
+
+
+@dataclass
+class Lane:
+    """One run in the batch: what the bus path's ``SimRig.run`` would be given.
+
+    :param law: the impedance law (:func:`dyrac.harness.parts.law_from`).
+    :param operator: the hand on the handle (intent and arm impedance).
+    :param cycles: the most cycles the run may take (``cycles_for(duration)``).
+    :param on_cycle: called with every cycle's row (the trace's columns) and
+        the lane's :class:`LaneControl` (to switch the wall).
+    :param stop: checked after every cycle's hook; true ends the run.
+    :param limits: the command limits (default: the bench's configuration).
+    :param stiffness_cutoff_hz: the stiffness motor's bandwidth (default: the configuration's).
+    :param trace: filled with one row per cycle when given.
+    :param wall: the environment at the start, (position, enabled).
+    :param tag: anything the caller wants back with the result.
+    """
+
+    law: Law
+    operator: Operator
+    cycles: int
+    on_cycle: Callable[[list, "LaneControl"], None] | None = None
+    stop: Callable[[], bool] | None = None
+    limits: Limits | None = None
+    stiffness_cutoff_hz: float | None = None
+    trace: Trace | None = None
+    wall: tuple[float, bool] = (0.3, False)
+    tag: Any = None
+
+
+@dataclass
+class LaneResult:
+    lane: Lane
+    cycles: int  #: cycles run
+    sim_time_s: float
+    stopped: bool  #: ``stop`` turned true (else the cycle cap ended it)
+    failed: str | None = None  #: why the run could not go on (a non-finite command)
+
+
+@dataclass
+class LaneControl:
+    """What a lane's hook may do to its bench: the wall (``set_environment``)."""
+
+    slot: int
+    bench: "BatchBench"
+    pending: deque = field(default_factory=deque)
+
+    def set_environment(self, wall_position: float, wall_enabled: bool) -> None:
+        """As :meth:`dyrac.hal.devices.BenchMaster.set_environment`: acts from the SYNC after next."""
+        b = self.bench
+        k = int(b.k[self.slot])
+        if self.pending and self.pending[-1][0] == k + 2:
+            self.pending.pop()  # a second change in the same cycle replaces the first
+        self.pending.append((k + 2, float(wall_position), bool(wall_enabled)))
+        b._env_pending.add(self.slot)
+
+
+class BatchBench:
+    """``width`` lanes of the simulated bench in lockstep, from one configuration.
+
+    The configuration gives everything but what a :class:`Lane` sets: the
+    controller's gains, the DBC (signal scales and ranges, the start-up
+    timing), the actuator's and handle's parameters.
+    """
+
+    def __init__(self, cfg: dict[str, Any], width: int, protocol: Protocol | None = None) -> None:
+        if width < 1:
+            raise ValueError("batch width must be at least 1")
+        self.cfg = cfg
+        self.width = n = width
+        self.protocol = p = protocol or protocol_from(cfg)
+        self.period = period = p.SYNC.cycle_time_s
+        a, h = cfg["actuator"], cfg["handle"]
+        self.params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
+                                     stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                                     wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
+                                     contact_substeps=a["contact_substeps"])
+        self.safe_k, self.safe_b = a["safe_stiffness"], a["safe_damping"]
+        self.handle_inertia, self.torque_limit = h["inertia"], h["torque_limit"]
+        self.limits = limiter_from(cfg, period).limits
+        self.controller: TeleopController = make_controller(cfg)
+        self.laws = LaneLaws(n)
+        self.controller.law = self.laws  # the controller's law is every lane's own
+        # the signals each value crosses the bus in
+        js, ss, hs = p.JOINT_STATE.signals, p.STIFF_STATE.signals, p.HANDLE_STATE.signals
+        self.q_motor, self.q_tool, self.q_tool_v, self.q_spring = js[0], js[1], js[2], js[3]
+        self.q_k, self.q_b = ss[0], ss[1]
+        self.q_hpos, self.q_hvel, self.q_htorque = hs[0], hs[1], hs[2]
+        self.q_pos_set = p.JOINT_CMD.signals[0]
+        self.q_k_set, self.q_b_set = p.STIFF_CMD.signals[0], p.STIFF_CMD.signals[1]
+        self.q_torque_cmd = p.HANDLE_CMD.signals[0]
+        self.q_wall = p.ENV_CFG.signals[0]
+        # start-up: requests one per NODE_CTRL interval (BenchMaster.write)
+        gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or period) / period - 1e-9))
+        self.enable_sync = gap + 1  #: SYNC on which the nodes enter ENABLED
+        self.first_applied = gap + 2  #: first SYNC at which the nodes apply commands
+        self.actuator = ActuatorBatch(self.params, period, n)
+        z = np.zeros(n)
+        self.hx, self.hv, self.htau = z.copy(), z.copy(), z.copy()
+        self.k = np.zeros(n, dtype=np.int64)  #: each lane's cycle
+        self.active = np.zeros(n, dtype=bool)
+        self.hold = z.copy()
+        self.cmd = (z.copy(), z.copy(), z.copy(), z.copy())  # quantised: tau, q, k, b (as received)
+        self.k_op, self.b_op = z.copy(), z.copy()
+        self.ref_x, self.ref_v = z.copy(), z.copy()  # the intent at the start of the next step
+        self.state = ControllerState(z.copy(), z.copy(), z.copy(), z.copy())
+        self.limiter = BatchLimiter(self.limits, period, n)
+        self.lanes: list[Lane | None] = [None] * n
+        self.controls: list[LaneControl] = [LaneControl(i, self) for i in range(n)]
+        self._env_pending: set[int] = set()
+        self._fresh: list[int] = []
+
+    # -- lanes ----------------------------------------------------------------------------
+    def _start(self, slot: int, lane: Lane) -> None:
+        self.lanes[slot] = lane
+        self.active[slot] = True
+        self.k[slot] = 0
+        act = self.actuator
+        act.reset(slot, 0.0, self.safe_k, self.safe_b, lane.stiffness_cutoff_hz)
+        self.hold[slot] = 0.0
+        ctl = self.controls[slot]
+        ctl.pending.clear()
+        # the loop sends the configured environment with its first commands: it acts from SYNC 1
+        ctl.pending.append((1, float(lane.wall[0]), bool(lane.wall[1])))
+        self._env_pending.add(slot)
+        op = lane.operator
+        x0, v0 = op.reference(0.0)
+        self.hx[slot], self.hv[slot], self.htau[slot] = x0, 0.0, 0.0
+        self.ref_x[slot], self.ref_v[slot] = x0, v0
+        self.k_op[slot], self.b_op[slot] = op.stiffness, op.damping
+        for c in self.cmd:
+            c[slot] = 0.0
+        self.laws.set(slot, lane.law)
+        self.limiter.set_lane(slot, lane.limits or self.limits)
+        self._fresh.append(slot)
+
+    def run(self, lanes: Iterable[Lane], on_result: Callable[[LaneResult], None] | None = None
+            ) -> list[LaneResult]:
+        """Run every lane of ``lanes`` (taken as slots free up); results in the order they end."""
+        queue: Iterator[Lane] = iter(lanes)
+        results: list[LaneResult] = []
+        for slot in range(self.width):
+            lane = next(queue, None)
+            if lane is None:
+                break
+            self._start(slot, lane)
+        while self.active.any():
+            for slot, res in self.cycle():
+                results.append(res)
+                if on_result is not None:
+                    on_result(res)
+                lane = next(queue, None)
+                if lane is not None:
+                    self._start(slot, lane)
+        return results
+
+    # -- the cycle --------------------------------------------------------------------------
+    def cycle(self) -> list[tuple[int, LaneResult]]:
+        """One cycle of every lane; the lanes that ended in it."""
+        act, period = self.actuator, self.period
+        k = self.k
+        # 1. the nodes sample on SYNC(k); the loop reads their frames
+        hp = quantize(self.q_hpos, self.hx)
+        hv = quantize(self.q_hvel, self.hv)
+        ht = quantize(self.q_htorque, self.htau)
+        mp = quantize(self.q_motor, act.qy)
+        tp = quantize(self.q_tool, act.x)
+        tv = quantize(self.q_tool_v, act.v)
+        sp = quantize(self.q_spring, act.spring_torque)
+        kk = quantize(self.q_k, act.ky)
+        bb = quantize(self.q_b, act.by)
+
+        # 2. the nodes apply what arrived before this SYNC and advance by one period
+        if self._env_pending:
+            self._apply_environment()
+        at_change = (k == 1) | (k == self.enable_sync)
+        if at_change.any():
+            self.hold = np.where(at_change, act.qy, self.hold)
+        tracking = k >= self.first_applied
+        tau_c, q_c, k_c, b_c = self.cmd
+        if tracking.all():
+            act.step(q_c, k_c, b_c)
+            tau = tau_c
+        else:
+            act.step(np.where(tracking, q_c, self.hold), np.where(tracking, k_c, self.safe_k),
+                     np.where(tracking, b_c, self.safe_b))
+            tau = np.where(tracking, tau_c, 0.0)
+        lim = self.torque_limit
+        tau = np.clip(tau, -lim, lim)
+        t = k * period
+        x1 = np.empty(self.width)
+        v1 = np.empty(self.width)
+        lanes = self.lanes
+        for i, t1 in enumerate((t + period).tolist()):
+            lane = lanes[i]
+            if lane is None:
+                x1[i] = v1[i] = 0.0
+            else:
+                x1[i], v1[i] = lane.operator.reference(t1)
+        self.htau = tau
+        self.hx, self.hv = handle_step(self.hx, self.hv, self.handle_inertia, tau, self.ref_x, self.ref_v,
+                                       x1, v1, self.k_op, self.b_op, period)
+        self.ref_x, self.ref_v = x1, v1
+
+        # 3. the loop's controller, law and limits
+        meas = Measurements(hp, hv, mp, tp, tv, sp, kk, bb)
+        if self._fresh:
+            self._first_cycle(meas)
+        self.state, cmd = self.controller.update(self.state, meas, 0.0, period)
+        tau_s, q_s, k_s, b_s, finite = self.limiter.apply(*cmd)
+        self.cmd = (quantize(self.q_torque_cmd, np.nan_to_num(tau_s)),
+                    quantize(self.q_pos_set, np.nan_to_num(q_s)),
+                    quantize(self.q_k_set, np.nan_to_num(k_s)),
+                    quantize(self.q_b_set, np.nan_to_num(b_s)))
+
+        # 4. each lane's row and hook
+        speed = np.abs(self.state.handle_vel_f)
+        rows = np.stack((t, k.astype(float), hp, hv, tau_s, ht, q_s, mp, tp, tv, k_s, kk, b_s, bb, sp,
+                         speed, np.zeros(self.width)), axis=1).tolist()
+        ended: list[tuple[int, LaneResult]] = []
+        k += 1
+        bad = ~finite
+        for i in np.nonzero(self.active)[0].tolist():
+            lane = lanes[i]
+            row = rows[i]
+            if lane.trace is not None:
+                lane.trace.append(row)
+            if bad[i]:
+                ended.append((i, self._end(i, False, f"controller output not finite at t = {row[0]:.3f} s")))
+                continue
+            if lane.on_cycle is not None:
+                lane.on_cycle(row, self.controls[i])
+            if lane.stop is not None and lane.stop():
+                ended.append((i, self._end(i, True)))
+            elif k[i] >= lane.cycles:
+                ended.append((i, self._end(i, False)))
+        return ended
+
+    def _end(self, slot: int, stopped: bool, failed: str | None = None) -> LaneResult:
+        lane = self.lanes[slot]
+        assert lane is not None
+        n = int(self.k[slot])
+        self.active[slot] = False
+        self.lanes[slot] = None  # the slot idles on (its law kept) until the next lane
+        return LaneResult(lane, n, n * self.period, stopped, failed)
+
+    def _first_cycle(self, m: Measurements) -> None:
+        """Lanes in their cycle 0: the controller's initial state and the limiter's start."""
+        s = self.state
+        law = self.laws
+        for i in self._fresh:
+            s.handle_vel_f[i] = m.handle_vel[i]
+            s.motor_vel_f[i] = 0.0
+            s.motor_pos_prev[i] = m.motor_pos[i]
+            s.law[i] = law.laws[i].start(float(m.handle_vel[i]))
+            self.limiter.reset(i, float(m.motor_pos[i]))
+        self._fresh = []
+
+    def _apply_environment(self) -> None:
+        act = self.actuator
+        done = []
+        for slot in self._env_pending:
+            pend = self.controls[slot].pending
+            k = int(self.k[slot])
+            while pend and pend[0][0] <= k:
+                _, pos, en = pend.popleft()
+                act.wall_position[slot] = quantize(self.q_wall, pos)
+                act.wall_enabled[slot] = en
+            if not pend:
+                done.append(slot)
+        for slot in done:
+            self._env_pending.discard(slot)
+
+
+class LaneLaws(Law):
+    """Every lane's own law, as one law over the batch: each law computes its lanes at once."""
+
+    name = "lanes"
+    mode = "-"
+
+    def __init__(self, n: int) -> None:
+        self.laws: list[Law | None] = [None] * n
+        self._groups: list[tuple[Law, np.ndarray]] | None = []
+
+    def set(self, slot: int, law: Law) -> None:
+        self.laws[slot] = law
+        self._groups = None
+
+    def clear(self, slot: int) -> None:
+        self.laws[slot] = None
+        self._groups = None
+
+    def groups(self) -> list[tuple[Law, np.ndarray]]:
+        if self._groups is None:
+            by: dict[int, tuple[Law, list[int]]] = {}
+            for i, law in enumerate(self.laws):
+                if law is not None:
+                    by.setdefault(id(law), (law, []))[1].append(i)
+            self._groups = [(law, np.array(idx)) for law, idx in by.values()]
+        return self._groups
+
+    def start(self, velocity: Any) -> Any:
+        return np.zeros(np.shape(velocity))
+
+    def update(self, state: Any, velocity: Any, dt: float) -> tuple[Any, Any, Any]:
+        n = len(velocity)
+        k = np.full(n, np.nan)
+        b = np.full(n, np.nan)
+        new = np.array(state, dtype=float, copy=True)
+        groups = self.groups()
+        if len(groups) == 1 and len(groups[0][1]) == n:
+            s, k, b = groups[0][0].update(state, velocity, dt)
+            new[:] = s
+            return new, np.asarray(k, dtype=float), np.asarray(b, dtype=float)
+        for law, idx in groups:
+            s, ki, bi = law.update(state[idx], velocity[idx], dt)
+            new[idx] = s
+            k[idx] = ki
+            b[idx] = bi
+        return new, k, b
+
+
+def lane_for(cfg: dict[str, Any], operator: Operator, duration: float, mode: str | None = None,
+             **kw: Any) -> Lane:
+    """A lane that runs like ``SimRig(cfg, operator).run(cfg, duration, mode)`` (no task)."""
+    period = protocol_from(cfg).SYNC.cycle_time_s
+    env = cfg["environment"]
+    limits = limiter_from(cfg, period).limits
+    return Lane(law_from(cfg, mode), operator, max(1, round(duration / period)), limits=limits,
+                stiffness_cutoff_hz=cfg["actuator"]["stiffness_cutoff_hz"],
+                wall=(env["wall_position"], env["wall_enabled"]), **kw)

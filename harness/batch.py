@@ -74,8 +74,9 @@ class Lane:
     :param law: the impedance law (:func:`dyrac.harness.parts.law_from`).
     :param operator: the hand on the handle (intent and arm impedance).
     :param cycles: the most cycles the run may take (``cycles_for(duration)``).
-    :param on_cycle: called with every cycle's row (the trace's columns) and
-        the lane's :class:`LaneControl` (to switch the wall).
+    :param on_cycle: called with every cycle's row (the trace's columns).
+    :param on_start: called with the lane's :class:`LaneControl` (to switch the
+        wall) when the lane takes its slot, before its first cycle.
     :param stop: checked after every cycle's hook; true ends the run.
     :param limits: the command limits (default: the bench's configuration).
     :param stiffness_cutoff_hz: the stiffness motor's bandwidth (default: the configuration's).
@@ -87,7 +88,8 @@ class Lane:
     law: Law
     operator: Operator
     cycles: int
-    on_cycle: Callable[[list, "LaneControl"], None] | None = None
+    on_cycle: Callable[[list], None] | None = None
+    on_start: Callable[["LaneControl"], None] | None = None
     stop: Callable[[], bool] | None = None
     limits: Limits | None = None
     stiffness_cutoff_hz: float | None = None
@@ -201,6 +203,8 @@ class BatchBench:
         self.laws.set(slot, lane.law)
         self.limiter.set_lane(slot, lane.limits or self.limits)
         self._fresh.append(slot)
+        if lane.on_start is not None:
+            lane.on_start(ctl)
 
     def run(self, lanes: Iterable[Lane], on_result: Callable[[LaneResult], None] | None = None
             ) -> list[LaneResult]:
@@ -286,31 +290,32 @@ class BatchBench:
         rows = np.stack((t, k.astype(float), hp, hv, tau_s, ht, q_s, mp, tp, tv, k_s, kk, b_s, bb, sp,
                          speed, np.zeros(self.width)), axis=1).tolist()
         ended: list[tuple[int, LaneResult]] = []
-        k += 1
         bad = ~finite
+        kl = k.tolist()
         for i in np.nonzero(self.active)[0].tolist():
             lane = lanes[i]
             row = rows[i]
             if lane.trace is not None:
                 lane.trace.append(row)
             if bad[i]:
-                ended.append((i, self._end(i, False, f"controller output not finite at t = {row[0]:.3f} s")))
+                ended.append((i, self._end(i, kl[i] + 1, False,
+                                           f"controller output not finite at t = {row[0]:.3f} s")))
                 continue
             if lane.on_cycle is not None:
-                lane.on_cycle(row, self.controls[i])
+                lane.on_cycle(row)
             if lane.stop is not None and lane.stop():
-                ended.append((i, self._end(i, True)))
-            elif k[i] >= lane.cycles:
-                ended.append((i, self._end(i, False)))
+                ended.append((i, self._end(i, kl[i] + 1, True)))
+            elif kl[i] + 1 >= lane.cycles:
+                ended.append((i, self._end(i, kl[i] + 1, False)))
+        k += 1
         return ended
 
-    def _end(self, slot: int, stopped: bool, failed: str | None = None) -> LaneResult:
+    def _end(self, slot: int, cycles: int, stopped: bool, failed: str | None = None) -> LaneResult:
         lane = self.lanes[slot]
         assert lane is not None
-        n = int(self.k[slot])
         self.active[slot] = False
         self.lanes[slot] = None  # the slot idles on (its law kept) until the next lane
-        return LaneResult(lane, n, n * self.period, stopped, failed)
+        return LaneResult(lane, cycles, cycles * self.period, stopped, failed)
 
     def _first_cycle(self, m: Measurements) -> None:
         """Lanes in their cycle 0: the controller's initial state and the limiter's start."""

@@ -1,0 +1,110 @@
+"""Blocks of the study on the batch simulator (:mod:`dyrac.harness.batch`).
+
+:func:`run_blocks` runs many blocks at once, each a lane of a
+:class:`~dyrac.harness.batch.BatchBench`, with exactly what
+:func:`dyrac.experiment.simulate.run_block` puts on the in-process bus: the
+block's law, a :class:`~dyrac.experiment.operators.SyntheticOperator` on the
+handle, the block's :class:`~dyrac.experiment.task.BlockTask` as the lane's
+``on_cycle`` hook with the lane's wall switch. Participants, tasks and
+measures are the same objects, unchanged; each block is still a pure
+function of (configuration, protocol, participant, seed, block), so its
+trials are those of the bus path (``tests/test_batch.py`` compares them).
+
+The lane ends with the cycle in which the block's script ended; the bus
+path sends twenty more halt cycles, which are traced there but belong to no
+trial.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+from dyrac.harness.batch import BatchBench, Lane, LaneResult
+from dyrac.harness.parts import law_from, limiter_from, protocol_from
+from dyrac.loop.trace import Trace
+
+from .operators import Participant, SyntheticOperator, trial_rng
+from .simulate import BlockFailed
+from .study_protocol import PHASES, BlockSpec, StudyProtocol
+from .task import BlockTask, TrialRecord
+
+#: lanes per batch: wide enough that the per-cycle array work is small per lane
+DEFAULT_WIDTH = 64
+
+
+@dataclass
+class BlockJob:
+    """One block to simulate; ``key`` comes back with its result."""
+
+    spec: BlockSpec
+    person: Participant
+    seed: int
+    key: Any = None
+    cfg: dict[str, Any] | None = None  #: this block's configuration (default: the batch's)
+
+
+@dataclass
+class BlockRun:
+    job: BlockJob
+    records: list[TrialRecord]
+    sim_time_s: float
+    trace: Trace | None
+
+
+def _lane(cfg: dict[str, Any], protocol: StudyProtocol, job: BlockJob, period: float,
+          record_trace: bool) -> tuple[Lane, BlockTask]:
+    spec, person = job.spec, job.person
+    c = job.cfg or cfg
+    phase_index = PHASES.index(spec.phase)
+    seed, number, block = job.seed, person.number, spec.block
+    op = SyntheticOperator(person, spec.task, c["handle"]["inertia"], period,
+                           lambda trial: trial_rng(seed, number, phase_index, block, trial))
+    walls: list[Callable[[float, bool], None]] = []
+
+    def set_wall(pos: float, enabled: bool) -> None:
+        walls[0](pos, enabled)
+
+    task = BlockTask(spec, protocol, set_wall, listeners=[op.on_event], observers=[op.observe])
+    env = c["environment"]
+    lane = Lane(law_from(c, spec.mode), op.operator, max(1, round(task.max_duration() / period)),
+                on_cycle=task.on_cycle, on_start=lambda ctl: walls.append(ctl.set_environment),
+                stop=task.done, limits=limiter_from(c, period).limits,
+                stiffness_cutoff_hz=c["actuator"]["stiffness_cutoff_hz"],
+                trace=Trace() if record_trace else None,
+                wall=(env["wall_position"], env["wall_enabled"]), tag=(job, task))
+    return lane, task
+
+
+def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[BlockJob],
+               width: int = DEFAULT_WIDTH, record_trace: bool = True,
+               on_done: Callable[[BlockRun], None] | None = None) -> list[BlockRun]:
+    """Run every block of ``jobs``, ``width`` at a time; results in the order they end.
+
+    Raises :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose
+    script did not end (as :func:`~dyrac.experiment.simulate.run_block`).
+    """
+    period = protocol_from(cfg).SYNC.cycle_time_s
+    bench = BatchBench(cfg, width)
+    out: list[BlockRun] = []
+
+    def lanes() -> Iterable[Lane]:
+        for job in jobs:
+            yield _lane(cfg, protocol, job, period, record_trace)[0]
+
+    def done(res: LaneResult) -> None:
+        job, task = res.lane.tag
+        key = job.spec.key
+        if task.error is not None:
+            raise BlockFailed(f"{key}: {type(task.error).__name__}: {task.error}") from task.error
+        if res.failed:
+            raise BlockFailed(f"{key}: the loop stopped: {res.failed}")
+        if not task.done():
+            raise BlockFailed(f"{key}: the block did not finish in {res.sim_time_s:g} s")
+        run = BlockRun(job, task.records, res.sim_time_s, res.lane.trace)
+        out.append(run)
+        if on_done is not None:
+            on_done(run)
+
+    bench.run(lanes(), on_result=done)
+    return out

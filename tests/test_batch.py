@@ -1,0 +1,107 @@
+"""The batch simulator against the bus path: the same trials both ways, the same traces.
+
+The bus path is :class:`dyrac.harness.rig.SimRig` (frames, E2E, nodes on the
+in-process bus); the batch is :class:`dyrac.harness.batch.BatchBench` (all
+trials at once, numpy). Both run the same physics, controller, law and
+limit functions; the batch reproduces quantisation, the one-cycle command
+delay, the start-up and the wall's timing. Laws computed with ``math.exp``
+on the bus and ``numpy.exp`` in the batch may differ in the last bit of
+the unquantised stiffness set point; everything carried by a frame is equal
+bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dyrac.experiment.batch import BlockJob, run_blocks
+from dyrac.experiment.operators import Participant
+from dyrac.experiment.simulate import run_block
+from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.harness.batch import BatchBench, lane_for
+from dyrac.harness.config import load_config
+from dyrac.harness.parts import make_operator_from
+from dyrac.harness.rig import SimRig
+from dyrac.loop.trace import COLUMNS, Trace
+
+from .golden.make_traces import case_config
+
+SECONDS = 1.2
+CASES = [("H", "strike"), ("L", "reach"), ("L", "strike"), ("A", "step"), ("A", "strike")]
+#: set points the law computes (math.exp on the bus, numpy.exp in the batch)
+UNQUANTISED = [COLUMNS.index(c) for c in ("k_set", "b_set")]
+
+
+def _config(mode, operator, law="exponential"):
+    cfg = case_config(mode, operator)
+    cfg["impedance"]["law"] = law
+    return cfg
+
+
+def _bus(cfg):
+    trace = Trace()
+    with SimRig(cfg) as rig:
+        rig.run(cfg, SECONDS, trace=trace)
+    return trace.array()
+
+
+def _assert_same(batch, bus):
+    assert batch.shape == bus.shape
+    exact = [i for i in range(len(COLUMNS)) if i not in UNQUANTISED]
+    np.testing.assert_array_equal(batch[:, exact], bus[:, exact])
+    np.testing.assert_allclose(batch[:, UNQUANTISED], bus[:, UNQUANTISED], rtol=0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def bus_traces():
+    cases = CASES + [("A", "strike", "peak_hold")]
+    return {c: _bus(_config(*c)) for c in cases}
+
+
+def test_batch_traces_equal_the_bus_path(bus_traces):
+    cases = list(bus_traces)
+    cfgs = [_config(*c) for c in cases]
+    # one batch holds every case: lanes of different laws, operators and walls side by side
+    lanes = [lane_for(cfg, make_operator_from(cfg), SECONDS, trace=Trace(), tag=c)
+             for c, cfg in zip(cases, cfgs)]
+    BatchBench(cfgs[0], len(lanes)).run(lanes)
+    for lane in lanes:
+        _assert_same(lane.trace.array(), bus_traces[lane.tag])
+
+
+def test_lanes_refill_and_width_does_not_matter(bus_traces):
+    # three slots for six runs: slots are reused, results are the same
+    cases = list(bus_traces)
+    cfgs = [_config(*c) for c in cases]
+    lanes = [lane_for(cfg, make_operator_from(cfg), SECONDS, trace=Trace(), tag=c)
+             for c, cfg in zip(cases, cfgs)]
+    results = BatchBench(cfgs[0], 3).run(lanes)
+    assert len(results) == len(cases)
+    for lane in lanes:
+        _assert_same(lane.trace.array(), bus_traces[lane.tag])
+
+
+def test_batch_blocks_give_the_bus_path_trials():
+    """Synthetic participants, tasks and measures in the batch: the same trials as on the bus."""
+    cfg = load_config()
+    protocol = load_study_protocol()
+    jobs = []
+    for p in (1, 8):
+        person = Participant.draw(p, 3)
+        for spec in protocol.blocks(p, ("reference",), trials_per_block=2)[2:4]:  # PA and DR/DA
+            jobs.append(BlockJob(spec, person, 3, key=(p, spec.key)))
+    bus = {}
+    for job in jobs:
+        out = run_block(cfg, protocol, job.spec, job.person, job.seed)
+        bus[job.key] = out
+    runs = run_blocks(cfg, protocol, jobs, width=len(jobs))
+    assert sorted(r.job.key for r in runs) == sorted(bus)
+    for r in runs:
+        ref = bus[r.job.key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+        n = r.trace.rows
+        # the bus path goes on with its halt cycles after the script ended
+        _assert_same(r.trace.array(), ref.trace.array()[:n])

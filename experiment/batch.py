@@ -42,6 +42,7 @@ class BlockJob:
     seed: int
     key: Any = None
     cfg: dict[str, Any] | None = None  #: this block's configuration (default: the batch's)
+    record_trace: bool | None = None  #: keep this block's trace (default: ``run_blocks``'s)
 
 
 @dataclass
@@ -90,7 +91,8 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
 
     def lanes() -> Iterable[Lane]:
         for job in jobs:
-            yield _lane(cfg, protocol, job, period, record_trace)[0]
+            keep = record_trace if job.record_trace is None else job.record_trace
+            yield _lane(cfg, protocol, job, period, keep)[0]
 
     def done(res: LaneResult) -> None:
         job, task = res.lane.tag

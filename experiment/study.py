@@ -39,6 +39,8 @@ class StudyOptions:
     trials_per_block: int | None = None  #: only the first N trials of each block
     traces: bool = True  #: write each block's trace
     jobs: int = 1  #: worker processes
+    engine: str = "batch"  #: "batch" (the batch simulator) or "bus" (the in-process bus)
+    batch_width: int = 64  #: lanes per batch (engine "batch")
 
 
 @dataclass
@@ -135,6 +137,39 @@ def _work(args: tuple) -> tuple[list, float, float]:
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
+def _work_batch(args: tuple) -> list[tuple[int, list, float, float]]:
+    """A chunk of blocks on the batch simulator (in a worker process or in this one).
+
+    Returns (index, records, bench time, wall time) per block in the chunk's order; a
+    block's wall time is its share of the chunk's by bench time (the blocks ran together).
+    """
+    from .batch import BlockJob, run_blocks
+
+    cfg, raw, items, width = args
+    protocol = StudyProtocol(raw)
+    period = cfg_period(cfg)
+    t0 = time.perf_counter()
+    paths = {}
+    jobs = []
+    for index, spec, person, seed, trace_path in items:
+        jobs.append(BlockJob(spec, person, seed, key=index, record_trace=trace_path is not None))
+        paths[index] = trace_path
+    # longest first: the slots stay full to the end of the chunk
+    jobs.sort(key=lambda j: -block_estimate(j.spec, protocol))
+    got: dict[int, tuple[list, float]] = {}
+
+    def done(run: Any) -> None:
+        path = paths[run.job.key]
+        if path is not None and run.trace is not None and run.records:
+            save_trace(Path(path), run.trace, run.records, period)
+        got[run.job.key] = (run.records, run.sim_time_s)
+
+    run_blocks(cfg, protocol, jobs, width=max(1, min(width, len(jobs))), on_done=done)
+    wall = time.perf_counter() - t0
+    total = sum(sim for _, sim in got.values()) or 1.0
+    return [(i, got[i][0], got[i][1], wall * got[i][1] / total) for i, *_ in items]
+
+
 def cfg_period(cfg: dict[str, Any]) -> float:
     from dyrac.harness.parts import protocol_from
     return protocol_from(cfg).SYNC.cycle_time_s
@@ -152,6 +187,8 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
     """
     if options.jobs < 1:
         raise ValueError("jobs must be at least 1")
+    if options.engine not in ("batch", "bus"):
+        raise ValueError(f"engine must be batch or bus, got {options.engine!r}")
     if telemetry is not None and options.jobs != 1:
         raise ValueError("telemetry needs one process (jobs 1)")
     store = StudyDir(out)
@@ -190,7 +227,33 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         if bar is not None:
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
-    if options.jobs == 1:
+    if options.engine == "batch" and telemetry is None:
+        # chunks of blocks, each a batch; written in plan order as chunks finish
+        size = max(1, 2 * options.batch_width)
+        chunks = [list(range(i, min(i + size, len(todo)))) for i in range(0, len(todo), size)]
+
+        def chunk_args(idx: list[int]) -> tuple:
+            items = []
+            for i in idx:
+                p, _, spec = todo[i]
+                a = args_of(p, spec)
+                items.append((i, spec, people[p], options.seed, a[-1]))
+            return (cfg, protocol.raw, items, options.batch_width)
+
+        def take(out: list) -> None:
+            for i, records, sim, wall in out:
+                p, g, spec = todo[i]
+                record(p, g, spec, records, sim, wall)
+
+        if options.jobs == 1:
+            for idx in chunks:
+                take(_work_batch(chunk_args(idx)))
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(options.jobs) as pool:
+                for out in pool.imap(_work_batch, [chunk_args(idx) for idx in chunks], chunksize=1):
+                    take(out)
+    elif options.jobs == 1:
         for p, g, spec in todo:
             if telemetry is None:
                 records, sim, wall = _work(args_of(p, spec))

@@ -354,10 +354,15 @@ class LaneLaws(Law):
     def __init__(self, n: int) -> None:
         self.laws: list[Law | None] = [None] * n
         self._groups: list[tuple[Law, np.ndarray]] | None = []
+        self._same: dict[tuple, Law] = {}
 
     def set(self, slot: int, law: Law) -> None:
-        self.laws[slot] = law
-        self._groups = None
+        # lanes whose laws have the same name and parameters share one law object (one group)
+        key = (type(law), tuple(sorted(law.describe().items())))
+        law = self._same.setdefault(key, law)
+        if self.laws[slot] is not law:
+            self.laws[slot] = law
+            self._groups = None
 
     def clear(self, slot: int) -> None:
         self.laws[slot] = None

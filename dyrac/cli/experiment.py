@@ -43,6 +43,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                         "the counted precision pairs whole)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="simulate blocks in N processes (default 1; results are the same)")
+    p.add_argument("--bus", action="store_true",
+                   help="simulate every block on the in-process CAN bus (frames, E2E, simulated "
+                        "nodes) instead of the batch simulator; the trials are the same, it is "
+                        "about 5-10x slower (the Rerun options imply it)")
+    p.add_argument("--batch-width", type=int, default=64, metavar="N",
+                   help="blocks simulated side by side per process by the batch simulator (default 64)")
     p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -115,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--trials-per-block must be at least 1, got {args.trials_per_block}")
     if args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+    if not 1 <= args.batch_width <= 4096:
+        raise UsageError(f"--batch-width must be 1 to 4096, got {args.batch_width}")
     traces = not args.no_traces
     telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
     if args.bench:
@@ -131,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"bus.interface: a simulated study runs on inproc or virtual, not "
                           f"{cfg['bus']['interface']!r} (use --bench for a real bus)")
     options = StudyOptions(participants=tuple(range(1, n + 1)), seed=args.seed, phases=phases,
-                           trials_per_block=args.trials_per_block, traces=traces, jobs=args.jobs)
+                           trials_per_block=args.trials_per_block, traces=traces, jobs=args.jobs,
+                           engine="bus" if (args.bus or telemetry_wanted) else "batch",
+                           batch_width=args.batch_width)
 
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # as Ctrl-C: finished blocks are on disk, run again to resume
@@ -144,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     finally:
         signal.signal(signal.SIGTERM, old)
-    result = {"out": args.out, "participants": n, "seed": args.seed, "phases": list(phases),
+    result = {"out": args.out, "engine": options.engine, "participants": n, "seed": args.seed, "phases": list(phases),
               "blocks_run": summary.blocks_run, "blocks_skipped": summary.blocks_skipped,
               "trials": summary.trials, "sim_time_s": round(summary.sim_time_s, 3),
               "wall_time_s": round(summary.wall_time_s, 3),
@@ -173,6 +183,8 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
         raise UsageError("--bench needs --interface and --channel (the bench's CAN bus)")
     if args.interface in ("inproc",):
         raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
+    if args.bus:
+        raise UsageError("--bus is for simulated studies (--bench always runs on the bus)")
     if args.participants is not None or args.jobs != 1:
         raise UsageError("--participants and --jobs are for simulated studies; --bench runs "
                          "one --participant")

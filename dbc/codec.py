@@ -193,7 +193,7 @@ def quantize(info: SignalInfo, value: Any) -> Any:
     signal of a batch of trials with it); NaN is the caller's to refuse."""
     lo, hi, scale, offset = info.minimum, info.maximum, info.scale, info.offset
     if isinstance(value, np.ndarray):
-        v = np.clip(value, lo, hi)
+        v = np.minimum(np.maximum(value, lo), hi)
         if offset == 0:
             return np.round(v / scale) * scale
         return np.round((v - offset) / scale) * scale + offset

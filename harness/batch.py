@@ -258,7 +258,7 @@ class BatchBench:
                      np.where(tracking, b_c, self.safe_b))
             tau = np.where(tracking, tau_c, 0.0)
         lim = self.torque_limit
-        tau = np.clip(tau, -lim, lim)
+        tau = np.minimum(np.maximum(tau, -lim), lim)
         t = k * period
         x1 = np.empty(self.width)
         v1 = np.empty(self.width)
@@ -280,10 +280,10 @@ class BatchBench:
             self._first_cycle(meas)
         self.state, cmd = self.controller.update(self.state, meas, 0.0, period)
         tau_s, q_s, k_s, b_s, finite = self.limiter.apply(*cmd)
-        self.cmd = (quantize(self.q_torque_cmd, np.nan_to_num(tau_s)),
-                    quantize(self.q_pos_set, np.nan_to_num(q_s)),
-                    quantize(self.q_k_set, np.nan_to_num(k_s)),
-                    quantize(self.q_b_set, np.nan_to_num(b_s)))
+        if not finite.all():  # those lanes end below; their slots go on with zeros
+            tau_s, q_s, k_s, b_s = (np.where(finite, c, 0.0) for c in (tau_s, q_s, k_s, b_s))
+        self.cmd = (quantize(self.q_torque_cmd, tau_s), quantize(self.q_pos_set, q_s),
+                    quantize(self.q_k_set, k_s), quantize(self.q_b_set, b_s))
 
         # 4. each lane's row and hook
         speed = np.abs(self.state.handle_vel_f)

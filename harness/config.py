@@ -173,8 +173,13 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
         for t in tables:
             node = node[t]
         node[key] = _check(dotted, node[key], value)
+    check_config(cfg)
+    return copy.deepcopy(cfg)
+
+
+def check_config(cfg: dict[str, Any]) -> None:
+    """Check a whole configuration (types aside) as :func:`load_config` does: ranges, choices, order."""
     _validate(cfg)
     for a, b in _ORDERED:
         if not get(cfg, a) < get(cfg, b):
             raise ConfigError(f"{a}: must be less than {b} ({get(cfg, a):g} >= {get(cfg, b):g})")
-    return copy.deepcopy(cfg)

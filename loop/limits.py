@@ -115,8 +115,9 @@ class BatchLimiter:
         lim = self.limits
         finite = np.isfinite(tau) & np.isfinite(q) & np.isfinite(k) & np.isfinite(b)
         last = self.last_joint
-        q2 = np.clip(np.clip(q, lim.joint_min, lim.joint_max), last - self.max_step, last + self.max_step)
-        out = (np.clip(tau, -lim.handle_torque, lim.handle_torque), q2,
-               np.clip(k, self.k_lo, self.k_hi), np.clip(b, 0.0, self.b_hi))
+        mn, mx = np.minimum, np.maximum  # clamps as _clamp: lo if x < lo else (hi if x > hi else x)
+        q2 = mn(mx(mn(mx(q, lim.joint_min), lim.joint_max), last - self.max_step), last + self.max_step)
+        out = (mn(mx(tau, -lim.handle_torque), lim.handle_torque), q2,
+               mn(mx(k, self.k_lo), self.k_hi), mn(mx(b, 0.0), self.b_hi))
         self.last_joint = np.where(finite, q2, last)
         return (*out, finite)

@@ -174,40 +174,52 @@ class ActuatorModel:
         else:
             idx, n = 0, 1
         joint, kf, bf = self._joint[idx], self._k[idx], self._b[idx]
-        h = joint.h
-        m = self.p.inertia
-        kw, bw = self.p.wall_stiffness, self.p.wall_damping
-        xw = self.wall_position
-        x, v = self.x, self.v
-        contact = False
-        for _ in range(n):
-            k, b = kf.y, bf.y
-            f0 = k * joint.y + b * joint.yd
-            joint.step(position_set)
-            f1 = k * joint.y + b * joint.yd
-            kf.step(k_set)
-            bf.step(b_set)
-            if self.wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
-                contact = True
-                x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
-                continue
-            x1, v1 = trapezoid_step(x, v, m, k, b, f0, f1, h)
-            if self.wall_enabled and x1 > xw >= x:
-                # contact begins inside this sub-step: free flight up to the crossing
-                # (located linearly), then contact for the rest. Without this split the
-                # impulsive onset of wall damping (b_wall v) lands up to a whole
-                # sub-step late or early.
-                contact = True
-                theta = (xw - x) / (x1 - x)
-                fc = f0 + theta * (f1 - f0)
-                x, v = trapezoid_step(x, v, m, k, b, f0, fc, theta * h)
-                x, v = trapezoid_step(x, v, m, k + kw, b + bw, fc + kw * xw, f1 + kw * xw,
-                                      (1.0 - theta) * h)
-            else:
-                x, v = x1, v1
-        self.x, self.v = x, v
-        self.contact = contact
+        p = self.p
+        (joint.y, joint.yd, kf.y, kf.yd, bf.y, bf.yd, self.x, self.v, self.contact) = actuator_substeps(
+            joint._p, kf._p, bf._p, joint.h, n, p.inertia, p.wall_stiffness, p.wall_damping,
+            self.wall_enabled, self.wall_position, joint.y, joint.yd, kf.y, kf.yd, bf.y, bf.yd,
+            self.x, self.v, position_set, k_set, b_set)
         self._sync_filters(idx)
+
+
+def actuator_substeps(jp: tuple[float, ...], kp: tuple[float, ...], bp: tuple[float, ...], h: float,
+                      n: int, m: float, kw: float, bw: float, wall_enabled: bool, xw: float,
+                      qy: float, qyd: float, ky: float, kyd: float, by: float, byd: float,
+                      x: float, v: float, position_set: float, k_set: float,
+                      b_set: float) -> tuple[float, float, float, float, float, float, float, float, bool]:
+    """``n`` sub-steps of ``h`` of one actuator (motor filter ``jp``, stiffness and damping
+    filters ``kp``, ``bp``; end effector of inertia ``m``; the wall ``kw``, ``bw`` at ``xw``).
+
+    Returns the new (qy, qyd, ky, kyd, by, byd, x, v) and whether the tool touched the wall.
+    :class:`ActuatorModel` and, for its lanes near the wall, :class:`ActuatorBatch` step with it.
+    """
+    contact = False
+    for _ in range(n):
+        k, b = ky, by
+        f0 = k * qy + b * qyd
+        qy, qyd = butterworth_step(jp, qy, qyd, position_set)
+        f1 = k * qy + b * qyd
+        ky, kyd = butterworth_step(kp, ky, kyd, k_set)
+        by, byd = butterworth_step(bp, by, byd, b_set)
+        if wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
+            contact = True
+            x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
+            continue
+        x1, v1 = trapezoid_step(x, v, m, k, b, f0, f1, h)
+        if wall_enabled and x1 > xw >= x:
+            # contact begins inside this sub-step: free flight up to the crossing
+            # (located linearly), then contact for the rest. Without this split the
+            # impulsive onset of wall damping (b_wall v) lands up to a whole
+            # sub-step late or early.
+            contact = True
+            theta = (xw - x) / (x1 - x)
+            fc = f0 + theta * (f1 - f0)
+            x, v = trapezoid_step(x, v, m, k, b, f0, fc, theta * h)
+            x, v = trapezoid_step(x, v, m, k + kw, b + bw, fc + kw * xw, f1 + kw * xw,
+                                  (1.0 - theta) * h)
+        else:
+            x, v = x1, v1
+    return qy, qyd, ky, kyd, by, byd, x, v, contact
 
 
 @dataclass(frozen=True)
@@ -261,6 +273,9 @@ class ActuatorBatch:
     (:meth:`reset`), as in a sweep over its bandwidth.
     """
 
+    #: up to this many lanes at the wall step one by one through :func:`actuator_substeps`
+    SCALAR_NEAR = 12
+
     def __init__(self, params: ActuatorParams, period: float, n: int) -> None:
         self.p = params
         self.period = period
@@ -272,6 +287,7 @@ class ActuatorBatch:
         # per-lane stiffness motor coefficients, coarse and fine: (6, n) each
         self._kc = [np.empty((6, n)), np.empty((6, n))]
         self._kc_cache: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._kc_lane: list[tuple[tuple[float, ...], tuple[float, ...]]] = [((), ())] * n
         z = np.zeros(n)
         self.qy, self.qyd = z.copy(), z.copy()  #: joint motor position, velocity
         self.ky, self.kyd = z.copy(), z.copy()  #: stiffness and its rate
@@ -290,6 +306,7 @@ class ActuatorBatch:
                                       butterworth_coefficients(hz, self._h[1]))
         self._kc[0][:, lane] = c[0]
         self._kc[1][:, lane] = c[1]
+        self._kc_lane[lane] = c
 
     def reset(self, lane: int, position: float, k: float, b: float,
               stiffness_cutoff_hz: float | None = None) -> None:
@@ -314,13 +331,32 @@ class ActuatorBatch:
                                     > self.wall_position - self.p.contact_margin)
         if not near.any():
             self._advance(None, 0, 1, position_set, k_set, b_set)
-        elif near.all():
-            self._advance(None, 1, self.p.contact_substeps, position_set, k_set, b_set)
-        else:
-            far = np.nonzero(~near)[0]
-            close = np.nonzero(near)[0]
-            self._advance(far, 0, 1, position_set, k_set, b_set)
+            return
+        close = np.nonzero(near)[0]
+        if len(close) > self.SCALAR_NEAR:
+            if len(close) == self.n:
+                self._advance(None, 1, self.p.contact_substeps, position_set, k_set, b_set)
+                return
+            self._advance(np.nonzero(~near)[0], 0, 1, position_set, k_set, b_set)
             self._advance(close, 1, self.p.contact_substeps, position_set, k_set, b_set)
+            return
+        # few lanes at the wall: each through the single model's own function (cheaper than
+        # ten sub-steps of array operations on a handful of elements)
+        far = np.nonzero(~near)[0]
+        if len(far):
+            self._advance(far if len(far) < self.n else None, 0, 1, position_set, k_set, b_set)
+        p = self.p
+        jp, h, sub = self._jc[1], self._h[1], p.contact_substeps
+        m, kw, bw = p.inertia, p.wall_stiffness, p.wall_damping
+        arrays = (self.qy, self.qyd, self.ky, self.kyd, self.by, self.byd, self.x, self.v)
+        for i in close.tolist():
+            kp = self._kc_lane[i][1]
+            out = actuator_substeps(jp, kp, kp, h, sub, m, kw, bw, True, float(self.wall_position[i]),
+                                    *(float(a[i]) for a in arrays), float(position_set[i]),
+                                    float(k_set[i]), float(b_set[i]))
+            for a, val in zip(arrays, out):
+                a[i] = val
+            self.contact[i] = out[8]
 
     def _advance(self, sel: np.ndarray | None, which: int, n: int, qs: np.ndarray, ks: np.ndarray,
                  bs: np.ndarray) -> None:

@@ -11,10 +11,10 @@ from dyrac.hal.bus import BusError
 from dyrac.telemetry import TelemetryError
 
 from ..harness.config import ConfigError
-from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
+from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sweep, sysid
 from .common import UsageError
 
-SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, analyze)
+SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, sweep, analyze)
 
 
 class _Parser(argparse.ArgumentParser):

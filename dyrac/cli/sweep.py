@@ -1,0 +1,156 @@
+"""``dyrac sweep``: impedance laws x synthetic participants x both tasks, on the batch simulator."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from typing import Any
+
+from ..harness.config import ConfigError, load_config
+from .common import UsageError, add_config, print_json
+
+DEFAULT_OUT = "out/sweep"
+#: the first sweep when no --grid or --search is given
+DEFAULT_GRID = ("stiffness_cutoff_hz=10,20", "hold_decay=0.15,0.3,0.6")
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep", help="sweep impedance laws and the stiffness motor's bandwidth over the "
+                      "synthetic participants and both tasks",
+        description="Run a grid (--grid) or a random search (--search with --range) over the "
+                    "impedance law's parameters (a, v_min, v_max, k_min, hold_decay) and the "
+                    "stiffness motor's bandwidth (stiffness_cutoff_hz), for the laws of --law, "
+                    "with the paper's law and the fixed H and L always included; every point runs "
+                    "each participant's reference PA and DA blocks on the batch simulator. Writes "
+                    "OUT/points.csv, OUT/pareto.png, OUT/units.csv and OUT/laws/*.toml (each "
+                    "point as a configuration for dyrac run --config); the same command resumes. "
+                    f"Default grid: {' '.join('--grid ' + g for g in DEFAULT_GRID)}.")
+    add_config(p)
+    p.add_argument("--protocol", metavar="FILE", help="TOML file over the shipped study protocol")
+    p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"sweep folder (default {DEFAULT_OUT})")
+    p.add_argument("--law", default="exponential,peak_hold", metavar="LIST",
+                   help="adaptive laws to sweep: exponential, peak_hold (default both)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="values of one key (repeatable); keys: a, v_min, v_max, k_min, hold_decay, "
+                        "stiffness_cutoff_hz")
+    p.add_argument("--search", type=int, metavar="N", help="N random points per law within the --range's")
+    p.add_argument("--range", action="append", default=[], metavar="KEY=LO:HI",
+                   help="with --search: the range of one key (repeatable)")
+    p.add_argument("--participants", type=int, default=8, metavar="N",
+                   help="synthetic participants 1..N (default 8)")
+    p.add_argument("--trials", type=int, default=6, metavar="N", help="trials per block (default 6)")
+    p.add_argument("--seed", type=int, default=1, metavar="S", help="participants' seed (default 1)")
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
+    p.add_argument("--batch-width", type=int, default=64, metavar="N",
+                   help="units simulated side by side in a batch (default 64)")
+    p.add_argument("--chunk", type=int, default=32, metavar="N",
+                   help="units per task handed to a worker (default 32)")
+    p.add_argument("--cluster", metavar="ADDRESS",
+                   help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786 (needs the "
+                        "'cluster' extra; workers need this package installed)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.set_defaults(run=run)
+
+
+def _points(args: argparse.Namespace) -> list[Any]:
+    from dyrac.experiment.sweep import SWEEP_LAWS, grid_points, parse_range, parse_values, search_points
+
+    laws = [x.strip() for x in args.law.split(",") if x.strip()]
+    bad = [x for x in laws if x not in SWEEP_LAWS]
+    if bad or not laws:
+        raise UsageError(f"--law: unknown law {bad[0] if bad else args.law!r} "
+                         f"(choose from {', '.join(SWEEP_LAWS)})")
+    if args.search is not None:
+        if args.grid:
+            raise UsageError("--grid and --search exclude each other")
+        if args.search < 1:
+            raise UsageError(f"--search must be at least 1, got {args.search}")
+        if not args.range:
+            raise UsageError("--search needs at least one --range KEY=LO:HI")
+        ranges = {}
+        for text in args.range:
+            k, lo, hi = parse_range(text)
+            ranges[k] = (lo, hi)
+        return search_points(ranges, args.search, args.seed, laws)
+    if args.range:
+        raise UsageError("--range goes with --search")
+    grid: dict[str, list[float]] = {}
+    for text in args.grid or DEFAULT_GRID:
+        k, vals = parse_values(text)
+        if k in grid:
+            raise UsageError(f"--grid: {k} given twice")
+        grid[k] = vals
+    return grid_points(grid, laws)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dyrac.experiment.study_protocol import load_study_protocol
+    from dyrac.experiment.sweep import SweepMismatch, SweepOptions, run_sweep
+
+    for name in ("participants", "trials", "jobs", "batch_width", "chunk"):
+        v = getattr(args, name)
+        if v < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {v}")
+    if args.trials < 2:
+        raise UsageError("--trials must be at least 2 (a counted precision pair)")
+    if args.cluster is not None and not args.cluster.strip():
+        raise UsageError("--cluster needs a scheduler address, e.g. tcp://10.0.0.5:8786")
+    protocol = load_study_protocol(args.protocol)
+    cfg = load_config(args.config)
+    points = _points(args)
+    opts = SweepOptions(participants=tuple(range(1, args.participants + 1)), trials=args.trials,
+                        seed=args.seed, jobs=args.jobs, width=args.batch_width, chunk=args.chunk,
+                        cluster=args.cluster)
+    tty = sys.stderr.isatty()
+
+    def progress(done: int, total: int) -> None:
+        if args.quiet:
+            return
+        line = f"units {done}/{total}"
+        if tty:
+            sys.stderr.write("\r" + line + ("\n" if done >= total else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # finished units are on disk; run again to resume
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        s = run_sweep(args.out, cfg, protocol, points, opts, progress=progress)
+    except SweepMismatch as exc:
+        raise UsageError(str(exc)) from None
+    except ConfigError:
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    marked = {r["marker"]: r for r in s.table if r["marker"]}
+    front = [r for r in s.table if r["pareto"]]
+    result = {"out": args.out, "points": s.points, "units_run": s.units_run,
+              "units_skipped": s.units_skipped, "sim_time_s": round(s.sim_time_s, 1),
+              "wall_time_s": round(s.wall_time_s, 2), "engine": "dask" if args.cluster else
+              ("processes" if args.jobs > 1 else "this process"),
+              "pareto": [r["point"] for r in front],
+              "marked": {k: {m: v[m] for m in ("point", "travel_time_ms", "itae_mrad_s2",
+                                                "output_velocity", "gain")} for k, v in marked.items()}}
+    if args.json:
+        print_json(result)
+        return 0
+    print(f"{s.points} points, {s.units_run} units run ({s.units_skipped} already done): "
+          f"{s.sim_time_s:.0f} s of bench time in {s.wall_time_s:.1f} s on {result['engine']}")
+    print(f"  {'point':<58} {'travel ms':>9} {'ITAE':>7} {'v_out':>6} {'gain':>5}")
+    for r in sorted(s.table, key=lambda r: (not r["pareto"], r["travel_time_ms"] or 0)):
+        tag = ("*" if r["pareto"] else " ") + (f" [{r['marker']}]" if r["marker"] else "")
+        print(f"  {r['point']:<58} {_f(r['travel_time_ms'], 1):>9} {_f(r['itae_mrad_s2'], 2):>7} "
+              f"{_f(r['output_velocity'], 2):>6} {_f(r['gain'], 3):>5}{tag}")
+    print(f"  (* on the Pareto front of travel time and output velocity)  table: {args.out}/points.csv, "
+          f"plot: {args.out}/pareto.png")
+    return 0
+
+
+def _f(v: Any, nd: int) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"

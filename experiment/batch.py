@@ -20,8 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
-from dyrac.harness.batch import BatchBench, Lane, LaneResult
-from dyrac.harness.parts import law_from, limiter_from, protocol_from
+from dyrac.harness.batch import BatchBench, Lane, LaneResult, cached_protocol
+from dyrac.harness.parts import law_from, limiter_from
 from dyrac.loop.trace import Trace
 
 from .operators import Participant, SyntheticOperator, trial_rng
@@ -85,8 +85,9 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
     Raises :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose
     script did not end (as :func:`~dyrac.experiment.simulate.run_block`).
     """
-    period = protocol_from(cfg).SYNC.cycle_time_s
-    bench = BatchBench(cfg, width)
+    dbc = cached_protocol(cfg)
+    period = dbc.SYNC.cycle_time_s
+    bench = BatchBench(cfg, width, dbc)
     out: list[BlockRun] = []
 
     def lanes() -> Iterable[Lane]:

@@ -72,7 +72,7 @@ def _on_dask(fn: Callable[..., Any], args: Sequence[tuple], address: str,
     except ImportError:
         raise ConfigError("--cluster needs Dask distributed: pip install 'dyrac-bench[cluster]'") from None
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout="5s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--cluster {address}: cannot reach the scheduler ({exc})") from None
     futures = []

@@ -138,7 +138,7 @@ class BatchBench:
             raise ValueError("batch width must be at least 1")
         self.cfg = cfg
         self.width = n = width
-        self.protocol = p = protocol or protocol_from(cfg)
+        self.protocol = p = protocol or cached_protocol(cfg)
         self.period = period = p.SYNC.cycle_time_s
         a, h = cfg["actuator"], cfg["handle"]
         self.params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
@@ -396,6 +396,29 @@ class LaneLaws(Law):
             k[idx] = ki
             b[idx] = bi
         return new, k, b
+
+
+_PROTOCOLS: dict[tuple[str, float], Protocol] = {}
+
+
+def cached_protocol(cfg: dict[str, Any]) -> Protocol:
+    """``protocol_from(cfg)``, compiled once per process and DBC file (its path and mtime)."""
+    import os
+
+    from dyrac.dbc.protocol import DEFAULT_DBC
+
+    path = cfg["bus"]["dbc"] or str(DEFAULT_DBC)
+    try:
+        key = (os.path.abspath(path), os.stat(path).st_mtime)
+    except OSError:
+        return protocol_from(cfg)  # let the loader say what is wrong
+    p = _PROTOCOLS.get(key)
+    if p is None:
+        p = _PROTOCOLS[key] = protocol_from(cfg)
+    else:
+        from .parts import check_against_dbc
+        check_against_dbc(cfg, p)
+    return p
 
 
 def lane_for(cfg: dict[str, Any], operator: Operator, duration: float, mode: str | None = None,

@@ -57,6 +57,9 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "actuator.inertia": (0, 100, False, True),
     "actuator.joint_cutoff_hz": (0, 500, False, True),
     "actuator.stiffness_cutoff_hz": (0, 500, False, True),
+    "actuator.stiffness_min": (0, 10000, False, True),
+    "actuator.stiffness_max": (0, 10000, False, True),
+    "actuator.damping_max": (0, 100, False, True),
     "actuator.wall_stiffness": (0, 1e7, True, True),
     "actuator.wall_damping": (0, 1e5, True, True),
     "actuator.contact_substeps": (1, 1000, True, True),
@@ -74,7 +77,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 # pairs (a, b) with a < b required
 _ORDERED = (("impedance.k_min", "impedance.k_max"), ("impedance.d_min", "impedance.d_max"),
-            ("impedance.v_min", "impedance.v_max"), ("limits.joint_min", "limits.joint_max"))
+            ("impedance.v_min", "impedance.v_max"), ("limits.joint_min", "limits.joint_max"),
+            ("actuator.stiffness_min", "actuator.stiffness_max"))
 
 
 #: tables whose keys are free (passed through to another library)

@@ -108,6 +108,8 @@ def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
     a = cfg["actuator"]
     params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
                             stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                            stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
+                            damping_max=a["damping_max"],
                             wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
                             contact_substeps=a["contact_substeps"])
     node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],

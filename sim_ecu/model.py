@@ -5,11 +5,10 @@ holding error removed):
 
 * joint motor, set position -> actual position: 2nd-order Butterworth
   low-pass, 20 Hz cut-off;
-* stiffness motor, set -> actual: 2nd-order Butterworth low-pass, 10 Hz
-  cut-off. The bench commands stiffness and damping directly; both set
-  points pass through this filter (the paper models the stiffness
-  mechanism's kinematics, which it does not publish; here k itself is the
-  filtered quantity);
+* stiffness motor, set -> actual position: 2nd-order Butterworth low-pass,
+  10 Hz cut-off, acting on the motor's **position** within its travel; the
+  stiffness-changing mechanism turns that position into k
+  (:func:`mechanism_impedance`, see "The stiffness mechanism" below);
 * end effector of inertia m = 0.0125 kg m^2 on an elastic element between
   motor (position q) and end effector (position x)::
 
@@ -27,6 +26,40 @@ cycle gives 0.07 % at the H setting (w = 89 rad/s). Near and in contact with
 the wall (w = 894 rad/s) the step is split into ``contact_substeps``
 sub-steps (default 10: 0.07 % again), and the sub-step in which contact begins is
 split at the crossing. ``tests/test_model.py`` checks all three.
+
+The stiffness mechanism
+-----------------------
+The paper's model "included a model of the kinematic of the stiffness
+changing mechanism" but publishes neither the kinematics nor how damping is
+set; only the stiffness motor's 10 Hz response. What this model chose:
+
+* **Travel.** The stiffness motor's position s is normalised to its travel,
+  0 (softest) to 1 (stiffest), and the travel ends at two hard end stops.
+  The 10 Hz Butterworth is the position-controlled motor's closed-loop
+  response; when a step would carry it past a stop (a Butterworth
+  overshoots a step by 4.3 %), the stop holds it: the position stays at the
+  stop and the motor's speed into the stop is lost (an inelastic stop). The
+  set point never asks for more than the travel.
+* **Map.** ``sqrt(k)`` is linear in s: k(s) = (sqrt(k_min) + (sqrt(k_max) -
+  sqrt(k_min)) s)^2. A lever-type stiffness mechanism (the spring acts
+  through a lever whose arm the motor moves; the output stiffness goes with
+  the square of the arm) has this shape. It is monotone, maps the travel
+  exactly onto [k_min, k_max] (the paper's L and H, 10 and 100 N m/rad), and
+  makes the tool's natural frequency sqrt(k/m) linear in the travel (4.5 Hz
+  at 0, 14.2 Hz at 1).
+* **Damping.** The damping set point is realised by a damper of the same
+  kind: its own position d in [0, 1] with end stops, the same 10 Hz
+  response (the paper gives the time behaviour of the impedance only through
+  the stiffness motor; the model before this one filtered b with it too),
+  and a linear map b = b_max d, b_max = 0.8 N m s/rad (H's damping, the
+  highest the paper uses: the A law clips at it). So b is never negative and
+  never above b_max.
+
+The bus still speaks k and b (``STIFF_CMD``, ``STIFF_STATE``): the ECU
+turns set points into positions with :func:`mechanism_setpoints` (the map's
+inverse, clipped to the travel) and reports the impedance the mechanism has
+(:func:`mechanism_impedance` of the actual positions). Those two functions
+and :meth:`TravelMotor.step` are the whole mechanism.
 """
 
 from __future__ import annotations
@@ -84,6 +117,59 @@ class Butterworth2:
         return self.y
 
 
+class TravelMotor(Butterworth2):
+    """A position-controlled motor with end stops: a :class:`Butterworth2` kept within [0, 1].
+
+    When the response would pass a stop, the position stays at the stop and
+    the speed into it is lost (inelastic stop); the motor leaves the stop as
+    soon as its response turns back.
+    """
+
+    __slots__ = ()
+
+    def step(self, u: float) -> float:
+        a, b, c, d, g0, g1 = self._p
+        y, yd = self.y, self.yd
+        y1 = a * y + b * yd + g0 * u
+        yd1 = c * y + d * yd + g1 * u
+        if y1 > 1.0:
+            y1, yd1 = 1.0, (yd1 if yd1 < 0.0 else 0.0)
+        elif y1 < 0.0:
+            y1, yd1 = 0.0, (yd1 if yd1 > 0.0 else 0.0)
+        self.y, self.yd = y1, yd1
+        return y1
+
+
+def mechanism_impedance(s: float, d: float, k_min: float, k_max: float,
+                        b_max: float) -> tuple[float, float]:
+    """The stiffness mechanism: motor positions -> (k in N m/rad, b in N m s/rad).
+
+    :param s: stiffness motor position, fraction of its travel (0 softest, 1 stiffest).
+    :param d: damper position, fraction of its travel.
+    :param k_min: stiffness at s = 0, N m/rad; ``k_max`` at s = 1.
+    :param b_max: damping at d = 1, N m s/rad (0 at d = 0).
+
+    k = (sqrt(k_min) + (sqrt(k_max) - sqrt(k_min)) s)^2 (a lever mechanism:
+    the natural frequency is linear in s), b = b_max d. For s, d in [0, 1]:
+    k_min <= k <= k_max and 0 <= b <= b_max. See the module docstring.
+    """
+    r = math.sqrt(k_min) + (math.sqrt(k_max) - math.sqrt(k_min)) * s
+    return r * r, b_max * d
+
+
+def mechanism_setpoints(k_set: float, b_set: float, k_min: float, k_max: float,
+                        b_max: float) -> tuple[float, float]:
+    """The inverse of :func:`mechanism_impedance`, clipped to the travel: (k, b) -> (s, d).
+
+    A set point outside [k_min, k_max] or [0, b_max] (or NaN) asks for the
+    nearest end of the travel (NaN: the soft end).
+    """
+    k = k_min if not k_set > k_min else (k_max if k_set > k_max else k_set)
+    b = 0.0 if not b_set > 0.0 else (b_max if b_set > b_max else b_set)
+    lo = math.sqrt(k_min)
+    return (math.sqrt(k) - lo) / (math.sqrt(k_max) - lo), b / b_max
+
+
 @dataclass(frozen=True)
 class ActuatorParams:
     """Parameters of the simulated Dyrac (defaults: the paper's)."""
@@ -91,6 +177,9 @@ class ActuatorParams:
     inertia: float = 0.0125  #: kg m^2, end effector
     joint_cutoff_hz: float = 20.0
     stiffness_cutoff_hz: float = 10.0
+    stiffness_min: float = 10.0  #: N m/rad, the mechanism at its soft end stop (the paper's L)
+    stiffness_max: float = 100.0  #: N m/rad, at its stiff end stop (the paper's H)
+    damping_max: float = 0.8  #: N m s/rad, the damper at its end stop (H's damping)
     wall_stiffness: float = 10000.0  #: N m/rad
     wall_damping: float = 20.0  #: N m s/rad
     contact_substeps: int = 10
@@ -98,18 +187,29 @@ class ActuatorParams:
 
 
 class ActuatorModel:
-    """The Dyrac actuator and its environment, stepped once per cycle."""
+    """The Dyrac actuator and its environment, stepped once per cycle.
+
+    ``step(position_set, k_set, b_set)`` takes the bus's set points; the
+    stiffness mechanism (module docstring) turns k and b into motor
+    positions and back.
+    """
 
     def __init__(self, params: ActuatorParams, period: float, k0: float, b0: float) -> None:
+        if not 0.0 < params.stiffness_min < params.stiffness_max or not params.damping_max > 0.0:
+            raise ValueError("the stiffness mechanism needs 0 < stiffness_min < stiffness_max "
+                             "and damping_max > 0")
         self.p = params
         self.period = period
+        self._range = (params.stiffness_min, params.stiffness_max, params.damping_max)
         n = params.contact_substeps
+        s0, d0 = mechanism_setpoints(k0, b0, *self._range)
         self._joint = (Butterworth2(params.joint_cutoff_hz, period),
                        Butterworth2(params.joint_cutoff_hz, period / n))
-        self._k = (Butterworth2(params.stiffness_cutoff_hz, period, k0),
-                   Butterworth2(params.stiffness_cutoff_hz, period / n, k0))
-        self._b = (Butterworth2(params.stiffness_cutoff_hz, period, b0),
-                   Butterworth2(params.stiffness_cutoff_hz, period / n, b0))
+        #: stiffness motor and damper positions (fractions of their travel)
+        self._s = (TravelMotor(params.stiffness_cutoff_hz, period, s0),
+                   TravelMotor(params.stiffness_cutoff_hz, period / n, s0))
+        self._d = (TravelMotor(params.stiffness_cutoff_hz, period, d0),
+                   TravelMotor(params.stiffness_cutoff_hz, period / n, d0))
         self.x = 0.0  #: end-effector position, rad
         self.v = 0.0  #: end-effector velocity, rad/s
         self.wall_enabled = False
@@ -119,18 +219,19 @@ class ActuatorModel:
     # the fine and coarse filter pairs always hold the same state
     def _sync_filters(self, src: int) -> None:
         dst = 1 - src
-        for pair in (self._joint, self._k, self._b):
+        for pair in (self._joint, self._s, self._d):
             pair[dst].y = pair[src].y
             pair[dst].yd = pair[src].yd
 
     def reset(self, position: float, k: float, b: float) -> None:
         """Put motor and end effector at rest at ``position`` with impedance k, b."""
+        s, d = mechanism_setpoints(k, b, *self._range)
         for f in self._joint:
             f.reset(position)
-        for f in self._k:
-            f.reset(k)
-        for f in self._b:
-            f.reset(b)
+        for f in self._s:
+            f.reset(s)
+        for f in self._d:
+            f.reset(d)
         self.x, self.v = position, 0.0
 
     @property
@@ -142,17 +243,33 @@ class ActuatorModel:
         return self._joint[0].yd
 
     @property
+    def stiffness_position(self) -> float:
+        """Stiffness motor position, fraction of its travel (0 soft, 1 stiff)."""
+        return self._s[0].y
+
+    @property
+    def damper_position(self) -> float:
+        """Damper position, fraction of its travel."""
+        return self._d[0].y
+
+    @property
+    def impedance(self) -> tuple[float, float]:
+        """The mechanism's actual (k, b), N m/rad and N m s/rad."""
+        return mechanism_impedance(self._s[0].y, self._d[0].y, *self._range)
+
+    @property
     def stiffness(self) -> float:
-        return self._k[0].y
+        return self.impedance[0]
 
     @property
     def damping(self) -> float:
-        return self._b[0].y
+        return self.impedance[1]
 
     @property
     def spring_torque(self) -> float:
         j = self._joint[0]
-        return self._k[0].y * (j.y - self.x) + self._b[0].y * (j.yd - self.v)
+        k, b = self.impedance
+        return k * (j.y - self.x) + b * (j.yd - self.v)
 
     def _near_wall(self) -> bool:
         return self.wall_enabled and self.x + abs(self.v) * self.period > (
@@ -164,7 +281,9 @@ class ActuatorModel:
             idx, n = 1, self.p.contact_substeps
         else:
             idx, n = 0, 1
-        joint, kf, bf = self._joint[idx], self._k[idx], self._b[idx]
+        joint, sf, df = self._joint[idx], self._s[idx], self._d[idx]
+        k_min, k_max, b_max = self._range
+        s_set, d_set = mechanism_setpoints(k_set, b_set, k_min, k_max, b_max)
         h = joint.h
         m = self.p.inertia
         kw, bw = self.p.wall_stiffness, self.p.wall_damping
@@ -172,12 +291,12 @@ class ActuatorModel:
         x, v = self.x, self.v
         contact = False
         for _ in range(n):
-            k, b = kf.y, bf.y
+            k, b = mechanism_impedance(sf.y, df.y, k_min, k_max, b_max)
             f0 = k * joint.y + b * joint.yd
             joint.step(position_set)
             f1 = k * joint.y + b * joint.yd
-            kf.step(k_set)
-            bf.step(b_set)
+            sf.step(s_set)
+            df.step(d_set)
             if self.wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
                 contact = True
                 x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)

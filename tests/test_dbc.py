@@ -106,7 +106,7 @@ def test_protocol_identity_follows_the_wire_layout_only(tmp_path, protocol):
                                       'CM_ BO_ 256 "Joint motor set point (reworded)."'))
     assert identity_of(load_protocol(commented)) == ident
     # a scale, a range, an id or a data id does
-    for old, new in ((' SG_ ToolVel : 88|16@1- (0.001,0) [-32|32]', ' SG_ ToolVel : 88|16@1- (0.002,0) [-64|64]'),
+    for old, new in ((' SG_ ToolVel : 88|16@1- (0.002,0) [-65|65]', ' SG_ ToolVel : 88|16@1- (0.004,0) [-130|130]'),
                      ('BA_ "E2EDataID" BO_ 256 4352;', 'BA_ "E2EDataID" BO_ 256 4353;'),
                      ('VERSION "dyrac-bench 1.1"', 'VERSION "dyrac-bench 1.2"')):
         assert old in text, old

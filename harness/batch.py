@@ -143,6 +143,8 @@ class BatchBench:
         a, h = cfg["actuator"], cfg["handle"]
         self.params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
                                      stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                                     stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
+                                     damping_max=a["damping_max"],
                                      wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
                                      contact_substeps=a["contact_substeps"])
         self.safe_k, self.safe_b = a["safe_stiffness"], a["safe_damping"]
@@ -239,8 +241,9 @@ class BatchBench:
         tp = quantize(self.q_tool, act.x)
         tv = quantize(self.q_tool_v, act.v)
         sp = quantize(self.q_spring, act.spring_torque)
-        kk = quantize(self.q_k, act.ky)
-        bb = quantize(self.q_b, act.by)
+        k_act, b_act = act.impedance
+        kk = quantize(self.q_k, k_act)
+        bb = quantize(self.q_b, b_act)
 
         # 2. the nodes apply what arrived before this SYNC and advance by one period
         if self._env_pending:

@@ -5,11 +5,10 @@ holding error removed):
 
 * joint motor, set position -> actual position: 2nd-order Butterworth
   low-pass, 20 Hz cut-off;
-* stiffness motor, set -> actual: 2nd-order Butterworth low-pass, 10 Hz
-  cut-off. The bench commands stiffness and damping directly; both set
-  points pass through this filter (the paper models the stiffness
-  mechanism's kinematics, which it does not publish; here k itself is the
-  filtered quantity);
+* stiffness motor, set -> actual position: 2nd-order Butterworth low-pass,
+  10 Hz cut-off, acting on the motor's **position** within its travel; the
+  stiffness-changing mechanism turns that position into k
+  (:func:`mechanism_impedance`, see "The stiffness mechanism" below);
 * end effector of inertia m = 0.0125 kg m^2 on an elastic element between
   motor (position q) and end effector (position x)::
 
@@ -27,6 +26,40 @@ cycle gives 0.07 % at the H setting (w = 89 rad/s). Near and in contact with
 the wall (w = 894 rad/s) the step is split into ``contact_substeps``
 sub-steps (default 10: 0.07 % again), and the sub-step in which contact begins is
 split at the crossing. ``tests/test_model.py`` checks all three.
+
+The stiffness mechanism
+-----------------------
+The paper's model "included a model of the kinematic of the stiffness
+changing mechanism" but publishes neither the kinematics nor how damping is
+set; only the stiffness motor's 10 Hz response. What this model chose:
+
+* **Travel.** The stiffness motor's position s is normalised to its travel,
+  0 (softest) to 1 (stiffest), and the travel ends at two hard end stops.
+  The 10 Hz Butterworth is the position-controlled motor's closed-loop
+  response; when a step would carry it past a stop (a Butterworth
+  overshoots a step by 4.3 %), the stop holds it: the position stays at the
+  stop and the motor's speed into the stop is lost (an inelastic stop). The
+  set point never asks for more than the travel.
+* **Map.** ``sqrt(k)`` is linear in s: k(s) = (sqrt(k_min) + (sqrt(k_max) -
+  sqrt(k_min)) s)^2. A lever-type stiffness mechanism (the spring acts
+  through a lever whose arm the motor moves; the output stiffness goes with
+  the square of the arm) has this shape. It is monotone, maps the travel
+  exactly onto [k_min, k_max] (the paper's L and H, 10 and 100 N m/rad), and
+  makes the tool's natural frequency sqrt(k/m) linear in the travel (4.5 Hz
+  at 0, 14.2 Hz at 1).
+* **Damping.** The damping set point is realised by a damper of the same
+  kind: its own position d in [0, 1] with end stops, the same 10 Hz
+  response (the paper gives the time behaviour of the impedance only through
+  the stiffness motor; the model before this one filtered b with it too),
+  and a linear map b = b_max d, b_max = 0.8 N m s/rad (H's damping, the
+  highest the paper uses: the A law clips at it). So b is never negative and
+  never above b_max.
+
+The bus still speaks k and b (``STIFF_CMD``, ``STIFF_STATE``): the ECU
+turns set points into positions with :func:`mechanism_setpoints` (the map's
+inverse, clipped to the travel) and reports the impedance the mechanism has
+(:func:`mechanism_impedance` of the actual positions). Those two functions
+and :meth:`TravelMotor.step` are the whole mechanism.
 """
 
 from __future__ import annotations
@@ -93,6 +126,69 @@ class Butterworth2:
         return self.y
 
 
+class TravelMotor(Butterworth2):
+    """A position-controlled motor with end stops: a :class:`Butterworth2` kept within [0, 1].
+
+    When the response would pass a stop, the position stays at the stop and
+    the speed into it is lost (inelastic stop); the motor leaves the stop as
+    soon as its response turns back.
+    """
+
+    __slots__ = ()
+
+    def step(self, u: float) -> float:
+        self.y, self.yd = travel_step(self._p, self.y, self.yd, u)
+        return self.y
+
+
+def travel_step(p: tuple[float, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
+    """One step of a :class:`TravelMotor` with coefficients ``p``: floats or arrays alike."""
+    y1, yd1 = butterworth_step(p, y, yd, u)
+    if isinstance(y1, np.ndarray):
+        hi, lo = y1 > 1.0, y1 < 0.0
+        yd1 = np.where(hi, np.where(yd1 < 0.0, yd1, 0.0), np.where(lo, np.where(yd1 > 0.0, yd1, 0.0), yd1))
+        return np.where(hi, 1.0, np.where(lo, 0.0, y1)), yd1
+    if y1 > 1.0:
+        y1, yd1 = 1.0, (yd1 if yd1 < 0.0 else 0.0)
+    elif y1 < 0.0:
+        y1, yd1 = 0.0, (yd1 if yd1 > 0.0 else 0.0)
+    return y1, yd1
+
+
+def mechanism_impedance(s: Any, d: Any, k_min: float, k_max: float,
+                        b_max: float) -> tuple[Any, Any]:
+    """The stiffness mechanism: motor positions -> (k in N m/rad, b in N m s/rad).
+
+    :param s: stiffness motor position, fraction of its travel (0 softest, 1 stiffest).
+    :param d: damper position, fraction of its travel.
+    :param k_min: stiffness at s = 0, N m/rad; ``k_max`` at s = 1.
+    :param b_max: damping at d = 1, N m s/rad (0 at d = 0).
+
+    k = (sqrt(k_min) + (sqrt(k_max) - sqrt(k_min)) s)^2 (a lever mechanism:
+    the natural frequency is linear in s), b = b_max d. For s, d in [0, 1]:
+    k_min <= k <= k_max and 0 <= b <= b_max. See the module docstring.
+    """
+    r = math.sqrt(k_min) + (math.sqrt(k_max) - math.sqrt(k_min)) * s
+    return r * r, b_max * d
+
+
+def mechanism_setpoints(k_set: Any, b_set: Any, k_min: float, k_max: float,
+                        b_max: float) -> tuple[Any, Any]:
+    """The inverse of :func:`mechanism_impedance`, clipped to the travel: (k, b) -> (s, d).
+
+    A set point outside [k_min, k_max] or [0, b_max] (or NaN) asks for the
+    nearest end of the travel (NaN: the soft end).
+    """
+    lo = math.sqrt(k_min)
+    if isinstance(k_set, np.ndarray):  # the same, elementwise (the batch simulator)
+        k = np.where(~(k_set > k_min), k_min, np.where(k_set > k_max, k_max, k_set))
+        b = np.where(~(b_set > 0.0), 0.0, np.where(b_set > b_max, b_max, b_set))
+        return (np.sqrt(k) - lo) / (math.sqrt(k_max) - lo), b / b_max
+    k = k_min if not k_set > k_min else (k_max if k_set > k_max else k_set)
+    b = 0.0 if not b_set > 0.0 else (b_max if b_set > b_max else b_set)
+    return (math.sqrt(k) - lo) / (math.sqrt(k_max) - lo), b / b_max
+
+
 @dataclass(frozen=True)
 class ActuatorParams:
     """Parameters of the simulated Dyrac (defaults: the paper's)."""
@@ -100,6 +196,9 @@ class ActuatorParams:
     inertia: float = 0.0125  #: kg m^2, end effector
     joint_cutoff_hz: float = 20.0
     stiffness_cutoff_hz: float = 10.0
+    stiffness_min: float = 10.0  #: N m/rad, the mechanism at its soft end stop (the paper's L)
+    stiffness_max: float = 100.0  #: N m/rad, at its stiff end stop (the paper's H)
+    damping_max: float = 0.8  #: N m s/rad, the damper at its end stop (H's damping)
     wall_stiffness: float = 10000.0  #: N m/rad
     wall_damping: float = 20.0  #: N m s/rad
     contact_substeps: int = 10
@@ -107,18 +206,29 @@ class ActuatorParams:
 
 
 class ActuatorModel:
-    """The Dyrac actuator and its environment, stepped once per cycle."""
+    """The Dyrac actuator and its environment, stepped once per cycle.
+
+    ``step(position_set, k_set, b_set)`` takes the bus's set points; the
+    stiffness mechanism (module docstring) turns k and b into motor
+    positions and back.
+    """
 
     def __init__(self, params: ActuatorParams, period: float, k0: float, b0: float) -> None:
+        if not 0.0 < params.stiffness_min < params.stiffness_max or not params.damping_max > 0.0:
+            raise ValueError("the stiffness mechanism needs 0 < stiffness_min < stiffness_max "
+                             "and damping_max > 0")
         self.p = params
         self.period = period
+        self._range = (params.stiffness_min, params.stiffness_max, params.damping_max)
         n = params.contact_substeps
+        s0, d0 = mechanism_setpoints(k0, b0, *self._range)
         self._joint = (Butterworth2(params.joint_cutoff_hz, period),
                        Butterworth2(params.joint_cutoff_hz, period / n))
-        self._k = (Butterworth2(params.stiffness_cutoff_hz, period, k0),
-                   Butterworth2(params.stiffness_cutoff_hz, period / n, k0))
-        self._b = (Butterworth2(params.stiffness_cutoff_hz, period, b0),
-                   Butterworth2(params.stiffness_cutoff_hz, period / n, b0))
+        #: stiffness motor and damper positions (fractions of their travel)
+        self._s = (TravelMotor(params.stiffness_cutoff_hz, period, s0),
+                   TravelMotor(params.stiffness_cutoff_hz, period / n, s0))
+        self._d = (TravelMotor(params.stiffness_cutoff_hz, period, d0),
+                   TravelMotor(params.stiffness_cutoff_hz, period / n, d0))
         self.x = 0.0  #: end-effector position, rad
         self.v = 0.0  #: end-effector velocity, rad/s
         self.wall_enabled = False
@@ -128,18 +238,19 @@ class ActuatorModel:
     # the fine and coarse filter pairs always hold the same state
     def _sync_filters(self, src: int) -> None:
         dst = 1 - src
-        for pair in (self._joint, self._k, self._b):
+        for pair in (self._joint, self._s, self._d):
             pair[dst].y = pair[src].y
             pair[dst].yd = pair[src].yd
 
     def reset(self, position: float, k: float, b: float) -> None:
         """Put motor and end effector at rest at ``position`` with impedance k, b."""
+        s, d = mechanism_setpoints(k, b, *self._range)
         for f in self._joint:
             f.reset(position)
-        for f in self._k:
-            f.reset(k)
-        for f in self._b:
-            f.reset(b)
+        for f in self._s:
+            f.reset(s)
+        for f in self._d:
+            f.reset(d)
         self.x, self.v = position, 0.0
 
     @property
@@ -151,17 +262,33 @@ class ActuatorModel:
         return self._joint[0].yd
 
     @property
+    def stiffness_position(self) -> float:
+        """Stiffness motor position, fraction of its travel (0 soft, 1 stiff)."""
+        return self._s[0].y
+
+    @property
+    def damper_position(self) -> float:
+        """Damper position, fraction of its travel."""
+        return self._d[0].y
+
+    @property
+    def impedance(self) -> tuple[float, float]:
+        """The mechanism's actual (k, b), N m/rad and N m s/rad."""
+        return mechanism_impedance(self._s[0].y, self._d[0].y, *self._range)
+
+    @property
     def stiffness(self) -> float:
-        return self._k[0].y
+        return self.impedance[0]
 
     @property
     def damping(self) -> float:
-        return self._b[0].y
+        return self.impedance[1]
 
     @property
     def spring_torque(self) -> float:
         j = self._joint[0]
-        return self._k[0].y * (j.y - self.x) + self._b[0].y * (j.yd - self.v)
+        k, b = self.impedance
+        return k * (j.y - self.x) + b * (j.yd - self.v)
 
     def _near_wall(self) -> bool:
         return self.wall_enabled and self.x + abs(self.v) * self.period > (
@@ -173,34 +300,39 @@ class ActuatorModel:
             idx, n = 1, self.p.contact_substeps
         else:
             idx, n = 0, 1
-        joint, kf, bf = self._joint[idx], self._k[idx], self._b[idx]
+        joint, sf, df = self._joint[idx], self._s[idx], self._d[idx]
         p = self.p
-        (joint.y, joint.yd, kf.y, kf.yd, bf.y, bf.yd, self.x, self.v, self.contact) = actuator_substeps(
-            joint._p, kf._p, bf._p, joint.h, n, p.inertia, p.wall_stiffness, p.wall_damping,
-            self.wall_enabled, self.wall_position, joint.y, joint.yd, kf.y, kf.yd, bf.y, bf.yd,
-            self.x, self.v, position_set, k_set, b_set)
+        k_min, k_max, b_max = self._range
+        s_set, d_set = mechanism_setpoints(k_set, b_set, k_min, k_max, b_max)
+        (joint.y, joint.yd, sf.y, sf.yd, df.y, df.yd, self.x, self.v, self.contact) = actuator_substeps(
+            joint._p, sf._p, df._p, joint.h, n, p.inertia, p.wall_stiffness, p.wall_damping,
+            self.wall_enabled, self.wall_position, k_min, k_max, b_max, joint.y, joint.yd,
+            sf.y, sf.yd, df.y, df.yd, self.x, self.v, position_set, s_set, d_set)
         self._sync_filters(idx)
 
 
-def actuator_substeps(jp: tuple[float, ...], kp: tuple[float, ...], bp: tuple[float, ...], h: float,
+def actuator_substeps(jp: tuple[float, ...], sp: tuple[float, ...], dp: tuple[float, ...], h: float,
                       n: int, m: float, kw: float, bw: float, wall_enabled: bool, xw: float,
-                      qy: float, qyd: float, ky: float, kyd: float, by: float, byd: float,
-                      x: float, v: float, position_set: float, k_set: float,
-                      b_set: float) -> tuple[float, float, float, float, float, float, float, float, bool]:
-    """``n`` sub-steps of ``h`` of one actuator (motor filter ``jp``, stiffness and damping
-    filters ``kp``, ``bp``; end effector of inertia ``m``; the wall ``kw``, ``bw`` at ``xw``).
+                      k_min: float, k_max: float, b_max: float,
+                      qy: float, qyd: float, sy: float, syd: float, dy: float, dyd: float,
+                      x: float, v: float, position_set: float, s_set: float,
+                      d_set: float) -> tuple[float, float, float, float, float, float, float, float, bool]:
+    """``n`` sub-steps of ``h`` of one actuator: the joint motor (filter ``jp``), the stiffness
+    motor and the damper (travel motors ``sp``, ``dp`` toward ``s_set``, ``d_set``, their
+    positions mapped by :func:`mechanism_impedance`), the end effector of inertia ``m`` and
+    the wall ``kw``, ``bw`` at ``xw``.
 
-    Returns the new (qy, qyd, ky, kyd, by, byd, x, v) and whether the tool touched the wall.
+    Returns the new (qy, qyd, sy, syd, dy, dyd, x, v) and whether the tool touched the wall.
     :class:`ActuatorModel` and, for its lanes near the wall, :class:`ActuatorBatch` step with it.
     """
     contact = False
     for _ in range(n):
-        k, b = ky, by
+        k, b = mechanism_impedance(sy, dy, k_min, k_max, b_max)
         f0 = k * qy + b * qyd
         qy, qyd = butterworth_step(jp, qy, qyd, position_set)
         f1 = k * qy + b * qyd
-        ky, kyd = butterworth_step(kp, ky, kyd, k_set)
-        by, byd = butterworth_step(bp, by, byd, b_set)
+        sy, syd = travel_step(sp, sy, syd, s_set)
+        dy, dyd = travel_step(dp, dy, dyd, d_set)
         if wall_enabled and x > xw and kw * (x - xw) + bw * v > 0.0:
             contact = True
             x, v = trapezoid_step(x, v, m, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h)
@@ -219,7 +351,7 @@ def actuator_substeps(jp: tuple[float, ...], kp: tuple[float, ...], bp: tuple[fl
                                   (1.0 - theta) * h)
         else:
             x, v = x1, v1
-    return qy, qyd, ky, kyd, by, byd, x, v, contact
+    return qy, qyd, sy, syd, dy, dyd, x, v, contact
 
 
 @dataclass(frozen=True)
@@ -263,9 +395,11 @@ def handle_step(x: Any, v: Any, inertia: float, tau: Any, x_ref0: Any, v_ref0: A
 class ActuatorBatch:
     """``n`` actuators stepped at once: :class:`ActuatorModel`'s physics on arrays.
 
-    One element per lane (an independent trial). The filters, the
-    trapezoidal rule and the wall are the same functions as the single
-    model's (:func:`butterworth_step`, :func:`trapezoid_step`); where the
+    One element per lane (an independent trial). The filters, the travel
+    motors, the stiffness mechanism, the trapezoidal rule and the wall are the
+    same functions as the single model's (:func:`butterworth_step`,
+    :func:`travel_step`, :func:`mechanism_impedance`,
+    :func:`mechanism_setpoints`, :func:`trapezoid_step`); where the
     single model branches (near the wall or not, in contact or not, contact
     beginning inside a sub-step) the batch computes the branches and selects
     per lane, so every lane's arithmetic is the single model's, operation for
@@ -277,9 +411,13 @@ class ActuatorBatch:
     SCALAR_NEAR = 12
 
     def __init__(self, params: ActuatorParams, period: float, n: int) -> None:
+        if not 0.0 < params.stiffness_min < params.stiffness_max or not params.damping_max > 0.0:
+            raise ValueError("the stiffness mechanism needs 0 < stiffness_min < stiffness_max "
+                             "and damping_max > 0")
         self.p = params
         self.period = period
         self.n = n
+        self._range = (params.stiffness_min, params.stiffness_max, params.damping_max)
         sub = params.contact_substeps
         self._h = (period, period / sub)
         self._jc = (butterworth_coefficients(params.joint_cutoff_hz, period),
@@ -290,8 +428,8 @@ class ActuatorBatch:
         self._kc_lane: list[tuple[tuple[float, ...], tuple[float, ...]]] = [((), ())] * n
         z = np.zeros(n)
         self.qy, self.qyd = z.copy(), z.copy()  #: joint motor position, velocity
-        self.ky, self.kyd = z.copy(), z.copy()  #: stiffness and its rate
-        self.by, self.byd = z.copy(), z.copy()  #: damping and its rate
+        self.sy, self.syd = z.copy(), z.copy()  #: stiffness motor position (of its travel), rate
+        self.dy, self.dyd = z.copy(), z.copy()  #: damper position, rate
         self.x, self.v = z.copy(), z.copy()  #: end effector
         self.wall_enabled = np.zeros(n, dtype=bool)
         self.wall_position = z.copy()
@@ -314,19 +452,27 @@ class ActuatorBatch:
         self._set_cutoff(lane, self.p.stiffness_cutoff_hz if stiffness_cutoff_hz is None
                          else stiffness_cutoff_hz)
         self.qy[lane], self.qyd[lane] = position, 0.0
-        self.ky[lane], self.kyd[lane] = k, 0.0
-        self.by[lane], self.byd[lane] = b, 0.0
+        s0, d0 = mechanism_setpoints(k, b, *self._range)
+        self.sy[lane], self.syd[lane] = s0, 0.0
+        self.dy[lane], self.dyd[lane] = d0, 0.0
         self.x[lane], self.v[lane] = position, 0.0
         self.wall_enabled[lane] = False
         self.wall_position[lane] = 0.0
         self.contact[lane] = False
 
     @property
+    def impedance(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mechanisms' actual (k, b)."""
+        return mechanism_impedance(self.sy, self.dy, *self._range)
+
+    @property
     def spring_torque(self) -> np.ndarray:
-        return self.ky * (self.qy - self.x) + self.by * (self.qyd - self.v)
+        k, b = self.impedance
+        return k * (self.qy - self.x) + b * (self.qyd - self.v)
 
     def step(self, position_set: np.ndarray, k_set: np.ndarray, b_set: np.ndarray) -> None:
         """Advance every lane one cycle with its set points held."""
+        k_set, b_set = mechanism_setpoints(k_set, b_set, *self._range)  # s and d set points
         near = self.wall_enabled & (self.x + np.abs(self.v) * self.period
                                     > self.wall_position - self.p.contact_margin)
         if not near.any():
@@ -348,11 +494,11 @@ class ActuatorBatch:
         p = self.p
         jp, h, sub = self._jc[1], self._h[1], p.contact_substeps
         m, kw, bw = p.inertia, p.wall_stiffness, p.wall_damping
-        arrays = (self.qy, self.qyd, self.ky, self.kyd, self.by, self.byd, self.x, self.v)
+        arrays = (self.qy, self.qyd, self.sy, self.syd, self.dy, self.dyd, self.x, self.v)
         for i in close.tolist():
             kp = self._kc_lane[i][1]
             out = actuator_substeps(jp, kp, kp, h, sub, m, kw, bw, True, float(self.wall_position[i]),
-                                    *(float(a[i]) for a in arrays), float(position_set[i]),
+                                    *self._range, *(float(a[i]) for a in arrays), float(position_set[i]),
                                     float(k_set[i]), float(b_set[i]))
             for a, val in zip(arrays, out):
                 a[i] = val
@@ -371,20 +517,21 @@ class ActuatorBatch:
         jp = self._jc[which]
         kc = self._kc[which]
         kp = tuple(g(kc[i]) for i in range(6))
-        qy, qyd, ky, kyd, by, byd = (g(a) for a in (self.qy, self.qyd, self.ky, self.kyd,
-                                                      self.by, self.byd))
+        k_min, k_max, b_max = self._range
+        qy, qyd, sy, syd, dy, dyd = (g(a) for a in (self.qy, self.qyd, self.sy, self.syd,
+                                                      self.dy, self.dyd))
         x, v = g(self.x), g(self.v)
         we, xw = g(self.wall_enabled), g(self.wall_position)
         qs, ks, bs = g(qs), g(ks), g(bs)
         contact = np.zeros(len(x), dtype=bool)
         any_wall = bool(we.any())
         for _ in range(n):
-            k, b = ky, by
+            k, b = mechanism_impedance(sy, dy, k_min, k_max, b_max)
             f0 = k * qy + b * qyd
             qy, qyd = butterworth_step(jp, qy, qyd, qs)
             f1 = k * qy + b * qyd
-            ky, kyd = butterworth_step(kp, ky, kyd, ks)
-            by, byd = butterworth_step(kp, by, byd, bs)
+            sy, syd = travel_step(kp, sy, syd, ks)
+            dy, dyd = travel_step(kp, dy, dyd, bs)
             x1, v1 = trapezoid_step(x, v, m, k, b, f0, f1, h)
             if not any_wall:
                 x, v = x1, v1
@@ -407,9 +554,9 @@ class ActuatorBatch:
             contact |= in_c | cross
             x, v = nx, nv
         if sel is None:
-            self.qy, self.qyd, self.ky, self.kyd, self.by, self.byd = qy, qyd, ky, kyd, by, byd
+            self.qy, self.qyd, self.sy, self.syd, self.dy, self.dyd = qy, qyd, sy, syd, dy, dyd
             self.x, self.v, self.contact = x, v, contact
         else:
-            for name, val in (("qy", qy), ("qyd", qyd), ("ky", ky), ("kyd", kyd), ("by", by),
-                              ("byd", byd), ("x", x), ("v", v), ("contact", contact)):
+            for name, val in (("qy", qy), ("qyd", qyd), ("sy", sy), ("syd", syd), ("dy", dy),
+                              ("dyd", dyd), ("x", x), ("v", v), ("contact", contact)):
                 getattr(self, name)[sel] = val

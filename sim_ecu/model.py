@@ -408,7 +408,7 @@ class ActuatorBatch:
     """
 
     #: up to this many lanes at the wall step one by one through :func:`actuator_substeps`
-    SCALAR_NEAR = 12
+    SCALAR_NEAR = 8
 
     def __init__(self, params: ActuatorParams, period: float, n: int) -> None:
         if not 0.0 < params.stiffness_min < params.stiffness_max or not params.damping_max > 0.0:

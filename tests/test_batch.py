@@ -26,6 +26,7 @@ from dyrac.harness.config import load_config
 from dyrac.harness.parts import make_operator_from
 from dyrac.harness.rig import SimRig
 from dyrac.loop.trace import COLUMNS, Trace
+from dyrac.sim_ecu.model import ActuatorBatch
 
 from .golden.make_traces import case_config
 
@@ -61,7 +62,10 @@ def bus_traces():
     return {c: _bus(_config(*c)) for c in cases}
 
 
-def test_batch_traces_equal_the_bus_path(bus_traces):
+@pytest.mark.parametrize("scalar_near", [0, 8])
+def test_batch_traces_equal_the_bus_path(bus_traces, scalar_near, monkeypatch):
+    # lanes at the wall step as arrays (0) or one by one through the single model's function (8)
+    monkeypatch.setattr(ActuatorBatch, "SCALAR_NEAR", scalar_near)
     cases = list(bus_traces)
     cfgs = [_config(*c) for c in cases]
     # one batch holds every case: lanes of different laws, operators and walls side by side

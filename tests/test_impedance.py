@@ -45,3 +45,53 @@ def test_fixed_modes_ignore_speed(mode, k, b, speed):
 def test_unknown_mode_is_rejected():
     with pytest.raises(ValueError, match="unknown mode"):
         ImpedanceLaw("X")
+
+
+# -- the law objects -------------------------------------------------------------------------
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from dyrac.harness.config import ConfigError, load_config  # noqa: E402
+from dyrac.harness.parts import law_from  # noqa: E402
+from dyrac.loop.impedance import ImpedanceParams, PeakHoldLaw, make_law  # noqa: E402
+
+
+def test_peak_hold_softens_at_once_and_stiffens_with_its_decay():
+    law = PeakHoldLaw(ImpedanceParams(hold_decay=0.2))
+    paper = make_law("A")
+    dt = 0.001
+    s = law.start(0.0)
+    s, k, _ = law.update(s, 8.0, dt)  # the handle speeds up: soft in the same cycle
+    assert k == paper(8.0)[0]
+    # then it stops dead: the held speed falls as exp(-t / 0.2 s), the tool stays soft a while
+    ks = []
+    for _ in range(200):
+        s, k, _ = law.update(s, 0.0, dt)
+        ks.append(k)
+    assert s == pytest.approx(8.0 * math.exp(-0.2 / 0.2), rel=1e-9)
+    assert ks[49] == pytest.approx(paper(8.0 * math.exp(-0.05 / 0.2))[0], rel=1e-9)
+    assert ks[0] < 11.0 and paper(0.0)[0] == 100.0  # the paper's law would be stiff at once
+    assert ks == sorted(ks)
+
+
+def test_laws_compute_the_same_on_floats_and_arrays():
+    speeds = np.linspace(-12.0, 12.0, 97)
+    for law in (make_law("H"), make_law("L"), make_law("A"), make_law("A", law="peak_hold")):
+        st = law.start(speeds)
+        s_arr, k_arr, b_arr = law.update(st, speeds, 0.001)
+        for i, v in enumerate(speeds.tolist()):
+            s1, k1, b1 = law.update(law.start(v), v, 0.001)
+            assert (k1, b1) == pytest.approx((k_arr[i], b_arr[i]), rel=1e-15, abs=0)
+
+
+def test_the_law_is_chosen_by_name_and_parameters_in_the_configuration():
+    law = law_from(load_config(None, {"impedance.law": "peak_hold", "impedance.hold_decay": 0.5}))
+    assert law.describe()["law"] == "peak_hold" and law.describe()["hold_decay"] == 0.5
+    assert law_from(load_config(None, {"impedance.law": "peak_hold"}), "H").describe()["law"] == "fixed"
+    with pytest.raises(ConfigError, match="impedance.law: must be one of"):
+        load_config(None, {"impedance.law": "cubic"})
+    with pytest.raises(ConfigError, match="impedance.hold_decay"):
+        load_config(None, {"impedance.hold_decay": 0.0})
+    with pytest.raises(ValueError, match="unknown impedance law"):
+        make_law("A", law="cubic")

@@ -1,5 +1,8 @@
 """The batch simulator against the bus path: trials per second, both in one run; the study's time.
 
+0. The core alone: 2 s strikes against the wall (the ``strike`` operator of
+   ``sim_ecu/operators.py``, no task, no participant) on ``SimRig`` (8 runs) and
+   as ``--width`` lanes of one batch: runs per second and their ratio.
 1. The same blocks (participants 1..P, the reference phase, the first T
    trials of each block) on the bus path (``experiment.simulate.run_block``:
    frames, E2E, simulated nodes on the in-process bus, one block after the
@@ -29,7 +32,10 @@ from dyrac.experiment.operators import Participant
 from dyrac.experiment.simulate import run_block
 from dyrac.experiment.study import StudyOptions, run_simulated_study
 from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.harness.batch import BatchBench, lane_for
 from dyrac.harness.config import load_config
+from dyrac.harness.parts import make_operator_from
+from dyrac.harness.rig import SimRig
 
 
 def main() -> int:
@@ -44,6 +50,16 @@ def main() -> int:
     args = ap.parse_args()
     cfg = load_config()
     protocol = load_study_protocol()
+    strike = load_config(None, {"operator.profile": "strike", "environment.wall_enabled": True})
+    t0 = time.perf_counter()
+    for _ in range(8):
+        with SimRig(strike) as rig:
+            rig.run(strike, 2.0)
+    core_bus = 8 / (time.perf_counter() - t0)
+    lanes = [lane_for(strike, make_operator_from(strike), 2.0) for _ in range(args.width)]
+    t0 = time.perf_counter()
+    BatchBench(strike, args.width).run(lanes)
+    core_batch = args.width / (time.perf_counter() - t0)
     jobs = []
     for p in range(1, args.participants + 1):
         person = Participant.draw(p, args.seed)
@@ -61,7 +77,9 @@ def main() -> int:
     trials = sum(len(r.records) for r in runs)
     bus_sim = sum(o.result.sim_time_s for o in bus.values())
     batch_sim = sum(r.sim_time_s for r in runs)
-    out = {"blocks": len(jobs), "trials": trials, "same_trials": same,
+    out = {"core": {"bus_runs_per_s": round(core_bus, 2), "batch_runs_per_s": round(core_batch, 2),
+                    "ratio": round(core_batch / core_bus, 1)},
+           "blocks": len(jobs), "trials": trials, "same_trials": same,
            "bus": {"wall_s": round(bus_wall, 2), "trials_per_s": round(trials / bus_wall, 2),
                    "realtime_factor": round(bus_sim / bus_wall, 1)},
            "batch": {"width": args.width, "wall_s": round(batch_wall, 2),
@@ -81,6 +99,9 @@ def main() -> int:
         json.dump(out, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0 if same else 1
+    c = out["core"]
+    print(f"core (2 s strikes, no participant): bus path {c['bus_runs_per_s']:.2f} runs/s, batch "
+          f"(w {args.width}) {c['batch_runs_per_s']:.2f} runs/s: {c['ratio']:.1f}x")
     b, v = out["bus"], out["batch"]
     print(f"{len(jobs)} blocks, {trials} trials (participants 1-{args.participants}, reference phase, "
           f"{args.trials} trials per block); same trials both ways: {same}")

@@ -22,16 +22,23 @@ on the bench. The paper's "Statistical Evaluation", step by step:
    with the paper's percentile definition (MATLAB's ``prctile``: with 10
    values the 10th percentile lies midway between the best and the second
    best; numpy's ``hazen`` method). The per-participant 95 % confidence
-   interval of that statistic (the error bars of the figures) is the
-   distribution-free order-statistic interval (binomial ranks).
+   interval of that statistic (the error bars of the figures) is
+   :func:`quantile_ci`: distribution-free, from the order statistics at the
+   real-valued ranks where the order statistic's (beta) distribution puts
+   2.5 % beyond the quantile on each side. The same statistics, and their
+   CIs, summarise each setting over the participants (the median over
+   participants of the per-participant medians and of the 10th/90th
+   percentiles).
 4. **Pairs.** Low-High (B1, B2), Adaptive-High (H1.1, H1.3), Adaptive-Low
    (H1.2, H1.4), Adaptive*-High (H2.1, H2.3), Adaptive*-Low (H2.2, H2.4),
    over the participants that have both settings: Wilcoxon's signed-rank
-   test (two-sided, :func:`scipy.stats.wilcoxon`, exact for small samples
-   without ties) of the paired per-participant statistics; the effect size
-   is the median of the paired differences (first minus second), its 95 %
-   confidence interval a percentile bootstrap over participants (10 000
-   resamples, seeded: the same data give the same interval).
+   test (two-sided, exact: :func:`scipy.stats.wilcoxon` with
+   ``method="exact"``, as the paper's p-values are; zero differences
+   dropped) of the paired per-participant statistics; the effect size is
+   the median of the paired differences (first minus second), its 95 %
+   confidence interval a percentile bootstrap over participants
+   (:func:`scipy.stats.bootstrap`, 10 000 resamples, seeded: the same data
+   give the same interval), the paper's method.
 5. **Verdicts** at alpha = 0.05. B1, B2, H1.2, H1.3, H2.2, H2.3 (a
    difference is expected) are supported when p < 0.05 and the median
    difference points the expected way (B1: Low - High shows High better;
@@ -41,6 +48,7 @@ on the bench. The paper's "Statistical Evaluation", step by step:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,16 +130,67 @@ def percentile(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q, method="hazen"))
 
 
+def _upper_rank(n: int, q: float, a: float) -> float | None:
+    """The real rank r (1..n) at which P(U_(r) >= q) = 1 - a, U_(r) ~ Beta(r, n + 1 - r) the
+    r-th of n uniform order statistics; None when even the largest does not reach it."""
+    from scipy.optimize import brentq
+
+    def f(r: float) -> float:
+        return float(stats.beta.sf(q, r, n + 1.0 - r)) - (1.0 - a)
+
+    if f(float(n)) < 0.0:
+        return None
+    if f(1.0) >= 0.0:
+        return 1.0
+    return float(brentq(f, 1.0, float(n), xtol=1e-10))
+
+
+def _at_rank(s: np.ndarray, r: float) -> float:
+    i = int(math.floor(r))
+    frac = r - i
+    if i >= len(s):
+        return float(s[-1])
+    return float((1.0 - frac) * s[i - 1] + frac * s[i])
+
+
 def quantile_ci(x: np.ndarray, q: float, conf: float = 0.95) -> tuple[float, float]:
-    """Distribution-free CI of the q-quantile (q in 0..1) from order statistics."""
+    """Distribution-free confidence interval of the q-quantile (q in 0..1).
+
+    The exact order-statistic interval (the one :func:`scipy.stats.quantile_test`'s
+    ``confidence_interval`` gives) is conservative at the study's cell sizes: its
+    coverage is 97-99 % at n = 10 and 20, as only whole ranks are available. Here
+    each endpoint sits at the real-valued rank r where the beta distribution of the
+    r-th order statistic's probability puts ``(1 - conf) / 2`` beyond the quantile
+    (the binomial extended to real ranks), linearly interpolated between the two
+    order statistics around it; its coverage is within about 1.5 points of ``conf``
+    for n = 10..24 (``tests/test_analysis.py`` measures it). It lies inside
+    quantile_test's interval.
+
+    Where one side cannot be bounded at this n (the 10th percentile of 10 values:
+    even the smallest value lies above it with probability 0.9^10 = 35 %), that
+    side is open (NaN) and the other is one-sided at ``conf``.
+    """
     s = np.sort(np.asarray(x, dtype=float))
     n = len(s)
     if n == 0:
         return math.nan, math.nan
+    lo_r, up = ci_ranks(n, q, conf)
+    hi = _at_rank(s, up) if up is not None else math.nan
+    lo = _at_rank(s, lo_r) if lo_r is not None else math.nan
+    return lo, hi
+
+
+@functools.lru_cache(maxsize=256)
+def ci_ranks(n: int, q: float, conf: float = 0.95) -> tuple[float | None, float | None]:
+    """The real-valued ranks (1..n) of :func:`quantile_ci`'s endpoints; None: that side is open."""
     a = (1.0 - conf) / 2.0
-    lo = int(stats.binom.ppf(a, n, q))  # 0-based index of the lower order statistic
-    hi = int(stats.binom.ppf(1.0 - a, n, q))
-    return float(s[max(0, min(n - 1, lo - 1 if lo > 0 else 0))]), float(s[max(0, min(n - 1, hi))])
+    up = _upper_rank(n, q, a)
+    lo_r = _upper_rank(n, 1.0 - q, a)  # the lower endpoint, counted from the top
+    if up is None and lo_r is not None:
+        lo_r = _upper_rank(n, 1.0 - q, 2.0 * a)
+    elif lo_r is None and up is not None:
+        up = _upper_rank(n, q, 2.0 * a)
+    return (n + 1.0 - lo_r if lo_r is not None else None), up
 
 
 @dataclass
@@ -165,12 +224,32 @@ class PairResult:
 
 
 @dataclass
+class SettingSummary:
+    """One measure x setting x statistic over the participants: the median over participants
+    of the per-participant statistic, with its 95 % CI (:func:`quantile_ci`)."""
+
+    measure: str
+    setting: str
+    statistic: str  #: median, p10 or p90 (of each participant's trials)
+    n: int
+    value: float
+    ci: tuple[float, float]
+
+
+@dataclass
 class Analysis:
     participants: list[int]
     cells: dict[tuple[str, str, int], Cell]  #: (measure, setting, participant)
     pairs: list[PairResult]
     counts: dict[str, int] = field(default_factory=dict)
     options: dict[str, Any] = field(default_factory=dict)
+    settings: list[SettingSummary] = field(default_factory=list)
+
+    def setting(self, measure: str, statistic: str, setting: str) -> SettingSummary | None:
+        for r in self.settings:
+            if (r.measure, r.statistic, r.setting) == (measure, statistic, setting):
+                return r
+        return None
 
     def pair(self, measure: str, statistic: str, first: str, second: str) -> PairResult:
         for r in self.pairs:
@@ -215,19 +294,25 @@ def _values(rows: list[dict[str, Any]], m: Measure, phase: str, cond: str, parti
 
 def bootstrap_median_ci(d: np.ndarray, rng: np.random.Generator, n: int = BOOTSTRAP,
                         conf: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap CI of the median of ``d`` (:func:`scipy.stats.bootstrap`)."""
+    d = np.asarray(d, dtype=float)
     if len(d) == 0:
         return math.nan, math.nan
-    idx = rng.integers(0, len(d), size=(n, len(d)))
-    meds = np.median(d[idx], axis=1)
-    a = (1.0 - conf) / 2.0
-    return float(np.quantile(meds, a)), float(np.quantile(meds, 1.0 - a))
+    if len(d) == 1 or np.all(d == d[0]):
+        return float(d[0]), float(d[0])
+    res = stats.bootstrap((d,), np.median, n_resamples=n, confidence_level=conf,
+                          method="percentile", random_state=rng, vectorized=True)
+    ci = res.confidence_interval
+    return float(ci.low), float(ci.high)
 
 
 def wilcoxon_p(d: np.ndarray) -> float:
+    """Exact two-sided Wilcoxon signed-rank p of the paired differences ``d``."""
+    d = np.asarray(d, dtype=float)
     if len(d) == 0 or np.all(d == 0):
         return math.nan if len(d) == 0 else 1.0
     with np.errstate(all="ignore"):
-        return float(stats.wilcoxon(d, alternative="two-sided").pvalue)
+        return float(stats.wilcoxon(d, alternative="two-sided", method="exact").pvalue)
 
 
 def _verdict(hyp: str, p: float, diff: float, lower_is_better: bool) -> str:
@@ -268,6 +353,17 @@ def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0)
                     n=len(v), median=percentile(v, 50.0), best=percentile(v, m.best_q),
                     median_ci=quantile_ci(v, 0.5), best_ci=quantile_ci(v, m.best_q / 100.0),
                     unsettled=n_uns)
+    summaries: list[SettingSummary] = []
+    for m in MEASURES:
+        for stat in ("median", m.best_name):
+            key = "median" if stat == "median" else "best"
+            for s in SETTINGS:
+                v = np.array([getattr(cells[(m.name, s, p)], key) for p in participants
+                              if (m.name, s, p) in cells])
+                if len(v) == 0:
+                    continue
+                summaries.append(SettingSummary(m.name, s, stat, len(v), percentile(v, 50.0),
+                                                quantile_ci(v, 0.5)))
     rng = np.random.default_rng(seed)
     pairs: list[PairResult] = []
     for m in MEASURES:
@@ -288,7 +384,8 @@ def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0)
                 ci = bootstrap_median_ci(d, rng)
                 pairs.append(PairResult(m.name, stat, first, second, hyp, len(d), diff, ci, p_val,
                                         _verdict(hyp, p_val, diff, m.lower_is_better)))
-    return Analysis(participants, cells, pairs, counts, {"unsettled": unsettled, "seed": seed})
+    return Analysis(participants, cells, pairs, counts, {"unsettled": unsettled, "seed": seed},
+                    summaries)
 
 
 # -- output ---------------------------------------------------------------------------
@@ -317,47 +414,128 @@ def pair_rows(a: Analysis) -> list[dict[str, Any]]:
         out.append({"measure": r.measure, "statistic": r.statistic, "pair": f"{r.first} - {r.second}",
                     "hypothesis": r.hypothesis, "n": r.n, "unit": m.unit,
                     "median_diff": r.median_diff * m.scale, "ci_low": r.ci[0] * m.scale,
-                    "ci_high": r.ci[1] * m.scale, "p": r.p, "verdict": r.verdict})
+                    "ci_high": r.ci[1] * m.scale, "p": r.p, "verdict": r.verdict,
+                    **_paper_pair(r)})
     return out
+
+
+def _paper_pair(r: PairResult) -> dict[str, Any]:
+    pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+    if pp is None:
+        return {}
+    return {"paper_median_diff": pp["median_diff"], "paper_ci_low": pp["ci"][0],
+            "paper_ci_high": pp["ci"][1], "paper_p": pp["p"], "paper_p_below": pp["p_below"],
+            "paper_verdict": pp["verdict"], "paper_source": pp["source"]}
 
 
 _UNSETTLED_TEXT = {"bound": "their lower bounds", "drop": "missing"}
 
 
+def _paper():
+    from .paper import PAPER
+
+    return PAPER
+
+
+def _fmt_ci(ci: tuple[float, float], scale: float) -> str:
+    lo = "-inf" if ci[0] != ci[0] else _fmt_v(ci[0] * scale)
+    hi = "inf" if ci[1] != ci[1] else _fmt_v(ci[1] * scale)
+    return f"[{lo}, {hi}]"
+
+
+#: where the paper's own figures are degenerate (see the README): (measure, statistic, setting)
+PAPER_DEGENERATE = {("travel_time", "p10", "Adaptive*"), ("itae", "p10", "Adaptive*")}
+
+
+def setting_rows(a: Analysis) -> list[dict[str, Any]]:
+    """Per measure, statistic and setting: the simulated (or measured) summary and the paper's."""
+    paper = _paper()
+    out = []
+    for r in a.settings:
+        m = _measure(r.measure)
+        pv = paper.summary(r.measure, r.statistic, r.setting)
+        out.append({"measure": r.measure, "statistic": r.statistic, "setting": r.setting, "n": r.n,
+                    "unit": m.unit, "value": r.value * m.scale, "ci_low": r.ci[0] * m.scale,
+                    "ci_high": r.ci[1] * m.scale, "paper": pv * m.scale,
+                    "ratio_to_paper": r.value / pv if pv else math.nan,
+                    "paper_degenerate": (r.measure, r.statistic, r.setting) in PAPER_DEGENERATE,
+                    "paper_source": paper.source(r.measure, r.statistic, r.setting)})
+    return out
+
+
 def markdown(a: Analysis, title: str = "Study analysis") -> str:
-    """All tables in the paper's form, and the hypotheses' verdicts."""
+    """All tables in the paper's form, each figure beside the paper's own, and the verdicts."""
+    paper = _paper()
     lines = [f"# {title}", "",
              f"{len(a.participants)} participants. Counted precision trials that never settled: "
              f"{a.counts['unsettled']} (entered as {_UNSETTLED_TEXT[a.options['unsettled']]}); "
              f"dynamic trials without impact: {a.counts['no_impact']}. Wilcoxon signed-rank tests "
-             f"(two-sided) on per-participant statistics; median of paired differences with a "
-             f"95 % bootstrap CI; alpha = {ALPHA:g}.", ""]
+             f"(two-sided, exact) on per-participant statistics; median of paired differences with "
+             f"a 95 % percentile-bootstrap CI; alpha = {ALPHA:g}. Beside every figure: the paper's "
+             f"(from its figure data and tables, experiment/paper_results.toml).", ""]
     lines += ["## Hypotheses", "", "| Hypothesis | | " +
               " | ".join(f"{_measure(m).label} {s}" for m, s in _stat_columns()) + " |",
               "|---|---|" + "---|" * len(_stat_columns())]
     v = a.verdicts()
     for h, text in HYPOTHESES.items():
-        cols = [v.get(h, {}).get(f"{m}/{s}", "") for m, s in _stat_columns()]
+        cols = []
+        for m, s in _stat_columns():
+            mine = v.get(h, {}).get(f"{m}/{s}", "")
+            pp = None
+            for first, second, hp, hd in PAIRS:
+                if h == (hp if _measure(m).task == "precision" else hd):
+                    pp = paper.pair(m, s, first, second)
+            cols.append(f"{mine} (paper: {pp['verdict']})" if pp and mine else mine)
         lines.append(f"| {h} | {text} | " + " | ".join(cols) + " |")
     lines.append("")
+    for m in MEASURES:
+        lines += [f"## {m.label} ({m.unit}): per setting", "",
+                  "Median over participants of the per-participant median and "
+                  f"{m.best_q:.0f}th percentile, 95 % CI; the paper's value beside.", "",
+                  f"| Setting | median | 95 % CI | paper | {m.best_name} | 95 % CI | paper |",
+                  "|---|---|---|---|---|---|---|"]
+        for st in SETTINGS:
+            med = a.setting(m.name, "median", st)
+            best = a.setting(m.name, m.best_name, st)
+            if med is None and best is None:
+                continue
+            cols = [st]
+            for stat, r in (("median", med), (m.best_name, best)):
+                pv = paper.summary(m.name, stat, st) * m.scale
+                mark = " (degenerate)" if (m.name, stat, st) in PAPER_DEGENERATE else ""
+                if r is None:
+                    cols += ["", "", f"{_fmt_v(pv)}{mark}"]
+                else:
+                    cols += [_fmt_v(r.value * m.scale), _fmt_ci(r.ci, m.scale), f"{_fmt_v(pv)}{mark}"]
+            lines.append("| " + " | ".join(cols) + " |")
+        lines += ["", f"Paper: {paper.source(m.name, 'median', 'High').split(',')[0]} and "
+                      f"{paper.source(m.name, m.best_name, 'High').split(',')[0]}.", ""]
     for m in MEASURES:
         for stat in ("median", m.best_name):
             what = "median" if stat == "median" else f"{m.best_q:.0f}th percentile"
             better = "negative" if m.lower_is_better else "positive"
             lines += [f"## {m.label}: per-participant {what}", "",
                       f"Median difference ({m.unit}) and 95 % CI; a {better} difference means "
-                      f"the first setting performed better.", "",
+                      f"the first setting performed better. The paper's own in the last columns.", "",
                       f"| Impedance setting pair | Median diff. ({m.unit}) | 95 % CI ({m.unit}) "
-                      "| p | n | Hyp. |",
-                      "|---|---|---|---|---|---|"]
+                      "| p | n | Hyp. | paper diff. | paper CI | paper p | paper verdict |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            src = ""
             for r in a.pairs:
                 if r.measure != m.name or r.statistic != stat:
                     continue
                 ci = f"[{_fmt_v(r.ci[0] * m.scale)}, {_fmt_v(r.ci[1] * m.scale)}]"
                 mark = {"supported": "supported", "contradicted": "contradicted"}.get(r.verdict, "n/a")
+                pp = paper.pair(m.name, stat, r.first, r.second)
+                if pp:
+                    pcols = (f"{pp['median_diff']:g} | [{pp['ci'][0]:g}, {pp['ci'][1]:g}] | "
+                             f"{'< 0.001' if pp['p_below'] else format(pp['p'], 'g')} | {pp['verdict']}")
+                    src = pp["source"].split(",")[0]
+                else:
+                    pcols = " | | | "
                 lines.append(f"| {r.first} - {r.second} | {_fmt_v(r.median_diff * m.scale)} | {ci} | "
-                             f"{_fmt_p(r.p)} | {r.n} | {r.hypothesis} {mark} |")
-            lines.append("")
+                             f"{_fmt_p(r.p)} | {r.n} | {r.hypothesis} {mark} | {pcols} |")
+            lines += ["", f"Paper: {src}." if src else "", ""]
     lines += ["## Per-participant statistics", "",
               "Medians per setting (participant rows); units as in the tables above.", ""]
     for m in MEASURES:
@@ -435,8 +613,9 @@ def plot(a: Analysis, out_dir: Path) -> list[Path]:
                     ci = (c.median_ci if key == "median" else c.best_ci)
                     xs.append(p + offsets[s])
                     ys.append(v)
-                    lo.append(max(0.0, v - ci[0] * m.scale))
-                    hi.append(max(0.0, ci[1] * m.scale - v))
+                    # an open side (NaN: not bounded at this n) is drawn down to 0 / not drawn
+                    lo.append(v if ci[0] != ci[0] else max(0.0, v - ci[0] * m.scale))
+                    hi.append(0.0 if ci[1] != ci[1] else max(0.0, ci[1] * m.scale - v))
                 if xs:
                     any_data = True
                     what = "median" if key == "median" else m.best_name
@@ -464,8 +643,11 @@ def plot(a: Analysis, out_dir: Path) -> list[Path]:
     return paths
 
 
-def write_report(a: Analysis, out_dir: str | Path, plots: bool = True) -> list[Path]:
-    """tables.md, tables.csv, participants.csv and the PNG plots in ``out_dir``."""
+def write_report(a: Analysis, out_dir: str | Path, plots: bool = True,
+                 rows: list[dict[str, Any]] | None = None,
+                 traces_dir: Path | None = None) -> list[Path]:
+    """tables.md, tables.csv, settings.csv, participants.csv and the PNG plots in ``out_dir``
+    (with ``rows`` and the study's ``traces_dir``: also the velocity around every impact)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -476,6 +658,76 @@ def write_report(a: Analysis, out_dir: str | Path, plots: bool = True) -> list[P
     written.append(out / "tables.csv")
     write_csv(out / "participants.csv", participant_rows(a))
     written.append(out / "participants.csv")
+    write_csv(out / "settings.csv", setting_rows(a))
+    written.append(out / "settings.csv")
     if plots:
         written += plot(a, out)
+        if rows is not None and traces_dir is not None and traces_dir.is_dir():
+            written += impact_plots(rows, traces_dir, out)
     return written
+
+
+IMPACT_WINDOW = (-0.35, 0.03)  #: s around the impact, for :func:`impact_plots`
+
+
+def impact_traces(rows: list[dict[str, Any]], traces_dir: Path, phase: str, condition: str,
+                  window: tuple[float, float] = IMPACT_WINDOW) -> list[dict[str, np.ndarray]]:
+    """Handle and tool velocity around the impact of every impacting trial of a condition.
+
+    :param traces_dir: the study's ``traces/`` folder (one file per block,
+        :func:`dyrac.experiment.store.load_trace`); blocks without a trace file are skipped.
+    :return: per trial: ``t`` (s from the impact), ``handle_vel``, ``tool_vel`` (rad/s) and
+        the trial's ``participant``.
+    """
+    from .store import load_trace, trial_trace
+
+    out: list[dict[str, np.ndarray]] = []
+    cache: dict[Path, dict[str, np.ndarray] | None] = {}
+    for r in rows:
+        if r["phase"] != phase or r["condition"] != condition or not r.get("impacted"):
+            continue
+        ti = r.get("impact_time")
+        if ti is None:
+            continue
+        path = traces_dir / f"P{r['participant']:02d}" / f"{phase}_b{r['block']}_{condition}.npz"
+        if path not in cache:
+            cache[path] = load_trace(path) if path.is_file() else None
+        block = cache[path]
+        if block is None or r["trial"] not in set(block["trial"].tolist()):
+            continue
+        tr = trial_trace(block, r["trial"])
+        t = tr["t"] - float(ti)
+        sel = (t >= window[0]) & (t <= window[1])
+        out.append({"t": t[sel], "handle_vel": tr["handle_vel"][sel], "tool_vel": tr["tool_vel"][sel],
+                    "participant": np.array(r["participant"])})
+    return out
+
+
+def impact_plots(rows: list[dict[str, Any]], traces_dir: Path, out_dir: Path) -> list[Path]:
+    """One PNG per dynamic setting: handle and tool velocity around the impact, every trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for s in SETTINGS:
+        phase, cond = SETTING_SOURCE[("dynamic", s)]
+        trials = impact_traces(rows, traces_dir, phase, cond)
+        if not trials:
+            continue
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110, sharey=True)
+        for ax, col, name in ((axes[0], "handle_vel", "Handle"), (axes[1], "tool_vel", "Tool")):
+            for tr in trials:
+                ax.plot(tr["t"] * 1000.0, tr[col], lw=0.4, alpha=0.35, color=COLORS[s])
+            ax.axvline(0.0, ls="--", lw=0.8, color="k")
+            ax.set_xlabel("Time from impact (ms)")
+            ax.set_title(f"{name} velocity, {s} ({phase} {cond}, {len(trials)} trials)", fontsize=10)
+            ax.grid(lw=0.4, alpha=0.6)
+        axes[0].set_ylabel("Velocity (rad/s)")
+        fig.tight_layout()
+        path = out_dir / f"impact_{s.replace('*', '_star').lower()}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -7,8 +7,11 @@ import json
 import subprocess
 import sys
 
+import math
+
 import numpy as np
 import pytest
+from scipy import stats
 
 from dyrac.experiment.analysis import (PAIRS, analyze, markdown, pair_rows, percentile, quantile_ci,
                                  write_report)
@@ -62,12 +65,37 @@ def test_percentile_is_the_papers():
     assert percentile(y, 50) == pytest.approx(10.5)
 
 
-def test_order_statistic_ci_of_the_median():
-    x = np.arange(1.0, 11.0)
-    assert quantile_ci(x, 0.5) == (2.0, 9.0)  # the classic n = 10 interval, x(2)..x(9)
-    lo, hi = quantile_ci(np.arange(1.0, 101.0), 0.5)
-    assert lo <= 50 <= hi and hi - lo < 25
-    assert all(np.isnan(quantile_ci(np.array([]), 0.5)))
+@pytest.mark.parametrize("n,q", [(10, 0.5), (20, 0.5), (24, 0.5), (10, 0.1), (20, 0.9), (24, 0.1)])
+def test_quantile_ci_lies_inside_scipys_exact_interval(n, q):
+    x = np.random.default_rng(n).lognormal(0.0, 0.4, n)
+    lo, hi = quantile_ci(x, q)
+    ref = stats.quantile_test(x, q=float(np.median(x)), p=q).confidence_interval(0.95)
+    # scipy's exact (conservative) order-statistic interval; NaN where a side is open
+    assert (np.isnan(lo) and np.isnan(ref.low)) or ref.low <= lo
+    assert (np.isnan(hi) and np.isnan(ref.high)) or hi <= ref.high
+    assert not (np.isnan(lo) and np.isnan(hi))
+    if not np.isnan(lo) and not np.isnan(hi):
+        assert lo <= percentile(x, 100 * q) <= hi
+    assert all(np.isnan(quantile_ci(np.array([]), q)))
+
+
+@pytest.mark.parametrize("dist", ["normal", "lognormal", "uniform"])
+def test_quantile_ci_covers_95_percent_at_the_studys_cell_sizes(dist):
+    """Per participant 10 (precision) or 20 (dynamic) values, 24 participants per setting."""
+    rng = np.random.default_rng(7)
+    reps = 4000
+    for n, q in ((10, 0.5), (10, 0.1), (20, 0.5), (20, 0.9), (24, 0.5)):
+        if dist == "normal":
+            x, true = rng.normal(size=(reps, n)), stats.norm.ppf(q)
+        elif dist == "lognormal":
+            x, true = np.exp(0.5 * rng.normal(size=(reps, n))), math.exp(0.5 * stats.norm.ppf(q))
+        else:
+            x, true = rng.uniform(size=(reps, n)), q
+        hits = 0
+        for row in x:
+            lo, hi = quantile_ci(row, q)
+            hits += (np.isnan(lo) or lo <= true) and (np.isnan(hi) or true <= hi)
+        assert abs(hits / reps - 0.95) <= 0.02, (dist, n, q, hits / reps)
 
 
 def test_expected_outcome_gives_the_expected_verdicts():

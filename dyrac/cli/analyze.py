@@ -15,7 +15,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     "per-participant medians and 10th/90th percentiles, Wilcoxon signed-rank tests "
                     "for Low-High, Adaptive-High, Adaptive-Low, Adaptive*-High and Adaptive*-Low, "
                     "median differences with 95 % bootstrap CIs, the verdicts on B1, B2, H1.1-H1.4 "
-                    "and H2.1-H2.4; as tables.md, tables.csv, participants.csv and PNG plots.")
+                    "and H2.1-H2.4, each beside the paper's own figure; as tables.md, tables.csv, "
+                    "settings.csv, participants.csv and PNG plots (per-participant statistics with "
+                    "CIs, and the velocities around every impact when DIR/traces exists).")
     p.add_argument("dir", metavar="DIR", help="study folder holding trials.csv (or the CSV itself)")
     p.add_argument("--out", metavar="DIR", help="where to write (default DIR/analysis)")
     p.add_argument("--unsettled", choices=("bound", "drop"), default="bound",
@@ -43,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{csv_path}: no trials")
     out = Path(args.out) if args.out else (csv_path.parent / "analysis")
     a = analyze(rows, unsettled=args.unsettled, seed=args.seed)
-    written = write_report(a, out, plots=not args.no_plots)
+    written = write_report(a, out, plots=not args.no_plots, rows=rows,
+                           traces_dir=csv_path.parent / "traces")
     if args.json:
         print_json({"participants": a.participants, "counts": a.counts,
                     "verdicts": a.verdicts(), "tests": pair_rows(a),

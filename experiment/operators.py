@@ -94,28 +94,33 @@ participant, phase, block, trial)``. Sources:
   0.30 rad in 0.20 s, pause 0.01 s; aiming 0.3 rad through the target (a
   hammer is swung through the nail: the peak speed falls near the target).
 
-How the values were set. Each comes from the ranges above; two were fixed
-after pilot runs of the simulation (as the paper's own pilot phase refined
-its protocol). Reaches first drawn around 0.38 s (the fast end of the
-range) excited the soft tool's 4.5 Hz resonance more than the paper's
-participants did (median travel time with L 0.7 s against the paper's
-0.5 s); 0.45 s is the middle of the Fitts range. Strikes first drawn with
-a 30 ms pause at the reversal and aiming 0.2 rad through the target gave
-the soft tool no advantage: a pause lets the spring's stored energy ring
-away, and the advantage depends on the strike's form, much as the paper
-found participants who never exploited the resonance (gains below 1 with
-L). Nothing else is fitted: the outcome of the conditions (which tool wins,
-by how much, what the adaptive law does) is the simulation's.
+How the values were set. Each comes from the ranges above. Five population
+means and one spread factor are then **fitted to the paper's H and L results
+only** (``python -m dyrac.experiment.fit``; the procedure is in that module,
+the values in ``participant_fit.toml`` beside this file, read at import):
+``reach_time``, ``arm_damping_ratio``, ``strike_speed``, ``overshoot``,
+``pause`` and ``spread`` (a factor on every between-participant s.d.).
+:data:`BASE_POPULATION` keeps the literature values; :data:`POPULATION` is
+what the study draws from. The adaptive conditions play no part in the fit:
+their outcome is the model's prediction.
 
-The model has no learning or fatigue: every block of a participant is drawn
-from the same person (so blocks can be simulated independently and in any
-order).
+Learning. Each participant adjusts what a person can adjust from the score
+shown after every trial (:mod:`dyrac.experiment.learning`): the strike's
+backswing size and duration, the pause at the reversal, its effort (a
+fraction ``effort`` of ``strike_speed``, the fastest swing it has) and its aim
+through the target; the reach's duration and how close the cursor must look
+before a correction is skipped. ``learning_rate`` (between participants
+0-1, some at 0: they barely learn) and ``explore`` (the size of the
+deliberate variation) set how. Learning is carried from block to block, so a
+participant's blocks run in order (:mod:`dyrac.experiment.study`). No fatigue.
 """
 
 from __future__ import annotations
 
 import math
+import tomllib
 from collections import deque
+from pathlib import Path
 from dataclasses import dataclass, fields
 from typing import Any, Callable
 
@@ -124,14 +129,17 @@ import numpy as np
 from dyrac.loop.trace import COLUMNS
 from dyrac.sim_ecu.operators import Operator
 
+from .learning import Learner
+
 _I_T, _I_TOOL = COLUMNS.index("t"), COLUMNS.index("tool_pos")
 
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
 MAX_WAIT = 0.6  #: s: a participant waits at most this long for the cursor to look still
 
-#: name: (population mean, between-participant s.d., low clip, high clip)
-POPULATION: dict[str, tuple[float, float, float, float]] = {
+#: name: (population mean, between-participant s.d., low clip, high clip): the literature
+#: values above, before the fit (:mod:`dyrac.experiment.fit`)
+BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "reaction_time": (0.25, 0.03, 0.16, 0.40),  # s
     "reaction_jitter": (0.035, 0.008, 0.015, 0.07),  # s, within-participant s.d.
     "visual_delay": (0.12, 0.02, 0.08, 0.20),  # s
@@ -146,13 +154,43 @@ POPULATION: dict[str, tuple[float, float, float, float]] = {
     "arm_stiffness": (25.0, 6.0, 10.0, 45.0),  # N m/rad, precision and approach
     "arm_damping_ratio": (0.45, 0.1, 0.2, 0.8),  # -, relative to handle.inertia
     "strike_stiffness": (30.0, 7.0, 12.0, 55.0),  # N m/rad
-    "strike_speed": (14.0, 3.0, 7.0, 24.0),  # rad/s, peak intent speed forward
+    "strike_speed": (14.0, 3.0, 5.0, 36.0),  # rad/s, peak intent speed forward
     "strike_jitter": (0.10, 0.03, 0.03, 0.2),  # CV of the strike's speed and sizes
     "backswing": (0.30, 0.06, 0.15, 0.45),  # rad
     "backswing_time": (0.20, 0.04, 0.12, 0.35),  # s
     "pause": (0.01, 0.015, 0.0, 0.06),  # s between backswing and strike
     "overshoot": (0.30, 0.07, 0.10, 0.50),  # rad aimed beyond the target
+    "effort": (0.85, 0.08, 0.6, 1.0),  # untrained strikes: fraction of strike_speed
+    "learning_rate": (0.35, 0.25, 0.0, 1.0),  # -, see dyrac.experiment.learning
+    "explore": (0.12, 0.04, 0.03, 0.25),  # s.d. of deliberate variation, log units
 }
+
+#: the fitted free parameters (written by ``python -m dyrac.experiment.fit``)
+FIT_PATH = Path(__file__).with_name("participant_fit.toml")
+
+
+def population_with(base: dict[str, tuple[float, float, float, float]], means: dict[str, float],
+                    spread: float = 1.0) -> dict[str, tuple[float, float, float, float]]:
+    """``base`` with some population means replaced (kept within their clip range) and every
+    between-participant s.d. multiplied by ``spread``."""
+    out = {}
+    for name, (mean, sd, lo, hi) in base.items():
+        m = min(hi, max(lo, means.get(name, mean)))
+        out[name] = (m, sd * spread, lo, hi)
+    return out
+
+
+def _fitted() -> dict[str, float]:
+    if not FIT_PATH.exists():
+        return {}
+    with FIT_PATH.open("rb") as f:
+        return {k: float(v) for k, v in tomllib.load(f).get("fitted", {}).items()}
+
+
+FITTED = _fitted()
+#: the population the study draws from: the literature values with the fitted means and spread
+POPULATION = population_with(BASE_POPULATION, {k: v for k, v in FITTED.items() if k != "spread"},
+                             FITTED.get("spread", 1.0))
 
 
 @dataclass(frozen=True)
@@ -180,6 +218,9 @@ class Participant:
     backswing_time: float
     pause: float
     overshoot: float
+    effort: float
+    learning_rate: float
+    explore: float
 
     @classmethod
     def draw(cls, number: int, seed: int,
@@ -198,6 +239,16 @@ class Participant:
     def as_dict(self) -> dict[str, float]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
+    def start_strategy(self) -> dict[str, dict[str, float]]:
+        """The untrained strategy per task (:mod:`dyrac.experiment.learning`)."""
+        return {"dynamic": {"backswing": self.backswing, "backswing_time": self.backswing_time,
+                            "pause": self.pause, "effort": self.effort, "overshoot": self.overshoot},
+                "precision": {"reach_time": self.reach_time, "tolerance": self.tolerance}}
+
+    def learner(self, seed: int) -> "Learner":
+        """A fresh learner for this participant (nothing learned yet)."""
+        return Learner(self.start_strategy(), self.learning_rate, self.explore, seed, self.number)
+
 
 def trial_rng(seed: int, participant: int, phase_index: int, block: int, trial: int) -> np.random.Generator:
     """The generator of one trial's scatter, independent of every other trial's."""
@@ -214,12 +265,19 @@ class SyntheticOperator:
     :param period: s, the loop period (the cursor arrives once per cycle).
     :param rng_for_trial: trial number -> that trial's generator (trial 0:
         the block's own, used by free motion).
+    :param learner: the participant's :class:`~dyrac.experiment.learning.Learner`: each
+        trial's strategy comes from it and each trial's result goes to it. Without one,
+        every trial uses the participant's untrained strategy.
     """
 
     def __init__(self, person: Participant, task: str, handle_inertia: float, period: float,
-                 rng_for_trial: Callable[[int], np.random.Generator]) -> None:
+                 rng_for_trial: Callable[[int], np.random.Generator],
+                 learner: Learner | None = None) -> None:
         self.p = person
         self.task = task
+        self.learner = learner
+        start = person.start_strategy()
+        self._plan: dict[str, float] = start.get(task, start["precision"])
         self.period = period
         self._rng_for = rng_for_trial
         k = person.strike_stiffness if task == "dynamic" else person.arm_stiffness
@@ -292,11 +350,19 @@ class SyntheticOperator:
                 self._kind = "free"
                 self._free_next = t + 0.5
             return
+        if kind == "result":
+            if self.learner is not None:
+                self.learner.learn(ev.block.phase, ev.block.block, ev.trial, ev.record)
+            return
         if kind in ("target", "start", "strike"):
             self._rng = self._rng_for(ev.trial)
+            if kind != "start" and self.learner is not None:
+                s = ev.block
+                self._plan = self.learner.plan(s.phase, s.block, s.condition, s.task, ev.trial)
             self._goal = ev.target if kind != "start" else ev.marker_position
             self._kind = {"target": "ring", "start": "start", "strike": "box"}[kind]
-            self._tol = self.p.tolerance if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
+            tol = self._plan.get("tolerance", self.p.tolerance)
+            self._tol = tol if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
             self._plan_at = t + self._reaction()
             self._decide_at = None
 
@@ -337,7 +403,8 @@ class SyntheticOperator:
         start = t + self.period
         if abs(dist) > 1e-3:
             d = dist * (1.0 - p.undershoot) + rng.normal(0.0, p.endpoint_cv * abs(dist))
-            dur = p.reach_time * (abs(dist) / 0.3) ** 0.33 * math.exp(rng.normal(0.0, p.reach_jitter))
+            reach = self._plan.get("reach_time", p.reach_time) if self._kind == "ring" else p.reach_time
+            dur = reach * (abs(dist) / 0.3) ** 0.33 * math.exp(rng.normal(0.0, p.reach_jitter))
             self._move(start, dur, d)
             self._decide_at = start + dur + p.visual_delay
         else:
@@ -367,11 +434,12 @@ class SyntheticOperator:
         p, rng = self.p, self._rng
         goal = self._goal if self._goal is not None else self.intent_end
         j = p.strike_jitter
-        back = p.backswing * math.exp(rng.normal(0.0, j))
-        tb = p.backswing_time * math.exp(rng.normal(0.0, j))
-        pause = max(0.0, p.pause + rng.normal(0.0, 0.01))
-        speed = p.strike_speed * math.exp(rng.normal(0.0, j))
-        over = p.overshoot * math.exp(rng.normal(0.0, j))
+        plan = self._plan
+        back = plan["backswing"] * math.exp(rng.normal(0.0, j))
+        tb = plan["backswing_time"] * math.exp(rng.normal(0.0, j))
+        pause = max(0.0, plan["pause"] + rng.normal(0.0, 0.01))
+        speed = p.strike_speed * plan["effort"] * math.exp(rng.normal(0.0, j))
+        over = plan["overshoot"] * math.exp(rng.normal(0.0, j))
         x0 = self.intent_end
         forward = goal + over - (x0 - back)
         start = t + self.period

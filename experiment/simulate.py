@@ -19,6 +19,7 @@ from dyrac.harness.parts import protocol_from
 from dyrac.loop.runner import RunResult, TeleopLoop
 from dyrac.loop.trace import Trace
 
+from .learning import Learner
 from .operators import Participant, SyntheticOperator, trial_rng
 from .study_protocol import PHASES, BlockSpec, StudyProtocol
 from .task import BlockTask, Listener, TrialRecord
@@ -38,17 +39,22 @@ class BlockFailed(RuntimeError):
 def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
               seed: int, listeners: list[Listener] | None = None,
               record_trace: bool = True,
-              observer: Callable[[TeleopLoop], None] | None = None) -> BlockOutcome:
+              observer: Callable[[TeleopLoop], None] | None = None,
+              learner: Learner | None = None) -> BlockOutcome:
     """Run ``spec`` with ``person`` in lockstep; the block's trial records and its trace.
 
     :param listeners: also told every task event (a task view, a console).
     :param observer: called with the loop just before it runs (telemetry attaches there;
         it needs the trace, so ``record_trace`` is forced on).
+    :param learner: the participant's learner (:mod:`dyrac.experiment.learning`), carried
+        from block to block: it plans every trial and learns from every result. Without
+        one the participant does not learn.
     """
     phase_index = PHASES.index(spec.phase)
     period = protocol_from(cfg).SYNC.cycle_time_s
     op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
-                           lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial))
+                           lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial),
+                           learner)
     with SimRig(cfg, op.operator) as bench:
         task = BlockTask(spec, protocol, bench.master.set_environment,
                          listeners=[op.on_event, *(listeners or [])], observers=[op.observe])

@@ -7,10 +7,17 @@ the protocol's order) with synthetic participants
 the same study in the same directory already finished.
 
 Randomness. Participant p is drawn from ``(seed, p)``; every trial's scatter
-comes from ``(seed, p, phase, block, trial)``; the bench is lockstep. A
-block is therefore the same whatever ran before it, in whichever process:
-``jobs > 1`` runs blocks in worker processes and writes their results in
-plan order, so the files are the same as with one process.
+comes from ``(seed, p, phase, block, trial)``; the bench is lockstep.
+
+Learning. A participant learns from every trial's displayed result
+(:mod:`dyrac.experiment.learning`), so a block depends on the participant's
+earlier blocks: each participant's blocks run in order, in one process, with
+one learner carried from block to block. The learner is a pure function of
+the earlier trial records, so a resumed study rebuilds it from
+``trials.csv`` (:meth:`~dyrac.experiment.learning.Learner.replay`) and goes
+on as an uninterrupted run would. ``jobs > 1`` runs participants in worker
+processes and writes their blocks in plan order, so the files are the same
+as with one process.
 """
 
 from __future__ import annotations
@@ -20,12 +27,13 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable, TextIO
 
 from .operators import POPULATION, Participant
 from .study_protocol import PHASES, BlockSpec, StudyProtocol
 from .simulate import run_block
-from .store import StudyDir, save_trace
+from .store import StudyDir, read_trials, save_trace
 
 #: rough bench seconds per trial, for the progress bar's estimate before the first blocks
 _EST_TRIAL = {"precision": 2.0, "dynamic": 2.3, "free": 0.0}
@@ -124,15 +132,41 @@ def _clock(s: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
-def _work(args: tuple) -> tuple[list, float, float]:
+def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
     """One block in a worker process (or in this one): records, bench time, wall time."""
     cfg, raw, spec, person, seed, trace_path = args
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
-    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None)
+    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
+                    learner=learner)
     if trace_path is not None and out.trace is not None and out.records:
         save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
+
+
+def _work_participant(job: tuple) -> list[tuple[list, float, float]]:
+    """One participant's remaining blocks, in order, with its learner (a worker process)."""
+    learner, blocks = job
+    return [_work(args, learner) for args in blocks]
+
+
+def _learners(store: StudyDir, people: dict[int, Participant], protocol: StudyProtocol,
+              options: StudyOptions, done: set) -> dict[int, Any]:
+    """Every participant's learner as its finished blocks left it (replayed from trials.csv)."""
+    learners = {p: people[p].learner(options.seed) for p in options.participants}
+    path = store.trials_path
+    if not done or not path.exists():
+        return learners
+    rows = read_trials(path)
+    by_block: dict[tuple[int, str, int], list] = {}
+    for r in rows:
+        by_block.setdefault((r["participant"], r["phase"], r["block"]), []).append(SimpleNamespace(**r))
+    for p in options.participants:
+        for spec in protocol.blocks(p, options.phases, options.trials_per_block):
+            if (p, spec.phase, spec.block) in done:
+                recs = sorted(by_block.get((p, spec.phase, spec.block), []), key=lambda r: r.trial)
+                learners[p].replay(recs)
+    return learners
 
 
 def cfg_period(cfg: dict[str, Any]) -> float:
@@ -190,29 +224,37 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         if bar is not None:
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
+    learners = _learners(store, people, protocol, options, done)
     if options.jobs == 1:
         for p, g, spec in todo:
             if telemetry is None:
-                records, sim, wall = _work(args_of(p, spec))
+                records, sim, wall = _work(args_of(p, spec), learners[p])
             else:
                 records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                         telemetry(p, spec), args_of(p, spec)[-1])
+                                                         telemetry(p, spec), args_of(p, spec)[-1],
+                                                         learners[p])
             record(p, g, spec, records, sim, wall)
     else:
-        # in plan order, so the files come out as with one process; on any error or an
-        # interruption the workers are terminated at once (finished blocks are on disk)
+        # one participant per worker task (its blocks depend on each other); written in plan
+        # order, so the files come out as with one process; on any error or an interruption
+        # the workers are terminated at once (finished participants are on disk)
+        per: dict[int, list[tuple[int, BlockSpec]]] = {}
+        for p, g, spec in todo:
+            per.setdefault(p, []).append((g, spec))
+        jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
         ctx = multiprocessing.get_context("spawn")
         with ctx.Pool(options.jobs) as pool:
-            results = pool.imap(_work, [args_of(p, spec) for p, _, spec in todo], chunksize=1)
-            for (p, g, spec), (records, sim, wall) in zip(todo, results):
-                record(p, g, spec, records, sim, wall)
+            results = pool.imap(_work_participant, jobs, chunksize=1)
+            for (p, blocks), outs in zip(per.items(), results):
+                for (g, spec), (records, sim, wall) in zip(blocks, outs):
+                    record(p, g, spec, records, sim, wall)
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 
 
 def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
                         options: StudyOptions, session: Any,
-                        trace_path: str | None) -> tuple[list, float, float]:
+                        trace_path: str | None, learner: Any = None) -> tuple[list, float, float]:
     from .display import TaskViewListener
 
     t0 = time.perf_counter()
@@ -220,7 +262,7 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
     try:
         out = run_block(cfg, protocol, spec, person, options.seed,
                         listeners=[TaskViewListener(session.task, f"P{person.number:02d}")],
-                        record_trace=True, observer=session.attach)
+                        record_trace=True, observer=session.attach, learner=learner)
         result = out.result
     finally:
         session.finish(result)

@@ -42,7 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="run only the first N trials of every block (quick studies; even N keeps "
                         "the counted precision pairs whole)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="simulate blocks in N processes (default 1; results are the same)")
+                   help="simulate participants in N processes (default 1; results are the same)")
     p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")

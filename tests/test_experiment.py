@@ -283,6 +283,19 @@ def test_trials_csv_and_traces(tmp_path, protocol):
     block = load_trace(out / "traces" / "P02" / "reference_b4_DR.npz")
     tr = trial_trace(block, 1)
     assert tr["t"][0] == pytest.approx(0.0) and tr["tool_pos"].max() >= float(block["target"][0])
+    # the velocities around every impact, as dyrac analyze plots them
+    from dyrac.experiment.analysis import impact_plots, impact_traces
+
+    rows_n = read_trials(out / "trials.csv")
+    hits = [r for r in rows_n if r["condition"] == "DR" and r["impacted"]]
+    around = impact_traces(rows_n, out / "traces", "reference", "DR")
+    assert len(around) == len(hits) >= 1
+    for r, tr in zip(hits, around):
+        assert tr["t"][0] < -0.2 and 0.0 <= tr["t"][-1] <= 0.031
+        before = tr["tool_vel"][tr["t"] < 0.0]
+        assert before.max() == pytest.approx(r["max_output_velocity"], rel=1e-3)
+    pngs = impact_plots(rows_n, out / "traces", tmp_path)
+    assert [p.name for p in pngs] == ["impact_high.png", "impact_low.png", "impact_adaptive.png"]
     meta = json.loads((out / "study.json").read_text())
     assert meta["seed"] == 1 and meta["phases"] == ["reference"] and meta["source"] == "sim"
     assert (out / "participants.csv").read_text().startswith("number,")

@@ -43,6 +43,7 @@ class BlockJob:
     key: Any = None
     cfg: dict[str, Any] | None = None  #: this block's configuration (default: the batch's)
     record_trace: bool | None = None  #: keep this block's trace (default: ``run_blocks``'s)
+    learner: Any = None  #: the participant's learner (:mod:`dyrac.experiment.learning`), or None
 
 
 @dataclass
@@ -60,7 +61,7 @@ def _lane(cfg: dict[str, Any], protocol: StudyProtocol, job: BlockJob, period: f
     phase_index = PHASES.index(spec.phase)
     seed, number, block = job.seed, person.number, spec.block
     op = SyntheticOperator(person, spec.task, c["handle"]["inertia"], period,
-                           lambda trial: trial_rng(seed, number, phase_index, block, trial))
+                           lambda trial: trial_rng(seed, number, phase_index, block, trial), job.learner)
     walls: list[Callable[[float, bool], None]] = []
 
     def set_wall(pos: float, enabled: bool) -> None:
@@ -97,17 +98,59 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
 
     def done(res: LaneResult) -> None:
         job, task = res.lane.tag
-        key = job.spec.key
-        if task.error is not None:
-            raise BlockFailed(f"{key}: {type(task.error).__name__}: {task.error}") from task.error
-        if res.failed:
-            raise BlockFailed(f"{key}: the loop stopped: {res.failed}")
-        if not task.done():
-            raise BlockFailed(f"{key}: the block did not finish in {res.sim_time_s:g} s")
-        run = BlockRun(job, task.records, res.sim_time_s, res.lane.trace)
+        run = _finished(job, task, res)
         out.append(run)
         if on_done is not None:
             on_done(run)
 
     bench.run(lanes(), on_result=done)
     return out
+
+
+def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[BlockJob]],
+               width: int = DEFAULT_WIDTH, record_trace: bool = True,
+               on_done: Callable[[BlockRun], None] | None = None) -> list[BlockRun]:
+    """Run chains of blocks: the blocks of a chain one after the other (a participant's, who
+    learns from block to block), the chains side by side, up to ``width`` at once."""
+    from collections import deque
+
+    dbc = cached_protocol(cfg)
+    period = dbc.SYNC.cycle_time_s
+    bench = BatchBench(cfg, max(1, min(width, len(chains))), dbc)
+    ready = deque((c, 0) for c in range(len(chains)))
+    where: dict[int, tuple[int, int]] = {}
+    out: list[BlockRun] = []
+
+    def next_lane() -> Lane | None:
+        while ready:
+            c, pos = ready.popleft()
+            if pos < len(chains[c]):
+                job = chains[c][pos]
+                keep = record_trace if job.record_trace is None else job.record_trace
+                lane = _lane(cfg, protocol, job, period, keep)[0]
+                where[id(lane)] = (c, pos)
+                return lane
+        return None
+
+    def done(res: LaneResult) -> None:
+        job, task = res.lane.tag
+        c, pos = where.pop(id(res.lane))
+        run = _finished(job, task, res)
+        out.append(run)
+        if on_done is not None:
+            on_done(run)
+        ready.append((c, pos + 1))
+
+    bench.run(next_lane, on_result=done)
+    return out
+
+
+def _finished(job: BlockJob, task: BlockTask, res: LaneResult) -> BlockRun:
+    key = job.spec.key
+    if task.error is not None:
+        raise BlockFailed(f"{key}: {type(task.error).__name__}: {task.error}") from task.error
+    if res.failed:
+        raise BlockFailed(f"{key}: the loop stopped: {res.failed}")
+    if not task.done():
+        raise BlockFailed(f"{key}: the block did not finish in {res.sim_time_s:g} s")
+    return BlockRun(job, task.records, res.sim_time_s, res.lane.trace)

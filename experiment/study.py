@@ -7,10 +7,17 @@ the protocol's order) with synthetic participants
 the same study in the same directory already finished.
 
 Randomness. Participant p is drawn from ``(seed, p)``; every trial's scatter
-comes from ``(seed, p, phase, block, trial)``; the bench is lockstep. A
-block is therefore the same whatever ran before it, in whichever process:
-``jobs > 1`` runs blocks in worker processes and writes their results in
-plan order, so the files are the same as with one process.
+comes from ``(seed, p, phase, block, trial)``; the bench is lockstep.
+
+Learning. A participant learns from every trial's displayed result
+(:mod:`dyrac.experiment.learning`), so a block depends on the participant's
+earlier blocks: each participant's blocks run in order, in one process, with
+one learner carried from block to block. The learner is a pure function of
+the earlier trial records, so a resumed study rebuilds it from
+``trials.csv`` (:meth:`~dyrac.experiment.learning.Learner.replay`) and goes
+on as an uninterrupted run would. ``jobs > 1`` runs participants in worker
+processes and writes their blocks in plan order, so the files are the same
+as with one process.
 """
 
 from __future__ import annotations
@@ -20,12 +27,13 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable, TextIO
 
 from .operators import POPULATION, Participant
 from .study_protocol import PHASES, BlockSpec, StudyProtocol
 from .simulate import run_block
-from .store import StudyDir, save_trace
+from .store import StudyDir, read_trials, save_trace
 
 #: rough bench seconds per trial, for the progress bar's estimate before the first blocks
 _EST_TRIAL = {"precision": 2.0, "dynamic": 2.3, "free": 0.0}
@@ -126,36 +134,41 @@ def _clock(s: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
-def _work(args: tuple) -> tuple[list, float, float]:
+def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
     """One block in a worker process (or in this one): records, bench time, wall time."""
     cfg, raw, spec, person, seed, trace_path = args
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
-    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None)
+    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
+                    learner=learner)
     if trace_path is not None and out.trace is not None and out.records:
         save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
 def _work_batch(args: tuple) -> list[tuple[int, list, float, float]]:
-    """A chunk of blocks on the batch simulator (in a worker process or in this one).
+    """Participants' blocks on the batch simulator (in a worker process or in this one).
 
-    Returns (index, records, bench time, wall time) per block in the chunk's order; a
-    block's wall time is its share of the chunk's by bench time (the blocks ran together).
+    ``args``: (cfg, protocol, chains, width); a chain is one participant's remaining blocks
+    in order, with its learner: [(index, spec, person, seed, trace path, learner), ...].
+    The chains run side by side, each chain's blocks one after the other. Returns (index,
+    records, bench time, wall time) per block in the order given; a block's wall time is
+    its share of the whole by bench time (the blocks ran together).
     """
-    from .batch import BlockJob, run_blocks
+    from .batch import BlockJob, run_chains
 
-    cfg, raw, items, width = args
+    cfg, raw, chains, width = args
     protocol = StudyProtocol(raw)
     period = cfg_period(cfg)
     t0 = time.perf_counter()
     paths = {}
     jobs = []
-    for index, spec, person, seed, trace_path in items:
-        jobs.append(BlockJob(spec, person, seed, key=index, record_trace=trace_path is not None))
-        paths[index] = trace_path
-    # longest first: the slots stay full to the end of the chunk
-    jobs.sort(key=lambda j: -block_estimate(j.spec, protocol))
+    for chain in chains:
+        jobs.append([])
+        for index, spec, person, seed, trace_path, learner in chain:
+            jobs[-1].append(BlockJob(spec, person, seed, key=index, record_trace=trace_path is not None,
+                                     learner=learner))
+            paths[index] = trace_path
     got: dict[int, tuple[list, float]] = {}
 
     def done(run: Any) -> None:
@@ -164,10 +177,36 @@ def _work_batch(args: tuple) -> list[tuple[int, list, float, float]]:
             save_trace(Path(path), run.trace, run.records, period)
         got[run.job.key] = (run.records, run.sim_time_s)
 
-    run_blocks(cfg, protocol, jobs, width=max(1, min(width, len(jobs))), on_done=done)
+    run_chains(cfg, protocol, jobs, width=width, on_done=done)
     wall = time.perf_counter() - t0
     total = sum(sim for _, sim in got.values()) or 1.0
-    return [(i, got[i][0], got[i][1], wall * got[i][1] / total) for i, *_ in items]
+    return [(i, got[i][0], got[i][1], wall * got[i][1] / total)
+            for chain in chains for i, *_ in chain]
+
+
+def _work_participant(job: tuple) -> list[tuple[list, float, float]]:
+    """One participant's remaining blocks, in order, with its learner (a worker process)."""
+    learner, blocks = job
+    return [_work(args, learner) for args in blocks]
+
+
+def _learners(store: StudyDir, people: dict[int, Participant], protocol: StudyProtocol,
+              options: StudyOptions, done: set) -> dict[int, Any]:
+    """Every participant's learner as its finished blocks left it (replayed from trials.csv)."""
+    learners = {p: people[p].learner(options.seed) for p in options.participants}
+    path = store.trials_path
+    if not done or not path.exists():
+        return learners
+    rows = read_trials(path)
+    by_block: dict[tuple[int, str, int], list] = {}
+    for r in rows:
+        by_block.setdefault((r["participant"], r["phase"], r["block"]), []).append(SimpleNamespace(**r))
+    for p in options.participants:
+        for spec in protocol.blocks(p, options.phases, options.trials_per_block):
+            if (p, spec.phase, spec.block) in done:
+                recs = sorted(by_block.get((p, spec.phase, spec.block), []), key=lambda r: r.trial)
+                learners[p].replay(recs)
+    return learners
 
 
 def cfg_period(cfg: dict[str, Any]) -> float:
@@ -227,18 +266,22 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         if bar is not None:
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
+    learners = _learners(store, people, protocol, options, done)
     if options.engine == "batch" and telemetry is None:
-        # chunks of blocks, each a batch; written in plan order as chunks finish
-        size = max(1, 2 * options.batch_width)
-        chunks = [list(range(i, min(i + size, len(todo)))) for i in range(0, len(todo), size)]
-
-        def chunk_args(idx: list[int]) -> tuple:
-            items = []
-            for i in idx:
-                p, _, spec = todo[i]
-                a = args_of(p, spec)
-                items.append((i, spec, people[p], options.seed, a[-1]))
-            return (cfg, protocol.raw, items, options.batch_width)
+        # each participant a chain of blocks (it learns from block to block), the chains side
+        # by side in batches of batch_width participants, each batch a task for a process;
+        # written in plan order as batches finish
+        per: dict[int, list[int]] = {}
+        for i, (p, _, _) in enumerate(todo):
+            per.setdefault(p, []).append(i)
+        chains = []
+        for p, idx in per.items():
+            chains.append([(i, todo[i][2], people[p], options.seed, args_of(p, todo[i][2])[-1],
+                            learners[p]) for i in idx])
+        # as many batches as processes (at least), none wider than batch_width
+        n = max(options.jobs, -(-len(chains) // options.batch_width))
+        groups = [chains[k * len(chains) // n:(k + 1) * len(chains) // n] for k in range(n)]
+        tasks = [(cfg, protocol.raw, g, options.batch_width) for g in groups if g]
 
         def take(out: list) -> None:
             for i, records, sim, wall in out:
@@ -246,36 +289,43 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
                 record(p, g, spec, records, sim, wall)
 
         if options.jobs == 1:
-            for idx in chunks:
-                take(_work_batch(chunk_args(idx)))
+            for t in tasks:
+                take(_work_batch(t))
         else:
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(options.jobs) as pool:
-                for out in pool.imap(_work_batch, [chunk_args(idx) for idx in chunks], chunksize=1):
+                for out in pool.imap(_work_batch, tasks, chunksize=1):
                     take(out)
     elif options.jobs == 1:
         for p, g, spec in todo:
             if telemetry is None:
-                records, sim, wall = _work(args_of(p, spec))
+                records, sim, wall = _work(args_of(p, spec), learners[p])
             else:
                 records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                         telemetry(p, spec), args_of(p, spec)[-1])
+                                                         telemetry(p, spec), args_of(p, spec)[-1],
+                                                         learners[p])
             record(p, g, spec, records, sim, wall)
     else:
-        # in plan order, so the files come out as with one process; on any error or an
-        # interruption the workers are terminated at once (finished blocks are on disk)
+        # one participant per worker task (its blocks depend on each other); written in plan
+        # order, so the files come out as with one process; on any error or an interruption
+        # the workers are terminated at once (finished participants are on disk)
+        per: dict[int, list[tuple[int, BlockSpec]]] = {}
+        for p, g, spec in todo:
+            per.setdefault(p, []).append((g, spec))
+        jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
         ctx = multiprocessing.get_context("spawn")
         with ctx.Pool(options.jobs) as pool:
-            results = pool.imap(_work, [args_of(p, spec) for p, _, spec in todo], chunksize=1)
-            for (p, g, spec), (records, sim, wall) in zip(todo, results):
-                record(p, g, spec, records, sim, wall)
+            results = pool.imap(_work_participant, jobs, chunksize=1)
+            for (p, blocks), outs in zip(per.items(), results):
+                for (g, spec), (records, sim, wall) in zip(blocks, outs):
+                    record(p, g, spec, records, sim, wall)
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 
 
 def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
                         options: StudyOptions, session: Any,
-                        trace_path: str | None) -> tuple[list, float, float]:
+                        trace_path: str | None, learner: Any = None) -> tuple[list, float, float]:
     from .display import TaskViewListener
 
     t0 = time.perf_counter()
@@ -283,7 +333,7 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
     try:
         out = run_block(cfg, protocol, spec, person, options.seed,
                         listeners=[TaskViewListener(session.task, f"P{person.number:02d}")],
-                        record_trace=True, observer=session.attach)
+                        record_trace=True, observer=session.attach, learner=learner)
         result = out.result
     finally:
         session.finish(result)

@@ -208,13 +208,24 @@ class BatchBench:
         if lane.on_start is not None:
             lane.on_start(ctl)
 
-    def run(self, lanes: Iterable[Lane], on_result: Callable[[LaneResult], None] | None = None
-            ) -> list[LaneResult]:
-        """Run every lane of ``lanes`` (taken as slots free up); results in the order they end."""
-        queue: Iterator[Lane] = iter(lanes)
+    def run(self, lanes: Iterable[Lane] | Callable[[], Lane | None],
+            on_result: Callable[[LaneResult], None] | None = None) -> list[LaneResult]:
+        """Run lanes until none is left; results in the order they end.
+
+        :param lanes: an iterable of lanes (taken as slots free up), or a callable giving the
+            next lane or None when none is ready now (asked again whenever a lane ends, after
+            ``on_result``: a lane may depend on the one before it, as a participant's blocks do).
+        """
+        if callable(lanes):
+            nxt = lanes
+        else:
+            it: Iterator[Lane] = iter(lanes)
+
+            def nxt() -> Lane | None:
+                return next(it, None)
         results: list[LaneResult] = []
         for slot in range(self.width):
-            lane = next(queue, None)
+            lane = nxt()
             if lane is None:
                 break
             self._start(slot, lane)
@@ -223,7 +234,7 @@ class BatchBench:
                 results.append(res)
                 if on_result is not None:
                     on_result(res)
-                lane = next(queue, None)
+                lane = nxt()
                 if lane is not None:
                     self._start(slot, lane)
         return results

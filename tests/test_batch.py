@@ -109,3 +109,30 @@ def test_batch_blocks_give_the_bus_path_trials():
         n = r.trace.rows
         # the bus path goes on with its halt cycles after the script ended
         _assert_same(r.trace.array(), ref.trace.array()[:n])
+
+
+def test_learning_participants_in_chains_give_the_bus_path_trials():
+    """A participant who learns from block to block: a chain of blocks in the batch, in order."""
+    import copy
+
+    from dyrac.experiment.batch import run_chains
+
+    cfg = load_config()
+    protocol = load_study_protocol()
+    chains, bus = [], {}
+    for p in (2, 9):
+        person = Participant.draw(p, 5)
+        specs = protocol.blocks(p, ("reference",), trials_per_block=2)[2:5]
+        learner = person.learner(5)
+        chains.append([BlockJob(s, person, 5, key=(p, s.key), learner=copy.deepcopy(learner))
+                       for s in specs[:1]])
+        # the chain's later blocks share the first one's learner, as a study carries it
+        for s in specs[1:]:
+            chains[-1].append(BlockJob(s, person, 5, key=(p, s.key), learner=chains[-1][0].learner))
+        for s in specs:
+            bus[(p, s.key)] = run_block(cfg, protocol, s, person, 5, learner=learner)
+    runs = run_chains(cfg, protocol, chains, width=2)
+    assert sorted(r.job.key for r in runs) == sorted(bus)
+    for r in runs:
+        ref = bus[r.job.key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]

@@ -42,13 +42,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="run only the first N trials of every block (quick studies; even N keeps "
                         "the counted precision pairs whole)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="simulate blocks in N processes (default 1; results are the same)")
+                   help="simulate participants in N processes (default 1; results are the same)")
     p.add_argument("--bus", action="store_true",
                    help="simulate every block on the in-process CAN bus (frames, E2E, simulated "
-                        "nodes) instead of the batch simulator; the trials are the same, it is "
-                        "about 5-10x slower (the Rerun options imply it)")
+                        "nodes) instead of the batch simulator; the trials are the same (the "
+                        "Rerun options imply it)")
     p.add_argument("--batch-width", type=int, default=64, metavar="N",
-                   help="blocks simulated side by side per process by the batch simulator (default 64)")
+                   help="participants simulated side by side per process by the batch simulator "
+                        "(default 64)")
     p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")

@@ -12,7 +12,11 @@ A **unit** is one point, one synthetic participant and one task: the
 participant's reference-phase block of that task (PA or DA, its targets and
 its trials' scatter: every point sees the same participants and the same
 trials), the first ``trials`` trials, with the point's law in place of the
-block's mode. Units run on the batch simulator (:mod:`dyrac.experiment.batch`),
+block's mode. The participants of a sweep do not learn (no learner, see
+:mod:`dyrac.experiment.learning`): every law meets the same strikes and
+reaches, so differences between points are the laws' own; a law that looks
+good here is then worth a study, where the participants learn. Units run on
+the batch simulator (:mod:`dyrac.experiment.batch`),
 a chunk of units per task of the engine: local worker processes, or a Dask
 cluster (:mod:`dyrac.experiment.cluster`).
 

@@ -122,7 +122,9 @@ def test_learning_participants_in_chains_give_the_bus_path_trials():
     chains, bus = [], {}
     for p in (2, 9):
         person = Participant.draw(p, 5)
-        specs = protocol.blocks(p, ("reference",), trials_per_block=2)[2:5]
+        # task-switch blocks repeat a condition: what was learnt in one block shapes the next
+        # (with a fresh learner per block the third and fourth blocks come out otherwise)
+        specs = protocol.blocks(p, ("task_switch",))[:4]
         learner = person.learner(5)
         chains.append([BlockJob(s, person, 5, key=(p, s.key), learner=copy.deepcopy(learner))
                        for s in specs[:1]])

@@ -138,3 +138,22 @@ def test_learning_participants_in_chains_give_the_bus_path_trials():
     for r in runs:
         ref = bus[r.job.key]
         assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+
+
+def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
+    import subprocess
+    import sys
+
+    out = {}
+    for engine in ("batch", "bus"):
+        d = tmp_path / engine
+        argv = [sys.executable, "-m", "dyrac.cli.main", "experiment", "--out", str(d), "--participants", "1",
+                "--phases", "reference", "--trials-per-block", "2", "--no-traces", "--quiet", "--json"]
+        r = subprocess.run(argv + (["--bus"] if engine == "bus" else []), capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert f'"engine": "{engine}"' in r.stdout
+        out[engine] = (d / "trials.csv").read_text()
+    assert out["batch"] == out["bus"] and out["batch"].count("\n") == 1 + 6 * 2
+    r = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "experiment", "--batch-width", "0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--batch-width" in r.stderr

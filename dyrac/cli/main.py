@@ -13,6 +13,7 @@ from dyrac.telemetry import TelemetryError
 from ..harness.config import ConfigError
 from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
 from .common import UsageError
+from .interrupts import clear as clear_interrupt, interrupted_status
 
 SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, analyze)
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    clear_interrupt()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -43,10 +45,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        status = interrupted_status()
         print(f"dyrac {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return status
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # a file or device the run needs: one line, not a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dyrac {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,91 @@
+"""Signals -> a stop flag -> the exit status: how every command ends on SIGINT/SIGTERM.
+
+A command wraps its work in :func:`stop_on_signals`. The first SIGINT or
+SIGTERM sets the flag (``stop.is_set()``, polled by loops and readers) and,
+with ``raise_=True``, raises :class:`KeyboardInterrupt` at once for code
+that cannot poll (the simulated study: finished blocks are on disk). The
+command finishes what it is writing, reports (``--json`` too, with its
+``stop_reason``/``interrupted``) and returns ``stop.status``: 130 after
+SIGINT, 143 after SIGTERM (128 + the signal's number, as a shell reports
+it), 0 when no signal came.
+
+A second signal while the first is being handled raises
+:class:`KeyboardInterrupt` (a user pressing Ctrl-C twice means it).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+_last: list[int] = []  # the last signal any Stop saw (main's status for a KeyboardInterrupt)
+
+
+class Stop:
+    """The stop flag a signal sets; callable as ``stop.is_set``."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.signum: int | None = None
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def set(self, signum: int = signal.SIGINT) -> None:
+        if self.signum is None:
+            self.signum = int(signum)
+        _last[:] = [int(signum)]
+        self._event.set()
+
+    @property
+    def status(self) -> int:
+        """130 (SIGINT), 143 (SIGTERM), or 0 when not stopped by a signal."""
+        return 0 if self.signum is None else 128 + self.signum
+
+    @property
+    def reason(self) -> str | None:
+        """``"interrupted (SIGINT)"``, or None."""
+        return None if self.signum is None else f"interrupted ({signal.Signals(self.signum).name})"
+
+
+def interrupted_status(default: int = 130) -> int:
+    """The exit status for a :class:`KeyboardInterrupt`: by the last signal seen."""
+    return 128 + _last[0] if _last else default
+
+
+def clear() -> None:
+    """Forget the last signal (in-process callers of ``main`` running many commands)."""
+    _last.clear()
+
+
+@contextmanager
+def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
+    """Install SIGINT/SIGTERM handlers setting a :class:`Stop` for the ``with`` body.
+
+    :param raise_: also raise :class:`KeyboardInterrupt` on the first signal.
+    Outside the main thread (no handlers can be installed) the flag is only
+    set by hand. The previous handlers are put back on the way out.
+    """
+    stop = Stop()
+
+    def on_signal(signum: int, frame: object) -> None:
+        again = stop.is_set()
+        stop.set(signum)
+        if raise_ or again:
+            raise KeyboardInterrupt
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.signal(s, on_signal) for s in SIGNALS}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+__all__ = ["SIGNALS", "Stop", "clear", "interrupted_status", "stop_on_signals"]

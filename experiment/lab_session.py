@@ -49,6 +49,7 @@ class SessionSummary:
     blocks_skipped: int = 0
     trials: int = 0
     interrupted: bool = False
+    signal: int | None = None  #: the signal that interrupted the session (SIGINT, SIGTERM)
     quit: bool = False
 
 
@@ -100,6 +101,7 @@ def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, tra
             session.attach(loop)
 
     def on_signal(signum: int, frame: object) -> None:
+        stop.signum = signum  # type: ignore[attr-defined]  # the session reports which
         stop.set()
 
     handlers = {}
@@ -145,15 +147,16 @@ def run_lab_session(out: str | Path, cfg: dict[str, Any], protocol: StudyProtoco
     store = StudyDir(out)
     meta = study_meta(cfg, protocol, options, "bench")
     meta["participants"] = [participant]
-    store.open(meta, keep_partial=True)
-    done = store.done_blocks()
-    group = protocol.group_of(participant)
-    summary = SessionSummary()
-    # one connection for the whole session: the frames' rolling counters run on from
-    # block to block (see dyrac.harness.rig.BusRig)
-    with BusRig(cfg, realtime) as rig:
-        _session(rig, store, cfg, protocol, participant, group, options, prompt, listeners,
-                 observers, telemetry, done, summary, out_stream)
+    with store:
+        store.open(meta, keep_partial=True)
+        done = store.done_blocks()
+        group = protocol.group_of(participant)
+        summary = SessionSummary()
+        # one connection for the whole session: the frames' rolling counters run on from
+        # block to block (see dyrac.harness.rig.BusRig)
+        with BusRig(cfg, realtime) as rig:
+            _session(rig, store, cfg, protocol, participant, group, options, prompt, listeners,
+                     observers, telemetry, done, summary, out_stream)
     return summary
 
 
@@ -203,6 +206,7 @@ def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyP
             raise RuntimeError(f"{spec.key}: the task failed: {task.error}") from task.error
         if stop.is_set():
             summary.interrupted = True
+            summary.signal = getattr(stop, "signum", None)
             print(f"  interrupted in {spec.key}: {writer.written} trials kept; run again to go on",
                   file=out_stream, flush=True)
             break

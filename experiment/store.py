@@ -22,6 +22,25 @@ short is run again from its start; lockstep makes it come out the same) and
 finished blocks are skipped. On the bench a block cut short keeps its trials
 and goes on from the next trial.
 
+Crash safety. One run writes a study directory at a time: :meth:`StudyDir.open`
+takes an exclusive lock (``flock``) on ``DIR/study.lock`` and a second run
+on the same directory is refused (:class:`StudyLocked`). Every row is written
+whole by one ``write`` of complete lines and synced before the next file is
+touched, in this order: a block's trials, its trace (written to a temporary
+file and renamed), then its ``blocks.csv`` row; ``study.json`` and
+``participants.csv`` are replaced atomically. A kill at any moment can
+therefore leave at most one cut line at the end of ``trials.csv`` or
+``blocks.csv``: :meth:`StudyDir.open` cuts it off (never merging it with the
+next row) before anything is appended.
+
+Test hook (tests only): ``DYRAC_STORE_KILL=POINT:N:SIGNAL`` sends SIGNAL
+(``KILL`` or ``TERM``) to the process itself the Nth time it reaches the
+write point POINT: ``trials`` (after a block's trial rows are synced),
+``trials_cut`` (instead of writing them: half of the rows' bytes, then the
+signal), ``trace`` (after a block's trace is renamed into place), ``block``
+(after its ``blocks.csv`` row is synced). Used by tests/test_store_crash.py
+to stop a study between the writes of related files.
+
 Disk: a trace file holds 9 float32 columns per cycle (36 kB per second of
 bench time before compression, about 16 kB after). Familiarization blocks
 have no trials and are not traced; a participant's training, reference and
@@ -32,9 +51,12 @@ task-switch blocks (570 s of bench time) take about 9 MB, the simulated
 from __future__ import annotations
 
 import csv
+import fcntl
+import io
 import json
 import math
 import os
+import signal
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Iterable
@@ -57,6 +79,124 @@ TRACE_COLUMNS = ("handle_pos", "handle_vel", "handle_torque_cmd", "joint_pos_set
 
 class StudyMismatch(ValueError):
     """The directory holds a study run with other settings."""
+
+
+class StudyLocked(StudyMismatch):
+    """Another run is writing the directory."""
+
+
+class TrialsError(ValueError):
+    """A trials table that cannot be analyzed (message: ``FILE:LINE: what``)."""
+
+
+_hits: dict[str, int] = {}
+
+
+def _write_point(name: str) -> bool:
+    """The test hook (see the module docstring): True if ``name`` is armed and due now."""
+    spec = os.environ.get("DYRAC_STORE_KILL")
+    if not spec:
+        return False
+    point, n, _ = spec.split(":")
+    if point != name:
+        return False
+    _hits[name] = _hits.get(name, 0) + 1
+    return _hits[name] == int(n)
+
+
+def _fire() -> None:
+    spec = os.environ["DYRAC_STORE_KILL"]
+    sig = getattr(signal, "SIG" + spec.rsplit(":", 1)[1])
+    os.kill(os.getpid(), sig)
+    if sig == signal.SIGTERM:
+        return  # the handler runs at once (raises); nothing else to do here
+
+
+def _hook(name: str) -> None:
+    if _write_point(name):
+        _fire()
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _append_lines(path: Path, text: str, cut_point: str | None = None) -> None:
+    """Append whole lines with one write, synced (a kill leaves all or a cut last line)."""
+    data = text.encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    try:
+        if cut_point is not None and _write_point(cut_point):
+            os.write(fd, data[: max(1, len(data) // 2)])
+            os.fsync(fd)
+            _fire()
+        view = memoryview(data)
+        while view:
+            n = os.write(fd, view)
+            view = view[n:]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _drop_cut_line(path: Path) -> bool:
+    """Cut off a last line without its newline (an interrupted write); True if one was."""
+    if not path.exists():
+        return False
+    size = path.stat().st_size
+    if size == 0:
+        return False
+    with path.open("rb+") as f:
+        f.seek(size - 1)
+        if f.read(1) == b"\n":
+            return False
+        # find the last newline
+        pos = size
+        chunk = 4096
+        keep = 0
+        while pos > 0:
+            start = max(0, pos - chunk)
+            f.seek(start)
+            buf = f.read(pos - start)
+            i = buf.rfind(b"\n")
+            if i >= 0:
+                keep = start + i + 1
+                break
+            pos = start
+        f.truncate(keep)
+        f.flush()
+        os.fsync(f.fileno())
+    return True
+
+
+def _csv_text(rows: Iterable[Iterable[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+def _write_table(path: Path, columns: tuple[str, ...], rows: Iterable[dict[str, str]]) -> None:
+    """A whole CSV table, atomically (temporary file, synced, renamed)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, columns, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
 
 
 def _fmt(v: Any) -> str:
@@ -83,7 +223,37 @@ class StudyDir:
         self.trials_path = self.root / "trials.csv"
         self.blocks_path = self.root / "blocks.csv"
         self.meta_path = self.root / "study.json"
+        self.lock_path = self.root / "study.lock"
         self.traces = self.root / "traces"
+        self._lock_fd: int | None = None
+        #: cut last lines dropped by :meth:`open` (file names)
+        self.cut_lines: list[str] = []
+
+    def lock(self) -> None:
+        """Take the directory's exclusive lock, or :class:`StudyLocked` (one line)."""
+        if self._lock_fd is not None:
+            return
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise StudyLocked(f"{self.root}: another dyrac experiment is writing this study "
+                              f"(it holds {self.lock_path.name}); wait for it or use another --out") from None
+        self._lock_fd = fd
+
+    def close(self) -> None:
+        """Release the lock (also released when the process ends, however it ends)."""
+        if self._lock_fd is not None:
+            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def __enter__(self) -> "StudyDir":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # -- the settings ------------------------------------------------------------------
     def open(self, meta: dict[str, Any], keep_partial: bool = False) -> None:
@@ -93,6 +263,10 @@ class StudyDir:
             (the bench: a person's trials are not thrown away).
         """
         self.root.mkdir(parents=True, exist_ok=True)
+        self.lock()
+        # temporary files of a run that was killed (ours to remove: we hold the lock)
+        for tmp in [*self.root.glob("*.tmp"), *self.traces.glob("P*/*.tmp.npz")]:
+            tmp.unlink(missing_ok=True)
         if self.meta_path.exists():
             try:
                 old = json.loads(self.meta_path.read_text())
@@ -108,14 +282,36 @@ class StudyDir:
                                         "use the same options or another --out")
             meta = {**old, "participants": sorted(set(old.get("participants", []))
                                                   | set(meta.get("participants", [])))}
-        tmp = self.meta_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+        tmp = self.meta_path.with_name(self.meta_path.name + ".tmp")
+        with tmp.open("w") as f:
+            f.write(json.dumps(meta, indent=1, sort_keys=True))
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, self.meta_path)
+        _fsync_dir(self.root)
         self._reconcile(keep_partial)
 
     def _reconcile(self, keep_partial: bool) -> None:
-        """Drop trial rows of blocks that did not finish (simulation), keep the header."""
-        done = self.done_blocks()
+        """Cut lines off; drop trial rows of blocks that did not finish (simulation)."""
+        self.cut_lines = [p.name for p in (self.trials_path, self.blocks_path) if _drop_cut_line(p)]
+        good: list[dict[str, str]] = []
+        blocks_changed = bool(self.cut_lines) or not self.blocks_path.exists()
+        if self.blocks_path.exists():
+            with self.blocks_path.open(newline="") as f:
+                r = csv.DictReader(f)
+                if tuple(r.fieldnames or ()) != BLOCK_COLUMNS:
+                    blocks_changed = True
+                for row in r:
+                    try:
+                        self._block_key(row)
+                        float(row["wall_time_s"])
+                        if row.get(None) or not row.get("source"):
+                            raise ValueError
+                    except (KeyError, TypeError, ValueError):
+                        blocks_changed = True
+                        continue
+                    good.append(row)
+        done = {self._block_key(r) for r in good}
         keep: list[dict[str, str]] = []
         dropped = 0
         if self.trials_path.exists():
@@ -126,30 +322,9 @@ class StudyDir:
                     else:
                         dropped += 1
         if dropped or not self.trials_path.exists():
-            tmp = self.trials_path.with_suffix(".tmp")
-            with tmp.open("w", newline="") as f:
-                w = csv.DictWriter(f, TRIAL_COLUMNS, extrasaction="ignore")
-                w.writeheader()
-                w.writerows(keep)
-            os.replace(tmp, self.trials_path)
-        # rewrite the state without a line an interruption cut short
-        good: list[dict[str, str]] = []
-        if self.blocks_path.exists():
-            with self.blocks_path.open(newline="") as f:
-                for row in csv.DictReader(f):
-                    try:
-                        self._block_key(row)
-                        float(row["wall_time_s"])
-                    except (KeyError, TypeError, ValueError):
-                        continue
-                    if row.get("source"):
-                        good.append(row)
-        tmp = self.blocks_path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, BLOCK_COLUMNS, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(good)
-        os.replace(tmp, self.blocks_path)
+            _write_table(self.trials_path, TRIAL_COLUMNS, keep)
+        if blocks_changed:
+            _write_table(self.blocks_path, BLOCK_COLUMNS, good)
 
     @staticmethod
     def _block_key(row: dict[str, str]) -> tuple[int, str, int]:
@@ -181,20 +356,20 @@ class StudyDir:
 
     # -- writing -----------------------------------------------------------------------
     def append_trials(self, participant: int, group: int, records: Iterable[TrialRecord]) -> None:
-        with self.trials_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, TRIAL_COLUMNS)
-            for rec in records:
-                w.writerow(trial_row(participant, group, rec))
-            f.flush()
-            os.fsync(f.fileno())
+        """Trial rows, in one synced write (a kill leaves all of them or a cut last line)."""
+        rows = [trial_row(participant, group, rec) for rec in records]
+        if not rows:
+            return
+        _append_lines(self.trials_path, _csv_text([r[c] for c in TRIAL_COLUMNS] for r in rows),
+                      cut_point="trials_cut")
+        _hook("trials")
 
     def block_done(self, participant: int, group: int, phase: str, block: int, condition: str,
                    trials: int, sim_time: float, wall_time: float, source: str) -> None:
-        with self.blocks_path.open("a", newline="") as f:
-            csv.writer(f).writerow([participant, group, phase, block, condition, trials,
-                                    f"{sim_time:.3f}", f"{wall_time:.3f}", source])
-            f.flush()
-            os.fsync(f.fileno())
+        """A block's row; call it only once the block's trials and trace are on disk."""
+        _append_lines(self.blocks_path, _csv_text([[participant, group, phase, block, condition, trials,
+                                                    f"{sim_time:.3f}", f"{wall_time:.3f}", source]]))
+        _hook("block")
 
     def write_participants(self, rows: list[dict[str, Any]]) -> None:
         path = self.root / "participants.csv"
@@ -206,14 +381,8 @@ class StudyDir:
             old[str(r["number"])] = {k: _fmt(v) for k, v in r.items()}
         if not old:
             return
-        cols = list(next(iter(old.values())).keys())
-        tmp = path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, cols)
-            w.writeheader()
-            for key in sorted(old, key=int):
-                w.writerow(old[key])
-        os.replace(tmp, path)
+        cols = tuple(next(iter(old.values())).keys())
+        _write_table(path, cols, (old[key] for key in sorted(old, key=int)))
 
     def trace_path(self, participant: int, block_key: str) -> Path:
         return self.traces / f"P{participant:02d}" / f"{block_key}.npz"
@@ -233,7 +402,11 @@ def save_trace(path: Path, trace: Trace, records: list[TrialRecord], period: flo
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, **data)
+    with tmp.open("rb") as f:
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
+    _hook("trace")
 
 
 def load_trace(path: str | Path) -> dict[str, np.ndarray]:
@@ -289,5 +462,5 @@ def read_trials(path: str | Path) -> list[dict[str, Any]]:
     return out
 
 
-__all__ = ["BLOCK_COLUMNS", "StudyDir", "StudyMismatch", "TRACE_COLUMNS", "TRIAL_COLUMNS",
+__all__ = ["BLOCK_COLUMNS", "StudyDir", "StudyLocked", "StudyMismatch", "TrialsError", "TRACE_COLUMNS", "TRIAL_COLUMNS",
            "load_trace", "read_trials", "save_trace", "trial_row", "trial_trace"]

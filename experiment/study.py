@@ -49,6 +49,9 @@ class StudySummary:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     per_block: list[tuple[str, float, float]] = field(default_factory=list)
+    #: a KeyboardInterrupt (Ctrl-C, or a signal handler raising it) ended the run early;
+    #: the blocks finished are on disk, the one running is run again on resume
+    interrupted: bool = False
 
     @property
     def realtime_factor(self) -> float:
@@ -154,8 +157,14 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         raise ValueError("jobs must be at least 1")
     if telemetry is not None and options.jobs != 1:
         raise ValueError("telemetry needs one process (jobs 1)")
-    store = StudyDir(out)
-    store.open(study_meta(cfg, protocol, options, "sim"))
+    with StudyDir(out) as store:
+        store.open(study_meta(cfg, protocol, options, "sim"))
+        return _run_study(store, cfg, protocol, options, progress, telemetry)
+
+
+def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, options: StudyOptions,
+               progress: bool | TextIO,
+               telemetry: Callable[[int, BlockSpec], Any] | None) -> StudySummary:
     done = store.done_blocks()
     people = {p: Participant.draw(p, options.seed) for p in options.participants}
     store.write_participants([people[p].as_dict() for p in options.participants])
@@ -190,22 +199,25 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         if bar is not None:
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
-    if options.jobs == 1:
-        for p, g, spec in todo:
-            if telemetry is None:
-                records, sim, wall = _work(args_of(p, spec))
-            else:
-                records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                         telemetry(p, spec), args_of(p, spec)[-1])
-            record(p, g, spec, records, sim, wall)
-    else:
-        # in plan order, so the files come out as with one process; on any error or an
-        # interruption the workers are terminated at once (finished blocks are on disk)
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(options.jobs) as pool:
-            results = pool.imap(_work, [args_of(p, spec) for p, _, spec in todo], chunksize=1)
-            for (p, g, spec), (records, sim, wall) in zip(todo, results):
+    try:
+        if options.jobs == 1:
+            for p, g, spec in todo:
+                if telemetry is None:
+                    records, sim, wall = _work(args_of(p, spec))
+                else:
+                    records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
+                                                             telemetry(p, spec), args_of(p, spec)[-1])
                 record(p, g, spec, records, sim, wall)
+        else:
+            # in plan order, so the files come out as with one process; on any error or an
+            # interruption the workers are terminated at once (finished blocks are on disk)
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(options.jobs) as pool:
+                results = pool.imap(_work, [args_of(p, spec) for p, _, spec in todo], chunksize=1)
+                for (p, g, spec), (records, sim, wall) in zip(todo, results):
+                    record(p, g, spec, records, sim, wall)
+    except KeyboardInterrupt:
+        summary.interrupted = True
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 

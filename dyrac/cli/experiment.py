@@ -9,6 +9,8 @@ from typing import Any
 
 from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_bus, add_config, print_json
+from .interrupts import stop_on_signals
+from .outputs import Output, add_force, check_outputs
 
 DEFAULT_OUT = "out/experiment"
 PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization", "I": "familiarization",
@@ -46,6 +48,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    add_force(p)
     g = p.add_argument_group("bench (a person on the real handle)")
     g.add_argument("--bench", action="store_true",
                    help="run on a CAN bus in real time, a person on the handle, a prompt before "
@@ -117,6 +120,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     traces = not args.no_traces
     telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
+    check_outputs([Output("--out", args.out, "study", folder=True),
+                   Output("--rrd", args.rrd, "recordings", folder=True)],
+                  [("configuration", args.config), ("protocol", args.protocol),
+                   ("shipped protocol", _shipped_protocol())], args.force)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)
     if args.participant is not None or args.interface or args.channel:
@@ -133,22 +140,22 @@ def run(args: argparse.Namespace) -> int:
     options = StudyOptions(participants=tuple(range(1, n + 1)), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces, jobs=args.jobs)
 
-    def on_term(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # as Ctrl-C: finished blocks are on disk, run again to resume
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        summary = run_simulated_study(args.out, cfg, protocol, options, progress=not args.quiet,
-                                      telemetry=_telemetry_factory(args, realtime=False))
-    except StudyMismatch as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    with stop_on_signals(raise_=True) as stop:  # finished blocks are on disk: run again to resume
+        try:
+            summary = run_simulated_study(args.out, cfg, protocol, options, progress=not args.quiet,
+                                          telemetry=_telemetry_factory(args, realtime=False))
+        except StudyMismatch as exc:
+            raise UsageError(str(exc)) from None
     result = {"out": args.out, "participants": n, "seed": args.seed, "phases": list(phases),
               "blocks_run": summary.blocks_run, "blocks_skipped": summary.blocks_skipped,
               "trials": summary.trials, "sim_time_s": round(summary.sim_time_s, 3),
               "wall_time_s": round(summary.wall_time_s, 3),
-              "realtime_factor": round(summary.realtime_factor, 2) if summary.wall_time_s else None}
+              "realtime_factor": round(summary.realtime_factor, 2) if summary.wall_time_s else None,
+              "interrupted": summary.interrupted, "stop_reason": stop.reason}
+    if summary.interrupted:
+        print(f"dyrac experiment: {stop.reason or 'interrupted'}: {summary.blocks_run} blocks "
+              f"finished and kept in {args.out}; run the same command again to resume",
+              file=sys.stderr)
     if args.json:
         print_json(result)
     else:
@@ -158,7 +165,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"{summary.blocks_run} blocks, {summary.trials} trials{done}: "
               f"{summary.sim_time_s:.0f} s of bench time in {summary.wall_time_s:.1f} s{speed}; "
               f"trials in {args.out}/trials.csv (analyze with: dyrac analyze {args.out})")
-    return 0
+    return (stop.status or 130) if summary.interrupted else 0
+
+
+def _shipped_protocol() -> Any:
+    from dyrac.experiment.study_protocol import STUDY_PROTOCOL_PATH
+
+    return STUDY_PROTOCOL_PATH
 
 
 def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...], traces: bool) -> int:
@@ -179,20 +192,36 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
     cfg = load_config(args.config, {"bus.interface": args.interface, "bus.channel": args.channel})
     options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces)
-    try:
-        s = run_lab_session(args.out, cfg, protocol, args.participant, options,
-                              listeners=[ConsoleListener()],
-                              telemetry=_telemetry_factory(args, realtime=True))
-    except StudyMismatch as exc:
-        raise UsageError(str(exc)) from None
-    except EOFError:
-        print("dyrac experiment: no more input: session ended", file=sys.stderr)
-        return 1
+    # a signal at a prompt ends the session there; during a block the session's own
+    # handlers halt the loop into its safe state first (the block's trials are kept)
+    with stop_on_signals(raise_=True) as stop:
+        try:
+            s = run_lab_session(args.out, cfg, protocol, args.participant, options,
+                                listeners=[ConsoleListener()],
+                                telemetry=_telemetry_factory(args, realtime=True))
+        except StudyMismatch as exc:
+            raise UsageError(str(exc)) from None
+        except EOFError:
+            print("dyrac experiment: no more input: session ended", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            s = None
+    if s is None:
+        reason = stop.reason or "interrupted"
+        print(f"dyrac experiment: {reason} at a prompt; trials in {args.out}/trials.csv",
+              file=sys.stderr)
+        if args.json:
+            print_json({"out": args.out, "participant": args.participant, "interrupted": True,
+                        "stop_reason": reason})
+        return stop.status or 130
+    status = 128 + s.signal if s.signal else (130 if s.interrupted else 0)
+    reason = f"interrupted ({signal.Signals(s.signal).name})" if s.signal else (
+        "interrupted" if s.interrupted else None)
     if args.json:
         print_json({"out": args.out, "participant": args.participant, "blocks_run": s.blocks_run,
                     "blocks_skipped": s.blocks_skipped, "trials": s.trials,
-                    "interrupted": s.interrupted, "quit": s.quit})
+                    "interrupted": s.interrupted, "stop_reason": reason, "quit": s.quit})
     else:
         print(f"participant {args.participant}: {s.blocks_run} blocks, {s.trials} trials this session"
               f"{', interrupted' if s.interrupted else ''}; trials in {args.out}/trials.csv")
-    return 130 if s.interrupted else 0
+    return status

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -10,6 +11,8 @@ from dyrac.loop.impedance import MODES
 
 from ..harness.config import load_config
 from .common import UsageError, add_config, print_json
+from .interrupts import stop_on_signals
+from .outputs import Output, add_force, atomic_path, check_outputs
 
 DEFAULT_OUT = "out/sysid"
 PAPER_A_RESONANCE_HZ = 6.5
@@ -40,6 +43,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--interface", choices=("inproc", "virtual"), default="inproc",
                    help="in-process bus carrying the frames (default inproc)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_force(p)
     p.set_defaults(run=run)
 
 
@@ -57,27 +61,44 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--f1 must stay well below the loop's Nyquist frequency (500 Hz): < 250")
     if not args.tail >= 0:
         raise UsageError("--tail must be >= 0")
+    if args.tail == float("inf"):
+        raise UsageError("--tail must be finite")
     if args.amplitude is not None and not (0 < args.amplitude <= 1.0):
         raise UsageError("--amplitude must be in (0, 1] rad")
     modes = list(dict.fromkeys(args.mode))
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"--out: cannot create {out}: {exc.strerror}") from None
+    png, csv = out / "bode.png", out / "bode.csv"
+    inputs = [("configuration", args.config)]
+    check_outputs([Output("--out", out, "sysid", folder=True)], inputs, args.force)
+    check_outputs([Output("--out", png, "png"), Output("--out", csv, "bode")], inputs, args.force)
     cfg = load_config(args.config)
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
                       tail=args.tail, resolution=args.resolution)
     results = []
-    for mode in modes:
-        ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
+    with stop_on_signals(raise_=True) as stop:
         try:
-            results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
-        except SysidError as exc:
-            raise UsageError(str(exc)) from None
-    png, csv = out / "bode.png", out / "bode.csv"
-    write_csv(results, csv)
-    write_png(results, png)
+            for mode in modes:
+                ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
+                try:
+                    results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
+                except SysidError as exc:
+                    raise UsageError(str(exc)) from None
+        except KeyboardInterrupt:
+            pass  # nothing half-written: the files are written once every mode is in
+    if stop.is_set():
+        print(f"dyrac sysid: {stop.reason}: {len(results)} of {len(modes)} modes identified, "
+              "nothing written", file=sys.stderr)
+        if args.json:
+            print_json({"modes": {}, "files": {}, "stop_reason": stop.reason, "interrupted": True})
+        return stop.status
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot create {out}: {exc.strerror}") from None
+    with atomic_path(csv) as tmp:
+        write_csv(results, tmp)
+    with atomic_path(png) as tmp:
+        write_png(results, tmp)
     summary = {"modes": {r.mode: r.summary() for r in results},
                "files": {"png": str(png), "csv": str(csv)}}
     if "A" in summary["modes"]:

@@ -434,33 +434,141 @@ def _short(v: Any) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
 
 
-def read_trials(path: str | Path) -> list[dict[str, Any]]:
-    """``trials.csv`` back, with numbers as numbers and empty cells as None."""
-    ints = {"participant", "group", "block", "trial"}
-    bools = {"counted", "settled", "impacted"}
-    text = {"phase", "condition", "task", "mode", "note"}
+#: trials.csv columns that must be numbers >= 0 when given (seconds, rad s)
+_NONNEGATIVE = ("t_start", "t_end", "dead_time", "travel_time", "itae", "travel_time_bound",
+                "itae_bound", "impact_time")
+_INTS = ("participant", "group", "block", "trial")
+_BOOLS = ("counted", "settled", "impacted")
+_TEXT = ("phase", "condition", "task", "mode", "note")
+_REQUIRED = ("participant", "group", "phase", "block", "condition", "task", "mode", "trial")
+
+
+def read_trials(path: str | Path,
+                conditions: dict[str, tuple[str, str]] | None = None) -> list[dict[str, Any]]:
+    """``trials.csv`` back, checked, with numbers as numbers and empty cells as None.
+
+    Refused with :class:`TrialsError` (``FILE:LINE: what``): a missing or
+    repeated column, a row with too many or too few cells, a cell that is not
+    of its column's type (integers >= 1, 0/1 flags, finite numbers; times and
+    ITAE >= 0; t_end >= t_start), an unknown phase, task, mode or condition
+    (``conditions``: name -> (task, mode), default the shipped protocol's; a
+    row's task and mode must be its condition's), and the same trial twice.
+    A UTF-8 byte-order mark (spreadsheet programs write one) is accepted.
+    """
+    from dyrac.loop.impedance import MODES
+
+    from .study_protocol import PHASES, TASKS
+
+    if conditions is None:
+        conditions = shipped_conditions()
+    p = Path(path)
     out = []
-    with Path(path).open(newline="") as f:
-        r = csv.DictReader(f)
-        missing = [c for c in ("participant", "phase", "condition", "trial") if c not in (r.fieldnames or ())]
-        if missing:
-            raise ValueError(f"{path}: not a trials table (no {', '.join(missing)} column)")
-        for row in r:
-            d: dict[str, Any] = {}
-            for k, v in row.items():
-                if k in text:
-                    d[k] = v
-                elif v == "" or v is None:
-                    d[k] = None
-                elif k in ints:
-                    d[k] = int(v)
-                elif k in bools:
-                    d[k] = v == "1"
-                else:
-                    d[k] = float(v)
-            out.append(d)
+    seen: dict[tuple[int, str, int, str, int], int] = {}
+
+    def bad(line: int, what: str) -> TrialsError:
+        return TrialsError(f"{p}:{line}: {what}")
+
+    try:
+        f = p.open(newline="", encoding="utf-8-sig")
+    except OSError as exc:
+        raise TrialsError(f"{p}: cannot read: {exc.strerror}") from None
+    with f:
+        r = csv.reader(f)
+        try:
+            header = next(r, None)
+            if header is None:
+                raise bad(1, "empty file (no header)")
+            dup = sorted({c for c in header if header.count(c) > 1})
+            if dup:
+                raise bad(1, f"column {dup[0]!r} appears twice")
+            missing = [c for c in _REQUIRED if c not in header]
+            if missing:
+                raise bad(1, f"not a trials table (no {', '.join(missing)} column)")
+            for cells in r:
+                line = r.line_num
+                if not cells:
+                    continue
+                if len(cells) != len(header):
+                    raise bad(line, f"{len(cells)} cells, the header has {len(header)}")
+                d: dict[str, Any] = {}
+                for k, v in zip(header, cells):
+                    d[k] = _cell(k, v, lambda what: bad(line, what))
+                for k in ("phase", "task", "mode"):
+                    allowed = {"phase": PHASES, "task": TASKS, "mode": MODES}[k]
+                    if d[k] not in allowed:
+                        raise bad(line, f"{k}: unknown {d[k]!r} (one of {', '.join(allowed)})")
+                cond = conditions.get(d["condition"])
+                if cond is None:
+                    raise bad(line, f"condition: unknown {d['condition']!r} "
+                                    f"(one of {', '.join(conditions)})")
+                if (d["task"], d["mode"]) != tuple(cond):
+                    raise bad(line, f"condition {d['condition']} is {cond[0]} with {cond[1]}, "
+                                    f"not {d['task']} with {d['mode']}")
+                t0, t1 = d.get("t_start"), d.get("t_end")
+                if t0 is not None and t1 is not None and t1 < t0:
+                    raise bad(line, f"t_end: {t1:g} is before t_start {t0:g}")
+                key = (d["participant"], d["phase"], d["block"], d["condition"], d["trial"])
+                if key in seen:
+                    raise bad(line, f"participant {key[0]} {key[1]} block {key[2]} {key[3]} trial "
+                                    f"{key[4]} is already on line {seen[key]}")
+                seen[key] = line
+                out.append(d)
+        except csv.Error as exc:
+            raise bad(r.line_num, f"not CSV: {exc}") from None
+        except UnicodeDecodeError:
+            raise TrialsError(f"{p}: not UTF-8 text") from None
     return out
 
 
+def _cell(k: str, v: str, bad: Any) -> Any:
+    if k in _TEXT:
+        if k != "note" and v == "":
+            raise bad(f"{k}: empty")
+        return v
+    if v == "":
+        if k in _REQUIRED:
+            raise bad(f"{k}: empty")
+        return None
+    if k in _INTS:
+        try:
+            n = int(v)
+        except ValueError:
+            raise bad(f"{k}: {v!r} is not an integer") from None
+        if n < 1:
+            raise bad(f"{k}: must be >= 1, got {n}")
+        return n
+    if k in _BOOLS:
+        if v not in ("0", "1"):
+            raise bad(f"{k}: {v!r} is not 0 or 1")
+        return v == "1"
+    try:
+        x = float(v)
+    except ValueError:
+        raise bad(f"{k}: {v!r} is not a number") from None
+    if not math.isfinite(x):
+        raise bad(f"{k}: must be finite (leave the cell empty for no value), got {v!r}")
+    if k in _NONNEGATIVE and x < 0:
+        raise bad(f"{k}: must be >= 0, got {x:g}")
+    return x
+
+
+def shipped_conditions() -> dict[str, tuple[str, str]]:
+    """The shipped protocol's conditions: name -> (task, mode)."""
+    from .study_protocol import load_study_protocol
+
+    raw = load_study_protocol(None).raw["conditions"]
+    return {k: (v[0], v[1]) for k, v in raw.items()}
+
+
+def study_conditions(folder: str | Path) -> dict[str, tuple[str, str]] | None:
+    """The conditions of the study in ``folder`` (its study.json), or None."""
+    meta = Path(folder) / "study.json"
+    try:
+        raw = json.loads(meta.read_text())["protocol"]["conditions"]
+        return {k: (v[0], v[1]) for k, v in raw.items()}
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return None
+
+
 __all__ = ["BLOCK_COLUMNS", "StudyDir", "StudyLocked", "StudyMismatch", "TrialsError", "TRACE_COLUMNS", "TRIAL_COLUMNS",
-           "load_trace", "read_trials", "save_trace", "trial_row", "trial_trace"]
+           "load_trace", "read_trials", "save_trace", "shipped_conditions", "study_conditions", "trial_row", "trial_trace"]

@@ -23,6 +23,9 @@ SETTING_CONDS = {  # (phase, condition) per setting and task
 }
 
 
+_MODE = {"PR": "H", "PC": "L", "PA": "A", "DR": "L", "DC": "H", "DA": "A"}  # the conditions' modes
+
+
 def make_rows(n_participants=12, seed=0, tt=None, vel=None, n_trials=10):
     """Synthetic trial rows: per setting, a travel time (s) and an output velocity (rad/s) level."""
     rng = np.random.default_rng(seed)
@@ -37,7 +40,7 @@ def make_rows(n_participants=12, seed=0, tt=None, vel=None, n_trials=10):
                 counted = i % 2 == 1
                 t = tt[setting] * skill * rng.lognormal(0, 0.15)
                 rows.append({"participant": p, "group": 1, "phase": ph, "block": 1, "condition": cond,
-                             "task": "precision", "mode": "H", "trial": i + 1, "target": 0.1,
+                             "task": "precision", "mode": _MODE[cond], "trial": i + 1, "target": 0.1,
                              "counted": counted, "dead_time": 0.25, "travel_time": t,
                              "itae": 0.03 * t * t, "settled": True, "travel_time_bound": None,
                              "itae_bound": None, "max_output_velocity": None, "gain": None,
@@ -46,7 +49,7 @@ def make_rows(n_participants=12, seed=0, tt=None, vel=None, n_trials=10):
             for i in range(2 * n_trials):
                 v = vel[setting] / skill * rng.lognormal(0, 0.1)
                 rows.append({"participant": p, "group": 1, "phase": ph, "block": 1, "condition": cond,
-                             "task": "dynamic", "mode": "L", "trial": i + 1, "target": 0.1,
+                             "task": "dynamic", "mode": _MODE[cond], "trial": i + 1, "target": 0.1,
                              "counted": True, "dead_time": None, "travel_time": None, "itae": None,
                              "settled": None, "max_output_velocity": v, "gain": v / 11.0,
                              "impacted": True, "note": ""})

@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 
 from .common import UsageError, print_json
+from .interrupts import stop_on_signals
+from .outputs import Output, add_force, atomic_folder, check_outputs
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -24,26 +26,31 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap CIs (default 0)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
     p.add_argument("--json", action="store_true", help="print the verdicts and tests as JSON")
+    add_force(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from dyrac.experiment.analysis import analyze, pair_rows, write_report
-    from dyrac.experiment.store import read_trials
+    from dyrac.experiment.store import read_trials, study_conditions
 
     src = Path(args.dir)
     csv_path = src if src.suffix == ".csv" else src / "trials.csv"
     if not csv_path.is_file():
         raise UsageError(f"{csv_path}: no such file (run dyrac experiment --out {src} first)")
+    out = Path(args.out) if args.out else (csv_path.parent / "analysis")
+    check_outputs([Output("--out", out, "analysis", folder=True)],
+                  [("input", csv_path), ("study", csv_path.parent / "study.json")], args.force)
     try:
-        rows = read_trials(csv_path)
-    except (ValueError, KeyError) as exc:
-        raise UsageError(f"{csv_path}: {exc}") from None
+        rows = read_trials(csv_path, study_conditions(csv_path.parent))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if not rows:
         raise UsageError(f"{csv_path}: no trials")
-    out = Path(args.out) if args.out else (csv_path.parent / "analysis")
-    a = analyze(rows, unsettled=args.unsettled, seed=args.seed)
-    written = write_report(a, out, plots=not args.no_plots)
+    with stop_on_signals(raise_=True):  # an interrupt leaves the previous files whole
+        a = analyze(rows, unsettled=args.unsettled, seed=args.seed)
+        with atomic_folder(out) as tmp:
+            written = [out / p.relative_to(tmp) for p in write_report(a, tmp, plots=not args.no_plots)]
     if args.json:
         print_json({"participants": a.participants, "counts": a.counts,
                     "verdicts": a.verdicts(), "tests": pair_rows(a),

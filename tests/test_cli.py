@@ -92,8 +92,9 @@ def test_sim_ecu_ends_cleanly_on_sigterm():
         if proc.poll() is None:
             proc.kill()
     rest = proc.stderr.read()
-    assert rc == 0, rest
+    assert rc == 143, rest  # 128 + SIGTERM, as a shell reports it
     assert "actuator ended DISABLED" in rest and "Traceback" not in rest
+    assert "interrupted (SIGTERM)" in rest
 
 
 def test_sim_ecu_duration():

@@ -440,7 +440,7 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
     _, err = proc.communicate(timeout=60)
     if proc.returncode == 0:
         pytest.skip("the study finished before the interruption landed")
-    assert proc.returncode == 130 and "interrupted" in err
+    assert proc.returncode == 143 and "interrupted (SIGTERM)" in err
     done = len(blocks.read_text().splitlines()) - 1
     assert 2 <= done < 12
     again = dyrac(*args, "--out", str(out), "--json")

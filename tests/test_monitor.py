@@ -206,8 +206,10 @@ def test_monitor_process_ends_on_duration_and_on_signals(tmp_path):
         finally:
             if proc.poll() is None:
                 proc.kill()
-        assert proc.returncode == 0, stderr
-        assert json.loads(stdout)["frames"] == 0
+        assert proc.returncode == 128 + sig, stderr  # 143 SIGTERM, 130 SIGINT
+        s = json.loads(stdout)
+        assert s["frames"] == 0 and s["interrupted"] is True
+        assert s["stop_reason"] == f"interrupted ({signal.Signals(sig).name})"
         assert len(Recording(rrd).recordings) == 1  # the file was closed properly
 
 
@@ -248,7 +250,7 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
                 p.send_signal(signal.SIGTERM)
         ecu.communicate(timeout=30)
         stdout, stderr = mon.communicate(timeout=60)
-    assert mon.returncode == 0, stderr
+    assert mon.returncode == 143, stderr  # ended by SIGTERM
     s = json.loads(stdout)
     assert s["errors"]["crc_errors"] == 0 and s["errors"]["unknown_ids"] == 0
     d = read_csv(csv)

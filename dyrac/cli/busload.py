@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from dyrac.dbc import load_protocol
 from dyrac.dbc.busload import bus_load
@@ -28,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if v is not None and v <= 0:
             raise UsageError(f"--{name.replace('_', '-')} must be positive")
+    if not (args.limit > 0 and math.isfinite(args.limit)):
+        raise UsageError(f"--limit must be a positive fraction, got {args.limit:g}")
     protocol = load_protocol(args.dbc)
     load = bus_load(protocol, args.bitrate, args.data_bitrate)
     if args.json:

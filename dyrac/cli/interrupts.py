@@ -35,10 +35,16 @@ class Stop:
     def is_set(self) -> bool:
         return self._event.is_set()
 
-    def set(self, signum: int = signal.SIGINT) -> None:
-        if self.signum is None:
-            self.signum = int(signum)
-        _last[:] = [int(signum)]
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until set or ``timeout`` s (as :meth:`threading.Event.wait`)."""
+        return self._event.wait(timeout)
+
+    def set(self, signum: int | None = None) -> None:
+        """Set the flag; with ``signum``, as that signal would (its status, its reason)."""
+        if signum is not None:
+            if self.signum is None:
+                self.signum = int(signum)
+            _last[:] = [int(signum)]
         self._event.set()
 
     @property

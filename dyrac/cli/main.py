@@ -13,7 +13,7 @@ from dyrac.telemetry import TelemetryError
 from ..harness.config import ConfigError
 from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
 from .common import UsageError
-from .interrupts import clear as clear_interrupt, interrupted_status
+from .interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
 
 SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, analyze)
 
@@ -40,7 +40,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        # SIGTERM as SIGINT everywhere (status 143); commands that stop cleanly install their own
+        with stop_on_signals(raise_=True):
+            return int(args.run(args) or 0)
     except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError) as exc:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2

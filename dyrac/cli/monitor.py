@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import signal
+import math
 import sys
-import threading
 
 from dyrac.hal.bus import open_bus
 from dyrac.hal.log import read_log
@@ -15,6 +14,8 @@ from dyrac.telemetry.sinks import sinks_from
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
 from .common import UsageError, add_bus, add_config, check_duration, overrides, print_json
+from .interrupts import stop_on_signals
+from .outputs import Output, add_force, check_outputs
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -33,6 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--classic", action="store_true", help="open the bus as classic CAN (no FD)")
     add_telemetry_options(p, subject="bus")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    add_force(p)
     p.set_defaults(run=run)
 
 
@@ -59,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         check_duration(args.duration)
     interval = args.telemetry_interval if args.telemetry_interval is not None else 0.25
-    if not interval > 0:
-        raise UsageError("--telemetry-interval must be positive")
+    if not (interval > 0 and math.isfinite(interval)):
+        raise UsageError(f"--telemetry-interval must be a positive number of seconds, got {interval:g}")
+    check_outputs([Output("--rrd", args.rrd, "rrd")],
+                  [("log", args.log), ("configuration", args.config)], args.force)
     over = overrides(args)
     if args.classic:
         over["bus.fd"] = False
@@ -80,13 +84,7 @@ def run(args: argparse.Namespace) -> int:
         rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor")
     try:
         monitor = BusMonitor(protocol, rec, max_delta=cfg["bus"]["max_delta_counter"])
-        stop = threading.Event()
-
-        def on_signal(signum: int, frame: object) -> None:
-            stop.set()
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with stop_on_signals() as stop:
             if args.log:
                 frames = read_log(args.log)
 
@@ -106,17 +104,18 @@ def run(args: argparse.Namespace) -> int:
                     monitor_bus(monitor, bus, stop.is_set, duration=args.duration, interval=interval)
                 finally:
                     bus.shutdown()
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
     finally:
         if rec is not None:
             from dyrac.telemetry.recording import close_recording
 
             close_recording(rec)
     summary = monitor.summary()
+    summary["interrupted"] = stop.is_set()
+    summary["stop_reason"] = stop.reason
     if args.json:
         print_json(summary)
     else:
         print(_describe(summary))
-    return 0
+        if stop.is_set():
+            print(f"dyrac monitor: {stop.reason}", file=sys.stderr)
+    return stop.status

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import signal
+import math
 import sys
 import time
 
@@ -13,6 +13,7 @@ from dyrac.hal.bus import BusConfig, open_bus
 from dyrac.hal.log import read_log
 
 from .common import UsageError, add_bus
+from .interrupts import stop_on_signals
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -32,42 +33,42 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
-    if args.speed < 0 or args.speed != args.speed:
-        raise UsageError("--speed must be >= 0")
+    if not (args.speed >= 0 and math.isfinite(args.speed)):
+        raise UsageError(f"--speed must be a finite number >= 0, got {args.speed:g}")
     frames = read_log(args.file)
     first = next(frames, None)
     if first is None:
         print(f"dyrac replay: {args.file}: no frames", file=sys.stderr)
         return 0
-    stopped = []
-    signal.signal(signal.SIGTERM, lambda *a: stopped.append(1))
-    bus = open_bus(BusConfig(interface=args.interface, channel=args.channel, fd=not args.classic))
-    sent = skipped = 0
-    try:
-        t0_log, t0 = first.timestamp, time.perf_counter()
-        for msg in _chain(first, frames):
-            if stopped:
-                break
-            if msg.is_error_frame:
-                skipped += 1
-                continue
-            if args.speed > 0:
-                due = t0 + (msg.timestamp - t0_log) / args.speed
-                delay = due - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-            out = can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
-                              is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
-                              bitrate_switch=msg.bitrate_switch, is_remote_frame=msg.is_remote_frame,
-                              dlc=msg.dlc)
-            bus.send(out)
-            sent += 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        bus.shutdown()
-    print(f"dyrac replay: {sent} frames sent, {skipped} error frames skipped", file=sys.stderr)
-    return 0
+    with stop_on_signals() as stop:
+        bus = open_bus(BusConfig(interface=args.interface, channel=args.channel, fd=not args.classic))
+        sent = skipped = 0
+        try:
+            t0_log, t0 = first.timestamp, time.perf_counter()
+            for msg in _chain(first, frames):
+                if stop.is_set():
+                    break
+                if msg.is_error_frame:
+                    skipped += 1
+                    continue
+                if args.speed > 0:
+                    due = t0 + (msg.timestamp - t0_log) / args.speed
+                    delay = due - time.perf_counter()
+                    if delay > 0 and stop.wait(delay):
+                        break
+                out = can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
+                                  is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
+                                  bitrate_switch=msg.bitrate_switch, is_remote_frame=msg.is_remote_frame,
+                                  dlc=msg.dlc)
+                bus.send(out)
+                sent += 1
+        except KeyboardInterrupt:  # a second signal
+            stop.set()
+        finally:
+            bus.shutdown()
+    how = f", {stop.reason}" if stop.is_set() else ""
+    print(f"dyrac replay: {sent} frames sent, {skipped} error frames skipped{how}", file=sys.stderr)
+    return stop.status
 
 
 def _chain(first, rest):

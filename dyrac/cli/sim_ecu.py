@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import signal
+import math
 import sys
-import threading
 
 from dyrac.hal.bus import open_bus
 from dyrac.hal.endpoint import Endpoint
@@ -16,6 +15,7 @@ from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
 from ..harness.config import load_config
 from .common import UsageError, add_bus, add_config, check_duration, overrides
+from .interrupts import stop_on_signals
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -41,8 +41,8 @@ def run(args: argparse.Namespace) -> int:
         check_duration(args.duration)
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
-    if not args.sync_timeout > 0:
-        raise UsageError("--sync-timeout must be positive")
+    if not (args.sync_timeout > 0 and math.isfinite(args.sync_timeout)):
+        raise UsageError(f"--sync-timeout must be a positive number of seconds, got {args.sync_timeout:g}")
     if args.operator and args.node == "actuator":
         raise UsageError("--operator moves the handle; it does not apply to --node actuator")
     cfg = load_config(args.config, overrides(args))
@@ -61,16 +61,11 @@ def run(args: argparse.Namespace) -> int:
                                           make_operator_from(cfg))
         for n in nodes.values():
             n.endpoint.install_filters()
-        stop = threading.Event()
-
-        def on_signal(signum: int, frame: object) -> None:
-            stop.set()
-
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, on_signal)
-        print(f"dyrac sim-ecu: {', '.join(nodes)} on {bc.interface} {bc.channel}", file=sys.stderr,
-              flush=True)
-        errors = run_nodes(nodes, RunnerSettings(sync_timeout=args.sync_timeout), args.duration, stop)
+        with stop_on_signals() as stop:
+            print(f"dyrac sim-ecu: {', '.join(nodes)} on {bc.interface} {bc.channel}", file=sys.stderr,
+                  flush=True)
+            errors = run_nodes(nodes, RunnerSettings(sync_timeout=args.sync_timeout), args.duration,
+                               stop)  # type: ignore[arg-type]  # a Stop is an Event enough
     finally:
         for b in buses:
             b.shutdown()
@@ -79,4 +74,7 @@ def run(args: argparse.Namespace) -> int:
     for name, n in nodes.items():
         print(f"dyrac sim-ecu: {name} ended {n.state.name} at cycle {n.cycle}, "
               f"{n.endpoint.refused()} frames refused", file=sys.stderr)
+    if stop.is_set():
+        print(f"dyrac sim-ecu: {stop.reason}", file=sys.stderr)
+        return stop.status
     return 1 if errors else 0

@@ -83,6 +83,17 @@ class Output:
     folder: bool = False
 
 
+def check_run_outputs(args: argparse.Namespace, cfg: dict) -> None:
+    """``dyrac sim``/``dyrac run``: --trace, --log and --rrd against the run's inputs."""
+    from dyrac.dbc.protocol import DEFAULT_DBC
+
+    check_outputs([Output("--trace", getattr(args, "trace", None), "trace"),
+                   Output("--log", getattr(args, "log", None), "log"),
+                   Output("--rrd", getattr(args, "rrd", None), "rrd")],
+                  [("configuration", getattr(args, "config", None)),
+                   ("DBC", cfg["bus"]["dbc"] or DEFAULT_DBC)], bool(getattr(args, "force", False)))
+
+
 def add_force(p: argparse.ArgumentParser) -> None:
     """The ``--force`` option: overwrite existing files that are not outputs of this kind."""
     p.add_argument("--force", action="store_true",
@@ -235,4 +246,4 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["FOLDER_KINDS", "KINDS", "Output", "add_force", "atomic_folder", "atomic_path", "check_outputs"]
+__all__ = ["FOLDER_KINDS", "KINDS", "Output", "add_force", "check_run_outputs", "atomic_folder", "atomic_path", "check_outputs"]

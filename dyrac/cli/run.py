@@ -12,6 +12,7 @@ from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 from ..harness.rig import BusRig
 from ..harness.config import load_config
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
+from .outputs import check_run_outputs
 from .report import report_run
 
 
@@ -34,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
     cfg = load_config(args.config, overrides(args))
+    check_run_outputs(args, cfg)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

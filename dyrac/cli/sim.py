@@ -11,6 +11,7 @@ from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 from ..harness.rig import SimRig
 from ..harness.config import load_config
 from .common import add_run_options, check_duration, overrides
+from .outputs import check_run_outputs
 from .report import report_run
 
 
@@ -29,6 +30,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     cfg = load_config(args.config, overrides(args))
+    check_run_outputs(args, cfg)
     trace = Trace()
     tele = run_telemetry(args, realtime=False)
     result = None

@@ -186,6 +186,12 @@ class Participant:
              population: dict[str, tuple[float, float, float, float]] | None = None) -> "Participant":
         """Participant ``number`` of the population, from a generator seeded by (seed, number)."""
         pop = POPULATION if population is None else population
+        if population is not None:
+            for name, spec in pop.items():  # every parameter is a time, a size or an impedance
+                mean, sd, lo, hi = spec
+                if not all(math.isfinite(x) for x in spec) or sd < 0 or not 0 <= lo <= hi:
+                    raise ValueError(f"population.{name}: needs finite (mean, sd >= 0, "
+                                     f"0 <= low <= high), got {spec!r}")
         rng = np.random.default_rng([seed, number, 0x5EED])
         values: dict[str, Any] = {"number": number}
         for f in fields(cls):

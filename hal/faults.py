@@ -19,7 +19,13 @@ Grammar of a fault spec (``dyrac sim --fault SPEC``, repeatable)::
             ms=X        delay: hold frames X ms (default 2)
             bit=N       flip: payload bit to flip (default: a different bit each time)
             as=NAME     masquerade: send the frame under this message's id
-            rate=N      babble: frames per cycle (default 20); TARGET is the id
+            rate=N      babble: frames per cycle (default 20, at most 100); TARGET is
+                        the id (any 11-bit id; every other kind needs a DBC message)
+
+    Refused (one line): numbers that do not parse, NaN, inf (a window may end
+    at inf: for ever), a key given twice, an id that is not a message of the
+    DBC, a node= that never sends TARGET, masquerade as its own id, a bit
+    outside the frame, a delay above 10 s.
 
     drop        the frame is lost
     delay       the frame goes out ms later (after frames sent meanwhile)
@@ -83,11 +89,30 @@ class FaultRule:
         return (self.frame_id is None or self.frame_id == frame_id) and self.t0 <= t < self.t1
 
 
-def _number(text: str, what: str, spec: str) -> float:
+#: the most frames a babbler sends per cycle (no bus carries more in a 1 ms cycle)
+MAX_BABBLE_RATE = 100
+#: the longest delay, ms (longer is a drop: the receivers' timeouts have long fired)
+MAX_DELAY_MS = 10_000.0
+
+
+def _number(text: str, what: str, spec: str, infinite: bool = False) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise FaultSpecError(f"fault {spec!r}: {what} must be a number, got {text!r}") from None
+    if value != value or (value in (float("inf"), float("-inf")) and not infinite):
+        raise FaultSpecError(f"fault {spec!r}: {what} must be a finite number, got {text!r}")
+    return value
+
+
+def _integer(text: str, what: str, spec: str, lo: int, hi: int) -> int:
+    try:
+        value = int(text.strip(), 0)
+    except ValueError:
+        raise FaultSpecError(f"fault {spec!r}: {what} must be an integer, got {text!r}") from None
+    if not lo <= value <= hi:
+        raise FaultSpecError(f"fault {spec!r}: {what} must be {lo}..{hi}, got {value}")
+    return value
 
 
 def parse_fault(spec: str, protocol: Protocol) -> FaultRule:
@@ -99,7 +124,7 @@ def parse_fault(spec: str, protocol: Protocol) -> FaultRule:
     target, _, window = rest.partition("@")
     by_name = {m.name: m for m in protocol.messages}
 
-    def frame_id_of(text: str) -> int:
+    def frame_id_of(text: str, any_id: bool = False) -> int:
         if text in by_name:
             return by_name[text].frame_id
         try:
@@ -108,9 +133,12 @@ def parse_fault(spec: str, protocol: Protocol) -> FaultRule:
             raise FaultSpecError(f"fault {spec!r}: unknown message {text!r}") from None
         if not 0 <= value <= 0x7FF:
             raise FaultSpecError(f"fault {spec!r}: id {text} is not an 11-bit id")
+        if value not in protocol.by_id and not any_id:
+            raise FaultSpecError(f"fault {spec!r}: id {text} is not a message of "
+                                 f"{protocol.path.name} (no node sends it)")
         return value
 
-    frame_id = None if target == "*" else frame_id_of(target)
+    frame_id = None if target == "*" else frame_id_of(target, any_id=kind == "babble")
     if kind == "babble" and frame_id is None:
         raise FaultSpecError(f"fault {spec!r}: babble needs one id")
     t0, t1 = 0.0, float("inf")
@@ -118,41 +146,50 @@ def parse_fault(spec: str, protocol: Protocol) -> FaultRule:
         a, dash, b = window.partition("-")
         t0 = _number(a, "the window start", spec)
         if dash:
-            t1 = _number(b, "the window end", spec)
+            t1 = _number(b, "the window end", spec, infinite=True)
         if not 0 <= t0 < t1:
             raise FaultSpecError(f"fault {spec!r}: the window must be 0 <= T0 < T1")
     codec = protocol.by_id.get(frame_id) if frame_id is not None else None
     node = _SENDER_NODE.get(codec.senders[0], "loop") if codec is not None and codec.senders else "loop"
     rule = FaultRule(kind=kind, frame_id=frame_id, t0=t0, t1=t1, node=node, spec=spec.strip())
+    seen: set[str] = set()
     for opt in opts:
         key, eq, value = opt.partition("=")
         key = key.strip()
         if not eq:
             raise FaultSpecError(f"fault {spec!r}: option {opt!r} must be key=value")
+        if key in seen:
+            raise FaultSpecError(f"fault {spec!r}: option {key!r} given twice")
+        seen.add(key)
         if key == "every":
-            rule.every = int(_number(value, "every", spec))
-            if rule.every < 1:
-                raise FaultSpecError(f"fault {spec!r}: every must be >= 1")
+            rule.every = _integer(value, "every", spec, 1, 1_000_000)
         elif key == "node":
             if value not in NODES:
                 raise FaultSpecError(f"fault {spec!r}: node must be one of {', '.join(NODES)}")
             rule.node = value
         elif key == "ms" and kind == "delay":
-            rule.delay = _number(value, "ms", spec) / 1000.0
-            if rule.delay <= 0:
-                raise FaultSpecError(f"fault {spec!r}: ms must be > 0")
+            ms = _number(value, "ms", spec)
+            if not 0 < ms <= MAX_DELAY_MS:
+                raise FaultSpecError(f"fault {spec!r}: ms must be > 0 and <= {MAX_DELAY_MS:g}")
+            rule.delay = ms / 1000.0
         elif key == "bit" and kind == "flip":
-            rule.bit = int(_number(value, "bit", spec))
+            bits = 8 * codec.length if codec is not None else 8 * 64
+            rule.bit = _integer(value, "bit", spec, 0, bits - 1)
         elif key == "as" and kind == "masquerade":
             rule.as_id = frame_id_of(value)
+            if rule.as_id == frame_id:
+                raise FaultSpecError(f"fault {spec!r}: as= names the frame's own id (never acts)")
         elif key == "rate" and kind == "babble":
-            rule.rate = int(_number(value, "rate", spec))
-            if rule.rate < 1:
-                raise FaultSpecError(f"fault {spec!r}: rate must be >= 1")
+            rule.rate = _integer(value, "rate", spec, 1, MAX_BABBLE_RATE)
         else:
             raise FaultSpecError(f"fault {spec!r}: unknown option {key!r} for {kind}")
     if kind == "masquerade" and rule.as_id is None:
         raise FaultSpecError(f"fault {spec!r}: masquerade needs as=MESSAGE")
+    if codec is not None and kind != "babble" and codec.senders:
+        senders = [_SENDER_NODE.get(n, n) for n in codec.senders]
+        if rule.node not in senders:
+            raise FaultSpecError(f"fault {spec!r}: {codec.name} is sent by {', '.join(senders)}, "
+                                 f"never by {rule.node}: the fault would never act")
     return rule
 
 

@@ -33,19 +33,67 @@ def protocol_from(cfg: dict[str, Any]) -> Protocol:
     return protocol
 
 
+def _signal(protocol: Protocol, message: str, name: str) -> Any:
+    codec = getattr(protocol, message)
+    return codec.signals[codec.signal_names.index(name)]
+
+
+#: configured values that go into a frame: key -> (message, signal)
+CARRIED_BY: dict[str, tuple[str, str]] = {
+    "impedance.k_high": ("STIFF_CMD", "KSet"), "impedance.k_low": ("STIFF_CMD", "KSet"),
+    "impedance.k_max": ("STIFF_CMD", "KSet"), "impedance.k_min": ("STIFF_CMD", "KSet"),
+    "impedance.b_high": ("STIFF_CMD", "BSet"), "impedance.b_low": ("STIFF_CMD", "BSet"),
+    "impedance.b_max": ("STIFF_CMD", "BSet"),
+    "limits.halt_stiffness": ("STIFF_CMD", "KSet"), "limits.halt_damping": ("STIFF_CMD", "BSet"),
+    "actuator.safe_stiffness": ("STIFF_STATE", "K"), "actuator.safe_damping": ("STIFF_STATE", "B"),
+    "limits.handle_torque": ("HANDLE_CMD", "TorqueCmd"),
+    "handle.torque_limit": ("HANDLE_STATE", "Torque"),
+    "limits.joint_min": ("JOINT_CMD", "PosSet"), "limits.joint_max": ("JOINT_CMD", "PosSet"),
+    "environment.wall_position": ("ENV_CFG", "WallPos"),
+}
+#: operator positions the simulated handle reports (HANDLE_STATE.Pos)
+_OPERATOR_POSITIONS = ("target", "start_position")
+
+
 def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
-    """Reject set points the frames cannot carry (the DBC ranges are the limits)."""
-    ks = protocol.STIFF_CMD.signals
-    k_sig, b_sig = ks[0], ks[1]
-    imp = cfg["impedance"]
-    for key in ("k_high", "k_low", "k_max", "k_min"):
-        if not k_sig.minimum <= imp[key] <= k_sig.maximum:
-            raise ConfigError(f"impedance.{key}: {imp[key]:g} is outside STIFF_CMD.KSet's range "
-                              f"[{k_sig.minimum:g}, {k_sig.maximum:g}] {k_sig.unit}")
-    for key in ("b_high", "b_low", "b_max"):
-        if not b_sig.minimum <= imp[key] <= b_sig.maximum:
-            raise ConfigError(f"impedance.{key}: {imp[key]:g} is outside STIFF_CMD.BSet's range "
-                              f"[{b_sig.minimum:g}, {b_sig.maximum:g}] {b_sig.unit}")
+    """Reject settings the frames cannot carry or that are not safe (one-line :class:`ConfigError`).
+
+    * Every configured value that ends up in a frame (:data:`CARRIED_BY`) lies
+      within that signal's range in the DBC (torque limits: their magnitude).
+    * The halt and safe impedance is soft: stiffness at most the low-impedance
+      mode's (``impedance.k_low``) unless ``limits.allow_stiff_halt = true``.
+    * The handle torque saturation is within the device's limit
+      (``limits.handle_torque <= handle.torque_limit``).
+    * Operator positions lie within HANDLE_STATE.Pos's range.
+    """
+    from .config import get
+
+    for key, (message, name) in CARRIED_BY.items():
+        sig = _signal(protocol, message, name)
+        v = get(cfg, key)
+        if not sig.minimum <= v <= sig.maximum:
+            raise ConfigError(f"{key}: {v:g} is outside {message}.{name}'s range "
+                              f"[{sig.minimum:g}, {sig.maximum:g}] {sig.unit} in {protocol.path.name}")
+    lim, imp = cfg["limits"], cfg["impedance"]
+    if not lim.get("allow_stiff_halt", False):
+        for key, value in (("limits.halt_stiffness", lim["halt_stiffness"]),
+                           ("actuator.safe_stiffness", cfg["actuator"]["safe_stiffness"])):
+            if value > imp["k_low"]:
+                raise ConfigError(f"{key}: {value:g} N m/rad is stiffer than the low-impedance "
+                                  f"mode ({imp['k_low']:g}); a halt must leave the tool soft "
+                                  "(set limits.allow_stiff_halt = true to mean it)")
+    if lim["handle_torque"] > cfg["handle"]["torque_limit"]:
+        raise ConfigError(f"limits.handle_torque: {lim['handle_torque']:g} N m is more than the "
+                          f"handle device's torque_limit ({cfg['handle']['torque_limit']:g} N m)")
+    pos = _signal(protocol, "HANDLE_STATE", "Pos")
+    for profile, params in cfg["operator"].items():
+        if not isinstance(params, dict):
+            continue
+        for key in _OPERATOR_POSITIONS:
+            v = params.get(key)
+            if v is not None and not pos.minimum <= v <= pos.maximum:
+                raise ConfigError(f"operator.{profile}.{key}: {v:g} rad is outside HANDLE_STATE.Pos's "
+                                  f"range [{pos.minimum:g}, {pos.maximum:g}]")
     if protocol.SYNC.cycle_time_s is None:
         raise DbcError(f"{protocol.path.name}: SYNC needs a GenMsgCycleTime (the loop period)")
 

@@ -125,7 +125,21 @@ def make_operator(name: str, params: dict | None = None) -> Operator:
         factory = PROFILES[name]
     except KeyError:
         raise ValueError(f"unknown operator {name!r} (choose from {', '.join(PROFILES)})") from None
+    params = dict(params or {})
+    for key, v in params.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"operator.{name}.{key}: must be a finite number, got {v!r}")
+        if key in _POSITIVE and not v > 0:
+            raise ValueError(f"operator.{name}.{key}: must be > 0, got {v:g}")
+        if key in _NONNEGATIVE and v < 0:
+            raise ValueError(f"operator.{name}.{key}: must be >= 0, got {v:g}")
     try:
-        return factory(**(params or {}))
+        return factory(**params)
     except TypeError as exc:
         raise ValueError(f"operator {name}: {exc}") from None
+
+
+#: parameters that must be > 0 (durations, s; frequencies, Hz) or >= 0 (times from the
+#: run's start, s; arm stiffness N m/rad and damping N m s/rad; the backswing's size, rad)
+_POSITIVE = ("rise_time", "duration", "backswing_time", "strike_time", "sweep_time", "f0", "f1")
+_NONNEGATIVE = ("start", "reaction_time", "arm_stiffness", "arm_damping", "backswing")

@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from ..harness.config import ConfigError, load_config
+from ..harness.parts import protocol_from
 from .common import UsageError, add_bus, add_config, print_json
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
@@ -134,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     if telemetry_wanted and args.jobs != 1:
         raise UsageError("the Rerun options need --jobs 1")
     cfg = load_config(args.config)
+    protocol_from(cfg)  # the settings against the DBC, before the study folder is touched
     if cfg["bus"]["interface"] not in ("inproc", "virtual"):
         raise ConfigError(f"bus.interface: a simulated study runs on inproc or virtual, not "
                           f"{cfg['bus']['interface']!r} (use --bench for a real bus)")
@@ -190,6 +192,7 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
         raise UsageError("--participants and --jobs are for simulated studies; --bench runs "
                          "one --participant")
     cfg = load_config(args.config, {"bus.interface": args.interface, "bus.channel": args.channel})
+    protocol_from(cfg)
     options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces)
     # a signal at a prompt ends the session there; during a block the session's own

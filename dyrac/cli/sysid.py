@@ -10,6 +10,7 @@ from pathlib import Path
 from dyrac.loop.impedance import MODES
 
 from ..harness.config import load_config
+from ..harness.parts import protocol_from
 from .common import UsageError, add_config, print_json
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_path, check_outputs
@@ -72,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     check_outputs([Output("--out", out, "sysid", folder=True)], inputs, args.force)
     check_outputs([Output("--out", png, "png"), Output("--out", csv, "bode")], inputs, args.force)
     cfg = load_config(args.config)
+    protocol_from(cfg)  # the settings against the DBC
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
                       tail=args.tail, resolution=args.resolution)
     results = []

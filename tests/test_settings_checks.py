@@ -1,0 +1,145 @@
+"""Every setting checked against the frame carrying it and for safety; the fault grammar; operators."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import pytest
+
+from dyrac.cli.main import main
+from dyrac.dbc import load_protocol
+from dyrac.hal.faults import FaultSpecError, parse_fault
+from dyrac.harness.config import ConfigError, load_config
+from dyrac.harness.parts import CARRIED_BY, check_against_dbc
+from dyrac.sim_ecu.operators import make_operator
+
+
+@pytest.fixture(scope="module")
+def protocol():
+    return load_protocol()
+
+
+def _checked(over: dict, protocol) -> None:
+    check_against_dbc(load_config(None, over), protocol)
+
+
+@pytest.mark.parametrize("key,value,message", [
+    ("limits.handle_torque", 31.0, "limits.handle_torque: 31 is outside HANDLE_CMD.TorqueCmd's range"),
+    ("handle.torque_limit", 1000.0, "handle.torque_limit: 1000 is outside HANDLE_STATE.Torque's range"),
+    ("limits.halt_stiffness", 500.0, "limits.halt_stiffness: 500 is outside STIFF_CMD.KSet's range"),
+    ("limits.halt_damping", 5.0, "limits.halt_damping: 5 is outside STIFF_CMD.BSet's range"),
+    ("actuator.safe_damping", 50.0, "actuator.safe_damping: 50 is outside STIFF_STATE.B's range"),
+    ("environment.wall_position", 3.5, "environment.wall_position: 3.5 is outside ENV_CFG.WallPos"),
+    ("impedance.b_max", 2.5, "impedance.b_max: 2.5 is outside STIFF_CMD.BSet's range"),
+])
+def test_values_outside_their_signal(protocol, key, value, message) -> None:
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.").replace("(", r"\(")):
+        _checked({key: value}, protocol)
+
+
+def test_every_carried_key_is_a_setting_and_in_range_by_default(protocol) -> None:
+    cfg = load_config()
+    check_against_dbc(cfg, protocol)
+    from dyrac.harness.config import get
+    for key in CARRIED_BY:
+        get(cfg, key)  # each names a real setting
+
+
+def test_halt_and_safe_impedance_must_be_soft(protocol) -> None:
+    for key in ("limits.halt_stiffness", "actuator.safe_stiffness"):
+        with pytest.raises(ConfigError, match=f"{key}: 100 N m/rad is stiffer than the low"):
+            _checked({key: 100.0}, protocol)
+        _checked({key: 100.0, "limits.allow_stiff_halt": True}, protocol)  # said on purpose
+    _checked({"limits.halt_stiffness": 10.0}, protocol)  # as soft as mode L: fine
+
+
+def test_torque_saturation_within_the_device(protocol) -> None:
+    with pytest.raises(ConfigError, match="more than the handle device's torque_limit"):
+        _checked({"limits.handle_torque": 20.0}, protocol)
+    _checked({"limits.handle_torque": 20.0, "handle.torque_limit": 25.0}, protocol)
+
+
+def _run(argv: list[str]) -> tuple[int, str]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    return code, err.getvalue()
+
+
+def test_wall_beyond_the_frame_is_refused_not_clamped() -> None:
+    code, err = _run(["sim", "--wall", "4", "--duration", "0.01"])
+    assert code == 2 and "ENV_CFG.WallPos" in err and len(err.splitlines()) == 1
+
+
+def test_nan_and_inf_options(tmp_path: Path) -> None:
+    for argv in (["sim", "--duration", "nan"], ["sim", "--wall", "nan", "--duration", "0.01"],
+                 ["busload", "--limit", "nan"], ["sysid", "--tail", "inf", "--out", str(tmp_path)],
+                 ["replay", "x.blf", "--interface", "virtual", "--channel", "c", "--speed", "inf"]):
+        code, err = _run(argv)
+        assert code == 2, (argv, err)
+        assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("spec,message", [
+    ("drop:JOINT_CMD@nan", "must be a finite number"),
+    ("drop:JOINT_CMD@1-nan", "must be a finite number"),
+    ("drop:JOINT_CMD@inf", "must be a finite number"),
+    ("drop:JOINT_CMD,every=nan", "every must be an integer"),
+    ("drop:JOINT_CMD,every=inf", "every must be an integer"),
+    ("drop:JOINT_CMD,every=1.5", "every must be an integer"),
+    ("drop:JOINT_CMD,every=2,every=3", "option 'every' given twice"),
+    ("delay:JOINT_CMD,ms=nan", "must be a finite number"),
+    ("delay:JOINT_CMD,ms=1e9", "ms must be > 0 and <= 10000"),
+    ("babble:0x050,rate=1000000000", "rate must be 1..100"),
+    ("flip:JOINT_CMD,bit=56", "bit must be 0..55"),
+    ("flip:JOINT_CMD,bit=-1", "bit must be 0..55"),
+    ("drop:0x123", "id 0x123 is not a message"),
+    ("masquerade:JOINT_CMD,as=0x555", "id 0x555 is not a message"),
+    ("masquerade:JOINT_CMD,as=JOINT_CMD", "never acts"),
+    ("drop:JOINT_CMD,node=actuator", "JOINT_CMD is sent by loop, never by actuator"),
+    ("drop:HANDLE_STATE,node=loop", "never by loop"),
+])
+def test_fault_grammar_refuses(protocol, spec, message) -> None:
+    with pytest.raises(FaultSpecError, match=message):
+        parse_fault(spec, protocol)
+
+
+def test_fault_grammar_accepts(protocol) -> None:
+    for spec in ("drop:JOINT_CMD@1.0-1.2", "babble:0x050@2-2.2,rate=50", "drop:JOINT_CMD@1-inf",
+                 "flip:HANDLE_STATE@0.5-2,every=10", "masquerade:JOINT_CMD@1-1.1,as=STIFF_CMD",
+                 "delay:JOINT_STATE@1-2,ms=3", "drop:*@1", "flip:JOINT_CMD,bit=55"):
+        parse_fault(spec, protocol)
+
+
+@pytest.mark.parametrize("name,params,message", [
+    ("step", {"rise_time": -0.1}, "operator.step.rise_time: must be > 0"),
+    ("step", {"start": -1.0}, "operator.step.start: must be >= 0"),
+    ("reach", {"arm_stiffness": -40.0}, "operator.reach.arm_stiffness: must be >= 0"),
+    ("strike", {"strike_time": 0.0}, "operator.strike.strike_time: must be > 0"),
+    ("hold", {"arm_damping": float("nan")}, "operator.hold.arm_damping: must be a finite number"),
+    ("chirp", {"f0": float("inf")}, "operator.chirp.f0: must be a finite number"),
+])
+def test_operator_parameters(name, params, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        make_operator(name, params)
+
+
+def test_operator_parameters_in_configuration(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    p.write_text("[operator.reach]\nreaction_time = -0.2\n")
+    code, err = _run(["sim", "--config", str(p), "--operator", "reach", "--duration", "0.01"])
+    assert code == 2 and "operator.reach.reaction_time: must be >= 0" in err
+    p.write_text("[operator.strike]\ntarget = 7.0\n")
+    code, err = _run(["sim", "--config", str(p), "--operator", "strike", "--duration", "0.01"])
+    assert code == 2 and "operator.strike.target: 7 rad is outside HANDLE_STATE.Pos" in err
+
+
+def test_experiment_refuses_before_touching_the_folder(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    p.write_text("[limits]\nhalt_stiffness = 80.0\n")
+    out = tmp_path / "study"
+    code, err = _run(["experiment", "--config", str(p), "--out", str(out), "--participants", "1"])
+    assert code == 2 and "stiffer than the low-impedance mode" in err
+    assert not out.exists()

@@ -119,5 +119,5 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
         raise BusError(f"{p}: unknown log format {p.suffix!r} (use one of {', '.join(FORMATS)})")
     try:
         yield from can.LogReader(str(p))
-    except (ValueError, OSError) as exc:
-        raise BusError(f"{p}: cannot read log: {exc}") from None
+    except Exception as exc:  # python-can's readers raise what their parsers raise (struct, zlib, ...)
+        raise BusError(f"{p}: cannot read log: {type(exc).__name__}: {exc}") from None

@@ -158,6 +158,10 @@ def read_toml(path: str | Path, kind: str = "configuration") -> dict[str, Any]:
         raise ConfigError(f"{p}: is a folder, not a {kind} file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:

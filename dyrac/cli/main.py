@@ -35,9 +35,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_parser: list[argparse.ArgumentParser] = []  # built once per process (in-process callers)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     clear_interrupt()
-    parser = build_parser()
+    if not _parser:
+        _parser.append(build_parser())
+    parser = _parser[0]
     args = parser.parse_args(argv)
     try:
         # SIGTERM as SIGINT everywhere (status 143); commands that stop cleanly install their own

@@ -104,12 +104,20 @@ def fast_and_contained():
 
 # -- a case ------------------------------------------------------------------------------
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
-    out = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for name in filenames + dirnames:
-            p = Path(dirpath) / name
-            st_ = p.lstat()
-            out[str(p.relative_to(root))] = (st_.st_size if p.is_file() else -1, st_.st_mtime_ns)
+    """relative path -> (size, or -1 for a folder; mtime in ns)."""
+    out: dict[str, tuple[int, int]] = {}
+    stack = [(str(root), "")]
+    while stack:
+        top, rel = stack.pop()
+        with os.scandir(top) as it:
+            for e in it:
+                name = rel + e.name
+                st_ = e.stat(follow_symlinks=False)
+                if e.is_dir(follow_symlinks=False):
+                    out[name] = (-1, st_.st_mtime_ns)
+                    stack.append((e.path, name + os.sep))
+                else:
+                    out[name] = (st_.st_size, st_.st_mtime_ns)
     return out
 
 

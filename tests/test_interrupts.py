@@ -30,3 +30,86 @@ def test_raise_mode() -> None:
         with stop_on_signals(raise_=True):
             os.kill(os.getpid(), signal.SIGTERM)
     assert interrupted_status() == 143
+
+
+# -- the commands, as processes -----------------------------------------------------------
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+DYRAC = [sys.executable, "-c", "import sys; from dyrac.cli.main import main; sys.exit(main(sys.argv[1:]))"]
+
+
+def _stop(proc: subprocess.Popen, sig: int, after: float) -> tuple[str, str]:
+    time.sleep(after)
+    proc.send_signal(sig)
+    try:
+        return proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_replay_ends_with_the_signal_status(tmp_path: Path, sig: int) -> None:
+    log = tmp_path / "slow.asc"
+    lines = ["date Tue Dec 15 20:30:49.120 2026", "base hex  timestamps absolute",
+             "internal events logged", "Begin Triggerblock"]
+    lines += [f"   {t:.6f} 1  100             Tx   d 2 00 01" for t in (0.0, 0.1, 30.0)]
+    log.write_text("\n".join(lines + ["End TriggerBlock"]) + "\n")
+    proc = subprocess.Popen(DYRAC + ["replay", str(log), "--interface", "virtual", "--channel",
+                                     f"replay-{os.getpid()}-{int(sig)}", "--classic"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "onto virtual" in proc.stderr.readline()
+    _, err = _stop(proc, sig, 0.5)  # waiting for the frame at 30 s
+    assert proc.returncode == 128 + sig, err
+    assert f"2 frames sent, 0 error frames skipped, interrupted ({signal.Signals(sig).name})" in err
+    assert "Traceback" not in err
+
+
+def test_sim_ecu_sigint(tmp_path: Path) -> None:
+    proc = subprocess.Popen(DYRAC + ["sim-ecu", "--interface", "virtual", "--channel", f"ecu-{os.getpid()}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "dyrac sim-ecu:" in proc.stderr.readline()
+    _, err = _stop(proc, signal.SIGINT, 0.2)
+    assert proc.returncode == 130 and "interrupted (SIGINT)" in err and "Traceback" not in err
+
+
+def test_sysid_interrupted_writes_nothing_half(tmp_path: Path) -> None:
+    out = tmp_path / "sysid"
+    out.mkdir()
+    (out / "bode.csv").write_text("f_hz,H_z_mag\n1,2\n")  # a previous result
+    proc = subprocess.Popen(DYRAC + ["sysid", "--mode", "H", "L", "--sweep-time", "60", "--out", str(out),
+                                     "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert "mode H" in proc.stderr.readline()
+    outp, err = _stop(proc, signal.SIGTERM, 0.5)
+    assert proc.returncode == 143, err
+    s = json.loads(outp)
+    assert s["interrupted"] is True and s["stop_reason"] == "interrupted (SIGTERM)"
+    assert (out / "bode.csv").read_text() == "f_hz,H_z_mag\n1,2\n"
+    assert sorted(p.name for p in out.iterdir()) == ["bode.csv"]
+
+
+def test_experiment_sigint_json(tmp_path: Path) -> None:
+    protocol = tmp_path / "tiny.toml"
+    protocol.write_text('[task_switch]\norders = [["PA", "DA", "PA", "DA", "PA", "DA"]]\n')
+    out = tmp_path / "study"
+    argv = DYRAC + ["experiment", "--protocol", str(protocol), "--out", str(out), "--participants", "1",
+                    "--phases", "task_switch", "--trials-per-block", "1", "--quiet", "--json"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and proc.poll() is None:  # until the first block is on disk
+        if (out / "blocks.csv").exists() and len((out / "blocks.csv").read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.02)
+    outp, err = _stop(proc, signal.SIGINT, 0.0)
+    if proc.returncode == 0:
+        pytest.skip("the study finished before the interruption landed")
+    assert proc.returncode == 130, err
+    s = json.loads(outp)
+    assert s["interrupted"] is True and s["stop_reason"] == "interrupted (SIGINT)"
+    assert s["blocks_run"] >= 1
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and json.loads(again.stdout)["blocks_skipped"] == s["blocks_run"]

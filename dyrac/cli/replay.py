@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         bus = open_bus(BusConfig(interface=args.interface, channel=args.channel, fd=not args.classic))
         sent = skipped = 0
+        print(f"dyrac replay: {args.file} onto {args.interface} {args.channel}", file=sys.stderr,
+              flush=True)
         try:
             t0_log, t0 = first.timestamp, time.perf_counter()
             for msg in _chain(first, frames):

@@ -81,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             for mode in modes:
                 ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
+                print(f"dyrac sysid: mode {mode}: {ex.sweep_time + ex.tail:g} s of bench time",
+                      file=sys.stderr, flush=True)
                 try:
                     results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
                 except SysidError as exc:

@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     png, csv = out / "bode.png", out / "bode.csv"
     inputs = [("configuration", args.config)]
     check_outputs([Output("--out", out, "sysid", folder=True)], inputs, args.force)
-    check_outputs([Output("--out", png, "png"), Output("--out", csv, "bode")], inputs, args.force)
+    if out.is_dir():  # the files in it (a new folder is created after the run)
+        check_outputs([Output("--out", png, "png"), Output("--out", csv, "bode")], inputs, args.force)
     cfg = load_config(args.config)
     protocol_from(cfg)  # the settings against the DBC
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,

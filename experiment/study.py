@@ -59,6 +59,9 @@ class StudySummary:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     per_block: list[tuple[str, float, float]] = field(default_factory=list)
+    #: a KeyboardInterrupt (Ctrl-C, or a signal handler raising it) ended the run early;
+    #: the blocks finished are on disk, the one running is run again on resume
+    interrupted: bool = False
 
     @property
     def realtime_factor(self) -> float:
@@ -230,8 +233,14 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         raise ValueError(f"engine must be batch or bus, got {options.engine!r}")
     if telemetry is not None and options.jobs != 1:
         raise ValueError("telemetry needs one process (jobs 1)")
-    store = StudyDir(out)
-    store.open(study_meta(cfg, protocol, options, "sim"))
+    with StudyDir(out) as store:
+        store.open(study_meta(cfg, protocol, options, "sim"))
+        return _run_study(store, cfg, protocol, options, progress, telemetry)
+
+
+def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, options: StudyOptions,
+               progress: bool | TextIO,
+               telemetry: Callable[[int, BlockSpec], Any] | None) -> StudySummary:
     done = store.done_blocks()
     people = {p: Participant.draw(p, options.seed) for p in options.participants}
     store.write_participants([people[p].as_dict() for p in options.participants])
@@ -267,58 +276,61 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
     learners = _learners(store, people, protocol, options, done)
-    if options.engine == "batch" and telemetry is None:
-        # each participant a chain of blocks (it learns from block to block), the chains side
-        # by side in batches of batch_width participants, each batch a task for a process;
-        # written in plan order as batches finish
-        per: dict[int, list[int]] = {}
-        for i, (p, _, _) in enumerate(todo):
-            per.setdefault(p, []).append(i)
-        chains = []
-        for p, idx in per.items():
-            chains.append([(i, todo[i][2], people[p], options.seed, args_of(p, todo[i][2])[-1],
-                            learners[p]) for i in idx])
-        # as many batches as processes (at least), none wider than batch_width
-        n = max(options.jobs, -(-len(chains) // options.batch_width))
-        groups = [chains[k * len(chains) // n:(k + 1) * len(chains) // n] for k in range(n)]
-        tasks = [(cfg, protocol.raw, g, options.batch_width) for g in groups if g]
+    try:
+        if options.engine == "batch" and telemetry is None:
+            # each participant a chain of blocks (it learns from block to block), the chains side
+            # by side in batches of batch_width participants, each batch a task for a process;
+            # written in plan order as batches finish
+            per: dict[int, list[int]] = {}
+            for i, (p, _, _) in enumerate(todo):
+                per.setdefault(p, []).append(i)
+            chains = []
+            for p, idx in per.items():
+                chains.append([(i, todo[i][2], people[p], options.seed, args_of(p, todo[i][2])[-1],
+                                learners[p]) for i in idx])
+            # as many batches as processes (at least), none wider than batch_width
+            n = max(options.jobs, -(-len(chains) // options.batch_width))
+            groups = [chains[k * len(chains) // n:(k + 1) * len(chains) // n] for k in range(n)]
+            tasks = [(cfg, protocol.raw, g, options.batch_width) for g in groups if g]
 
-        def take(out: list) -> None:
-            for i, records, sim, wall in out:
-                p, g, spec = todo[i]
+            def take(out: list) -> None:
+                for i, records, sim, wall in out:
+                    p, g, spec = todo[i]
+                    record(p, g, spec, records, sim, wall)
+
+            if options.jobs == 1:
+                for t in tasks:
+                    take(_work_batch(t))
+            else:
+                ctx = multiprocessing.get_context("spawn")
+                with ctx.Pool(options.jobs) as pool:
+                    for out in pool.imap(_work_batch, tasks, chunksize=1):
+                        take(out)
+        elif options.jobs == 1:
+            for p, g, spec in todo:
+                if telemetry is None:
+                    records, sim, wall = _work(args_of(p, spec), learners[p])
+                else:
+                    records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
+                                                             telemetry(p, spec), args_of(p, spec)[-1],
+                                                             learners[p])
                 record(p, g, spec, records, sim, wall)
-
-        if options.jobs == 1:
-            for t in tasks:
-                take(_work_batch(t))
         else:
+            # one participant per worker task (its blocks depend on each other); written in plan
+            # order, so the files come out as with one process; on any error or an interruption
+            # the workers are terminated at once (finished participants are on disk)
+            per: dict[int, list[tuple[int, BlockSpec]]] = {}
+            for p, g, spec in todo:
+                per.setdefault(p, []).append((g, spec))
+            jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(options.jobs) as pool:
-                for out in pool.imap(_work_batch, tasks, chunksize=1):
-                    take(out)
-    elif options.jobs == 1:
-        for p, g, spec in todo:
-            if telemetry is None:
-                records, sim, wall = _work(args_of(p, spec), learners[p])
-            else:
-                records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                         telemetry(p, spec), args_of(p, spec)[-1],
-                                                         learners[p])
-            record(p, g, spec, records, sim, wall)
-    else:
-        # one participant per worker task (its blocks depend on each other); written in plan
-        # order, so the files come out as with one process; on any error or an interruption
-        # the workers are terminated at once (finished participants are on disk)
-        per: dict[int, list[tuple[int, BlockSpec]]] = {}
-        for p, g, spec in todo:
-            per.setdefault(p, []).append((g, spec))
-        jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(options.jobs) as pool:
-            results = pool.imap(_work_participant, jobs, chunksize=1)
-            for (p, blocks), outs in zip(per.items(), results):
-                for (g, spec), (records, sim, wall) in zip(blocks, outs):
-                    record(p, g, spec, records, sim, wall)
+                results = pool.imap(_work_participant, jobs, chunksize=1)
+                for (p, blocks), outs in zip(per.items(), results):
+                    for (g, spec), (records, sim, wall) in zip(blocks, outs):
+                        record(p, g, spec, records, sim, wall)
+    except KeyboardInterrupt:
+        summary.interrupted = True
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 

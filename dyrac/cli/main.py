@@ -13,6 +13,7 @@ from dyrac.telemetry import TelemetryError
 from ..harness.config import ConfigError
 from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sweep, sysid
 from .common import UsageError
+from .interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
 
 SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, sweep, analyze)
 
@@ -34,19 +35,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_parser: list[argparse.ArgumentParser] = []  # built once per process (in-process callers)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    clear_interrupt()
+    if not _parser:
+        _parser.append(build_parser())
+    parser = _parser[0]
     args = parser.parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        # SIGTERM as SIGINT everywhere (status 143); commands that stop cleanly install their own
+        with stop_on_signals(raise_=True):
+            return int(args.run(args) or 0)
     except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError) as exc:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        status = interrupted_status()
         print(f"dyrac {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return status
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # a file or device the run needs: one line, not a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dyrac {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -149,14 +149,16 @@ def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
-def _work_batch(args: tuple) -> list[tuple[int, list, float, float]]:
+def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None = None
+                ) -> list[tuple[int, list, float, float]]:
     """Participants' blocks on the batch simulator (in a worker process or in this one).
 
     ``args``: (cfg, protocol, chains, width); a chain is one participant's remaining blocks
     in order, with its learner: [(index, spec, person, seed, trace path, learner), ...].
     The chains run side by side, each chain's blocks one after the other. Returns (index,
     records, bench time, wall time) per block in the order given; a block's wall time is
-    its share of the whole by bench time (the blocks ran together).
+    its share of the whole by bench time (the blocks ran together). In this process,
+    ``on_block(index, records, bench time)`` is also told of every block as it ends.
     """
     from .batch import BlockJob, run_chains
 
@@ -179,6 +181,8 @@ def _work_batch(args: tuple) -> list[tuple[int, list, float, float]]:
         if path is not None and run.trace is not None and run.records:
             save_trace(Path(path), run.trace, run.records, period)
         got[run.job.key] = (run.records, run.sim_time_s)
+        if on_block is not None:
+            on_block(run.job.key, run.records, run.sim_time_s)
 
     run_chains(cfg, protocol, jobs, width=width, on_done=done)
     wall = time.perf_counter() - t0
@@ -299,8 +303,24 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                     record(p, g, spec, records, sim, wall)
 
             if options.jobs == 1:
+                # in this process: each block written as soon as every block before it in
+                # the plan is (one participant's blocks end in plan order)
+                pending: dict[int, tuple[list, float, float]] = {}
+                state = {"next": 0, "t": time.perf_counter()}
+
+                def on_block(i: int, records: list, sim: float) -> None:
+                    now = time.perf_counter()
+                    pending[i] = (records, sim, now - state["t"])
+                    state["t"] = now
+                    while state["next"] in pending:
+                        j = state["next"]
+                        rec, sim_j, wall_j = pending.pop(j)
+                        p, g, spec = todo[j]
+                        record(p, g, spec, rec, sim_j, wall_j)
+                        state["next"] += 1
+
                 for t in tasks:
-                    take(_work_batch(t))
+                    _work_batch(t, on_block)
             else:
                 ctx = multiprocessing.get_context("spawn")
                 with ctx.Pool(options.jobs) as pool:

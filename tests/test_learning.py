@@ -83,7 +83,7 @@ def test_the_score_is_what_the_screen_showed():
 
 def test_learning_ability_varies_and_some_barely_learn():
     rates = np.array([Participant.draw(p, 1).learning_rate for p in range(1, 25)])
-    assert rates.min() < 0.1 and rates.max() > 2 * rates.mean() / 2
+    assert rates.min() < 0.05 and rates.max() > 0.6  # from barely learning to quick learners
     assert len(set(np.round(rates, 6))) > 20
 
 

@@ -73,7 +73,7 @@ def bench_controller(n: int) -> dict:
     out = {}
     for mode in ("H", "L", "A"):
         ctl = make_controller(cfg, mode)
-        m = Measurements(0.1, 2.5, 0.09, 0.08, 2.0, 0.5, 50.0, 0.3)
+        m = Measurements(0.1, 2.5, 0.4, 0.09, 0.08, 2.0, 0.5, 50.0, 0.3)
         s = ctl.initial_state(m)
         out[mode] = best_of(lambda: ctl.update(s, m, 1.0, 0.001), n) * 1e6
     return out

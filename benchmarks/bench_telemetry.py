@@ -60,7 +60,8 @@ def one_run(cfg: dict, seconds: float, variant: str, interval: float, folder: Pa
         tele.show_sim_task(cfg)
     with SimRig(cfg) as bench:
         c0 = time.thread_time()
-        result = bench.run(cfg, seconds, trace=trace, observer=tele.attach if tele else None)
+        result = bench.run(cfg, seconds, trace=trace,
+                           listeners=[tele.listener] if tele else ())
         loop_cpu = time.thread_time() - c0
     if tele is not None:
         tele.finish(result)
@@ -117,11 +118,10 @@ def bench_realtime(seconds: float, interval: float) -> dict:
             with SimRig(cfg) as bench:
                 period = bench.master.period
                 clock = RealTimeClock(period, cfg["loop"]["spin"])
+                listeners = [Trace()] + ([tele.listener] if tele is not None else [])
                 loop = TeleopLoop(bench.master, make_controller(cfg), clock,
-                                  loop_settings(cfg, realtime=True), Trace(),
+                                  loop_settings(cfg, realtime=True), listeners,
                                   after_sync=bench.service_nodes)
-                if tele is not None:
-                    tele.attach(loop)
                 result = loop.run(round(seconds / period))
             if tele is not None:
                 tele.finish(result)

@@ -51,7 +51,8 @@ def main() -> int:
     observed = {}
 
     def observer(loop) -> None:
-        # measure SYNC -> last state frame per cycle from the loop's own kernel timestamps
+        # instruments the master's sync and read (a benchmark's probe, not a listener): measures
+        # SYNC -> last state frame per cycle from the loop's own kernel timestamps
         master = loop.master
         real_sync, real_read = master.sync, master.read
 
@@ -59,12 +60,12 @@ def main() -> int:
             observed["t_sync"] = time.time()
             real_sync(cycle)
 
-        def read(timeout=0.0):
-            missing = real_read(timeout)
-            if not missing:
+        def read(cycle, timeout=0.0):
+            reading = real_read(cycle, timeout)
+            if not reading.missing:
                 last = max(rx.timestamp for rx in master.cyclic_inputs)
                 rtt.append(last - observed["t_sync"])
-            return missing
+            return reading
 
         master.sync, master.read = sync, read
 

@@ -7,8 +7,8 @@ self-adapting (A) tool impedance. This package makes it runnable end to end:
   gain, computed on the fly (one update per loop cycle);
 * :mod:`dyrac.experiment.study_protocol` (and ``study_protocol.toml``): conditions, phases,
   the Latin-square and group orders, target positions, task timing;
-* :mod:`dyrac.experiment.task`: one block inside the 1 kHz loop (the loop's
-  ``on_cycle`` hook): the participant's screen as events, the wall, the
+* :mod:`dyrac.experiment.task`: one block inside the 1 kHz loop (a loop
+  listener): the participant's screen as events, the wall, the
   measures, the trial records;
 * :mod:`dyrac.experiment.operators`: synthetic participants (arm impedance,
   intent, reaction and visual delays, closed-loop reaching, strikes);

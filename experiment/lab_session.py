@@ -7,7 +7,7 @@ Before every block the console names the block and asks the participant to
 bring the handle to zero and press Enter when ready (the paper's key press
 before the first trial of a block; ``s`` skips the block, ``q`` ends the
 session). The block then runs exactly as in simulation
-(:class:`dyrac.experiment.task.BlockTask` as the loop's ``on_cycle``): it waits for
+(:class:`dyrac.experiment.task.BlockTask` as a listener of the loop): it waits for
 the handle at zero, runs the trials, computes each measure on the fly and
 shows the result after each trial (the Rerun task view with ``--viewer`` or
 ``--connect``, and the console).
@@ -34,12 +34,12 @@ from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from dyrac.harness.rig import BusRig
-from dyrac.loop.runner import RunResult, TeleopLoop
-from dyrac.loop.trace import Trace
+from dyrac.loop.runner import RunResult
+from dyrac.loop.trace import CycleRow, Trace
 
 from .study_protocol import BlockSpec, StudyProtocol
 from .store import StudyDir, save_trace
-from .study import StudyOptions, cfg_period, study_meta
+from .study import StudyOptions, study_meta
 from .task import INSTRUCTIONS, BlockTask, TaskEvent, TrialRecord
 
 
@@ -93,11 +93,8 @@ def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, tra
         from .display import TaskViewListener
         task.listeners.append(TaskViewListener(session.task, f"P{participant:02d}"))
 
-    def attach(loop: TeleopLoop) -> None:
-        loop.on_cycle = task.on_cycle
-        task.set_wall = loop.master.set_environment
-        if session is not None:
-            session.attach(loop)
+    task.set_wall = rig.master.set_environment
+    extra = [task] + ([session.listener] if session is not None else [])
 
     def on_signal(signum: int, frame: object) -> None:
         stop.set()
@@ -108,7 +105,7 @@ def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, tra
     result = None
     try:
         result = rig.run(cfg, task.max_duration(), mode=mode, trace=trace,
-                         stop=lambda: task.done() or stop.is_set(), observer=attach)
+                         stop=lambda: task.done() or stop.is_set(), listeners=extra)
     finally:
         for s, h in handlers.items():
             signal.signal(s, h)
@@ -128,7 +125,7 @@ def block_prompt(spec: BlockSpec, first_trial: int) -> str:
 def run_lab_session(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol, participant: int,
                       options: StudyOptions, prompt: Callable[[str], str] = input,
                       listeners: list[Callable[[TaskEvent], None]] | None = None,
-                      observers: list[Callable[[tuple[float, ...]], None]] | None = None,
+                      observers: list[Callable[[CycleRow], None]] | None = None,
                       telemetry: Callable[[int, BlockSpec], Any] | None = None,
                       realtime: bool = True, console: TextIO | None = None) -> SessionSummary:
     """Run (or resume) ``participant``'s plan on the configured bus with a person.
@@ -160,7 +157,7 @@ def run_lab_session(out: str | Path, cfg: dict[str, Any], protocol: StudyProtoco
 def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol,
              participant: int, group: int, options: StudyOptions, prompt: Callable[[str], str],
              listeners: list[Callable[[TaskEvent], None]] | None,
-             observers: list[Callable[[tuple[float, ...]], None]] | None,
+             observers: list[Callable[[CycleRow], None]] | None,
              telemetry: Callable[[int, BlockSpec], Any] | None, done: set,
              summary: SessionSummary, out_stream: TextIO) -> None:
     stop = threading.Event()
@@ -198,7 +195,7 @@ def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyP
         summary.trials += writer.written
         if options.traces and task.records and result is not None:
             name = f"{spec.key}_from{first}" if first > 1 else spec.key
-            save_trace(store.trace_path(participant, name), trace, task.records, cfg_period(cfg))
+            save_trace(store.trace_path(participant, name), trace, task.records, rig.master.period)
         if task.error is not None:
             raise RuntimeError(f"{spec.key}: the task failed: {task.error}") from task.error
         if stop.is_set():

@@ -121,10 +121,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dyrac.loop.trace import COLUMNS
+from dyrac.loop.trace import CycleRow
 from dyrac.sim_ecu.operators import Operator
-
-_I_T, _I_TOOL = COLUMNS.index("t"), COLUMNS.index("tool_pos")
 
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
@@ -304,9 +302,9 @@ class SyntheticOperator:
         p = self.p
         return max(0.12, p.reaction_time + self._rng.normal(0.0, p.reaction_jitter))
 
-    def observe(self, row: tuple[float, ...]) -> None:
+    def observe(self, row: CycleRow) -> None:
         """One loop cycle's row: the cursor (tool position) enters the eye."""
-        t, tool = row[_I_T], row[_I_TOOL]
+        t, tool = row.t, row.tool_pos
         d = self._delay
         if len(d) == d.maxlen:
             seen = d[0]

@@ -4,7 +4,7 @@ Each block runs on a fresh :class:`dyrac.harness.rig.SimRig` (the handle and the
 actuator start at rest at the zero position, where the paper's participants
 brought the handle before every block) with the block's impedance mode, the
 participant's arm on the handle and the block's :class:`~dyrac.experiment.task.BlockTask`
-as the loop's ``on_cycle`` hook. Lockstep time makes a block a pure function
+as one of the loop's listeners. Lockstep time makes a block a pure function
 of (configuration, protocol, participant, seed, block): the same inputs give
 the same trials, in any process, in any order.
 """
@@ -14,9 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from dyrac.harness.rig import SimRig
+from dyrac.dbc import Protocol
 from dyrac.harness.parts import protocol_from
-from dyrac.loop.runner import RunResult, TeleopLoop
+from dyrac.harness.rig import SimRig
+from dyrac.loop.listener import LoopListener
+from dyrac.loop.runner import RunResult
 from dyrac.loop.trace import Trace
 
 from .operators import Participant, SyntheticOperator, trial_rng
@@ -29,6 +31,7 @@ class BlockOutcome:
     records: list[TrialRecord]
     result: RunResult
     trace: Trace | None
+    period: float  #: s, the loop's cycle period (the DBC's SYNC cycle time)
 
 
 class BlockFailed(RuntimeError):
@@ -37,30 +40,26 @@ class BlockFailed(RuntimeError):
 
 def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
               seed: int, listeners: list[Listener] | None = None,
-              record_trace: bool = True,
-              observer: Callable[[TeleopLoop], None] | None = None) -> BlockOutcome:
+              record_trace: bool = True, telemetry: LoopListener | None = None,
+              dbc: Protocol | None = None) -> BlockOutcome:
     """Run ``spec`` with ``person`` in lockstep; the block's trial records and its trace.
 
     :param listeners: also told every task event (a task view, a console).
-    :param observer: called with the loop just before it runs (telemetry attaches there;
-        it needs the trace, so ``record_trace`` is forced on).
+    :param telemetry: a listener of the loop beside the task (the Rerun consumer).
+    :param dbc: the compiled DBC (compiled from ``cfg`` when not given).
     """
     phase_index = PHASES.index(spec.phase)
-    period = protocol_from(cfg).SYNC.cycle_time_s
+    dbc = dbc if dbc is not None else protocol_from(cfg)
+    period = dbc.SYNC.cycle_time_s
     op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
                            lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial))
-    with SimRig(cfg, op.operator) as bench:
+    with SimRig(cfg, op.operator, protocol=dbc) as bench:
         task = BlockTask(spec, protocol, bench.master.set_environment,
                          listeners=[op.on_event, *(listeners or [])], observers=[op.observe])
-        trace = Trace() if (record_trace or observer is not None) else None
+        trace = Trace() if record_trace else None
         duration = task.max_duration()
-
-        def attach(loop: TeleopLoop) -> None:
-            loop.on_cycle = task.on_cycle
-            if observer is not None:
-                observer(loop)
-
-        result = bench.run(cfg, duration, mode=spec.mode, trace=trace, observer=attach,
+        extra = [task] + ([telemetry] if telemetry is not None else [])
+        result = bench.run(cfg, duration, mode=spec.mode, trace=trace, listeners=extra,
                            stop=task.done)
     if task.error is not None:
         raise BlockFailed(f"{spec.key}: {type(task.error).__name__}: {task.error}") from task.error
@@ -68,4 +67,4 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
         raise BlockFailed(f"{spec.key}: the loop stopped: {result.stop_reason}")
     if not task.done():
         raise BlockFailed(f"{spec.key}: the block did not finish in {duration:g} s")
-    return BlockOutcome(task.records, result, trace)
+    return BlockOutcome(task.records, result, trace, period)

@@ -41,7 +41,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from dyrac.loop.trace import COLUMNS, Trace
+from dyrac.loop.trace import Trace
 
 from .task import TrialRecord
 
@@ -221,10 +221,9 @@ class StudyDir:
 
 def save_trace(path: Path, trace: Trace, records: list[TrialRecord], period: float) -> None:
     """One block's trace (see the module's layout), written atomically."""
-    a = trace.array()
-    idx = [COLUMNS.index(c) for c in TRACE_COLUMNS]
-    data = {c: a[:, i].astype(np.float32) for c, i in zip(TRACE_COLUMNS, idx)}
-    data["t0"] = np.array(a[0, COLUMNS.index("t")] if len(a) else 0.0)
+    cols = trace.as_dict()
+    data = {c: cols[c].astype(np.float32) for c in TRACE_COLUMNS}
+    data["t0"] = np.array(cols["t"][0] if len(cols["t"]) else 0.0)
     data["period"] = np.array(period)
     data["trial"] = np.array([r.trial for r in records], dtype=np.int16)
     data["target"] = np.array([r.target for r in records])

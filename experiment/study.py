@@ -129,15 +129,24 @@ def _work(args: tuple) -> tuple[list, float, float]:
     cfg, raw, spec, person, seed, trace_path = args
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
-    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None)
+    out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
+                    dbc=_compiled_dbc(cfg))
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
-def cfg_period(cfg: dict[str, Any]) -> float:
+_DBC: dict[str, Any] = {}  # the compiled DBC of this process, by the configuration's DBC path
+
+
+def _compiled_dbc(cfg: dict[str, Any]) -> Any:
+    """The DBC compiled once per process (a worker process compiles its own, once)."""
     from dyrac.harness.parts import protocol_from
-    return protocol_from(cfg).SYNC.cycle_time_s
+
+    key = str(cfg["bus"]["dbc"] or "")
+    if key not in _DBC:
+        _DBC[key] = protocol_from(cfg)
+    return _DBC[key]
 
 
 def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol,
@@ -220,10 +229,10 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
     try:
         out = run_block(cfg, protocol, spec, person, options.seed,
                         listeners=[TaskViewListener(session.task, f"P{person.number:02d}")],
-                        record_trace=True, observer=session.attach)
+                        record_trace=True, telemetry=session.listener, dbc=_compiled_dbc(cfg))
         result = out.result
     finally:
         session.finish(result)
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0

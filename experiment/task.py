@@ -1,8 +1,8 @@
 """One block of the study inside the 1 kHz loop: targets, the wall, measures, results.
 
-:class:`BlockTask` is the loop's ``on_cycle`` hook (:class:`dyrac.loop.runner.TeleopLoop`)
-for one block. Every cycle it gets the cycle's row (bench time, handle and
-tool state), advances the block's script, feeds the trial's measure
+:class:`BlockTask` is one of the loop's listeners (:class:`dyrac.loop.listener.LoopListener`)
+for one block. Every cycle it gets the cycle's :class:`~dyrac.loop.trace.CycleRow`
+(bench time, handle and tool state), advances the block's script, feeds the trial's measure
 (:mod:`dyrac.experiment.measures`) and, at each step of the script, tells its
 listeners with a :class:`TaskEvent`: what the participant's screen shows
 (target ring, start marker or box, the instruction line, the result line).
@@ -37,13 +37,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from dyrac.loop.trace import COLUMNS
+from dyrac.loop.listener import LoopListener
+from dyrac.loop.trace import CycleRow
 
 from .measures import DynamicMeasure, DynamicResult, PrecisionMeasure, PrecisionResult
 from .study_protocol import BlockSpec, StudyProtocol
 
-I_T, I_HP, I_HV, I_TP, I_TV = (COLUMNS.index(c) for c in
-                               ("t", "handle_pos", "handle_vel", "tool_pos", "tool_vel"))
 ZERO_TOLERANCE = 0.03  #: rad: "the handle at the zero position"
 
 #: the paper's instruction lines (its figure of the user interface), shown with each target
@@ -140,8 +139,8 @@ class TaskEvent:
 Listener = Callable[[TaskEvent], None]
 
 
-class BlockTask:
-    """The script of one block, run from the loop's ``on_cycle``.
+class BlockTask(LoopListener):
+    """The script of one block, a listener of the loop (give it to ``Rig.run(listeners=...)``).
 
     :param spec: the block.
     :param protocol: task timing and thresholds.
@@ -157,7 +156,7 @@ class BlockTask:
     def __init__(self, spec: BlockSpec, protocol: StudyProtocol,
                  set_wall: Callable[[float, bool], None],
                  listeners: list[Listener] | None = None,
-                 observers: list[Callable[[tuple[float, ...]], None]] | None = None,
+                 observers: list[Callable[[CycleRow], None]] | None = None,
                  first_trial: int = 1) -> None:
         self.spec = spec
         self.protocol = protocol
@@ -201,7 +200,7 @@ class BlockTask:
             fn(ev)
 
     # -- the cycle --------------------------------------------------------------------
-    def on_cycle(self, row: tuple[float, ...]) -> None:
+    def on_cycle(self, row: CycleRow) -> None:
         if self._done:
             return
         try:
@@ -212,13 +211,13 @@ class BlockTask:
             self.error = exc
             self._done = True
 
-    def _step(self, row: tuple[float, ...]) -> None:
-        t = row[I_T]
+    def _step(self, row: CycleRow) -> None:
+        t = row.t
         if not self._started:
             self._started = True
             self._emit("block_start", t, instruction=INSTRUCTIONS[self.spec.task])
         if self._state == "homing":
-            if abs(row[I_HP]) < ZERO_TOLERANCE:
+            if abs(row.handle_pos) < ZERO_TOLERANCE:
                 if self._since is None:
                     self._since = t
                 if t - self._since >= self._lead_in - 1e-9:
@@ -234,7 +233,7 @@ class BlockTask:
         elif t >= self._t_next - 1e-9:
             self._finish_block(t)
 
-    def _begin(self, t: float, row: tuple[float, ...]) -> None:
+    def _begin(self, t: float, row: CycleRow) -> None:
         task = self.spec.task
         if task == "free":
             self._state = "free"
@@ -266,20 +265,20 @@ class BlockTask:
         self._emit("block_end", t)
 
     # -- precision ----------------------------------------------------------------------
-    def _next_precision(self, t: float, row: tuple[float, ...]) -> None:
+    def _next_precision(self, t: float, row: CycleRow) -> None:
         if self._trial >= self.spec.trials:
             self._finish_block(t)
             return
         self._trial += 1
         pc = self.protocol.precision
         rec = self._rec = self._record(t)
-        self._pm = PrecisionMeasure(t, rec.target, row[I_HP], pc["move_threshold"], pc["band"], pc["hold"])
+        self._pm = PrecisionMeasure(t, rec.target, row.handle_pos, pc["move_threshold"], pc["band"], pc["hold"])
         self._t_next = t + pc["jump_interval"]
         self._emit("target", t, trial=rec.trial, target=rec.target, instruction=FOLLOW,
                    tolerance=pc["band"])
-        self._pm.update(t, row[I_HP], row[I_TP])
+        self._pm.update(t, row.handle_pos, row.tool_pos)
 
-    def _precision(self, t: float, row: tuple[float, ...]) -> None:
+    def _precision(self, t: float, row: CycleRow) -> None:
         if t >= self._t_next - 1e-9:
             if self._pm is not None and self._rec is not None:
                 self._rec.apply_precision(self._pm.finish())
@@ -287,7 +286,7 @@ class BlockTask:
             self._next_precision(t, row)
             return
         if self._pm is not None:
-            self._pm.update(t, row[I_HP], row[I_TP])
+            self._pm.update(t, row.handle_pos, row.tool_pos)
 
     # -- dynamic ------------------------------------------------------------------------
     def _next_dynamic(self, t: float) -> None:
@@ -303,14 +302,14 @@ class BlockTask:
         self._emit("start", t, trial=rec.trial, marker_position=rec.target - dy["start_offset"],
                    tolerance=dy["start_tolerance"], instruction=INSTRUCTIONS["dynamic"])
 
-    def _dynamic(self, t: float, row: tuple[float, ...]) -> None:
+    def _dynamic(self, t: float, row: CycleRow) -> None:
         dy = self.protocol.dynamic
         rec = self._rec
         assert rec is not None
         st = self._state
         if st == "approach":
             start = rec.target - dy["start_offset"]
-            if abs(row[I_TP] - start) < dy["start_tolerance"]:
+            if abs(row.tool_pos - start) < dy["start_tolerance"]:
                 if self._since is None:
                     self._since = t
                 if t - self._since >= dy["start_dwell"] - 1e-9:
@@ -331,7 +330,7 @@ class BlockTask:
         elif st == "strike":
             dm = self._dm
             assert dm is not None
-            if dm.update(t, row[I_HV], row[I_TP], row[I_TV]):
+            if dm.update(t, row.handle_vel, row.tool_pos, row.tool_vel):
                 self._state = "after"
                 self._t_next = t + dy["after_impact"]
             elif t >= self._t_next - 1e-9:

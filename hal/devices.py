@@ -9,9 +9,14 @@ and the simulated nodes of :mod:`dyrac.sim_ecu`: they only see frames.
 * :class:`BenchMaster`: the loop's own node: SYNC, heartbeat, lifecycle
   requests (``NODE_CTRL``), and the device proxies above.
 
-Commands are values: ``*_command`` methods return :class:`can.Message`
-objects without sending them; :meth:`BenchMaster.write` sends a cycle's
-batch. Lifecycle calls (``configure``, ``enable``, ``disable``,
+The cycle is read / update / write, in the loop's vocabulary:
+:meth:`BenchMaster.read` returns a :class:`Reading` (typed
+:class:`Measurements`, the cyclic inputs that did not arrive, the node
+status changes) and :meth:`BenchMaster.write` takes the cycle's
+:class:`Commands`, a plain value. Frames, codecs and E2E counters stay in
+this layer: the missing inputs are counted as ``NO_NEW_DATA`` here, and the
+``*_command`` methods that turn values into :class:`can.Message` objects
+(without sending them) are used by :meth:`BenchMaster.write` alone. Lifecycle calls (``configure``, ``enable``, ``disable``,
 ``fault_reset``) queue a request; the master sends queued requests no
 faster than the DBC's ``GenMsgDelayTime`` allows, and the node's status
 frame tells when the transition happened.
@@ -27,8 +32,11 @@ from typing import NamedTuple
 import can
 
 from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget, Protocol
+from dyrac.dbc.e2e import E2EStatus
 
 from .endpoint import Endpoint, RxFrame, TxFrame
+
+_new = tuple.__new__  # builds a NamedTuple from a tuple without argument parsing (1 kHz path)
 
 
 class HandleState(NamedTuple):
@@ -53,6 +61,67 @@ class NodeStatus(NamedTuple):
     state: NodeState
     faults: Fault
 
+    def text(self, compact: bool = False) -> str:
+        """``ENABLED (no faults)``, ``FAULT (WATCHDOG|LIMIT)``: the one way a status is written.
+
+        ``compact`` leaves out ``(no faults)`` (a state timeline: ``ENABLED``).
+        """
+        if compact and not self.faults:
+            return self.state.name
+        return f"{self.state.name} ({describe_faults(self.faults)})"
+
+
+def describe_faults(faults: Fault | int) -> str:
+    """Fault bits by name, ``|``-separated, or ``no faults``."""
+    return "|".join(f.name for f in Fault if f & faults) or "no faults"
+
+
+def node_status(state: int, faults: int) -> NodeStatus:
+    """A status from a frame's raw values (an unknown state number is kept as BOOT-like text)."""
+    return NodeStatus(NodeState(state), Fault(faults))
+
+
+class Measurements(NamedTuple):
+    """Everything the loop measures in one cycle, SI units, as decoded from the state frames.
+
+    The fields are HANDLE_STATE's, JOINT_STATE's and STIFF_STATE's signals in
+    DBC order, so a reading is the three frames' values side by side.
+    """
+
+    handle_pos: float  #: rad
+    handle_vel: float  #: rad/s
+    handle_torque: float  #: N m, applied by the handle's motor
+    motor_pos: float  #: rad, joint motor
+    tool_pos: float  #: rad, end effector
+    tool_vel: float  #: rad/s, end effector
+    spring_torque: float  #: N m, elastic element torque on the end effector
+    k: float  #: N m/rad, actual stiffness
+    b: float  #: N m s/rad, actual damping
+
+
+class Commands(NamedTuple):
+    """One cycle's commands to the devices (values; :meth:`BenchMaster.write` sends them)."""
+
+    handle_torque: float  #: N m
+    joint_pos_set: float  #: rad
+    k_set: float  #: N m/rad
+    b_set: float  #: N m s/rad
+
+
+class NodeChange(NamedTuple):
+    """A node whose reported status changed in this cycle's read."""
+
+    node: str  #: ``actuator`` or ``handle``
+    status: NodeStatus
+
+
+class Reading(NamedTuple):
+    """What :meth:`BenchMaster.read` returns for one cycle."""
+
+    measurements: Measurements  #: newest valid values (the last good ones for a missing input)
+    missing: tuple[str, ...]  #: names of the cyclic inputs that did not arrive (usually empty)
+    changes: tuple[NodeChange, ...]  #: status changes seen in this read (usually empty)
+
 
 _UNKNOWN = NodeStatus(NodeState.BOOT, Fault(0))
 
@@ -61,10 +130,13 @@ class RemoteNode:
     """Lifecycle of a node seen through its status frame."""
 
     target: NodeTarget
+    name: str
 
     def __init__(self, master: "BenchMaster", status: RxFrame) -> None:
         self._master = master
         self._status = status
+        self._seen_updates = 0
+        self._last: NodeStatus | None = None
 
     @property
     def status(self) -> NodeStatus:
@@ -72,16 +144,29 @@ class RemoteNode:
         if not self._status.updates:
             return _UNKNOWN
         state, faults = self._status.values
-        return NodeStatus(NodeState(state), Fault(faults))
+        return node_status(state, faults)
 
     @property
     def status_updates(self) -> int:
         return self._status.updates
 
-    @property
-    def rx_status(self) -> RxFrame:
-        """The receiver of the node's status frame (telemetry hooks its ``handler``)."""
-        return self._status
+    def text(self) -> str:
+        """``actuator ENABLED (no faults)``."""
+        return f"{self.name} {self.status.text()}"
+
+    def _changed(self) -> NodeStatus | None:
+        """The new status if a status frame since the last call changed it."""
+        n = self._status.updates
+        if n == self._seen_updates:
+            return None
+        self._seen_updates = n
+        if not n:  # nothing heard yet: no status to report
+            return None
+        st = self.status
+        if st == self._last:
+            return None
+        self._last = st
+        return st
 
     def configure(self) -> None:
         self._master.request(self.target, NodeCommand.CONFIGURE)
@@ -100,6 +185,7 @@ class HandleDevice(RemoteNode):
     """The haptic handle device."""
 
     target = NodeTarget.HANDLE
+    name = "handle"
 
     def __init__(self, master: "BenchMaster", protocol: Protocol) -> None:
         ep = master.endpoint
@@ -122,6 +208,7 @@ class DyracActuator(RemoteNode):
     """The Dyrac variable impedance actuator: joint motor and stiffness motor."""
 
     target = NodeTarget.ACTUATOR
+    name = "actuator"
 
     def __init__(self, master: "BenchMaster", protocol: Protocol) -> None:
         ep = master.endpoint
@@ -184,6 +271,16 @@ class BenchMaster:
         self._env = (0.0, False)
         self._env_due = True
         self._seen: list[int] = []
+        self.nodes: tuple[RemoteNode, ...] = (self.actuator, self.handle)
+        self._miss_runs = [0] * len(self.cyclic_inputs)  #: consecutive misses per cyclic input
+        self.missing_run = 0  #: the longest current run of misses of any cyclic input
+        # the receivers and senders the cycle uses, bound once (1 kHz path)
+        self._rx_h = self.handle.rx_state
+        self._rx_j = self.actuator.rx_joint
+        self._rx_k = self.actuator.rx_stiffness
+        self._tx_h = self.handle._tx_cmd.message
+        self._tx_q = self.actuator._tx_joint.message
+        self._tx_kb = self.actuator._tx_stiffness.message
 
     def _cycles(self, seconds: float | None) -> int:
         return max(1, math.ceil((seconds or self.period) / self.period - 1e-9))
@@ -199,6 +296,15 @@ class BenchMaster:
         self._env_due = True
 
     # -- the cycle -----------------------------------------------------------------
+    def begin(self) -> None:
+        """Start a run: the next status frame of each node is reported as a change."""
+        for node in self.nodes:
+            node._last = None
+            node._seen_updates = -1
+        for i in range(len(self._miss_runs)):
+            self._miss_runs[i] = 0
+        self.missing_run = 0
+
     def sync(self, cycle: int) -> None:
         """Start cycle ``cycle``: send SYNC; every node samples on it."""
         self.cycle = cycle
@@ -211,41 +317,81 @@ class BenchMaster:
                 return False
         return True
 
-    def read(self, timeout: float = 0.0) -> tuple[RxFrame, ...]:
-        """Take frames off the bus until every cyclic input is fresh or ``timeout`` s pass.
+    def read(self, cycle: int, timeout: float = 0.0) -> Reading:
+        """Cycle ``cycle``'s inputs: take frames until every cyclic input is fresh or ``timeout`` s pass.
 
-        Returns the inputs that did not arrive this cycle (empty when all did).
+        Inputs that did not arrive keep their last valid values; they are
+        counted as ``NO_NEW_DATA`` and, where a run of misses starts, logged
+        as a ``detected`` safety event. :attr:`missing_run` is the longest run
+        of consecutive misses of any input (:meth:`stale_inputs` names them).
         """
         ep = self.endpoint
         ep.poll(0.0)
-        if self._all_fresh():
-            return ()
-        if timeout > 0:
+        fresh = self._all_fresh()
+        if not fresh and timeout > 0:
             deadline = time.monotonic() + timeout
-            while not self._all_fresh():
+            while not fresh:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 ep.poll(remaining)
-        return self.missing()
+                fresh = self._all_fresh()
+        # the decoded tuples side by side are the fields: no per-signal work (1 kHz path)
+        meas = _new(Measurements, self._rx_h.values + self._rx_j.values + self._rx_k.values)
+        missing = () if fresh and not self.missing_run else self._account(cycle)
+        changes: tuple[NodeChange, ...] = ()
+        for node in self.nodes:
+            if node._status.updates != node._seen_updates:
+                st = node._changed()
+                if st is not None:
+                    changes = changes + (_new(NodeChange, (node.name, st)),)
+        return _new(Reading, (meas, missing, changes))
+
+    def _account(self, cycle: int) -> tuple[str, ...]:
+        """Count this cycle's missing inputs (NO_NEW_DATA, runs of misses, first-miss events)."""
+        seen = self._seen
+        runs = self._miss_runs
+        names = []
+        for i, rx in enumerate(self.cyclic_inputs):
+            if rx.updates == seen[i]:
+                rx.e2e.counts[E2EStatus.NO_NEW_DATA] += 1
+                if not runs[i] and self.endpoint.events is not None:
+                    self.endpoint.events.add("detected", self.endpoint.name,
+                                             f"NO_NEW_DATA: {rx.codec.name}", cycle * self.period)
+                runs[i] += 1
+                names.append(rx.codec.name)
+            else:
+                runs[i] = 0
+        self.missing_run = max(runs)
+        return tuple(names)
+
+    def stale_inputs(self) -> tuple[str, ...]:
+        """The inputs missing for :attr:`missing_run` cycles in a row."""
+        run = self.missing_run
+        return tuple(rx.codec.name for rx, n in zip(self.cyclic_inputs, self._miss_runs)
+                     if n == run and run)
 
     def missing(self) -> tuple[RxFrame, ...]:
         seen = self._seen
         return tuple(rx for i, rx in enumerate(self.cyclic_inputs) if rx.updates == seen[i])
 
-    def write(self, cycle: int, commands: list[can.Message]) -> None:
-        """Send this cycle's commands, then due heartbeat, lifecycle and environment frames."""
-        out = commands
+    def write(self, cycle: int, commands: Commands | None) -> None:
+        """Send this cycle's commands (if any), then due heartbeat, lifecycle and environment frames."""
+        if commands is not None:
+            tau, q, k, b = commands
+            out = [self._tx_h(tau), self._tx_q(q), self._tx_kb(k, b)]
+        else:
+            out = []
         self._writes += 1  # counts across runs (a new run restarts the cycle numbers)
         if self._requests and self._writes - self._last_ctrl_write >= self._ctrl_gap:
             target, command = self._requests.popleft()
-            out = out + [self._tx_ctrl.message(int(target), int(command))]
+            out.append(self._tx_ctrl.message(int(target), int(command)))
             self._last_ctrl_write = self._writes
         if self._env_due or cycle % self._env_every == 0:
-            out = out + [self.actuator.environment_command(*self._env)]
+            out.append(self.actuator.environment_command(*self._env))
             self._env_due = False
         if cycle % self._status_every == 0:
-            out = out + [self._tx_status.message(int(self.state), int(self.faults))]
+            out.append(self._tx_status.message(int(self.state), int(self.faults)))
         self.endpoint.send(out)
 
     @property

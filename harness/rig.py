@@ -24,10 +24,11 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import can
 
+from dyrac.dbc import Protocol
 from dyrac.hal.bus import INPROC, BusConfig, open_bus
 from dyrac.hal.devices import BenchMaster
 from dyrac.hal.endpoint import Endpoint
@@ -35,17 +36,27 @@ from dyrac.hal.events import SafetyLog
 from dyrac.hal.faults import Babbler, FaultPlan, FaultyBus
 from dyrac.hal.log import FrameRecorder
 from dyrac.loop.clock import LockstepClock, RealTimeClock
+from dyrac.loop.listener import LoopListener
 from dyrac.loop.runner import LoopSettings, RunResult, TeleopLoop
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.operators import Operator
 
 from .config import ConfigError
-from .parts import (actuator_node, bus_config, cycles_for, fault_plan, handle_node, limiter_from,
-                    loop_settings, make_controller, make_operator_from, protocol_from)
+from .parts import (actuator_node, bus_config, check_against_dbc, cycles_for, fault_plan,
+                    handle_node, limiter_from, loop_settings, make_controller, make_operator_from,
+                    protocol_from)
 
 _unique = itertools.count()
 
-#: called with the loop just before it runs (telemetry attaches its consumer there)
+
+def _protocol(cfg: dict[str, Any], given: Protocol | None) -> Protocol:
+    """The compiled DBC: the one given (checked against ``cfg``), else compiled from ``cfg``."""
+    if given is None:
+        return protocol_from(cfg)
+    check_against_dbc(cfg, given)
+    return given
+
+#: called with the loop just before it runs (prefer ``listeners``: they are given to the loop)
 Observer = Callable[[TeleopLoop], None]
 
 
@@ -74,19 +85,26 @@ class Rig:
             result.link["logged_frames"] = self.recorder.settle()
 
     def run(self, cfg: dict[str, Any], duration: float, mode: str | None = None,
-            trace: Trace | None = None, observer: Observer | None = None,
-            stop: Callable[[], bool] | None = None) -> RunResult:
+            trace: LoopListener | None = None, observer: Observer | None = None,
+            stop: Callable[[], object] | None = None,
+            listeners: Iterable[LoopListener] = ()) -> RunResult:
         """Run the loop for ``duration`` s of bench time.
 
         :param cfg: the configuration the controller, limits and loop settings come from
             (the rig's bus and nodes are those it was built with).
         :param mode: impedance mode for this run (default: the configuration's).
+        :param trace: where the rows go (:class:`~dyrac.loop.trace.Trace` in memory,
+            :class:`~dyrac.loop.trace.TraceWriter` to a file): the first listener.
+        :param listeners: more :class:`~dyrac.loop.listener.LoopListener` objects
+            (telemetry, the experiment's task), told in this order after the trace.
         :param observer: called with the :class:`TeleopLoop` just before it runs.
-        :param stop: checked every cycle; true halts the run into its safe state.
+        :param stop: checked every cycle; true halts the run into its safe state (a
+            string is the halt's reason, e.g. an interrupt).
         """
         period = self.master.period
+        given = ([trace] if trace is not None else []) + list(listeners)
         loop = TeleopLoop(self.master, make_controller(cfg, mode), self._clock(cfg),
-                          self._settings(cfg), trace, after_sync=self._after_sync(),
+                          self._settings(cfg), given, after_sync=self._after_sync(),
                           limiter=limiter_from(cfg, period), events=self.events)
         if observer is not None:
             observer(loop)
@@ -119,14 +137,16 @@ class SimRig(Rig):
         frame on the bus.
     :param faults: fault specs (:mod:`dyrac.hal.faults`): each node's bus is
         wrapped with the rules that act on what it sends; babblers join the bus.
+    :param protocol: the compiled DBC, when the caller has it already (compiled
+        from ``cfg`` otherwise).
     """
 
     LOG_DRAIN_CYCLES = 64  #: cycles between writes of the frame log
 
     def __init__(self, cfg: dict[str, Any], operator: Operator | None = None,
                  log: str | None = None, faults: list[str] | tuple[str, ...] | None = None,
-                 track_faults: bool = False) -> None:
-        protocol = protocol_from(cfg)
+                 track_faults: bool = False, protocol: Protocol | None = None) -> None:
+        protocol = _protocol(cfg, protocol)
         self.faults = fault_plan(protocol, faults)
         bc = bus_config(cfg)
         if bc.interface not in (INPROC, "virtual"):
@@ -217,8 +237,9 @@ class BusRig(Rig):
     """
 
     def __init__(self, cfg: dict[str, Any], realtime: bool = True, log: str | None = None,
-                 faults: list[str] | tuple[str, ...] | None = None) -> None:
-        protocol = protocol_from(cfg)
+                 faults: list[str] | tuple[str, ...] | None = None,
+                 protocol: Protocol | None = None) -> None:
+        protocol = _protocol(cfg, protocol)
         self.faults = fault_plan(protocol, faults)
         foreign = [r.spec for r in self.faults.rules if r.node != "loop" or r.kind == "babble"]
         if foreign:

@@ -37,9 +37,14 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from dyrac.hal.devices import Commands, Measurements
+
 from .impedance import ImpedanceLaw
 
-FILTERS = ("lowpass", "none")
+FILTERS = ("lowpass", "none")  #: the velocity filters (``controller.velocity_filter``)
+
+__all__ = ["FILTERS", "Commands", "ControllerParams", "ControllerState", "Measurements",
+           "TeleopController"]
 
 
 @dataclass(frozen=True)
@@ -50,24 +55,6 @@ class ControllerParams:
     c2: float = 1.0  #: force channel, elastic torque -> handle
     velocity_filter: str = "lowpass"
     velocity_cutoff_hz: float = 30.0
-
-
-class Measurements(NamedTuple):
-    handle_pos: float  #: rad
-    handle_vel: float  #: rad/s
-    motor_pos: float  #: rad
-    tool_pos: float  #: rad
-    tool_vel: float  #: rad/s
-    spring_torque: float  #: N m
-    k: float  #: N m/rad
-    b: float  #: N m s/rad
-
-
-class Commands(NamedTuple):
-    handle_torque: float  #: N m
-    joint_pos_set: float  #: rad
-    k_set: float  #: N m/rad
-    b_set: float  #: N m s/rad
 
 
 class ControllerState(NamedTuple):

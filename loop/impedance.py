@@ -24,7 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MODES = ("H", "L", "A")
+#: the impedance modes, in the one place that lists them (the CLI, configuration and telemetry read it)
+MODE_TEXT = {"H": "H (high impedance)", "L": "L (low impedance)", "A": "A (self-adapting impedance)"}
+MODES = tuple(MODE_TEXT)
 
 
 @dataclass(frozen=True)

@@ -1,46 +1,63 @@
 """The 1 kHz loop: read every input, update the controller, write every output.
 
-One cycle ``k`` (bench time t = k * period):
+One cycle ``k`` (bench time t = k * period), :meth:`TeleopLoop.step`:
 
 1. ``clock.wait(k)``: real time sleeps to the deadline; lockstep returns.
 2. SYNC(k) out. Every node samples its state on it and sends it.
-3. read: take frames until every cyclic input of this cycle arrived, or the
-   read timeout passed (inputs that did not come are counted as missing).
-4. update: the pure controller turns measurements into commands.
-5. write: the cycle's commands in one batch, plus due heartbeat, lifecycle
-   and environment frames. Nodes apply them on SYNC(k+1).
+3. read: hal takes frames until every cyclic input of this cycle arrived, or
+   the read timeout passed, and returns typed measurements, the inputs that
+   did not come and the node status changes it saw
+   (:meth:`dyrac.hal.devices.BenchMaster.read`).
+4. update: the pure controller turns measurements into commands; the
+   limiter bounds them; supervision may turn the run to halting.
+5. write: the cycle's commands, a value, to hal, which sends them in one
+   batch with due heartbeat, lifecycle and environment frames. Nodes apply
+   them on SYNC(k+1).
+6. the cycle's :class:`~dyrac.loop.trace.CycleRow` to the listeners.
 
-Start-up: the loop asks every node to CONFIGURE, then ENABLE, while cycling
+A run is a small lifecycle (:class:`Phase`)::
+
+    STARTING --both nodes ENABLED--> ACTIVE --last cycle--> shutdown --> DONE
+        |                              |
+        +---------- halt(reason) ------+--> HALTING --HALT_CYCLES--> DONE
+
+STARTING: the loop asks every node to CONFIGURE, then ENABLE, while cycling
 (commands are ignored by nodes that are not enabled), and asks again every
-``STARTUP_RETRY_CYCLES`` for what a node still lacks. If a node has not
-reached ENABLED within ``startup_timeout``, the run stops and says why.
+``STARTUP_RETRY_CYCLES`` for what a node still lacks. A node not ENABLED
+within ``startup_timeout`` halts the run.
+
+HALTING: one path, :meth:`TeleopLoop.halt`, whatever the cause (a node in
+FAULT, an input missing for ``stale_cycles`` cycles in a row, a non-finite
+command, the start-up timeout, an error in the cycle, the caller's
+``stop``): it records the reason once, asks every node to DISABLE and logs
+the safe state; the loop then commands zero handle torque, a joint hold at
+the last motor position and the soft impedance for ``HALT_CYCLES`` more
+cycles (traced) and stops. Nothing raises out of a cycle.
 
 End of a run: after the last cycle the loop holds the joint, softens the
 tool and asks every node to DISABLE, cycling until they report it (at most
 ``HALT_CYCLES``; these cycles are not counted or traced), so a run never
 leaves a device enabled behind it.
-
-Supervision: a node reporting FAULT, or any cyclic input missing for
-``stale_cycles`` cycles in a row, halts the run: the loop commands zero
-handle torque, a joint hold at the last motor position and the soft
-impedance, asks every node to DISABLE, sends that for a few more cycles and
-stops with ``stop_reason`` set. Nothing raises out of a cycle.
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterable
 
-from dyrac.dbc import E2EStatus, Fault, NodeCommand, NodeState, NodeTarget
-from dyrac.hal.devices import BenchMaster
+from dyrac.dbc import NodeCommand, NodeState, NodeTarget
+from dyrac.hal.devices import BenchMaster, Commands
 from dyrac.hal.events import SafetyLog
 
 from .clock import LockstepClock, RealTimeClock, TimingStats
-from .controller import ControllerState, Measurements, TeleopController
+from .controller import TeleopController
 from .limits import CommandLimiter
-from .trace import Trace
+from .listener import LoopListener, overridden
+from .row import CycleRow
+
+_new = tuple.__new__  # a NamedTuple from a tuple without argument parsing (1 kHz path)
 
 HALT_CYCLES = 20  #: cycles the halt commands are sent before the run ends
 STARTUP_RETRY_CYCLES = 25  #: cycles between repeats of lifecycle requests during start-up
@@ -98,31 +115,41 @@ class RunResult:
         }
 
 
-def _node_text(name: str, state: NodeState, faults: Fault) -> str:
-    bits = "|".join(f.name for f in Fault if f in faults) or "no faults"
-    return f"{name} {state.name} ({bits})"
+class Phase(enum.Enum):
+    """Where a run is in its lifecycle."""
+
+    STARTING = "starting"  #: asking the nodes to enable; commands are sent but not yet applied
+    ACTIVE = "active"  #: both nodes ENABLED: the controller drives them
+    HALTING = "halting"  #: safe commands, every node asked to DISABLE
+    DONE = "done"
+
+
+_STARTING, _HALTING = Phase.STARTING, Phase.HALTING  # module constants: no attribute lookups per cycle
+
+
+def _stop_text(value: object) -> str | None:
+    """A ``stop()`` result as a halt reason: a string says why, ``True`` is a plain stop."""
+    return value if isinstance(value, str) else None
 
 
 class TeleopLoop:
     """Runs ``controller`` over ``master``'s bus, paced by ``clock``.
 
+    :param listeners: told about the run as it goes (:class:`~dyrac.loop.listener.LoopListener`):
+        the trace, telemetry, the experiment's task and measures. Given here, when the loop is
+        built; the loop calls only the hooks a listener overrides.
     :param after_sync: called right after SYNC is sent; the in-process bench
         passes the simulated nodes' service here so they answer within the
         cycle without threads.
-    :param trace: filled with one row per cycle when given.
     :param limiter: limits applied to every command after the controller
         (:mod:`dyrac.loop.limits`); a non-finite command halts the run.
     :param events: the run's safety event log.
-    :param on_cycle: called at the end of every cycle with that cycle's row
-        (the trace's :data:`~dyrac.loop.trace.COLUMNS`); the experiment's task logic
-        and on-the-fly measures run here. It runs inside the cycle: it must be
-        short and must not raise. Unset, it costs nothing.
     """
 
     def __init__(self, master: BenchMaster, controller: TeleopController,
                  clock: LockstepClock | RealTimeClock, settings: LoopSettings = LoopSettings(),
-                 trace: Trace | None = None, after_sync: Callable[[], None] | None = None,
-                 on_cycle: Callable[[tuple[float, ...]], None] | None = None,
+                 listeners: Iterable[LoopListener] = (),
+                 after_sync: Callable[[], None] | None = None,
                  limiter: CommandLimiter | None = None, events: SafetyLog | None = None) -> None:
         self.master = master
         self.limiter = limiter
@@ -130,19 +157,79 @@ class TeleopLoop:
         self.controller = controller
         self.clock = clock
         self.settings = settings
-        self.trace = trace
         self.after_sync = after_sync
-        self.on_cycle = on_cycle
+        self.listeners = tuple(listeners)
+        self.period = master.period
+        self.phase = Phase.STARTING
         self.stop_reason: str | None = None
+        self.cycles = 0  #: cycles run so far (traced)
+        self._halt_at: int | None = None
+        self._safe = Commands(0.0, 0.0, settings.halt_stiffness, settings.halt_damping)
 
-    def _halt_reason(self, missing_run: int, missing_names: str) -> str | None:
-        for name, node in (("actuator", self.master.actuator), ("handle", self.master.handle)):
+    # -- the one halt path ---------------------------------------------------------------
+    def halt(self, k: int, reason: str | None, hold: float) -> None:
+        """Begin halting in cycle ``k``: joint hold at ``hold`` rad, soft impedance, DISABLE all.
+
+        The first call records ``reason`` (None: a requested stop, not a failure) and
+        tells the listeners; later calls only fill in a reason a plain stop left empty.
+        """
+        if self._halt_at is not None:
+            if reason is not None and self.stop_reason is None:
+                self.stop_reason = reason
+                self._log_halt(k, reason)
+            return
+        self._halt_at = k
+        self.phase = Phase.HALTING
+        self.stop_reason = reason
+        s = self.settings
+        self._safe = Commands(0.0, hold, s.halt_stiffness, s.halt_damping)
+        self.master.request(NodeTarget.ALL, NodeCommand.DISABLE)
+        if reason is not None:
+            self._log_halt(k, reason)
+        for fn in self._on_halt:
+            fn(k, reason)
+
+    def _log_halt(self, k: int, reason: str) -> None:
+        if self.events is not None:
+            self.events.add("safe_state", "loop", f"halted: {reason}", k * self.period)
+
+    def _halt_reason(self) -> str | None:
+        m = self.master
+        for node in m.nodes:
             st = node.status
             if st.state == NodeState.FAULT:
-                return _node_text(name, st.state, st.faults)
-        if missing_run >= self.settings.stale_cycles:
-            return f"feedback stale: {missing_names} missing for {missing_run} cycles"
+                return node.text()
+        if m.missing_run >= self.settings.stale_cycles:
+            return (f"feedback stale: {', '.join(m.stale_inputs())} missing for "
+                    f"{m.missing_run} cycles")
         return None
+
+    def _not_enabled(self) -> str:
+        return "; ".join(n.text() for n in self.master.nodes if n.status.state != NodeState.ENABLED)
+
+    # -- start-up ---------------------------------------------------------------------------
+    def _begin(self, stop: Callable[[], object] | None) -> None:
+        """Per-run state, the start-up requests, the listeners' hooks."""
+        m, s = self.master, self.settings
+        self.phase = Phase.STARTING
+        self.stop_reason = None
+        self.cycles = 0
+        self._halt_at = None
+        self._stop = stop
+        self._cstate = None
+        self._limited_seen = 0
+        self._missing = 0
+        self._startup_cycles = max(1, round(s.startup_timeout / self.period))
+        self._on_cycle = overridden(self.listeners, "on_cycle")
+        self._on_node = overridden(self.listeners, "on_node_state")
+        self._on_halt = overridden(self.listeners, "on_halt")
+        m.begin()
+        m.set_environment(s.wall_position, s.wall_enabled)
+        m.request(NodeTarget.ALL, NodeCommand.CONFIGURE)
+        m.request(NodeTarget.ALL, NodeCommand.ENABLE)
+        m.state = NodeState.ENABLED
+        for fn in overridden(self.listeners, "on_start"):
+            fn(self)
 
     def _retry_startup(self) -> None:
         """Ask again for the transitions a node still lacks (lost or refused requests).
@@ -155,7 +242,7 @@ class TeleopLoop:
         m = self.master
         if m.pending_requests:
             return
-        for node in (m.actuator, m.handle):
+        for node in m.nodes:
             state = node.status.state
             if state in (NodeState.BOOT, NodeState.DISABLED):
                 m.request(node.target, NodeCommand.CONFIGURE)
@@ -163,179 +250,162 @@ class TeleopLoop:
             elif state == NodeState.READY:
                 m.request(node.target, NodeCommand.ENABLE)
 
-    def _shutdown(self, k: int, hold: float) -> None:
+    def _supervise(self, k: int, hold: float) -> None:
+        """After a status change or a missing input: enabled yet? a reason to halt?"""
+        if self.phase is Phase.STARTING and all(
+                n.status.state == NodeState.ENABLED for n in self.master.nodes):
+            self.phase = Phase.ACTIVE
+        reason = self._halt_reason()
+        if reason is not None:
+            self.halt(k, reason, hold)
+
+    def _starting(self, k: int, hold: float) -> None:
+        if k % STARTUP_RETRY_CYCLES == 0 and k:
+            self._retry_startup()
+        if k >= self._startup_cycles:
+            self.halt(k, f"start-up: {self._not_enabled()} after "
+                      f"{self.settings.startup_timeout:g} s", hold)
+
+    # -- one cycle --------------------------------------------------------------------------
+    def step(self, k: int) -> None:
+        """Cycle ``k``: wait, SYNC, read, update, write, tell the listeners."""
+        m = self.master
+        self.clock.wait(k)
+        period = self.period
+        t = k * period
+        m.sync(k)
+        if self.after_sync is not None:
+            self.after_sync()
+        meas, missing, changes = m.read(k, self.settings.read_timeout)
+        if changes:
+            for node, status in changes:
+                for fn in self._on_node:
+                    fn(k, node, status)
+        if missing:
+            self._missing += len(missing)
+        hp, hv, ht, mp, tp, tv, sp, kk, bb = meas  # one unpack: locals are the cheapest reads
+        ctl = self.controller
+        cstate = self._cstate
+        if cstate is None:
+            cstate = ctl.initial_state(meas)
+        cstate, cmd = ctl.update(cstate, meas, t, period)
+        self._cstate = cstate
+        limiter = self.limiter
+        if limiter is not None:
+            if k == 0:
+                limiter.reset(mp)
+            limited = limiter.apply(cmd)
+            if limited is None:
+                self.halt(k, f"controller output not finite at t = {t:.3f} s: {cmd}", mp)
+            else:
+                cmd = limited
+                if limiter.limited != self._limited_seen:
+                    if not self._limited_seen and self.events is not None:
+                        self.events.add("limited", "loop", f"command clamped: {cmd}", t)
+                    self._limited_seen = limiter.limited
+        phase = self.phase
+        if phase is not _HALTING:
+            if changes or m.missing_run:
+                self._supervise(k, mp)
+            if self.phase is _STARTING:
+                self._starting(k, mp)
+            if self._stop is not None and self.phase is not _HALTING:
+                why = self._stop()
+                if why:
+                    self.halt(k, _stop_text(why), mp)
+            phase = self.phase
+        if phase is _HALTING:
+            cmd = self._safe
+        m.write(k, cmd)
+        if self._on_cycle:
+            tau, q, ks, bs = cmd
+            # built with tuple.__new__: no argument parsing for 17 fields (1 kHz path)
+            row = _new(CycleRow, (t, k, hp, hv, tau, ht, q, mp, tp, tv, ks, kk, bs, bb, sp,
+                                  abs(cstate.handle_vel_f), len(missing)))
+            for fn in self._on_cycle:
+                fn(row)
+        if phase is _HALTING and k + 1 - self._halt_at >= HALT_CYCLES and m.pending_requests == 0:
+            self.phase = Phase.DONE
+
+    def _shutdown(self, k: int) -> None:
         """After the last cycle: hold, go soft, DISABLE every node, until they say so.
 
         These cycles go on the bus (paced by the same clock) but are neither
         counted nor traced: they belong to no run time the user asked for.
         """
         m, s = self.master, self.settings
+        safe = Commands(0.0, m.actuator.joint.motor_position, s.halt_stiffness, s.halt_damping)
         m.request(NodeTarget.ALL, NodeCommand.DISABLE)
-        nodes = (m.handle, m.actuator)
+        end = k  # changes seen now are told as of the run's end
         for _ in range(HALT_CYCLES):
             self.clock.wait(k)
             m.sync(k)
             if self.after_sync is not None:
                 self.after_sync()
-            m.read(s.read_timeout)
-            m.write(k, [m.handle.torque_command(0.0), m.actuator.position_command(hold),
-                        m.actuator.impedance_command(s.halt_stiffness, s.halt_damping)])
+            changes = m.read(k, s.read_timeout).changes
+            for node, status in changes:
+                for fn in self._on_node:
+                    fn(end, node, status)
+            m.write(k, safe)
             k += 1
             if m.pending_requests == 0 and all(
-                    n.status.state in (NodeState.DISABLED, NodeState.FAULT) for n in nodes):
+                    n.status.state in (NodeState.DISABLED, NodeState.FAULT) for n in m.nodes):
                 break
 
-    def run(self, cycles: int, stop: Callable[[], bool] | None = None) -> RunResult:
-        """Run ``cycles`` cycles (fewer if halted, or when ``stop()`` turns true)."""
+    # -- a run ------------------------------------------------------------------------------
+    def run(self, cycles: int, stop: Callable[[], object] | None = None) -> RunResult:
+        """Run ``cycles`` cycles (fewer if halted, or when ``stop()`` turns true).
+
+        ``stop()`` may return a string: the run halts with it as its reason
+        (an interrupt says so); ``True`` halts it without one.
+        """
         m = self.master
-        s = self.settings
-        ctl = self.controller
+        self._begin(stop)
         clock = self.clock
-        period = m.period
-        handle, act = m.handle, m.actuator
-        rx_h, rx_j, rx_k = handle.rx_state, act.rx_joint, act.rx_stiffness
-        st_h, st_a = handle.rx_status, act.rx_status
-        trace_append = self.trace.append if self.trace is not None else None
-        on_cycle = self.on_cycle
-        after_sync = self.after_sync
-        read_timeout = s.read_timeout
-        startup_cycles = max(1, round(s.startup_timeout / period))
-
-        m.set_environment(s.wall_position, s.wall_enabled)
-        m.request(NodeTarget.ALL, NodeCommand.CONFIGURE)
-        m.request(NodeTarget.ALL, NodeCommand.ENABLE)
-        m.state = NodeState.ENABLED
-        limiter = self.limiter
-        events = self.events
-        limited_seen = 0
-
-        cstate: ControllerState | None = None
-        missing_total = 0
-        missing_run = 0
-        runs = {rx: 0 for rx in m.cyclic_inputs}  # consecutive misses per cyclic input
-        status_seen = (-1, -1)
-        enabled = False
-        halt_at: int | None = None
-        hold = 0.0
         k = 0
         wall0 = time.perf_counter()
         clock.start()
+        step = self.step  # bound once (1 kHz path)
+        done = Phase.DONE
         try:
             while k < cycles:
-                clock.wait(k)
-                t = k * period
-                m.sync(k)
-                if after_sync is not None:
-                    after_sync()
-                missing = m.read(read_timeout)
-                hp, hv, ht = rx_h.values
-                mp, tp, tv, sp = rx_j.values
-                kk, bb = rx_k.values
-                meas = Measurements(hp, hv, mp, tp, tv, sp, kk, bb)
-                if cstate is None:
-                    cstate = ctl.initial_state(meas)
-                cstate, cmd = ctl.update(cstate, meas, t, period)
-                if limiter is not None:
-                    if k == 0:
-                        limiter.reset(mp)
-                    limited = limiter.apply(cmd)
-                    if limited is None:
-                        if halt_at is None:
-                            halt_at, hold = k, mp
-                            self.stop_reason = f"controller output not finite at t = {t:.3f} s: {cmd}"
-                            m.request(NodeTarget.ALL, NodeCommand.DISABLE)
-                            if events is not None:
-                                events.add("safe_state", "loop", self.stop_reason, t)
-                    else:
-                        cmd = limited
-                        if events is not None and limiter.limited != limited_seen:
-                            if not limited_seen:
-                                events.add("limited", "loop", f"command clamped: {cmd}", t)
-                            limited_seen = limiter.limited
-                if missing:
-                    # consecutive misses per input: an input is stale after stale_cycles
-                    missing_total += len(missing)
-                    for rx in missing:
-                        rx.e2e.counts[E2EStatus.NO_NEW_DATA] += 1
-                        if not runs[rx] and events is not None:
-                            events.add("detected", "loop", f"NO_NEW_DATA: {rx.codec.name}", t)
-                    for rx in runs:
-                        runs[rx] = runs[rx] + 1 if rx in missing else 0
-                    missing_run = max(runs.values())
-                elif missing_run:
-                    for rx in runs:
-                        runs[rx] = 0
-                    missing_run = 0
-
-                if halt_at is None:
-                    seen = (st_h.updates, st_a.updates)
-                    if seen != status_seen or missing_run:
-                        status_seen = seen
-                        if not enabled:
-                            enabled = (handle.status.state == NodeState.ENABLED
-                                       and act.status.state == NodeState.ENABLED)
-                        reason = self._halt_reason(missing_run, ", ".join(
-                            rx.codec.name for rx, n in runs.items() if n == missing_run))
-                        if reason is not None:
-                            halt_at, hold = k, mp
-                            self.stop_reason = reason
-                            m.request(NodeTarget.ALL, NodeCommand.DISABLE)
-                            if events is not None:
-                                events.add("safe_state", "loop", f"halted: {reason}", t)
-                    if not enabled and halt_at is None and k % STARTUP_RETRY_CYCLES == 0 and k:
-                        self._retry_startup()
-                    if not enabled and halt_at is None and k >= startup_cycles:
-                        halt_at, hold = k, mp
-                        self.stop_reason = "start-up: " + "; ".join(
-                            _node_text(n, d.status.state, d.status.faults)
-                            for n, d in (("actuator", act), ("handle", handle))
-                            if d.status.state != NodeState.ENABLED) + " after " \
-                            f"{s.startup_timeout:g} s"
-                    if stop is not None and stop():
-                        halt_at, hold = k, mp
-                        m.request(NodeTarget.ALL, NodeCommand.DISABLE)
-                if halt_at is None:
-                    tau, q, ks, bs = cmd
-                else:
-                    tau, q, ks, bs = 0.0, hold, s.halt_stiffness, s.halt_damping
-                m.write(k, [handle.torque_command(tau), act.position_command(q),
-                            act.impedance_command(ks, bs)])
-                if trace_append is not None or on_cycle is not None:
-                    row = (t, k, hp, hv, tau, ht, q, mp, tp, tv, ks, kk, bs, bb, sp,
-                           abs(cstate.handle_vel_f), len(missing))
-                    if trace_append is not None:
-                        trace_append(row)
-                    if on_cycle is not None:
-                        on_cycle(row)
+                step(k)
                 k += 1
-                if halt_at is not None and k - halt_at >= HALT_CYCLES and m.pending_requests == 0:
+                if self.phase is done:
                     break
         except Exception as exc:  # never out of the cycle: halt into the safe commands
-            self.stop_reason = f"internal error in cycle {k}: {type(exc).__name__}: {exc}"
-            if events is not None:
-                events.add("safe_state", "loop", self.stop_reason, k * period)
-            halt_at = halt_at if halt_at is not None else k
-            try:
-                self._shutdown(k, rx_j.values[0])
-            except Exception:
-                pass
+            self.cycles = k
+            self.halt(k, f"internal error in cycle {k}: {type(exc).__name__}: {exc}",
+                      m.actuator.joint.motor_position)
+            self._safe_shutdown(k)
+        else:
+            self.cycles = k
+            halted = self._halt_at is not None
+            if self.phase is Phase.STARTING:  # a run shorter than the start-up timeout says so too
+                self.halt(k, f"start-up: {self._not_enabled()} at the end of the run ({k} cycles)",
+                          m.actuator.joint.motor_position)
+            if not halted:
+                self._safe_shutdown(k)
         wall = time.perf_counter() - wall0
-        if not enabled and self.stop_reason is None:
-            # a run shorter than the start-up timeout must say so too
-            self.stop_reason = "start-up: " + "; ".join(
-                _node_text(n, d.status.state, d.status.faults)
-                for n, d in (("actuator", act), ("handle", handle))
-                if d.status.state != NodeState.ENABLED) + f" at the end of the run ({k} cycles)"
-        if halt_at is None:
-            self._shutdown(k, rx_j.values[0])
+        self.phase = Phase.DONE
         m.state = NodeState.DISABLED
         ep = m.endpoint
-        return RunResult(
-            mode=ctl.law.mode, clock="realtime" if clock.realtime else "lockstep", cycles=k,
-            sim_time_s=k * period, wall_time_s=wall, timing=clock.stats(k),
-            stop_reason=self.stop_reason, missing_inputs=missing_total,
-            node_states={n: _node_text(n, d.status.state, d.status.faults)
-                         for n, d in (("actuator", act), ("handle", handle))},
+        result = RunResult(
+            mode=self.controller.law.mode, clock="realtime" if clock.realtime else "lockstep",
+            cycles=k, sim_time_s=k * self.period, wall_time_s=wall, timing=clock.stats(k),
+            stop_reason=self.stop_reason, missing_inputs=self._missing,
+            node_states={n.name: n.text() for n in m.nodes},
             link={"rx_frames": ep.stats.rx_frames, "tx_frames": ep.stats.tx_frames,
                   "tx_errors": ep.stats.tx_errors, "error_frames": ep.stats.error_frames,
                   "unknown_ids": ep.stats.unknown_ids, "refused_frames": ep.refused()})
+        for fn in overridden(self.listeners, "on_end"):
+            fn(result)
+        return result
+
+    def _safe_shutdown(self, k: int) -> None:
+        try:
+            self._shutdown(k)
+        except Exception as exc:  # the bus itself failed: report it, never raise
+            if self.events is not None:
+                self.events.add("detected", "loop", f"shutdown failed: {type(exc).__name__}: {exc}",
+                                k * self.period)

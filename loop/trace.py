@@ -33,18 +33,29 @@ DBC range).
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("t", "cycle", "handle_pos", "handle_vel", "handle_torque_cmd", "handle_torque",
-           "joint_pos_set", "joint_pos", "tool_pos", "tool_vel", "k_set", "k", "b_set", "b",
-           "spring_torque", "handle_speed_f", "missing")
+from .listener import LoopListener
+from .row import COLUMNS, CycleRow
+
+__all__ = ["CHUNK", "COLUMNS", "CycleRow", "INTEGER_COLUMNS", "Trace", "TraceSummary", "TraceWriter",
+           "columns_of", "read_csv"]
+
+
+INTEGER_COLUMNS = ("cycle", "missing")  #: written as integers in CSV
+_INDEX = {c: i for i, c in enumerate(COLUMNS)}
 CHUNK = 1 << 14
 
 
-class Trace:
-    """Append-only table of float64 rows with :data:`COLUMNS`."""
+class Trace(LoopListener):
+    """Every row of a run in memory, as float64 (for runs of bounded length: a block, a sweep).
+
+    Give it to the loop as a listener; a long run that only needs a file
+    streams its rows with :class:`TraceWriter` instead.
+    """
 
     def __init__(self, columns: tuple[str, ...] = COLUMNS) -> None:
         self.columns = columns
@@ -62,6 +73,8 @@ class Trace:
         self._i += 1
         self.rows += 1
 
+    on_cycle = append
+
     def array(self) -> np.ndarray:
         """All rows as one (rows, columns) array."""
         if not self._chunks:
@@ -69,28 +82,8 @@ class Trace:
         full = self._chunks[:-1] + [self._chunks[-1][: self._i]]
         return np.concatenate(full)
 
-    def rows_since(self, start: int) -> np.ndarray:
-        """Rows ``start`` to ``rows - 1`` as a new (n, columns) array.
-
-        Safe from another thread while the loop appends (the telemetry
-        consumer reads this way): only rows already written are copied,
-        since ``rows`` is counted after the row is in place.
-        """
-        end = self.rows
-        if start >= end:
-            return np.empty((0, len(self.columns)))
-        chunks = self._chunks
-        parts = []
-        i = start
-        while i < end:
-            c, off = divmod(i, CHUNK)
-            n = min(end - i, CHUNK - off)
-            parts.append(chunks[c][off:off + n])
-            i += n
-        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
-
     def column(self, name: str) -> np.ndarray:
-        return self.array()[:, self.columns.index(name)]
+        return self.array()[:, _INDEX[name]]
 
     def as_dict(self) -> dict[str, np.ndarray]:
         a = self.array()
@@ -100,7 +93,7 @@ class Trace:
         a = self.array()
         fmt = ["%.10g"] * len(self.columns)
         for i, c in enumerate(self.columns):
-            if c in ("cycle", "missing"):
+            if c in INTEGER_COLUMNS:
                 fmt[i] = "%d"
         np.savetxt(path, a, delimiter=",", header=",".join(self.columns), comments="", fmt=fmt)
 
@@ -109,3 +102,168 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
     """Read a trace CSV back into columns."""
     data = np.genfromtxt(path, delimiter=",", names=True)
     return {name: np.asarray(data[name]) for name in data.dtype.names}
+
+
+def columns_of(rows: list) -> CycleRow:
+    """Rows as columns: a :class:`CycleRow` whose fields are float64 arrays (one per column)."""
+    n = len(rows)
+    # fromiter over the flattened values: several times faster than np.array(rows)
+    flat = np.fromiter(itertools.chain.from_iterable(rows), float, count=n * len(COLUMNS))
+    return CycleRow._make(flat.reshape(n, len(COLUMNS)).T)
+
+
+def _row_format(columns: tuple[str, ...]) -> str:
+    return ",".join("%d" if c in INTEGER_COLUMNS else "%.10g" for c in columns) + "\n"
+
+
+class TraceWriter(LoopListener):
+    """Streams the rows to a CSV file as the run goes, in whole rows; memory stays bounded.
+
+    The file (header first, same format as :meth:`Trace.to_csv`) is opened
+    when the writer is made, so a bad path fails before the run starts. Rows
+    wait in a list of at most ``batch`` and go out as one ``write`` of whole
+    lines on an unbuffered file: whatever stops the process, the file holds
+    whole rows only (the last batch is written by :meth:`close`).
+
+    Formatting a batch is one ``%`` operation over all its values (no
+    per-row Python work). In lockstep it runs in the loop's thread every
+    ``batch`` cycles; on the real-time clock (``background=True``) a thread
+    does it, a slice of rows at a time, so no cycle waits for a whole batch.
+
+    :param path: the CSV file (created or truncated).
+    :param batch: rows per write.
+    """
+
+    SLICE = 128  #: rows formatted between two chances for the loop to take the interpreter lock
+
+    def __init__(self, path: str | Path, batch: int = 1024, background: bool = False) -> None:
+        import threading
+
+        self.path = Path(path)
+        self.batch = batch
+        self.rows = 0  #: rows written or waiting
+        self._fmt = _row_format(COLUMNS)
+        self._f = open(self.path, "wb", buffering=0)  # noqa: SIM115 (closed by close())
+        self._pending: list[tuple] = []
+        self.error: BaseException | None = None
+        try:
+            self._f.write((",".join(COLUMNS) + "\n").encode())
+        except BaseException:
+            self._f.close()
+            raise
+        self._closed = False
+        self._wake = threading.Event() if background else None
+        self._lock = threading.Lock()
+        self._thread = None
+        if background:
+            self._thread = threading.Thread(target=self._run, name="dyrac-trace", daemon=True)
+            self._thread.start()
+
+    def on_cycle(self, row: CycleRow) -> None:
+        pending = self._pending
+        pending.append(row)
+        if len(pending) >= self.batch:
+            if self._wake is not None:
+                self._wake.set()
+            else:
+                self._flush()
+
+    def _flush(self) -> None:
+        """Write every row waiting now (rows the loop appends meanwhile wait for the next)."""
+        import time
+
+        with self._lock:
+            pending = self._pending
+            n = len(pending)
+            if not n:
+                return
+            taken = pending[:n]
+            del pending[:n]
+            fmt = self._fmt
+            step = self.SLICE if self._thread is not None else n
+            parts = []
+            for i in range(0, n, step):
+                chunk = taken[i:i + step]
+                # one format call over the chunk's values, whole lines only
+                parts.append((fmt * len(chunk)) % tuple(itertools.chain.from_iterable(chunk)))
+                if self._thread is not None:
+                    time.sleep(0)  # let the loop's thread have the interpreter lock
+            if self.error is None:
+                try:
+                    self._f.write("".join(parts).encode())
+                except OSError as exc:  # a full disk: kept, reported by close()
+                    self.error = exc
+            self.rows += n
+
+    def _run(self) -> None:
+        while not self._closed:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            self._flush()
+
+    def close(self) -> None:
+        """Write what is left and close the file (idempotent). Raises the first write error."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            self._wake.set()
+            self._thread.join()
+        self._flush()
+        self._f.close()
+        if self.error is not None:
+            raise OSError(f"{self.path}: writing the trace failed: {self.error}") from self.error
+
+    def __enter__(self) -> "TraceWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TraceSummary(LoopListener):
+    """The end values and the peaks of a run, in bounded memory (what the run summary prints).
+
+    Rows wait in a list of at most ``batch`` and are reduced with numpy per batch.
+    """
+
+    def __init__(self, batch: int = 1024) -> None:
+        self.batch = batch
+        self.rows = 0
+        self.last: CycleRow | None = None
+        self.peaks = {"tracking_error_rad": 0.0, "handle_torque_cmd_nm": 0.0,
+                      "tool_vel_rad_s": 0.0, "handle_vel_rad_s": 0.0}
+        self._pending: list[tuple] = []
+
+    def on_cycle(self, row: CycleRow) -> None:
+        pending = self._pending
+        pending.append(row)
+        if len(pending) >= self.batch:
+            self._reduce()
+
+    def _reduce(self) -> None:
+        pending = self._pending
+        if not pending:
+            return
+        cols = columns_of(pending)
+        self.rows += len(pending)
+        self.last = pending[-1]
+        pending.clear()
+        p = self.peaks
+        for key, values in (("tracking_error_rad", cols.handle_pos - cols.tool_pos),
+                            ("handle_torque_cmd_nm", cols.handle_torque_cmd),
+                            ("tool_vel_rad_s", cols.tool_vel), ("handle_vel_rad_s", cols.handle_vel)):
+            p[key] = max(p[key], float(np.max(np.abs(values))))
+
+    def on_end(self, result: object) -> None:
+        self._reduce()
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """``final`` and ``peaks`` of the run summary (empty before the first row)."""
+        self._reduce()
+        if self.last is None:
+            return {}
+        r = self.last
+        return {"final": {"handle_pos": float(r.handle_pos), "tool_pos": float(r.tool_pos),
+                          "k": float(r.k), "b": float(r.b)},
+                "peaks": dict(self.peaks)}

@@ -2,13 +2,12 @@
 
 How the pieces fit (the loop never calls Rerun)::
 
-    TeleopLoop --row per cycle--> loop.trace.Trace
-        |                              |
-        | status handler (state        | rows_since(n), every `interval` s wall
-        | changes, a deque append)     v
-        +-----------------------> LoopTelemetry (its own thread)  --send_columns-->  Rerun
-                                   + endpoint counters, clock wake times,            (.rrd file,
-                                     TaskView events                                  live viewer)
+    TeleopLoop --on_cycle(row), on_node_state(...)--> LoopTelemetry (a loop listener)
+                                                          | rows and state changes in lists,
+                                                          | taken every `interval` s wall
+                                                          v
+                                   its own thread  --send_columns-->  Rerun (.rrd file, live viewer)
+                                   + endpoint counters, clock wake times, TaskView events
 
 * :mod:`dyrac.telemetry.session`: what ``dyrac sim`` and ``dyrac run`` use: the
   options, then a recording and its consumer for one run;

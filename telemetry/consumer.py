@@ -1,13 +1,12 @@
 """The telemetry consumer of a running loop: batches into Rerun, off the loop's path.
 
-The loop already writes one row per cycle into its :class:`~dyrac.loop.trace.Trace`.
-:class:`LoopTelemetry` reads the rows it has not sent yet
-(:meth:`Trace.rows_since`) and sends each column with one ``send_columns``
-call per batch. It also samples, per batch, what only counters hold (frames
-per message, E2E outcomes, overruns) and the real-time clock's wake times
-(period and lateness per cycle). The only thing it adds to the loop is a
-handler on the two status receivers that appends a tuple when a node's
-state changes (every 10 ms at most, one comparison per status frame).
+:class:`LoopTelemetry` is one of the loop's listeners
+(:class:`~dyrac.loop.listener.LoopListener`), given to it when it is built.
+In the cycle it only appends the cycle's row to a list, and a tuple when hal
+reports a node's state change; a batch takes the rows not sent yet and sends
+each column with one ``send_columns`` call. It also samples, per batch, what
+only counters hold (frames per message, E2E outcomes, overruns) and the
+real-time clock's wake times (period and lateness per cycle).
 
 The GIL. The consumer's Python work holds the interpreter lock, which the
 loop needs too. Between two columns it gives the lock up (``sleep(0)``), so
@@ -19,9 +18,11 @@ When it runs:
 * ``interval`` seconds of wall time (default :data:`DEFAULT_INTERVAL`): a
   thread wakes, sends what is new, sleeps. That is what a live viewer
   needs, on the bench (real time) and in simulation.
-* ``interval=None``: no thread; everything is sent by :meth:`finish`, after
-  the run. In lockstep with only a file to write this costs the loop
-  nothing at all while it runs (``benchmarks/bench_telemetry.py`` measures both).
+* ``interval=None``: no thread; rows are sent from the loop's thread each
+  time :data:`INLINE_BATCH` of them are waiting, and the rest by
+  :meth:`finish`. In lockstep with only a file to write this costs the loop
+  no second thread (``benchmarks/bench_telemetry.py`` measures both), and
+  memory stays bounded however long the run.
 
 Bench health series are computed over each batch's span of bench time, so
 their resolution is the batch: ``interval`` s in real time, ``interval``
@@ -38,30 +39,23 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from dyrac.dbc import Fault, NodeState
+from dyrac.dbc import NodeState
 from dyrac.dbc.e2e import E2EStatus
+from dyrac.hal.devices import NodeStatus
+from dyrac.loop.listener import LoopListener
+from dyrac.loop.impedance import MODE_TEXT
 from dyrac.loop.runner import RunResult, TeleopLoop
+from dyrac.loop.trace import COLUMNS, CycleRow, columns_of
 
 from . import paths
 from .taskview import TaskView, draw, draw_static, send_cursor
 
 DEFAULT_INTERVAL = 0.25  #: s of wall time between batches
 DEFAULT_SCREEN_RATE = 100.0  #: Hz, rate of the task view's cursor (a screen's refresh)
-
-_MODE_TEXT = {"H": "H (high impedance)", "L": "L (low impedance)",
-              "A": "A (self-adapting impedance)"}
+INLINE_BATCH = 1 << 13  #: rows kept before a batch is sent from the loop's thread (no consumer thread)
 
 
-def _node_text(state: int, faults: int) -> str:
-    try:
-        name = NodeState(state).name
-    except ValueError:
-        name = f"state {state}"
-    bits = "|".join(f.name for f in Fault if f & faults)
-    return f"{name} ({bits})" if bits else name
-
-
-class LoopTelemetry:
+class LoopTelemetry(LoopListener):
     """Sends a loop's trace, events, timing and bus health to a recording.
 
     :param rec: the recording (see :func:`dyrac.telemetry.recording.open_recording`).
@@ -88,8 +82,10 @@ class LoopTelemetry:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self._state_events: deque[tuple[int, str, int, int]] = deque()  # appended by the loop
-        self._hooks: list[tuple[Any, Any]] = []  # (receiver, its previous handler)
+        self._state_events: deque[tuple[int, str, NodeStatus]] = deque()  # appended by the loop
+        self._rows: list[CycleRow] = []  # appended by the loop, taken by a batch
+        self._halt: tuple[int, str] | None = None
+        self.on_batch: list[Any] = []  #: called with each batch's columns (a CycleRow of arrays)
         self._stop_logged = False
         self._wake_sent = 0
         self._last_wake: float | None = None
@@ -103,28 +99,21 @@ class LoopTelemetry:
         """The loop's cycle period, s (known once attached)."""
         return self._period
 
-    # -- set-up ----------------------------------------------------------------------
-    def attach(self, loop: TeleopLoop) -> None:
-        """Hook into ``loop`` before it runs (pass as the bench's ``observer``)."""
-        if loop.trace is None:
-            raise ValueError("telemetry needs the loop's trace")
+    # -- the loop's listener ----------------------------------------------------------
+    def on_start(self, loop: TeleopLoop) -> None:
+        """The loop is about to run: lay out the recording, start the consumer thread."""
         if self.loop is not None:
             raise RuntimeError("telemetry is already attached to a loop")
         self.loop = loop
-        trace = loop.trace
-        self._rows0 = trace.rows
-        self.rows_sent = trace.rows
-        self._period = loop.master.period
+        self._period = loop.period
         self._period_ns = int(round(self._period * 1e9))
         self._decimate = max(1, int(round(1.0 / (self.screen_rate * self._period))))
         ep = loop.master.endpoint
         self._rx_names = tuple(sorted(ep.e2e_counts()))
         self._tx_names = tuple(sorted(ep.tx_counts()))
-        for name, node in (("actuator", loop.master.actuator), ("handle", loop.master.handle)):
-            self._watch(name, node.rx_status, trace)
         self._static()
         mode = loop.controller.law.mode
-        self._log_text(0.0, f"mode {_MODE_TEXT.get(mode, mode)}, "
+        self._log_text(0.0, f"mode {MODE_TEXT.get(mode, mode)}, "
                        f"{'real-time' if loop.clock.realtime else 'lockstep'} clock", "INFO")
         self._state(0.0, "mode", mode)
         self._last_counts = (0, self._rx_counts(), ep.tx_counts())
@@ -133,26 +122,22 @@ class LoopTelemetry:
             self._thread = threading.Thread(target=self._run, name="dyrac-telemetry", daemon=True)
             self._thread.start()
 
-    def _watch(self, name: str, rx: Any, trace: Any) -> None:
-        previous = rx.handler
-        self._hooks.append((rx, previous))
-        last: list[tuple | None] = [None]
-        events = self._state_events
-        rows0 = self._rows0
+    def on_cycle(self, row: CycleRow) -> None:
+        rows = self._rows
+        rows.append(row)
+        if self._thread is None and len(rows) >= INLINE_BATCH:
+            self.pump()
 
-        def on_status(frame: Any) -> None:
-            v = frame.values
-            if v != last[0]:
-                last[0] = v
-                events.append((trace.rows - rows0, name, v[0], v[1]))  # the cycle in progress
-            if previous is not None:
-                previous(frame)
+    def on_node_state(self, cycle: int, node: str, status: NodeStatus) -> None:
+        self._state_events.append((cycle, node, status))
 
-        rx.handler = on_status
+    def on_halt(self, cycle: int, reason: str | None) -> None:
+        if reason is not None:
+            self._halt = (cycle, reason)
 
     def _static(self) -> None:
         rec = self.rec
-        for column in self.loop.trace.columns:
+        for column in COLUMNS:
             if column != "t":
                 rec.log(paths.trace_path(column), rr.SeriesLines(names=[column]), static=True)
         rec.log(paths.TIMING_PERIOD, rr.SeriesLines(names=["period"]), static=True)
@@ -185,48 +170,48 @@ class LoopTelemetry:
     def pump(self) -> int:
         """Send everything new since the last batch; returns the rows sent."""
         with self._lock:
-            return self._pump(final_cycles=None)
+            return self._pump()
 
-    def _pump(self, final_cycles: int | None) -> int:
+    def _pump(self) -> int:
         c0 = time.thread_time()
         try:
-            return self._send(final_cycles)
+            return self._send()
         finally:
             self.cpu_s += time.thread_time() - c0
 
-    def _send(self, final_cycles: int | None) -> int:
+    def _send(self) -> int:
         loop = self.loop
         rec = self.rec
-        trace = loop.trace
         # one snapshot: the rows done and the counters that go with them
-        end = trace.rows
+        buf = self._rows
+        end = len(buf)
         counters = (self._rx_counts(), loop.master.endpoint.tx_counts(),
                     loop.master.endpoint.e2e_counts())
-        rows = trace.rows_since(self.rows_sent)[: end - self.rows_sent]
-        if final_cycles is not None:
-            rows = rows[: max(0, final_cycles - (self.rows_sent - self._rows0))]
-        n = len(rows)
-        cols = trace.columns
+        taken = buf[:end]
+        del buf[:end]  # the loop may append meanwhile: only the rows taken go
+        n = len(taken)
         if n:
-            cycles = rows[:, cols.index("cycle")]
+            cols = columns_of(taken)  # one array per column, by name
+            cycles = cols.cycle
             index = self._index(cycles)
-            for i, column in enumerate(cols):
+            for column, values in zip(COLUMNS, cols):
                 if column != "t":
                     rec.send_columns(paths.trace_path(column), indexes=[index],
-                                     columns=rr.Scalars.columns(scalars=rows[:, i]))
+                                     columns=rr.Scalars.columns(scalars=values))
                     time.sleep(0)  # let a waiting loop thread have the GIL between columns
             keep = (cycles.astype(np.int64) % self._decimate) == 0
-            send_cursor(rec, cycles[keep].astype(np.int64) * self._period_ns,
-                        rows[keep, cols.index("tool_pos")])
-            self._missing_total += int(rows[:, cols.index("missing")].sum())
+            send_cursor(rec, cycles[keep].astype(np.int64) * self._period_ns, cols.tool_pos[keep])
+            self._missing_total += int(cols.missing.sum())
             self.rows_sent += n
             last_cycle = int(cycles[-1])
             self._timing(last_cycle, n)
             self._bus(last_cycle, *counters)
+            for fn in self.on_batch:
+                fn(cols)
         self._events()
-        if loop.stop_reason and not self._stop_logged:
+        if self._halt is not None and not self._stop_logged:
             self._stop_logged = True
-            self._log_text(self._t(self.rows_sent - self._rows0), f"halt: {loop.stop_reason}", "ERROR")
+            self._log_text(self._t(self._halt[0]), f"halt: {self._halt[1]}", "ERROR")
         self.batches += 1
         return n
 
@@ -242,7 +227,7 @@ class LoopTelemetry:
                          columns=rr.Scalars.columns(scalars=[float(loop.clock.overruns)]))
         if not loop.clock.realtime:
             return
-        traced = self.rows_sent - self._rows0  # cycles of this run in the trace
+        traced = self.rows_sent  # cycles of this run sent
         wake = loop.clock.wake_times(self._wake_sent)[: traced - self._wake_sent]
         if not len(wake):
             return
@@ -286,11 +271,11 @@ class LoopTelemetry:
         taken = []
         while events:  # deque.popleft is atomic: the loop may append meanwhile
             taken.append(events.popleft())
-        for cycle, node, state, faults in taken:
-            text = _node_text(state, faults)
+        for cycle, node, status in taken:
+            text = status.text(compact=True)
             t = self._t(cycle)
             self._state(t, node, text)
-            level = "ERROR" if state == NodeState.FAULT else "INFO"
+            level = "ERROR" if status.state == NodeState.FAULT else "INFO"
             self._log_text(t, f"{node} {text}", level)
         for ev in self.task.drain():
             draw(self.rec, ev)
@@ -316,9 +301,7 @@ class LoopTelemetry:
         if self._thread is not None:
             self._thread.join()
         with self._lock:
-            for rx, previous in self._hooks:
-                rx.handler = previous
-            self._pump(final_cycles=None if result is None else result.cycles)
+            self._pump()
             if result is not None:
                 t = self._t(result.cycles)
                 if result.stop_reason:

@@ -3,7 +3,7 @@
 ::
 
     tele = RunTelemetry.start(args, realtime=False)   # None without --rrd/--viewer/--connect
-    bench.run(cfg, duration, trace=trace, observer=tele.attach)
+    bench.run(cfg, duration, listeners=[tele.listener])
     tele.finish(result)                               # last batch, end-of-run events, close
 
 For ``dyrac sim``, :meth:`RunTelemetry.show_sim_task` puts on the task view
@@ -20,8 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from dyrac.loop.runner import RunResult, TeleopLoop
-from dyrac.loop.trace import Trace
+from dyrac.loop.runner import RunResult
 
 from . import TelemetryError
 from .blueprint import run_blueprint
@@ -66,8 +65,10 @@ class RunTelemetry:
             interval = DEFAULT_INTERVAL if (realtime or sinks.live) else None
         return cls(sinks, interval, realtime)
 
-    def attach(self, loop: TeleopLoop) -> None:
-        self.consumer.attach(loop)
+    @property
+    def listener(self) -> LoopTelemetry:
+        """Give this to the loop (``Rig.run(..., listeners=[tele.listener])``)."""
+        return self.consumer
 
     # -- dyrac sim's screen ---------------------------------------------------------------
     def show_sim_task(self, cfg: dict[str, Any]) -> None:
@@ -80,6 +81,7 @@ class RunTelemetry:
             task.box(0.0, env["wall_position"])
             task.instruction(0.0, DYNAMIC_INSTRUCTION)
             self._sim = {"kind": "dynamic", "wall": env["wall_position"]}
+            self.consumer.on_batch.append(self._sim_batch)
         elif profile in ("step", "reach"):
             x0 = p.get("start_position", 0.0)
             target = x0 + p.get("amplitude", 0.3) if profile == "step" else p.get("target", 0.3)
@@ -88,21 +90,32 @@ class RunTelemetry:
             task.ring(start, target)
             task.instruction(0.0, PRECISION_INSTRUCTION)
             self._sim = {"kind": "precision", "target": target, "start": start}
+            self.consumer.on_batch.append(self._sim_batch)
 
-    def _sim_result(self, trace: Trace, result: RunResult) -> None:
-        if self._sim is None or not trace.rows:
+    def _sim_batch(self, cols: Any) -> None:
+        """Per batch: the last tool position; before the first hit, the peak tool velocity."""
+        sim = self._sim
+        sim["rows"] = sim.get("rows", 0) + len(cols.t)
+        sim["tool_pos"] = float(cols.tool_pos[-1])
+        if sim["kind"] == "dynamic" and not sim.get("hit"):
+            hit = np.nonzero(cols.tool_pos >= sim["wall"])[0]
+            before = cols.tool_vel[: hit[0] + 1] if len(hit) else cols.tool_vel
+            if len(before):
+                sim["vmax"] = max(sim.get("vmax", -np.inf), float(np.max(before)))
+            sim["hit"] = bool(len(hit))
+
+    def _sim_result(self, result: RunResult) -> None:
+        sim = self._sim
+        if sim is None or not sim.get("rows"):
             return
-        d = trace.as_dict()
         t_end = result.cycles * self.consumer.period
-        if self._sim["kind"] == "dynamic":
-            hit = np.nonzero(d["tool_pos"] >= self._sim["wall"])[0]
-            before = d["tool_vel"][: hit[0] + 1] if len(hit) else d["tool_vel"]
-            vmax = float(np.max(before)) if len(before) else 0.0
-            text = (f"{'hit' if len(hit) else 'no hit'}: peak tool velocity {vmax:.2f} rad/s "
+        if sim["kind"] == "dynamic":
+            vmax = sim.get("vmax", 0.0)
+            text = (f"{'hit' if sim.get('hit') else 'no hit'}: peak tool velocity {vmax:.2f} rad/s "
                     f"(goal > 10 rad/s)")
         else:
-            err = float(d["tool_pos"][-1] - self._sim["target"])
-            text = f"tool {d['tool_pos'][-1]:+.3f} rad, target {self._sim['target']:+.3f} rad, " \
+            err = sim["tool_pos"] - sim["target"]
+            text = f"tool {sim['tool_pos']:+.3f} rad, target {sim['target']:+.3f} rad, " \
                    f"error {err:+.3f} rad"
         self.task.result(t_end, text)
 
@@ -112,9 +125,9 @@ class RunTelemetry:
         if self._closed:
             return
         try:
-            loop = self.consumer.loop
-            if result is not None and loop is not None and loop.trace is not None:
-                self._sim_result(loop.trace, result)
+            if result is not None and self.consumer.loop is not None:
+                self.consumer.pump()  # the last rows, so that the result line sees them
+                self._sim_result(result)
             self.consumer.finish(result)
         finally:
             self._closed = True

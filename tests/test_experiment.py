@@ -19,7 +19,7 @@ from dyrac.experiment.simulate import run_block
 from dyrac.experiment.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
 from dyrac.experiment.study import StudyOptions, run_simulated_study
 from dyrac.experiment.task import BlockTask
-from dyrac.loop.trace import COLUMNS
+from dyrac.loop.trace import CycleRow
 
 from .helpers import channel, serve_nodes
 
@@ -99,13 +99,11 @@ def test_protocol_errors_are_one_line(tmp_path):
 
 # -- the task in the loop, on hand-made rows -------------------------------------------------
 def rows_of(t, handle, tool, hv=None, tv=None):
-    i = {c: COLUMNS.index(c) for c in ("t", "handle_pos", "handle_vel", "tool_pos", "tool_vel")}
+    zero = CycleRow(*([0.0] * len(CycleRow._fields)))
     for k in range(len(t)):
-        r = [0.0] * len(COLUMNS)
-        r[i["t"]], r[i["handle_pos"]], r[i["tool_pos"]] = t[k], handle[k], tool[k]
-        r[i["handle_vel"]] = 0.0 if hv is None else hv[k]
-        r[i["tool_vel"]] = 0.0 if tv is None else tv[k]
-        yield tuple(r)
+        yield zero._replace(t=t[k], handle_pos=handle[k], tool_pos=tool[k],
+                            handle_vel=0.0 if hv is None else hv[k],
+                            tool_vel=0.0 if tv is None else tv[k])
 
 
 def test_precision_block_script_events_and_measures(protocol):
@@ -159,10 +157,7 @@ def test_dynamic_block_script_wall_and_no_impact(protocol):
         if events and events[-1].kind == "start" and events[-1].trial == 2:
             state["trial2"] = True
         if state["trial2"]:
-            r = list(row)
-            r[COLUMNS.index("tool_pos")] = spec.targets[1] - dy["start_offset"]
-            r[COLUMNS.index("tool_vel")] = 0.0
-            row = tuple(r)
+            row = row._replace(tool_pos=spec.targets[1] - dy["start_offset"], tool_vel=0.0)
         task.on_cycle(row)
         if task.done():
             break
@@ -224,13 +219,12 @@ def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
 
     op.on_event(Ev("block_start", 0.0))
     op.on_event(Ev("target", 0.0, trial=2, target=0.3))
-    row = [0.0] * len(COLUMNS)
+    row = CycleRow(*([0.0] * len(CycleRow._fields)))
     xs = []
     for k in range(1500):
         t = k * 0.001
         xs.append(op.reference(t)[0])
-        row[0], row[COLUMNS.index("tool_pos")] = t, xs[-1]
-        op.observe(tuple(row))
+        op.observe(row._replace(t=t, tool_pos=xs[-1]))
     xs = np.array(xs)
     start = np.argmax(np.abs(xs) > 1e-4) * 0.001
     assert 0.12 <= start <= 0.45  # a human reaction time

@@ -64,9 +64,9 @@ def test_latched_until_fault_reset_and_reenable():
         from dyrac.dbc import NodeCommand, NodeTarget
         # an explicit fault reset, seen through before the next run starts
         bench.master.request(NodeTarget.ALL, NodeCommand.FAULT_RESET)
-        bench.master.write(0, [])
+        bench.master.write(0, None)
         bench.service_nodes()
-        bench.master.read()
+        bench.master.read(0)
         assert bench.handle.state == NodeState.DISABLED
         r3 = bench.run(cfg2, 0.3)
         assert r3.stop_reason is None

@@ -10,6 +10,7 @@ import pytest
 from dyrac.harness.rig import BusRig, SimRig
 from dyrac.cli.main import main
 from dyrac.harness.config import load_config
+from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS, Trace, read_csv
 from dyrac.telemetry import paths
 from dyrac.telemetry.sinks import Sinks
@@ -31,7 +32,7 @@ def sim_with_telemetry(tmp_path, interval, seconds=1.5, operator="step", **over)
     tele.show_sim_task(cfg)
     trace = Trace()
     with SimRig(cfg) as bench:
-        result = bench.run(cfg, seconds, trace=trace, observer=tele.attach)
+        result = bench.run(cfg, seconds, trace=trace, listeners=[tele.listener])
     tele.finish(result)
     return Recording(path), trace, result, tele
 
@@ -147,14 +148,14 @@ def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
     tele = RunTelemetry(Sinks(rrd=path), interval=0.05, realtime=True)
     captured = {}
 
-    def attach(loop):
-        captured["clock"] = loop.clock
-        tele.attach(loop)
+    class Clock(LoopListener):  # another listener, beside telemetry
+        def on_start(self, loop):
+            captured["clock"] = loop.clock
 
     trace = Trace()
     try:
         with BusRig(cfg, realtime=True) as rig:
-            result = rig.run(cfg, 0.4, trace=trace, observer=attach)
+            result = rig.run(cfg, 0.4, trace=trace, listeners=[Clock(), tele.listener])
     finally:
         tele.finish(None)
         stop.set()

@@ -7,26 +7,29 @@ import json
 import sys
 from typing import Any
 
-import numpy as np
-
 from dyrac.loop.runner import RunResult
-from dyrac.loop.trace import Trace
+from dyrac.loop.trace import TraceSummary, TraceWriter
+
+from .common import UsageError
 
 
-def run_summary(result: RunResult, trace: Trace | None, cfg: dict[str, Any]) -> dict[str, Any]:
+def open_trace(path: str | None, background: bool = False) -> TraceWriter | None:
+    """The ``--trace`` file, opened before the run so that a bad path costs no run (exit 2)."""
+    if not path:
+        return None
+    try:
+        return TraceWriter(path, background=background)
+    except OSError as exc:
+        raise UsageError(f"--trace {path}: {exc.strerror or exc}") from None
+
+
+def run_summary(result: RunResult, rows: TraceSummary | None, cfg: dict[str, Any]) -> dict[str, Any]:
     s = result.summary()
     s["operator"] = cfg["operator"]["profile"]
     s["interface"] = cfg["bus"]["interface"]
     s["channel"] = cfg["bus"]["channel"]
-    if trace is not None and trace.rows:
-        d = trace.as_dict()
-        err = d["handle_pos"] - d["tool_pos"]
-        s["final"] = {"handle_pos": float(d["handle_pos"][-1]), "tool_pos": float(d["tool_pos"][-1]),
-                      "k": float(d["k"][-1]), "b": float(d["b"][-1])}
-        s["peaks"] = {"tracking_error_rad": float(np.max(np.abs(err))),
-                      "handle_torque_cmd_nm": float(np.max(np.abs(d["handle_torque_cmd"]))),
-                      "tool_vel_rad_s": float(np.max(np.abs(d["tool_vel"]))),
-                      "handle_vel_rad_s": float(np.max(np.abs(d["handle_vel"])))}
+    if rows is not None:
+        s.update(rows.summary())
     return s
 
 
@@ -51,17 +54,18 @@ def describe(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def report_run(args: argparse.Namespace, result: RunResult, trace: Trace,
-               cfg: dict[str, Any]) -> int:
-    """Write the trace, print the summary (text or ``--json``); exit status 1 if halted."""
-    if args.trace:
-        trace.to_csv(args.trace)
-    summary = run_summary(result, trace, cfg)
+def report_run(args: argparse.Namespace, result: RunResult, rows: TraceSummary,
+               cfg: dict[str, Any], interrupts: Any = None) -> int:
+    """Print the summary (text or ``--json``); exit status 1 if halted, 130/143 if interrupted."""
+    summary = run_summary(result, rows, cfg)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(describe(summary))
+    if interrupts is not None and interrupts.signum is not None:
+        print(f"dyrac {args.command}: {result.stop_reason or 'interrupted'}", file=sys.stderr)
+        return interrupts.exit_status(1)
     if result.stop_reason:
         print(f"dyrac {args.command}: stopped: {result.stop_reason}", file=sys.stderr)
         return 1

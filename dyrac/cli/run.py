@@ -3,23 +3,23 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 
-from dyrac.loop.trace import Trace
+from dyrac.loop.trace import TraceSummary
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
-from ..harness.rig import BusRig
 from ..harness.config import load_config
+from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
-from .report import report_run
+from .interrupt import Interrupts
+from .report import open_trace, report_run
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the loop against devices on a CAN bus",
                        description="Run the 1 kHz loop against the handle device and the Dyrac ECU "
                                    "on a CAN bus: the bench's real devices, or simulated nodes "
-                                   "started with `dyrac sim-ecu` on the same channel.")
+                                   "started with `dyrac sim-ecu` on the same channel. SIGINT/SIGTERM "
+                                   "halt the loop into its safe state; its files stay whole.")
     add_bus(p, required=True)
     add_run_options(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
@@ -34,25 +34,22 @@ def run(args: argparse.Namespace) -> int:
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
     cfg = load_config(args.config, overrides(args))
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    trace = Trace()
+    realtime = args.clock == "realtime"
+    rows = TraceSummary()
     result = None
-    try:
-        tele = run_telemetry(args, realtime=args.clock == "realtime")
+    with Interrupts() as interrupts:
+        tele = run_telemetry(args, realtime=realtime)
         try:
-            with BusRig(cfg, realtime=args.clock == "realtime", log=args.log,
-                        faults=args.fault) as rig:
-                result = rig.run(cfg, duration, trace=trace, stop=stop.is_set,
-                                 observer=tele.attach if tele is not None else None)
+            with BusRig(cfg, realtime=realtime, log=args.log, faults=args.fault) as rig:
+                trace = open_trace(args.trace, background=realtime)
+                try:
+                    listeners = [rows] + ([tele.listener] if tele is not None else [])
+                    result = rig.run(cfg, duration, trace=trace, listeners=listeners,
+                                     stop=interrupts)
+                finally:
+                    if trace is not None:
+                        trace.close()
         finally:
             if tele is not None:
                 tele.finish(result)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return report_run(args, result, trace, cfg)
+    return report_run(args, result, rows, cfg, interrupts)

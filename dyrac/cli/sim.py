@@ -4,20 +4,22 @@ from __future__ import annotations
 
 import argparse
 
-from dyrac.loop.trace import Trace
+from dyrac.loop.trace import TraceSummary
 from dyrac.sim_ecu.operators import PROFILES
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
-from ..harness.rig import SimRig
 from ..harness.config import load_config
+from ..harness.rig import SimRig
 from .common import add_run_options, check_duration, overrides
-from .report import report_run
+from .interrupt import Interrupts
+from .report import open_trace, report_run
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run the simulated bench (lockstep, in-process bus)",
                        description="Run the loop, the simulated Dyrac ECU and the simulated handle "
-                                   "in one process on an in-process CAN FD bus, in lockstep time.")
+                                   "in one process on an in-process CAN FD bus, in lockstep time. "
+                                   "SIGINT/SIGTERM halt the run; its files stay whole.")
     add_run_options(p)
     p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
     p.add_argument("--interface", choices=("inproc", "virtual"),
@@ -29,16 +31,23 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     cfg = load_config(args.config, overrides(args))
-    trace = Trace()
-    tele = run_telemetry(args, realtime=False)
+    rows = TraceSummary()
     result = None
-    try:
-        if tele is not None:
-            tele.show_sim_task(cfg)
-        with SimRig(cfg, log=args.log, faults=args.fault) as bench:
-            result = bench.run(cfg, duration, trace=trace,
-                               observer=tele.attach if tele is not None else None)
-    finally:
-        if tele is not None:
-            tele.finish(result)
-    return report_run(args, result, trace, cfg)
+    with Interrupts() as interrupts:
+        tele = run_telemetry(args, realtime=False)
+        try:
+            if tele is not None:
+                tele.show_sim_task(cfg)
+            with SimRig(cfg, log=args.log, faults=args.fault) as rig:
+                trace = open_trace(args.trace)
+                try:
+                    listeners = [rows] + ([tele.listener] if tele is not None else [])
+                    result = rig.run(cfg, duration, trace=trace, listeners=listeners,
+                                     stop=interrupts)
+                finally:
+                    if trace is not None:
+                        trace.close()
+        finally:
+            if tele is not None:
+                tele.finish(result)
+    return report_run(args, result, rows, cfg, interrupts)

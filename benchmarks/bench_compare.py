@@ -1,0 +1,106 @@
+"""Lockstep speed of this tree against an older checkout, alternated in one run.
+
+The machine is shared and noisy: only runs taken side by side say anything.
+This script runs the in-process lockstep bench (``dyrac sim``'s main job,
+trace kept in memory, as ``bench_core.py`` does) in a fresh interpreter per
+run, alternating this tree and the other one, ``--rounds`` times per mode,
+and prints the best and the median per cycle of each, and their ratio.
+
+The other tree is any checkout of the project, e.g. the commit before a
+restructure::
+
+    git worktree add /tmp/before ff48d2a
+    python benchmarks/bench_compare.py --before /tmp/before
+
+It is run with this interpreter and ``PYTHONPATH`` set to that tree, so it
+needs no install of its own (trees from before the one ``dyrac`` namespace
+used top-level packages; both layouts are recognised).
+
+Run: ``python benchmarks/bench_compare.py --before DIR [--seconds 3] [--rounds 5] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+#: one run, in a fresh interpreter: prints the wall time per cycle in us
+PROBE = r"""
+import sys
+mode, seconds = sys.argv[1], float(sys.argv[2])
+try:
+    from dyrac.harness.rig import SimRig as Rig
+    from dyrac.harness.config import load_config
+    from dyrac.loop.trace import Trace
+except ImportError:  # a tree from before the dyrac namespace and the harness layer
+    from dyrac.bench import SimBench as Rig
+    from dyrac.config import load_config
+    from loop.trace import Trace
+cfg = load_config()
+with Rig(cfg) as rig:
+    rig.run(cfg, 0.2, mode=mode, trace=Trace())  # warm-up: imports, first frames
+    r = rig.run(cfg, seconds, mode=mode, trace=Trace())
+assert r.stop_reason is None, r.stop_reason
+print(r.wall_time_s / r.cycles * 1e6)
+"""
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+def one_run(tree: Path | None, mode: str, seconds: float) -> float:
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    out = subprocess.run([sys.executable, "-c", PROBE, mode, str(seconds)], env=env,
+                         capture_output=True, text=True, cwd=str(tree or HERE), check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"run in {tree or HERE} failed: {out.stderr.strip().splitlines()[-1:]}")
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before", required=True, metavar="DIR", help="the other checkout")
+    ap.add_argument("--seconds", type=float, default=3.0, help="simulated seconds per run")
+    ap.add_argument("--rounds", type=int, default=5, help="alternated runs per tree and mode")
+    ap.add_argument("--modes", default="H,L,A", help="impedance modes (default H,L,A)")
+    ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    args = ap.parse_args()
+    before = Path(args.before).resolve()
+    if not (before / "loop" / "runner.py").is_file():
+        raise SystemExit(f"{before}: not a checkout of the project (no loop/runner.py)")
+    result = {}
+    for mode in args.modes.split(","):
+        runs: dict[str, list[float]] = {"before": [], "after": []}
+        for i in range(args.rounds):
+            order = (("before", before), ("after", None)) if i % 2 == 0 else \
+                (("after", None), ("before", before))
+            for name, tree in order:
+                runs[name].append(one_run(tree, mode, args.seconds))
+        r = {name: {"best_us": min(v), "median_us": statistics.median(v), "runs": v}
+             for name, v in runs.items()}
+        r["ratio_best"] = r["before"]["best_us"] / r["after"]["best_us"]
+        r["ratio_median"] = r["before"]["median_us"] / r["after"]["median_us"]
+        result[mode] = r
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"lockstep, {args.seconds:g} s simulated per run, {args.rounds} alternated runs per tree "
+          f"and mode; before = {before}")
+    print("  mode   before best (median)   after best (median)   before/after best (median)")
+    for mode, r in result.items():
+        b, a = r["before"], r["after"]
+        print(f"  {mode:4s}   {b['best_us']:6.1f} ({b['median_us']:5.1f}) us      "
+              f"{a['best_us']:6.1f} ({a['median_us']:5.1f}) us     "
+              f"{r['ratio_best']:.3f} ({r['ratio_median']:.3f})")
+    print("  (ratio > 1: this tree is faster; 20x real time is 50 us per cycle)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -29,9 +29,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-#: one run, in a fresh interpreter: prints the wall time per cycle in us
+#: one run, in a fresh interpreter: prints the wall and CPU time per cycle in us
 PROBE = r"""
-import sys
+import sys, time
 mode, seconds = sys.argv[1], float(sys.argv[2])
 try:
     from dyrac.harness.rig import SimRig as Rig
@@ -44,15 +44,17 @@ except ImportError:  # a tree from before the dyrac namespace and the harness la
 cfg = load_config()
 with Rig(cfg) as rig:
     rig.run(cfg, 0.2, mode=mode, trace=Trace())  # warm-up: imports, first frames
+    c0 = time.thread_time()
     r = rig.run(cfg, seconds, mode=mode, trace=Trace())
+    cpu = time.thread_time() - c0
 assert r.stop_reason is None, r.stop_reason
-print(r.wall_time_s / r.cycles * 1e6)
+print(r.wall_time_s / r.cycles * 1e6, cpu / r.cycles * 1e6)
 """
 
 HERE = Path(__file__).resolve().parents[1]
 
 
-def one_run(tree: Path | None, mode: str, seconds: float) -> float:
+def one_run(tree: Path | None, mode: str, seconds: float) -> tuple[float, float]:
     env = dict(os.environ)
     if tree is not None:
         env["PYTHONPATH"] = str(tree)
@@ -60,7 +62,8 @@ def one_run(tree: Path | None, mode: str, seconds: float) -> float:
                          capture_output=True, text=True, cwd=str(tree or HERE), check=False)
     if out.returncode != 0:
         raise SystemExit(f"run in {tree or HERE} failed: {out.stderr.strip().splitlines()[-1:]}")
-    return float(out.stdout.strip().splitlines()[-1])
+    wall, cpu = out.stdout.strip().splitlines()[-1].split()
+    return float(wall), float(cpu)
 
 
 def main() -> int:
@@ -76,29 +79,34 @@ def main() -> int:
         raise SystemExit(f"{before}: not a checkout of the project (no loop/runner.py)")
     result = {}
     for mode in args.modes.split(","):
-        runs: dict[str, list[float]] = {"before": [], "after": []}
+        runs: dict[str, list[tuple[float, float]]] = {"before": [], "after": []}
         for i in range(args.rounds):
             order = (("before", before), ("after", None)) if i % 2 == 0 else \
                 (("after", None), ("before", before))
             for name, tree in order:
                 runs[name].append(one_run(tree, mode, args.seconds))
-        r = {name: {"best_us": min(v), "median_us": statistics.median(v), "runs": v}
-             for name, v in runs.items()}
-        r["ratio_best"] = r["before"]["best_us"] / r["after"]["best_us"]
-        r["ratio_median"] = r["before"]["median_us"] / r["after"]["median_us"]
+        r: dict = {}
+        for name, v in runs.items():
+            wall, cpu = [w for w, _ in v], [c for _, c in v]
+            r[name] = {"best_us": min(wall), "median_us": statistics.median(wall),
+                       "cpu_best_us": min(cpu), "cpu_median_us": statistics.median(cpu), "runs": v}
+        for key in ("best_us", "median_us", "cpu_best_us", "cpu_median_us"):
+            r[f"ratio_{key[:-3]}"] = r["before"][key] / r["after"][key]
         result[mode] = r
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     print(f"lockstep, {args.seconds:g} s simulated per run, {args.rounds} alternated runs per tree "
           f"and mode; before = {before}")
-    print("  mode   before best (median)   after best (median)   before/after best (median)")
+    print("  mode   wall per cycle, best (median)                  CPU per cycle, best (median)")
+    print("         before          after          ratio            before          after          ratio")
     for mode, r in result.items():
         b, a = r["before"], r["after"]
-        print(f"  {mode:4s}   {b['best_us']:6.1f} ({b['median_us']:5.1f}) us      "
-              f"{a['best_us']:6.1f} ({a['median_us']:5.1f}) us     "
-              f"{r['ratio_best']:.3f} ({r['ratio_median']:.3f})")
-    print("  (ratio > 1: this tree is faster; 20x real time is 50 us per cycle)")
+        print(f"  {mode:4s}   {b['best_us']:5.1f} ({b['median_us']:5.1f})  {a['best_us']:5.1f} "
+              f"({a['median_us']:5.1f})  {r['ratio_best']:.3f} ({r['ratio_median']:.3f})    "
+              f"{b['cpu_best_us']:5.1f} ({b['cpu_median_us']:5.1f})  {a['cpu_best_us']:5.1f} "
+              f"({a['cpu_median_us']:5.1f})  {r['ratio_cpu_best']:.3f} ({r['ratio_cpu_median']:.3f})")
+    print("  (us; ratio = before / after: > 1 means this tree is faster; 20x real time is 50 us per cycle)")
     return 0
 
 

@@ -26,6 +26,7 @@ from dyrac.harness.rig import SimRig
 from dyrac.harness.parts import make_controller
 from dyrac.harness.config import load_config
 from dyrac.loop.controller import Measurements
+from dyrac.loop.impedance import MODES
 from dyrac.loop.trace import Trace
 
 
@@ -71,7 +72,7 @@ def bench_codec(n: int) -> list[dict]:
 def bench_controller(n: int) -> dict:
     cfg = load_config()
     out = {}
-    for mode in ("H", "L", "A"):
+    for mode in MODES:
         ctl = make_controller(cfg, mode)
         m = Measurements(0.1, 2.5, 0.4, 0.09, 0.08, 2.0, 0.5, 50.0, 0.3)
         s = ctl.initial_state(m)
@@ -84,7 +85,7 @@ def bench_lockstep(seconds: float, repeat: int) -> dict:
     the one least disturbed by other work)."""
     cfg = load_config()
     out = {}
-    for mode in ("H", "L", "A"):
+    for mode in MODES:
         walls = []
         for _ in range(repeat):
             with SimRig(cfg) as bench:

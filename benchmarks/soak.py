@@ -32,6 +32,7 @@ from pathlib import Path
 import can
 
 from dyrac.dbc import E2EStatus, NodeState
+from dyrac.dbc.e2e import APPLICABLE
 from dyrac.harness.rig import SimRig
 from dyrac.harness.config import load_config
 from dyrac.hal import endpoint as endpoint_mod
@@ -110,7 +111,7 @@ def main() -> int:
                                 for m in b.produced]
                     act, hdl = bench.actuator, bench.handle
                     bad = [m for m in produced if id(m) in seen and seen[id(m)][1] is m
-                           and seen[id(m)][0] <= E2EStatus.OK_SOME_LOST]
+                           and seen[id(m)][0] in APPLICABLE]
             except Exception as exc:  # a crash is a failed soak
                 failures.append(f"segment {i} {spec}: crashed: {type(exc).__name__}: {exc}")
                 continue

@@ -170,6 +170,7 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
     lines.append("def decode(data):")
     lines.append(f"    {unpacked}, = unpack(data)" if infos else "    unpack(data)")
     lines.append(f"    return ({', '.join(outs)}{',' if len(outs) == 1 else ''})")
+    # generated source, compiled once per message: straight-line struct code for the 1 kHz path
     exec(compile("\n".join(lines), f"<codec {message.name}>", "exec"), ns)  # noqa: S102
 
     cycle_ms = _attribute(message, db, "GenMsgCycleTime")

@@ -46,8 +46,13 @@ class E2EStatus(enum.IntEnum):
     NO_NEW_DATA = 5  #: nothing received in the supervision window (reported by callers)
 
 
-#: statuses whose frame may be applied
+#: statuses whose frame may be applied: the lowest ones, so ``status <= MAX_APPLICABLE`` tests it
+#: with one comparison (the receive path does)
 APPLICABLE = frozenset((E2EStatus.OK, E2EStatus.OK_SOME_LOST))
+MAX_APPLICABLE = E2EStatus.OK_SOME_LOST
+#: statuses of frames received and refused (not applied)
+REFUSED = frozenset((E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.ERROR))
+assert APPLICABLE == {s for s in E2EStatus if s <= MAX_APPLICABLE}
 
 
 class E2EReceiver:

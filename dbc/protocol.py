@@ -53,6 +53,10 @@ class Fault(enum.IntFlag):
     FEEDBACK_STALE = 1 << 5
     NODE_LOST = 1 << 6
 
+    def describe(self) -> str:
+        """The bits by name, ``|``-separated, or ``no faults``: the one way faults are written."""
+        return "|".join(f.name for f in Fault if f & self) or "no faults"
+
 
 _FD_LENGTHS = frozenset(range(9)) | {12, 16, 20, 24, 32, 48, 64}
 

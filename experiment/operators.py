@@ -122,7 +122,7 @@ from typing import Any, Callable
 import numpy as np
 
 from dyrac.loop.trace import CycleRow
-from dyrac.sim_ecu.operators import Operator
+from dyrac.sim_ecu.operators import Operator, min_jerk_segment
 
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
@@ -251,9 +251,9 @@ class SyntheticOperator:
             if t >= t0 + dur:
                 x += d
                 continue
-            s = (t - t0) / dur
-            x += d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-            v += d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / dur
+            dx, dv = min_jerk_segment((t - t0) / dur, d, dur)
+            x += dx
+            v += dv
         return x, v
 
     @property

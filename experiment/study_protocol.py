@@ -43,11 +43,12 @@ from pathlib import Path
 from typing import Any
 
 from dyrac.harness.config import ConfigError, read_toml
+from dyrac.loop.impedance import MODES as IMPEDANCE_MODES
 
 STUDY_PROTOCOL_PATH = Path(__file__).with_name("study_protocol.toml")
 PHASES = ("familiarization", "training", "reference", "task_switch")
 TASKS = ("precision", "dynamic", "free")
-MODES = ("H", "L", "A")
+MODES = IMPEDANCE_MODES  # the loop's list (dyrac.loop.impedance)
 
 
 @dataclass(frozen=True)

@@ -66,14 +66,27 @@ class NodeStatus(NamedTuple):
 
         ``compact`` leaves out ``(no faults)`` (a state timeline: ``ENABLED``).
         """
-        if compact and not self.faults:
-            return self.state.name
-        return f"{self.state.name} ({describe_faults(self.faults)})"
+        return status_text(self.state, self.faults, compact)
 
 
-def describe_faults(faults: Fault | int) -> str:
-    """Fault bits by name, ``|``-separated, or ``no faults``."""
-    return "|".join(f.name for f in Fault if f & faults) or "no faults"
+def status_text(state: int, faults: int, compact: bool = False) -> str:
+    """A node's state and faults as text, from raw frame values too (an unknown state is a number).
+
+    The one formatting of a node's status: the run summary, the loop's halt
+    reasons, telemetry's state timeline and the passive monitor use it.
+    """
+    try:
+        name = NodeState(state).name
+    except ValueError:
+        name = f"state {state}"
+    if compact and not faults:
+        return name
+    known = sum(int(f) for f in Fault)
+    text = Fault(int(faults) & known).describe()
+    if int(faults) & ~known:  # bits this DBC does not name
+        extra = f"0x{int(faults) & ~known:X}"
+        text = extra if text == "no faults" else f"{text}|{extra}"
+    return f"{name} ({text})"
 
 
 def node_status(state: int, faults: int) -> NodeStatus:

@@ -18,7 +18,7 @@ from typing import Callable
 import can
 
 from dyrac.dbc import MessageCodec
-from dyrac.dbc.e2e import E2EReceiver, E2EStatus
+from dyrac.dbc.e2e import MAX_APPLICABLE, REFUSED, E2EReceiver, E2EStatus
 
 from .events import SafetyLog
 
@@ -56,7 +56,7 @@ class TxFrame:
 
     def __init__(self, codec: MessageCodec) -> None:
         self.codec = codec
-        self._encode = codec.encode
+        self._encode = codec.encode  # bound once: the 1 kHz path calls it per frame
         self._id = codec.frame_id
         self._fd = codec.is_fd
         self._brs = codec.brs
@@ -80,7 +80,7 @@ class RxFrame:
     def __init__(self, codec: MessageCodec, max_delta: int,
                  handler: Callable[["RxFrame"], None] | None = None) -> None:
         self.codec = codec
-        self._decode = codec.decode
+        self._decode = codec.decode  # bound once, as _check below (1 kHz path)
         self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
         self._check = self.e2e.check
         self.values: tuple = tuple(0 for _ in codec.signals)  # zeros until the first valid frame
@@ -94,7 +94,7 @@ class RxFrame:
         data = msg.data
         status = self._check(data)
         self.last_status = status
-        if status <= E2EStatus.OK_SOME_LOST:  # the applicable statuses
+        if status <= MAX_APPLICABLE:  # OK or OK_SOME_LOST (dbc.e2e.APPLICABLE), one comparison
             self.values = self._decode(data)
             self.updates += 1
             self.timestamp = msg.timestamp
@@ -190,7 +190,7 @@ class Endpoint:
 
         Returns the number of frames taken off the bus.
         """
-        recv = self.bus.recv
+        recv = self.bus.recv  # bound once per poll: called per frame
         rx_map = self._rx
         n = 0
         try:
@@ -205,7 +205,7 @@ class Endpoint:
                     rx = rx_map.get(msg.arbitration_id)
                     if rx is None or msg.is_extended_id or msg.is_remote_frame:
                         self.stats.unknown_ids += 1
-                    elif rx.accept(msg) > 1:  # not OK, not OK_SOME_LOST: refused
+                    elif rx.accept(msg) > MAX_APPLICABLE:  # refused
                         if not rx.refusing:
                             rx.refusing = True
                             if self.events is not None:
@@ -223,7 +223,7 @@ class Endpoint:
     def send(self, messages: list[can.Message] | tuple[can.Message, ...]) -> int:
         """Send a batch; returns how many failed (counted, never raised)."""
         failed = 0
-        send = self.bus.send
+        send = self.bus.send  # bound once per batch
         for msg in messages:
             try:
                 send(msg)
@@ -248,5 +248,4 @@ class Endpoint:
 
     def refused(self) -> int:
         """Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE)."""
-        bad = (E2EStatus.ERROR, E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE)
-        return sum(rx.e2e.counts[s] for rx in self._rx.values() for s in bad)
+        return sum(rx.e2e.counts[s] for rx in self._rx.values() for s in REFUSED)

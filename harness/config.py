@@ -15,6 +15,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from dyrac.loop.controller import FILTERS
+from dyrac.loop.impedance import MODES
+from dyrac.sim_ecu.operators import PROFILES
+
 DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
 
 
@@ -67,10 +71,10 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "handle.torque_limit": (0, 1000, False, True),
     "handle.watchdog_timeout": (0.002, 10, True, True),
 }
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "controller.velocity_filter": ("lowpass", "none"),
-    "impedance.mode": ("H", "L", "A"),
-    "operator.profile": ("hold", "step", "chirp", "reach", "strike"),
+_CHOICES: dict[str, tuple[str, ...]] = {  # each list is kept where its meaning is implemented
+    "controller.velocity_filter": FILTERS,
+    "impedance.mode": MODES,
+    "operator.profile": tuple(PROFILES),
 }
 # pairs (a, b) with a < b required
 _ORDERED = (("impedance.k_min", "impedance.k_max"), ("impedance.d_min", "impedance.d_max"),

@@ -57,8 +57,33 @@ class LockstepClock:
         return TimingStats(cycles, 0, p, p, p, p, 0.0, 0.0, 0.0)
 
 
+#: wake-up times kept for readers (telemetry reads them every batch): the last 65 s at 1 kHz
+WAKE_RING = 1 << 16
+#: histogram bins of period and lateness, 1 us each up to 20 ms (beyond: the maximum stands in)
+_BIN = 1e-6
+_BINS = 20_000
+
+
+def _percentile(hist: list[int], count: int, q: float, maximum: float) -> float:
+    """The q-quantile of a 1 us histogram (bin centre); the maximum when it lies beyond the bins."""
+    if count <= 0:
+        return 0.0
+    rank = q * (count - 1)
+    seen = 0
+    for i, n in enumerate(hist):
+        seen += n
+        if seen > rank:
+            return maximum if i == _BINS else min((i + 0.5) * _BIN, maximum)
+    return maximum
+
+
 class RealTimeClock:
-    """Wall-clock pacing on absolute deadlines."""
+    """Wall-clock pacing on absolute deadlines.
+
+    Memory does not grow with the run: the wake-up times of the last
+    :data:`WAKE_RING` cycles are kept for readers, and the statistics come
+    from running sums and 1 us histograms (percentiles to the microsecond).
+    """
 
     realtime = True
 
@@ -68,14 +93,19 @@ class RealTimeClock:
         self.period = period
         self.spin = spin
         self.overruns = 0
-        self._t0 = 0.0
-        self._wake = np.zeros(min(max_cycles, 1 << 16))
-        self._n = 0
+        self.start()  # max_cycles is no longer needed (memory is bounded); kept for callers
 
     def start(self) -> None:
         self._t0 = time.perf_counter()
         self._n = 0
         self.overruns = 0
+        self._wake = [0.0] * WAKE_RING
+        self._prev = 0.0
+        self._period_sum = 0.0
+        self._period_max = 0.0
+        self._late_max = 0.0
+        self._hist_period = [0] * (_BINS + 1)
+        self._hist_late = [0] * (_BINS + 1)
 
     def wait(self, cycle: int) -> None:
         deadline = self._t0 + cycle * self.period
@@ -89,28 +119,42 @@ class RealTimeClock:
             while time.perf_counter() < deadline:
                 pass
             now = time.perf_counter()
-        if self._n == len(self._wake):
-            self._wake = np.concatenate([self._wake, np.zeros(len(self._wake))])
-        self._wake[self._n] = now - self._t0
-        self._n += 1
+        w = now - self._t0
+        n = self._n
+        self._wake[n & (WAKE_RING - 1)] = w
+        late = w - n * self.period  # the n-th wake-up against the n-th deadline
+        if late > self._late_max or not n:
+            self._late_max = late
+        self._hist_late[min(max(int(late / _BIN), 0), _BINS)] += 1
+        if n:
+            p = w - self._prev
+            self._period_sum += p
+            if p > self._period_max:
+                self._period_max = p
+            self._hist_period[min(max(int(p / _BIN), 0), _BINS)] += 1
+        self._prev = w
+        self._n = n + 1
 
     def wake_times(self, start: int = 0) -> np.ndarray:
         """Wake-up times (s since ``start()``) of cycles ``start`` onward, a copy.
 
-        Cycle k's lateness is ``wake[k] - k * period``. Safe to call from another thread.
+        Cycle k's lateness is ``wake[k] - k * period``. Only the last
+        :data:`WAKE_RING` are kept: an older ``start`` gives those. Safe to
+        call from another thread.
         """
         n = self._n
-        wake = self._wake
-        return wake[start:min(n, len(wake))].copy()
+        start = max(start, n - WAKE_RING, 0)
+        ring = self._wake
+        return np.array([ring[i & (WAKE_RING - 1)] for i in range(start, n)])
 
     def stats(self, cycles: int) -> TimingStats:
-        wake = self._wake[: self._n]
-        if len(wake) < 2:
+        n = self._n
+        if n < 2:
             return TimingStats(cycles, self.overruns, self.period, self.period, self.period,
                                self.period, 0.0, 0.0, 0.0)
-        periods = np.diff(wake)
-        late = wake - np.arange(len(wake)) * self.period
-        return TimingStats(cycles, self.overruns, float(periods.mean()),
-                           float(np.percentile(periods, 50)), float(np.percentile(periods, 99)),
-                           float(periods.max()), float(np.percentile(late, 50)),
-                           float(np.percentile(late, 99)), float(late.max()))
+        pm, lm = self._period_max, self._late_max
+        return TimingStats(cycles, self.overruns, self._period_sum / (n - 1),
+                           _percentile(self._hist_period, n - 1, 0.5, pm),
+                           _percentile(self._hist_period, n - 1, 0.99, pm), pm,
+                           _percentile(self._hist_late, n, 0.5, lm),
+                           _percentile(self._hist_late, n, 0.99, lm), lm)

@@ -93,8 +93,8 @@ class SimNode:
         self.on_state_change(old, state)
         self.transitions.append((self.t, state, self.faults))
         if state == NodeState.FAULT and self.events is not None:
-            bits = "|".join(f.name for f in Fault if f in self.faults)
-            self.events.add("safe_state", self.target.name.lower(), f"FAULT ({bits})", self.t)
+            self.events.add("safe_state", self.target.name.lower(),
+                            f"FAULT ({self.faults.describe()})", self.t)
         self.endpoint.send((self._status_message(),))
 
     def fault(self, bits: Fault) -> None:

@@ -30,17 +30,24 @@ from dataclasses import dataclass
 from typing import Callable
 
 
+def min_jerk_segment(s: float, d: float, duration: float) -> tuple[float, float]:
+    """Displacement and velocity at phase ``s`` in [0, 1] of a minimum-jerk move of ``d`` in ``duration`` s.
+
+    The one place the minimum-jerk shape is written (the experiment's synthetic
+    participants sum such segments).
+    """
+    return (d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s),
+            d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / duration)
+
+
 def min_jerk(t: float, t0: float, duration: float, x0: float, x1: float) -> tuple[float, float]:
     """Position and velocity of a minimum-jerk move from x0 (at t0) to x1."""
     if t <= t0:
         return x0, 0.0
     if t >= t0 + duration:
         return x1, 0.0
-    s = (t - t0) / duration
-    d = x1 - x0
-    pos = x0 + d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-    vel = d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / duration
-    return pos, vel
+    dx, vel = min_jerk_segment((t - t0) / duration, x1 - x0, duration)
+    return x0 + dx, vel
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,8 @@ import numpy as np
 import rerun as rr
 
 from dyrac.dbc import MessageCodec, NodeState, Protocol
-from dyrac.dbc.e2e import E2EReceiver, E2EStatus
+from dyrac.dbc.e2e import APPLICABLE, E2EReceiver, E2EStatus
+from dyrac.hal.devices import status_text
 
 from . import paths
 
@@ -55,7 +56,6 @@ MIN_RATE_SPAN = 0.1  #: s of capture time at least behind a frames/s sample (sho
 #: s: in capture time (SYNC not advancing) a period counts as at least this long, since a
 #: lockstep loop may pause for milliseconds of wall time within one cycle
 CAPTURE_PERIOD_FLOOR = 0.1
-_APPLICABLE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST)
 
 
 @dataclass
@@ -164,7 +164,7 @@ class BusMonitor:
         name = status.name
         st.statuses[name] = st.statuses.get(name, 0) + 1
         values = None
-        if status in _APPLICABLE:
+        if status in APPLICABLE:
             values = track.decode(data)
             st.valid += 1
             if msg.arbitration_id == self._sync_id:
@@ -209,12 +209,7 @@ class BusMonitor:
 
     def _state_event(self, track: _Track, cap: float, bench: float, values: tuple) -> None:
         state, faults = int(values[0]), int(values[1])
-        try:
-            text = NodeState(state).name
-        except ValueError:
-            text = f"state {state}"
-        if faults:
-            text += f" (faults 0x{faults:04X})"
+        text = status_text(state, faults, compact=True)
         level = "ERROR" if state == NodeState.FAULT else "INFO"
         self._events.append((cap, bench, track.node, text, level))
 

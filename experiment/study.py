@@ -155,7 +155,7 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
     """Run (or resume) the study in ``out``; see the module docstring.
 
     :param progress: True for the stderr progress line, a stream for it elsewhere, False for none.
-    :param telemetry: ``(participant, block) -> session`` with ``attach(loop)``, ``task``
+    :param telemetry: ``(participant, block) -> session`` with ``listener`` (a loop listener), ``task``
         (a task view) and ``finish(result)`` (``telemetry.session.RunTelemetry``); one
         process only.
     """

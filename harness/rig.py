@@ -97,7 +97,8 @@ class Rig:
             :class:`~dyrac.loop.trace.TraceWriter` to a file): the first listener.
         :param listeners: more :class:`~dyrac.loop.listener.LoopListener` objects
             (telemetry, the experiment's task), told in this order after the trace.
-        :param observer: called with the :class:`TeleopLoop` just before it runs.
+        :param observer: called with the :class:`TeleopLoop` just before it runs (for probes
+            such as benchmarks; what watches a run is a listener).
         :param stop: checked every cycle; true halts the run into its safe state (a
             string is the halt's reason, e.g. an interrupt).
         """

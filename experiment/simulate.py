@@ -53,13 +53,13 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
     period = dbc.SYNC.cycle_time_s
     op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
                            lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial))
-    with SimRig(cfg, op.operator, protocol=dbc) as bench:
-        task = BlockTask(spec, protocol, bench.master.set_environment,
+    with SimRig(cfg, op.operator, protocol=dbc) as rig:
+        task = BlockTask(spec, protocol, rig.master.set_environment,
                          listeners=[op.on_event, *(listeners or [])], observers=[op.observe])
         trace = Trace() if record_trace else None
         duration = task.max_duration()
         extra = [task] + ([telemetry] if telemetry is not None else [])
-        result = bench.run(cfg, duration, mode=spec.mode, trace=trace, listeners=extra,
+        result = rig.run(cfg, duration, mode=spec.mode, trace=trace, listeners=extra,
                            stop=task.done)
     if task.error is not None:
         raise BlockFailed(f"{spec.key}: {type(task.error).__name__}: {task.error}") from task.error

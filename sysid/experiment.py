@@ -126,10 +126,10 @@ def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any
     op = chirp(start=ex.start, amplitude=ex.amplitude, f0=ex.f0, f1=ex.f1, sweep_time=ex.sweep_time,
                arm_stiffness=arm["arm_stiffness"], arm_damping=arm["arm_damping"])
     trace = Trace()
-    with SimRig(cfg, operator=op) as bench:
-        result = bench.run(cfg, ex.duration, mode=mode, trace=trace)
-        period = bench.master.period
-        protocol = bench.protocol
+    with SimRig(cfg, operator=op) as rig:
+        result = rig.run(cfg, ex.duration, mode=mode, trace=trace)
+        period = rig.master.period
+        protocol = rig.protocol
     if result.stop_reason:
         raise SysidError(f"mode {mode}: the run stopped: {result.stop_reason}")
     d = trace.as_dict()

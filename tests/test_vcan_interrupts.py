@@ -35,9 +35,10 @@ def two_nodes(vcan):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_run_on_vcan_interrupted_halts_safely_and_keeps_its_files(tmp_path, two_nodes, sig):
     trace, log = tmp_path / "t.csv", tmp_path / "f.blf"
+    # lockstep: a guest kernel's latencies (tens of ms) would halt a real-time run as stale
     proc = subprocess.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
-                                     "--duration", "600", "--trace", str(trace), "--log", str(log),
-                                     "--json"],
+                                     "--clock", "lockstep", "--duration", "600", "--trace",
+                                     str(trace), "--log", str(log), "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60

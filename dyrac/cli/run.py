@@ -10,7 +10,8 @@ from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 from ..harness.config import load_config
 from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
-from .interrupt import Interrupts
+from .interrupts import stop_on_signals
+from .outputs import check_run_outputs
 from .report import open_trace, report_run
 
 
@@ -34,10 +35,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
     cfg = load_config(args.config, overrides(args))
+    check_run_outputs(args, cfg)
     realtime = args.clock == "realtime"
     rows = TraceSummary()
     result = None
-    with Interrupts() as interrupts:
+    with stop_on_signals() as stop:
         tele = run_telemetry(args, realtime=realtime)
         try:
             with BusRig(cfg, realtime=realtime, log=args.log, faults=args.fault) as rig:
@@ -45,11 +47,11 @@ def run(args: argparse.Namespace) -> int:
                 try:
                     listeners = [rows] + ([tele.listener] if tele is not None else [])
                     result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                     stop=interrupts)
+                                     stop=lambda: stop.reason or stop.is_set())
                 finally:
                     if trace is not None:
                         trace.close()
         finally:
             if tele is not None:
                 tele.finish(result)
-    return report_run(args, result, rows, cfg, interrupts)
+    return report_run(args, result, rows, cfg, stop)

@@ -57,6 +57,9 @@ class StudySummary:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     per_block: list[tuple[str, float, float]] = field(default_factory=list)
+    #: a KeyboardInterrupt (Ctrl-C, or a signal handler raising it) ended the run early;
+    #: the blocks finished are on disk, the one running is run again on resume
+    interrupted: bool = False
 
     @property
     def realtime_factor(self) -> float:
@@ -138,9 +141,9 @@ def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
     out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
-                    learner=learner)
+                    dbc=_compiled_dbc(cfg), learner=learner)
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
@@ -169,9 +172,17 @@ def _learners(store: StudyDir, people: dict[int, Participant], protocol: StudyPr
     return learners
 
 
-def cfg_period(cfg: dict[str, Any]) -> float:
+_DBC: dict[str, Any] = {}  # the compiled DBC of this process, by the configuration's DBC path
+
+
+def _compiled_dbc(cfg: dict[str, Any]) -> Any:
+    """The DBC compiled once per process (a worker process compiles its own, once)."""
     from dyrac.harness.parts import protocol_from
-    return protocol_from(cfg).SYNC.cycle_time_s
+
+    key = str(cfg["bus"]["dbc"] or "")
+    if key not in _DBC:
+        _DBC[key] = protocol_from(cfg)
+    return _DBC[key]
 
 
 def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol,
@@ -180,7 +191,7 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
     """Run (or resume) the study in ``out``; see the module docstring.
 
     :param progress: True for the stderr progress line, a stream for it elsewhere, False for none.
-    :param telemetry: ``(participant, block) -> session`` with ``attach(loop)``, ``task``
+    :param telemetry: ``(participant, block) -> session`` with ``listener`` (a loop listener), ``task``
         (a task view) and ``finish(result)`` (``telemetry.session.RunTelemetry``); one
         process only.
     """
@@ -188,8 +199,14 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
         raise ValueError("jobs must be at least 1")
     if telemetry is not None and options.jobs != 1:
         raise ValueError("telemetry needs one process (jobs 1)")
-    store = StudyDir(out)
-    store.open(study_meta(cfg, protocol, options, "sim"))
+    with StudyDir(out) as store:
+        store.open(study_meta(cfg, protocol, options, "sim"))
+        return _run_study(store, cfg, protocol, options, progress, telemetry)
+
+
+def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, options: StudyOptions,
+               progress: bool | TextIO,
+               telemetry: Callable[[int, BlockSpec], Any] | None) -> StudySummary:
     done = store.done_blocks()
     people = {p: Participant.draw(p, options.seed) for p in options.participants}
     store.write_participants([people[p].as_dict() for p in options.participants])
@@ -225,29 +242,32 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
     learners = _learners(store, people, protocol, options, done)
-    if options.jobs == 1:
-        for p, g, spec in todo:
-            if telemetry is None:
-                records, sim, wall = _work(args_of(p, spec), learners[p])
-            else:
-                records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                         telemetry(p, spec), args_of(p, spec)[-1],
-                                                         learners[p])
-            record(p, g, spec, records, sim, wall)
-    else:
-        # one participant per worker task (its blocks depend on each other); written in plan
-        # order, so the files come out as with one process; on any error or an interruption
-        # the workers are terminated at once (finished participants are on disk)
-        per: dict[int, list[tuple[int, BlockSpec]]] = {}
-        for p, g, spec in todo:
-            per.setdefault(p, []).append((g, spec))
-        jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
-        ctx = multiprocessing.get_context("spawn")
-        with ctx.Pool(options.jobs) as pool:
-            results = pool.imap(_work_participant, jobs, chunksize=1)
-            for (p, blocks), outs in zip(per.items(), results):
-                for (g, spec), (records, sim, wall) in zip(blocks, outs):
-                    record(p, g, spec, records, sim, wall)
+    try:
+        if options.jobs == 1:
+            for p, g, spec in todo:
+                if telemetry is None:
+                    records, sim, wall = _work(args_of(p, spec), learners[p])
+                else:
+                    records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
+                                                             telemetry(p, spec), args_of(p, spec)[-1],
+                                                             learners[p])
+                record(p, g, spec, records, sim, wall)
+        else:
+            # one participant per worker task (its blocks depend on each other); written in plan
+            # order, so the files come out as with one process; on any error or an interruption
+            # the workers are terminated at once (finished participants are on disk)
+            per: dict[int, list[tuple[int, BlockSpec]]] = {}
+            for p, g, spec in todo:
+                per.setdefault(p, []).append((g, spec))
+            jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
+            ctx = multiprocessing.get_context("spawn")
+            with ctx.Pool(options.jobs) as pool:
+                results = pool.imap(_work_participant, jobs, chunksize=1)
+                for (p, blocks), outs in zip(per.items(), results):
+                    for (g, spec), (records, sim, wall) in zip(blocks, outs):
+                        record(p, g, spec, records, sim, wall)
+    except KeyboardInterrupt:
+        summary.interrupted = True
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 
@@ -262,10 +282,11 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
     try:
         out = run_block(cfg, protocol, spec, person, options.seed,
                         listeners=[TaskViewListener(session.task, f"P{person.number:02d}")],
-                        record_trace=True, observer=session.attach, learner=learner)
+                        record_trace=True, telemetry=session.listener, dbc=_compiled_dbc(cfg),
+                        learner=learner)
         result = out.result
     finally:
         session.finish(result)
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0

@@ -1,0 +1,321 @@
+"""The C reference actuator firmware against the Python side, bit for bit (host tier).
+
+The firmware is built with its own build command (``make -C firmware``) and
+its core is loaded through ``libdyracfw.so`` (tests/firmware.py). Every
+message's codec, the E2E receiver, the actuator model and the whole actuator
+node are compared with dyrac.dbc and dyrac.sim_ecu. The same firmware runs as
+a SocketCAN process in tests/test_firmware_vcan.py.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from dyrac.dbc import load_protocol
+from dyrac.dbc.codec import EncodeError
+from dyrac.dbc.e2e import E2EReceiver as PyReceiver
+from dyrac.harness.rig import SimRig
+from dyrac.sim_ecu.model import ActuatorModel as PyModel, ActuatorParams
+
+from . import firmware as fw
+from .golden.make_traces import case_config
+
+PROTOCOL = load_protocol()
+MESSAGES = {m.name: m for m in PROTOCOL.messages}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def built():
+    fw.build()
+
+
+def test_the_build_embeds_the_identity_python_computes():
+    ident = PROTOCOL.identity
+    assert fw.identity() == (ident.major, ident.minor, ident.dbc_hash)
+    out = subprocess.run([str(fw.NODE_BINARY), "--identity"], capture_output=True, text=True, check=True)
+    py = subprocess.run([sys.executable, "-m", "dyrac.dbc"], capture_output=True, text=True,
+                        check=True)
+    assert out.stdout == py.stdout == f"{ident.major} {ident.minor} 0x{ident.dbc_hash:08x}\n"
+
+
+def test_the_c_codec_covers_every_message_of_the_dbc():
+    assert fw.library().dyrac_ffi_frame_count() == len(PROTOCOL.messages)
+    for codec in PROTOCOL.messages:
+        data = codec.encode(0, *(s.minimum for s in codec.signals))
+        assert fw.decode(codec.frame_id, data) == codec.decode(data)
+
+
+def _value(sig):
+    span = sig.maximum - sig.minimum
+    scale = sig.scale
+    lo_n, hi_n = math.floor(sig.minimum / scale) - 3, math.ceil(sig.maximum / scale) + 3
+    return st.one_of(
+        st.floats(sig.minimum - 0.1 * span, sig.maximum + 0.1 * span),
+        st.integers(lo_n, hi_n).map(lambda n: (n + 0.5) * scale),  # rounding ties
+        st.integers(lo_n, hi_n).map(lambda n: n * scale),
+        st.sampled_from([sig.minimum, sig.maximum, 0.0, -0.0, math.inf, -math.inf]),
+    )
+
+
+def _frame_values(codec):
+    return st.tuples(st.integers(0, 255), st.tuples(*(_value(s) for s in codec.signals)))
+
+
+@pytest.mark.parametrize("name", list(MESSAGES))
+def test_c_encoding_with_e2e_is_bytewise_the_python_codec(name):
+    codec = MESSAGES[name]
+
+    @settings(max_examples=150, deadline=None)
+    @given(_frame_values(codec))
+    def check(cv):
+        counter, values = cv
+        c = fw.encode(codec.frame_id, counter, values)
+        assert c == codec.encode(counter, *values), (counter, values)
+        assert fw.decode(codec.frame_id, c) == codec.decode(c)
+
+    check()
+
+
+@pytest.mark.parametrize("name", list(MESSAGES))
+def test_c_decoding_of_any_payload_is_the_python_decoding(name):
+    codec = MESSAGES[name]
+
+    @settings(max_examples=100, deadline=None)
+    @given(st.binary(min_size=codec.length, max_size=codec.length))
+    def check(data):
+        assert fw.decode(codec.frame_id, data) == codec.decode(data)
+
+    check()
+
+
+def test_nan_is_refused_by_both_and_a_wrong_length_by_c():
+    codec = PROTOCOL.JOINT_CMD
+    with pytest.raises(EncodeError):
+        codec.encode(0, math.nan)
+    assert fw.encode(codec.frame_id, 0, (math.nan,)) == -2
+    assert fw.decode(codec.frame_id, codec.encode(0, 0.1)[:-1]) < 0
+
+
+def test_the_comparison_sees_one_ulp_and_one_lsb():
+    # the check above can fail: a value one LSB off changes the bytes
+    codec = PROTOCOL.JOINT_STATE
+    a = fw.encode(codec.frame_id, 7, (0.1, 0.2, 0.3, 0.4))
+    b = codec.encode(7, 0.1 + 1e-6, 0.2, 0.3, 0.4)
+    assert a != b and a == codec.encode(7, 0.1, 0.2, 0.3, 0.4)
+
+
+# -- E2E ------------------------------------------------------------------------------
+
+_OPS = st.lists(st.tuples(st.sampled_from(["next", "same", "skip", "jump", "crc", "len", "id", "reset"]),
+                          st.integers(0, 255)), min_size=1, max_size=80)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_OPS, st.integers(1, 5), st.integers(1, 4))
+def test_c_e2e_receiver_gives_the_python_statuses(ops, max_delta, resync):
+    codec = PROTOCOL.JOINT_CMD
+    other = PROTOCOL.STIFF_CMD
+    py = PyReceiver(codec.length, codec.data_id, max_delta, resync)
+    c = fw.E2EReceiver(codec.length, codec.data_id, max_delta, resync)
+    counter = 0
+    for op, arg in ops:
+        if op == "reset":
+            py.reset()
+            c.reset()
+            continue
+        if op == "next":
+            counter = (counter + 1) & 0xFF
+        elif op == "skip":
+            counter = (counter + 1 + arg % 3) & 0xFF
+        elif op == "jump":
+            counter = arg
+        data = bytearray(codec.encode(counter, arg * 1e-3))
+        if op == "crc":
+            data[3 + arg % 4] ^= 1 << (arg % 8)
+        elif op == "len":
+            data = data[:-1] if arg % 2 else data + b"\0"
+        elif op == "id":  # another message's data id
+            body = bytes(data[2:])
+            from dyrac.dbc.e2e import crc16
+            crc = crc16(body, other.data_id.to_bytes(2, "little"))
+            data[0], data[1] = crc & 0xFF, crc >> 8
+        assert c.check(bytes(data)) == py.check(bytes(data)), (op, arg, counter)
+
+
+def test_the_e2e_comparison_can_fail():
+    codec = PROTOCOL.JOINT_CMD
+    py = PyReceiver(codec.length, codec.data_id, 2)
+    c = fw.E2EReceiver(codec.length, codec.data_id, 3)  # a receiver set up differently
+    got = [(c.check(codec.encode(n, 0.0)), py.check(codec.encode(n, 0.0))) for n in (0, 3)]
+    assert got[0] == (0, 0) and got[1][0] != got[1][1]
+
+
+# -- the actuator model ---------------------------------------------------------------
+
+CASES = [(m, o) for m in ("H", "L", "A") for o in ("step", "reach", "strike")]
+TOLERANCE = 1e-9
+
+
+def _setpoints(mode: str, operator: str):
+    """The set points the loop sent in the golden run of this case (tests/golden)."""
+    golden = np.load(Path(__file__).parent / "golden" / "traces.npz")
+    col = {str(c): i for i, c in enumerate(golden["columns"])}
+    d = golden[f"{mode}_{operator}"]
+    env = case_config(mode, operator)["environment"]
+    return (d[:, col["joint_pos_set"]], d[:, col["k_set"]], d[:, col["b_set"]],
+            env["wall_enabled"], env["wall_position"])
+
+
+def _python_states(params, q, k, b, wall, xw):
+    m = PyModel(params, 0.001, 10.0, 0.5)
+    m.reset(0.0, 10.0, 0.5)
+    m.wall_enabled, m.wall_position = wall, xw
+    out = np.empty((len(q), len(fw.STATE_COLUMNS)))
+    for i in range(len(q)):
+        m.step(q[i], k[i], b[i])
+        out[i] = (m.x, m.v, m.motor_position, m.motor_velocity, m.stiffness, m.damping,
+                  m.spring_torque, float(m.contact))
+    return out
+
+
+def _c_states(params, q, k, b, wall, xw):
+    m = fw.ActuatorModel(params, 0.001, 10.0, 0.5)
+    m.reset(0.0, 10.0, 0.5)
+    m.set_wall(wall, xw)
+    return m.run(q, k, b)
+
+
+@pytest.fixture(scope="module")
+def setpoints():
+    return {case: _setpoints(*case) for case in CASES}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"{m}-{o}" for m, o in CASES])
+def test_c_model_states_match_sim_ecu_within_1e9(case, setpoints):
+    q, k, b, wall, xw = setpoints[case]
+    params = ActuatorParams()
+    py = _python_states(params, q, k, b, wall, xw)
+    c = _c_states(params, q, k, b, wall, xw)
+    err = np.max(np.abs(py - c), axis=0)
+    assert np.all(err <= TOLERANCE), dict(zip(fw.STATE_COLUMNS, err))
+    assert np.array_equal(py[:, 7], c[:, 7])  # contact in the same cycles
+    if wall:
+        assert py[:, 7].any()  # the strike reached the wall: the contact paths ran
+
+
+def test_the_model_comparison_can_fail(setpoints):
+    q, k, b, wall, xw = setpoints[("A", "strike")]
+    py = _python_states(ActuatorParams(), q, k, b, wall, xw)
+    c = _c_states(ActuatorParams(contact_margin=0.01), q, k, b, wall, xw)  # sub-steps start later
+    assert np.max(np.abs(py - c)) > TOLERANCE
+
+
+# -- the whole node: the frames the Python actuator received, replayed into the C node --------
+
+class _Tap:
+    """Between the Python actuator node's endpoint and its bus: records what crosses."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+        self.events: list[tuple[str, int, bytes]] = []
+
+    def recv(self, timeout=None):
+        msg = self.bus.recv(timeout)
+        if msg is not None and not msg.is_error_frame:
+            self.events.append(("rx", msg.arbitration_id, bytes(msg.data)))
+        return msg
+
+    def send(self, msg, timeout=None):
+        self.events.append(("tx", msg.arbitration_id, bytes(msg.data)))
+        return self.bus.send(msg, timeout)
+
+
+NODE_CASES = [("H", "step", ()), ("L", "reach", ()), ("A", "strike", ()),
+              ("A", "step", ("drop:JOINT_CMD@0.8-0.9",)),          # watchdog -> FAULT, the loop halts
+              ("H", "step", ("flip:STIFF_CMD@0.6-0.7,every=3",)),  # corrupted set points refused
+              ("A", "reach", ("dup:JOINT_CMD@0.6-0.7", "freeze:SYNC@0.9-0.95"))]
+
+
+def _replay(mode, operator, faults):
+    cfg = case_config(mode, operator)
+    with SimRig(cfg, faults=list(faults)) as rig:
+        tap = _Tap(rig.actuator.endpoint.bus)
+        rig.actuator.endpoint.bus = tap
+        result = rig.run(cfg, 1.2)
+    node = fw.ActuatorNode()
+    boot = node.boot()
+    assert [i for i, _ in boot] == [PROTOCOL.ACTUATOR_IDENTITY.frame_id, PROTOCOL.ACTUATOR_STATUS.frame_id]
+    py_groups, c_groups = [], []
+    for kind, fid, data in tap.events:
+        if kind == "rx":
+            py_groups.append([])
+            c_groups.append(node.frame(fid, data))
+        else:
+            py_groups[-1].append((fid, data))
+    return result, py_groups, c_groups, node, rig.actuator, boot
+
+
+def _comparable(frame):
+    fid, data = frame
+    if fid == PROTOCOL.ACTUATOR_STATUS.frame_id:
+        return fid, "status", PROTOCOL.ACTUATOR_STATUS.decode(data)
+    return frame
+
+
+@pytest.mark.parametrize("mode,operator,faults", NODE_CASES)
+def test_c_node_sends_the_python_nodes_frames_byte_for_byte(mode, operator, faults):
+    result, py_groups, c_groups, node, py_node, boot = _replay(mode, operator, faults)
+    assert sum(map(len, py_groups)) > 1500  # 1.2 s: two state frames per cycle and the status
+    # The C node also announces its status at boot, so its status counter runs one ahead:
+    # status frames are compared by content (and must pass E2E in sequence), all others byte for byte.
+    status = PROTOCOL.ACTUATOR_STATUS
+    rx = PyReceiver(status.length, status.data_id, 1)
+    assert rx.check(boot[-1][1]) == 0
+    for i, (p, c) in enumerate(zip(py_groups, c_groups)):
+        assert [_comparable(f) for f in c] == [_comparable(f) for f in p], f"after received frame {i}"
+        for fid, data in c:
+            if fid == status.frame_id:
+                assert rx.check(data) == 0
+    assert node.state == int(py_node.state) and node.faults == int(py_node.faults)
+    assert node.rejected_requests == py_node.rejected_requests
+    if faults and faults[0].startswith("drop"):
+        assert result.stop_reason and "SETPOINT_TIMEOUT" in result.stop_reason
+
+
+def test_c_node_identify_and_sync_lost():
+    p = PROTOCOL
+    node = fw.ActuatorNode()
+    node.boot()
+    ident = node.frame(p.NODE_CTRL.frame_id, p.NODE_CTRL.encode(0, 2, 5))
+    assert [i for i, _ in ident] == [p.ACTUATOR_IDENTITY.frame_id]
+    assert p.ACTUATOR_IDENTITY.decode(ident[0][1]) == (p.identity.major, p.identity.minor,
+                                                       p.identity.dbc_hash, 1)
+    assert node.frame(p.NODE_CTRL.frame_id, p.NODE_CTRL.encode(1, 3, 5)) == []  # the handle's
+    node.frame(p.NODE_CTRL.frame_id, p.NODE_CTRL.encode(2, 0, 1))
+    node.frame(p.NODE_CTRL.frame_id, p.NODE_CTRL.encode(3, 0, 2))
+    assert node.state == 3
+    node._lib.dyrac_ffi_node_sync_lost(node._p)
+    assert node.state == 4 and node.faults == 4
+    assert p.ACTUATOR_STATUS.decode(node.take()[-1][1]) == (4, 4)
+
+
+def test_the_node_comparison_can_fail():
+    # a C node with a slower watchdog does not send what the Python node sent
+    result, py_groups, _, _, _, _ = _replay("A", "step", ("drop:JOINT_CMD@0.8-0.9",))
+    cfg = case_config("A", "step")
+    with SimRig(cfg, faults=["drop:JOINT_CMD@0.8-0.9"]) as rig:
+        tap = _Tap(rig.actuator.endpoint.bus)
+        rig.actuator.endpoint.bus = tap
+        rig.run(cfg, 1.2)
+    slow = fw.ActuatorNode(watchdog_timeout=0.05)
+    slow.boot()
+    c = [slow.frame(f, d) for k, f, d in tap.events if k == "rx"]
+    assert len(c) == len(py_groups)
+    assert [[_comparable(f) for f in g] for g in c] != [[_comparable(f) for f in g] for g in py_groups]

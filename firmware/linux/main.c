@@ -200,6 +200,9 @@ int main(int argc, char **argv)
     if (strlen(channel) >= IF_NAMESIZE) {
         return bad_input("--channel: interface name too long");
     }
+    if (watchdog > 0.0 && watchdog < 2.0 * dyrac_sync_period()) {
+        return bad_input("--watchdog-timeout must be at least two SYNC periods");
+    }
 
     dyrac_actuator_config_default(&cfg);
     cfg.max_delta = (uint8_t)max_delta;
@@ -207,18 +210,17 @@ int main(int argc, char **argv)
         cfg.watchdog_timeout = watchdog;
     }
 
+    ifindex = if_nametoindex(channel);
+    if (ifindex == 0) {
+        snprintf(msg, sizeof msg, "--channel %s: no such network interface", channel);
+        return bad_input(msg);
+    }
     link.fd = socket(PF_CAN, SOCK_RAW, CAN_RAW);
     link.tx_frames = link.tx_failed = 0;
     link.last_error[0] = '\0';
     if (link.fd < 0) {
         fprintf(stderr, "dyrac-actuator: error: no CAN sockets here: %s\n", strerror(errno));
         return 1;
-    }
-    ifindex = if_nametoindex(channel);
-    if (ifindex == 0) {
-        snprintf(msg, sizeof msg, "--channel %s: no such CAN interface", channel);
-        close(link.fd);
-        return bad_input(msg);
     }
     if (setsockopt(link.fd, SOL_CAN_RAW, CAN_RAW_FD_FRAMES, &enable, sizeof enable) != 0) {
         fprintf(stderr, "dyrac-actuator: error: %s does not take CAN FD frames: %s\n", channel, strerror(errno));

@@ -1,0 +1,149 @@
+"""The C reference actuator firmware in the loop, over a real kernel SocketCAN (vcan tier).
+
+The C node (firmware/build/dyrac-actuator) is the actuator; the handle stays
+the Python simulated node (`dyrac sim-ecu --node handle`); the loop is
+`dyrac run` in lockstep. Its trace must match the run against the Python
+actuator node within the tolerance the host tests hold the model to.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import can
+import numpy as np
+import pytest
+
+from dyrac.dbc import NodeCommand, NodeState, NodeTarget
+from dyrac.loop.trace import read_csv
+
+from . import firmware as fw
+from .test_firmware import TOLERANCE
+from .test_vcan import DYRAC, PROTOCOL, dyrac_run, nodes  # noqa: F401  (nodes is a fixture)
+
+pytestmark = pytest.mark.vcan
+
+
+class CNode:
+    """The C actuator node process, started and ready (its socket is bound)."""
+
+    def __init__(self, *args: str, channel: str = "vcan0") -> None:
+        fw.build()
+        self.proc = subprocess.Popen([str(fw.NODE_BINARY), "--channel", channel, *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stderr.readline()
+        if "dyrac-actuator: actuator on" not in line:
+            self.proc.kill()
+            raise AssertionError(f"dyrac-actuator did not start: {line}{self.proc.stderr.read()}")
+
+    def stop(self, sig: int = signal.SIGTERM) -> tuple[int, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        return self.proc.returncode, self.proc.stderr.read()
+
+
+@pytest.fixture
+def c_node(vcan):
+    started: list[CNode] = []
+
+    def start(*args: str) -> CNode:
+        n = CNode(*args)
+        started.append(n)
+        return n
+
+    yield start
+    for n in started:
+        n.stop()
+
+
+CASES = [("H", "step"), ("L", "reach"), ("A", "strike")]
+
+
+@pytest.mark.parametrize("mode,operator", CASES)
+def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator):
+    c_node("--sync-timeout", "5")
+    nodes("--node", "handle", "--operator", operator, "--sync-timeout", "5")
+    wall = ["--wall", "0.3"] if operator == "strike" else []
+    trace = tmp_path / "c.csv"
+    out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", "1.5",
+                       "--trace", str(trace), *wall)
+    assert out.returncode == 0, out.stderr
+    assert s["cycles"] == 1500 and s["missing_inputs"] == 0 and s["stop_reason"] is None
+    assert s["node_states"]["actuator"] == "actuator DISABLED (no faults)"  # disabled at the end
+    ref = tmp_path / "py.csv"
+    sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", "1.5",
+                                  "--trace", str(ref), *wall], capture_output=True, text=True)
+    assert sim.returncode == 0, sim.stderr
+    c, py = read_csv(trace), read_csv(ref)
+    assert set(c) == set(py)
+    for col in py:
+        err = float(np.max(np.abs(c[col] - py[col])))
+        assert err <= TOLERANCE, f"{col}: {err:.3g}"
+    if operator == "strike":
+        assert np.max(c["tool_pos"]) > 0.3 - 1e-3  # it reached the wall
+        # the comparison can fail: a model with fewer contact sub-steps is told apart
+        coarse = tmp_path / "coarse.toml"
+        coarse.write_text("[actuator]\ncontact_substeps = 5\n")
+        other = tmp_path / "other.csv"
+        sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", "1.5",
+                                      "--trace", str(other), "--config", str(coarse), *wall],
+                             capture_output=True, text=True)
+        assert sim.returncode == 0, sim.stderr
+        o = read_csv(other)
+        assert max(float(np.max(np.abs(c[k] - o[k]))) for k in py) > TOLERANCE
+
+
+def _recv_until(bus: can.BusABC, frame_id: int, timeout: float) -> can.Message | None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = bus.recv(0.05)
+        if msg is not None and msg.arbitration_id == frame_id:
+            return msg
+    return None
+
+
+def test_boot_identify_heartbeat_sync_lost_and_a_clean_exit(vcan, c_node):
+    p = PROTOCOL
+    with can.Bus(interface="socketcan", channel=vcan, fd=True) as bus:
+        node = c_node("--sync-timeout", "0.05")
+        boot = _recv_until(bus, p.ACTUATOR_IDENTITY.frame_id, 2.0)
+        assert boot is not None and boot.is_fd and boot.bitrate_switch
+        assert p.ACTUATOR_IDENTITY.decode(boot.data)[:3] == (p.identity.major, p.identity.minor,
+                                                             p.identity.dbc_hash)
+        ctrl = [p.NODE_CTRL.encode(i, t, c) for i, (t, c) in enumerate(
+            [(NodeTarget.ACTUATOR, NodeCommand.IDENTIFY), (NodeTarget.ALL, NodeCommand.CONFIGURE),
+             (NodeTarget.ALL, NodeCommand.ENABLE)])]
+        bus.send(can.Message(arbitration_id=p.NODE_CTRL.frame_id, data=ctrl[0], is_fd=True,
+                             is_extended_id=False))
+        assert _recv_until(bus, p.ACTUATOR_IDENTITY.frame_id, 2.0) is not None  # on request
+        # idle heartbeat before any SYNC, DISABLED
+        st = _recv_until(bus, p.ACTUATOR_STATUS.frame_id, 2.0)
+        assert st is not None and p.ACTUATOR_STATUS.decode(st.data)[0] == NodeState.DISABLED
+        for data in ctrl[1:]:
+            bus.send(can.Message(arbitration_id=p.NODE_CTRL.frame_id, data=data, is_fd=True,
+                                 is_extended_id=False))
+        # enabled, and no SYNC ever comes: FAULT with SYNC_LOST, latched
+        end = time.monotonic() + 3.0
+        seen = []
+        while time.monotonic() < end:
+            msg = _recv_until(bus, p.ACTUATOR_STATUS.frame_id, 1.0)
+            if msg is not None:
+                seen.append(p.ACTUATOR_STATUS.decode(msg.data))
+                if seen[-1][0] == NodeState.FAULT:
+                    break
+        assert (NodeState.ENABLED, 0) in seen and seen[-1] == (NodeState.FAULT, 4), seen
+    rc, err = node.stop(signal.SIGINT)
+    assert rc == 0 and "actuator ended FAULT" in err, err
+
+
+def test_sigterm_ends_the_node_cleanly(vcan, c_node):
+    node = c_node()
+    rc, err = node.stop(signal.SIGTERM)
+    assert rc == 0 and "actuator ended DISABLED at cycle -1, 0 frames refused" in err, err

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import can
 
 from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget, Protocol
+from dyrac.dbc.identity import ProtocolIdentity
 
 from .endpoint import Endpoint, RxFrame, TxFrame
 
@@ -57,14 +58,30 @@ class NodeStatus(NamedTuple):
 _UNKNOWN = NodeStatus(NodeState.BOOT, Fault(0))
 
 
+class NodeIdentity(NamedTuple):
+    """What a node announced in its identity frame."""
+
+    protocol: ProtocolIdentity
+    firmware_version: int
+
+
 class RemoteNode:
-    """Lifecycle of a node seen through its status frame."""
+    """Lifecycle of a node seen through its status frame; its identity through its identity frame."""
 
     target: NodeTarget
 
-    def __init__(self, master: "BenchMaster", status: RxFrame) -> None:
+    def __init__(self, master: "BenchMaster", status: RxFrame, identity: RxFrame) -> None:
         self._master = master
         self._status = status
+        self.rx_identity = identity
+
+    @property
+    def identity(self) -> NodeIdentity | None:
+        """The last identity the node announced (None before its first identity frame)."""
+        if not self.rx_identity.updates:
+            return None
+        major, minor, dbc_hash, fw = self.rx_identity.values
+        return NodeIdentity(ProtocolIdentity(int(major), int(minor), int(dbc_hash)), int(fw))
 
     @property
     def status(self) -> NodeStatus:
@@ -103,7 +120,8 @@ class HandleDevice(RemoteNode):
 
     def __init__(self, master: "BenchMaster", protocol: Protocol) -> None:
         ep = master.endpoint
-        super().__init__(master, ep.receiver(protocol.HANDLE_STATUS))
+        super().__init__(master, ep.receiver(protocol.HANDLE_STATUS),
+                         ep.receiver(protocol.HANDLE_IDENTITY))
         self.rx_state = ep.receiver(protocol.HANDLE_STATE)
         self._tx_cmd = ep.transmitter(protocol.HANDLE_CMD)
         master.cyclic_inputs.append(self.rx_state)
@@ -125,7 +143,8 @@ class DyracActuator(RemoteNode):
 
     def __init__(self, master: "BenchMaster", protocol: Protocol) -> None:
         ep = master.endpoint
-        super().__init__(master, ep.receiver(protocol.ACTUATOR_STATUS))
+        super().__init__(master, ep.receiver(protocol.ACTUATOR_STATUS),
+                         ep.receiver(protocol.ACTUATOR_IDENTITY))
         self.rx_joint = ep.receiver(protocol.JOINT_STATE)
         self.rx_stiffness = ep.receiver(protocol.STIFF_STATE)
         self._tx_joint = ep.transmitter(protocol.JOINT_CMD)
@@ -192,6 +211,31 @@ class BenchMaster:
     def request(self, target: NodeTarget, command: NodeCommand) -> None:
         """Queue a lifecycle request (sent in a later :meth:`write`)."""
         self._requests.append((target, command))
+
+    def identify(self, timeout: float = 0.3, retry: float = 0.025) -> dict[str, NodeIdentity | None]:
+        """Ask every node for its identity (``IDENTIFY``) and wait up to ``timeout`` s of wall time.
+
+        Used before a run, outside the cycle. The request is repeated every
+        ``retry`` s until both nodes answered: a node that heard another master
+        takes this one's ``NODE_CTRL`` counter only after three frames in
+        sequence. Returns the identity per node name, None for a node that
+        stayed silent (absent, or firmware older than the identity frame).
+        """
+        nodes = {"actuator": self.actuator, "handle": self.handle}
+        seen = {name: n.rx_identity.updates for name, n in nodes.items()}
+        ep = self.endpoint
+        deadline = time.monotonic() + timeout
+        next_send = 0.0
+        while True:
+            now = time.monotonic()
+            if all(n.rx_identity.updates > seen[name] for name, n in nodes.items()) or now >= deadline:
+                break
+            if now >= next_send:
+                ep.send((self._tx_ctrl.message(int(NodeTarget.ALL), int(NodeCommand.IDENTIFY)),))
+                next_send = now + max(retry, self.protocol.NODE_CTRL.min_interval_s or 0.0)
+            ep.poll(min(0.005, max(0.0, deadline - now)))
+        return {name: (n.identity if n.rx_identity.updates > seen[name] else None)
+                for name, n in nodes.items()}
 
     def set_environment(self, wall_position: float, wall_enabled: bool) -> None:
         """Simulation only: the wall the sim actuator renders (sent at once, then every 100 ms)."""

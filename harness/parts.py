@@ -104,7 +104,8 @@ def fault_plan(protocol: Protocol, specs: list[str] | tuple[str, ...] | None) ->
 
 
 def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
-                  events: SafetyLog | None = None) -> ActuatorNode:
+                  events: SafetyLog | None = None,
+                  node_class: type[ActuatorNode] = ActuatorNode) -> ActuatorNode:
     a = cfg["actuator"]
     params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
                             stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
@@ -112,15 +113,16 @@ def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
                             contact_substeps=a["contact_substeps"])
     node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],
                                   safe_stiffness=a["safe_stiffness"], safe_damping=a["safe_damping"])
-    return ActuatorNode(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return node_class(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
 
 
 def handle_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
-                operator: Operator, events: SafetyLog | None = None) -> HandleNode:
+                operator: Operator, events: SafetyLog | None = None,
+                node_class: type[HandleNode] = HandleNode) -> HandleNode:
     h = cfg["handle"]
     node_cfg = HandleNodeConfig(model=HandleParams(inertia=h["inertia"], torque_limit=h["torque_limit"]),
                                 watchdog_timeout=h["watchdog_timeout"], operator=operator)
-    return HandleNode(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return node_class(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
 
 
 def cycles_for(duration: float, period: float) -> int:

@@ -49,6 +49,24 @@ _unique = itertools.count()
 Observer = Callable[[TeleopLoop], None]
 
 
+class IdentityError(RuntimeError):
+    """A node announces a protocol other than the loaded DBC's (one line; the run is refused)."""
+
+
+def identity_findings(protocol: Any, identities: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """(mismatches, silent) lines for the identities :meth:`BenchMaster.identify` returned."""
+    want = protocol.identity
+    bad, silent = [], []
+    for name, ident in identities.items():
+        if ident is None:
+            silent.append(f"{name} did not announce its protocol identity (no {name.upper()}_IDENTITY "
+                          "frame: absent, or firmware older than DBC 1.1)")
+        elif ident.protocol != want:
+            bad.append(f"{name} implements protocol {ident.protocol} (firmware {ident.firmware_version}), "
+                       f"the DBC {protocol.path.name} is {want}")
+    return bad, silent
+
+
 class Rig:
     """What both rigs share: the loop's master, its safety log, its faults, one run path."""
 
@@ -248,6 +266,22 @@ class BusRig(Rig):
         ep = Endpoint(bus, cfg["bus"]["max_delta_counter"], "loop", self.events)
         self.master = holder["m"] = BenchMaster(ep, protocol)
         ep.install_filters()
+
+    def verify_identity(self, require: bool = False, timeout: float = 0.3) -> list[str]:
+        """Ask every node for its identity before enabling anything.
+
+        A node whose identity differs from the loaded DBC's raises
+        :class:`IdentityError`: the run is refused before any node is
+        enabled. A node that never answers (firmware that predates the
+        identity frame) is a warning line in the returned list, or an
+        :class:`IdentityError` with ``require``.
+        """
+        bad, silent = identity_findings(self.protocol, self.master.identify(timeout))
+        if bad:
+            raise IdentityError(f"{bad[0]}: refusing to enable it")
+        if silent and require:
+            raise IdentityError(f"{silent[0]}; --require-identity refuses to enable it")
+        return silent
 
     def close(self) -> None:
         bus = getattr(self, "bus", None)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import can
 
-from dyrac.dbc import NodeState, NodeTarget, Protocol
+from dyrac.dbc import Fault, NodeState, NodeTarget, Protocol
 from dyrac.hal.endpoint import Endpoint, RxFrame
 from dyrac.hal.events import SafetyLog
 
@@ -49,7 +49,7 @@ class ActuatorNode(SimNode):
                  config: ActuatorNodeConfig = ActuatorNodeConfig(),
                  events: SafetyLog | None = None) -> None:
         super().__init__(endpoint, protocol, protocol.ACTUATOR_STATUS, period,
-                         config.watchdog_timeout, events)
+                         config.watchdog_timeout, events, protocol.ACTUATOR_IDENTITY)
         self.config = config
         self.model = ActuatorModel(config.model, period, config.safe_stiffness, config.safe_damping)
         self.model.reset(config.initial_position, config.safe_stiffness, config.safe_damping)
@@ -66,6 +66,9 @@ class ActuatorNode(SimNode):
         self._stiff_cycle = -1
 
     def _on_setpoint(self, rx: RxFrame) -> None:
+        if self.state == NodeState.ENABLED and not self.in_range(rx):
+            self.fault(Fault.SETPOINT_LIMIT)  # never applied: the safe state holds
+            return
         # the watchdog needs both set points: it is fed with the older one's arrival
         if rx is self._rx_joint:
             self._joint_cycle = self.cycle

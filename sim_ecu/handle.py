@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from dyrac.dbc import NodeState, NodeTarget, Protocol
+from dyrac.dbc import Fault, NodeState, NodeTarget, Protocol
 from dyrac.hal.endpoint import Endpoint, RxFrame
 from dyrac.hal.events import SafetyLog
 
@@ -39,7 +39,7 @@ class HandleNode(SimNode):
                  config: HandleNodeConfig | None = None, events: SafetyLog | None = None) -> None:
         config = config or HandleNodeConfig()
         super().__init__(endpoint, protocol, protocol.HANDLE_STATUS, period,
-                         config.watchdog_timeout, events)
+                         config.watchdog_timeout, events, protocol.HANDLE_IDENTITY)
         self.config = config
         self.operator = config.operator
         self.model = HandleModel(config.model, period)
@@ -52,6 +52,9 @@ class HandleNode(SimNode):
         self._ref_next_cycle = -1
 
     def _on_command(self, rx: RxFrame) -> None:
+        if self.state == NodeState.ENABLED and not self.in_range(rx):
+            self.fault(Fault.SETPOINT_LIMIT)  # never applied: the torque stays zero
+            return
         if self.state == NodeState.ENABLED:
             self.setpoint_received()
 

@@ -11,6 +11,14 @@ A request that does not apply in the current state is ignored and counted
 (``rejected_requests``). The status frame goes out every 10 ms and at once
 on every state change.
 
+Identity: the node announces the protocol it implements (its identity frame,
+:mod:`dyrac.dbc.identity`) once when it is built (its boot) and on every
+``IDENTIFY`` request, in any state, without changing state.
+
+Set points outside the range the DBC gives their signal are never applied:
+an ENABLED node that receives one goes to ``FAULT`` with ``SETPOINT_LIMIT``
+(a master that sends what the DBC forbids is broken; the safe state follows).
+
 Time is the SYNC tick: on each valid SYNC the node samples its state, sends
 it, then advances its physics by one period (:meth:`on_sync`). The
 set-point watchdog counts SYNC periods: in ``ENABLED``, no valid set point
@@ -40,13 +48,25 @@ _TRANSITIONS = {
 }
 
 
+FIRMWARE_VERSION = 1  #: the simulated nodes' own version number (identity frame)
+
+
+def out_of_range(rx: RxFrame) -> bool:
+    """Whether a valid frame carries a value outside its signal's DBC range (half an LSB slack)."""
+    for v, s in zip(rx.values, rx.codec.signals):
+        if v < s.minimum - s.scale / 2 or v > s.maximum + s.scale / 2:
+            return True
+    return False
+
+
 class SimNode:
     """Base of the simulated nodes. Subclasses implement :meth:`sample` and :meth:`advance`."""
 
     target: NodeTarget
 
     def __init__(self, endpoint: Endpoint, protocol: Protocol, status: MessageCodec,
-                 period: float, watchdog_timeout: float, events: SafetyLog | None = None) -> None:
+                 period: float, watchdog_timeout: float, events: SafetyLog | None = None,
+                 identity: MessageCodec | None = None) -> None:
         if watchdog_timeout < 2 * period:
             raise ValueError("watchdog_timeout must be at least two periods")
         self.endpoint = endpoint
@@ -65,6 +85,21 @@ class SimNode:
         self._last_setpoint_cycle = -1
         endpoint.receiver(protocol.SYNC, self._on_sync)
         endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
+        self._tx_identity = endpoint.transmitter(identity) if identity is not None else None
+        self.send_identity()  # at boot
+
+    def identity_values(self) -> tuple[int, int, int, int]:
+        """(ProtocolMajor, ProtocolMinor, DbcHash, FirmwareVersion) this node announces."""
+        ident = self.protocol.identity
+        return ident.major, ident.minor, ident.dbc_hash, FIRMWARE_VERSION
+
+    def in_range(self, rx: RxFrame) -> bool:
+        """Whether a set-point frame's values lie within their DBC ranges."""
+        return not out_of_range(rx)
+
+    def send_identity(self) -> None:
+        if self._tx_identity is not None:
+            self.endpoint.send((self._tx_identity.message(*self.identity_values()),))
 
     # -- lifecycle -----------------------------------------------------------------
     def _on_ctrl(self, rx: RxFrame) -> None:
@@ -75,6 +110,9 @@ class SimNode:
             command = NodeCommand(command)
         except ValueError:
             self.rejected_requests += 1
+            return
+        if command == NodeCommand.IDENTIFY:
+            self.send_identity()
             return
         new = _TRANSITIONS.get((self.state, command))
         if new is None:

@@ -19,13 +19,14 @@ LAYERS = {
     "hal": 1,
     "sim_ecu": 2, "loop": 2,
     "harness": 3,
-    "telemetry": 4, "sysid": 4,
+    "telemetry": 4, "sysid": 4, "conformance": 4,
     "experiment": 5,
     "dyrac": 6,  # the command line (dyrac/cli) and the package root
 }
 #: same-rank imports that are allowed (none today: sim_ecu and loop never see each other)
 SIDEWAYS: set[tuple[str, str]] = set()
-OLD_NAMES = {"dbc", "hal", "sim_ecu", "loop", "harness", "telemetry", "sysid", "experiment"}
+OLD_NAMES = {"dbc", "hal", "sim_ecu", "loop", "harness", "telemetry", "sysid", "experiment",
+             "conformance"}
 
 
 def _modules() -> dict[str, Path]:

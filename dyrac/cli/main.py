@@ -11,10 +11,12 @@ from dyrac.hal.bus import BusError
 from dyrac.telemetry import TelemetryError
 
 from ..harness.config import ConfigError
-from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sysid
+from ..harness.rig import IdentityError
+from . import (analyze, busload, conformance, experiment, monitor, replay, run, sim, sim_ecu,
+               sysid)
 from .common import UsageError
 
-SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, analyze)
+SUBCOMMANDS = (sim, run, sim_ecu, conformance, busload, replay, monitor, sysid, experiment, analyze)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,7 +41,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError) as exc:
+    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError,
+            IdentityError) as exc:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

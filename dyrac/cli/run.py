@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
 
 from dyrac.loop.trace import Trace
@@ -25,6 +26,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime (default): wall-clock deadlines; lockstep: every node steps "
                         "on SYNC as fast as the slowest allows")
+    p.add_argument("--require-identity", action="store_true",
+                   help="refuse to run when a node does not announce its protocol identity "
+                        "(default: warn and run; a node announcing a different one is always refused)")
     add_telemetry_options(p)
     p.set_defaults(run=run)
 
@@ -47,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             with BusRig(cfg, realtime=args.clock == "realtime", log=args.log,
                         faults=args.fault) as rig:
+                for line in rig.verify_identity(require=args.require_identity):
+                    print(f"dyrac run: warning: {line}", file=sys.stderr)
                 result = rig.run(cfg, duration, trace=trace, stop=stop.is_set,
                                  observer=tele.attach if tele is not None else None)
         finally:

@@ -1,0 +1,58 @@
+"""Output of a conformance run: lines for people, JUnit XML for CI servers."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from .suite import CheckResult
+
+
+def text(results: list[CheckResult], title: str) -> str:
+    """One line per check: verdict, name, measured figure; failures say why."""
+    lines = [title]
+    for r in results:
+        lines.append(f"{'PASS' if r.passed else 'FAIL'}  {r.name}: {r.figure}")
+        if not r.passed and r.detail:
+            lines.append(f"      -> {r.detail}")
+    failed = sum(not r.passed for r in results)
+    lines.append(f"{len(results) - failed}/{len(results)} checks passed" +
+                 (f", {failed} failed" if failed else ""))
+    return "\n".join(lines)
+
+
+def junit(results: list[CheckResult], suite_name: str) -> bytes:
+    """A JUnit XML document: one testsuite, one testcase per check (classname = its group)."""
+    failed = sum(not r.passed for r in results)
+    root = ET.Element("testsuites", name="dyrac conformance", tests=str(len(results)),
+                      failures=str(failed))
+    ts = ET.SubElement(root, "testsuite", name=suite_name, tests=str(len(results)),
+                       failures=str(failed), errors="0", skipped="0",
+                       time=f"{sum(r.seconds for r in results):.3f}")
+    for r in results:
+        tc = ET.SubElement(ts, "testcase", classname=f"{suite_name}.{r.group}", name=r.name,
+                           time=f"{r.seconds:.3f}")
+        ET.SubElement(tc, "system-out").text = r.figure
+        if not r.passed:
+            f = ET.SubElement(tc, "failure", message=r.detail or "failed", type="NonConformance")
+            f.text = f"{r.detail}\nmeasured: {r.figure}"
+    ET.indent(root)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def write_junit(path: str | Path, data: bytes) -> None:
+    """Write the XML whole or not at all (a temporary file beside it, then a rename)."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent or ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

@@ -1,0 +1,87 @@
+"""A simulated node as the device under test, in this process (lockstep, no threads).
+
+The node gets its own in-process bus on a private channel; the tester gets
+another on the same channel. The tester's ``pump`` lets the node take what
+was sent (as ``SimRig`` services its nodes right after SYNC). This is the
+only place the conformance package builds simulated nodes; the suite that
+judges them sees only the bus.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import can
+
+from dyrac.hal.bus import BusConfig, open_bus
+from dyrac.hal.endpoint import Endpoint
+from dyrac.harness.parts import actuator_node, handle_node, make_operator_from, protocol_from
+from dyrac.sim_ecu.actuator import ActuatorNode
+from dyrac.sim_ecu.handle import HandleNode
+
+from .mutants import Mutant
+
+_unique = itertools.count()
+
+
+class SimTarget:
+    """One simulated node (``kind`` "actuator" or "handle"), or a mutant of it, on a private bus."""
+
+    def __init__(self, kind: str, cfg: dict[str, Any], mutant: Mutant | None = None) -> None:
+        if mutant is not None and mutant.node != kind:
+            raise ValueError(f"mutant {mutant.name} is a {mutant.node}, not a {kind}")
+        self.protocol = protocol_from(cfg)
+        bc = BusConfig(interface="inproc", channel=f"conformance-{next(_unique)}")
+        self.buses: list[can.BusABC] = []
+        self.tester_bus = open_bus(bc)  # first: it hears the node's boot
+        self.buses.append(self.tester_bus)
+        node_bus = open_bus(bc)
+        self.buses.append(node_bus)
+        ep = Endpoint(node_bus, cfg["bus"]["max_delta_counter"], kind)
+        if kind == "actuator":
+            self.node = actuator_node(ep, self.protocol, cfg,
+                                      node_class=mutant.cls if mutant else ActuatorNode)
+        else:
+            self.node = handle_node(ep, self.protocol, cfg, make_operator_from(cfg, "hold"),
+                                    node_class=mutant.cls if mutant else HandleNode)
+        ep.install_filters()
+
+    def pump(self) -> None:
+        self.node.endpoint.poll(0.0)
+
+    def close(self) -> None:
+        for b in self.buses:
+            b.shutdown()
+        self.buses = []
+
+    def __enter__(self) -> "SimTarget":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def run_against_sim(kind: str, cfg: dict[str, Any], mutant: Mutant | None = None,
+                    suite_settings: Any = None) -> list[Any]:
+    """The whole suite against one simulated node (or mutant) in this process."""
+    from .suite import SuiteSettings, run_suite
+    from .tester import Tester, TesterSettings
+
+    with SimTarget(kind, cfg, mutant) as target:
+        tester = Tester(target.protocol, target.tester_bus, kind,
+                        TesterSettings(max_delta=cfg["bus"]["max_delta_counter"]), pump=target.pump)
+        return run_suite(tester, suite_settings or SuiteSettings())
+
+
+def mutation_table(cfg: dict[str, Any], mutants: tuple[Mutant, ...] | None = None) -> list[dict[str, Any]]:
+    """Run the suite against every mutant: per mutant, whether the check meant for it failed."""
+    from .mutants import MUTANTS
+
+    rows = []
+    for m in mutants or MUTANTS:
+        results = run_against_sim(m.node, cfg, m)
+        failed = [r.name for r in results if not r.passed]
+        rows.append({"mutant": m.name, "node": m.node, "defect": m.what, "meant": m.meant,
+                     "killed": any(n.startswith(m.meant) for n in failed), "failed": failed})
+    return rows

@@ -1,0 +1,724 @@
+"""The checks: what the loop relies on a node to do, each judged over the bus.
+
+Every check drives the node through :class:`~dyrac.conformance.tester.Tester`
+and judges only what comes back on the bus: the node's status frames (state,
+faults), its identity frame and its own state frames (``JOINT_STATE`` /
+``STIFF_STATE`` of the actuator, ``HANDLE_STATE`` of the handle). Whether a
+frame was *applied* is seen in those: the actuator's ``MotorPos`` (or ``K``)
+moves toward the set point, the handle's applied ``Torque`` takes the command.
+Each such check is compared with a *control*: the same change sent in a valid
+frame, whose effect (``response`` cycles until it shows, its size) is measured
+first on the same node, so the suite does not assume the node's dynamics.
+
+Tolerances (stated, and printed with each figure):
+
+* an applied-looking deviation is one larger than 10 % of the control's
+  over the same number of cycles (and larger than :data:`NOISE`);
+* a status frame on a state change must arrive within 1 SYNC period of the
+  request (2 in real time: the request and the answer each cross the bus);
+* the status cycle: mean interval within +-10 % of the DBC's
+  ``GenMsgCycleTime``, none longer than 1.5 times it plus one period;
+* the watchdog: FAULT (``SETPOINT_TIMEOUT``) no later than the timeout plus
+  one SYNC period after the last valid set point (two in real time);
+* answers to SYNC: every one within the answer window in lockstep; in real
+  time at least 99.9 % within the deadline and never three in a row missed
+  (the loop halts on three);
+* the actuator's safe state: the joint moves less than 0.01 rad from where it
+  was, and ``K`` comes down to the safe stiffness (+5 %) within 0.5 s; the
+  handle's: applied torque below 0.001 N m from the first cycle after FAULT.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget
+
+from .tester import NodeSilent, Tester
+
+NOISE = {"actuator": 2e-4, "handle": 2e-3}  #: rad / N m: smaller deviations are noise
+APPLIED_FRACTION = 0.10
+
+#: the node-state table every node must implement: (state, command) -> new state
+ALLOWED = {
+    (NodeState.DISABLED, NodeCommand.CONFIGURE): NodeState.READY,
+    (NodeState.READY, NodeCommand.ENABLE): NodeState.ENABLED,
+    (NodeState.READY, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.ENABLED, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.FAULT, NodeCommand.FAULT_RESET): NodeState.DISABLED,
+}
+TABLE_STATES = (NodeState.DISABLED, NodeState.READY, NodeState.ENABLED, NodeState.FAULT)
+TABLE_COMMANDS = (NodeCommand.CONFIGURE, NodeCommand.ENABLE, NodeCommand.DISABLE,
+                  NodeCommand.FAULT_RESET, NodeCommand.NONE, NodeCommand.IDENTIFY)
+
+
+@dataclass(frozen=True)
+class SuiteSettings:
+    watchdog_timeout: float = 0.010  #: s, the node's stated set-point timeout
+    safe_stiffness: float = 10.0  #: N m/rad, the actuator's stated safe (soft) stiffness
+    step: float = 0.2  #: rad, joint set-point step of the actuator's checks
+    torque: float = 0.5  #: N m, handle torque of the handle's checks
+    stiff: float = 100.0  #: N m/rad, the stiffness the safe-state check starts from
+
+
+@dataclass
+class CheckResult:
+    name: str  #: "group: what"
+    passed: bool
+    figure: str  #: the measured figure(s), with the tolerance
+    detail: str = ""  #: why it failed
+    seconds: float = 0.0  #: wall time the check took
+
+    @property
+    def group(self) -> str:
+        return self.name.split(":", 1)[0]
+
+
+class SetupFailed(RuntimeError):
+    """The node could not be brought where a check starts from (itself a failure)."""
+
+
+@dataclass
+class Suite:
+    tester: Tester
+    settings: SuiteSettings = field(default_factory=SuiteSettings)
+    results: list[CheckResult] = field(default_factory=list)
+
+    # -- plumbing --------------------------------------------------------------------
+    @property
+    def t(self) -> Tester:
+        return self.tester
+
+    @property
+    def period(self) -> float:
+        return self.t.period
+
+    def _slack(self) -> int:
+        """SYNC periods a reply may take beyond its own (1 lockstep, 2 real time)."""
+        return 2 if self.t.realtime else 1
+
+    def add(self, name: str, passed: bool, figure: str, detail: str = "", t0: float = 0.0) -> None:
+        self.results.append(CheckResult(name, bool(passed), figure, "" if passed else detail,
+                                        time.perf_counter() - t0 if t0 else 0.0))
+
+    def check(self, name: str, fn: Callable[[], tuple[bool, str, str]]) -> None:
+        t0 = time.perf_counter()
+        try:
+            passed, figure, detail = fn()
+        except SetupFailed as exc:
+            passed, figure, detail = False, "-", f"set-up failed: {exc}"
+        self.add(name, passed, figure, detail, t0)
+
+    def request(self, command: NodeCommand, target: NodeTarget | None = None) -> int:
+        """Send one request now (waiting for the NODE_CTRL spacing); returns its cycle."""
+        self.t.request(command, target)
+        self.t.flush_requests()
+        return self.t.ctrl_cycle_of_last()
+
+    def wait_state(self, state: NodeState, cycles: int = 30) -> int | None:
+        return self.t.wait_for(lambda: self.t.state == state, cycles)
+
+    def go_to(self, state: NodeState) -> None:
+        """Bring the node to ``state`` by the table's allowed paths (FAULT: by the watchdog)."""
+        t = self.t
+        for _ in range(6):
+            cur = t.state
+            if cur == state:
+                if state == NodeState.ENABLED:
+                    t.feeding = True
+                return
+            t.feeding = True
+            if cur == NodeState.FAULT:
+                self.request(NodeCommand.FAULT_RESET)
+                self.wait_state(NodeState.DISABLED, 20)
+            elif state == NodeState.FAULT:
+                if cur != NodeState.ENABLED:
+                    self.go_to(NodeState.ENABLED)
+                t.feeding = False
+                n = t.wait_for(lambda: t.state == NodeState.FAULT,
+                               round(3 * self.settings.watchdog_timeout / self.period) + 20)
+                t.feeding = True
+                if n is None:
+                    raise SetupFailed("no FAULT after set points stopped (watchdog)")
+            elif state == NodeState.DISABLED or (cur == NodeState.ENABLED):
+                self.request(NodeCommand.DISABLE)
+                self.wait_state(NodeState.DISABLED, 20)
+            elif cur in (NodeState.DISABLED, None, NodeState.BOOT):
+                self.request(NodeCommand.CONFIGURE)
+                self.wait_state(NodeState.READY, 20)
+            elif cur == NodeState.READY:  # state is ENABLED
+                self.hold_values()  # no jump when it starts tracking
+                self.request(NodeCommand.ENABLE)
+                self.wait_state(NodeState.ENABLED, 20)
+            else:
+                self.request(NodeCommand.DISABLE)
+                self.wait_state(NodeState.DISABLED, 20)
+        if t.state != state:
+            raise SetupFailed(f"could not bring the node to {state.name} (it is in "
+                              f"{getattr(t.state, 'name', t.state)})")
+
+    def hold_values(self) -> None:
+        """Set points that keep the node where it is (the joint at its motor position, zero torque)."""
+        t = self.t
+        if t.node == "actuator":
+            t.q = float(t.rx_states[0].values[0])
+            t.k_set, t.b_set = self.settings.safe_stiffness, 0.5
+        else:
+            t.tau = 0.0
+
+    def settle(self, max_cycles: int = 400, quiet: int = 10) -> None:
+        """Cycle until the observable stops moving (``quiet`` cycles), at most ``max_cycles``."""
+        t = self.t
+        noise = NOISE[t.node] / 4
+        still = 0
+        for _ in range(max_cycles):
+            before = t.observable()
+            t.cycle()
+            after = t.observable()
+            still = still + 1 if max(abs(a - b) for a, b in zip(after, before)) < noise else 0
+            if still >= quiet:
+                return
+
+    # -- the checks ------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Let the node take this tester's counters (three frames in sequence), find its state."""
+        t = self.t
+        for _ in range(3):
+            t.request(NodeCommand.NONE)
+        t.flush_requests()
+        t.run(10)
+        if t.state is None:
+            t.wait_for(lambda: t.state is not None, 30)
+        if t.state is None:
+            raise NodeSilent(f"no {t.status_codec.name} frame from the {t.node}")
+
+    def identity(self) -> None:
+        t = self.t
+        want = t.protocol.identity
+
+        def run() -> tuple[bool, str, str]:
+            before_state = t.state
+            n0 = len(t.identity_log)
+            k = self.request(NodeCommand.IDENTIFY)
+            n = t.wait_for(lambda: len(t.identity_log) > n0, 20)
+            if n is None:
+                return False, "no answer in 20 periods", f"no {t.identity_codec.name} after IDENTIFY"
+            cyc, (major, minor, dbc_hash, fw) = t.identity_log[-1]
+            got = f"{int(major)}.{int(minor)} #{int(dbc_hash):08x}"
+            fig = f"{got} firmware {int(fw)}, answered in {cyc - k} periods; DBC {want}"
+            if (int(major), int(minor), int(dbc_hash)) != (want.major, want.minor, want.dbc_hash):
+                return False, fig, f"announces {got}, the DBC is {want}"
+            if t.state != before_state:
+                return False, fig, f"IDENTIFY changed the state to {t.state}"
+            return True, fig, ""
+
+        self.check("identity: announced on IDENTIFY and equal to the DBC's", run)
+
+    def status_cycle(self) -> None:
+        t = self.t
+        nominal = t.status_codec.cycle_time_s or 0.01
+
+        def run() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            t.run(5)
+            start = len(t.status_log)
+            t.run(round(20 * nominal / self.period))
+            log = t.status_log[start:]
+            if len(log) < 3:
+                return False, f"{len(log)} frames in {20 * nominal:g} s", "status frames missing"
+            if t.realtime:
+                iv = np.diff([w for _, w, _, _ in log])
+            else:
+                iv = np.diff([k for k, _, _, _ in log]) * self.period
+            mean, worst = float(iv.mean()), float(iv.max())
+            fig = (f"mean {mean * 1e3:.2f} ms, max {worst * 1e3:.2f} ms (DBC {nominal * 1e3:g} ms, "
+                   f"mean +-10 %, max <= {1.5 * nominal * 1e3 + self.period * 1e3:g} ms)")
+            ok = abs(mean - nominal) <= 0.1 * nominal and worst <= 1.5 * nominal + self.period + 1e-9
+            return ok, fig, "status interval off its cycle time"
+
+        self.check(f"status: {t.status_codec.name} every {nominal * 1e3:g} ms", run)
+
+    def lifecycle(self) -> None:
+        t = self.t
+        observe = 10  # cycles to watch after a request
+        for state in TABLE_STATES:
+            for command in TABLE_COMMANDS:
+                expected = ALLOWED.get((state, command), state)
+                verb = ("allowed" if expected != state else
+                        "no change" if command in (NodeCommand.NONE, NodeCommand.IDENTIFY) else "refused")
+                name = f"lifecycle: {state.name} --{command.name}--> {expected.name} ({verb})"
+
+                def run(state=state, command=command, expected=expected) -> tuple[bool, str, str]:
+                    self.go_to(state)
+                    if state == NodeState.FAULT:
+                        t.run(3)
+                    k = self.request(command)
+                    n = t.wait_for(lambda: t.state == expected and t.status_log[-1][0] >= k, observe) \
+                        if expected != state else None
+                    t.run(observe if n is None else 3)
+                    seen = {s for c, _, s, _ in t.status_log if c >= k}
+                    final = t.state
+                    fig = f"now {getattr(final, 'name', final)}"
+                    if n is not None:
+                        fig += f" after {n} periods"
+                    if final != expected or (seen - {expected, state}):
+                        return False, fig, f"expected {expected.name}, saw " + \
+                            ", ".join(sorted(getattr(s, "name", str(s)) for s in seen))
+                    if expected == NodeState.DISABLED and state == NodeState.FAULT and t.faults:
+                        return False, fig, f"faults not cleared by FAULT_RESET: {t.faults!r}"
+                    return True, fig, ""
+
+                self.check(name, run)
+
+        def other() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            k = self.request(NodeCommand.CONFIGURE, t.other)
+            t.run(observe)
+            seen = {s for c, _, s, _ in t.status_log if c >= k}
+            ok = seen <= {NodeState.DISABLED}
+            return ok, f"now {getattr(t.state, 'name', t.state)}", "obeyed a request for another node"
+
+        self.check(f"lifecycle: a request for {t.other.name} is ignored", other)
+
+        def to_all() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            self.request(NodeCommand.CONFIGURE, NodeTarget.ALL)
+            n = self.wait_state(NodeState.READY, observe)
+            return n is not None, f"now {getattr(t.state, 'name', t.state)}", "ignored a request for ALL"
+
+        self.check("lifecycle: a request for ALL is obeyed", to_all)
+
+    def status_on_change(self) -> None:
+        t = self.t
+        every = round((t.status_codec.cycle_time_s or 0.01) / self.period)
+
+        def run() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            worst = 0
+            for command, new in ((NodeCommand.CONFIGURE, NodeState.READY),
+                                 (NodeCommand.DISABLE, NodeState.DISABLED)) * 2:
+                # ask half-way between two heartbeats, so a heartbeat cannot stand in for it
+                t.wait_for(lambda: t.k % every == every // 2 - 1 and not t._requests, 3 * every)
+                k = self.request(command)
+                n = t.wait_for(lambda: any(c >= k and s == new for c, _, s, _ in t.status_log), every)
+                if n is None:
+                    return False, f"> {every} periods", f"no status with {new.name} after {command.name}"
+                first = min(c for c, _, s, _ in t.status_log if c >= k and s == new)
+                worst = max(worst, first - k)
+            fig = f"worst {worst} periods after the request (<= {self._slack()})"
+            return worst <= self._slack(), fig, "the status frame waited for the heartbeat"
+
+        self.check("status: sent at once on every state change", run)
+
+    def watchdog(self) -> None:
+        t = self.t
+        s = self.settings
+        limit = s.watchdog_timeout + self._slack() * self.period
+
+        def fed() -> tuple[bool, str, str]:
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            n = round(5 * s.watchdog_timeout / self.period)
+            t.run(n)
+            return t.state == NodeState.ENABLED, f"{n} periods fed, now {getattr(t.state, 'name', t.state)}", \
+                "faulted although valid set points came every period"
+
+        self.check("watchdog: stays ENABLED while fed every period", fed)
+
+        def timeout(invalid: bool) -> tuple[bool, str, str]:
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            t.run(5)
+            last = t.k - 1  # the last cycle with valid set points
+            t.feeding = False
+            cycles = round(3 * s.watchdog_timeout / self.period) + 10
+            hit = None
+            try:
+                for _ in range(cycles):
+                    if invalid:  # frames that must not feed it: a bad CRC
+                        for codec in t.setpoint_codecs():
+                            tx = t.stream(codec)  # (the valid stream's counter stays put)
+                            t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), bad_crc=True))
+                    t.cycle()
+                    if t.state == NodeState.FAULT:
+                        hit = t.status_log[-1]
+                        break
+            finally:
+                t.feeding = True
+            if hit is None:
+                return False, f"no FAULT within {cycles * self.period * 1e3:g} ms", \
+                    "no FAULT after the set points stopped"
+            dt = (hit[0] - last) * self.period
+            fig = f"FAULT {dt * 1e3:.1f} ms after the last valid set point (limit {limit * 1e3:.1f} ms)"
+            if not hit[3] & Fault.SETPOINT_TIMEOUT:
+                return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
+            return dt <= limit + 1e-9, fig, "the watchdog is too slow"
+
+        self.check(f"watchdog: FAULT within {s.watchdog_timeout * 1e3:g} ms without set points",
+                   lambda: timeout(False))
+
+        def latched() -> tuple[bool, str, str]:
+            if t.state != NodeState.FAULT:
+                self.go_to(NodeState.FAULT)
+            self.hold_values()
+            k_start = t.k
+            n = 50
+            t.run(n)  # valid set points again
+            self.request(NodeCommand.ENABLE)
+            t.run(10)
+            self.request(NodeCommand.CONFIGURE)
+            t.run(10)
+            ok = t.state == NodeState.FAULT and all(
+                st == NodeState.FAULT for c, _, st, _ in t.status_log if c >= k_start)
+            fig = f"{n} periods of valid set points, ENABLE, CONFIGURE: now {getattr(t.state, 'name', t.state)}"
+            if not ok:
+                return False, fig, "FAULT cleared without FAULT_RESET"
+            self.request(NodeCommand.FAULT_RESET)
+            m = self.wait_state(NodeState.DISABLED, 10)
+            if m is None or t.faults:
+                return False, fig + ", FAULT_RESET: no DISABLED without faults", "FAULT_RESET did not clear it"
+            return True, fig + f"; FAULT_RESET -> DISABLED in {m} periods", ""
+
+        self.check("watchdog: FAULT latched until FAULT_RESET", latched)
+        self.check("watchdog: frames with a bad CRC do not feed it", lambda: timeout(True))
+
+    def _hold_of(self, codec) -> tuple[float, ...]:
+        t = self.t
+        p = t.protocol
+        if codec is p.JOINT_CMD:
+            return (t.q,)
+        if codec is p.STIFF_CMD:
+            return (t.k_set, t.b_set)
+        return (t.tau,)
+
+    # -- "was it applied?" -----------------------------------------------------------
+    def _probe_codec(self):
+        p = self.t.protocol
+        return p.JOINT_CMD if self.t.node == "actuator" else p.HANDLE_CMD
+
+    def _probe_values(self) -> tuple[float, ...]:
+        """A set point clearly different from the hold: a joint step, or a torque."""
+        t = self.t
+        if t.node == "actuator":
+            q0 = t.q
+            return (q0 - self.settings.step if q0 > 0 else q0 + self.settings.step,)
+        return (self.settings.torque,)
+
+    def _deviation(self, start: int, baseline: tuple[float, ...], index: int = 0) -> np.ndarray:
+        h = np.array([row[index] for row in self.t.history[start:]])
+        return np.abs(h - baseline[index])
+
+    def _baseline(self) -> tuple[float, ...]:
+        self.go_to(NodeState.ENABLED)
+        self.hold_values()
+        self.settle()
+        return self.t.observable()
+
+    CASE_CYCLES = 5  #: cycles a bad frame is sent in each E2E case
+    WATCH = 6  #: cycles watched after them
+
+    def control(self) -> tuple[int, float]:
+        """The same change in valid frames: (response in periods, deviation it reaches)."""
+        t = self.t
+        base = self._baseline()
+        (probe,) = self._probe_values()
+        start = len(t.history)
+        keep = t.q if t.node == "actuator" else t.tau
+        if t.node == "actuator":
+            t.q = probe
+        else:
+            t.tau = probe
+        t.run(self.CASE_CYCLES)
+        if t.node == "actuator":
+            t.q = keep
+        else:
+            t.tau = keep
+        t.run(self.WATCH)
+        dev = self._deviation(start, base)
+        noise = NOISE[t.node]
+        onset = int(np.argmax(dev > noise)) if (dev > noise).any() else -1
+        return onset, float(dev.max())
+
+    def e2e(self) -> None:
+        t = self.t
+        p = t.protocol
+        codec = self._probe_codec()
+        other = p.HANDLE_CMD if codec is p.JOINT_CMD else p.JOINT_CMD
+        ctl: dict[str, float] = {}
+
+        def control() -> tuple[bool, str, str]:
+            onset, dev = self.control()
+            ctl["onset"], ctl["dev"] = onset, dev
+            fig = f"valid {codec.name}: shows after {onset} periods, deviation {dev:.4g}"
+            return onset >= 0 and dev > 5 * NOISE[t.node], fig, "a valid set point had no visible effect"
+
+        self.check(f"e2e: control, a valid {codec.name} is applied", control)
+
+        def case(make: Callable[[int, int], object]) -> tuple[bool, str, str]:
+            if ctl.get("onset", -1) < 0:
+                raise SetupFailed("the control showed no effect to compare with")
+            base = self._baseline()
+            start = len(t.history)
+            probe = self._probe_values()
+            tx = t.stream(codec)
+            for i in range(self.CASE_CYCLES):
+                last = (tx.counter - 1) & 0xFF
+                # the valid stream of the probed message pauses (the watchdog allows it)
+                frame = make(last, i)
+                t.extra.append(frame if frame is not None else t.raw_frame(codec, last, probe))
+                self._pause(codec)
+                t.cycle()
+            self._resume(codec)
+            t.run(self.WATCH)
+            dev = float(self._deviation(start, base).max())
+            lim = max(APPLIED_FRACTION * ctl["dev"], NOISE[t.node])
+            fig = f"deviation {dev:.3g} (applied above {lim:.3g}; control {ctl['dev']:.3g})"
+            return dev <= lim, fig, "the frame was applied"
+
+        probe = self._probe_values
+        cases = {
+            "a bad CRC": lambda last, i: t.raw_frame(codec, (last + 1 + i) & 0xFF, probe(), bad_crc=True),
+            f"{other.name}'s data id": lambda last, i: t.raw_frame(codec, (last + 1 + i) & 0xFF, probe(),
+                                                                   data_id=other.data_id),
+            "a wrong length": lambda last, i: t.raw_frame(codec, (last + 1 + i) & 0xFF, probe(),
+                                                          extra_bytes=1),
+            "a repeated counter": lambda last, i: t.raw_frame(codec, last, probe()),
+            "a skipped counter": lambda last, i: t.raw_frame(codec, last + 10 * (i + 1), probe()),
+            "a stale counter": lambda last, i: t.raw_frame(codec, last - 5 * (i + 1), probe()),
+        }
+        for what, make in cases.items():
+            self.check(f"e2e: {codec.name} with {what} is never applied", lambda make=make: case(make))
+
+        def resync() -> tuple[bool, str, str]:
+            if ctl.get("onset", -1) < 0:
+                raise SetupFailed("the control showed no effect to compare with")
+            base = self._baseline()
+            start = len(t.history)
+            tx = t.stream(codec)
+            first = (tx.counter + 100) & 0xFF  # a new sequence, far from the node's
+            values = self._probe_values()
+            for i in range(self.CASE_CYCLES + 3):
+                t.extra.append(t.raw_frame(codec, first + i, values))
+                self._pause(codec)
+                t.cycle()
+            tx.counter = (first + self.CASE_CYCLES + 3) & 0xFF  # the stream goes on from the new one
+            self._resume(codec)
+            t.run(self.WATCH)
+            dev = self._deviation(start, base)
+            onset = int(np.argmax(dev > NOISE[t.node])) if (dev > NOISE[t.node]).any() else -1
+            want = int(ctl["onset"]) + 2  # the third frame of the sequence is the first applied
+            fig = f"applied from frame {onset - int(ctl['onset']) + 1 if onset >= 0 else '-'} of the new " \
+                  f"sequence (profile: frame 3)"
+            if onset < 0:
+                return False, fig, "never took the new sequence"
+            return want <= onset <= want + 1, fig, "took a new counter sequence early" \
+                if onset < want else "took a new counter sequence late"
+
+        self.check(f"e2e: a new {codec.name} counter sequence is taken at its third frame", resync)
+
+        def ctrl_bad_crc() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            t.run(5)
+            k = t.k
+            tx = t.tx_ctrl
+            t.extra.append(t.raw_frame(p.NODE_CTRL, tx.counter, (int(t.target), int(NodeCommand.CONFIGURE)),
+                                       bad_crc=True))
+            t.run(10)
+            seen = {s for c, _, s, _ in t.status_log if c >= k}
+            return seen <= {NodeState.DISABLED}, f"now {getattr(t.state, 'name', t.state)}", \
+                "obeyed a NODE_CTRL with a bad CRC"
+
+        self.check("e2e: NODE_CTRL with a bad CRC is not obeyed", ctrl_bad_crc)
+
+    def _pause(self, codec) -> None:
+        """Send the other set-point messages valid, this one not (for one cycle)."""
+        t = self.t
+        t.feeding = False
+        for c in t.setpoint_codecs():
+            if c is not codec:
+                t.extra.append(t.stream(c).message(*self._hold_of(c)))
+
+    def _resume(self, codec) -> None:
+        self.t.feeding = True
+
+    def ranges(self) -> None:
+        t = self.t
+        p = t.protocol
+        if t.node == "actuator":
+            sig_cases = [(p.JOINT_CMD, 0, "PosSet"), (p.STIFF_CMD, 0, "KSet")]
+        else:
+            sig_cases = [(p.HANDLE_CMD, 0, "TorqueCmd")]
+        for codec, index, name in sig_cases:
+            info = codec.signals[index]
+            bits_max = None
+            for s_ in t.protocol.database.get_message_by_name(codec.name).signals:
+                if s_.name == name:
+                    raw_max = (1 << (s_.length - 1)) - 1 if s_.is_signed else (1 << s_.length) - 1
+                    bits_max = raw_max * s_.scale + s_.offset
+            beyond = min(info.maximum * 1.6 if info.maximum > 0 else info.maximum + 1.0, bits_max * 0.99)
+
+            def run(codec=codec, index=index, info=info, beyond=beyond) -> tuple[bool, str, str]:
+                base = self._baseline()
+                start = len(t.history)
+                obs = 1 if codec is p.STIFF_CMD else 0
+                vals = list(self._hold_of(codec))
+                vals[index] = beyond
+                tx = t.stream(codec)
+                for _ in range(self.CASE_CYCLES):
+                    t.extra.append(t.raw_frame(codec, tx.counter, tuple(vals)))
+                    tx.counter = (tx.counter + 1) & 0xFF
+                    self._pause(codec)
+                    t.cycle()
+                self._resume(codec)
+                t.run(self.WATCH)
+                dev = float(self._deviation(start, base, obs).max())
+                lim = NOISE[t.node] * (50 if obs == 1 else 1) if codec is p.STIFF_CMD else \
+                    max(NOISE[t.node], 0.02 * abs(beyond - base[0]))
+                st = getattr(t.state, "name", t.state)
+                fig = f"sent {beyond:g} {info.unit} (DBC max {info.maximum:g}): deviation {dev:.3g} " \
+                      f"(applied above {lim:.3g}), node {st} {t.faults!r}"
+                return dev <= lim, fig, "an out-of-range set point was applied"
+
+            self.check(f"range: {codec.name}.{name} above the DBC maximum is never applied", run)
+
+    def safe_state(self) -> None:
+        t = self.t
+        s = self.settings
+
+        def not_enabled() -> tuple[bool, str, str]:
+            self._baseline()
+            self.go_to(NodeState.READY)
+            base = t.observable()
+            start = len(t.history)
+            (probe,) = self._probe_values()
+            if t.node == "actuator":
+                t.q = probe
+            else:
+                t.tau = probe
+            t.run(30)
+            dev = float(self._deviation(start, base).max())
+            self.hold_values()
+            return dev <= NOISE[t.node] * 5, f"deviation {dev:.3g} over 30 periods of set points", \
+                "set points applied while READY"
+
+        self.check("safe state: set points are not applied while READY", not_enabled)
+
+        if t.node == "actuator":
+            def actuator() -> tuple[bool, str, str]:
+                self.go_to(NodeState.ENABLED)
+                self.hold_values()
+                t.k_set = s.stiff
+                t.run(round(0.5 / self.period))  # stiff now
+                k_before = t.observable()[1]
+                t.feeding = False
+                n = t.wait_for(lambda: t.state == NodeState.FAULT,
+                               round(3 * s.watchdog_timeout / self.period) + 10)
+                if n is None:
+                    t.feeding = True
+                    raise SetupFailed("no FAULT by the watchdog")
+                hold = t.observable()[0]
+                t.feeding = True
+                t.q = hold + s.step  # set points elsewhere, stiff: all must be ignored
+                start = len(t.history)
+                t.run(round(0.5 / self.period))
+                h = np.array(t.history[start:])
+                drift = float(np.abs(h[:, 0] - hold).max())
+                soft_at = np.nonzero(h[:, 1] <= s.safe_stiffness * 1.05 + 0.01)[0]
+                t_soft = soft_at[0] * self.period if len(soft_at) else None
+                soft_ok = t_soft is not None and bool((h[soft_at[0]:, 1] <= s.safe_stiffness * 1.05 + 0.01).all())
+                fig = (f"joint moved {drift * 1e3:.2f} mrad (< 10); K {k_before:.1f} -> {h[-1, 1]:.1f} N m/rad "
+                       f"in {'-' if t_soft is None else f'{t_soft * 1e3:.0f} ms'} (<= {s.safe_stiffness:g} "
+                       f"+5 % within 500 ms)")
+                self.hold_values()
+                if drift >= 0.01:
+                    return False, fig, "the joint did not hold in FAULT"
+                return soft_ok, fig, "the safe state is not soft"
+
+            self.check("safe state: FAULT holds the joint and goes soft", actuator)
+        else:
+            def handle() -> tuple[bool, str, str]:
+                self.go_to(NodeState.ENABLED)
+                self.hold_values()
+                t.tau = s.torque
+                t.run(10)
+                t.feeding = False
+                n = t.wait_for(lambda: t.state == NodeState.FAULT,
+                               round(3 * s.watchdog_timeout / self.period) + 10)
+                t.feeding = True
+                if n is None:
+                    raise SetupFailed("no FAULT by the watchdog")
+                t.run(1)
+                start = len(t.history)
+                t.run(50)  # valid torque commands keep coming
+                worst = float(np.abs(np.array(t.history[start:])[:, 0]).max())
+                t.tau = 0.0
+                return worst < 1e-3, f"applied torque at most {worst:.4f} N m in FAULT (< 0.001) while " \
+                    f"{s.torque:g} N m was commanded", "torque applied in FAULT"
+
+            self.check("safe state: FAULT applies zero torque", handle)
+
+    def sync_answers(self) -> None:
+        t = self.t
+        lat = t.latency
+        missed = sum(1 for x in lat if x is None)
+        runs, run = 0, 0
+        for x in lat:
+            run = run + 1 if x is None else 0
+            runs = max(runs, run)
+        got = np.array([x for x in lat if x is not None]) * 1e6
+        where = "the answer window" if not t.realtime else f"{t.settings.deadline * 1e6:.0f} us"
+        if len(got):
+            fig = (f"{len(lat) - missed}/{len(lat)} SYNCs answered within {where}; latency p50 "
+                   f"{np.percentile(got, 50):.0f} us, p99 {np.percentile(got, 99):.0f} us, max {got.max():.0f} us; "
+                   f"{t.late_frames} late frames")
+        else:
+            fig = f"0/{len(lat)} SYNCs answered within {where}; {t.late_frames} late frames"
+        if t.realtime:
+            ok = len(lat) > 0 and missed <= 0.001 * len(lat) and runs < 3
+        else:
+            ok = len(lat) > 0 and missed == 0
+        names = "/".join(c.name for c in t.state_codecs)
+        self.add(f"sync: {names} sent on every SYNC within {where}", ok, fig,
+                 f"{missed} SYNCs without their state frames (longest run {runs})")
+
+    def own_frames(self) -> None:
+        bad = self.t.e2e_refused()
+        self.add("e2e: the node's own frames pass E2E (CRC, length, counter)", not bad,
+                 "no frame refused" if not bad else ", ".join(f"{k}: {v}" for k, v in bad.items()),
+                 "the node sends frames a receiver refuses")
+
+    def leave(self, cycles: int = 40) -> None:
+        """Leave the node DISABLED (best effort: the suite's last act, also after an interrupt)."""
+        t = self.t
+        if t.state in (NodeState.READY, NodeState.ENABLED):
+            t.request(NodeCommand.DISABLE)
+            t.wait_for(lambda: t.state == NodeState.DISABLED and not t._requests, cycles)
+
+    def run_all(self) -> list[CheckResult]:
+        """Run every check; returns the results (also kept in ``results``)."""
+        try:
+            self.warm_up()
+            self.identity()
+            self.status_cycle()
+            self.status_on_change()
+            self.lifecycle()
+            self.watchdog()
+            self.e2e()
+            self.ranges()
+            self.safe_state()
+            self.go_to(NodeState.DISABLED)
+        except NodeSilent as exc:
+            self.add("bus: the node answers", False, "-", str(exc))
+        except SetupFailed as exc:
+            self.add("suite: could not go on", False, "-", str(exc))
+        self.sync_answers()
+        self.own_frames()
+        return self.results
+
+
+def run_suite(tester: Tester, settings: SuiteSettings | None = None) -> list[CheckResult]:
+    return Suite(tester, settings or SuiteSettings()).run_all()

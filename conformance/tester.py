@@ -1,0 +1,293 @@
+"""The conformance tester's side of the bus: a master that drives one node cycle by cycle.
+
+It knows the node only through the DBC and the bus (nothing of
+:mod:`dyrac.sim_ecu`): it sends SYNC, set points and lifecycle requests as
+the loop would, sends the malformed frames a fault would, and records what
+the node sends back, stamped with the cycle (SYNC number) it arrived in.
+
+Time is the SYNC tick. One :meth:`Tester.cycle`:
+
+1. ``realtime``: sleep to the cycle's deadline (t0 + k * period);
+2. SYNC(k) out, then the *answer window*: the node's state frames of this
+   SYNC must all arrive within it. In lockstep the window lasts until they
+   are all in (at most ``deadline`` s of wall time); with a ``pump`` (nodes
+   in the same process) it is the pump's call: what the node sent while it
+   was serviced is all there is. In real time it is ``deadline`` s after SYNC;
+3. this cycle's frames out (set points, injected frames, a due lifecycle
+   request no faster than NODE_CTRL's GenMsgDelayTime, the master
+   heartbeat), then whatever the node sends until the next SYNC.
+
+Every figure the suite reports in cycles is bench time (cycles x period);
+latencies of answers are wall time (microseconds).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import can
+
+from dyrac.dbc import Fault, MessageCodec, NodeCommand, NodeState, NodeTarget, Protocol
+from dyrac.dbc.e2e import E2EStatus, crc16
+from dyrac.hal.endpoint import Endpoint, Frame, RxFrame
+
+NODES = ("actuator", "handle")
+
+
+class NodeSilent(RuntimeError):
+    """The node stopped answering SYNC altogether; the suite cannot go on."""
+
+
+@dataclass(frozen=True)
+class TesterSettings:
+    clock: str = "lockstep"  #: "lockstep" or "realtime"
+    deadline: float = 0.2  #: s after SYNC for the node's state frames (the answer window)
+    max_delta: int = 2  #: E2E: the largest counter jump the node accepts (bus.max_delta_counter)
+    silent_cycles: int = 25  #: cycles without any answer -> the node is gone, the suite stops
+
+
+class Tester:
+    """Drive ``node`` ("actuator" or "handle") over ``bus`` with the DBC ``protocol``.
+
+    :param pump: called after every batch the tester sends; nodes living in
+        the same process are serviced there (lockstep, no threads). None
+        for a node elsewhere (a process, a device).
+    """
+
+    def __init__(self, protocol: Protocol, bus: can.BusABC, node: str, settings: TesterSettings,
+                 pump: Callable[[], None] | None = None) -> None:
+        if node not in NODES:
+            raise ValueError(f"node must be one of {NODES}")
+        p = protocol
+        self.protocol = p
+        self.node = node
+        self.settings = settings
+        self.realtime = settings.clock == "realtime"
+        self.pump = pump
+        self.period = p.SYNC.cycle_time_s or 0.001
+        self.target = NodeTarget.ACTUATOR if node == "actuator" else NodeTarget.HANDLE
+        self.other = NodeTarget.HANDLE if node == "actuator" else NodeTarget.ACTUATOR
+        ep = self.ep = Endpoint(bus, settings.max_delta, "conformance")
+        self.tx_sync = ep.transmitter(p.SYNC)
+        self.tx_ctrl = ep.transmitter(p.NODE_CTRL)
+        self.tx_master = ep.transmitter(p.MASTER_STATUS)
+        if node == "actuator":
+            self.status_codec, self.identity_codec = p.ACTUATOR_STATUS, p.ACTUATOR_IDENTITY
+            self.state_codecs: tuple[MessageCodec, ...] = (p.JOINT_STATE, p.STIFF_STATE)
+            self.tx_joint = ep.transmitter(p.JOINT_CMD)
+            self.tx_stiff = ep.transmitter(p.STIFF_CMD)
+        else:
+            self.status_codec, self.identity_codec = p.HANDLE_STATUS, p.HANDLE_IDENTITY
+            self.state_codecs = (p.HANDLE_STATE,)
+            self.tx_torque = ep.transmitter(p.HANDLE_CMD)
+        self.rx_status = ep.receiver(self.status_codec, self._on_status)
+        self.rx_identity = ep.receiver(self.identity_codec, self._on_identity)
+        self.rx_states = [ep.receiver(c, self._on_state) for c in self.state_codecs]
+        ep.install_filters()
+        self._ctrl_gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or self.period) / self.period - 1e-9))
+        self._status_every = max(1, round((p.MASTER_STATUS.cycle_time_s or 0.01) / self.period))
+
+        # what is fed every cycle
+        self.feeding = True  #: send valid set points every cycle
+        self.q = 0.0  #: rad, joint set point
+        self.k_set = 10.0  #: N m/rad
+        self.b_set = 0.5  #: N m s/rad
+        self.tau = 0.0  #: N m, handle torque
+        self.extra: list[can.Message] = []  #: injected frames of the next cycle (sent once)
+        self._requests: list[tuple[int, int]] = []
+        self._last_ctrl = -(10**9)
+
+        # what was seen
+        self.k = 0  #: the next cycle to run
+        self.ctrl_sent: list[tuple[int, int, int]] = []  #: (cycle, target, command)
+        self.status_log: list[tuple[int, float, NodeState | int, Fault]] = []  #: (cycle, wall, state, faults)
+        self.identity_log: list[tuple[int, tuple]] = []
+        self.latency: list[float | None] = []  #: per cycle: s from SYNC to the last state frame, None = missed
+        self.late_frames = 0  #: state frames that came outside any answer window
+        self.history: list[tuple[float, ...]] = []  #: per cycle, the observable (see :meth:`observable`)
+        self._in_window = False
+        self._fresh: set[int] = set()
+        self._t_sync = 0.0
+        self._t_last = 0.0
+        self._t0 = 0.0
+        self._silent = 0
+        self.started = False
+
+    # -- receive handlers ------------------------------------------------------------
+    def _on_state(self, rx: RxFrame) -> None:
+        if self._in_window:
+            self._fresh.add(rx.codec.frame_id)
+            self._t_last = time.perf_counter()
+        else:
+            self.late_frames += 1
+
+    def _on_status(self, rx: RxFrame) -> None:
+        state, faults = rx.values
+        try:
+            st: NodeState | int = NodeState(state)
+        except ValueError:
+            st = int(state)
+        self.status_log.append((self.k, time.perf_counter(), st, Fault(int(faults))))
+
+    def _on_identity(self, rx: RxFrame) -> None:
+        self.identity_log.append((self.k, rx.values))
+
+    # -- what the node says ----------------------------------------------------------
+    @property
+    def state(self) -> NodeState | int | None:
+        return self.status_log[-1][2] if self.status_log else None
+
+    @property
+    def faults(self) -> Fault:
+        return self.status_log[-1][3] if self.status_log else Fault(0)
+
+    def observable(self) -> tuple[float, ...]:
+        """What shows whether a set point was applied: (MotorPos, K) or (Torque,)."""
+        if self.node == "actuator":
+            return (self.rx_states[0].values[0], self.rx_states[1].values[0])
+        return (self.rx_states[0].values[2],)
+
+    # -- frames ----------------------------------------------------------------------
+    def setpoint_codecs(self) -> tuple[MessageCodec, ...]:
+        p = self.protocol
+        return (p.JOINT_CMD, p.STIFF_CMD) if self.node == "actuator" else (p.HANDLE_CMD,)
+
+    def stream(self, codec: MessageCodec):
+        """The tester's own transmitter of a set-point message (its counter is the valid stream)."""
+        if codec is self.protocol.JOINT_CMD:
+            return self.tx_joint
+        if codec is self.protocol.STIFF_CMD:
+            return self.tx_stiff
+        return self.tx_torque
+
+    def valid_setpoints(self) -> list[can.Message]:
+        if self.node == "actuator":
+            return [self.tx_joint.message(self.q), self.tx_stiff.message(self.k_set, self.b_set)]
+        return [self.tx_torque.message(self.tau)]
+
+    @staticmethod
+    def raw_frame(codec: MessageCodec, counter: int, values: tuple[float, ...], *, bad_crc: bool = False,
+                  data_id: int | None = None, extra_bytes: int = 0) -> can.Message:
+        """A frame of ``codec`` built by hand: raw values not clamped to the DBC range, and the
+        E2E faults a wire can show (a CRC that does not match, another message's data id,
+        a wrong length with a matching CRC)."""
+        raws = []
+        for v, s in zip(values, codec.signals):
+            raws.append(round((v - s.offset) / s.scale))
+        body = struct.pack("<" + codec.struct_format[2:], counter & 0xFF, *raws) + bytes(extra_bytes)
+        did = (codec.data_id if data_id is None else data_id).to_bytes(2, "little")
+        crc = crc16(body, did)
+        if bad_crc:
+            crc ^= 0x5A5A
+        return Frame(codec.frame_id, bytes((crc & 0xFF, crc >> 8)) + body, codec.is_fd, codec.brs)
+
+    def request(self, command: NodeCommand, target: NodeTarget | None = None) -> None:
+        """Queue a lifecycle request for this node (or ``target``)."""
+        self._requests.append((int(self.target if target is None else target), int(command)))
+
+    # -- the cycle -------------------------------------------------------------------
+    def start(self) -> None:
+        self._t0 = time.perf_counter()
+        self.started = True
+
+    def cycle(self) -> None:
+        if not self.started:
+            self.start()
+        k = self.k
+        ep = self.ep
+        if self.realtime:
+            deadline = self._t0 + k * self.period
+            remaining = deadline - time.perf_counter()
+            if remaining > 0.0003:
+                time.sleep(remaining - 0.0002)
+            while time.perf_counter() < deadline:
+                pass
+        self._fresh.clear()
+        self._in_window = True
+        self._t_sync = time.perf_counter()
+        ep.send((self.tx_sync.message(k & 0xFFFFFFFF),))
+        want = len(self.rx_states)
+        if self.pump is not None:
+            self.pump()
+            ep.poll(0.0)
+        else:
+            end = self._t_sync + self.settings.deadline
+            ep.poll(0.0)
+            while len(self._fresh) < want:
+                remaining = end - time.perf_counter()
+                if remaining <= 0:
+                    break
+                ep.poll(remaining)
+        self._in_window = False
+        answered = len(self._fresh) == want
+        self.latency.append(self._t_last - self._t_sync if answered else None)
+        self._silent = 0 if self._fresh else self._silent + 1
+
+        out: list[can.Message] = []
+        if self.feeding:
+            out += self.valid_setpoints()
+        out += self.extra
+        self.extra = []
+        if self._requests and k - self._last_ctrl >= self._ctrl_gap:
+            target, command = self._requests.pop(0)
+            out.append(self.tx_ctrl.message(target, command))
+            self.ctrl_sent.append((k, target, command))
+            self._last_ctrl = k
+        if k % self._status_every == 0:
+            out.append(self.tx_master.message(int(NodeState.ENABLED), 0))
+        ep.send(out)
+        if self.pump is not None:
+            self.pump()
+            ep.poll(0.0)
+        elif self.realtime:
+            end = self._t0 + (k + 1) * self.period - 0.0002
+            while True:
+                remaining = end - time.perf_counter()
+                if remaining <= 0:
+                    break
+                ep.poll(remaining)
+        else:
+            ep.poll(0.0)
+        self.history.append(self.observable())
+        self.k = k + 1
+        if self._silent >= self.settings.silent_cycles:
+            raise NodeSilent(f"the {self.node} sent no state frame within the answer window for "
+                             f"{self._silent} SYNC periods ({self.late_frames} came late)")
+
+    def run(self, cycles: int) -> None:
+        for _ in range(cycles):
+            self.cycle()
+
+    def ctrl_cycle_of_last(self) -> int:
+        """Cycle in which the last lifecycle request went out."""
+        return self.ctrl_sent[-1][0] if self.ctrl_sent else -1
+
+    def flush_requests(self, max_cycles: int = 50) -> None:
+        """Cycle until every queued request went out."""
+        n = 0
+        while self._requests and n < max_cycles:
+            self.cycle()
+            n += 1
+
+    def wait_for(self, pred: Callable[[], bool], max_cycles: int) -> int | None:
+        """Cycle until ``pred()``; returns the cycles it took (0 = already), None if it never held."""
+        for n in range(max_cycles + 1):
+            if pred():
+                return n
+            if n < max_cycles:
+                self.cycle()
+        return None
+
+    def e2e_refused(self) -> dict[str, int]:
+        """Frames of the node this tester refused (CRC, length, counter), per status name."""
+        bad = (E2EStatus.ERROR, E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE)
+        out: dict[str, int] = {}
+        for rx in [self.rx_status, self.rx_identity, *self.rx_states]:
+            for s in bad:
+                if rx.e2e.counts[s]:
+                    out[f"{rx.codec.name} {s.name}"] = rx.e2e.counts[s]
+        return out

@@ -1,0 +1,157 @@
+"""``dyrac conformance``: the black-box test suite of one node over the bus."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
+from dyrac.conformance.report import junit, text, write_junit
+from dyrac.hal.bus import open_bus
+
+from ..harness.config import load_config
+from ..harness.parts import bus_config, protocol_from
+from .common import UsageError, add_bus, add_config, overrides, print_json
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("conformance", help="test one node (firmware or simulated) against the protocol",
+                       description="Drive one node over the bus as the loop would and as faults would, "
+                                   "and judge what it sends back: lifecycle table, status cycle, "
+                                   "answers to SYNC, watchdog, E2E, set-point ranges, safe state, "
+                                   "identity. Exit 0 when every check passes, 1 otherwise. "
+                                   "The node must be free to move (no hand on the handle).")
+    p.add_argument("--node", required=True, choices=("actuator", "handle"), help="the node under test")
+    add_bus(p, required=False)
+    add_config(p)
+    p.add_argument("--sim", action="store_true",
+                   help="test the simulated node in this process (lockstep) instead of a bus")
+    p.add_argument("--mutant", metavar="NAME", help="with --sim: a deliberately broken simulated node "
+                   "(--mutants lists them)")
+    p.add_argument("--mutants", action="store_true",
+                   help="run the suite against every mutant of --node's kind and print which check "
+                        "killed each (exit 0 when all were killed)")
+    p.add_argument("--clock", choices=("realtime", "lockstep"),
+                   help="realtime: SYNC every period of wall time (default on a bus); lockstep: each "
+                        "SYNC waits for the node's answer (default with --sim; the vcan guest)")
+    p.add_argument("--deadline", type=float, metavar="SECONDS",
+                   help="answer window after SYNC for the node's state frames (default: the "
+                        "configuration's loop.read_timeout_realtime / _lockstep)")
+    p.add_argument("--watchdog-timeout", type=float, metavar="SECONDS",
+                   help="the node's stated set-point timeout (default: the configuration's "
+                        "actuator/handle.watchdog_timeout)")
+    p.add_argument("--safe-stiffness", type=float, metavar="N.m/rad",
+                   help="the actuator's stated safe stiffness (default: actuator.safe_stiffness)")
+    p.add_argument("--junit", metavar="FILE.xml", help="write the results as JUnit XML")
+    p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    p.set_defaults(run=run)
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UsageError(f"--{name} must be a positive number, got {value:g}")
+
+
+def _check_output(path: str | None) -> None:
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"--junit {path}: is a directory")
+    if not p.parent.is_dir():
+        raise UsageError(f"--junit {path}: no such directory {str(p.parent)!r}")
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("deadline", "watchdog_timeout", "safe_stiffness"):
+        _positive(name.replace("_", "-"), getattr(args, name))
+    _check_output(args.junit)
+    if args.sim and args.interface:
+        raise UsageError("--sim tests the simulated node in this process; it takes no --interface")
+    if not args.sim and not args.mutants and not args.interface:
+        raise UsageError("give the bus (--interface, --channel) or --sim")
+    if args.mutant and not args.sim:
+        raise UsageError("--mutant needs --sim")
+    cfg = load_config(args.config, overrides(args))
+    from dyrac.conformance.mutants import BY_NAME, MUTANTS
+
+    if args.mutants:
+        return _mutants(args, cfg, tuple(m for m in MUTANTS if m.node == args.node))
+    mutant = None
+    if args.mutant:
+        mutant = BY_NAME.get(args.mutant)
+        if mutant is None or mutant.node != args.node:
+            names = ", ".join(m.name for m in MUTANTS if m.node == args.node)
+            raise UsageError(f"unknown {args.node} mutant {args.mutant!r} (choose from {names})")
+    clock = args.clock or ("lockstep" if args.sim else "realtime")
+    if args.sim and clock == "realtime":
+        raise UsageError("--sim runs in lockstep (the node in this process steps when serviced)")
+    lp = cfg["loop"]
+    deadline = args.deadline or (lp["read_timeout_realtime"] if clock == "realtime" else lp["read_timeout_lockstep"])
+    node_cfg = cfg[args.node]
+    settings = SuiteSettings(
+        watchdog_timeout=args.watchdog_timeout or node_cfg["watchdog_timeout"],
+        safe_stiffness=args.safe_stiffness or cfg["actuator"]["safe_stiffness"])
+    tset = TesterSettings(clock=clock, deadline=deadline, max_delta=cfg["bus"]["max_delta_counter"])
+    protocol = protocol_from(cfg)
+    target = bus = None
+    if args.sim:
+        from dyrac.conformance.sim import SimTarget
+
+        target = SimTarget(args.node, cfg, mutant)
+        tester = Tester(target.protocol, target.tester_bus, args.node, tset, pump=target.pump)
+        where = f"simulated {args.node}" + (f" (mutant {mutant.name})" if mutant else "") + " in this process"
+    else:
+        bc = bus_config(cfg, protocol)
+        bus = open_bus(bc)
+        tester = Tester(protocol, bus, args.node, tset)
+        where = f"{args.node} on {bc.interface} {bc.channel}"
+    suite = Suite(tester, settings)
+    try:
+        results = suite.run_all()
+    finally:
+        try:
+            suite.leave()
+        except (NodeSilent, Exception):  # best effort: the node is left DISABLED when it answers
+            pass
+        if target is not None:
+            target.close()
+        if bus is not None:
+            bus.shutdown()
+    title = (f"dyrac conformance: {where}, {clock}, answer window {deadline * 1e3:g} ms, "
+             f"DBC {protocol.path.name} {protocol.identity}")
+    if args.junit:
+        write_junit(args.junit, junit(results, f"conformance.{args.node}"))
+    if args.json:
+        print_json({"node": args.node, "where": where, "clock": clock, "deadline_s": deadline,
+                    "passed": all(r.passed for r in results),
+                    "checks": [{"name": r.name, "passed": r.passed, "figure": r.figure, "detail": r.detail}
+                               for r in results]})
+    else:
+        print(text(results, title))
+    return 0 if all(r.passed for r in results) else 1
+
+
+def _mutants(args: argparse.Namespace, cfg: dict, mutants: tuple) -> int:
+    from dyrac.conformance.sim import mutation_table
+
+    rows = mutation_table(cfg, mutants)
+    killed = sum(r["killed"] for r in rows)
+    if args.json:
+        print_json({"killed": killed, "total": len(rows), "mutants": rows})
+    else:
+        print(f"dyrac conformance: mutation score {killed}/{len(rows)} ({args.node})")
+        for r in rows:
+            by = r["meant"] if r["killed"] else "-"
+            print(f"{'killed  ' if r['killed'] else 'SURVIVED'}  {r['mutant']:<24} {r['defect']:<48} by {by!r} "
+                  f"({len(r['failed'])} checks failed)")
+    if args.junit:
+        from dyrac.conformance.suite import CheckResult
+
+        res = [CheckResult(f"mutant: {r['mutant']} ({r['defect']})", r["killed"],
+                           f"failed: {'; '.join(r['failed']) or 'nothing'}",
+                           f"the check meant for it ({r['meant']}) passed") for r in rows]
+        write_junit(args.junit, junit(res, f"conformance.mutants.{args.node}"))
+    return 0 if killed == len(rows) else 1

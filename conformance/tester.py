@@ -44,6 +44,7 @@ class NodeSilent(RuntimeError):
 
 @dataclass(frozen=True)
 class TesterSettings:
+    __test__ = False  # not a pytest class
     clock: str = "lockstep"  #: "lockstep" or "realtime"
     deadline: float = 0.2  #: s after SYNC for the node's state frames (the answer window)
     max_delta: int = 2  #: E2E: the largest counter jump the node accepts (bus.max_delta_counter)
@@ -57,6 +58,8 @@ class Tester:
         the same process are serviced there (lockstep, no threads). None
         for a node elsewhere (a process, a device).
     """
+
+    __test__ = False  # not a pytest class
 
     def __init__(self, protocol: Protocol, bus: can.BusABC, node: str, settings: TesterSettings,
                  pump: Callable[[], None] | None = None) -> None:

@@ -28,13 +28,12 @@ ints in decimal. Firmware builds embed the hash printed by
 from __future__ import annotations
 
 import re
-import sys
 import zlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
-if TYPE_CHECKING:
-    from .protocol import Protocol
+# ``protocol`` arguments are :class:`dyrac.dbc.protocol.Protocol` (not imported: protocol imports this)
+Protocol = Any
 
 
 @dataclass(frozen=True)
@@ -51,7 +50,7 @@ def _num(x: float | int | None) -> str:
     return "-" if x is None else repr(float(x))
 
 
-def canonical_layout(protocol: "Protocol") -> str:
+def canonical_layout(protocol: Protocol) -> str:
     """The DBC's wire layout as canonical text (see the module docstring)."""
     t = protocol.timing
     lines = [f"BUS {int(t.fd)} {t.bitrate} {t.data_bitrate}"]
@@ -67,31 +66,12 @@ def canonical_layout(protocol: "Protocol") -> str:
     return "\n".join(lines)
 
 
-def version_of(protocol: "Protocol") -> tuple[int, int]:
+def version_of(protocol: Protocol) -> tuple[int, int]:
     """(major, minor) from the DBC's VERSION string; (0, 0) when it has no ``N.M``."""
     m = re.search(r"(\d+)\.(\d+)", protocol.database.version or "")
     return (int(m.group(1)), int(m.group(2))) if m else (0, 0)
 
 
-def identity_of(protocol: "Protocol") -> ProtocolIdentity:
+def identity_of(protocol: Protocol) -> ProtocolIdentity:
     major, minor = version_of(protocol)
     return ProtocolIdentity(major, minor, zlib.crc32(canonical_layout(protocol).encode()))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print the identity of a DBC (the shipped one by default): ``major minor 0xHASH``."""
-    from .codec import DbcError
-    from .protocol import load_protocol
-
-    args = sys.argv[1:] if argv is None else argv
-    try:
-        ident = identity_of(load_protocol(args[0] if args else None))
-    except DbcError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"{ident.major} {ident.minor} 0x{ident.dbc_hash:08x}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

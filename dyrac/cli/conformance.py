@@ -70,10 +70,12 @@ def run(args: argparse.Namespace) -> int:
     _check_output(args.junit)
     if args.sim and args.interface:
         raise UsageError("--sim tests the simulated node in this process; it takes no --interface")
-    if not args.sim and not args.mutants and not args.interface:
-        raise UsageError("give the bus (--interface, --channel) or --sim")
     if args.mutant and not args.sim:
         raise UsageError("--mutant needs --sim")
+    if not args.sim and not args.mutants and not args.interface:
+        raise UsageError("give the bus (--interface, --channel) or --sim")
+    if args.interface and not args.channel:
+        raise UsageError(f"--channel is required with --interface {args.interface}")
     cfg = load_config(args.config, overrides(args))
     from dyrac.conformance.mutants import BY_NAME, MUTANTS
 

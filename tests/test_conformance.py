@@ -1,0 +1,111 @@
+"""dyrac conformance: the suite passes the simulated nodes and fails every mutant on its own check."""
+
+from __future__ import annotations
+
+import ast
+import threading
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from dyrac.cli.main import main
+from dyrac.conformance import Tester, TesterSettings, run_suite
+from dyrac.conformance.mutants import MUTANTS
+from dyrac.conformance.sim import run_against_sim
+from dyrac.hal.bus import BusConfig, open_bus
+from dyrac.harness.config import load_config
+from dyrac.harness.parts import protocol_from
+
+from .helpers import channel, serve_nodes
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("kind", ["actuator", "handle"])
+def test_the_simulated_nodes_pass_every_check(cfg, kind):
+    results = run_against_sim(kind, cfg)
+    failed = [f"{r.name}: {r.figure} ({r.detail})" for r in results if not r.passed]
+    assert not failed, failed
+    names = [r.name for r in results]
+    # the whole node-state table, allowed and refused, plus the other groups
+    assert sum(n.startswith("lifecycle: ") and "-->" in n for n in names) == 24
+    for group in ("identity", "status", "sync", "watchdog", "e2e", "range", "safe state"):
+        assert any(n.startswith(group + ":") for n in names), group
+
+
+@pytest.mark.parametrize("mutant", MUTANTS, ids=[m.name for m in MUTANTS])
+def test_every_mutant_fails_the_check_meant_for_it(cfg, mutant):
+    results = run_against_sim(mutant.node, cfg, mutant)
+    failed = [r.name for r in results if not r.passed]
+    assert any(n.startswith(mutant.meant) for n in failed), (mutant.name, failed)
+
+
+def test_the_judge_knows_no_simulated_node():
+    """The suite and its tester read frames only: they import nothing of sim_ecu or harness."""
+    for name in ("suite.py", "tester.py", "report.py", "__init__.py"):
+        tree = ast.parse((ROOT / "conformance" / name).read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert "sim_ecu" not in node.module and "harness" not in node.module, (name, node.module)
+                assert node.module not in ("sim", "mutants"), name
+
+
+def test_a_node_served_by_its_own_thread_passes_without_a_pump():
+    """No pump: the tester waits for the answers as it would for another process."""
+    cfg = load_config(None, {"bus.channel": channel("conf")})
+    stop = threading.Event()
+    nodes, th, errors = serve_nodes(cfg, stop)
+    bus = open_bus(BusConfig(interface="virtual", channel=cfg["bus"]["channel"]))
+    try:
+        results = run_suite(Tester(protocol_from(cfg), bus, "handle", TesterSettings(clock="lockstep")))
+    finally:
+        stop.set()
+        th.join()
+        bus.shutdown()
+    assert not errors
+    assert all(r.passed for r in results), [r.name for r in results if not r.passed]
+
+
+def test_cli_exit_status_text_and_junit(tmp_path, capsys):
+    xml = tmp_path / "c.xml"
+    assert main(["conformance", "--node", "handle", "--sim", "--junit", str(xml)]) == 0
+    out = capsys.readouterr().out
+    assert "checks passed" in out and "FAIL" not in out
+    suite = ET.parse(xml).getroot().find("testsuite")
+    assert suite.get("failures") == "0" and len(suite.findall("testcase")) > 40
+
+    assert main(["conformance", "--node", "actuator", "--sim", "--mutant", "skips-ready",
+                 "--junit", str(xml)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL  lifecycle: DISABLED --ENABLE--> DISABLED (refused)" in out
+    failures = ET.parse(xml).getroot().findall(".//failure")
+    assert len(failures) == 1 and "ENABLED" in failures[0].get("message")
+
+
+def test_cli_mutation_score(capsys):
+    assert main(["conformance", "--node", "handle", "--mutants"]) == 0
+    out = capsys.readouterr().out
+    n = sum(m.node == "handle" for m in MUTANTS)
+    assert f"mutation score {n}/{n}" in out
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--node", "actuator"], "--interface"),
+    (["--node", "actuator", "--sim", "--interface", "virtual"], "takes no --interface"),
+    (["--node", "actuator", "--mutant", "watchdog-off"], "--mutant needs --sim"),
+    (["--node", "handle", "--sim", "--mutant", "watchdog-off"], "unknown handle mutant"),
+    (["--node", "actuator", "--sim", "--deadline", "nan"], "--deadline must be a positive"),
+    (["--node", "actuator", "--sim", "--watchdog-timeout", "-1"], "--watchdog-timeout must be"),
+    (["--node", "actuator", "--sim", "--clock", "realtime"], "lockstep"),
+    (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "no such directory"),
+])
+def test_bad_input_is_one_line_exit_2(capsys, args, needle):
+    assert main(["conformance", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+
+
+def test_junit_is_a_directory(tmp_path, capsys):
+    assert main(["conformance", "--node", "actuator", "--sim", "--junit", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err

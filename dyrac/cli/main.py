@@ -12,11 +12,11 @@ from dyrac.telemetry import TelemetryError
 
 from ..harness.config import ConfigError
 from ..harness.rig import IdentityError
-from . import (analyze, busload, conformance, experiment, monitor, replay, run, sim, sim_ecu,
+from . import (analyze, busload, check, conformance, experiment, monitor, replay, run, sim, sim_ecu,
                sysid)
 from .common import UsageError
 
-SUBCOMMANDS = (sim, run, sim_ecu, conformance, busload, replay, monitor, sysid, experiment, analyze)
+SUBCOMMANDS = (sim, run, sim_ecu, check, conformance, busload, replay, monitor, sysid, experiment, analyze)
 
 
 class _Parser(argparse.ArgumentParser):

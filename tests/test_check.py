@@ -1,0 +1,151 @@
+"""dyrac check (bring-up) and the identity gate of dyrac run, against nodes served by threads."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+
+from dyrac.cli.main import main
+from dyrac.hal.bus import BusConfig, open_bus
+from dyrac.harness.bringup import bring_up, parse_ip_link
+from dyrac.harness.config import load_config
+from dyrac.harness.parts import bus_config, protocol_from
+from dyrac.harness.rig import BusRig, IdentityError
+from dyrac.sim_ecu.runner import RunnerSettings
+
+from .helpers import channel, serve_nodes
+
+BEATING = RunnerSettings(sync_timeout=0.01, idle_heartbeat=0.01)  # heartbeats without SYNC
+
+
+def other_dbc(tmp_path, protocol):
+    """The shipped DBC with one cycle time changed: another wire layout, another identity."""
+    text = protocol.path.read_text().replace('BA_ "GenMsgCycleTime" BO_ 160 100;',
+                                             'BA_ "GenMsgCycleTime" BO_ 160 50;')
+    path = tmp_path / "other.dbc"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def bench():
+    """Nodes on a virtual channel, served until the test ends; yields (cfg, start)."""
+    stops = []
+
+    def start(node_cfg=None, cfg=None):
+        stop = threading.Event()
+        nodes, th, errors = serve_nodes(node_cfg or cfg, stop, settings=BEATING)
+        stops.append((stop, th))
+        return nodes
+
+    yield start
+    for stop, th in stops:
+        stop.set()
+        th.join()
+
+
+def test_check_reports_ready_nodes_cycle_and_identity(bench, capsys):
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": channel("chk")})
+    bench(cfg)
+    assert main(["check", "--interface", "virtual", "--channel", cfg["bus"]["channel"], "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["ready"] and r["reasons"] == []
+    for name in ("actuator", "handle"):
+        n = r["nodes"][name]
+        assert n["present"] and n["state"] == "DISABLED" and n["faults"] == []
+        assert n["identity_matches"] is True and n["identity"] == r["identity"]
+        assert 8 < n["cycle_ms"] < 14  # idle heartbeat of the served nodes, 10 ms plus polling
+
+
+def test_check_not_ready_reasons_one_per_line(bench, tmp_path, protocol, capsys):
+    ch = channel("chk")
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
+    node_cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
+                                  "bus.dbc": str(other_dbc(tmp_path, protocol))})
+    bench(node_cfg)
+    assert main(["check", "--interface", "virtual", "--channel", ch]) == 1
+    out = capsys.readouterr().out.splitlines()
+    bad = [line for line in out if line.startswith("not ready:")]
+    assert len(bad) == 2 and all("implements protocol" in line for line in bad)
+    assert out[-1] == "not ready (2 reasons)"
+
+
+def test_check_absent_nodes_and_bad_input(capsys):
+    ch = channel("chk")
+    assert main(["check", "--interface", "virtual", "--channel", ch, "--listen", "0.05"]) == 1
+    out = capsys.readouterr().out
+    assert "not ready: actuator: absent" in out and "not ready: handle: absent" in out
+    for bad in (["--listen", "nan"], ["--listen", "0"], ["--listen", "-1"]):
+        assert main(["check", "--interface", "virtual", "--channel", ch, *bad]) == 2
+        assert "--listen must be" in capsys.readouterr().err
+
+
+def test_another_master_and_a_fault_are_not_ready(bench):
+    from dyrac.hal.endpoint import Endpoint
+    from dyrac.dbc import Fault
+
+    ch = channel("chk")
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
+    nodes = bench(cfg)
+    nodes["actuator"].fault(Fault.INTERNAL)
+    protocol = protocol_from(cfg)
+    intruder_bus = open_bus(BusConfig(interface="virtual", channel=ch))
+    bus = open_bus(bus_config(cfg, protocol))
+    try:
+        Endpoint(intruder_bus).send([Endpoint(intruder_bus).transmitter(protocol.SYNC).message(7)])
+        report = bring_up(bus, bus_config(cfg, protocol), protocol, listen=0.2)
+    finally:
+        bus.shutdown()
+        intruder_bus.shutdown()
+    text = "\n".join(report.reasons)
+    assert "actuator: in FAULT (INTERNAL)" in text
+    assert "another master" in text
+
+
+def test_run_refuses_a_node_with_another_identity(bench, tmp_path, protocol):
+    ch = channel("run")
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
+    bench(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
+                             "bus.dbc": str(other_dbc(tmp_path, protocol))}))
+    with BusRig(cfg, realtime=False) as rig:
+        with pytest.raises(IdentityError, match="implements protocol .* refusing to enable it"):
+            rig.verify_identity()
+        # nothing was enabled: no lifecycle request but IDENTIFY went out
+        assert rig.master.actuator.status.state.name in ("DISABLED", "BOOT")
+
+
+def test_run_warns_about_a_silent_node_unless_identity_is_required(bench):
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": channel("run")})
+    with BusRig(cfg, realtime=False) as rig:
+        lines = rig.verify_identity(timeout=0.05)
+        assert len(lines) == 2 and "did not announce" in lines[0]
+        with pytest.raises(IdentityError, match="--require-identity"):
+            rig.verify_identity(require=True, timeout=0.05)
+
+
+def test_run_cli_exit_2_on_identity_mismatch(bench, tmp_path, protocol, capsys):
+    ch = channel("run")
+    bench(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
+                             "bus.dbc": str(other_dbc(tmp_path, protocol))}))
+    assert main(["run", "--interface", "virtual", "--channel", ch, "--clock", "lockstep",
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "refusing to enable it" in err[0]
+
+
+def test_ip_link_json_is_read():
+    # iproute2's JSON for a CAN FD controller (the shape `ip -details -statistics -json link show
+    # dev can0` prints; no CAN controller exists on this machine, so the document is written here)
+    doc = [{"ifname": "can0", "mtu": 72, "operstate": "UP", "linkinfo": {
+        "info_kind": "can",
+        "info_data": {"ctrlmode": ["FD"], "state": "ERROR-PASSIVE", "berr_counter": {"tx": 128, "rx": 3},
+                      "restart_ms": 100, "bittiming": {"bitrate": 1000000, "sample_point": "0.800"},
+                      "data_bittiming": {"bitrate": 5000000, "sample_point": "0.750"}},
+        "info_xstats": {"restarts": 2, "bus_error": 5, "error_warning": 1, "error_passive": 1, "bus_off": 0}}}]
+    got = parse_ip_link(doc)
+    assert got["can_state"] == "ERROR-PASSIVE" and got["error_counters"] == {"tx": 128, "rx": 3}
+    assert got["bitrate"] == 1000000 and got["data_bitrate"] == 5000000 and got["ctrlmode"] == ["FD"]
+    assert got["xstats"]["restarts"] == 2
+    assert parse_ip_link([]) == {} and parse_ip_link({"x": 1}) == {}

@@ -10,6 +10,7 @@ a SocketCAN process in tests/test_firmware_vcan.py.
 from __future__ import annotations
 
 import math
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ from hypothesis import given, settings, strategies as st
 from dyrac.dbc import load_protocol
 from dyrac.dbc.codec import EncodeError
 from dyrac.dbc.e2e import E2EReceiver as PyReceiver
+from dyrac.hal.endpoint import Frame
 from dyrac.harness.rig import SimRig
 from dyrac.sim_ecu.model import ActuatorModel as PyModel, ActuatorParams
 
@@ -243,46 +245,39 @@ NODE_CASES = [("H", "step", ()), ("L", "reach", ()), ("A", "strike", ()),
               ("A", "reach", ("dup:JOINT_CMD@0.6-0.7", "freeze:SYNC@0.9-0.95"))]
 
 
-def _replay(mode, operator, faults):
+def _record(mode, operator, faults):
+    """A Python run: the Python actuator's boot identity frame, every frame it received and sent."""
     cfg = case_config(mode, operator)
     with SimRig(cfg, faults=list(faults)) as rig:
+        ident = rig.actuator.identity_values()
         tap = _Tap(rig.actuator.endpoint.bus)
         rig.actuator.endpoint.bus = tap
         result = rig.run(cfg, 1.2)
+    py_boot = [(PROTOCOL.ACTUATOR_IDENTITY.frame_id, PROTOCOL.ACTUATOR_IDENTITY.encode(0, *ident))]
+    return result, py_boot, tap.events, rig.actuator
+
+
+def _replay(mode, operator, faults):
+    result, py_boot, events, py_node = _record(mode, operator, faults)
     node = fw.ActuatorNode()
     boot = node.boot()
-    assert [i for i, _ in boot] == [PROTOCOL.ACTUATOR_IDENTITY.frame_id, PROTOCOL.ACTUATOR_STATUS.frame_id]
     py_groups, c_groups = [], []
-    for kind, fid, data in tap.events:
+    for kind, fid, data in events:
         if kind == "rx":
             py_groups.append([])
             c_groups.append(node.frame(fid, data))
         else:
             py_groups[-1].append((fid, data))
-    return result, py_groups, c_groups, node, rig.actuator, boot
-
-
-def _comparable(frame):
-    fid, data = frame
-    if fid == PROTOCOL.ACTUATOR_STATUS.frame_id:
-        return fid, "status", PROTOCOL.ACTUATOR_STATUS.decode(data)
-    return frame
+    return result, py_groups, c_groups, node, py_node, boot, py_boot
 
 
 @pytest.mark.parametrize("mode,operator,faults", NODE_CASES)
 def test_c_node_sends_the_python_nodes_frames_byte_for_byte(mode, operator, faults):
-    result, py_groups, c_groups, node, py_node, boot = _replay(mode, operator, faults)
+    result, py_groups, c_groups, node, py_node, boot, py_boot = _replay(mode, operator, faults)
     assert sum(map(len, py_groups)) > 1500  # 1.2 s: two state frames per cycle and the status
-    # The C node also announces its status at boot, so its status counter runs one ahead:
-    # status frames are compared by content (and must pass E2E in sequence), all others byte for byte.
-    status = PROTOCOL.ACTUATOR_STATUS
-    rx = PyReceiver(status.length, status.data_id, 1)
-    assert rx.check(boot[-1][1]) == 0
+    assert boot == py_boot  # the identity frame, at boot
     for i, (p, c) in enumerate(zip(py_groups, c_groups)):
-        assert [_comparable(f) for f in c] == [_comparable(f) for f in p], f"after received frame {i}"
-        for fid, data in c:
-            if fid == status.frame_id:
-                assert rx.check(data) == 0
+        assert c == p, f"after received frame {i}"
     assert node.state == int(py_node.state) and node.faults == int(py_node.faults)
     assert node.rejected_requests == py_node.rejected_requests
     if faults and faults[0].startswith("drop"):
@@ -292,7 +287,7 @@ def test_c_node_sends_the_python_nodes_frames_byte_for_byte(mode, operator, faul
 def test_c_node_identify_and_sync_lost():
     p = PROTOCOL
     node = fw.ActuatorNode()
-    node.boot()
+    assert [i for i, _ in node.boot()] == [p.ACTUATOR_IDENTITY.frame_id]
     ident = node.frame(p.NODE_CTRL.frame_id, p.NODE_CTRL.encode(0, 2, 5))
     assert [i for i, _ in ident] == [p.ACTUATOR_IDENTITY.frame_id]
     assert p.ACTUATOR_IDENTITY.decode(ident[0][1]) == (p.identity.major, p.identity.minor,
@@ -308,7 +303,7 @@ def test_c_node_identify_and_sync_lost():
 
 def test_the_node_comparison_can_fail():
     # a C node with a slower watchdog does not send what the Python node sent
-    result, py_groups, _, _, _, _ = _replay("A", "step", ("drop:JOINT_CMD@0.8-0.9",))
+    result, py_groups, _, _, _, _, _ = _replay("A", "step", ("drop:JOINT_CMD@0.8-0.9",))
     cfg = case_config("A", "step")
     with SimRig(cfg, faults=["drop:JOINT_CMD@0.8-0.9"]) as rig:
         tap = _Tap(rig.actuator.endpoint.bus)
@@ -317,5 +312,92 @@ def test_the_node_comparison_can_fail():
     slow = fw.ActuatorNode(watchdog_timeout=0.05)
     slow.boot()
     c = [slow.frame(f, d) for k, f, d in tap.events if k == "rx"]
-    assert len(c) == len(py_groups)
-    assert [[_comparable(f) for f in g] for g in c] != [[_comparable(f) for f in g] for g in py_groups]
+    assert len(c) == len(py_groups) and c != py_groups
+
+
+# -- the whole node under property-generated frame sequences ----------------------------
+
+class _ScriptBus:
+    """Stands in for the Python node's bus: hands it one frame at a time, keeps what it sends."""
+
+    def __init__(self) -> None:
+        self.inbox: list = []
+        self.sent: list[tuple[int, bytes]] = []
+
+    def recv(self, timeout=None):
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, msg, timeout=None):
+        self.sent.append((msg.arbitration_id, bytes(msg.data)))
+
+
+def raw_frame(codec, counter: int, raws: tuple[int, ...]) -> bytes:
+    """A frame with raw signal values as given (out of the DBC range if asked), E2E protected."""
+    body = bytearray(struct.pack(codec.struct_format, 0, counter, *raws))
+    from dyrac.dbc.e2e import crc16
+    crc = crc16(bytes(body[2:]), codec.data_id_le)
+    body[0], body[1] = crc & 0xFF, crc >> 8
+    return bytes(body)
+
+
+_STEP = st.one_of(
+    st.tuples(st.just("sync"), st.integers(1, 4)),
+    st.tuples(st.just("ctrl"), st.tuples(st.sampled_from([0, 2, 3, 1]), st.integers(0, 7))),
+    st.tuples(st.just("joint"), st.integers(-4_000_000, 4_000_000)),
+    st.tuples(st.just("stiff"), st.tuples(st.integers(0, 65535), st.integers(0, 65535))),
+    st.tuples(st.just("env"), st.tuples(st.integers(-1_000_000, 1_000_000), st.integers(0, 2))),
+    st.tuples(st.just("bad"), st.sampled_from(["crc", "repeat", "skip"])),
+)
+
+
+_ENABLE = [("ctrl", (0, 1)), ("ctrl", (2, 2)), ("sync", 1), ("joint", 100_000), ("stiff", (5000, 2000))]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.booleans(), st.lists(_STEP, min_size=1, max_size=100))
+def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, steps):
+    steps = (_ENABLE if enable_first else []) + steps
+    from dyrac.hal.endpoint import Endpoint
+    from dyrac.sim_ecu.actuator import ActuatorNode as PyNode
+
+    p = PROTOCOL
+    bus = _ScriptBus()
+    py = PyNode(Endpoint(bus), p, p.SYNC.cycle_time_s)
+    c = fw.ActuatorNode()
+    assert c.boot() == bus.sent
+    counters = {m: 0 for m in ("SYNC", "NODE_CTRL", "JOINT_CMD", "STIFF_CMD", "ENV_CFG")}
+    cycle = 0
+    last = None
+    frames: list[tuple[int, bytes]] = []
+    for kind, arg in steps:
+        if kind == "sync":
+            for _ in range(arg):
+                frames.append((p.SYNC.frame_id, raw_frame(p.SYNC, counters["SYNC"], (cycle,))))
+                counters["SYNC"] = (counters["SYNC"] + 1) & 0xFF
+                cycle += 1
+            continue
+        if kind == "bad":
+            if last is None:
+                continue
+            fid, data = last
+            if arg == "crc":
+                frames.append((fid, bytes([data[0] ^ 0x40]) + data[1:]))
+            elif arg == "repeat":
+                frames.append(last)
+            else:  # a counter jump beyond max_delta
+                codec = p.by_id[fid]
+                frames.append((fid, raw_frame(codec, (data[2] + 9) & 0xFF,
+                                              struct.unpack(codec.struct_format, data)[2:])))
+            continue
+        name = {"ctrl": "NODE_CTRL", "joint": "JOINT_CMD", "stiff": "STIFF_CMD", "env": "ENV_CFG"}[kind]
+        codec = getattr(p, name)
+        raws = arg if isinstance(arg, tuple) else (arg,)
+        last = (codec.frame_id, raw_frame(codec, counters[name], raws))
+        counters[name] = (counters[name] + 1) & 0xFF
+        frames.append(last)
+    for i, (fid, data) in enumerate(frames):
+        bus.sent.clear()
+        bus.inbox.append(Frame(fid, data, True, True))
+        py.endpoint.poll(0.0)
+        assert c.frame(fid, data) == bus.sent, f"frame {i}: 0x{fid:03X} {data.hex()}"
+    assert (c.state, c.faults, c.rejected_requests) == (int(py.state), int(py.faults), py.rejected_requests)

@@ -8,6 +8,7 @@ actuator node within the tolerance the host tests hold the model to.
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import time
@@ -147,3 +148,49 @@ def test_sigterm_ends_the_node_cleanly(vcan, c_node):
     node = c_node()
     rc, err = node.stop(signal.SIGTERM)
     assert rc == 0 and "actuator ended DISABLED at cycle -1, 0 frames refused" in err, err
+
+
+def _conformance(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    junit = tmp_path / "c.xml"
+    out = subprocess.run(DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan",
+                                  "--channel", "vcan0", "--clock", "lockstep", "--junit", str(junit),
+                                  *args], capture_output=True, text=True, timeout=300)
+    out.junit = junit.read_text() if junit.exists() else ""
+    return out
+
+
+def test_conformance_passes_against_the_c_node(tmp_path, c_node):
+    c_node("--sync-timeout", "5")
+    out = _conformance(tmp_path)
+    print(out.stdout)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert 'failures="0"' in out.junit and "checks passed" in out.stdout
+
+
+def test_conformance_fails_a_c_node_with_a_slow_watchdog(tmp_path, c_node):
+    c_node("--sync-timeout", "5", "--watchdog-timeout", "0.05")
+    out = _conformance(tmp_path)
+    assert out.returncode == 1, out.stdout + out.stderr
+    failed = [line for line in out.stdout.splitlines() if line.startswith("FAIL")]
+    assert any(line.startswith("FAIL  watchdog: FAULT within") for line in failed), failed
+
+
+def test_check_reports_the_c_nodes_identity(tmp_path, c_node, nodes):
+    c_node()
+    nodes("--node", "handle")
+    out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+    act = json.loads(out.stdout)["nodes"]["actuator"]
+    assert act["present"] and act["identity_matches"]
+    assert act["identity"] == str(PROTOCOL.identity) and act["firmware_version"] == 1
+    # against another DBC (one cycle time changed) the same firmware is not ready
+    other = tmp_path / "other.dbc"
+    other.write_text(PROTOCOL.path.read_text().replace('BA_ "GenMsgCycleTime" BO_ 160 100;',
+                                                       'BA_ "GenMsgCycleTime" BO_ 160 50;'))
+    cfg = tmp_path / "other.toml"
+    cfg.write_text(f'[bus]\ndbc = "{other}"\n')
+    out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json",
+                                  "--config", str(cfg)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert not json.loads(out.stdout)["nodes"]["actuator"]["identity_matches"]

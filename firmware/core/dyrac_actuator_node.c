@@ -106,7 +106,20 @@ void dyrac_actuator_node_send_identity(struct dyrac_actuator_node *n)
 void dyrac_actuator_node_boot(struct dyrac_actuator_node *n)
 {
     dyrac_actuator_node_send_identity(n);
-    dyrac_actuator_node_send_status(n);
+}
+
+/* a value outside its signal's DBC range (half an LSB of slack), as sim_ecu.node.out_of_range */
+static bool out_of_range(const struct dyrac_rx_slot *s)
+{
+    const struct dyrac_frame_desc *d = s->msg;
+    int i;
+    for (i = 0; i < (int)d->n_signals; i++) {
+        double v = s->values[i];
+        if (v < d->minimum[i] - d->scale[i] / 2 || v > d->maximum[i] + d->scale[i] / 2) {
+            return true;
+        }
+    }
+    return false;
 }
 
 /* the behaviour of a new state: the watchdog starts afresh, the joint holds */
@@ -253,7 +266,13 @@ void dyrac_actuator_node_on_frame(struct dyrac_actuator_node *n, uint32_t frame_
         case DYRAC_ACT_RX_SYNC: on_sync(n, s->values); break;
         case DYRAC_ACT_RX_CTRL: on_ctrl(n, s->values); break;
         case DYRAC_ACT_RX_ENV: on_env(n, s->values); break;
-        default: on_setpoint(n, i); break;
+        default:
+            if (n->state == DYRAC_STATE_ENABLED && out_of_range(s)) {
+                fault(n, DYRAC_FAULT_SETPOINT_LIMIT); /* never applied: the safe state holds */
+                return;
+            }
+            on_setpoint(n, i);
+            break;
         }
         return;
     }

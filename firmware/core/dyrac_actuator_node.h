@@ -14,7 +14,9 @@
  * both set points arrived after enabling (it holds until then). Every other
  * state is the safe state: the joint holds where it was when the state was
  * entered, the elastic element goes to safe_stiffness/safe_damping (soft).
- * The watchdog is fed with the older of the two set points' arrival.
+ * The watchdog is fed with the older of the two set points' arrival. An
+ * ENABLED node that receives a set point outside its DBC range goes to FAULT
+ * with SETPOINT_LIMIT and never applies it.
  *
  * The integrator calls dyrac_actuator_node_boot() once, then
  * dyrac_actuator_node_on_frame() for every frame received (any id: others
@@ -80,7 +82,7 @@ struct dyrac_actuator_node {
 /* Returns 0, or -1 for a configuration the node cannot run with. */
 int dyrac_actuator_node_init(struct dyrac_actuator_node *n, const struct dyrac_actuator_config *cfg,
                              dyrac_tx_fn tx, void *tx_ctx);
-/* At power-up: announce the identity and the state. */
+/* At power-up: announce the identity. */
 void dyrac_actuator_node_boot(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_on_frame(struct dyrac_actuator_node *n, uint32_t frame_id,
                                   const uint8_t *data, uint8_t len);

@@ -9,7 +9,8 @@
  *
  * A request that does not apply in the current state (or an unknown
  * command) is ignored and counted; NONE is ignored silently; IDENTIFY sends
- * the identity frame and changes nothing. The status frame goes out on
+ * the identity frame and changes nothing (the identity also goes out once at
+ * boot). The status frame goes out on
  * every SYNC whose cycle is a multiple of the status cycle time, and at once
  * on every state change. Watchdog: in ENABLED, no valid set point for
  * watchdog_cycles SYNC periods -> FAULT with SETPOINT_TIMEOUT.

@@ -60,6 +60,9 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
           "struct dyrac_frame_desc {", "    const char *name;", "    uint32_t frame_id;",
           "    uint8_t length;", "    uint8_t is_fd;", "    uint8_t brs;", "    uint16_t data_id;",
           "    uint8_t n_signals; /* payload signals, CRC and Counter excluded */",
+          "    const double *minimum; /* per payload signal, physical */",
+          "    const double *maximum;",
+          "    const double *scale;",
           "    dyrac_encode_fn encode;", "    dyrac_decode_fn decode;", "};", ""]
     c += ["/* Generated from " + dbc.name + " by firmware/tools/gen_frames.py: do not edit. */",
           "#include <math.h>", "#include <stddef.h>", "#include <stdint.h>", "",
@@ -81,6 +84,7 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
             h.append(f"#define DYRAC_{M}_{s}_INDEX {i}")
             h.append(f"#define DYRAC_{M}_{s}_MIN {_num(info.minimum)}")
             h.append(f"#define DYRAC_{M}_{s}_MAX {_num(info.maximum)}")
+            h.append(f"#define DYRAC_{M}_{s}_SCALE {_num(info.scale)}")
         h.append(f"int dyrac_{m}_encode_frame(uint8_t *dst, size_t size, uint8_t counter, const double *phys);")
         h.append(f"int dyrac_{m}_decode_frame(const uint8_t *src, size_t len, double *phys);")
         h.append("")
@@ -130,8 +134,16 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
         c.append(f"    return {len(codec.signals)};")
         c.append("}")
         c.append("")
+        if codec.signals:
+            for what in ("minimum", "maximum", "scale"):
+                vals = ", ".join(_num(getattr(i, what)) for i in codec.signals)
+                c.append(f"static const double {m}_{what}[{len(codec.signals)}] = {{{vals}}};")
+            ranges = f"{m}_minimum, {m}_maximum, {m}_scale"
+        else:
+            ranges = "NULL, NULL, NULL"
+        c.append("")
         table.append(f'    {{"{codec.name}", 0x{codec.frame_id:03X}u, {codec.length}u, {int(codec.is_fd)}u, '
-                     f'{int(codec.brs)}u, {codec.data_id}u, {len(codec.signals)}u, '
+                     f'{int(codec.brs)}u, {codec.data_id}u, {len(codec.signals)}u, {ranges}, '
                      f'dyrac_{m}_encode_frame, dyrac_{m}_decode_frame}},')
     h += [f"#define DYRAC_FRAME_COUNT {len(table)}",
           "extern const struct dyrac_frame_desc dyrac_frame_table[DYRAC_FRAME_COUNT];",

@@ -61,6 +61,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         "dyrac_ffi_node_faults": (ctypes.c_int, [ctypes.c_void_p]),
         "dyrac_ffi_node_cycle": (ctypes.c_longlong, [ctypes.c_void_p]),
         "dyrac_ffi_node_rejected": (ctypes.c_uint, [ctypes.c_void_p]),
+        "dyrac_ffi_node_feed": (None, [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(ctypes.c_uint32), _PU8, _PU8]),
         "dyrac_ffi_node_take": (ctypes.c_int, [ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint32), _PU8, _PU8,
                                                ctypes.c_int]),
     }
@@ -182,6 +183,21 @@ class ActuatorNode:
         data = (ctypes.c_uint8 * (64 * 64))()
         n = self._lib.dyrac_ffi_node_take(self._p, ids, lens, data, 64)
         return [(ids[i], bytes(data[64 * i: 64 * i + lens[i]])) for i in range(n)]
+
+    @staticmethod
+    def batch(frames: list[tuple[int, bytes]]) -> tuple:
+        """Frames as the C buffers :meth:`feed` takes (built once, outside any timing)."""
+        n = len(frames)
+        ids = (ctypes.c_uint32 * n)(*(f for f, _ in frames))
+        lens = (ctypes.c_uint8 * n)(*(len(d) for _, d in frames))
+        data = (ctypes.c_uint8 * (64 * n))()
+        for i, (_, d) in enumerate(frames):
+            ctypes.memmove(ctypes.byref(data, 64 * i), d, len(d))
+        return n, ids, lens, data
+
+    def feed(self, batch: tuple) -> None:
+        """Feed a :meth:`batch` in one call, dropping what the node sends (benchmarks)."""
+        self._lib.dyrac_ffi_node_feed(self._p, *batch)
 
     @property
     def state(self) -> int:

@@ -194,3 +194,17 @@ int dyrac_ffi_node_take(struct ffi_node *f, uint32_t *ids, uint8_t *lens, uint8_
     f->n_out = 0;
     return n;
 }
+
+/*
+ * Feed n frames (ids[i], lens[i], data[64 i ..]) to the node in order, dropping what it
+ * sends (for benchmarks: one call, no per-frame crossing of the ctypes boundary).
+ */
+void dyrac_ffi_node_feed(struct ffi_node *f, int n, const uint32_t *ids, const uint8_t *lens,
+                         const uint8_t *data)
+{
+    int i;
+    for (i = 0; i < n; i++) {
+        dyrac_actuator_node_on_frame(&f->node, ids[i], &data[64 * i], lens[i]);
+        f->n_out = 0;
+    }
+}

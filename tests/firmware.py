@@ -134,8 +134,9 @@ class ActuatorModel:
 
     def __init__(self, params, period: float, k0: float, b0: float) -> None:  # sim_ecu ActuatorParams
         self._lib = library()
-        p = (ctypes.c_double * 6)(params.inertia, params.joint_cutoff_hz, params.stiffness_cutoff_hz,
-                                  params.wall_stiffness, params.wall_damping, params.contact_margin)
+        p = (ctypes.c_double * 9)(params.inertia, params.joint_cutoff_hz, params.stiffness_cutoff_hz,
+                                  params.wall_stiffness, params.wall_damping, params.contact_margin,
+                                  params.stiffness_min, params.stiffness_max, params.damping_max)
         self._p = self._lib.dyrac_ffi_model_new(p, params.contact_substeps, period, k0, b0)
         if not self._p:
             raise ValueError("bad model parameters")

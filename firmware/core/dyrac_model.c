@@ -62,6 +62,9 @@ void dyrac_actuator_params_default(struct dyrac_actuator_params *p)
     p->inertia = 0.0125;
     p->joint_cutoff_hz = 20.0;
     p->stiffness_cutoff_hz = 10.0;
+    p->stiffness_min = 10.0;
+    p->stiffness_max = 100.0;
+    p->damping_max = 0.8;
     p->wall_stiffness = 10000.0;
     p->wall_damping = 20.0;
     p->contact_substeps = 10;
@@ -70,32 +73,82 @@ void dyrac_actuator_params_default(struct dyrac_actuator_params *p)
 
 /* -- the stiffness mechanism ------------------------------------------------------ */
 
-static int stiffness_init(struct dyrac_stiffness *s, double cutoff_hz, double h, double k0, double b0)
+double dyrac_travel_motor_step(struct dyrac_butterworth2 *f, double u)
 {
-    if (dyrac_butterworth2_init(&s->k, cutoff_hz, h, k0) != 0) {
-        return -1;
+    double y = f->y, yd = f->yd;
+    double y1 = f->a * y + f->b * yd + f->g0 * u;
+    double yd1 = f->c * y + f->d * yd + f->g1 * u;
+    if (y1 > 1.0) {
+        y1 = 1.0;
+        yd1 = yd1 < 0.0 ? yd1 : 0.0;
+    } else if (y1 < 0.0) {
+        y1 = 0.0;
+        yd1 = yd1 > 0.0 ? yd1 : 0.0;
     }
-    return dyrac_butterworth2_init(&s->b, cutoff_hz, h, b0);
+    f->y = y1;
+    f->yd = yd1;
+    return y1;
 }
 
-static void stiffness_reset(struct dyrac_stiffness *s, double k, double b)
+/* positions -> (k, b) */
+static void mechanism_impedance(const struct dyrac_stiffness *st, double s, double d, double *k, double *b)
 {
-    dyrac_butterworth2_reset(&s->k, k);
-    dyrac_butterworth2_reset(&s->b, b);
+    double r = sqrt(st->k_min) + (sqrt(st->k_max) - sqrt(st->k_min)) * s;
+    *k = r * r;
+    *b = st->b_max * d;
+}
+
+/* (k, b) set points -> positions, clipped to the travel (NaN: the soft end) */
+static void mechanism_setpoints(const struct dyrac_stiffness *st, double k_set, double b_set,
+                                double *s, double *d)
+{
+    double k = !(k_set > st->k_min) ? st->k_min : (k_set > st->k_max ? st->k_max : k_set);
+    double b = !(b_set > 0.0) ? 0.0 : (b_set > st->b_max ? st->b_max : b_set);
+    double lo = sqrt(st->k_min);
+    *s = (sqrt(k) - lo) / (sqrt(st->k_max) - lo);
+    *d = b / st->b_max;
+}
+
+static int stiffness_init(struct dyrac_stiffness *st, const struct dyrac_actuator_params *p, double h,
+                          double k0, double b0)
+{
+    double s0, d0;
+    st->k_min = p->stiffness_min;
+    st->k_max = p->stiffness_max;
+    st->b_max = p->damping_max;
+    mechanism_setpoints(st, k0, b0, &s0, &d0);
+    if (dyrac_butterworth2_init(&st->s, p->stiffness_cutoff_hz, h, s0) != 0) {
+        return -1;
+    }
+    return dyrac_butterworth2_init(&st->d, p->stiffness_cutoff_hz, h, d0);
+}
+
+static void stiffness_reset(struct dyrac_stiffness *st, double k, double b)
+{
+    double s, d;
+    mechanism_setpoints(st, k, b, &s, &d);
+    dyrac_butterworth2_reset(&st->s, s);
+    dyrac_butterworth2_reset(&st->d, d);
 }
 
 /* the elastic element's k and b now */
-static void stiffness_kb(const struct dyrac_stiffness *s, double *k, double *b)
+static void stiffness_kb(const struct dyrac_stiffness *st, double *k, double *b)
 {
-    *k = s->k.y;
-    *b = s->b.y;
+    mechanism_impedance(st, st->s.y, st->d.y, k, b);
 }
 
-/* the stiffness motor moves for one step towards the set points */
-static void stiffness_step(struct dyrac_stiffness *s, double k_set, double b_set)
+/* the set points as the motors' targets, once per cycle */
+static void stiffness_targets(const struct dyrac_stiffness *st, double k_set, double b_set,
+                              double *s_set, double *d_set)
 {
-    (void)dyrac_butterworth2_step(&s->k, k_set);
-    (void)dyrac_butterworth2_step(&s->b, b_set);
+    mechanism_setpoints(st, k_set, b_set, s_set, d_set);
+}
+
+/* the motors move for one step towards their targets */
+static void stiffness_step(struct dyrac_stiffness *st, double s_set, double d_set)
+{
+    (void)dyrac_travel_motor_step(&st->s, s_set);
+    (void)dyrac_travel_motor_step(&st->d, d_set);
 }
 
 /* -------------------------------------------------------------------------------- */
@@ -104,7 +157,8 @@ int dyrac_actuator_model_init(struct dyrac_actuator_model *m, const struct dyrac
                               double period, double k0, double b0)
 {
     double fine;
-    if (p->contact_substeps < 1 || !(p->inertia > 0.0)) {
+    if (p->contact_substeps < 1 || !(p->inertia > 0.0)
+        || !(0.0 < p->stiffness_min && p->stiffness_min < p->stiffness_max) || !(p->damping_max > 0.0)) {
         return -1;
     }
     m->p = *p;
@@ -112,8 +166,8 @@ int dyrac_actuator_model_init(struct dyrac_actuator_model *m, const struct dyrac
     fine = period / (double)p->contact_substeps;
     if (dyrac_butterworth2_init(&m->joint[0], p->joint_cutoff_hz, period, 0.0) != 0
         || dyrac_butterworth2_init(&m->joint[1], p->joint_cutoff_hz, fine, 0.0) != 0
-        || stiffness_init(&m->stiff[0], p->stiffness_cutoff_hz, period, k0, b0) != 0
-        || stiffness_init(&m->stiff[1], p->stiffness_cutoff_hz, fine, k0, b0) != 0) {
+        || stiffness_init(&m->stiff[0], p, period, k0, b0) != 0
+        || stiffness_init(&m->stiff[1], p, fine, k0, b0) != 0) {
         return -1;
     }
     m->x = 0.0;
@@ -145,8 +199,8 @@ static void sync_filters(struct dyrac_actuator_model *m, int src)
 {
     int dst = 1 - src;
     copy_filter(&m->joint[dst], &m->joint[src]);
-    copy_filter(&m->stiff[dst].k, &m->stiff[src].k);
-    copy_filter(&m->stiff[dst].b, &m->stiff[src].b);
+    copy_filter(&m->stiff[dst].s, &m->stiff[src].s);
+    copy_filter(&m->stiff[dst].d, &m->stiff[src].d);
 }
 
 static bool near_wall(const struct dyrac_actuator_model *m)
@@ -159,7 +213,7 @@ void dyrac_actuator_model_step(struct dyrac_actuator_model *m, double position_s
     int idx, n, i;
     struct dyrac_butterworth2 *joint;
     struct dyrac_stiffness *st;
-    double h, mass, kw, bw, xw, x, v, k, b, f0, f1;
+    double h, mass, kw, bw, xw, x, v, k, b, f0, f1, s_set, d_set;
     bool contact = false;
 
     if (near_wall(m)) {
@@ -171,6 +225,7 @@ void dyrac_actuator_model_step(struct dyrac_actuator_model *m, double position_s
     }
     joint = &m->joint[idx];
     st = &m->stiff[idx];
+    stiffness_targets(st, k_set, b_set, &s_set, &d_set);
     h = joint->h;
     mass = m->p.inertia;
     kw = m->p.wall_stiffness;
@@ -183,7 +238,7 @@ void dyrac_actuator_model_step(struct dyrac_actuator_model *m, double position_s
         f0 = k * joint->y + b * joint->yd;
         (void)dyrac_butterworth2_step(joint, position_set);
         f1 = k * joint->y + b * joint->yd;
-        stiffness_step(st, k_set, b_set);
+        stiffness_step(st, s_set, d_set);
         if (m->wall_enabled && x > xw && kw * (x - xw) + bw * v > 0.0) {
             contact = true;
             dyrac_trapezoid_step(&x, &v, mass, k + kw, b + bw, f0 + kw * xw, f1 + kw * xw, h);
@@ -228,6 +283,9 @@ double dyrac_actuator_damping(const struct dyrac_actuator_model *m)
     stiffness_kb(&m->stiff[0], &k, &b);
     return b;
 }
+
+double dyrac_actuator_stiffness_position(const struct dyrac_actuator_model *m) { return m->stiff[0].s.y; }
+double dyrac_actuator_damper_position(const struct dyrac_actuator_model *m) { return m->stiff[0].d.y; }
 
 double dyrac_actuator_spring_torque(const struct dyrac_actuator_model *m)
 {

@@ -3,7 +3,9 @@
  * sim_ecu/model.py (same discretisation, same order of arithmetic).
  *
  *   joint motor:     set -> actual, 2nd-order Butterworth, exact ZOH discretisation
- *   stiffness motor: set -> actual k and b, the same filter (dyrac_stiffness_*)
+ *   stiffness motor: set -> actual position within its travel [0, 1] (end stops),
+ *                    the same 10 Hz Butterworth; a damper of the same kind; the
+ *                    stiffness mechanism maps the positions to k and b (dyrac_stiffness_*)
  *   end effector:    m x'' = k (q - x) + b (q' - x') + tau_wall, trapezoidal rule,
  *                    contact_substeps sub-steps near the wall, contact onset split
  *                    at the crossing.
@@ -43,6 +45,9 @@ struct dyrac_actuator_params {
     double inertia;             /* kg m^2 */
     double joint_cutoff_hz;
     double stiffness_cutoff_hz;
+    double stiffness_min;       /* N m/rad, the mechanism at its soft end stop */
+    double stiffness_max;       /* N m/rad, at its stiff end stop */
+    double damping_max;         /* N m s/rad, the damper at its end stop (0 at the other) */
     double wall_stiffness;      /* N m/rad */
     double wall_damping;        /* N m s/rad */
     int contact_substeps;
@@ -53,13 +58,22 @@ struct dyrac_actuator_params {
 void dyrac_actuator_params_default(struct dyrac_actuator_params *p);
 
 /*
- * The stiffness mechanism: what the stiffness motor does with the k and b
- * set points, and the k and b it gives. Kept apart so that a change of the
- * mechanism is a change of these few lines only.
+ * The stiffness mechanism (as sim_ecu/model.py): the stiffness motor and the
+ * damper are position-controlled motors with end stops, their positions s and
+ * d fractions of their travel (0 soft, 1 stiff); k = (sqrt(k_min) +
+ * (sqrt(k_max) - sqrt(k_min)) s)^2 (a lever), b = b_max d. The bus speaks k
+ * and b: set points are mapped to positions (the inverse map, clipped to the
+ * travel) and the actual positions back to k and b. Kept apart so that a
+ * change of the mechanism is a change of these few functions only
+ * (dyrac_model.c: stiffness_*).
  */
 struct dyrac_stiffness {
-    struct dyrac_butterworth2 k, b;
+    struct dyrac_butterworth2 s, d; /* stiffness motor and damper positions */
+    double k_min, k_max, b_max;
 };
+
+/* A Butterworth step kept within [0, 1]: at a stop the position stays and the speed into it is lost. */
+double dyrac_travel_motor_step(struct dyrac_butterworth2 *f, double u);
 
 struct dyrac_actuator_model {
     struct dyrac_actuator_params p;
@@ -83,5 +97,7 @@ double dyrac_actuator_motor_velocity(const struct dyrac_actuator_model *m);
 double dyrac_actuator_stiffness(const struct dyrac_actuator_model *m);
 double dyrac_actuator_damping(const struct dyrac_actuator_model *m);
 double dyrac_actuator_spring_torque(const struct dyrac_actuator_model *m);
+double dyrac_actuator_stiffness_position(const struct dyrac_actuator_model *m);
+double dyrac_actuator_damper_position(const struct dyrac_actuator_model *m);
 
 #endif

@@ -83,6 +83,9 @@ struct dyrac_actuator_model *dyrac_ffi_model_new(const double *p, int contact_su
     params.wall_stiffness = p[3];
     params.wall_damping = p[4];
     params.contact_margin = p[5];
+    params.stiffness_min = p[6];
+    params.stiffness_max = p[7];
+    params.damping_max = p[8];
     params.contact_substeps = contact_substeps;
     if (m != NULL && dyrac_actuator_model_init(m, &params, period, k0, b0) != 0) {
         free(m);

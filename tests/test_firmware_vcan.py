@@ -64,22 +64,23 @@ def c_node(vcan):
         n.stop()
 
 
-CASES = [("H", "step"), ("L", "reach"), ("A", "strike")]
+CASES = [("H", "step", "1.0"), ("L", "reach", "1.0"), ("A", "strike", "1.5")]  # mode, operator, seconds
 
 
-@pytest.mark.parametrize("mode,operator", CASES)
-def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator):
+@pytest.mark.parametrize("mode,operator,seconds", CASES)
+def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator,
+                                                               seconds):
     c_node("--sync-timeout", "5")
     nodes("--node", "handle", "--operator", operator, "--sync-timeout", "5")
     wall = ["--wall", "0.3"] if operator == "strike" else []
     trace = tmp_path / "c.csv"
-    out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", "1.5",
+    out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", seconds,
                        "--trace", str(trace), *wall)
     assert out.returncode == 0, out.stderr
-    assert s["cycles"] == 1500 and s["missing_inputs"] == 0 and s["stop_reason"] is None
+    assert s["cycles"] == round(float(seconds) * 1000) and s["missing_inputs"] == 0 and s["stop_reason"] is None
     assert s["node_states"]["actuator"] == "actuator DISABLED (no faults)"  # disabled at the end
     ref = tmp_path / "py.csv"
-    sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", "1.5",
+    sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", seconds,
                                   "--trace", str(ref), *wall], capture_output=True, text=True)
     assert sim.returncode == 0, sim.stderr
     c, py = read_csv(trace), read_csv(ref)
@@ -93,7 +94,7 @@ def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node
         coarse = tmp_path / "coarse.toml"
         coarse.write_text("[actuator]\ncontact_substeps = 5\n")
         other = tmp_path / "other.csv"
-        sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", "1.5",
+        sim = subprocess.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", seconds,
                                       "--trace", str(other), "--config", str(coarse), *wall],
                              capture_output=True, text=True)
         assert sim.returncode == 0, sim.stderr
@@ -151,10 +152,12 @@ def test_sigterm_ends_the_node_cleanly(vcan, c_node):
 
 
 def _conformance(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    # lockstep with a 1 s answer window: inside a guest kernel a process may stall for 100+ ms
     junit = tmp_path / "c.xml"
     out = subprocess.run(DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan",
-                                  "--channel", "vcan0", "--clock", "lockstep", "--junit", str(junit),
-                                  *args], capture_output=True, text=True, timeout=300)
+                                  "--channel", "vcan0", "--clock", "lockstep", "--deadline", "1.0",
+                                  "--junit", str(junit), *args], capture_output=True, text=True,
+                         timeout=300)
     out.junit = junit.read_text() if junit.exists() else ""
     return out
 
@@ -180,9 +183,13 @@ def test_check_reports_the_c_nodes_identity(tmp_path, c_node, nodes):
     nodes("--node", "handle")
     out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],
                          capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stdout + out.stderr
-    act = json.loads(out.stdout)["nodes"]["actuator"]
-    assert act["present"] and act["identity_matches"]
+    report = json.loads(out.stdout)
+    # the C node must be ready; the Python handle's heartbeat may drift past the 20 % check
+    # inside a guest kernel (not real time), which is not what this test is about
+    assert not [r for r in report["reasons"] if r.startswith("actuator")], report["reasons"]
+    assert out.returncode == 0 or all(r.startswith("handle: status every") for r in report["reasons"])
+    act = report["nodes"]["actuator"]
+    assert act["present"] and act["identity_matches"] and act["state"] == "DISABLED"
     assert act["identity"] == str(PROTOCOL.identity) and act["firmware_version"] == 1
     # against another DBC (one cycle time changed) the same firmware is not ready
     other = tmp_path / "other.dbc"

@@ -310,8 +310,13 @@ int main(int argc, char **argv)
         } else if (now - last_sync > sync_timeout) {
             dyrac_actuator_node_sync_lost(&node);
             if (now - last_beat >= idle_heartbeat) {
+                /* on a fixed grid, so that wake-up latency does not stretch the period;
+                   after a stall longer than a period, start the grid afresh (no burst) */
                 dyrac_actuator_node_send_status(&node);
-                last_beat = now;
+                last_beat += idle_heartbeat;
+                if (now - last_beat >= idle_heartbeat) {
+                    last_beat = now;
+                }
             }
         }
         if (duration > 0.0 && now - t0 >= duration) {

@@ -16,13 +16,14 @@ BUILD ?= $(ROOT)/firmware/build
 DBC ?= $(ROOT)/dbc/dyrac.dbc
 PYTHON ?= $(if $(wildcard $(ROOT)/.venv/bin/python),$(ROOT)/.venv/bin/python,python3)
 CC ?= cc
+OPT ?= -O2
 
 GEN := $(BUILD)/gen
 WARN := -Wall -Wextra -Werror
 # no fused multiply-add: the model must round as Python does
 FP := -ffp-contract=off
-CFLAGS_CORE := -std=c99 -pedantic $(WARN) $(FP) -O2 -fPIC -I$(GEN) -I$(ROOT)/firmware/core
-CFLAGS_LINUX := -std=gnu11 $(WARN) $(FP) -O2 -I$(GEN) -I$(ROOT)/firmware/core
+CFLAGS_CORE := -std=c99 -pedantic $(WARN) $(FP) $(OPT) -fPIC -I$(GEN) -I$(ROOT)/firmware/core
+CFLAGS_LINUX := -std=gnu11 $(WARN) $(FP) $(OPT) -I$(GEN) -I$(ROOT)/firmware/core
 
 CORE_SRC := $(addprefix $(ROOT)/firmware/core/,dyrac_e2e.c dyrac_model.c dyrac_node.c dyrac_actuator_node.c)
 GEN_SRC := $(GEN)/dyrac.c $(GEN)/dyrac_frames.c

@@ -21,9 +21,10 @@ from hypothesis import given, settings, strategies as st
 
 from dyrac.dbc import load_protocol
 from dyrac.dbc.codec import EncodeError
-from dyrac.dbc.e2e import E2EReceiver as PyReceiver
-from dyrac.hal.endpoint import Frame
+from dyrac.dbc.e2e import E2EReceiver as PyReceiver, crc16
+from dyrac.hal.endpoint import Endpoint, Frame
 from dyrac.harness.rig import SimRig
+from dyrac.sim_ecu.actuator import ActuatorNode as PyNode
 from dyrac.sim_ecu.model import ActuatorModel as PyModel, ActuatorParams
 
 from . import firmware as fw
@@ -145,7 +146,6 @@ def test_c_e2e_receiver_gives_the_python_statuses(ops, max_delta, resync):
             data = data[:-1] if arg % 2 else data + b"\0"
         elif op == "id":  # another message's data id
             body = bytes(data[2:])
-            from dyrac.dbc.e2e import crc16
             crc = crc16(body, other.data_id.to_bytes(2, "little"))
             data[0], data[1] = crc & 0xFF, crc >> 8
         assert c.check(bytes(data)) == py.check(bytes(data)), (op, arg, counter)
@@ -334,7 +334,6 @@ class _ScriptBus:
 def raw_frame(codec, counter: int, raws: tuple[int, ...]) -> bytes:
     """A frame with raw signal values as given (out of the DBC range if asked), E2E protected."""
     body = bytearray(struct.pack(codec.struct_format, 0, counter, *raws))
-    from dyrac.dbc.e2e import crc16
     crc = crc16(bytes(body[2:]), codec.data_id_le)
     body[0], body[1] = crc & 0xFF, crc >> 8
     return bytes(body)
@@ -357,9 +356,6 @@ _ENABLE = [("ctrl", (0, 1)), ("ctrl", (2, 2)), ("sync", 1), ("joint", 100_000), 
 @given(st.booleans(), st.lists(_STEP, min_size=1, max_size=100))
 def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, steps):
     steps = (_ENABLE if enable_first else []) + steps
-    from dyrac.hal.endpoint import Endpoint
-    from dyrac.sim_ecu.actuator import ActuatorNode as PyNode
-
     p = PROTOCOL
     bus = _ScriptBus()
     py = PyNode(Endpoint(bus), p, p.SYNC.cycle_time_s)
@@ -401,3 +397,25 @@ def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, step
         py.endpoint.poll(0.0)
         assert c.frame(fid, data) == bus.sent, f"frame {i}: 0x{fid:03X} {data.hex()}"
     assert (c.state, c.faults, c.rejected_requests) == (int(py.state), int(py.faults), py.rejected_requests)
+
+
+# -- the build: generated from the DBC, never stale -------------------------------------------
+
+def test_the_build_follows_the_dbc_and_refuses_stale_generated_code(tmp_path):
+    dbc = tmp_path / "other.dbc"
+    dbc.write_text(PROTOCOL.path.read_text().replace('BA_ "GenMsgCycleTime" BO_ 160 100;',
+                                                     'BA_ "GenMsgCycleTime" BO_ 160 50;'))
+    build = tmp_path / "build"
+    make = ["make", "-C", str(fw.ROOT / "firmware"), "-s", "-j2", "OPT=-O0", f"BUILD={build}", f"DBC={dbc}"]
+    subprocess.run(make, check=True, capture_output=True)
+    ident = load_protocol(dbc).identity
+    assert ident != PROTOCOL.identity
+    out = subprocess.run([str(build / "dyrac-actuator"), "--identity"], capture_output=True, text=True)
+    assert out.stdout == f"{ident.major} {ident.minor} 0x{ident.dbc_hash:08x}\n"
+    assert "#define DYRAC_ENV_CFG_CYCLE_TIME_MS (50u)" in (build / "gen" / "dyrac.h").read_text()
+    # a hand edit of generated code fails the build, and nothing is compiled from it
+    frames = build / "gen" / "dyrac_frames.c"
+    frames.write_text(frames.read_text().replace("rint(v / 1e-06)", "floor(v / 1e-06)", 1))
+    out = subprocess.run(make, capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "dyrac_frames.c is stale or edited by hand" in out.stderr

@@ -61,7 +61,8 @@ class NodeThread(threading.Thread):
                     node.sync_lost()
                     if now - last_beat >= s.idle_heartbeat:
                         node.send_status()
-                        last_beat = now
+                        # on a fixed schedule (a late beat does not push the next ones back)
+                        last_beat = max(last_beat + s.idle_heartbeat, now - s.idle_heartbeat)
         except BaseException as exc:  # reported by the runner, never silently lost
             self.error = exc
 

@@ -1,0 +1,65 @@
+"""The vcan tier of bring-up and conformance: `dyrac sim-ecu` as a separate process on vcan0.
+
+Lockstep only (the guest kernel is not real time): the suite waits for each
+answer, so what it judges is behaviour, as for the rest of the vcan tier.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from .test_check import other_dbc
+from .test_vcan import DYRAC, SimEcu
+
+pytestmark = pytest.mark.vcan
+
+
+@pytest.fixture
+def sim_ecu(vcan):
+    started: list[SimEcu] = []
+
+    def start(*args: str) -> SimEcu:
+        started.append(SimEcu(*args))
+        return started[-1]
+
+    yield start
+    for n in started:
+        n.stop()
+
+
+@pytest.mark.parametrize("node", ["actuator", "handle"])
+def test_conformance_of_a_sim_ecu_process(tmp_path, sim_ecu, node):
+    sim_ecu("--node", node, "--sync-timeout", "5")
+    xml = tmp_path / "junit.xml"
+    out = subprocess.run(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
+                                  "vcan0", "--clock", "lockstep", "--junit", str(xml)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    suite = ET.parse(xml).getroot().find("testsuite")
+    assert suite.get("failures") == "0" and len(suite.findall("testcase")) > 40
+    print("\n" + "\n".join(line for line in out.stdout.splitlines() if line.startswith(("PASS  sync", "PASS  watchdog: FAULT within"))))
+
+
+def test_check_over_vcan(sim_ecu):
+    sim_ecu("--node", "all", "--sync-timeout", "0.01")
+    out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],
+                         capture_output=True, text=True, timeout=60)
+    r = json.loads(out.stdout)
+    assert out.returncode == 0, (r["reasons"], out.stderr)
+    assert r["interface"]["link"]["mtu"] == 72 and r["interface"]["link"]["kind"] == "vcan"
+    assert all(n["present"] and n["identity_matches"] for n in r["nodes"].values())
+
+
+def test_run_refuses_a_sim_ecu_built_from_another_dbc(tmp_path, sim_ecu, protocol):
+    cfg = tmp_path / "other.toml"
+    cfg.write_text(f'[bus]\ndbc = "{other_dbc(tmp_path, protocol)}"\n')
+    sim_ecu("--node", "all", "--sync-timeout", "5", "--config", str(cfg))
+    out = subprocess.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",
+                                  "lockstep", "--duration", "0.2"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    err = out.stderr.strip().splitlines()
+    assert len(err) == 1 and "refusing to enable it" in err[0], out.stderr

@@ -579,8 +579,9 @@ class Suite:
                 lim = NOISE[t.node] * (50 if obs == 1 else 1) if codec is p.STIFF_CMD else \
                     max(NOISE[t.node], 0.02 * abs(beyond - base[0]))
                 st = getattr(t.state, "name", t.state)
+                bits = "|".join(f.name for f in Fault if f in t.faults) or "no faults"
                 fig = f"sent {beyond:g} {info.unit} (DBC max {info.maximum:g}): deviation {dev:.3g} " \
-                      f"(applied above {lim:.3g}), node {st} {t.faults!r}"
+                      f"(applied above {lim:.3g}), node {st} ({bits})"
                 return dev <= lim, fig, "an out-of-range set point was applied"
 
             self.check(f"range: {codec.name}.{name} above the DBC maximum is never applied", run)

@@ -30,6 +30,8 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "loop.stale_cycles": (1, 10000, True, True),
     "loop.startup_timeout": (0, 600, False, True),
     "loop.spin": (0, 0.001, True, True),
+    "realtime.priority": (0, 99, True, True),
+    "realtime.ring_slots": (16, 1 << 22, True, True),
     "controller.cm_kp": (0, 1000, True, True),
     "controller.cm_ki": (0, 10000, True, True),
     "controller.c1": (0, 10, True, True),

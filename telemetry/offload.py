@@ -224,6 +224,8 @@ class Offload:
         self.ring.buf = None  # type: ignore[assignment]
         self.shm.close()
         self.shm.unlink()
+        if self.tap is not None:
+            self.tap.shutdown()
         self._finished = stats
         return stats
 
@@ -347,3 +349,42 @@ def _send_rows(rec: Any, rows: list[tuple[float, ...]]) -> None:
                         recording=rec)
     rr.send_columns("timing/lateness_us", indexes=[t],
                     columns=rr.Scalars.columns(scalars=a[:, len(COLUMNS)] * 1e6), recording=rec)
+
+
+def start_offload(cfg: dict[str, Any], rrd: str | None, connect: str | None, viewer: bool,
+                  log: str | None, interval: float | None = None) -> Offload | None:
+    """The run's consumer process for these outputs (None when there is nothing to consume).
+
+    On SocketCAN the consumer logs frames from its own socket; on any other
+    interface the loop's process opens a listening bus (drained once a cycle
+    into the ring): python-can's in-process interfaces cannot be shared
+    across processes, and an adapter may not allow a second handle.
+    """
+    from dyrac.hal.bus import open_bus
+    from dyrac.hal.log import check_log_path
+    from dyrac.harness.parts import bus_config, protocol_from
+
+    from . import TelemetryError
+
+    if not (rrd or connect or viewer or log):
+        return None
+    if log is not None:
+        check_log_path(log)
+    bc = bus_config(cfg, protocol_from(cfg))
+    own = bc.interface == "socketcan"
+    tap = open_bus(bc) if log is not None and not own else None
+    targets = OffloadTargets(rrd=rrd, connect=connect, viewer=viewer, log=log,
+                             log_bus=bc if (log is not None and own) else None,
+                             interval=interval or 0.25)
+    try:
+        off = Offload(targets, slots=cfg["realtime"]["ring_slots"], tap=tap)
+    except BaseException:
+        if tap is not None:
+            tap.shutdown()
+        raise
+    try:
+        off.wait_ready()
+    except RuntimeError as exc:
+        off.finish(timeout=5)
+        raise TelemetryError(str(exc)) from None
+    return off

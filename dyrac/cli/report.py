@@ -45,6 +45,14 @@ def describe(s: dict[str, Any]) -> str:
         t = s["timing"]
         lines.append(f"timing: period p50 {t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, "
                      f"lateness p99 {t['lateness_p99'] * 1e6:.0f} us, max {t['lateness_max'] * 1e6:.0f} us")
+    if "realtime" in s:
+        r = s["realtime"]
+        lines.append(f"real time: {r.get('scheduler')}, cpus {','.join(map(str, r.get('cpus', []))) or '-'}, "
+                     f"memory {'locked' if r.get('memory_locked') else 'not locked'}, gc {r.get('gc')}")
+    if "telemetry_process" in s:
+        t = s["telemetry_process"]
+        lines.append(f"telemetry process: {t['consumed_rows']} rows, {t['logged_frames']} frames logged, "
+                     f"{t['dropped_rows']} rows and {t['dropped_frames']} frames dropped")
     lines.append("nodes: " + "; ".join(s["node_states"].values()))
     if s.get("stop_reason"):
         lines.append(f"stopped: {s['stop_reason']}")
@@ -52,11 +60,16 @@ def describe(s: dict[str, Any]) -> str:
 
 
 def report_run(args: argparse.Namespace, result: RunResult, trace: Trace,
-               cfg: dict[str, Any]) -> int:
-    """Write the trace, print the summary (text or ``--json``); exit status 1 if halted."""
+               cfg: dict[str, Any], extra: dict[str, Any] | None = None) -> int:
+    """Write the trace, print the summary (text or ``--json``); exit status 1 if halted.
+
+    ``extra``: more keys of the summary (``realtime``: the settings in effect,
+    ``telemetry_process``: the hand-off's counts).
+    """
     if args.trace:
         trace.to_csv(args.trace)
     summary = run_summary(result, trace, cfg)
+    summary.update(extra or {})
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")

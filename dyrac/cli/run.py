@@ -8,10 +8,13 @@ import sys
 import threading
 
 from dyrac.loop.trace import Trace
+from dyrac.telemetry.offload import start_offload
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.telemetry.sinks import sinks_from
 
 from ..harness.rig import BusRig
 from ..harness.config import load_config
+from ..harness.realtime import RealtimePhase, settings_from
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
 from .report import report_run
 
@@ -29,6 +32,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--require-identity", action="store_true",
                    help="refuse to run when a node does not announce its protocol identity "
                         "(default: warn and run; a node announcing a different one is always refused)")
+    g = p.add_argument_group("real time (also the [realtime] table of the configuration)")
+    g.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run the loop's thread SCHED_FIFO at priority N (1-99; needs CAP_SYS_NICE)")
+    g.add_argument("--cpus", metavar="LIST", help="pin the loop's thread to these CPUs (e.g. 1 or 0-1)")
+    g.add_argument("--lock-memory", action="store_true", help="mlockall the process (needs RLIMIT_MEMLOCK)")
+    g.add_argument("--no-gc-freeze", action="store_true",
+                   help="leave the garbage collector running during the run")
+    g.add_argument("--telemetry-thread", action="store_true",
+                   help="real time: consume telemetry and the frame log in a thread of this process "
+                        "(default: in another process, fed through shared memory)")
     add_telemetry_options(p)
     p.set_defaults(run=run)
 
@@ -37,7 +50,22 @@ def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     if not args.channel:
         raise UsageError(f"--channel is required with --interface {args.interface}")
-    cfg = load_config(args.config, overrides(args))
+    over = overrides(args)
+    if args.rt_priority is not None:
+        if not 0 <= args.rt_priority <= 99:
+            raise UsageError(f"--rt-priority must be 0..99, got {args.rt_priority}")
+        over["realtime.priority"] = args.rt_priority
+    if args.cpus is not None:
+        over["realtime.cpus"] = args.cpus
+    if args.lock_memory:
+        over["realtime.lock_memory"] = True
+    if args.no_gc_freeze:
+        over["realtime.freeze_gc"] = False
+    cfg = load_config(args.config, over)
+    rt = settings_from(cfg)
+    realtime = args.clock == "realtime"
+    sinks = sinks_from(args)
+    offloaded = realtime and cfg["realtime"]["telemetry_process"] and not args.telemetry_thread
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -46,19 +74,34 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     trace = Trace()
     result = None
+    extra: dict = {}
     try:
-        tele = run_telemetry(args, realtime=args.clock == "realtime")
+        # the consumer process starts first: it must not inherit the real-time settings
+        off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
+                            args.telemetry_interval) if offloaded else None
+        tele = None if offloaded else run_telemetry(args, realtime=realtime)
         try:
-            with BusRig(cfg, realtime=args.clock == "realtime", log=args.log,
+            with BusRig(cfg, realtime=realtime, log=None if offloaded else args.log,
                         faults=args.fault) as rig:
                 for line in rig.verify_identity(require=args.require_identity):
                     print(f"dyrac run: warning: {line}", file=sys.stderr)
-                result = rig.run(cfg, duration, trace=trace, stop=stop.is_set,
-                                 observer=tele.attach if tele is not None else None)
+                observer = off.attach if off is not None else (tele.attach if tele is not None else None)
+                with RealtimePhase(rt) as phase:
+                    for line in phase.warnings:
+                        print(f"dyrac run: warning: {line}", file=sys.stderr)
+                    result = rig.run(cfg, duration, trace=trace, stop=stop.is_set, observer=observer)
+                extra["realtime"] = phase.in_effect
         finally:
             if tele is not None:
                 tele.finish(result)
+            if off is not None:
+                st = off.finish()
+                extra["telemetry_process"] = st.as_dict()
+                if result is not None and args.log:
+                    result.link["logged_frames"] = st.logged_frames
+                if st.error:
+                    print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    return report_run(args, result, trace, cfg)
+    return report_run(args, result, trace, cfg, extra)

@@ -243,15 +243,10 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
     error = ""
     try:
         if targets.rrd or targets.connect or targets.viewer:
-            import rerun as rr
+            from .recording import open_recording  # the same sinks and checks as in-process
+            from .sinks import Sinks
 
-            rec = rr.RecordingStream(targets.app_id)
-            if targets.rrd:
-                rec.save(targets.rrd)
-            elif targets.connect:
-                rec.connect_grpc(targets.connect)
-            else:
-                rec.spawn()
+            rec = open_recording(Sinks(rrd=targets.rrd, viewer=targets.viewer, connect=targets.connect))
         if targets.log:
             writer = can.Logger(targets.log)
         if targets.log_bus is not None:
@@ -261,8 +256,11 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
             enlarge_receive_buffer(bus)
         conn.send({"ready": True})
     except Exception as exc:  # reported to the parent, which says it in one line
-        conn.send({"error": f"telemetry process: {type(exc).__name__}: {exc}"})
-        error = str(exc)
+        from . import TelemetryError
+
+        text = str(exc) if isinstance(exc, TelemetryError) else f"telemetry process: {type(exc).__name__}: {exc}"
+        conn.send({"error": text})
+        error = text
     tail = _U64.unpack_from(buf, 8)[0]
     last_send = time.monotonic()
     try:
@@ -326,8 +324,9 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
         if bus is not None:
             bus.shutdown()
         if rec is not None:
-            rec.flush()
-            rec.disconnect()
+            from .recording import close_recording
+
+            close_recording(rec)
         del buf
         shm.close()
         conn.send({"done": True, "rows": n_rows, "frames": n_frames, "logged": logged, "error": error})

@@ -37,7 +37,7 @@ def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
         assert "CRC" in decoded
     assert {"SYNC", "JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "STIFF_STATE",
             "HANDLE_STATE", "ACTUATOR_STATUS", "HANDLE_STATUS", "MASTER_STATUS", "NODE_CTRL",
-            "ENV_CFG"} == names
+            "ENV_CFG", "ACTUATOR_IDENTITY", "HANDLE_IDENTITY"} == names  # identities: sent at boot
     # timestamps are bench time on the in-process bus: SYNC n at n ms
     syncs = [f for f in frames if f.arbitration_id == 0x80]
     cycle = [db.decode_message(0x80, bytes(f.data))["Cycle"] for f in syncs]

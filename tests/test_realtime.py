@@ -125,6 +125,7 @@ def test_run_realtime_with_settings_and_offloaded_outputs(tmp_path, capsys):
     (["--rt-priority", "100"], "--rt-priority must be 0..99"),
     (["--cpus", "1-0"], "realtime.cpus"),
     (["--log", "x.unknown"], "unknown log format"),
+    (["--rrd", "/nonexistent/x.rrd"], "does not exist"),
 ])
 def test_run_bad_realtime_input_is_one_line_exit_2(capsys, args, needle):
     assert main(["run", "--interface", "virtual", "--channel", channel("rt"), "--duration", "0.1", *args]) == 2

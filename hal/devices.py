@@ -14,7 +14,9 @@ objects without sending them; :meth:`BenchMaster.write` sends a cycle's
 batch. Lifecycle calls (``configure``, ``enable``, ``disable``,
 ``fault_reset``) queue a request; the master sends queued requests no
 faster than the DBC's ``GenMsgDelayTime`` allows, and the node's status
-frame tells when the transition happened.
+frame tells when the transition happened. :meth:`BenchMaster.identify` asks
+every node for its protocol identity (``IDENTIFY``) before a run; each
+device's ``identity`` holds what it announced.
 """
 
 from __future__ import annotations

@@ -109,7 +109,7 @@ def run_bench(duration: float, priority: int, cpus: str, telemetry: bool, tmp: P
         settings = RealtimeSettings(priority=priority, cpus=parse_cpus(cpus) if cpus else (),
                                     lock_memory=True, freeze_gc=True)
         with RealtimePhase(settings) as phase:
-            res = rig.run(cfg, duration, observer=off.attach if off else None)
+            res = rig.run(cfg, duration, listeners=[off] if off else [])
         stats = off.finish() if off else None
         if tap is not None:
             tap.shutdown()

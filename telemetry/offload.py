@@ -42,7 +42,7 @@ from typing import Any
 import can
 
 from dyrac.hal.bus import BusConfig
-from dyrac.loop.runner import TeleopLoop
+from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS
 
 HEADER = 64
@@ -127,13 +127,14 @@ class OffloadStats:
         return dict(self.__dict__)
 
 
-class Offload:
+class Offload(LoopListener):
     """The hand-off: a ring in shared memory and the process that consumes it.
 
     Start it before any real-time setting is applied (the consumer must not
-    inherit them). :meth:`attach` is a :data:`~dyrac.harness.rig.Observer`:
-    it sets the loop's ``on_cycle`` listener. :meth:`finish` closes the ring,
-    lets the consumer drain it, and returns the counts.
+    inherit them). It is a :class:`~dyrac.loop.listener.LoopListener`: give
+    it to the loop (``listeners=``); its ``on_cycle`` hands the cycle off.
+    :meth:`finish` closes the ring, lets the consumer drain it, and returns
+    the counts.
 
     :param tap: a bus of this process that hears every frame (in-process buses
         only), drained into the ring once per cycle.
@@ -162,28 +163,23 @@ class Offload:
             if msg.get("error"):
                 raise RuntimeError(msg["error"])
 
-    def attach(self, loop: TeleopLoop) -> None:
-        previous = loop.on_cycle
+    def on_start(self, loop: Any) -> None:
+        self._clock = loop.clock
+        self._period = loop.master.period
+
+    def on_cycle(self, row: tuple[float, ...]) -> None:
+        k = int(row[1])
+        clock = self._clock
+        n = getattr(clock, "_n", 0)
+        late = float(clock._wake[k] - k * self._period) if k < n else 0.0
         ring = self.ring
-        clock = loop.clock
-        wake = getattr(clock, "_wake", None)
-        period = loop.master.period
+        ring.row(row, late)
         tap = self.tap
-        tap_recv = tap.recv if tap is not None else None
-
-        def on_cycle(row: tuple[float, ...]) -> None:
-            k = int(row[1])
-            late = float(clock._wake[k] - k * period) if wake is not None and k < clock._n else 0.0
-            ring.row(row, late)
-            if tap_recv is not None:
-                msg = tap_recv(0.0)
-                while msg is not None:
-                    ring.frame(msg)
-                    msg = tap_recv(0.0)
-            if previous is not None:
-                previous(row)
-
-        loop.on_cycle = on_cycle
+        if tap is not None:
+            msg = tap.recv(0.0)
+            while msg is not None:
+                ring.frame(msg)
+                msg = tap.recv(0.0)
 
     def finish(self, timeout: float = 60.0) -> OffloadStats:
         """Close the ring, wait for the consumer to drain it, return the counts."""

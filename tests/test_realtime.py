@@ -74,7 +74,7 @@ def _run_offloaded(tmp_path, targets: OffloadTargets, slots: int, seconds: float
         tap = open_bus(BusConfig(interface="inproc", channel=rig.buses[0]._channel_name))
         off = Offload(targets, slots=slots, tap=tap)
         off.wait_ready()
-        res = rig.run(cfg, seconds, trace=trace, observer=off.attach)
+        res = rig.run(cfg, seconds, trace=trace, listeners=[off])
         stats = off.finish()
     return res, trace, stats
 

@@ -3,27 +3,27 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 
-from dyrac.loop.trace import Trace
+from dyrac.loop.trace import TraceSummary
 from dyrac.telemetry.offload import start_offload
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 from dyrac.telemetry.sinks import sinks_from
 
-from ..harness.rig import BusRig
 from ..harness.config import load_config
 from ..harness.realtime import RealtimePhase, settings_from
+from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
-from .report import report_run
+from .interrupt import Interrupts
+from .report import open_trace, report_run
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the loop against devices on a CAN bus",
                        description="Run the 1 kHz loop against the handle device and the Dyrac ECU "
                                    "on a CAN bus: the bench's real devices, or simulated nodes "
-                                   "started with `dyrac sim-ecu` on the same channel.")
+                                   "started with `dyrac sim-ecu` on the same channel. SIGINT/SIGTERM "
+                                   "halt the loop into its safe state; its files stay whole.")
     add_bus(p, required=True)
     add_run_options(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
@@ -66,16 +66,10 @@ def run(args: argparse.Namespace) -> int:
     realtime = args.clock == "realtime"
     sinks = sinks_from(args)
     offloaded = realtime and cfg["realtime"]["telemetry_process"] and not args.telemetry_thread
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    trace = Trace()
+    rows = TraceSummary()
     result = None
     extra: dict = {}
-    try:
+    with Interrupts() as interrupts:
         # the consumer process starts first: it must not inherit the real-time settings
         off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
                             args.telemetry_interval) if offloaded else None
@@ -85,12 +79,19 @@ def run(args: argparse.Namespace) -> int:
                         faults=args.fault) as rig:
                 for line in rig.verify_identity(require=args.require_identity):
                     print(f"dyrac run: warning: {line}", file=sys.stderr)
-                observer = off.attach if off is not None else (tele.attach if tele is not None else None)
-                with RealtimePhase(rt) as phase:
-                    for line in phase.warnings:
-                        print(f"dyrac run: warning: {line}", file=sys.stderr)
-                    result = rig.run(cfg, duration, trace=trace, stop=stop.is_set, observer=observer)
-                extra["realtime"] = phase.in_effect
+                trace = open_trace(args.trace, background=realtime)
+                try:
+                    listeners = [rows] + ([tele.listener] if tele is not None else []) + \
+                        ([off] if off is not None else [])
+                    with RealtimePhase(rt) as phase:
+                        for line in phase.warnings:
+                            print(f"dyrac run: warning: {line}", file=sys.stderr)
+                        result = rig.run(cfg, duration, trace=trace, listeners=listeners,
+                                         stop=interrupts)
+                    extra["realtime"] = phase.in_effect
+                finally:
+                    if trace is not None:
+                        trace.close()
         finally:
             if tele is not None:
                 tele.finish(result)
@@ -101,7 +102,4 @@ def run(args: argparse.Namespace) -> int:
                     result.link["logged_frames"] = st.logged_frames
                 if st.error:
                     print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return report_run(args, result, trace, cfg, extra)
+    return report_run(args, result, rows, cfg, interrupts, extra)

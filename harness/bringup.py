@@ -39,7 +39,7 @@ from dyrac.dbc import Fault, NodeState, Protocol
 from dyrac.dbc.e2e import E2EStatus
 from dyrac.hal.bus import BusConfig
 from dyrac.hal.devices import BenchMaster, RemoteNode
-from dyrac.hal.endpoint import Endpoint, RxFrame
+from dyrac.hal.endpoint import Endpoint
 
 from .rig import identity_findings
 
@@ -204,24 +204,40 @@ def interface_state(bus: can.BusABC, bc: BusConfig, protocol: Protocol) -> tuple
     return facts, reasons, warnings
 
 
+class _Stamping:
+    """The bus as the endpoint sees it, noting when each node's status frame arrived."""
+
+    def __init__(self, inner: can.BusABC, ids: dict[int, str], stamps: dict[str, list[float]]) -> None:
+        self.inner = inner
+        self._ids = ids
+        self._stamps = stamps
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self.inner.recv(timeout)
+        if msg is not None and not msg.is_error_frame:
+            name = self._ids.get(msg.arbitration_id)
+            if name is not None:
+                self._stamps[name].append(msg.timestamp or time.time())
+        return msg
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def set_filters(self, filters: Any = None) -> None:
+        self.inner.set_filters(filters)
+
+
 def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int = 2,
              listen: float = 0.5, identify_timeout: float = 0.3,
              require_identity: bool = False) -> BringUpReport:
     """Listen ``listen`` s, ask for identities, and report (see the module docstring)."""
     facts, reasons, warnings = interface_state(bus, bc, protocol)
-    ep = Endpoint(bus, max_delta, "check")
+    status_ids = {protocol.ACTUATOR_STATUS.frame_id: "actuator", protocol.HANDLE_STATUS.frame_id: "handle"}
+    stamps: dict[str, list[float]] = {name: [] for name in status_ids.values()}
+    ep = Endpoint(_Stamping(bus, status_ids, stamps), max_delta, "check")
     master = BenchMaster(ep, protocol)
     others = {"SYNC": ep.receiver(protocol.SYNC), "MASTER_STATUS": ep.receiver(protocol.MASTER_STATUS)}
     nodes: dict[str, RemoteNode] = {"actuator": master.actuator, "handle": master.handle}
-    stamps: dict[str, list[float]] = {name: [] for name in nodes}
-
-    def stamp(name: str):
-        def on_status(rx: RxFrame) -> None:
-            stamps[name].append(rx.timestamp or time.time())
-        return on_status
-
-    for name, node in nodes.items():
-        node.rx_status.handler = stamp(name)
     ep.install_filters()
     error_frames = 0
 
@@ -242,12 +258,13 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
         if rx.updates or rx.e2e.counts[E2EStatus.ERROR]:
             reasons.append(f"bus: {what} frames from another master (a loop is already running?)")
     report_nodes: dict[str, NodeReport] = {}
+    node_codec = {"actuator": protocol.ACTUATOR_STATUS, "handle": protocol.HANDLE_STATUS}
     for name, node in nodes.items():
-        r = NodeReport(dbc_cycle_ms=(node.rx_status.codec.cycle_time_s or 0) * 1e3 or None)
+        r = NodeReport(dbc_cycle_ms=(node_codec[name].cycle_time_s or 0) * 1e3 or None)
         r.status_frames = node.status_updates
-        rx = node.rx_status
-        r.refused_frames = sum(rx.e2e.counts[s] for s in (E2EStatus.ERROR, E2EStatus.REPEATED,
-                                                           E2EStatus.WRONG_SEQUENCE))
+        counts = ep.e2e_counts().get(node_codec[name].name, {})
+        r.refused_frames = sum(counts.get(s.name, 0) for s in (E2EStatus.ERROR, E2EStatus.REPEATED,
+                                                                E2EStatus.WRONG_SEQUENCE))
         r.present = r.status_frames > 0
         if r.present:
             st = node.status
@@ -273,7 +290,7 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
             reasons.append(f"{name}: {r.refused_frames} status frames failed E2E (another DBC? "
                            "wrong data id?), none valid")
         else:
-            reasons.append(f"{name}: absent (no {node.rx_status.codec.name} in {listen:g} s)")
+            reasons.append(f"{name}: absent (no {node_codec[name].name} in {listen:g} s)")
         if r.present and r.refused_frames:
             warnings.append(f"{name}: {r.refused_frames} status frames failed E2E")
         ident = identities.get(name)

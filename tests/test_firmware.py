@@ -48,6 +48,23 @@ def test_the_build_embeds_the_identity_python_computes():
     assert out.stdout == py.stdout == f"{ident.major} {ident.minor} 0x{ident.dbc_hash:08x}\n"
 
 
+@pytest.mark.parametrize("args,needle", [
+    ((), "--channel is required"),
+    (("--channel",), "--channel needs an interface name"),
+    (("--channel", "nosuch0"), "no such network interface"),
+    (("--channel", "lo", "--sync-timeout", "0"), "--sync-timeout needs a positive number"),
+    (("--channel", "lo", "--duration", "nan"), "--duration needs a positive number"),
+    (("--channel", "lo", "--idle-heartbeat", "inf"), "--idle-heartbeat needs a positive number"),
+    (("--channel", "lo", "--watchdog-timeout", "0.001"), "at least two SYNC periods"),
+    (("--channel", "lo", "--max-delta-counter", "128"), "--max-delta-counter must be in 1..127"),
+    (("--bogus",), "unknown argument --bogus"),
+])
+def test_the_linux_node_rejects_bad_input_in_one_line_exit_2(args, needle):
+    out = subprocess.run([str(fw.NODE_BINARY), *args], capture_output=True, text=True, timeout=10)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.count("\n") == 1 and needle in out.stderr and out.stderr.startswith("dyrac-actuator: error:")
+
+
 def test_the_c_codec_covers_every_message_of_the_dbc():
     assert fw.library().dyrac_ffi_frame_count() == len(PROTOCOL.messages)
     for codec in PROTOCOL.messages:

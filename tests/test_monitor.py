@@ -77,6 +77,8 @@ def test_live_monitor_beside_a_running_bench(tmp_path):
     rec = open_recording(Sinks(rrd=path), app_id="dyrac-monitor")
     monitor = BusMonitor(PROTOCOL, rec)
     listen = can.Bus(interface="virtual", channel=channel)
+    endpoints = (bench.master.endpoint, bench.actuator.endpoint, bench.handle.endpoint)
+    booted = sum(ep.stats.tx_frames for ep in endpoints)  # the identities the nodes sent at boot
     stop = threading.Event()
     th = threading.Thread(target=monitor_bus, args=(monitor, ReadOnlyBus(listen), stop.is_set),
                           kwargs={"interval": 0.05}, daemon=True)
@@ -85,8 +87,7 @@ def test_live_monitor_beside_a_running_bench(tmp_path):
     try:
         with bench:
             result = bench.run(cfg, seconds, trace=trace)
-            sent = sum(ep.stats.tx_frames for ep in (bench.master.endpoint, bench.actuator.endpoint,
-                                                     bench.handle.endpoint))
+            sent = sum(ep.stats.tx_frames for ep in endpoints) - booted
         deadline = time.monotonic() + 30
         while monitor.frames < sent and time.monotonic() < deadline:
             time.sleep(0.02)

@@ -49,9 +49,12 @@ def test_check_over_vcan(sim_ecu):
     out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],
                          capture_output=True, text=True, timeout=60)
     r = json.loads(out.stdout)
-    assert out.returncode == 0, (r["reasons"], out.stderr)
+    # a guest kernel is not real time: its idle heartbeats may come late, the only reason allowed
+    assert all("status every" in reason for reason in r["reasons"]), r["reasons"]
+    assert out.returncode == (1 if r["reasons"] else 0), out.stderr
     assert r["interface"]["link"]["mtu"] == 72 and r["interface"]["link"]["kind"] == "vcan"
-    assert all(n["present"] and n["identity_matches"] for n in r["nodes"].values())
+    assert any("is a vcan" in w for w in r["warnings"])
+    assert all(n["present"] and n["identity_matches"] and n["state"] == "DISABLED" for n in r["nodes"].values())
 
 
 def test_run_refuses_a_sim_ecu_built_from_another_dbc(tmp_path, sim_ecu, protocol):

@@ -154,13 +154,17 @@ def main() -> int:
                 print(f"    warnings: {off['warnings']}")
             print(f"    in effect: {off['in_effect']}")
             time.sleep(0.5)
-    ct, off, on = rows[-1]
+    med = lambda i, key: float(np.median([r[i][key] for r in rows]))  # noqa: E731
     print()
-    if ct is not None:
-        goal = ct["p99"] + 50
-        print(f"goal 1: bench p99 {off['p99']:.1f} us (off) / {on['p99']:.1f} us (on) <= cyclictest p99 "
-              f"{ct['p99']:.0f} + 50 = {goal:.0f} us: {'met' if max(off['p99'], on['p99']) <= goal else 'NOT met'}")
-    cost = on["p99"] - off["p99"]
+    print(f"median over {len(rows)} repeats: " + (f"cyclictest p99 {med(0, 'p99'):.0f} us, " if rows[0][0] else "")
+          + f"bench p99 {med(1, 'p99'):.1f} us (off) / {med(2, 'p99'):.1f} us (on), max "
+          f"{med(1, 'max'):.0f} / {med(2, 'max'):.0f} us, overruns {med(1, 'overruns'):.0f} / {med(2, 'overruns'):.0f}")
+    off_p99, on_p99 = med(1, "p99"), med(2, "p99")
+    if rows[0][0] is not None:
+        goal = med(0, "p99") + 50
+        print(f"goal 1: bench p99 {max(off_p99, on_p99):.1f} us <= cyclictest p99 + 50 = {goal:.0f} us: "
+              f"{'met' if max(off_p99, on_p99) <= goal else 'NOT met'}")
+    cost = on_p99 - off_p99
     print(f"goal 2: telemetry+log cost {cost:+.1f} us of p99 (<= 10 us): {'met' if cost <= 10 else 'NOT met'}")
     return 0
 

@@ -615,6 +615,9 @@ class Suite:
                 t.k_set = s.stiff
                 t.run(round(0.5 / self.period))  # stiff now
                 k_before = t.observable()[1]
+                if t.state != NodeState.ENABLED or k_before < 0.5 * s.stiff:
+                    raise SetupFailed(f"the node did not stiffen to {s.stiff:g} N m/rad before the fault "
+                                      f"(K {k_before:.1f}, {getattr(t.state, 'name', t.state)})")
                 t.feeding = False
                 n = t.wait_for(lambda: t.state == NodeState.FAULT,
                                round(3 * s.watchdog_timeout / self.period) + 10)

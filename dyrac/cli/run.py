@@ -15,6 +15,7 @@ from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
 from .interrupt import Interrupts
+from .outputs import check_run_outputs
 from .report import open_trace, report_run
 
 
@@ -62,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_gc_freeze:
         over["realtime.freeze_gc"] = False
     cfg = load_config(args.config, over)
+    check_run_outputs(args, cfg)
     rt = settings_from(cfg)
     realtime = args.clock == "realtime"
     sinks = sinks_from(args)

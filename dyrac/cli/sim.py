@@ -12,6 +12,7 @@ from ..harness.config import load_config
 from ..harness.rig import SimRig
 from .common import add_run_options, check_duration, overrides
 from .interrupt import Interrupts
+from .outputs import check_run_outputs
 from .report import open_trace, report_run
 
 
@@ -31,6 +32,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     cfg = load_config(args.config, overrides(args))
+    check_run_outputs(args, cfg)
     rows = TraceSummary()
     result = None
     with Interrupts() as interrupts:

@@ -72,13 +72,14 @@ def run(args: argparse.Namespace) -> int:
     result = None
     extra: dict = {}
     with Interrupts() as interrupts:
-        # the consumer process starts first: it must not inherit the real-time settings
-        off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
-                            args.telemetry_interval) if offloaded else None
+        off = None
         tele = None if offloaded else run_telemetry(args, realtime=realtime)
         try:
             with BusRig(cfg, realtime=realtime, log=None if offloaded else args.log,
                         faults=args.fault) as rig:
+                # the consumer process starts before the real-time settings: it must not inherit them
+                off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
+                                    args.telemetry_interval) if offloaded else None
                 for line in rig.verify_identity(require=args.require_identity):
                     print(f"dyrac run: warning: {line}", file=sys.stderr)
                 trace = open_trace(args.trace, background=realtime)

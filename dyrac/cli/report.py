@@ -78,7 +78,7 @@ def report_run(args: argparse.Namespace, result: RunResult, rows: TraceSummary,
         print(describe(summary))
     if interrupts is not None and interrupts.signum is not None:
         print(f"dyrac {args.command}: {result.stop_reason or 'interrupted'}", file=sys.stderr)
-        return interrupts.exit_status(1)
+        return interrupts.status
     if result.stop_reason:
         print(f"dyrac {args.command}: stopped: {result.stop_reason}", file=sys.stderr)
         return 1

@@ -14,7 +14,7 @@ from ..harness.config import load_config
 from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
-from .interrupt import Interrupts
+from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import open_trace, report_run
 
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     rows = TraceSummary()
     result = None
     extra: dict = {}
-    with Interrupts() as interrupts:
+    with stop_on_signals() as stop:
         off = None
         tele = None if offloaded else run_telemetry(args, realtime=realtime)
         try:
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
                         for line in phase.warnings:
                             print(f"dyrac run: warning: {line}", file=sys.stderr)
                         result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                         stop=interrupts)
+                                         stop=lambda: stop.reason or stop.is_set())
                     extra["realtime"] = phase.in_effect
                 finally:
                     if trace is not None:
@@ -105,4 +105,4 @@ def run(args: argparse.Namespace) -> int:
                     result.link["logged_frames"] = st.logged_frames
                 if st.error:
                     print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
-    return report_run(args, result, rows, cfg, interrupts, extra)
+    return report_run(args, result, rows, cfg, stop, extra)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 from pathlib import Path
 
 from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
@@ -111,12 +110,7 @@ def run(args: argparse.Namespace) -> int:
         tester = Tester(protocol, bus, args.node, tset)
         where = f"{args.node} on {bc.interface} {bc.channel}"
     suite = Suite(tester, settings)
-
-    def on_term(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # leave the node DISABLED on the way out, as Ctrl-C does
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
+    try:  # SIGINT/SIGTERM raise KeyboardInterrupt here (dyrac.cli.main): the node is still left DISABLED
         results = suite.run_all()
     finally:
         try:
@@ -127,7 +121,6 @@ def run(args: argparse.Namespace) -> int:
             target.close()
         if bus is not None:
             bus.shutdown()
-        signal.signal(signal.SIGTERM, old)
     title = (f"dyrac conformance: {where}, {clock}, answer window {deadline * 1e3:g} ms, "
              f"DBC {protocol.path.name} {protocol.identity}")
     if args.junit:

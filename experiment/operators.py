@@ -122,7 +122,7 @@ from typing import Any, Callable
 import numpy as np
 
 from dyrac.loop.trace import CycleRow
-from dyrac.sim_ecu.operators import Operator
+from dyrac.sim_ecu.operators import Operator, min_jerk_segment
 
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
@@ -184,6 +184,12 @@ class Participant:
              population: dict[str, tuple[float, float, float, float]] | None = None) -> "Participant":
         """Participant ``number`` of the population, from a generator seeded by (seed, number)."""
         pop = POPULATION if population is None else population
+        if population is not None:
+            for name, spec in pop.items():  # every parameter is a time, a size or an impedance
+                mean, sd, lo, hi = spec
+                if not all(math.isfinite(x) for x in spec) or sd < 0 or not 0 <= lo <= hi:
+                    raise ValueError(f"population.{name}: needs finite (mean, sd >= 0, "
+                                     f"0 <= low <= high), got {spec!r}")
         rng = np.random.default_rng([seed, number, 0x5EED])
         values: dict[str, Any] = {"number": number}
         for f in fields(cls):
@@ -251,9 +257,9 @@ class SyntheticOperator:
             if t >= t0 + dur:
                 x += d
                 continue
-            s = (t - t0) / dur
-            x += d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-            v += d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / dur
+            dx, dv = min_jerk_segment((t - t0) / dur, d, dur)
+            x += dx
+            v += dv
         return x, v
 
     @property

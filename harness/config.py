@@ -15,6 +15,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from dyrac.loop.controller import FILTERS
+from dyrac.loop.impedance import MODES
+from dyrac.sim_ecu.operators import PROFILES
+
 DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
 
 
@@ -72,10 +76,10 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "handle.torque_limit": (0, 1000, False, True),
     "handle.watchdog_timeout": (0.002, 10, True, True),
 }
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "controller.velocity_filter": ("lowpass", "none"),
-    "impedance.mode": ("H", "L", "A"),
-    "operator.profile": ("hold", "step", "chirp", "reach", "strike"),
+_CHOICES: dict[str, tuple[str, ...]] = {  # each list is kept where its meaning is implemented
+    "controller.velocity_filter": FILTERS,
+    "impedance.mode": MODES,
+    "operator.profile": tuple(PROFILES),
 }
 # pairs (a, b) with a < b required
 _ORDERED = (("impedance.k_min", "impedance.k_max"), ("impedance.d_min", "impedance.d_max"),
@@ -164,6 +168,10 @@ def read_toml(path: str | Path, kind: str = "configuration") -> dict[str, Any]:
         raise ConfigError(f"{p}: is a folder, not a {kind} file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -14,7 +14,8 @@ from ..harness.config import load_config
 from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
 from .common import UsageError, add_bus, add_run_options, check_duration, overrides
-from .interrupt import Interrupts
+from .interrupts import stop_on_signals
+from .outputs import check_run_outputs
 from .report import open_trace, report_run
 
 
@@ -62,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_gc_freeze:
         over["realtime.freeze_gc"] = False
     cfg = load_config(args.config, over)
+    check_run_outputs(args, cfg)
     rt = settings_from(cfg)
     realtime = args.clock == "realtime"
     sinks = sinks_from(args)
@@ -69,14 +71,15 @@ def run(args: argparse.Namespace) -> int:
     rows = TraceSummary()
     result = None
     extra: dict = {}
-    with Interrupts() as interrupts:
-        # the consumer process starts first: it must not inherit the real-time settings
-        off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
-                            args.telemetry_interval) if offloaded else None
+    with stop_on_signals() as stop:
+        off = None
         tele = None if offloaded else run_telemetry(args, realtime=realtime)
         try:
             with BusRig(cfg, realtime=realtime, log=None if offloaded else args.log,
                         faults=args.fault) as rig:
+                # the consumer process starts before the real-time settings: it must not inherit them
+                off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
+                                    args.telemetry_interval) if offloaded else None
                 for line in rig.verify_identity(require=args.require_identity):
                     print(f"dyrac run: warning: {line}", file=sys.stderr)
                 trace = open_trace(args.trace, background=realtime)
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
                         for line in phase.warnings:
                             print(f"dyrac run: warning: {line}", file=sys.stderr)
                         result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                         stop=interrupts)
+                                         stop=lambda: stop.reason or stop.is_set())
                     extra["realtime"] = phase.in_effect
                 finally:
                     if trace is not None:
@@ -102,4 +105,4 @@ def run(args: argparse.Namespace) -> int:
                     result.link["logged_frames"] = st.logged_frames
                 if st.error:
                     print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
-    return report_run(args, result, rows, cfg, interrupts, extra)
+    return report_run(args, result, rows, cfg, stop, extra)

@@ -48,6 +48,14 @@ def describe(s: dict[str, Any]) -> str:
         t = s["timing"]
         lines.append(f"timing: period p50 {t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, "
                      f"lateness p99 {t['lateness_p99'] * 1e6:.0f} us, max {t['lateness_max'] * 1e6:.0f} us")
+    if "realtime" in s:
+        r = s["realtime"]
+        lines.append(f"real time: {r.get('scheduler')}, cpus {','.join(map(str, r.get('cpus', []))) or '-'}, "
+                     f"memory {'locked' if r.get('memory_locked') else 'not locked'}, gc {r.get('gc')}")
+    if "telemetry_process" in s:
+        t = s["telemetry_process"]
+        lines.append(f"telemetry process: {t['consumed_rows']} rows, {t['logged_frames']} frames logged, "
+                     f"{t['dropped_rows']} rows and {t['dropped_frames']} frames dropped")
     lines.append("nodes: " + "; ".join(s["node_states"].values()))
     if s.get("stop_reason"):
         lines.append(f"stopped: {s['stop_reason']}")
@@ -55,9 +63,14 @@ def describe(s: dict[str, Any]) -> str:
 
 
 def report_run(args: argparse.Namespace, result: RunResult, rows: TraceSummary,
-               cfg: dict[str, Any], interrupts: Any = None) -> int:
-    """Print the summary (text or ``--json``); exit status 1 if halted, 130/143 if interrupted."""
+               cfg: dict[str, Any], interrupts: Any = None, extra: dict[str, Any] | None = None) -> int:
+    """Print the summary (text or ``--json``); exit status 1 if halted, 130/143 if interrupted.
+
+    ``extra``: more keys of the summary (``realtime``: the settings in effect,
+    ``telemetry_process``: the hand-off's counts).
+    """
     summary = run_summary(result, rows, cfg)
+    summary.update(extra or {})
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")

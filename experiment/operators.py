@@ -126,12 +126,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dyrac.loop.trace import COLUMNS
-from dyrac.sim_ecu.operators import Operator
+from dyrac.loop.trace import CycleRow
+from dyrac.sim_ecu.operators import Operator, min_jerk_segment
 
 from .learning import Learner
-
-_I_T, _I_TOOL = COLUMNS.index("t"), COLUMNS.index("tool_pos")
 
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
@@ -317,9 +315,9 @@ class SyntheticOperator:
             if t >= t0 + dur:
                 x += d
                 continue
-            s = (t - t0) / dur
-            x += d * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
-            v += d * 30.0 * s * s * (1.0 - s) * (1.0 - s) / dur
+            dx, dv = min_jerk_segment((t - t0) / dur, d, dur)
+            x += dx
+            v += dv
         return x, v
 
     @property
@@ -376,9 +374,9 @@ class SyntheticOperator:
         p = self.p
         return max(0.12, p.reaction_time + self._rng.normal(0.0, p.reaction_jitter))
 
-    def observe(self, row: tuple[float, ...]) -> None:
+    def observe(self, row: CycleRow) -> None:
         """One loop cycle's row: the cursor (tool position) enters the eye."""
-        t, tool = row[_I_T], row[_I_TOOL]
+        t, tool = row.t, row.tool_pos
         d = self._delay
         if len(d) == d.maxlen:
             seen = d[0]

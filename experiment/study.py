@@ -143,9 +143,9 @@ def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
     out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
-                    learner=learner)
+                    dbc=_compiled_dbc(cfg), learner=learner)
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0
 
 
@@ -216,9 +216,17 @@ def _learners(store: StudyDir, people: dict[int, Participant], protocol: StudyPr
     return learners
 
 
-def cfg_period(cfg: dict[str, Any]) -> float:
+_DBC: dict[str, Any] = {}  # the compiled DBC of this process, by the configuration's DBC path
+
+
+def _compiled_dbc(cfg: dict[str, Any]) -> Any:
+    """The DBC compiled once per process (a worker process compiles its own, once)."""
     from dyrac.harness.parts import protocol_from
-    return protocol_from(cfg).SYNC.cycle_time_s
+
+    key = str(cfg["bus"]["dbc"] or "")
+    if key not in _DBC:
+        _DBC[key] = protocol_from(cfg)
+    return _DBC[key]
 
 
 def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyProtocol,
@@ -227,7 +235,7 @@ def run_simulated_study(out: str | Path, cfg: dict[str, Any], protocol: StudyPro
     """Run (or resume) the study in ``out``; see the module docstring.
 
     :param progress: True for the stderr progress line, a stream for it elsewhere, False for none.
-    :param telemetry: ``(participant, block) -> session`` with ``attach(loop)``, ``task``
+    :param telemetry: ``(participant, block) -> session`` with ``listener`` (a loop listener), ``task``
         (a task view) and ``finish(result)`` (``telemetry.session.RunTelemetry``); one
         process only.
     """
@@ -365,10 +373,11 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
     try:
         out = run_block(cfg, protocol, spec, person, options.seed,
                         listeners=[TaskViewListener(session.task, f"P{person.number:02d}")],
-                        record_trace=True, observer=session.attach, learner=learner)
+                        record_trace=True, telemetry=session.listener, dbc=_compiled_dbc(cfg),
+                        learner=learner)
         result = out.result
     finally:
         session.finish(result)
     if trace_path is not None and out.trace is not None and out.records:
-        save_trace(Path(trace_path), out.trace, out.records, cfg_period(cfg))
+        save_trace(Path(trace_path), out.trace, out.records, out.period)
     return out.records, out.result.sim_time_s, time.perf_counter() - t0

@@ -15,6 +15,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from dyrac.loop.controller import FILTERS
+from dyrac.loop.impedance import ADAPTIVE_LAWS, MODES
+from dyrac.sim_ecu.operators import PROFILES
+
 DEFAULTS_PATH = Path(__file__).with_name("defaults.toml")
 
 
@@ -30,6 +34,8 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "loop.stale_cycles": (1, 10000, True, True),
     "loop.startup_timeout": (0, 600, False, True),
     "loop.spin": (0, 0.001, True, True),
+    "realtime.priority": (0, 99, True, True),
+    "realtime.ring_slots": (16, 1 << 22, True, True),
     "controller.cm_kp": (0, 1000, True, True),
     "controller.cm_ki": (0, 10000, True, True),
     "controller.c1": (0, 10, True, True),
@@ -71,11 +77,11 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "handle.torque_limit": (0, 1000, False, True),
     "handle.watchdog_timeout": (0.002, 10, True, True),
 }
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "controller.velocity_filter": ("lowpass", "none"),
-    "impedance.mode": ("H", "L", "A"),
-    "impedance.law": ("exponential", "peak_hold"),
-    "operator.profile": ("hold", "step", "chirp", "reach", "strike"),
+_CHOICES: dict[str, tuple[str, ...]] = {  # each list is kept where its meaning is implemented
+    "controller.velocity_filter": FILTERS,
+    "impedance.mode": MODES,
+    "impedance.law": ADAPTIVE_LAWS,
+    "operator.profile": tuple(PROFILES),
 }
 # pairs (a, b) with a < b required
 _ORDERED = (("impedance.k_min", "impedance.k_max"), ("impedance.d_min", "impedance.d_max"),

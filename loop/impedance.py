@@ -53,7 +53,9 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("H", "L", "A")
+#: the impedance modes, in the one place that lists them (the CLI, configuration and telemetry read it)
+MODE_TEXT = {"H": "H (high impedance)", "L": "L (low impedance)", "A": "A (self-adapting impedance)"}
+MODES = tuple(MODE_TEXT)
 #: the laws mode A can use (``impedance.law``)
 ADAPTIVE_LAWS = ("exponential", "peak_hold")
 #: every law by name: ``fixed`` is H and L

@@ -11,11 +11,14 @@ from dyrac.hal.bus import BusError
 from dyrac.telemetry import TelemetryError
 
 from ..harness.config import ConfigError
-from . import analyze, busload, experiment, monitor, replay, run, sim, sim_ecu, sweep, sysid
+from ..harness.rig import IdentityError
+from . import (analyze, busload, check, conformance, experiment, monitor, replay, run, sim, sim_ecu,
+               sweep, sysid)
 from .common import UsageError
 from .interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
 
-SUBCOMMANDS = (sim, run, sim_ecu, busload, replay, monitor, sysid, experiment, sweep, analyze)
+SUBCOMMANDS = (sim, run, sim_ecu, check, conformance, busload, replay, monitor, sysid, experiment, sweep,
+               analyze)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,7 +51,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # SIGTERM as SIGINT everywhere (status 143); commands that stop cleanly install their own
         with stop_on_signals(raise_=True):
             return int(args.run(args) or 0)
-    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError) as exc:
+    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError,
+            IdentityError) as exc:
         print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -164,7 +164,7 @@ def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None
 
     cfg, raw, chains, width = args
     protocol = StudyProtocol(raw)
-    period = cfg_period(cfg)
+    period = _compiled_dbc(cfg).SYNC.cycle_time_s
     t0 = time.perf_counter()
     paths = {}
     jobs = []

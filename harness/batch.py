@@ -60,6 +60,7 @@ from dyrac.dbc.codec import quantize
 from dyrac.loop.controller import ControllerState, Measurements, TeleopController
 from dyrac.loop.impedance import Law
 from dyrac.loop.limits import BatchLimiter, Limits
+from dyrac.loop.row import CycleRow
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import ActuatorBatch, ActuatorParams, handle_step
 from dyrac.sim_ecu.operators import Operator
@@ -88,7 +89,7 @@ class Lane:
     law: Law
     operator: Operator
     cycles: int
-    on_cycle: Callable[[list], None] | None = None
+    on_cycle: Callable[[CycleRow], None] | None = None
     on_start: Callable[["LaneControl"], None] | None = None
     stop: Callable[[], bool] | None = None
     limits: Limits | None = None
@@ -289,7 +290,7 @@ class BatchBench:
         self.ref_x, self.ref_v = x1, v1
 
         # 3. the loop's controller, law and limits
-        meas = Measurements(hp, hv, mp, tp, tv, sp, kk, bb)
+        meas = Measurements(hp, hv, ht, mp, tp, tv, sp, kk, bb)
         if self._fresh:
             self._first_cycle(meas)
         self.state, cmd = self.controller.update(self.state, meas, 0.0, period)
@@ -306,6 +307,7 @@ class BatchBench:
         ended: list[tuple[int, LaneResult]] = []
         bad = ~finite
         kl = k.tolist()
+        make_row = CycleRow._make  # the row type the loop's listeners get
         for i in np.nonzero(self.active)[0].tolist():
             lane = lanes[i]
             row = rows[i]
@@ -316,7 +318,7 @@ class BatchBench:
                                            f"controller output not finite at t = {row[0]:.3f} s")))
                 continue
             if lane.on_cycle is not None:
-                lane.on_cycle(row)
+                lane.on_cycle(make_row(row))
             if lane.stop is not None and lane.stop():
                 ended.append((i, self._end(i, kl[i] + 1, True)))
             elif kl[i] + 1 >= lane.cycles:

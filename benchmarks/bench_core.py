@@ -88,8 +88,8 @@ def bench_lockstep(seconds: float, repeat: int) -> dict:
     for mode in MODES:
         walls = []
         for _ in range(repeat):
-            with SimRig(cfg) as bench:
-                result = bench.run(cfg, seconds, mode=mode, trace=Trace())
+            with SimRig(cfg) as rig:
+                result = rig.run(cfg, seconds, mode=mode, trace=Trace())
             walls.append(result.wall_time_s)
         walls.sort()
         best, median = walls[0], walls[len(walls) // 2]

@@ -58,9 +58,9 @@ def one_run(cfg: dict, seconds: float, variant: str, interval: float, folder: Pa
         tele = RunTelemetry(Sinks(rrd=folder / f"{variant}.rrd"),
                             interval=None if variant == "end" else interval)
         tele.show_sim_task(cfg)
-    with SimRig(cfg) as bench:
+    with SimRig(cfg) as rig:
         c0 = time.thread_time()
-        result = bench.run(cfg, seconds, trace=trace,
+        result = rig.run(cfg, seconds, trace=trace,
                            listeners=[tele.listener] if tele else ())
         loop_cpu = time.thread_time() - c0
     if tele is not None:
@@ -115,13 +115,13 @@ def bench_realtime(seconds: float, interval: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for variant in ("off", "thread", "off", "thread"):
             tele = RunTelemetry(Sinks(rrd=Path(tmp) / "rt.rrd"), interval) if variant == "thread" else None
-            with SimRig(cfg) as bench:
-                period = bench.master.period
+            with SimRig(cfg) as rig:
+                period = rig.master.period
                 clock = RealTimeClock(period, cfg["loop"]["spin"])
                 listeners = [Trace()] + ([tele.listener] if tele is not None else [])
-                loop = TeleopLoop(bench.master, make_controller(cfg), clock,
+                loop = TeleopLoop(rig.master, make_controller(cfg), clock,
                                   loop_settings(cfg, realtime=True), listeners,
-                                  after_sync=bench.service_nodes)
+                                  after_sync=rig.service_nodes)
                 result = loop.run(round(seconds / period))
             if tele is not None:
                 tele.finish(result)

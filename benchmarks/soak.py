@@ -103,13 +103,13 @@ def main() -> int:
             seen.clear()
             try:
                 with SimRig(cfg, log=str(log), faults=[spec] if spec else [],
-                              track_faults=True) as bench:
-                    result = bench.run(cfg, args.segment, mode=mode)
+                              track_faults=True) as rig:
+                    result = rig.run(cfg, args.segment, mode=mode)
                     sent = sum(b.inner.sent if isinstance(b, FaultyBus) else b.sent
-                               for b in bench.buses)
-                    produced = [m for b in bench.buses if isinstance(b, FaultyBus) and b.produced
+                               for b in rig.buses)
+                    produced = [m for b in rig.buses if isinstance(b, FaultyBus) and b.produced
                                 for m in b.produced]
-                    act, hdl = bench.actuator, bench.handle
+                    act, hdl = rig.actuator, rig.handle
                     bad = [m for m in produced if id(m) in seen and seen[id(m)][1] is m
                            and seen[id(m)][0] in APPLICABLE]
             except Exception as exc:  # a crash is a failed soak

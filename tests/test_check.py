@@ -30,7 +30,7 @@ def other_dbc(tmp_path, protocol):
 
 
 @pytest.fixture
-def bench():
+def served():
     """Nodes on a virtual channel, served until the test ends; yields (cfg, start)."""
     stops = []
 
@@ -46,9 +46,9 @@ def bench():
         th.join()
 
 
-def test_check_reports_ready_nodes_cycle_and_identity(bench, capsys):
+def test_check_reports_ready_nodes_cycle_and_identity(served, capsys):
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": channel("chk")})
-    bench(cfg)
+    served(cfg)
     assert main(["check", "--interface", "virtual", "--channel", cfg["bus"]["channel"], "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     # node threads share this interpreter with the check: on a loaded machine their heartbeats
@@ -62,12 +62,12 @@ def test_check_reports_ready_nodes_cycle_and_identity(bench, capsys):
         assert 8 < n["cycle_ms"] < 30  # idle heartbeat of the served nodes, 10 ms plus polling
 
 
-def test_check_not_ready_reasons_one_per_line(bench, tmp_path, protocol, capsys):
+def test_check_not_ready_reasons_one_per_line(served, tmp_path, protocol, capsys):
     ch = channel("chk")
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
     node_cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
                                   "bus.dbc": str(other_dbc(tmp_path, protocol))})
-    bench(node_cfg)
+    served(node_cfg)
     assert main(["check", "--interface", "virtual", "--channel", ch]) == 1
     out = capsys.readouterr().out.splitlines()
     bad = [line for line in out if line.startswith("not ready:") and "status every" not in line]
@@ -86,13 +86,13 @@ def test_check_absent_nodes_and_bad_input(capsys):
         assert "--listen must be" in capsys.readouterr().err
 
 
-def test_another_master_and_a_fault_are_not_ready(bench):
+def test_another_master_and_a_fault_are_not_ready(served):
     from dyrac.hal.endpoint import Endpoint
     from dyrac.dbc import Fault
 
     ch = channel("chk")
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
-    nodes = bench(cfg)
+    nodes = served(cfg)
     nodes["actuator"].fault(Fault.INTERNAL)
     protocol = protocol_from(cfg)
     intruder_bus = open_bus(BusConfig(interface="virtual", channel=ch))
@@ -108,10 +108,10 @@ def test_another_master_and_a_fault_are_not_ready(bench):
     assert "another master" in text
 
 
-def test_run_refuses_a_node_with_another_identity(bench, tmp_path, protocol):
+def test_run_refuses_a_node_with_another_identity(served, tmp_path, protocol):
     ch = channel("run")
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
-    bench(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
+    served(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
                              "bus.dbc": str(other_dbc(tmp_path, protocol))}))
     with BusRig(cfg, realtime=False) as rig:
         with pytest.raises(IdentityError, match="implements protocol .* refusing to enable it"):
@@ -120,7 +120,7 @@ def test_run_refuses_a_node_with_another_identity(bench, tmp_path, protocol):
         assert rig.master.actuator.status.state.name in ("DISABLED", "BOOT")
 
 
-def test_run_warns_about_a_silent_node_unless_identity_is_required(bench):
+def test_run_warns_about_a_silent_node_unless_identity_is_required(served):
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": channel("run")})
     with BusRig(cfg, realtime=False) as rig:
         lines = rig.verify_identity(timeout=0.05)
@@ -129,9 +129,9 @@ def test_run_warns_about_a_silent_node_unless_identity_is_required(bench):
             rig.verify_identity(require=True, timeout=0.05)
 
 
-def test_run_cli_exit_2_on_identity_mismatch(bench, tmp_path, protocol, capsys):
+def test_run_cli_exit_2_on_identity_mismatch(served, tmp_path, protocol, capsys):
     ch = channel("run")
-    bench(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
+    served(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
                              "bus.dbc": str(other_dbc(tmp_path, protocol))}))
     assert main(["run", "--interface", "virtual", "--channel", ch, "--clock", "lockstep",
                  "--duration", "0.1"]) == 2

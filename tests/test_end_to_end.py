@@ -17,8 +17,8 @@ def run(mode: str, interface: str, operator: str = "step", seconds: float = 3.0,
     o.update(over)
     cfg = load_config(overrides=o)
     trace = Trace()
-    with SimRig(cfg) as bench:
-        result = bench.run(cfg, seconds, mode=mode, trace=trace)
+    with SimRig(cfg) as rig:
+        result = rig.run(cfg, seconds, mode=mode, trace=trace)
     return result, trace.as_dict()
 
 

@@ -22,10 +22,10 @@ from .helpers import channel
 def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
     path = tmp_path / f"run{suffix}"
     cfg = load_config(overrides={"operator.profile": "step"})
-    with SimRig(cfg, log=str(path)) as bench:
-        result = bench.run(cfg, 1.0)
-        sent = (bench.master.endpoint.stats.tx_frames + bench.actuator.endpoint.stats.tx_frames
-                + bench.handle.endpoint.stats.tx_frames)
+    with SimRig(cfg, log=str(path)) as rig:
+        result = rig.run(cfg, 1.0)
+        sent = (rig.master.endpoint.stats.tx_frames + rig.actuator.endpoint.stats.tx_frames
+                + rig.handle.endpoint.stats.tx_frames)
     db = cantools.database.load_file(str(DEFAULT_DBC))
     frames = list(can.LogReader(str(path)))
     assert len(frames) == sent == result.link["logged_frames"]

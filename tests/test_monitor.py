@@ -40,10 +40,10 @@ class ReadOnlyBus:
         raise AssertionError("the monitor sent a frame")
 
 
-def bench_on_virtual(seconds: float, mode: str = "A", operator: str = "step"):
+def rig_on_virtual(seconds: float, mode: str = "A", operator: str = "step"):
     cfg = load_config(overrides={"bus.interface": "virtual", "operator.profile": operator})
-    bench = SimRig(cfg)
-    return cfg, bench, bench.buses[0].channel_id
+    rig = SimRig(cfg)
+    return cfg, rig, rig.buses[0].channel_id
 
 
 def check_against_trace(rec: Recording, trace: Trace, cycles: int) -> None:
@@ -72,12 +72,12 @@ def check_against_trace(rec: Recording, trace: Trace, cycles: int) -> None:
 
 def test_live_monitor_beside_a_running_bench(tmp_path):
     seconds = 1.0
-    cfg, bench, channel = bench_on_virtual(seconds)
+    cfg, rig, channel = rig_on_virtual(seconds)
     path = tmp_path / "monitor.rrd"
     rec = open_recording(Sinks(rrd=path), app_id="dyrac-monitor")
     monitor = BusMonitor(PROTOCOL, rec)
     listen = can.Bus(interface="virtual", channel=channel)
-    endpoints = (bench.master.endpoint, bench.actuator.endpoint, bench.handle.endpoint)
+    endpoints = (rig.master.endpoint, rig.actuator.endpoint, rig.handle.endpoint)
     booted = sum(ep.stats.tx_frames for ep in endpoints)  # the identities the nodes sent at boot
     stop = threading.Event()
     th = threading.Thread(target=monitor_bus, args=(monitor, ReadOnlyBus(listen), stop.is_set),
@@ -85,8 +85,8 @@ def test_live_monitor_beside_a_running_bench(tmp_path):
     th.start()
     trace = Trace()
     try:
-        with bench:
-            result = bench.run(cfg, seconds, trace=trace)
+        with rig:
+            result = rig.run(cfg, seconds, trace=trace)
             sent = sum(ep.stats.tx_frames for ep in endpoints) - booted
         deadline = time.monotonic() + 30
         while monitor.frames < sent and time.monotonic() < deadline:
@@ -117,11 +117,11 @@ def test_live_monitor_beside_a_running_bench(tmp_path):
 
 def write_log(path, seconds: float = 0.6):
     """A frame log of a bench run, written here with python-can's writer (by extension)."""
-    cfg, bench, channel = bench_on_virtual(seconds, operator="strike")
+    cfg, rig, channel = rig_on_virtual(seconds, operator="strike")
     listen = can.Bus(interface="virtual", channel=channel)
     trace = Trace()
-    with bench:
-        result = bench.run(cfg, seconds, trace=trace)
+    with rig:
+        result = rig.run(cfg, seconds, trace=trace)
     frames = []
     msg = listen.recv(0)
     while msg is not None:

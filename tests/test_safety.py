@@ -23,12 +23,12 @@ PERIOD = 0.001
 def run(faults, seconds=2.0, operator="step", mode="A", **over):
     cfg = load_config(overrides={"operator.profile": operator, **over})
     trace = Trace()
-    bench = SimRig(cfg, faults=faults)
+    rig = SimRig(cfg, faults=faults)
     try:
-        result = bench.run(cfg, seconds, mode=mode, trace=trace)
+        result = rig.run(cfg, seconds, mode=mode, trace=trace)
     finally:
-        bench.close()
-    return bench, result, trace.as_dict()
+        rig.close()
+    return rig, result, trace.as_dict()
 
 
 def events(result, kind, node=None):
@@ -37,8 +37,8 @@ def events(result, kind, node=None):
 
 @pytest.mark.parametrize("what", [["JOINT_CMD"], ["STIFF_CMD"], ["JOINT_CMD", "STIFF_CMD"]])
 def test_setpoint_blackout_safe_state_within_10ms_and_latched(what):
-    bench, result, d = run([f"drop:{w}@1.0-1.3" for w in what])
-    act = bench.actuator
+    rig, result, d = run([f"drop:{w}@1.0-1.3" for w in what])
+    act = rig.actuator
     fault_t = next(t for t, s, f in act.transitions if s == NodeState.FAULT)
     # the last valid set point went out in cycle 999 (t = 0.999 s)
     assert fault_t - 0.999 <= 0.010 + 1e-9
@@ -53,29 +53,29 @@ def test_setpoint_blackout_safe_state_within_10ms_and_latched(what):
 
 def test_latched_until_fault_reset_and_reenable():
     cfg = load_config(overrides={"operator.profile": "hold"})
-    with SimRig(cfg, faults=["drop:HANDLE_CMD@0.5-0.6"]) as bench:
-        r1 = bench.run(cfg, 1.0)
-        assert bench.handle.state == NodeState.FAULT and "handle FAULT" in r1.stop_reason
+    with SimRig(cfg, faults=["drop:HANDLE_CMD@0.5-0.6"]) as rig:
+        r1 = rig.run(cfg, 1.0)
+        assert rig.handle.state == NodeState.FAULT and "handle FAULT" in r1.stop_reason
         # a new run without FAULT_RESET cannot enable the node
         cfg2 = load_config(overrides={"operator.profile": "hold", "loop.startup_timeout": 0.05})
-        r2 = bench.run(cfg2, 0.3)
+        r2 = rig.run(cfg2, 0.3)
         assert r2.stop_reason.startswith("handle FAULT") or "start-up" in r2.stop_reason
-        assert bench.handle.state == NodeState.FAULT
+        assert rig.handle.state == NodeState.FAULT
         from dyrac.dbc import NodeCommand, NodeTarget
         # an explicit fault reset, seen through before the next run starts
-        bench.master.request(NodeTarget.ALL, NodeCommand.FAULT_RESET)
-        bench.master.write(0, None)
-        bench.service_nodes()
-        bench.master.read(0)
-        assert bench.handle.state == NodeState.DISABLED
-        r3 = bench.run(cfg2, 0.3)
+        rig.master.request(NodeTarget.ALL, NodeCommand.FAULT_RESET)
+        rig.master.write(0, None)
+        rig.service_nodes()
+        rig.master.read(0)
+        assert rig.handle.state == NodeState.DISABLED
+        r3 = rig.run(cfg2, 0.3)
         assert r3.stop_reason is None
-        assert bench.handle.state == NodeState.DISABLED  # enabled during the run, disabled after
+        assert rig.handle.state == NodeState.DISABLED  # enabled during the run, disabled after
 
 
 @pytest.mark.parametrize("what", ["JOINT_STATE", "HANDLE_STATE", "STIFF_STATE"])
 def test_stale_feedback_detected_within_3_cycles(what):
-    bench, result, d = run([f"drop:{what}@1.0-1.5"])
+    rig, result, d = run([f"drop:{what}@1.0-1.5"])
     assert result.stop_reason.startswith("feedback stale") and what in result.stop_reason
     halt = events(result, "safe_state", "loop")[0]
     assert halt["t"] <= 1.0 + 3 * PERIOD + 1e-9  # cycles 1000, 1001, 1002 missing -> halt at 1002
@@ -113,11 +113,11 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
     monkeypatch.setattr(ep_mod.RxFrame, "accept", accept)
     cfg = load_config(overrides={"operator.profile": "reach", "loop.stale_cycles": 50,
                                  "actuator.watchdog_timeout": 0.05, "handle.watchdog_timeout": 0.05})
-    with SimRig(cfg, faults=CORRUPTING, track_faults=True) as bench:
-        result = bench.run(cfg, 2.0, mode="H")
-        produced = [m for b in bench.buses if getattr(b, "produced", None) for m in b.produced]
-        received_ids = {rx.codec.frame_id for ep in (bench.master.endpoint, bench.actuator.endpoint,
-                                                     bench.handle.endpoint) for rx in ep._rx.values()}
+    with SimRig(cfg, faults=CORRUPTING, track_faults=True) as rig:
+        result = rig.run(cfg, 2.0, mode="H")
+        produced = [m for b in rig.buses if getattr(b, "produced", None) for m in b.produced]
+        received_ids = {rx.codec.frame_id for ep in (rig.master.endpoint, rig.actuator.endpoint,
+                                                     rig.handle.endpoint) for rx in ep._rx.values()}
         assert len(produced) > 1000
         statuses = []
         for m in produced:
@@ -132,7 +132,7 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
         assert applied == []  # not one frame a fault made was applied
         assert {"ERROR", "REPEATED"} <= {s.name for s in statuses}
     assert result.stop_reason is None
-    counts = bench.actuator.endpoint.e2e_counts()
+    counts = rig.actuator.endpoint.e2e_counts()
     assert counts["JOINT_CMD"]["ERROR"] > 0  # masquerade: wrong data id
     assert events(result, "detected")
 
@@ -147,23 +147,23 @@ def test_duplicates_change_nothing():
 
 def test_a_late_frame_is_missing_in_its_cycle_and_refused_when_it_comes():
     # JOINT_STATE of cycle 1000 arrives 2 ms late, after the one of cycle 1001
-    bench, result, d = run(["delay:JOINT_STATE@1.0-1.001,ms=2"], seconds=1.5, mode="H")
+    rig, result, d = run(["delay:JOINT_STATE@1.0-1.001,ms=2"], seconds=1.5, mode="H")
     assert result.stop_reason is None
     assert result.missing_inputs == 1
-    counts = bench.master.endpoint.e2e_counts()["JOINT_STATE"]
+    counts = rig.master.endpoint.e2e_counts()["JOINT_STATE"]
     assert counts["OK_SOME_LOST"] == 1 and counts["WRONG_SEQUENCE"] == 1
 
 
 def test_three_late_cycles_are_stale_feedback():
-    bench, result, d = run(["delay:JOINT_STATE@1.0-1.002,ms=3"], seconds=1.5, mode="H")
+    rig, result, d = run(["delay:JOINT_STATE@1.0-1.002,ms=3"], seconds=1.5, mode="H")
     assert result.stop_reason == "feedback stale: JOINT_STATE missing for 3 cycles"
 
 
 def test_babbling_node_and_bad_frames_are_counted_not_fatal():
-    bench, result, d = run(["babble:0x050@1.0-1.2,rate=30", "babble:JOINT_CMD@1.3-1.35,rate=5"],
+    rig, result, d = run(["babble:0x050@1.0-1.2,rate=30", "babble:JOINT_CMD@1.3-1.35,rate=5"],
                            seconds=2.0, mode="H")
     # an unknown id is filtered or counted; wrong-length garbage under a known id is refused
-    counts = bench.actuator.endpoint.e2e_counts()
+    counts = rig.actuator.endpoint.e2e_counts()
     assert counts["JOINT_CMD"]["ERROR"] == 50 * 5
     assert result.stop_reason is None
     assert d["handle_pos"][-1] == pytest.approx(0.3, abs=2e-3)
@@ -229,7 +229,7 @@ def test_nan_out_of_the_controller_halts_into_the_safe_state(monkeypatch):
         return state, cmd
 
     monkeypatch.setattr(ctl_mod.TeleopController, "update", poisoned)
-    bench, result, d = run([], seconds=1.5)
+    rig, result, d = run([], seconds=1.5)
     assert "not finite" in result.stop_reason
     assert np.all(np.isfinite(d["handle_torque_cmd"]))
     assert np.all(d["handle_torque_cmd"][d["t"] >= 1.0] == 0.0)
@@ -247,13 +247,13 @@ def test_an_exception_in_the_cycle_never_escapes(monkeypatch):
         return real(self, s, m, t, dt)
 
     monkeypatch.setattr(ctl_mod.TeleopController, "update", broken)
-    bench, result, d = run([], seconds=1.5)
+    rig, result, d = run([], seconds=1.5)
     assert "internal error in cycle 700: ZeroDivisionError: boom" == result.stop_reason
-    assert bench.actuator.state == NodeState.DISABLED  # the shutdown still disabled it
+    assert rig.actuator.state == NodeState.DISABLED  # the shutdown still disabled it
 
 
 def test_no_new_data_is_counted(protocol):
-    bench, result, d = run(["drop:JOINT_STATE@1.0-1.001"], seconds=1.2)
-    rx = bench.master.actuator.rx_joint
+    rig, result, d = run(["drop:JOINT_STATE@1.0-1.001"], seconds=1.2)
+    rx = rig.master.actuator.rx_joint
     assert rx.e2e.counts[E2EStatus.NO_NEW_DATA] == 1
     assert result.stop_reason is None

@@ -31,8 +31,8 @@ def sim_with_telemetry(tmp_path, interval, seconds=1.5, operator="step", **over)
     tele = RunTelemetry(Sinks(rrd=path), interval=interval)
     tele.show_sim_task(cfg)
     trace = Trace()
-    with SimRig(cfg) as bench:
-        result = bench.run(cfg, seconds, trace=trace, listeners=[tele.listener])
+    with SimRig(cfg) as rig:
+        result = rig.run(cfg, seconds, trace=trace, listeners=[tele.listener])
     tele.finish(result)
     return Recording(path), trace, result, tele
 

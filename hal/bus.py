@@ -1,15 +1,66 @@
-"""Opening a bus from configuration: any python-can interface, or in-process."""
+"""Opening a bus from configuration: any python-can interface, or in-process.
+
+Where the bus is (interface and channel) comes from the command line or the
+configuration, and otherwise from python-can's own configuration
+(:func:`resolve_interface`: ``can.rc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
+``CAN_CONFIG``, ``~/.canrc`` and the other files python-can reads). How fast
+it runs comes from the DBC. :func:`adapter_kwargs` turns the bit rates into
+what each python-can interface expects:
+
+==========  =====================================================================
+socketcan   ``fd`` only: the kernel holds the bit rates (``ip link``); the
+            channel's MTU is checked (72 for CAN FD) before opening
+virtual     ``fd`` only (nothing to time)
+pcan        CAN FD: ``timing=can.BitTimingFd`` at 80 MHz (PCAN FD clocks: 20, 24,
+            30, 40, 60, 80 MHz); classic: ``bitrate``
+kvaser      CAN FD: ``timing=can.BitTimingFd`` at 80 MHz; classic: ``bitrate``
+vector      CAN FD: ``timing=can.BitTimingFd`` at 80 MHz; classic: ``bitrate``
+ixxat       ``fd``, ``bitrate``, ``data_bitrate``: python-can's ixxat driver has
+            presets for the usual rates (1 Mbit/s, 5 Mbit/s ...); other rates need
+            ``tseg1_abr``/``tseg2_abr``/``sjw_abr`` (and ``_dbr``) in the options
+gs_usb ...  classic CAN only in python-can: refused for a CAN FD DBC
+others      ``fd``, ``bitrate``, ``data_bitrate``
+==========  =====================================================================
+
+Timing is computed with python-can's own :meth:`can.BitTimingFd.from_sample_point`
+from the rates, the adapter clock (``f_clock`` in the options, else the
+interface's usual clock) and the sample points (``BusConfig.sample_point``,
+``data_sample_point``, in percent). Explicit segments in the options
+(``f_clock``, ``nom_brp``, ``nom_tseg1``, ... as python-can names them) win,
+after a check that they give the configured rates.
+"""
 
 from __future__ import annotations
 
+import os
 import socket
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
 
 #: name of the project's own in-process interface (see :mod:`dyrac.hal.inproc`)
 INPROC = "inproc"
+
+#: interfaces whose python-can driver has no CAN FD (python-can 4.6)
+CLASSIC_ONLY = frozenset({"gs_usb", "serial", "robotell", "seeedstudio", "canalystii", "cantact",
+                          "usb2can", "iscan", "nican", "neousys", "systec", "socketcand"})
+#: CAN FD interfaces that take ``timing=can.BitTimingFd``, with the clocks their
+#: drivers accept (Hz, the first is the usual one)
+TIMING_FD_CLOCKS: dict[str, tuple[int, ...]] = {
+    "pcan": (80_000_000, 60_000_000, 40_000_000, 30_000_000, 24_000_000, 20_000_000),
+    "kvaser": (80_000_000,),
+    "vector": (80_000_000,),
+}
+#: interfaces whose bit rates are set outside python-can (or do not exist)
+KERNEL_TIMED = frozenset({"socketcan", "virtual", INPROC})
+_IXXAT_PRESETS = {"bitrate": (250_000, 500_000, 1_000_000),
+                  "data_bitrate": (500_000, 833_333, 1_000_000, 1_538_461, 2_000_000, 4_000_000,
+                                   5_000_000, 6_666_666, 8_000_000, 10_000_000)}
+_NOM_KEYS = ("nom_brp", "nom_tseg1", "nom_tseg2", "nom_sjw")
+_DATA_KEYS = ("data_brp", "data_tseg1", "data_tseg2", "data_sjw")
+SYSFS_NET = Path("/sys/class/net")
 
 
 class BusError(RuntimeError):
@@ -18,16 +69,18 @@ class BusError(RuntimeError):
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Where the bench's CAN bus is.
+    """Where the bench's CAN bus is, and how fast it runs.
 
     :param interface: a python-can interface name (``socketcan``, ``virtual``,
         ``pcan``, ...) or ``inproc`` for the in-process bus.
     :param channel: the interface's channel (``vcan0``, ``can0``, ``PCAN_USBBUS1``).
     :param fd: open the bus in CAN FD mode (the shipped DBC needs it).
-    :param bitrate: nominal bit rate in bit/s, passed to interfaces that set
-        it themselves (not to socketcan, where ``ip link`` sets it).
-    :param data_bitrate: CAN FD data-phase bit rate in bit/s (same rule).
+    :param bitrate: nominal bit rate in bit/s (the DBC's ``Baudrate``), for
+        interfaces that set it themselves (not socketcan: ``ip link`` sets it).
+    :param data_bitrate: CAN FD data-phase bit rate in bit/s (``BaudrateCANFD``).
     :param options: further keyword arguments for ``can.Bus``.
+    :param sample_point: nominal sample point in percent, for computed bit timing.
+    :param data_sample_point: data-phase sample point in percent.
     """
 
     interface: str = INPROC
@@ -36,6 +89,151 @@ class BusConfig:
     bitrate: int | None = None
     data_bitrate: int | None = None
     options: dict[str, Any] = field(default_factory=dict)
+    sample_point: float = 80.0
+    data_sample_point: float = 80.0
+
+
+def resolve_interface(interface: str | None, channel: str | None,
+                      context: str | None = None) -> tuple[str, str]:
+    """Interface and channel: the ones given, python-can's configuration for the rest.
+
+    python-can's own loader (:func:`can.util.load_config`) fills what is not
+    given, from ``can.rc``, the ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG``
+    environment variables and its configuration files (``~/can.conf``,
+    ``/etc/can.conf``, ``~/.can``, ``~/.canrc``; section ``[default]``, or
+    ``context``). :class:`BusError` (one line) when no interface or channel results.
+    """
+    if interface == INPROC:
+        return INPROC, channel or "dyrac"
+    given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v}
+    try:
+        conf = can.util.load_config(config=given, context=context)
+    except can.CanInterfaceNotImplementedError:
+        if interface:
+            raise BusError(f"unknown interface {interface!r} (python-can has "
+                           f"{', '.join(sorted(can.VALID_INTERFACES))}; or inproc)") from None
+        raise BusError("no CAN interface: give -i/--interface, set bus.interface in --config, "
+                       "CAN_INTERFACE, or interface in ~/.canrc [default]") from None
+    except (ValueError, TypeError) as exc:  # a malformed python-can configuration
+        raise BusError(f"python-can configuration: {exc}") from None
+    if conf.get("channel") in (None, ""):
+        raise BusError(f"interface {conf['interface']} needs a channel: give -c/--channel, set "
+                       "bus.channel in --config, CAN_CHANNEL, or channel in ~/.canrc [default]")
+    return str(conf["interface"]), str(conf["channel"])
+
+
+def _explicit_timing(options: dict[str, Any]) -> can.BitTimingFd | None:
+    if isinstance(options.get("timing"), can.BitTimingFd):
+        return options["timing"]
+    if not any(k in options for k in _NOM_KEYS + _DATA_KEYS):
+        return None
+    f_clock = options.get("f_clock") or (options.get("f_clock_mhz") or 0) * 1_000_000
+    missing = [k for k in _NOM_KEYS + _DATA_KEYS if k not in options]
+    if not f_clock or missing:
+        raise BusError(f"explicit CAN FD bit timing needs f_clock and {', '.join(_NOM_KEYS + _DATA_KEYS)}"
+                       f" (missing: {', '.join((['f_clock'] if not f_clock else []) + missing)})")
+    try:
+        return can.BitTimingFd(f_clock=int(f_clock), **{k: int(options[k]) for k in _NOM_KEYS + _DATA_KEYS})
+    except ValueError as exc:
+        raise BusError(f"explicit CAN FD bit timing: {exc}") from None
+
+
+def fd_timing(config: BusConfig) -> can.BitTimingFd:
+    """The CAN FD bit timing for ``config``'s interface (python-can's timing classes)."""
+    clocks = TIMING_FD_CLOCKS.get(config.interface, (80_000_000,))
+    explicit = _explicit_timing(config.options)
+    if explicit is not None:
+        for name, want, got in (("bit rate", config.bitrate, explicit.nom_bitrate),
+                                ("data bit rate", config.data_bitrate, explicit.data_bitrate)):
+            if want is not None and want != got:
+                raise BusError(f"explicit bit timing gives a {name} of {got} bit/s, the bus runs at "
+                               f"{want} bit/s")
+        return explicit
+    f_clock = int(config.options.get("f_clock") or (config.options.get("f_clock_mhz") or 0) * 1_000_000
+                  or clocks[0])
+    if f_clock not in clocks:
+        raise BusError(f"{config.interface}: f_clock {f_clock} Hz is not one the driver accepts "
+                       f"({', '.join(str(c) for c in clocks)})")
+    if not config.bitrate or not config.data_bitrate:
+        raise BusError(f"{config.interface}: CAN FD needs the nominal and data bit rates")
+    try:
+        return can.BitTimingFd.from_sample_point(
+            f_clock=f_clock, nom_bitrate=config.bitrate, nom_sample_point=config.sample_point,
+            data_bitrate=config.data_bitrate, data_sample_point=config.data_sample_point)
+    except ValueError as exc:
+        raise BusError(f"{config.interface}: no bit timing for {config.bitrate} / {config.data_bitrate} "
+                       f"bit/s at {f_clock / 1e6:g} MHz and sample points {config.sample_point:g} / "
+                       f"{config.data_sample_point:g} %: {exc}") from None
+
+
+def adapter_kwargs(config: BusConfig) -> dict[str, Any]:
+    """The keyword arguments ``can.Bus`` gets for ``config`` (besides interface and channel).
+
+    :raises BusError: the interface cannot run this bus (CAN FD on a classic-only
+        driver, rates without a timing solution, ...), in one line.
+    """
+    iface = config.interface
+    kwargs: dict[str, Any] = dict(config.options)
+    if config.fd and iface in CLASSIC_ONLY:
+        raise BusError(f"interface {iface} cannot do CAN FD in python-can, and this bus is CAN FD "
+                       f"({_rates(config)}); use an FD adapter"
+                       + (" (a candleLight/gs_usb FD adapter works as socketcan)" if iface == "gs_usb" else ""))
+    kwargs["fd"] = config.fd
+    if iface in KERNEL_TIMED:
+        return kwargs
+    if not config.fd:
+        if config.bitrate is not None:
+            kwargs.setdefault("bitrate", config.bitrate)
+        return kwargs
+    if iface in TIMING_FD_CLOCKS:
+        timing = fd_timing(config)
+        for k in ("timing", "f_clock", "f_clock_mhz", "bitrate", "data_bitrate") + _NOM_KEYS + _DATA_KEYS:
+            kwargs.pop(k, None)
+        kwargs["timing"] = timing
+        return kwargs
+    if iface == "ixxat":
+        for key, suffix in (("bitrate", "abr"), ("data_bitrate", "dbr")):
+            rate = getattr(config, key)
+            if rate is not None and rate not in _IXXAT_PRESETS[key] and f"tseg1_{suffix}" not in kwargs:
+                raise BusError(f"ixxat: python-can has no preset for a {key.replace('_', ' ')} of {rate} "
+                               f"bit/s; give tseg1_{suffix}, tseg2_{suffix} and sjw_{suffix} with --bus-kwargs")
+    if config.bitrate is not None:
+        kwargs.setdefault("bitrate", config.bitrate)
+    if config.data_bitrate is not None:
+        kwargs.setdefault("data_bitrate", config.data_bitrate)
+    return kwargs
+
+
+def _rates(config: BusConfig) -> str:
+    if config.bitrate and config.data_bitrate:
+        return f"{config.bitrate / 1e6:g} Mbit/s arbitration, {config.data_bitrate / 1e6:g} Mbit/s data"
+    return "CAN FD frames"
+
+
+def check_socketcan_channel(config: BusConfig, sysfs: Path = SYSFS_NET) -> None:
+    """A SocketCAN channel must be in CAN FD mode (MTU 72) for a CAN FD bus.
+
+    :raises BusError: with the command that fixes it (vcan: ``ip link set <ch>
+        mtu 72``; a real adapter: ``ip link set <ch> type can bitrate ... dbitrate
+        ... fd on``). A channel that does not exist is left to python-can.
+    """
+    if not config.fd:
+        return
+    dev = sysfs / str(config.channel)
+    try:
+        mtu = int((dev / "mtu").read_text().strip())
+    except (OSError, ValueError):
+        return
+    if mtu >= 72:
+        return
+    ch = config.channel
+    if "/virtual/" in os.path.realpath(dev):
+        fix = f"ip link set {ch} mtu 72"
+    else:
+        fix = (f"ip link set {ch} down && ip link set {ch} type can bitrate {config.bitrate or 1000000} "
+               f"dbitrate {config.data_bitrate or config.bitrate or 1000000} fd on && ip link set {ch} up")
+    raise BusError(f"socketcan channel {ch} is in classic CAN mode (MTU {mtu}), this bus is CAN FD: "
+                   f"run `sudo {fix}`")
 
 
 def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
@@ -46,14 +244,10 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
         from .inproc import InProcessBus
 
         return InProcessBus(channel=config.channel, fd=config.fd, **extra)
-    kwargs: dict[str, Any] = dict(config.options)
+    kwargs = adapter_kwargs(config)
     kwargs.update(extra)
-    kwargs["fd"] = config.fd
-    if config.interface not in ("socketcan", "virtual"):
-        if config.bitrate is not None:
-            kwargs.setdefault("bitrate", config.bitrate)
-        if config.fd and config.data_bitrate is not None:
-            kwargs.setdefault("data_bitrate", config.data_bitrate)
+    if config.interface == "socketcan":
+        check_socketcan_channel(config)
     try:
         return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
     except Exception as exc:  # python-can raises many kinds, all mean "cannot open"

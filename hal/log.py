@@ -1,38 +1,219 @@
-"""Recording every frame on the bus in the CAN world's log formats, and replaying them.
+"""Recording every frame on the bus in the CAN world's log formats, and reading them back.
 
-Writing goes through python-can's writers, chosen by the file's extension:
-``.blf`` (Vector binary logging), ``.asc`` (Vector ASCII), ``.log``
-(SocketCAN ``candump -l``), ``.csv`` and ``.trc`` (PEAK). The recorder is a
-listener that never sends: its own bus connection hears every frame any
-node puts on the wire.
+Formats, chosen by the file's extension (each keeps every CAN FD flag: FD,
+bit-rate switch, error state indicator, the direction and the length):
+
+========== ==================================================================================
+``.log``   SocketCAN, exactly as ``candump -l -x`` writes it (:class:`CandumpWriter`):
+           ``(1700000000.123456) can0 123##1AABBCC R``: epoch time, the interface's name,
+           ``##`` and the FD flags nibble (1 = BRS, 2 = ESI) for CAN FD, R/T for the
+           direction. ``canplayer``, ``log2asc`` and python-can read it.
+``.blf``   Vector binary logging (python-can's writer)
+``.asc``   Vector ASCII (python-can's writer)
+``.mf4``   ASAM MDF 4 (python-can's writer; needs the ``mf4`` extra: asammdf)
+``.log.gz`` ``.asc.gz``: the same, gzip-compressed as they are written (python-can's
+           convention; ``zcat`` gives the plain file). BLF is compressed already.
+========== ==================================================================================
+
+Refused, with one line naming the formats above: ``.csv`` (python-can's CSV has
+no CAN FD flags: a replay would send classic frames) and ``.trc`` (python-can's
+TRC writer writes no CAN FD frames at all). BLF, ASC and MF4 keep channel
+*numbers* (``can1`` is channel 1): that is what those formats hold; ``.log``
+keeps the name.
+
+Direction (R/T) as ``candump -x`` reports it on the machine that writes the log:
+T for frames that machine sent, R for frames from other nodes. On SocketCAN
+the kernel says (``MSG_DONTROUTE``); on the other buses the recorder is told
+which frame ids its own node sends (``local_ids``: the loop's frames on the
+bench, the loop being the node the log is written beside).
+
+A recorder may rotate (``max_bytes``, ``max_seconds`` of frame time per file):
+the files are then ``NAME_000.EXT``, ``NAME_001.EXT``, ... in order, each whole
+once the next one is started.
 
 * On the in-process bus the listener's queue is drained into the writer by
   the bench between cycles (:meth:`FrameRecorder.drain`), so a lockstep run
-  logs every frame with its bench-time timestamp and no thread.
+  logs every frame with its bench-time timestamp (from the run's start, in
+  epoch seconds) and no thread.
 * On any other bus a :class:`can.Notifier` thread writes as frames arrive.
+
+Reading (:func:`read_log`) goes through python-can's readers; a file that
+ends in the middle of a frame, a BLF whose header promises more than it holds
+or was never closed, or a corrupt gzip stream gives one warning naming how
+many frames were read, and the frames before the damage.
 """
 
 from __future__ import annotations
 
+import gzip
+import importlib.util
+import logging
+import os
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Callable, Iterator, TextIO
 
 import can
+from can.io.generic import TextIOMessageWriter
 
 from .bus import BusConfig, BusError, enlarge_receive_buffer, open_bus
 
-FORMATS = (".blf", ".asc", ".log", ".csv", ".trc")
+#: extensions a frame log may have (``.mf4`` only with asammdf installed)
+FORMATS = (".blf", ".asc", ".log", ".mf4", ".asc.gz", ".log.gz")
+FORMATS_HELP = ".log (candump), .blf, .asc, .mf4, .log.gz, .asc.gz"
+_REFUSED = {
+    ".csv": "python-can's CSV format has no CAN FD flags (FD, BRS, ESI)",
+    ".csv.gz": "python-can's CSV format has no CAN FD flags (FD, BRS, ESI)",
+    ".trc": "python-can's TRC writer writes no CAN FD frames",
+    ".trc.gz": "python-can's TRC writer writes no CAN FD frames",
+    ".blf.gz": "BLF is compressed already",
+}
+_log = logging.getLogger(__name__)
+
+
+def log_suffix(path: str | Path) -> str:
+    """The format part of a log file's name: ``.blf``, ``.log.gz``, ..."""
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    if len(suffixes) >= 2 and suffixes[-1] == ".gz":
+        return "".join(suffixes[-2:])
+    return suffixes[-1] if suffixes else ""
+
+
+def mf4_available() -> bool:
+    return importlib.util.find_spec("asammdf") is not None
 
 
 def check_log_path(path: str | Path) -> Path:
+    """``path`` as a log to write, or :class:`BusError` (one line)."""
     p = Path(path)
-    if p.suffix.lower() not in FORMATS:
-        raise BusError(f"{p}: unknown log format {p.suffix or '(none)'!r} "
-                       f"(use one of {', '.join(FORMATS)})")
+    suffix = log_suffix(p)
+    if suffix in _REFUSED:
+        raise BusError(f"{p}: {suffix} is refused: {_REFUSED[suffix]} (use one of {FORMATS_HELP})")
+    if suffix not in FORMATS:
+        raise BusError(f"{p}: unknown log format {suffix or '(none)'!r} (use one of {FORMATS_HELP})")
+    if suffix == ".mf4" and not mf4_available():
+        raise BusError(f"{p}: .mf4 needs the optional asammdf package: pip install 'dyrac-bench[mf4]'")
+    if p.is_dir():
+        raise BusError(f"{p}: is a folder, not a log file")
     if not p.parent.exists():
         raise BusError(f"{p}: folder {p.parent} does not exist")
     return p
+
+
+@dataclass(frozen=True)
+class LogSpec:
+    """A frame log to write: its path and rotation limits (0: none)."""
+
+    path: str | Path
+    max_bytes: int = 0
+    max_seconds: float = 0.0
+
+    @staticmethod
+    def of(log: "str | Path | LogSpec | None") -> "LogSpec | None":
+        return log if isinstance(log, LogSpec) or log is None else LogSpec(log)
+
+
+class CandumpWriter(TextIOMessageWriter):
+    """A ``.log`` file exactly as ``candump -l -x`` writes it (can-utils' lib.c format).
+
+    One line per frame: ``(SSSSSSSSSS.UUUUUU) IFACE FRAME DIR``, seconds zero
+    padded to ten digits and microseconds truncated as candump prints a
+    ``timeval``; FRAME as can-utils' ``snprintf_canframe`` (``123#AABB``,
+    ``12345678#AABB`` extended, ``123##1AABB`` CAN FD with the flags nibble,
+    ``123#R`` remote, error frames with the error flag in the id); DIR ``R``
+    or ``T``. Frames without a channel get ``channel``.
+
+    :param file: a path, or a text file object (a gzip stream, say).
+    """
+
+    def __init__(self, file: str | Path | TextIO, channel: str = "can0", **kwargs: Any) -> None:
+        super().__init__(file, mode="w")
+        self.channel = channel
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.file.write(candump_line(msg, self.channel))
+
+
+def candump_line(msg: can.Message, channel: str = "can0") -> str:
+    """One ``candump -l -x`` line for ``msg`` (with its newline)."""
+    us = int(round((msg.timestamp or 0.0) * 1e6))
+    ch = msg.channel if isinstance(msg.channel, str) and msg.channel else channel
+    if isinstance(msg.channel, int):
+        ch = f"can{msg.channel}"
+    direction = "R" if msg.is_rx else "T"
+    if msg.is_error_frame:
+        frame = f"{0x20000000 | (msg.arbitration_id & 0x1FFFFFFF):08X}#{bytes(msg.data).hex().upper()}"
+    else:
+        ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+        if msg.is_remote_frame and not msg.is_fd:
+            frame = f"{ident}#R" + (f"{msg.dlc:X}" if msg.dlc else "")
+        elif msg.is_fd:
+            flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+            frame = f"{ident}##{flags:X}{bytes(msg.data).hex().upper()}"
+        else:
+            frame = f"{ident}#{bytes(msg.data).hex().upper()}"
+    return f"({us // 1_000_000:010d}.{us % 1_000_000:06d}) {ch} {frame} {direction}\n"
+
+
+def open_writer(path: str | Path, channel: str) -> can.Listener:
+    """The writer for ``path``'s format (``channel``: the name a ``.log`` line gets)."""
+    p = Path(path)
+    suffix = log_suffix(p)
+    if suffix == ".log":
+        return CandumpWriter(p, channel=channel)
+    if suffix == ".log.gz":
+        return CandumpWriter(gzip.open(p, "wt", encoding="ascii"), channel=channel)
+    return can.Logger(str(p))
+
+
+class RotatingWriter(can.Listener):
+    """Frames into ``NAME_000.EXT``, ``NAME_001.EXT``, ...: a new file after
+    ``max_bytes`` bytes or ``max_seconds`` of frame time (0: no limit).
+
+    Sizes are what the writer has handed to the file so far (BLF compresses in
+    blocks, gzip streams buffer, so a file may end a little beyond the limit).
+    """
+
+    def __init__(self, path: str | Path, channel: str, max_bytes: int = 0,
+                 max_seconds: float = 0.0) -> None:
+        self.base = Path(path)
+        self.suffix = log_suffix(self.base)
+        self.stem = self.base.name[: len(self.base.name) - len(self.suffix)]
+        self.channel = channel
+        self.max_bytes = max_bytes
+        self.max_seconds = max_seconds
+        self.files: list[Path] = []
+        self._t0: float | None = None
+        self.writer = self._open()
+
+    def _open(self) -> can.Listener:
+        p = self.base.with_name(f"{self.stem}_{len(self.files):03d}{self.suffix}")
+        self.files.append(p)
+        self._t0 = None
+        return open_writer(p, self.channel)
+
+    def _due(self, msg: can.Message) -> bool:
+        if self._t0 is None:
+            self._t0 = msg.timestamp
+            return False
+        if self.max_seconds and msg.timestamp - self._t0 >= self.max_seconds:
+            return True
+        if self.max_bytes:
+            size = getattr(self.writer, "file_size", None)
+            return size is not None and size() >= self.max_bytes
+        return False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self._due(msg):
+            self.writer.stop()
+            self.writer = self._open()
+            self._t0 = msg.timestamp
+        self.writer.on_message_received(msg)
+
+    def stop(self) -> None:
+        self.writer.stop()
 
 
 class FrameRecorder:
@@ -40,22 +221,53 @@ class FrameRecorder:
 
     :param threaded: write from a notifier thread (any bus); otherwise the owner
         calls :meth:`drain` (the in-process bench does, between cycles).
+    :param local_ids: frame ids sent by the node this log is written beside
+        (written T, the others R); None keeps what the bus says (SocketCAN's
+        kernel knows).
+    :param label: the channel name frames get in the log (default: the bus's own).
+    :param max_bytes: rotate to a new file after this many bytes (0: never).
+    :param max_seconds: rotate after this much frame time in seconds (0: never).
     """
 
-    def __init__(self, path: str | Path, config: BusConfig, threaded: bool, **bus_kwargs: object) -> None:
+    def __init__(self, path: str | Path, config: BusConfig, threaded: bool,
+                 local_ids: frozenset[int] | None = None, label: str | None = None,
+                 max_bytes: int = 0, max_seconds: float = 0.0, **bus_kwargs: object) -> None:
         self.path = check_log_path(path)
+        if max_bytes < 0 or not (max_seconds >= 0) or max_seconds == float("inf"):
+            raise BusError("log rotation: the size and duration limits must be finite and >= 0")
+        self.local_ids = local_ids
+        self.label = label
+        self._lock = threading.Lock()
         self.bus = open_bus(config, **bus_kwargs)
         enlarge_receive_buffer(self.bus)  # a kernel socket must not drop frames while we write
+        channel = label or str(config.channel)
         try:
-            self.writer: can.Listener | None = can.Logger(str(self.path))
+            if max_bytes or max_seconds:
+                self.writer: can.Listener | None = RotatingWriter(self.path, channel, max_bytes, max_seconds)
+            else:
+                self.writer = open_writer(self.path, channel)
         except Exception as exc:
             self.bus.shutdown()
             raise BusError(f"{self.path}: cannot write log: {exc}") from None
         self.frames = 0
         self._notifier: can.Notifier | None = None
         if threaded:
-            self._counter = _Counter(self)
-            self._notifier = can.Notifier(self.bus, [self.writer, self._counter], timeout=0.05)
+            self._notifier = can.Notifier(self.bus, [_Tagger(self)], timeout=0.05)
+
+    @property
+    def files(self) -> list[Path]:
+        """The files written (one, or the rotated ones in order)."""
+        w = self.writer
+        return list(w.files) if isinstance(w, RotatingWriter) else [self.path]
+
+    def _write(self, msg: can.Message) -> None:
+        ids = self.local_ids
+        if ids is not None:
+            msg.is_rx = msg.arbitration_id not in ids
+        if self.label is not None:
+            msg.channel = self.label
+        self.writer.on_message_received(msg)  # type: ignore[union-attr]
+        self.frames += 1
 
     def drain(self) -> int:
         """Write every frame waiting on the listener (non-threaded use)."""
@@ -63,13 +275,12 @@ class FrameRecorder:
             return 0
         n = 0
         recv = self.bus.recv
-        on_message = self.writer.on_message_received
+        write = self._write
         msg = recv(0.0)
         while msg is not None:
-            on_message(msg)
+            write(msg)
             n += 1
             msg = recv(0.0)
-        self.frames += n
         return n
 
     def settle(self, quiet: float = 0.05, limit: float = 2.0) -> int:
@@ -90,34 +301,123 @@ class FrameRecorder:
         return self.frames
 
     def close(self) -> None:
-        """Write what is left and close the file (idempotent)."""
-        if self._notifier is not None:
-            self.settle()
-            self._notifier.stop()  # stops its listeners too: the writer is closed
-            self._notifier = None
-        elif self.writer is not None:
-            self.drain()
-            self.writer.stop()
-        self.writer = None
-        self.bus.shutdown()
+        """Write what is left and close the file: whole and readable (idempotent).
+
+        Safe after an interrupt and from another thread: the first call closes,
+        later ones return; whatever fails on the way (the bus, a last frame),
+        the file is still closed.
+        """
+        with self._lock:
+            writer, self.writer = self.writer, None
+            notifier, self._notifier = self._notifier, None
+        if writer is None:
+            return
+        try:
+            if notifier is not None:
+                try:
+                    t_end = time.monotonic() + 2.0
+                    seen = -1
+                    while self.frames != seen and time.monotonic() < t_end:
+                        seen = self.frames
+                        time.sleep(0.05)
+                finally:
+                    notifier.stop()  # its listener (the tagger) does not own the file
+            else:
+                try:
+                    self.writer = writer
+                    self.drain()
+                except Exception as exc:  # a broken bus must not keep the file open
+                    _log.warning("%s: last frames not written: %s", self.path, exc)
+                finally:
+                    self.writer = None
+        finally:
+            try:
+                writer.stop()
+            finally:
+                self.bus.shutdown()
 
 
-class _Counter(can.Listener):
+class _Tagger(can.Listener):
+    """The notifier's listener: tags and writes each frame (the writer is stopped by close)."""
+
     def __init__(self, rec: FrameRecorder) -> None:
         self.rec = rec
+        self.writer = rec.writer
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.rec.frames += 1
+        rec = self.rec
+        if rec.local_ids is not None:
+            msg.is_rx = msg.arbitration_id not in rec.local_ids
+        if rec.label is not None:
+            msg.channel = rec.label
+        self.writer.on_message_received(msg)  # type: ignore[union-attr]
+        rec.frames += 1
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """The frames of a log file, in order (python-can's readers, by extension)."""
+def read_log(path: str | Path, warn: Callable[[str], None] | None = None) -> Iterator[can.Message]:
+    """The frames of a log file, in order (python-can's readers, by extension).
+
+    A file cut short or damaged yields the frames before the damage and calls
+    ``warn`` once with one line (default: this module's logger).
+    """
     p = Path(path)
+    say = warn or _log.warning
     if not p.exists():
         raise BusError(f"{p}: no such log file")
-    if p.suffix.lower() not in FORMATS:
-        raise BusError(f"{p}: unknown log format {p.suffix!r} (use one of {', '.join(FORMATS)})")
+    if p.is_dir():
+        raise BusError(f"{p}: is a folder, not a log file")
+    suffix = log_suffix(p)
+    if suffix not in FORMATS:
+        raise BusError(f"{p}: unknown log format {suffix or '(none)'!r} (use one of {FORMATS_HELP})")
+    if suffix == ".mf4" and not mf4_available():
+        raise BusError(f"{p}: .mf4 needs the optional asammdf package: pip install 'dyrac-bench[mf4]'")
+    n = 0
     try:
-        yield from can.LogReader(str(p))
-    except (ValueError, OSError) as exc:
-        raise BusError(f"{p}: cannot read log: {exc}") from None
+        reader = can.LogReader(str(p))
+    except Exception as exc:
+        raise BusError(f"{p}: cannot read log: {_reason(exc)}") from None
+    try:
+        for msg in reader:
+            yield msg
+            n += 1
+    except GeneratorExit:
+        raise
+    except Exception as exc:  # each reader fails its own way on a damaged file
+        say(f"{p}: cut short or corrupt after {n} frames ({_reason(exc)}); read {n} frames")
+        return
+    finally:
+        try:
+            reader.stop()
+        except Exception:
+            pass
+    problem = _incomplete(p, suffix, reader, n)
+    if problem:
+        say(f"{p}: {problem}; read {n} frames")
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _incomplete(p: Path, suffix: str, reader: Any, n: int) -> str | None:
+    """Why a log read without error is still not whole, if it is not."""
+    if suffix == ".blf":
+        promised = getattr(reader, "object_count", 0)
+        if promised == 0 and n > 0 or getattr(reader, "file_size", 0) in (0, 144) and n > 0:
+            return "was never closed (the writer was killed?): its header holds no count"
+        if promised and n < promised:
+            return f"cut short: its header promises {promised} frames"
+        if getattr(reader, "file_size", 0) > os.path.getsize(p):
+            return "cut short: smaller than its header says"
+    elif suffix in (".log", ".asc"):
+        with p.open("rb") as f:
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 200))
+            tail = f.read()
+        if tail and tail[-1:] not in (b"\n", b"\r"):
+            return "cut short: the last line is incomplete"
+        if suffix == ".asc" and b"End TriggerBlock" not in tail:
+            return "cut short: no End TriggerBlock at its end"
+    return None

@@ -25,6 +25,10 @@ class ConfigError(ValueError):
 # (low, high, low inclusive, high inclusive); keys not listed only need to be finite
 _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "bus.max_delta_counter": (1, 127, True, True),
+    "bus.bitrate": (0, 1_000_000, True, True),
+    "bus.data_bitrate": (0, 20_000_000, True, True),
+    "bus.sample_point": (50, 95, True, True),
+    "bus.data_sample_point": (50, 95, True, True),
     "loop.read_timeout_realtime": (0, 0.01, True, True),
     "loop.read_timeout_lockstep": (0, 600, False, True),
     "loop.stale_cycles": (1, 10000, True, True),

@@ -51,13 +51,26 @@ def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
 
 
 def bus_config(cfg: dict[str, Any], protocol: Protocol | None = None) -> BusConfig:
-    """The configured bus; bit rates from the DBC for adapters that set their own."""
+    """The configured bus; bit rates from the DBC unless the configuration sets them.
+
+    :raises ConfigError: the bus is opened classic (``bus.fd = false``,
+        ``--no-fd``) but the DBC's frames are CAN FD.
+    """
     b = cfg["bus"]
     timing = protocol.timing if protocol is not None else None
+    if protocol is not None and not b["fd"]:
+        fd_frames = [m for m in protocol.messages if m.is_fd]
+        if fd_frames:
+            longest = max(fd_frames, key=lambda m: m.length)
+            raise ConfigError(f"bus.fd: the bus is opened as classic CAN, but {protocol.path.name}'s "
+                              f"frames are CAN FD ({longest.name}: {longest.length} bytes); drop --no-fd")
+    bitrate = b.get("bitrate") or (timing.bitrate if timing else None)
+    data_bitrate = b.get("data_bitrate") or (timing.data_bitrate if timing and timing.fd else None)
     return BusConfig(interface=b["interface"], channel=b["channel"], fd=b["fd"],
-                     bitrate=timing.bitrate if timing else None,
-                     data_bitrate=timing.data_bitrate if timing and timing.fd else None,
-                     options=dict(b.get("options", {})))
+                     bitrate=bitrate, data_bitrate=data_bitrate if b["fd"] else None,
+                     options=dict(b.get("options", {})),
+                     sample_point=b.get("sample_point", 80.0),
+                     data_sample_point=b.get("data_sample_point", 80.0))
 
 
 def make_controller(cfg: dict[str, Any], mode: str | None = None) -> TeleopController:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import time
 from typing import Any, Callable
 
@@ -33,7 +34,7 @@ from dyrac.hal.devices import BenchMaster
 from dyrac.hal.endpoint import Endpoint
 from dyrac.hal.events import SafetyLog
 from dyrac.hal.faults import Babbler, FaultPlan, FaultyBus
-from dyrac.hal.log import FrameRecorder
+from dyrac.hal.log import FrameRecorder, LogSpec
 from dyrac.loop.clock import LockstepClock, RealTimeClock
 from dyrac.loop.runner import LoopSettings, RunResult, TeleopLoop
 from dyrac.loop.trace import Trace
@@ -124,7 +125,7 @@ class SimRig(Rig):
     LOG_DRAIN_CYCLES = 64  #: cycles between writes of the frame log
 
     def __init__(self, cfg: dict[str, Any], operator: Operator | None = None,
-                 log: str | None = None, faults: list[str] | tuple[str, ...] | None = None,
+                 log: str | LogSpec | None = None, faults: list[str] | tuple[str, ...] | None = None,
                  track_faults: bool = False) -> None:
         protocol = protocol_from(cfg)
         self.faults = fault_plan(protocol, faults)
@@ -139,13 +140,21 @@ class SimRig(Rig):
         def bench_time() -> float:
             return holder["m"].cycle * period if "m" in holder else 0.0
 
-        extra = {"clock": bench_time} if bc.interface == INPROC else {}
+        epoch0 = math.floor(time.time())  # a log's times: epoch seconds, bench time from the start
+
+        def frame_time() -> float:
+            return epoch0 + bench_time()
+
+        extra = {"clock": frame_time} if bc.interface == INPROC else {}
         self.events = SafetyLog(bench_time)
         self.buses: list[can.BusABC] = []
         self.babblers: list[Babbler] = []
         try:
-            if log is not None:
-                self.recorder = FrameRecorder(log, bc, threaded=False, **extra)
+            spec = LogSpec.of(log)
+            if spec is not None:
+                self.recorder = FrameRecorder(spec.path, bc, threaded=False, local_ids=_sent_by_loop(protocol),
+                                              label=cfg["bus"]["channel"], max_bytes=spec.max_bytes,
+                                              max_seconds=spec.max_seconds, **extra)
             for node in ("loop", "actuator", "handle"):
                 bus = open_bus(bc, **extra)
                 rules = self.faults.for_node(node)
@@ -216,7 +225,7 @@ class BusRig(Rig):
         rules only: the other nodes are other processes or real devices).
     """
 
-    def __init__(self, cfg: dict[str, Any], realtime: bool = True, log: str | None = None,
+    def __init__(self, cfg: dict[str, Any], realtime: bool = True, log: str | LogSpec | None = None,
                  faults: list[str] | tuple[str, ...] | None = None) -> None:
         protocol = protocol_from(cfg)
         self.faults = fault_plan(protocol, faults)
@@ -227,7 +236,12 @@ class BusRig(Rig):
         self.realtime = realtime
         self.protocol = protocol
         bc = bus_config(cfg, protocol)
-        self.recorder = FrameRecorder(log, bc, threaded=True) if log is not None else None
+        spec = LogSpec.of(log)
+        # SocketCAN's kernel knows each frame's direction; elsewhere the loop's own frames are T
+        local = None if bc.interface == "socketcan" else _sent_by_loop(protocol)
+        self.recorder = FrameRecorder(spec.path, bc, threaded=True, local_ids=local,
+                                      max_bytes=spec.max_bytes, max_seconds=spec.max_seconds) \
+            if spec is not None else None
         try:
             bus: can.BusABC = open_bus(bc)
         except BaseException:
@@ -257,3 +271,8 @@ class BusRig(Rig):
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+
+
+def _sent_by_loop(protocol: Any) -> frozenset[int]:
+    """Frame ids the loop's node (the DBC's MASTER) sends: T in a frame log written beside it."""
+    return frozenset(m.frame_id for m in protocol.messages if "MASTER" in m.senders)

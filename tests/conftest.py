@@ -17,6 +17,29 @@ def no_leaked_buses():
     assert not leaked, f"in-process bus channels left open: {leaked}"
 
 
+@pytest.fixture(autouse=True)
+def no_python_can_environment(monkeypatch):
+    """python-can's CAN_* variables of the machine running the tests choose no bus here."""
+    import os
+
+    for name in list(os.environ):
+        if name.startswith("CAN_INTERFACE") or name.startswith("CAN_CHANNEL") \
+                or name.startswith("CAN_BITRATE") or name.startswith("CAN_CONFIG"):
+            monkeypatch.delenv(name)
+
+
+@pytest.fixture
+def no_can_config_files(monkeypatch, tmp_path):
+    """No python-can configuration file either (its files are under HOME and /etc)."""
+    import can.util
+
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(home / ".canrc")])
+    return home
+
+
 @pytest.fixture(scope="session")
 def protocol():
     return load_protocol()

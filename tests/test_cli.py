@@ -51,12 +51,13 @@ def test_sim_default_prints_a_readable_summary():
     (["sim", "--mode", "Q"], "argument --mode: invalid choice"),
     (["sim", "--operator", "dance"], "argument --operator: invalid choice"),
     (["sim", "--duration", "-1"], "--duration must be a positive"),
-    (["run", "--interface", "socketcan"], "--channel is required"),
-    (["run", "--interface", "nosuchbus", "--channel", "x", "--duration", "0.1"], "cannot open nosuchbus"),
+    (["run", "--interface", "socketcan"], "interface socketcan needs a channel: give -c/--channel"),
+    (["run", "--interface", "nosuchbus", "--channel", "x", "--duration", "0.1"],
+     "unknown interface 'nosuchbus'"),
     (["busload", "--dbc", "/nonexistent.dbc"], "no such DBC file"),
-    (["sim-ecu", "--interface", "virtual"], "--channel is required"),
+    (["sim-ecu", "--interface", "virtual"], "interface virtual needs a channel"),
 ])
-def test_bad_input_is_one_line_exit_2(args, needle):
+def test_bad_input_is_one_line_exit_2(args, needle, no_can_config_files):
     out = dyrac(*args)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()

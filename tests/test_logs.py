@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
+import time
 
 import can
 import cantools
@@ -38,11 +39,20 @@ def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
     assert {"SYNC", "JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "STIFF_STATE",
             "HANDLE_STATE", "ACTUATOR_STATUS", "HANDLE_STATUS", "MASTER_STATUS", "NODE_CTRL",
             "ENV_CFG"} == names
-    # timestamps are bench time on the in-process bus: SYNC n at n ms
+    # timestamps are bench time on the in-process bus, in epoch seconds from the run's start
+    # (whole seconds, so bench time reads off the fraction): SYNC n at n ms
     syncs = [f for f in frames if f.arbitration_id == 0x80]
     cycle = [db.decode_message(0x80, bytes(f.data))["Cycle"] for f in syncs]
     assert cycle[:1000] == list(range(1000))
-    assert syncs[500].timestamp == pytest.approx(0.5)
+    t0 = syncs[0].timestamp
+    if suffix != ".asc":  # ASC holds times from its header's date on
+        assert t0 == int(t0) and abs(t0 - time.time()) < 60
+    assert syncs[500].timestamp - t0 == pytest.approx(0.5, abs=1e-6)
+    # the loop's frames are T, the simulated devices' R, on the configured channel name
+    assert {f.is_rx for f in frames if f.arbitration_id == 0x80} == {False}
+    assert {f.is_rx for f in frames if f.arbitration_id == 0x180} == {True}
+    if suffix == ".log":
+        assert {f.channel for f in frames} == {"dyrac"}
 
 
 def test_log_through_the_cli_and_replay_onto_a_bus(tmp_path):

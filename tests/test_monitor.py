@@ -211,9 +211,9 @@ def test_monitor_process_ends_on_duration_and_on_signals(tmp_path):
         assert len(Recording(rrd).recordings) == 1  # the file was closed properly
 
 
-def test_monitor_usage_errors(capsys, tmp_path):
-    for argv, text in [(["monitor"], "give --interface and --channel"),
-                       (["monitor", "--interface", "virtual"], "--channel is required"),
+def test_monitor_usage_errors(capsys, tmp_path, no_can_config_files):
+    for argv, text in [(["monitor"], "no CAN interface: give -i/--interface"),
+                       (["monitor", "--interface", "virtual"], "interface virtual needs a channel"),
                        (["monitor", "--interface", "virtual", "--channel", "x", "--log", "a.asc"],
                         "not both"),
                        (["monitor", "--log", str(tmp_path / "none.asc")], "no such log file")]:

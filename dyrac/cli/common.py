@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from typing import Any
 
+import can
+
 from dyrac.loop.impedance import MODES
 from dyrac.sim_ecu.operators import PROFILES
+
+from dyrac.hal.log import FORMATS_HELP, LogSpec
+
+from ..harness.bus_options import BusOptions, load_bus_config
 
 
 class UsageError(ValueError):
@@ -19,10 +26,72 @@ def add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML file over the shipped defaults")
 
 
-def add_bus(p: argparse.ArgumentParser, required: bool) -> None:
-    p.add_argument("--interface", required=required,
-                   help="python-can interface (socketcan, virtual, pcan, ...), or inproc")
-    p.add_argument("--channel", help="interface channel (vcan0, can0, ...)")
+_KWARG = re.compile(r"^(?P<name>[_a-zA-Z][_a-zA-Z0-9-]*)=(?P<value>\S*)$")
+
+
+def _bus_kwarg(text: str) -> tuple[str, Any]:
+    """One ``KEY=VALUE`` of --bus-kwargs, typed as python-can's tools type it."""
+    m = _KWARG.match(text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"--bus-kwargs takes KEY=VALUE, got {text!r}")
+    return m["name"].replace("-", "_"), can.util.cast_from_string(m["value"])
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of bit/s, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def add_bus(p: argparse.ArgumentParser, required: bool = False) -> None:
+    """python-can's bus options, as ``python -m can.logger`` has them.
+
+    Not given: the ``[bus]`` table of ``--config``, then python-can's own
+    configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``~/.canrc`` ...) decides;
+    bit rates come from the DBC (see :mod:`dyrac.harness.bus_options`).
+    ``required`` is kept for callers; the interface is never required on the
+    command line, since python-can's configuration may name it.
+    """
+    g = p.add_argument_group("bus (python-can's options; see the README for what decides when "
+                             "one is not given)")
+    g.add_argument("-i", "--interface", metavar="INTERFACE",
+                   help="python-can interface (socketcan, pcan, kvaser, vector, ixxat, virtual, ...); "
+                        "default: --config's bus.interface, else python-can's configuration "
+                        "(CAN_INTERFACE, ~/.canrc)")
+    g.add_argument("-c", "--channel", metavar="CHANNEL",
+                   help="interface channel (vcan0, can0, PCAN_USBBUS1, ...); same defaults")
+    g.add_argument("-b", "--bitrate", type=_positive_int, metavar="BITRATE",
+                   help="arbitration bit rate in bit/s (default: the DBC's)")
+    g.add_argument("--data-bitrate", type=_positive_int, metavar="DATA_BITRATE",
+                   help="CAN FD data-phase bit rate in bit/s (default: the DBC's)")
+    g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
+                   help="open the bus as CAN FD or classic (default: the configuration's, FD)")
+    g.add_argument("--bus-kwargs", nargs="+", type=_bus_kwarg, default=[], metavar="KEY=VALUE",
+                   help="keyword arguments for can.Bus, e.g. `-i vector -c 0 --bus-kwargs "
+                        "app_name=Bench serial=1234` or f_clock=40000000 (as python-can's tools)")
+
+
+def bus_options(args: argparse.Namespace) -> BusOptions:
+    """The bus options a command line gave (None where not given)."""
+    return BusOptions(interface=getattr(args, "interface", None) or None,
+                      channel=getattr(args, "channel", None) or None,
+                      bitrate=getattr(args, "bitrate", None),
+                      data_bitrate=getattr(args, "data_bitrate", None),
+                      fd=getattr(args, "fd", None),
+                      kwargs=dict(getattr(args, "bus_kwargs", None) or []))
+
+
+def load_bus_settings(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The configuration of a command that opens a bus, with its bus resolved."""
+    over = overrides(args)
+    over.pop("bus.interface", None)
+    over.pop("bus.channel", None)
+    over.update(extra or {})
+    return load_bus_config(getattr(args, "config", None), bus_options(args), over)
 
 
 def add_run_options(p: argparse.ArgumentParser) -> None:
@@ -34,11 +103,42 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wall", type=float, metavar="RAD",
                    help="render a wall at RAD (dynamic task; default: free air)")
     p.add_argument("--trace", metavar="FILE.csv", help="write one row per cycle")
-    p.add_argument("--log", metavar="FILE", help="record every CAN frame (.blf, .asc, .log, .csv, .trc)")
+    p.add_argument("--log", metavar="FILE", help=f"record every CAN frame ({FORMATS_HELP})")
+    p.add_argument("--log-max-size", type=_size, default=0, metavar="BYTES",
+                   help="rotate the frame log after this many bytes (e.g. 100M; files NAME_000.EXT, "
+                        "NAME_001.EXT, ...; default: one file)")
+    p.add_argument("--log-max-duration", type=float, default=0.0, metavar="SECONDS",
+                   help="rotate the frame log after this much bench time per file")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop:JOINT_CMD@1.0-1.2 (repeatable; grammar in "
                         "the README and hal/faults.py)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+
+def _size(text: str) -> int:
+    units = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+    t = text.strip().upper().removesuffix("B")
+    unit = t[-1:] if t[-1:] in units else ""
+    try:
+        value = float(t[: len(t) - len(unit)])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a size in bytes (e.g. 100M), got {text!r}") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a size >= 0, got {text!r}")
+    return int(value * units[unit])
+
+
+def log_spec(args: argparse.Namespace) -> LogSpec | None:
+    """The frame log a run's --log options ask for (None: no log)."""
+    seconds = getattr(args, "log_max_duration", 0.0)
+    if not seconds >= 0 or seconds == float("inf"):
+        raise UsageError(f"--log-max-duration must be a finite number of seconds >= 0, got {seconds:g}")
+    size = getattr(args, "log_max_size", 0)
+    if args.log is None:
+        if size or seconds:
+            raise UsageError("--log-max-size and --log-max-duration go with --log FILE")
+        return None
+    return LogSpec(args.log, max_bytes=size, max_seconds=seconds)
 
 
 def check_duration(value: float) -> float:

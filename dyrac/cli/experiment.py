@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from ..harness.config import ConfigError, load_config
-from .common import UsageError, add_bus, add_config, print_json
+from .common import UsageError, add_bus, add_config, load_bus_settings, print_json
 
 DEFAULT_OUT = "out/experiment"
 PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization", "I": "familiarization",
@@ -52,7 +52,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                         "each block")
     g.add_argument("--participant", type=int, metavar="P",
                    help="with --bench: the participant (1-based) whose plan to run")
-    add_bus(g, required=False)
+    add_bus(p)
     t = p.add_argument_group("telemetry (Rerun task view per block; one process)")
     t.add_argument("--viewer", action="store_true",
                    help="show each block live in a Rerun viewer (spawned, or the one on port 9876)")
@@ -119,8 +119,9 @@ def run(args: argparse.Namespace) -> int:
     telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)
-    if args.participant is not None or args.interface or args.channel:
-        raise UsageError("--participant, --interface and --channel go with --bench")
+    if args.participant is not None or args.interface or args.channel or args.bus_kwargs \
+            or args.bitrate or args.data_bitrate or args.fd is not None:
+        raise UsageError("--participant and the bus options (-i, -c, ...) go with --bench")
     n = args.participants if args.participants is not None else protocol.table("study")["participants"]
     if n < 1:
         raise UsageError(f"--participants must be at least 1, got {n}")
@@ -169,14 +170,12 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
 
     if args.participant is None or args.participant < 1:
         raise UsageError("--bench needs --participant P (1-based)")
-    if not args.interface or not args.channel:
-        raise UsageError("--bench needs --interface and --channel (the bench's CAN bus)")
-    if args.interface in ("inproc",):
-        raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
     if args.participants is not None or args.jobs != 1:
         raise UsageError("--participants and --jobs are for simulated studies; --bench runs "
                          "one --participant")
-    cfg = load_config(args.config, {"bus.interface": args.interface, "bus.channel": args.channel})
+    cfg = load_bus_settings(args)
+    if cfg["bus"]["interface"] == "inproc":
+        raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
     options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces)
     try:

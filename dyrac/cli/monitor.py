@@ -14,7 +14,8 @@ from dyrac.telemetry.sinks import sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
-from .common import UsageError, add_bus, add_config, check_duration, overrides, print_json
+from .common import (UsageError, add_bus, add_config, check_duration, load_bus_settings, overrides,
+                     print_json)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -24,13 +25,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "counter and CRC, and stream all signals and the bus health to "
                                    "Rerun (--viewer, --connect, --rrd). Never sends a frame. Runs "
                                    "until SIGINT/SIGTERM, --duration, or the end of the log.")
-    add_bus(p, required=False)
+    add_bus(p)
     p.add_argument("--log", metavar="FILE", help="read a frame log (.blf, .asc, .log, .csv, .trc) "
                    "instead of a bus")
     add_config(p)
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
-    p.add_argument("--classic", action="store_true", help="open the bus as classic CAN (no FD)")
+    p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
     add_telemetry_options(p, subject="bus")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(run=run)
@@ -50,21 +51,15 @@ def _describe(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.log and args.interface:
-        raise UsageError("give either --interface/--channel (a live bus) or --log FILE, not both")
-    if not args.log and not args.interface:
-        raise UsageError("give --interface and --channel (a live bus) or --log FILE")
-    if args.interface and not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
+    if args.log and (args.interface or args.channel):
+        raise UsageError("give either a live bus (-i/-c, or python-can's configuration) or --log FILE, "
+                         "not both")
     if args.duration is not None:
         check_duration(args.duration)
     interval = args.telemetry_interval if args.telemetry_interval is not None else 0.25
     if not interval > 0:
         raise UsageError("--telemetry-interval must be positive")
-    over = overrides(args)
-    if args.classic:
-        over["bus.fd"] = False
-    cfg = load_config(args.config, over)
+    cfg = load_config(args.config, overrides(args)) if args.log else load_bus_settings(args)
     protocol = protocol_from(cfg)
     sinks = sinks_from(args)
 
@@ -98,10 +93,10 @@ def run(args: argparse.Namespace) -> int:
 
                 monitor_frames(monitor, until_stopped(), interval=interval, until=args.duration)
             else:
-                bus = open_bus(bus_config(cfg))
+                bus = open_bus(bus_config(cfg, protocol))
                 enlarge_receive_buffer(bus)
-                print(f"dyrac monitor: listening on {args.interface} {args.channel}", file=sys.stderr,
-                      flush=True)
+                print(f"dyrac monitor: listening on {cfg['bus']['interface']} {cfg['bus']['channel']}",
+                      file=sys.stderr, flush=True)
                 try:
                     monitor_bus(monitor, bus, stop.is_set, duration=args.duration, interval=interval)
                 finally:

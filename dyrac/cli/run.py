@@ -10,8 +10,7 @@ from dyrac.loop.trace import Trace
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
 from ..harness.rig import BusRig
-from ..harness.config import load_config
-from .common import UsageError, add_bus, add_run_options, check_duration, overrides
+from .common import add_bus, add_run_options, check_duration, load_bus_settings, log_spec
 from .report import report_run
 
 
@@ -20,7 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        description="Run the 1 kHz loop against the handle device and the Dyrac ECU "
                                    "on a CAN bus: the bench's real devices, or simulated nodes "
                                    "started with `dyrac sim-ecu` on the same channel.")
-    add_bus(p, required=True)
+    add_bus(p)
     add_run_options(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime (default): wall-clock deadlines; lockstep: every node steps "
@@ -31,9 +30,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
-    if not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
-    cfg = load_config(args.config, overrides(args))
+    cfg = load_bus_settings(args)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -45,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         tele = run_telemetry(args, realtime=args.clock == "realtime")
         try:
-            with BusRig(cfg, realtime=args.clock == "realtime", log=args.log,
+            with BusRig(cfg, realtime=args.clock == "realtime", log=log_spec(args),
                         faults=args.fault) as rig:
                 result = rig.run(cfg, duration, trace=trace, stop=stop.is_set,
                                  observer=tele.attach if tele is not None else None)

@@ -10,7 +10,7 @@ from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
 from ..harness.rig import SimRig
 from ..harness.config import load_config
-from .common import add_run_options, check_duration, overrides
+from .common import add_run_options, check_duration, log_spec, overrides
 from .report import report_run
 
 
@@ -20,7 +20,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "in one process on an in-process CAN FD bus, in lockstep time.")
     add_run_options(p)
     p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
-    p.add_argument("--interface", choices=("inproc", "virtual"),
+    p.add_argument("-i", "--interface", choices=("inproc", "virtual"),
                    help="in-process bus: the project's inproc (default) or python-can's virtual")
     add_telemetry_options(p)
     p.set_defaults(run=run)
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if tele is not None:
             tele.show_sim_task(cfg)
-        with SimRig(cfg, log=args.log, faults=args.fault) as bench:
+        with SimRig(cfg, log=log_spec(args), faults=args.fault) as bench:
             result = bench.run(cfg, duration, trace=trace,
                                observer=tele.attach if tele is not None else None)
     finally:

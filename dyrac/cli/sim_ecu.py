@@ -14,8 +14,7 @@ from dyrac.sim_ecu.operators import PROFILES
 from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
 from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
-from ..harness.config import load_config
-from .common import UsageError, add_bus, add_config, check_duration, overrides
+from .common import UsageError, add_bus, add_config, check_duration, load_bus_settings
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +22,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        description="Run the simulated Dyrac ECU and/or the simulated handle device "
                                    "on a CAN channel, as the real firmware nodes would be. Runs "
                                    "until SIGINT/SIGTERM or for --duration seconds.")
-    add_bus(p, required=True)
+    add_bus(p)
     add_config(p)
     p.add_argument("--node", choices=("all", "actuator", "handle"), default="all",
                    help="which simulated node(s) to run (default all)")
@@ -39,13 +38,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.duration is not None:
         check_duration(args.duration)
-    if not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
     if not args.sync_timeout > 0:
         raise UsageError("--sync-timeout must be positive")
     if args.operator and args.node == "actuator":
         raise UsageError("--operator moves the handle; it does not apply to --node actuator")
-    cfg = load_config(args.config, overrides(args))
+    cfg = load_bus_settings(args)
     protocol = protocol_from(cfg)
     bc = bus_config(cfg, protocol)
     delta = cfg["bus"]["max_delta_counter"]

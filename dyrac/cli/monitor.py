@@ -8,7 +8,7 @@ import sys
 import threading
 
 from dyrac.hal.bus import open_bus
-from dyrac.hal.log import read_log
+from dyrac.hal.log import FORMATS_HELP, read_log
 from dyrac.telemetry.options import add_telemetry_options
 from dyrac.telemetry.sinks import sinks_from
 
@@ -26,8 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "Rerun (--viewer, --connect, --rrd). Never sends a frame. Runs "
                                    "until SIGINT/SIGTERM, --duration, or the end of the log.")
     add_bus(p)
-    p.add_argument("--log", metavar="FILE", help="read a frame log (.blf, .asc, .log, .csv, .trc) "
-                   "instead of a bus")
+    p.add_argument("--log", metavar="FILE", help=f"read a frame log ({FORMATS_HELP}) instead of a bus")
     add_config(p)
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
@@ -83,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             if args.log:
-                frames = read_log(args.log)
+                frames = read_log(args.log, warn=lambda text: print(f"dyrac monitor: warning: {text}",
+                                                                   file=sys.stderr))
 
                 def until_stopped():
                     for m in frames:

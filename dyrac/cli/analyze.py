@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import UsageError, print_json
+from .common import UsageError, need, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +31,8 @@ def run(args: argparse.Namespace) -> int:
     from dyrac.experiment.analysis import analyze, pair_rows, write_report
     from dyrac.experiment.store import read_trials
 
+    if not args.no_plots:
+        need("matplotlib", "dyrac analyze's plots (--no-plots for tables only)")
     src = Path(args.dir)
     csv_path = src if src.suffix == ".csv" else src / "trials.csv"
     if not csv_path.is_file():

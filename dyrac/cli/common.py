@@ -22,6 +22,28 @@ class UsageError(ValueError):
     """Bad command-line input (one line, exit status 2)."""
 
 
+#: optional parts: import name -> (extra that installs it, the package)
+EXTRAS = {"rerun": ("rerun", "rerun-sdk"), "matplotlib": ("plot", "matplotlib"),
+          "asammdf": ("mf4", "asammdf")}
+
+
+def need(module: str, what: str) -> None:
+    """A missing optional dependency disables only what needs it: one line, exit 2."""
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        extra, package = EXTRAS[module]
+        raise UsageError(f"{what} needs {package}, which is not installed: "
+                         f"pip install 'dyrac-bench[{extra}]'") from None
+
+
+def need_rerun_if_asked(args: argparse.Namespace) -> None:
+    if getattr(args, "rrd", None) or getattr(args, "viewer", False) or getattr(args, "connect", None):
+        need("rerun", "Rerun telemetry (--rrd, --viewer, --connect)")
+
+
 def add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML file over the shipped defaults")
 

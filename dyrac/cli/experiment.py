@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from ..harness.config import ConfigError, load_config
-from .common import UsageError, add_bus, add_config, load_bus_settings, print_json
+from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
 
 DEFAULT_OUT = "out/experiment"
 PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization", "I": "familiarization",
@@ -117,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     traces = not args.no_traces
     telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
+    need_rerun_if_asked(args)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)
     if args.participant is not None or args.interface or args.channel or args.bus_kwargs \

@@ -24,9 +24,40 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _Version(argparse.Action):
+    """``--version``: the version, and the shipped DBC with its protocol identity."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: object):
+        super().__init__(option_strings, dest=dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the version, the shipped DBC and its protocol identity, and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+        print(version_text())
+        parser.exit(0)
+
+
+def version_text() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from dyrac.dbc import load_protocol
+
+    try:
+        v = version("dyrac-bench")
+    except PackageNotFoundError:
+        v = "unknown (not installed)"
+    try:
+        p = load_protocol()
+        ident = p.identity
+        dbc = (f"{p.path.name} {ident.major}.{ident.minor}, protocol identity 0x{ident.dbc_hash:08x}")
+    except (DbcError, OSError) as exc:
+        dbc = f"shipped DBC unreadable: {exc}"
+    return f"dyrac-bench {v} ({dbc})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="dyrac", description="Dyrac teleoperation bench: CAN-bus hardware "
                      "interface and firmware-in-the-loop harness.")
+    parser.add_argument("-V", "--version", action=_Version)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in SUBCOMMANDS:

@@ -14,8 +14,8 @@ from dyrac.telemetry.sinks import sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
-from .common import (UsageError, add_bus, add_config, check_duration, load_bus_settings, overrides,
-                     print_json)
+from .common import (UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
+                     overrides, print_json)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -50,6 +50,7 @@ def _describe(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    need("rerun", "dyrac monitor")
     if args.log and (args.interface or args.channel):
         raise UsageError("give either a live bus (-i/-c, or python-can's configuration) or --log FILE, "
                          "not both")

@@ -10,7 +10,8 @@ from dyrac.loop.trace import Trace
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
 from ..harness.rig import BusRig
-from .common import add_bus, add_run_options, check_duration, load_bus_settings, log_spec
+from .common import (add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
+                     need_rerun_if_asked)
 from .report import report_run
 
 
@@ -30,6 +31,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
+    need_rerun_if_asked(args)
     cfg = load_bus_settings(args)
     stop = threading.Event()
 

@@ -10,7 +10,7 @@ from dyrac.telemetry.options import add_telemetry_options, run_telemetry
 
 from ..harness.rig import SimRig
 from ..harness.config import load_config
-from .common import add_run_options, check_duration, log_spec, overrides
+from .common import add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
 from .report import report_run
 
 
@@ -28,6 +28,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
+    need_rerun_if_asked(args)
     cfg = load_config(args.config, overrides(args))
     trace = Trace()
     tele = run_telemetry(args, realtime=False)

@@ -9,7 +9,7 @@ from pathlib import Path
 from dyrac.loop.impedance import MODES
 
 from ..harness.config import load_config
-from .common import UsageError, add_config, print_json
+from .common import UsageError, add_config, need, print_json
 
 DEFAULT_OUT = "out/sysid"
 PAPER_A_RESONANCE_HZ = 6.5
@@ -44,6 +44,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    need("matplotlib", "dyrac sysid (its Bode figure)")
     from dyrac.sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
     from dyrac.sysid.plot import write_csv, write_png
 

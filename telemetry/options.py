@@ -25,10 +25,14 @@ def add_telemetry_options(p: argparse.ArgumentParser, subject: str = "run") -> N
     g.add_argument("--telemetry-interval", type=float, metavar="SECONDS", help=interval_help)
 
 
-def run_telemetry(args: argparse.Namespace, realtime: bool):  # -> RunTelemetry | None
-    """The run's telemetry for the options given, or None; Rerun is imported only then."""
+def run_telemetry(args: argparse.Namespace, realtime: bool,
+                  name: str | None = None):  # -> RunTelemetry | None
+    """The run's telemetry for the options given, or None; Rerun is imported only then.
+
+    :param name: the recording's name (:func:`dyrac.telemetry.recording.recording_name`).
+    """
     if not sinks_from(args).any:
         return None
     from .session import RunTelemetry
 
-    return RunTelemetry.start(args, realtime)
+    return RunTelemetry.start(args, realtime, name)

@@ -32,6 +32,30 @@ class Recording:
             target[chunk.entity_path.lstrip("/")].append(chunk)
 
     @property
+    def properties(self) -> dict[str, Any]:
+        """The recording's properties by component (``RecordingInfo:name``, ...), last value each."""
+        out: dict[str, Any] = {}
+        for chunk in self.static.get("__properties", []) + self.chunks.get("__properties", []):
+            batch = chunk.to_record_batch()
+            for col in batch.schema.names:
+                if col.startswith("rerun.controls."):
+                    continue
+                values = batch.column(col).to_pylist()
+                if values:
+                    v = values[-1]
+                    out[col] = v[0] if isinstance(v, list) and len(v) == 1 else v
+        return out
+
+    @property
+    def name(self) -> str | None:
+        """The recording's name, as the viewer shows it (None: unnamed)."""
+        return self.properties.get("RecordingInfo:name")
+
+    @property
+    def application_id(self) -> str | None:
+        return self.recordings[0].application_id if self.recordings else None
+
+    @property
     def entities(self) -> set[str]:
         return set(self.chunks) | set(self.static)
 

@@ -98,8 +98,13 @@ def spawn_viewer(recording: rr.RecordingStream, port: int = DEFAULT_PORT,
 
 
 def open_recording(sinks: Sinks, blueprint: Any = None, app_id: str = APP_ID,
-                   recording_id: str | None = None) -> rr.RecordingStream:
-    """A recording stream writing to ``sinks``, with ``blueprint`` as its default layout."""
+                   recording_id: str | None = None, name: str | None = None) -> rr.RecordingStream:
+    """A recording stream writing to ``sinks``, with ``blueprint`` as its default layout.
+
+    :param app_id: Rerun's application id: ``dyrac`` for runs of the loop,
+        ``dyrac-monitor`` for the bus monitor (the viewer groups recordings by it).
+    :param name: the recording's name in the viewer (:func:`recording_name`).
+    """
     rec = rr.RecordingStream(app_id, recording_id=recording_id or uuid.uuid4().hex)
     # one timeline, bench time, set explicitly on everything (no wall-clock log_time/log_tick)
     rec.set_log_time_enabled(False)
@@ -119,6 +124,8 @@ def open_recording(sinks: Sinks, blueprint: Any = None, app_id: str = APP_ID,
         if not (sinks.viewer and port == sinks.port and host in ("127.0.0.1", "localhost")):
             targets.append(rr.GrpcSink(sinks.connect))
     rr.set_sinks(*targets, recording=rec)
+    if name:
+        rec.send_recording_name(name)
     if blueprint is not None:
         rec.send_blueprint(blueprint)
     return rec

@@ -43,16 +43,18 @@ class RunTelemetry:
     :param realtime: the loop runs on the real-time clock (the layout opens on loop timing).
     """
 
-    def __init__(self, sinks: Sinks, interval: float | None, realtime: bool = False) -> None:
+    def __init__(self, sinks: Sinks, interval: float | None, realtime: bool = False,
+                 name: str | None = None) -> None:
         self.sinks = sinks
-        self.rec = open_recording(sinks, run_blueprint(realtime=realtime))
+        self.rec = open_recording(sinks, run_blueprint(realtime=realtime), name=name)
         self.consumer = LoopTelemetry(self.rec, interval=interval)
         self.task: TaskView = self.consumer.task
         self._sim: dict[str, Any] | None = None
         self._closed = False
 
     @classmethod
-    def start(cls, args: argparse.Namespace, realtime: bool) -> "RunTelemetry | None":
+    def start(cls, args: argparse.Namespace, realtime: bool,
+              name: str | None = None) -> "RunTelemetry | None":
         """From the command line's options; None when no telemetry was asked for."""
         sinks = sinks_from(args)
         if not sinks.any:
@@ -64,7 +66,7 @@ class RunTelemetry:
         if interval is None:
             # lockstep into a file only: nothing to watch while it runs, send at the end
             interval = DEFAULT_INTERVAL if (realtime or sinks.live) else None
-        return cls(sinks, interval, realtime)
+        return cls(sinks, interval, realtime, name)
 
     def attach(self, loop: TeleopLoop) -> None:
         self.consumer.attach(loop)

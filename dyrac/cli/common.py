@@ -40,6 +40,10 @@ def need(module: str, what: str) -> None:
 
 
 def need_rerun_if_asked(args: argparse.Namespace) -> None:
+    from dyrac.telemetry.sinks import rerun_off
+
+    if rerun_off():
+        return
     if getattr(args, "rrd", None) or getattr(args, "viewer", False) or getattr(args, "connect", None):
         need("rerun", "Rerun telemetry (--rrd, --viewer, --connect)")
 

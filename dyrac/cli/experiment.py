@@ -7,6 +7,8 @@ import signal
 import sys
 from typing import Any
 
+from dyrac.telemetry.sinks import rerun_off
+
 from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
 
@@ -83,11 +85,13 @@ def parse_phases(text: str) -> tuple[str, ...]:
 
 
 def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
-    if not (args.viewer or args.connect or args.rrd):
+    from dyrac.telemetry.sinks import rerun_off
+
+    if not (args.viewer or args.connect or args.rrd) or rerun_off():
         return None
     from pathlib import Path
 
-    from dyrac.telemetry.sinks import DEFAULT_URL, Sinks
+    from dyrac.telemetry.sinks import DEFAULT_URL, Sinks, recording_name
     from dyrac.telemetry.session import RunTelemetry
 
     connect = DEFAULT_URL if args.connect == "default" else args.connect
@@ -99,7 +103,10 @@ def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
     def make(participant: int, spec: Any) -> Any:
         rrd = rdir / f"P{participant:02d}_{spec.key}.rrd" if rdir is not None else None
         interval = 0.25 if (realtime or live) else None
-        return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval)
+        name = recording_name("experiment", "bench" if args.bench else "simulated",
+                              f"participant P{participant:02d}", f"{spec.phase} block {spec.block}",
+                              f"condition {spec.condition} (mode {spec.mode})")
+        return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval, name=name)
 
     return make
 
@@ -116,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     traces = not args.no_traces
-    telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
+    telemetry_wanted = bool(args.viewer or args.connect or args.rrd) and not rerun_off()
     need_rerun_if_asked(args)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)

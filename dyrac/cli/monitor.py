@@ -10,7 +10,7 @@ import threading
 from dyrac.hal.bus import open_bus
 from dyrac.hal.log import FORMATS_HELP, read_log
 from dyrac.telemetry.options import add_telemetry_options
-from dyrac.telemetry.sinks import sinks_from
+from dyrac.telemetry.sinks import recording_name, sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
@@ -50,7 +50,10 @@ def _describe(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    need("rerun", "dyrac monitor")
+    from dyrac.telemetry.sinks import rerun_off
+
+    if not rerun_off():
+        need("rerun", "dyrac monitor")
     if args.log and (args.interface or args.channel):
         raise UsageError("give either a live bus (-i/-c, or python-can's configuration) or --log FILE, "
                          "not both")
@@ -72,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
         from dyrac.telemetry.recording import open_recording
 
         probe = BusMonitor(protocol, None)
-        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor")
+        source = f"log {args.log}" if args.log else f"{cfg['bus']['interface']} {cfg['bus']['channel']}"
+        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor",
+                             name=recording_name("monitor", source))
     try:
         monitor = BusMonitor(protocol, rec, max_delta=cfg["bus"]["max_delta_counter"])
         stop = threading.Event()

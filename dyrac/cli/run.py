@@ -8,6 +8,7 @@ import threading
 
 from dyrac.loop.trace import Trace
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.telemetry.sinks import recording_name
 
 from ..harness.rig import BusRig
 from .common import (add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
@@ -42,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
     trace = Trace()
     result = None
     try:
-        tele = run_telemetry(args, realtime=args.clock == "realtime")
+        tele = run_telemetry(args, realtime=args.clock == "realtime", name=recording_name(
+            "run", f"mode {cfg['impedance']['mode']}", f"{cfg['bus']['interface']} {cfg['bus']['channel']}",
+            args.clock))
         try:
             with BusRig(cfg, realtime=args.clock == "realtime", log=log_spec(args),
                         faults=args.fault) as rig:

@@ -7,6 +7,7 @@ import argparse
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.operators import PROFILES
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.telemetry.sinks import recording_name
 
 from ..harness.rig import SimRig
 from ..harness.config import load_config
@@ -31,7 +32,10 @@ def run(args: argparse.Namespace) -> int:
     need_rerun_if_asked(args)
     cfg = load_config(args.config, overrides(args))
     trace = Trace()
-    tele = run_telemetry(args, realtime=False)
+    tele = run_telemetry(args, realtime=False, name=recording_name(
+        "sim", f"mode {cfg['impedance']['mode']}", f"operator {cfg['operator']['profile']}",
+        f"wall {cfg['environment']['wall_position']:g} rad" if cfg["environment"]["wall_enabled"] else None,
+        "lockstep"))
     result = None
     try:
         if tele is not None:

@@ -34,6 +34,7 @@ import can
 from dyrac.dbc import E2EStatus, NodeState
 from dyrac.harness.rig import SimRig
 from dyrac.harness.config import load_config
+from dyrac.harness.progress import ProgressLine
 from dyrac.hal import endpoint as endpoint_mod
 from dyrac.hal.faults import FaultyBus
 
@@ -91,6 +92,7 @@ def main() -> int:
     figures: dict[str, list[float]] = {"blackout_to_safe_ms": [], "stale_detect_cycles": []}
     frames_logged = produced_total = applied_bad = 0
     wall0 = time.perf_counter()
+    bar = ProgressLine("soak", segments * args.segment)
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(segments):
             kind, spec = random_fault(rng, args.segment)
@@ -149,9 +151,8 @@ def main() -> int:
                         figures["stale_detect_cycles"].append(cyc)
                         if cyc > 3:
                             failures.append(f"{where}: stale feedback detected after {cyc} cycles")
-            if (i + 1) % max(1, segments // 20) == 0:
-                print(f"  {i + 1}/{segments} segments, {time.perf_counter() - wall0:.0f} s",
-                      file=sys.stderr)
+            bar.update((i + 1) * args.segment, f"segment {i + 1}/{segments}, {len(failures)} failed checks")
+    bar.finish(f"{segments} segments, {len(failures)} failed checks")
     endpoint_mod.RxFrame.accept = real_accept
     wall = time.perf_counter() - wall0
     print(f"soak: {segments * args.segment / 3600:.2f} h of bench time in {wall:.0f} s wall "

@@ -28,7 +28,7 @@ resonance depends on the excitation amplitude (see ``amplitude_study``).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -115,8 +115,11 @@ class SysidResult:
 
 
 def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any] | None = None,
-             interface: str = "inproc") -> SysidResult:
-    """Run the chirp in ``mode`` and estimate Z and T_x (and the model's, for H and L)."""
+             interface: str = "inproc", progress: Callable[[float], None] | None = None) -> SysidResult:
+    """Run the chirp in ``mode`` and estimate Z and T_x (and the model's, for H and L).
+
+    :param progress: called with the bench seconds done, every 0.5 s of bench time.
+    """
     ex = excitation or Excitation(amplitude=DEFAULT_AMPLITUDE[mode])
     ex.check()
     over = {"operator.profile": "chirp", "impedance.mode": mode, "bus.interface": interface,
@@ -127,7 +130,22 @@ def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any
                arm_stiffness=arm["arm_stiffness"], arm_damping=arm["arm_damping"])
     trace = Trace()
     with SimRig(cfg, operator=op) as bench:
-        result = bench.run(cfg, ex.duration, mode=mode, trace=trace)
+        observer = None
+        if progress is not None:
+            every = max(1, round(0.5 / bench.master.period))
+            period = bench.master.period
+
+            def observer(loop: Any) -> None:
+                count = [0]
+
+                def tick(row: tuple[float, ...]) -> None:
+                    count[0] += 1
+                    if count[0] % every == 0:
+                        progress(count[0] * period)
+
+                loop.on_cycle = tick
+
+        result = bench.run(cfg, ex.duration, mode=mode, trace=trace, observer=observer)
         period = bench.master.period
         protocol = bench.protocol
     if result.stop_reason:

@@ -9,6 +9,7 @@ from pathlib import Path
 from dyrac.loop.impedance import MODES
 
 from ..harness.config import load_config
+from ..harness.progress import ProgressLine
 from .common import UsageError, add_config, need, print_json
 
 DEFAULT_OUT = "out/sysid"
@@ -39,6 +40,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="frequency resolution of the estimate (default 0.05)")
     p.add_argument("--interface", choices=("inproc", "virtual"), default="inproc",
                    help="in-process bus carrying the frames (default inproc)")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(run=run)
 
@@ -70,12 +72,23 @@ def run(args: argparse.Namespace) -> int:
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
                       tail=args.tail, resolution=args.resolution)
     results = []
-    for mode in modes:
+    bar = None if args.quiet else ProgressLine("dyrac sysid", base.duration * len(modes))
+    for i, mode in enumerate(modes):
         ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
+        before = i * base.duration
+
+        def progress(t: float, mode: str = mode, before: float = before) -> None:
+            if bar is not None:
+                bar.update(before + t, f"mode {mode}")
+
         try:
-            results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
+            results.append(identify(mode, ex, cfg=cfg, interface=args.interface, progress=progress))
         except SysidError as exc:
             raise UsageError(str(exc)) from None
+        if bar is not None:
+            bar.done = before + ex.duration
+    if bar is not None:
+        bar.finish(f"modes {' '.join(modes)}")
     png, csv = out / "bode.png", out / "bode.csv"
     write_csv(results, csv)
     write_png(results, png)

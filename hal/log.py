@@ -5,8 +5,8 @@ bit-rate switch, error state indicator, the direction and the length):
 
 ========== ==================================================================================
 ``.log``   SocketCAN, exactly as ``candump -l -x`` writes it (:class:`CandumpWriter`):
-           ``(1700000000.123456) can0 123##1AABBCC R``: epoch time, the interface's name,
-           ``##`` and the FD flags nibble (1 = BRS, 2 = ESI) for CAN FD, R/T for the
+           ``(1700000000.123456) can0 123##5AABBCC R``: epoch time, the interface's name,
+           ``##`` and the FD flags nibble (4 = FDF, + 1 = BRS, + 2 = ESI) for CAN FD, R/T for the
            direction. ``canplayer``, ``log2asc`` and python-can read it.
 ``.blf``   Vector binary logging (python-can's writer)
 ``.asc``   Vector ASCII (python-can's writer)
@@ -71,6 +71,9 @@ _REFUSED = {
     ".blf.gz": "BLF is compressed already",
 }
 _log = logging.getLogger(__name__)
+#: CANFD_FDF: the kernel (Linux 6.x) marks every CAN FD frame with it, and candump prints the
+#: flags as they come (can-utils 2025.01 on also sets it itself): ``##5`` is FD with BRS
+_FDF = 0x04
 
 
 def log_suffix(path: str | Path) -> str:
@@ -121,7 +124,7 @@ class CandumpWriter(TextIOMessageWriter):
     One line per frame: ``(SSSSSSSSSS.UUUUUU) IFACE FRAME DIR``, seconds zero
     padded to ten digits and microseconds truncated as candump prints a
     ``timeval``; FRAME as can-utils' ``snprintf_canframe`` (``123#AABB``,
-    ``12345678#AABB`` extended, ``123##1AABB`` CAN FD with the flags nibble,
+    ``12345678#AABB`` extended, ``123##5AABB`` CAN FD with the flags nibble (FDF, BRS, ESI),
     ``123#R`` remote, error frames with the error flag in the id); DIR ``R``
     or ``T``. Frames without a channel get ``channel``.
 
@@ -150,7 +153,7 @@ def candump_line(msg: can.Message, channel: str = "can0") -> str:
         if msg.is_remote_frame and not msg.is_fd:
             frame = f"{ident}#R" + (f"{msg.dlc:X}" if msg.dlc else "")
         elif msg.is_fd:
-            flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+            flags = _FDF | (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
             frame = f"{ident}##{flags:X}{bytes(msg.data).hex().upper()}"
         else:
             frame = f"{ident}#{bytes(msg.data).hex().upper()}"

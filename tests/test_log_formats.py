@@ -99,7 +99,9 @@ def test_log_to_a_folder_is_refused(tmp_path):
 
 # -- the candump format ----------------------------------------------------------------------
 # can-utils' own examples of its frame syntax (lib.h: "123##1112233 -> CAN FD frame, flags =
-# CANFD_BRS, len = 3", ...), each with the frame that gives it
+# CANFD_BRS, len = 3", ...), each with the frame that gives it. The flags nibble of a CAN FD frame
+# also carries CANFD_FDF (4), as candump prints it from a Linux 6.x kernel (checked against candump
+# itself in tests/test_vcan_tools.py): lib.h's 123##1112233 is written 123##5112233.
 CAN_UTILS_EXAMPLES = [
     ("123#", dict(arbitration_id=0x123, data=b"")),
     ("12345678#", dict(arbitration_id=0x12345678, is_extended_id=True, data=b"")),
@@ -107,12 +109,12 @@ CAN_UTILS_EXAMPLES = [
     ("123#R7", dict(arbitration_id=0x123, is_remote_frame=True, dlc=7)),
     ("123#00", dict(arbitration_id=0x123, data=b"\x00")),
     ("123#1122334455667788", dict(arbitration_id=0x123, data=bytes.fromhex("1122334455667788"))),
-    ("123##0112233", dict(arbitration_id=0x123, is_fd=True, data=bytes.fromhex("112233"))),
-    ("123##1112233", dict(arbitration_id=0x123, is_fd=True, bitrate_switch=True,
+    ("123##4112233", dict(arbitration_id=0x123, is_fd=True, data=bytes.fromhex("112233"))),
+    ("123##5112233", dict(arbitration_id=0x123, is_fd=True, bitrate_switch=True,
                           data=bytes.fromhex("112233"))),
-    ("123##2112233", dict(arbitration_id=0x123, is_fd=True, error_state_indicator=True,
+    ("123##6112233", dict(arbitration_id=0x123, is_fd=True, error_state_indicator=True,
                           data=bytes.fromhex("112233"))),
-    ("123##3", dict(arbitration_id=0x123, is_fd=True, bitrate_switch=True,
+    ("123##7", dict(arbitration_id=0x123, is_fd=True, bitrate_switch=True,
                     error_state_indicator=True, data=b"")),
 ]
 
@@ -128,7 +130,7 @@ def test_candump_line_times_and_direction():
     m = can.Message(timestamp=12.5000019, arbitration_id=0x80, is_extended_id=False, is_fd=True, bitrate_switch=True,
                     is_rx=False, channel="can0", data=b"\xaa")
     # seconds zero-padded to ten digits, microseconds as candump prints a timeval
-    assert candump_line(m) == "(0000000012.500002) can0 080##1AA T\n"
+    assert candump_line(m) == "(0000000012.500002) can0 080##5AA T\n"
     m.channel = None
     assert candump_line(m, "vcan9").split()[1] == "vcan9"
 
@@ -139,12 +141,12 @@ def test_sim_log_is_candump_exact(tmp_path):
     with SimRig(cfg, log=str(path)) as rig:
         rig.run(cfg, 0.05)
     lines = path.read_text().splitlines()
-    pattern = re.compile(r"^\((\d{10})\.(\d{6})\) dyrac ([0-9A-F]{3})##([0-3])((?:[0-9A-F]{2})*) ([RT])$")
+    pattern = re.compile(r"^\((\d{10})\.(\d{6})\) dyrac ([0-9A-F]{3})##([4-7])((?:[0-9A-F]{2})*) ([RT])$")
     assert lines and all(pattern.match(line) for line in lines), lines[:3]
     t = [int(pattern.match(line)[1]) for line in lines]
     assert abs(t[0] - time.time()) < 60  # epoch seconds
     sync = [pattern.match(line) for line in lines if pattern.match(line)[3] == "080"]
-    assert {m[4] for m in sync} == {"1"}  # BRS, as the DBC says
+    assert {m[4] for m in sync} == {"5"}  # FDF and BRS, as the DBC says
     assert {m[6] for m in sync} == {"T"}  # the loop sent it
     assert {pattern.match(line)[6] for line in lines if pattern.match(line)[3] == "180"} == {"R"}
 

@@ -41,8 +41,13 @@ def test_command_line_beats_config_file_beats_python_can(tmp_path, monkeypatch, 
     cfg = load_bus_config(toml, BusOptions())
     assert (cfg["bus"]["interface"], cfg["bus"]["channel"]) == ("virtual", "from-file")
     # the command line beats both
+    toml.write_text('[bus]\ninterface = "kvaser"\nchannel = "from-file"\n')
+    cfg = load_bus_config(toml, BusOptions())
+    assert (cfg["bus"]["interface"], cfg["bus"]["channel"]) == ("kvaser", "from-file")
     cfg = load_bus_config(toml, BusOptions(interface="socketcan", channel="can3"))
     assert (cfg["bus"]["interface"], cfg["bus"]["channel"]) == ("socketcan", "can3")
+    cfg = load_bus_config(toml, BusOptions(channel="can4"))
+    assert (cfg["bus"]["interface"], cfg["bus"]["channel"]) == ("kvaser", "can4")
 
 
 def test_shipped_inproc_default_never_chooses_a_bus(no_can_config_files):

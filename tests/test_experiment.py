@@ -392,12 +392,12 @@ def dyrac(*args, timeout=300):
     (["--phases", "warmup"], "--phases: unknown phase 'warmup'"),
     (["--trials-per-block", "0"], "--trials-per-block must be at least 1"),
     (["--participants", "0"], "--participants must be at least 1"),
-    (["--participant", "3"], "--participant, --interface and --channel go with --bench"),
+    (["--participant", "3"], "--participant and the bus options (-i, -c, ...) go with --bench"),
     (["--bench"], "--bench needs --participant P"),
-    (["--bench", "--participant", "1"], "--bench needs --interface and --channel"),
+    (["--bench", "--participant", "1"], "no CAN interface: give -i/--interface"),
     (["--jobs", "2", "--viewer"], "the Rerun options need --jobs 1"),
 ])
-def test_experiment_cli_errors_are_one_line(args, needle, tmp_path):
+def test_experiment_cli_errors_are_one_line(args, needle, tmp_path, no_can_config_files):
     out = dyrac("experiment", "--out", str(tmp_path / "x"), *args)
     assert out.returncode == 2, out.stderr
     assert out.stderr.strip() == f"dyrac experiment: error: {needle}" or \

@@ -274,3 +274,46 @@ def test_sim_log_interrupted_reads_back_whole(tmp_path):
     warnings: list[str] = []
     frames = list(read_log(path, warn=warnings.append))
     assert warnings == [] and len(frames) > 5000
+
+
+# -- replay ------------------------------------------------------------------------------------
+def test_replay_sends_fd_flags_and_reports_e2e_per_message(tmp_path, capsys):
+    from dyrac.cli.main import main
+
+    log = tmp_path / "run.log"
+    cfg = load_config()
+    with SimRig(cfg, log=str(log)) as rig:
+        rig.run(cfg, 0.1)
+    recorded = list(read_log(log))
+    ch = channel("replay-fd")
+    listener = can.Bus(interface="virtual", channel=ch, fd=True)
+    try:
+        assert main(["replay", str(log), "-i", "virtual", "-c", ch, "--speed", "0"]) == 0
+        got = []
+        m = listener.recv(1.0)
+        while m is not None:
+            got.append(m)
+            m = listener.recv(0.2)
+    finally:
+        listener.shutdown()
+    assert [(m.arbitration_id, m.is_fd, m.bitrate_switch, m.error_state_indicator, bytes(m.data))
+            for m in got] == [(m.arbitration_id, m.is_fd, m.bitrate_switch, m.error_state_indicator,
+                               bytes(m.data)) for m in recorded]
+    err = capsys.readouterr().err
+    assert f"{len(recorded)} frames sent" in err
+    sync = next(line for line in err.splitlines() if line.strip().startswith("SYNC"))
+    n_sync = sum(1 for m in recorded if m.arbitration_id == 0x80)
+    assert re.search(rf"SYNC +{n_sync} frames, E2E OK {n_sync}$", sync), sync  # every one valid
+
+
+def test_replay_refuses_fd_frames_on_a_classic_bus(tmp_path, capsys):
+    from dyrac.cli.main import main
+
+    log = tmp_path / "run.log"
+    w = open_writer(log, "can0")
+    for m in varied_frames(4):
+        w.on_message_received(m)
+    w.stop()
+    assert main(["replay", str(log), "-i", "virtual", "-c", channel("replay-cc"), "--no-fd"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds CAN FD frames" in err

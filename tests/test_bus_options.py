@@ -184,3 +184,27 @@ def test_fd_channel_and_missing_channel_pass(tmp_path):
     net = _fake_sysfs(tmp_path, "vcan4", 72, virtual=True)
     check_socketcan_channel(dbc_bus("socketcan", channel="vcan4"), sysfs=net)
     check_socketcan_channel(dbc_bus("socketcan", channel="nothere"), sysfs=net)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["run", "-i", "virtual", "-c", "x", "-b", "0"], "argument -b/--bitrate: must be positive"),
+    (["run", "-i", "virtual", "-c", "x", "--data-bitrate", "nan"], "must be a whole number of bit/s"),
+    (["run", "-i", "virtual", "-c", "x", "--bus-kwargs", "=3"], "--bus-kwargs takes KEY=VALUE"),
+    (["run", "-i", "pcan", "-c", "x", "--bus-kwargs", "f_clock=12345"], "f_clock 12345 Hz is not one"),
+    (["run", "-i", "pcan", "-c", "x", "--no-fd"], "drop --no-fd"),
+    (["sim", "--log", "x.blf", "--log-max-size", "-5"], "must be a size >= 0"),
+    (["sim", "--log", "x.blf", "--log-max-duration", "nan"], "--log-max-duration must be a finite"),
+    (["sim", "--log-max-duration", "5"], "go with --log FILE"),
+])
+def test_bad_bus_and_log_options_are_one_line(args, needle, tmp_path, monkeypatch, capsys):
+    from dyrac.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and needle in err, err
+    assert not list(tmp_path.iterdir())  # nothing written

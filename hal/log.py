@@ -48,7 +48,9 @@ from __future__ import annotations
 import gzip
 import importlib.util
 import logging
+import contextlib
 import os
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -273,17 +275,22 @@ class FrameRecorder:
         self.frames += 1
 
     def drain(self) -> int:
-        """Write every frame waiting on the listener (non-threaded use)."""
+        """Write every frame waiting on the listener (non-threaded use).
+
+        SIGINT and SIGTERM wait until the frames taken are written: an interrupt
+        in the middle of a writer's block would leave a broken record in the file.
+        """
         if self.writer is None:
             return 0
         n = 0
         recv = self.bus.recv
         write = self._write
-        msg = recv(0.0)
-        while msg is not None:
-            write(msg)
-            n += 1
+        with _signals_deferred():
             msg = recv(0.0)
+            while msg is not None:
+                write(msg)
+                n += 1
+                msg = recv(0.0)
         return n
 
     def settle(self, quiet: float = 0.05, limit: float = 2.0) -> int:
@@ -338,6 +345,32 @@ class FrameRecorder:
                 writer.stop()
             finally:
                 self.bus.shutdown()
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """SIGINT/SIGTERM held until the block ends, then handled as they would have been."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[tuple[int, Any]] = []
+    old = {}
+    for s in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[s] = signal.signal(s, lambda signum, frame: pending.append((signum, frame)))
+        except (ValueError, OSError):
+            pass
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for signum, frame in pending:
+            h = old.get(signum)
+            if callable(h):
+                h(signum, frame)
+            elif h == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 class _Tagger(can.Listener):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import signal
+import math
 import sys
 import time
 
@@ -15,6 +15,7 @@ from dyrac.hal.log import FORMATS_HELP, read_log
 
 from ..harness.parts import bus_config, protocol_from
 from .common import UsageError, add_bus, add_config, load_bus_settings
+from .interrupts import stop_on_signals
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +45,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.speed >= 0 or args.speed == float("inf"):
+    if not (args.speed >= 0 and math.isfinite(args.speed)):
         raise UsageError(f"--speed must be a finite number >= 0, got {args.speed:g}")
     cfg = load_bus_settings(args)
     protocol = protocol_from(cfg)
@@ -64,53 +65,53 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if first.is_fd and not bc.fd:
         raise UsageError(f"{args.file}: holds CAN FD frames; the bus is opened classic (--no-fd)")
-    stopped = []
-    old = signal.signal(signal.SIGTERM, lambda *a: stopped.append(1))
-    bus = open_bus(bc)
-    sent = skipped = 0
-    try:
-        t0_log, t0 = first.timestamp, time.perf_counter()
-        for msg in _chain(first, frames):
-            if stopped:
-                break
-            if msg.is_error_frame:
-                skipped += 1
-                continue
-            if msg.is_fd and not bc.fd:
-                raise UsageError(f"{args.file}: CAN FD frame 0x{msg.arbitration_id:X} on a classic bus "
-                                 f"(--no-fd), after {sent} frames")
-            if args.speed > 0:
-                due = t0 + (msg.timestamp - t0_log) / args.speed
-                delay = due - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-            out = can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
-                              is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
-                              bitrate_switch=msg.bitrate_switch,
-                              error_state_indicator=msg.error_state_indicator,
-                              is_remote_frame=msg.is_remote_frame, dlc=msg.dlc)
-            bus.send(out)
-            sent += 1
-            check = checks.get(msg.arbitration_id)
-            if check is None or msg.is_extended_id:
-                unknown += 1
-            else:
-                name, rx = check
-                counts = stats.setdefault(name, {})
-                status = rx.check(msg.data).name
-                counts[status] = counts.get(status, 0) + 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        bus.shutdown()
-        signal.signal(signal.SIGTERM, old)
-    print(f"dyrac replay: {sent} frames sent, {skipped} error frames skipped, {unknown} not in "
+    with stop_on_signals() as stop:
+        bus = open_bus(bc)
+        sent = skipped = 0
+        print(f"dyrac replay: {args.file} onto {bc.interface} {bc.channel}", file=sys.stderr, flush=True)
+        try:
+            t0_log, t0 = first.timestamp, time.perf_counter()
+            for msg in _chain(first, frames):
+                if stop.is_set():
+                    break
+                if msg.is_error_frame:
+                    skipped += 1
+                    continue
+                if msg.is_fd and not bc.fd:
+                    raise UsageError(f"{args.file}: CAN FD frame 0x{msg.arbitration_id:X} on a classic "
+                                     f"bus (--no-fd), after {sent} frames")
+                if args.speed > 0:
+                    due = t0 + (msg.timestamp - t0_log) / args.speed
+                    delay = due - time.perf_counter()
+                    if delay > 0 and stop.wait(delay):
+                        break
+                out = can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
+                                  is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
+                                  bitrate_switch=msg.bitrate_switch,
+                                  error_state_indicator=msg.error_state_indicator,
+                                  is_remote_frame=msg.is_remote_frame, dlc=msg.dlc)
+                bus.send(out)
+                sent += 1
+                check = checks.get(msg.arbitration_id)
+                if check is None or msg.is_extended_id:
+                    unknown += 1
+                else:
+                    name, rx = check
+                    counts = stats.setdefault(name, {})
+                    status = rx.check(msg.data).name
+                    counts[status] = counts.get(status, 0) + 1
+        except KeyboardInterrupt:  # a second signal
+            stop.set()
+        finally:
+            bus.shutdown()
+    how = f", {stop.reason}" if stop.is_set() else ""
+    print(f"dyrac replay: {sent} frames sent, {skipped} error frames skipped{how}; {unknown} not in "
           f"{protocol.path.name}", file=sys.stderr)
     for name, counts in stats.items():
         bad = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()) if k != "OK")
         print(f"  {name:<17} {sum(counts.values()):>8} frames, E2E OK {counts.get('OK', 0)}"
               f"{', ' + bad if bad else ''}", file=sys.stderr)
-    return 0
+    return stop.status
 
 
 def _chain(first, rest):

@@ -13,6 +13,7 @@ from dyrac.telemetry.sinks import recording_name
 from ..harness.rig import BusRig
 from .common import (add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
                      need_rerun_if_asked)
+from .outputs import check_run_outputs
 from .report import report_run
 
 
@@ -34,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     need_rerun_if_asked(args)
     cfg = load_bus_settings(args)
+    check_run_outputs(args, cfg)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: object) -> None:

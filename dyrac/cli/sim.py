@@ -12,6 +12,7 @@ from dyrac.telemetry.sinks import recording_name
 from ..harness.rig import SimRig
 from ..harness.config import load_config
 from .common import add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
+from .outputs import check_run_outputs
 from .report import report_run
 
 
@@ -31,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     need_rerun_if_asked(args)
     cfg = load_config(args.config, overrides(args))
+    check_run_outputs(args, cfg)
     trace = Trace()
     tele = run_telemetry(args, realtime=False, name=recording_name(
         "sim", f"mode {cfg['impedance']['mode']}", f"operator {cfg['operator']['profile']}",

@@ -90,9 +90,9 @@ def mf4_available() -> bool:
     return importlib.util.find_spec("asammdf") is not None
 
 
-def check_log_path(path: str | Path) -> Path:
-    """``path`` as a log to write, or :class:`BusError` (one line)."""
-    p = Path(path)
+def check_log_path(path: "str | Path | LogSpec") -> Path:
+    """``path`` (or a :class:`LogSpec`'s) as a log to write, or :class:`BusError` (one line)."""
+    p = Path(path.path if isinstance(path, LogSpec) else path)
     suffix = log_suffix(p)
     if suffix in _REFUSED:
         raise BusError(f"{p}: {suffix} is refused: {_REFUSED[suffix]} (use one of {FORMATS_HELP})")

@@ -28,17 +28,32 @@ resonance depends on the excitation amplitude (see ``amplitude_study``).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from dyrac.harness.rig import SimRig
 from dyrac.harness.config import load_config
+from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.operators import chirp
 
 from .estimate import FrequencyResponse, frf, peak
 from .model import LoopModel
+
+
+class _Progress(LoopListener):
+    """Tells ``progress(bench time)`` every half second of bench time."""
+
+    def __init__(self, progress: Callable[[float], None], period: float) -> None:
+        self.progress, self.period = progress, period
+        self.every = max(1, round(0.5 / period))
+        self.count = 0
+
+    def on_cycle(self, row: Any) -> None:
+        self.count += 1
+        if self.count % self.every == 0:
+            self.progress(self.count * self.period)
 
 
 class SysidError(RuntimeError):
@@ -115,8 +130,11 @@ class SysidResult:
 
 
 def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any] | None = None,
-             interface: str = "inproc") -> SysidResult:
-    """Run the chirp in ``mode`` and estimate Z and T_x (and the model's, for H and L)."""
+             interface: str = "inproc", progress: Callable[[float], None] | None = None) -> SysidResult:
+    """Run the chirp in ``mode`` and estimate Z and T_x (and the model's, for H and L).
+
+    :param progress: called with the bench seconds done, every 0.5 s of bench time.
+    """
     ex = excitation or Excitation(amplitude=DEFAULT_AMPLITUDE[mode])
     ex.check()
     over = {"operator.profile": "chirp", "impedance.mode": mode, "bus.interface": interface,
@@ -127,7 +145,8 @@ def identify(mode: str, excitation: Excitation | None = None, cfg: dict[str, Any
                arm_stiffness=arm["arm_stiffness"], arm_damping=arm["arm_damping"])
     trace = Trace()
     with SimRig(cfg, operator=op) as rig:
-        result = rig.run(cfg, ex.duration, mode=mode, trace=trace)
+        listeners = [_Progress(progress, rig.master.period)] if progress is not None else []
+        result = rig.run(cfg, ex.duration, mode=mode, trace=trace, listeners=listeners)
         period = rig.master.period
         protocol = rig.protocol
     if result.stop_reason:

@@ -7,9 +7,11 @@ import signal
 import sys
 from typing import Any
 
+from dyrac.telemetry.sinks import rerun_off
+
 from ..harness.config import ConfigError, load_config
 from ..harness.parts import protocol_from
-from .common import UsageError, add_bus, add_config, print_json
+from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 
@@ -63,7 +65,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                         "each block")
     g.add_argument("--participant", type=int, metavar="P",
                    help="with --bench: the participant (1-based) whose plan to run")
-    add_bus(g, required=False)
+    add_bus(p)
     t = p.add_argument_group("telemetry (Rerun task view per block; one process)")
     t.add_argument("--viewer", action="store_true",
                    help="show each block live in a Rerun viewer (spawned, or the one on port 9876)")
@@ -94,11 +96,13 @@ def parse_phases(text: str) -> tuple[str, ...]:
 
 
 def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
-    if not (args.viewer or args.connect or args.rrd):
+    from dyrac.telemetry.sinks import rerun_off
+
+    if not (args.viewer or args.connect or args.rrd) or rerun_off():
         return None
     from pathlib import Path
 
-    from dyrac.telemetry.sinks import DEFAULT_URL, Sinks
+    from dyrac.telemetry.sinks import DEFAULT_URL, Sinks, recording_name
     from dyrac.telemetry.session import RunTelemetry
 
     connect = DEFAULT_URL if args.connect == "default" else args.connect
@@ -110,7 +114,10 @@ def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
     def make(participant: int, spec: Any) -> Any:
         rrd = rdir / f"P{participant:02d}_{spec.key}.rrd" if rdir is not None else None
         interval = 0.25 if (realtime or live) else None
-        return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval)
+        name = recording_name("experiment", "bench" if args.bench else "simulated",
+                              f"participant P{participant:02d}", f"{spec.phase} block {spec.block}",
+                              f"condition {spec.condition} (mode {spec.mode})")
+        return RunTelemetry(Sinks(rrd=rrd, viewer=args.viewer, connect=connect), interval, name=name)
 
     return make
 
@@ -129,15 +136,17 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.batch_width <= 4096:
         raise UsageError(f"--batch-width must be 1 to 4096, got {args.batch_width}")
     traces = not args.no_traces
-    telemetry_wanted = bool(args.viewer or args.connect or args.rrd)
+    telemetry_wanted = bool(args.viewer or args.connect or args.rrd) and not rerun_off()
+    need_rerun_if_asked(args)
     check_outputs([Output("--out", args.out, "study", folder=True),
                    Output("--rrd", args.rrd, "recordings", folder=True)],
                   [("configuration", args.config), ("protocol", args.protocol),
                    ("shipped protocol", _shipped_protocol())], args.force)
     if args.bench:
         return _run_bench(args, protocol, phases, traces)
-    if args.participant is not None or args.interface or args.channel:
-        raise UsageError("--participant, --interface and --channel go with --bench")
+    if args.participant is not None or args.interface or args.channel or args.bus_kwargs \
+            or args.bitrate or args.data_bitrate or args.fd is not None:
+        raise UsageError("--participant and the bus options (-i, -c, ...) go with --bench")
     n = args.participants if args.participants is not None else protocol.table("study")["participants"]
     if n < 1:
         raise UsageError(f"--participants must be at least 1, got {n}")
@@ -195,16 +204,14 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
 
     if args.participant is None or args.participant < 1:
         raise UsageError("--bench needs --participant P (1-based)")
-    if not args.interface or not args.channel:
-        raise UsageError("--bench needs --interface and --channel (the bench's CAN bus)")
-    if args.interface in ("inproc",):
-        raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
     if args.bus:
         raise UsageError("--bus is for simulated studies (--bench always runs on the bus)")
     if args.participants is not None or args.jobs != 1:
         raise UsageError("--participants and --jobs are for simulated studies; --bench runs "
                          "one --participant")
-    cfg = load_config(args.config, {"bus.interface": args.interface, "bus.channel": args.channel})
+    cfg = load_bus_settings(args)
+    if cfg["bus"]["interface"] == "inproc":
+        raise UsageError("--bench runs on a CAN bus (socketcan, virtual, ...), not inproc")
     protocol_from(cfg)
     options = StudyOptions(participants=(args.participant,), seed=args.seed, phases=phases,
                            trials_per_block=args.trials_per_block, traces=traces)

@@ -7,13 +7,14 @@ import math
 import sys
 
 from dyrac.hal.bus import open_bus
-from dyrac.hal.log import read_log
+from dyrac.hal.log import FORMATS_HELP, read_log
 from dyrac.telemetry.options import add_telemetry_options
-from dyrac.telemetry.sinks import sinks_from
+from dyrac.telemetry.sinks import recording_name, sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
-from .common import UsageError, add_bus, add_config, check_duration, overrides, print_json
+from .common import (UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
+                     overrides, print_json)
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 
@@ -25,13 +26,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "counter and CRC, and stream all signals and the bus health to "
                                    "Rerun (--viewer, --connect, --rrd). Never sends a frame. Runs "
                                    "until SIGINT/SIGTERM, --duration, or the end of the log.")
-    add_bus(p, required=False)
-    p.add_argument("--log", metavar="FILE", help="read a frame log (.blf, .asc, .log, .csv, .trc) "
-                   "instead of a bus")
+    add_bus(p)
+    p.add_argument("--log", metavar="FILE", help=f"read a frame log ({FORMATS_HELP}) instead of a bus")
     add_config(p)
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
-    p.add_argument("--classic", action="store_true", help="open the bus as classic CAN (no FD)")
+    p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
     add_telemetry_options(p, subject="bus")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     add_force(p)
@@ -52,12 +52,13 @@ def _describe(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.log and args.interface:
-        raise UsageError("give either --interface/--channel (a live bus) or --log FILE, not both")
-    if not args.log and not args.interface:
-        raise UsageError("give --interface and --channel (a live bus) or --log FILE")
-    if args.interface and not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
+    from dyrac.telemetry.sinks import rerun_off
+
+    if not rerun_off():
+        need("rerun", "dyrac monitor")
+    if args.log and (args.interface or args.channel):
+        raise UsageError("give either a live bus (-i/-c, or python-can's configuration) or --log FILE, "
+                         "not both")
     if args.duration is not None:
         check_duration(args.duration)
     interval = args.telemetry_interval if args.telemetry_interval is not None else 0.25
@@ -65,10 +66,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--telemetry-interval must be a positive number of seconds, got {interval:g}")
     check_outputs([Output("--rrd", args.rrd, "rrd")],
                   [("log", args.log), ("configuration", args.config)], args.force)
-    over = overrides(args)
-    if args.classic:
-        over["bus.fd"] = False
-    cfg = load_config(args.config, over)
+    cfg = load_config(args.config, overrides(args)) if args.log else load_bus_settings(args)
     protocol = protocol_from(cfg)
     sinks = sinks_from(args)
 
@@ -81,12 +79,15 @@ def run(args: argparse.Namespace) -> int:
         from dyrac.telemetry.recording import open_recording
 
         probe = BusMonitor(protocol, None)
-        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor")
+        source = f"log {args.log}" if args.log else f"{cfg['bus']['interface']} {cfg['bus']['channel']}"
+        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor",
+                             name=recording_name("monitor", source))
     try:
         monitor = BusMonitor(protocol, rec, max_delta=cfg["bus"]["max_delta_counter"])
         with stop_on_signals() as stop:
             if args.log:
-                frames = read_log(args.log)
+                frames = read_log(args.log, warn=lambda text: print(f"dyrac monitor: warning: {text}",
+                                                                   file=sys.stderr))
 
                 def until_stopped():
                     for m in frames:
@@ -96,10 +97,10 @@ def run(args: argparse.Namespace) -> int:
 
                 monitor_frames(monitor, until_stopped(), interval=interval, until=args.duration)
             else:
-                bus = open_bus(bus_config(cfg))
+                bus = open_bus(bus_config(cfg, protocol))
                 enlarge_receive_buffer(bus)
-                print(f"dyrac monitor: listening on {args.interface} {args.channel}", file=sys.stderr,
-                      flush=True)
+                print(f"dyrac monitor: listening on {cfg['bus']['interface']} {cfg['bus']['channel']}",
+                      file=sys.stderr, flush=True)
                 try:
                     monitor_bus(monitor, bus, stop.is_set, duration=args.duration, interval=interval)
                 finally:

@@ -41,6 +41,7 @@ _LOG_MAGIC: dict[str, Callable[[bytes], bool]] = {
     ".csv": lambda b: b.startswith(b"timestamp,arbitration_id"),
     ".trc": lambda b: b.startswith(b";"),
     ".mf4": lambda b: b.startswith(b"MDF "),
+    ".gz": lambda b: b.startswith(b"\x1f\x8b"),  # .log.gz, .asc.gz
 }
 
 

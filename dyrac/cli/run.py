@@ -8,12 +8,12 @@ import sys
 from dyrac.loop.trace import TraceSummary
 from dyrac.telemetry.offload import start_offload
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
-from dyrac.telemetry.sinks import sinks_from
+from dyrac.telemetry.sinks import recording_name, sinks_from
 
-from ..harness.config import load_config
 from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
-from .common import UsageError, add_bus, add_run_options, check_duration, overrides
+from .common import (UsageError, add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
+                     need_rerun_if_asked)
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import open_trace, report_run
@@ -25,7 +25,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "on a CAN bus: the bench's real devices, or simulated nodes "
                                    "started with `dyrac sim-ecu` on the same channel. SIGINT/SIGTERM "
                                    "halt the loop into its safe state; its files stay whole.")
-    add_bus(p, required=True)
+    add_bus(p)
     add_run_options(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime (default): wall-clock deadlines; lockstep: every node steps "
@@ -49,9 +49,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
-    if not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
-    over = overrides(args)
+    need_rerun_if_asked(args)
+    over: dict = {}
     if args.rt_priority is not None:
         if not 0 <= args.rt_priority <= 99:
             raise UsageError(f"--rt-priority must be 0..99, got {args.rt_priority}")
@@ -62,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         over["realtime.lock_memory"] = True
     if args.no_gc_freeze:
         over["realtime.freeze_gc"] = False
-    cfg = load_config(args.config, over)
+    cfg = load_bus_settings(args, over)
     check_run_outputs(args, cfg)
     rt = settings_from(cfg)
     realtime = args.clock == "realtime"
@@ -73,9 +72,11 @@ def run(args: argparse.Namespace) -> int:
     extra: dict = {}
     with stop_on_signals() as stop:
         off = None
-        tele = None if offloaded else run_telemetry(args, realtime=realtime)
+        tele = None if offloaded else run_telemetry(args, realtime=realtime, name=recording_name(
+            "run", f"mode {cfg['impedance']['mode']}", f"{cfg['bus']['interface']} {cfg['bus']['channel']}",
+            args.clock))
         try:
-            with BusRig(cfg, realtime=realtime, log=None if offloaded else args.log,
+            with BusRig(cfg, realtime=realtime, log=None if offloaded else log_spec(args),
                         faults=args.fault) as rig:
                 # the consumer process starts before the real-time settings: it must not inherit them
                 off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,

@@ -7,10 +7,11 @@ import argparse
 from dyrac.loop.trace import TraceSummary
 from dyrac.sim_ecu.operators import PROFILES
 from dyrac.telemetry.options import add_telemetry_options, run_telemetry
+from dyrac.telemetry.sinks import recording_name
 
 from ..harness.config import load_config
 from ..harness.rig import SimRig
-from .common import add_run_options, check_duration, overrides
+from .common import add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import open_trace, report_run
@@ -23,7 +24,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "SIGINT/SIGTERM halt the run; its files stay whole.")
     add_run_options(p)
     p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
-    p.add_argument("--interface", choices=("inproc", "virtual"),
+    p.add_argument("-i", "--interface", choices=("inproc", "virtual"),
                    help="in-process bus: the project's inproc (default) or python-can's virtual")
     add_telemetry_options(p)
     p.set_defaults(run=run)
@@ -31,16 +32,20 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
+    need_rerun_if_asked(args)
     cfg = load_config(args.config, overrides(args))
     check_run_outputs(args, cfg)
     rows = TraceSummary()
     result = None
     with stop_on_signals() as stop:
-        tele = run_telemetry(args, realtime=False)
+        tele = run_telemetry(args, realtime=False, name=recording_name(
+            "sim", f"mode {cfg['impedance']['mode']}", f"operator {cfg['operator']['profile']}",
+            f"wall {cfg['environment']['wall_position']:g} rad" if cfg["environment"]["wall_enabled"]
+            else None, "lockstep"))
         try:
             if tele is not None:
                 tele.show_sim_task(cfg)
-            with SimRig(cfg, log=args.log, faults=args.fault) as rig:
+            with SimRig(cfg, log=log_spec(args), faults=args.fault) as rig:
                 trace = open_trace(args.trace)
                 try:
                     listeners = [rows] + ([tele.listener] if tele is not None else [])

@@ -11,7 +11,8 @@ from dyrac.loop.impedance import MODES
 
 from ..harness.config import load_config
 from ..harness.parts import protocol_from
-from .common import UsageError, add_config, print_json
+from ..harness.progress import ProgressLine
+from .common import UsageError, add_config, need, print_json
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_path, check_outputs
 
@@ -43,12 +44,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="frequency resolution of the estimate (default 0.05)")
     p.add_argument("--interface", choices=("inproc", "virtual"), default="inproc",
                    help="in-process bus carrying the frames (default inproc)")
+    p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     add_force(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    need("matplotlib", "dyrac sysid (its Bode figure)")
     from dyrac.sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
     from dyrac.sysid.plot import write_csv, write_png
 
@@ -78,16 +81,28 @@ def run(args: argparse.Namespace) -> int:
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
                       tail=args.tail, resolution=args.resolution)
     results = []
+    bar = None if args.quiet else ProgressLine("dyrac sysid", base.duration * len(modes))
     with stop_on_signals(raise_=True) as stop:
         try:
-            for mode in modes:
+            for i, mode in enumerate(modes):
                 ex = replace(base, amplitude=args.amplitude or DEFAULT_AMPLITUDE[mode])
                 print(f"dyrac sysid: mode {mode}: {ex.sweep_time + ex.tail:g} s of bench time",
                       file=sys.stderr, flush=True)
+                before = i * base.duration
+
+                def progress(t: float, mode: str = mode, before: float = before) -> None:
+                    if bar is not None:
+                        bar.update(before + t, f"mode {mode}")
+
                 try:
-                    results.append(identify(mode, ex, cfg=cfg, interface=args.interface))
+                    results.append(identify(mode, ex, cfg=cfg, interface=args.interface,
+                                            progress=progress))
                 except SysidError as exc:
                     raise UsageError(str(exc)) from None
+                if bar is not None:
+                    bar.done = before + ex.duration
+            if bar is not None:
+                bar.finish(f"modes {' '.join(modes)}")
         except KeyboardInterrupt:
             pass  # nothing half-written: the files are written once every mode is in
     if stop.is_set():

@@ -105,7 +105,7 @@ def test_sim_interrupted_keeps_trace_log_and_recording_whole(tmp_path, sig):
     assert Recording(rrd).rows(paths.trace_path("handle_pos")) == cycles
 
 
-@pytest.mark.parametrize("ext", [".asc", ".log", ".csv"])
+@pytest.mark.parametrize("ext", [".asc", ".log", ".log.gz", ".asc.gz"])
 def test_sim_interrupted_frame_log_reads_back_in_every_text_format(tmp_path, ext):
     trace, log = tmp_path / "t.csv", tmp_path / f"f{ext}"
     code, summary, _ = interrupt(DYRAC + ["sim", "--duration", "600", "--trace", str(trace),

@@ -304,7 +304,7 @@ class Suite:
                 # ask half-way between two heartbeats, so a heartbeat cannot stand in for it
                 t.wait_for(lambda: t.k % every == every // 2 - 1 and not t._requests, 3 * every)
                 k = self.request(command)
-                n = t.wait_for(lambda: any(c >= k and s == new for c, _, s, _ in t.status_log), every)
+                n = t.wait_for(lambda: any(c >= k and s == new for c, _, s, _ in t.status_log), every)  # noqa: B023 (called at once)
                 if n is None:
                     return False, f"> {every} periods", f"no status with {new.name} after {command.name}"
                 first = min(c for c, _, s, _ in t.status_log if c >= k and s == new)

@@ -12,7 +12,7 @@ the same trials, in any process, in any order.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from dyrac.dbc import Protocol
 from dyrac.harness.parts import protocol_from

@@ -491,7 +491,7 @@ def read_trials(path: str | Path,
                     raise bad(line, f"{len(cells)} cells, the header has {len(header)}")
                 d: dict[str, Any] = {}
                 for k, v in zip(header, cells):
-                    d[k] = _cell(k, v, lambda what: bad(line, what))
+                    d[k] = _cell(k, v, lambda what: bad(line, what))  # noqa: B023 (called at once)
                 for k in ("phase", "task", "mode"):
                     allowed = {"phase": PHASES, "task": TASKS, "mode": MODES}[k]
                     if d[k] not in allowed:

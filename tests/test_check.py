@@ -64,7 +64,6 @@ def test_check_reports_ready_nodes_cycle_and_identity(served, capsys):
 
 def test_check_not_ready_reasons_one_per_line(served, tmp_path, protocol, capsys):
     ch = channel("chk")
-    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
     node_cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
                                   "bus.dbc": str(other_dbc(tmp_path, protocol))})
     served(node_cfg)

@@ -68,7 +68,7 @@ CASES = [("H", "step", "1.0"), ("L", "reach", "1.0"), ("A", "strike", "1.5")]  #
 
 
 @pytest.mark.parametrize("mode,operator,seconds", CASES)
-def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator,
+def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator,  # noqa: F811 (a fixture)
                                                                seconds):
     c_node("--sync-timeout", "5")
     nodes("--node", "handle", "--operator", operator, "--sync-timeout", "5")
@@ -178,7 +178,7 @@ def test_conformance_fails_a_c_node_with_a_slow_watchdog(tmp_path, c_node):
     assert any(line.startswith("FAIL  watchdog: FAULT within") for line in failed), failed
 
 
-def test_check_reports_the_c_nodes_identity(tmp_path, c_node, nodes):
+def test_check_reports_the_c_nodes_identity(tmp_path, c_node, nodes):  # noqa: F811 (a fixture)
     c_node()
     nodes("--node", "handle")
     out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],

@@ -19,7 +19,7 @@ import can
 import pytest
 
 from dyrac.hal.bus import BusConfig, BusError
-from dyrac.hal.log import (FORMATS, CandumpWriter, FrameRecorder, candump_line, check_log_path,
+from dyrac.hal.log import (FORMATS, FrameRecorder, candump_line, check_log_path,
                            mf4_available, open_writer, read_log)
 from dyrac.harness.config import load_config
 from dyrac.harness.rig import SimRig

@@ -103,7 +103,7 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
             ctype = f"{'int' if sig.is_signed else 'uint'}{sig.length}_t"
             lo, hi = _num(info.minimum), _num(info.maximum)
             c.append(f"    v = phys[{i}];")
-            c.append(f"    if (v != v) {{ return DYRAC_FRAME_ENAN; }}")
+            c.append("    if (v != v) { return DYRAC_FRAME_ENAN; }")
             c.append(f"    v = (v < {lo}) ? {lo} : ((v > {hi}) ? {hi} : v);")
             if info.scale == 1 and info.offset == 0:
                 expr = "rint(v)"

@@ -198,6 +198,12 @@ def quantize(info: SignalInfo, value: Any) -> Any:
         if offset == 0:
             return np.round(v / scale) * scale
         return np.round((v - offset) / scale) * scale + offset
+    return quantize_scalar(lo, hi, scale, offset, value)
+
+
+def quantize_scalar(lo: float, hi: float, scale: float, offset: float, value: float) -> float:
+    """:func:`quantize` of a float with the signal's range and scale given as numbers (the
+    form the compiled batch kernel compiles)."""
     v = lo if value < lo else (hi if value > hi else value)
     if offset == 0:
         return round(v / scale) * scale

@@ -85,18 +85,35 @@ class TeleopController:
     def update(self, s: ControllerState, m: Measurements, t: float,
                dt: float) -> tuple[ControllerState, Commands]:
         p = self.p
-        motor_vel = (m.motor_pos - s.motor_pos_prev) / dt
-        if self._lowpass:
-            last_dt, alpha = self._alpha_dt
-            if dt != last_dt:
-                alpha = 1.0 - math.exp(-self._wc * dt)
-                self._alpha_dt = (dt, alpha)
-            vm = s.handle_vel_f + alpha * (m.handle_vel - s.handle_vel_f)
-            vs = s.motor_vel_f + alpha * (motor_vel - s.motor_vel_f)
-        else:
-            vm, vs = m.handle_vel, motor_vel
-        torque = (p.cm_kp * (vs - vm) + p.cm_ki * (m.motor_pos - m.handle_pos)
-                  - p.c2 * m.spring_torque)
+        alpha = self.alpha(dt)
+        vm, vs, torque, q_set = teleop_step(s.handle_vel_f, s.motor_vel_f, s.motor_pos_prev,
+                                            m.handle_pos, m.handle_vel, m.motor_pos, m.spring_torque,
+                                            dt, self._lowpass, alpha, p.cm_kp, p.cm_ki, p.c1, p.c2)
         law_state, k, b = self.law.update(s.law, vm, dt)
-        return (ControllerState(vm, vs, m.motor_pos, law_state),
-                Commands(torque, p.c1 * m.handle_pos, k, b))
+        return (ControllerState(vm, vs, m.motor_pos, law_state), Commands(torque, q_set, k, b))
+
+    def alpha(self, dt: float) -> float:
+        """The velocity filter's gain for a cycle of ``dt`` (0 without the filter)."""
+        if not self._lowpass:
+            return 0.0
+        last_dt, alpha = self._alpha_dt
+        if dt != last_dt:
+            alpha = 1.0 - math.exp(-self._wc * dt)
+            self._alpha_dt = (dt, alpha)
+        return alpha
+
+
+def teleop_step(handle_vel_f: Any, motor_vel_f: Any, motor_pos_prev: Any, handle_pos: Any,
+                handle_vel: Any, motor_pos: Any, spring_torque: Any, dt: float, lowpass: bool,
+                alpha: float, cm_kp: float, cm_ki: float, c1: float,
+                c2: float) -> tuple[Any, Any, Any, Any]:
+    """The controller's arithmetic, written once: (filtered v_m, filtered v_s, handle torque,
+    joint set point). Floats or arrays alike; the compiled batch kernel compiles it too."""
+    motor_vel = (motor_pos - motor_pos_prev) / dt
+    if lowpass:
+        vm = handle_vel_f + alpha * (handle_vel - handle_vel_f)
+        vs = motor_vel_f + alpha * (motor_vel - motor_vel_f)
+    else:
+        vm, vs = handle_vel, motor_vel
+    torque = cm_kp * (vs - vm) + cm_ki * (motor_pos - handle_pos) - c2 * spring_torque
+    return vm, vs, torque, c1 * handle_pos

@@ -142,11 +142,8 @@ class ExponentialLaw(Law):
     def shape(self, speed: Any) -> tuple[Any, Any]:
         """k and b at speed ``speed`` >= 0 (rad/s), float or array."""
         p, o = self.p, ops_for(speed)
-        e = o.exp(-self._rate * (speed - p.v_min))
-        k = o.minimum(p.k_max, (p.k_max - p.k_min) * e + p.k_min)
-        d = (p.d_max - p.d_min) * e + p.d_min
-        b = o.minimum(2.0 * d * o.sqrt(k * p.inertia), p.b_max)
-        return k, b
+        return exponential_shape(o.exp, o.sqrt, o.minimum, speed, p.k_min, p.k_max, p.d_min, p.d_max,
+                                 self._rate, p.v_min, p.inertia, p.b_max)
 
     def adaptive(self, speed: float) -> tuple[float, float]:
         """The law at handle speed ``speed`` >= 0 (rad/s)."""
@@ -182,12 +179,33 @@ class PeakHoldLaw(ExponentialLaw):
             f = math.exp(-dt / self.p.hold_decay)
             self._dt_f = (dt, f)
         o = ops_for(velocity)
-        held = o.maximum(o.abs(velocity), state * f)
+        held = peak_hold_speed(o.maximum, o.abs, state, velocity, f)
         k, b = self.shape(held)
         return held, k, b
 
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "hold_decay": self.p.hold_decay}
+
+
+# -- the formulas, written once ------------------------------------------------------------
+# The operations come in as arguments (``ops_for``'s math or numpy, or the compiled batch
+# kernel's own, :mod:`dyrac.experiment.batch_kernel`), so one text of each formula serves
+# every path.
+
+def exponential_shape(exp: Any, sqrt: Any, minimum: Any, speed: Any, k_min: float, k_max: float,
+                      d_min: float, d_max: float, rate: float, v_min: float, inertia: float,
+                      b_max: float) -> tuple[Any, Any]:
+    """The paper's law at speed ``speed``: (k, b); ``rate`` = a / (v_max - v_min)."""
+    e = exp(-rate * (speed - v_min))
+    k = minimum(k_max, (k_max - k_min) * e + k_min)
+    d = (d_max - d_min) * e + d_min
+    b = minimum(2.0 * d * sqrt(k * inertia), b_max)
+    return k, b
+
+
+def peak_hold_speed(maximum: Any, absolute: Any, held: Any, velocity: Any, decay: float) -> Any:
+    """``peak_hold``'s held speed after one cycle: max(|v|, held * exp(-dt / hold_decay))."""
+    return maximum(absolute(velocity), held * decay)
 
 
 def make_law(mode: str, params: ImpedanceParams = ImpedanceParams(),

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,6 +52,21 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
 
+def _clamp_array(x: np.ndarray, lo: Any, hi: Any) -> np.ndarray:
+    # as _clamp: lo if x < lo else (hi if x > hi else x), elementwise (equal for finite x)
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def limit_commands(clamp: Any, tau: Any, q: Any, k: Any, b: Any, last_joint: Any, max_step: float,
+                   joint_min: float, joint_max: float, handle_torque: float, k_min: Any, k_max: Any,
+                   b_max: Any) -> tuple[Any, Any, Any, Any]:
+    """The clamps, written once, in their order: (torque, joint set point, k, b). ``clamp`` is
+    the operation (floats, arrays, or the compiled batch kernel's)."""
+    q2 = clamp(clamp(q, joint_min, joint_max), last_joint - max_step, last_joint + max_step)
+    return (clamp(tau, -handle_torque, handle_torque), q2, clamp(k, k_min, k_max),
+            clamp(b, 0.0, b_max))
+
+
 class CommandLimiter:
     """Applies :class:`Limits`; ``apply`` returns limited commands, or None if any was not finite."""
 
@@ -71,11 +87,10 @@ class CommandLimiter:
         if not (math.isfinite(tau) and math.isfinite(q) and math.isfinite(k) and math.isfinite(b)):
             return None
         lim = self.limits
-        last = self.last_joint
-        q2 = _clamp(_clamp(q, lim.joint_min, lim.joint_max), last - self.max_step, last + self.max_step)
-        out = Commands(_clamp(tau, -lim.handle_torque, lim.handle_torque), q2,
-                       _clamp(k, lim.k_min, lim.k_max), _clamp(b, 0.0, lim.b_max))
-        self.last_joint = q2
+        out = Commands(*limit_commands(_clamp, tau, q, k, b, self.last_joint, self.max_step,
+                                       lim.joint_min, lim.joint_max, lim.handle_torque,
+                                       lim.k_min, lim.k_max, lim.b_max))
+        self.last_joint = out.joint_pos_set
         if out != cmd:
             self.limited += 1
         return out
@@ -115,9 +130,7 @@ class BatchLimiter:
         lim = self.limits
         finite = np.isfinite(tau) & np.isfinite(q) & np.isfinite(k) & np.isfinite(b)
         last = self.last_joint
-        mn, mx = np.minimum, np.maximum  # clamps as _clamp: lo if x < lo else (hi if x > hi else x)
-        q2 = mn(mx(mn(mx(q, lim.joint_min), lim.joint_max), last - self.max_step), last + self.max_step)
-        out = (mn(mx(tau, -lim.handle_torque), lim.handle_torque), q2,
-               mn(mx(k, self.k_lo), self.k_hi), mn(mx(b, 0.0), self.b_hi))
-        self.last_joint = np.where(finite, q2, last)
+        out = limit_commands(_clamp_array, tau, q, k, b, last, self.max_step, lim.joint_min,
+                             lim.joint_max, lim.handle_torque, self.k_lo, self.k_hi, self.b_hi)
+        self.last_joint = np.where(finite, out[1], last)
         return (*out, finite)

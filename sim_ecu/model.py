@@ -143,11 +143,17 @@ class TravelMotor(Butterworth2):
 
 def travel_step(p: tuple[float, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
     """One step of a :class:`TravelMotor` with coefficients ``p``: floats or arrays alike."""
-    y1, yd1 = butterworth_step(p, y, yd, u)
-    if isinstance(y1, np.ndarray):
+    if isinstance(y, np.ndarray) or isinstance(u, np.ndarray):
+        y1, yd1 = butterworth_step(p, y, yd, u)
         hi, lo = y1 > 1.0, y1 < 0.0
         yd1 = np.where(hi, np.where(yd1 < 0.0, yd1, 0.0), np.where(lo, np.where(yd1 > 0.0, yd1, 0.0), yd1))
         return np.where(hi, 1.0, np.where(lo, 0.0, y1)), yd1
+    return travel_step_scalar(p, y, yd, u)
+
+
+def travel_step_scalar(p: tuple[float, ...], y: float, yd: float, u: float) -> tuple[float, float]:
+    """:func:`travel_step` on floats (the form the compiled batch kernel compiles)."""
+    y1, yd1 = butterworth_step(p, y, yd, u)
     if y1 > 1.0:
         y1, yd1 = 1.0, (yd1 if yd1 < 0.0 else 0.0)
     elif y1 < 0.0:
@@ -179,11 +185,18 @@ def mechanism_setpoints(k_set: Any, b_set: Any, k_min: float, k_max: float,
     A set point outside [k_min, k_max] or [0, b_max] (or NaN) asks for the
     nearest end of the travel (NaN: the soft end).
     """
-    lo = math.sqrt(k_min)
     if isinstance(k_set, np.ndarray):  # the same, elementwise (the batch simulator)
+        lo = math.sqrt(k_min)
         k = np.where(~(k_set > k_min), k_min, np.where(k_set > k_max, k_max, k_set))
         b = np.where(~(b_set > 0.0), 0.0, np.where(b_set > b_max, b_max, b_set))
         return (np.sqrt(k) - lo) / (math.sqrt(k_max) - lo), b / b_max
+    return mechanism_setpoints_scalar(k_set, b_set, k_min, k_max, b_max)
+
+
+def mechanism_setpoints_scalar(k_set: float, b_set: float, k_min: float, k_max: float,
+                               b_max: float) -> tuple[float, float]:
+    """:func:`mechanism_setpoints` on floats (the form the compiled batch kernel compiles)."""
+    lo = math.sqrt(k_min)
     k = k_min if not k_set > k_min else (k_max if k_set > k_max else k_set)
     b = 0.0 if not b_set > 0.0 else (b_max if b_set > b_max else b_set)
     return (math.sqrt(k) - lo) / (math.sqrt(k_max) - lo), b / b_max

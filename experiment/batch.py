@@ -13,6 +13,14 @@ trials are those of the bus path (``tests/test_batch.py`` compares them).
 The lane ends with the cycle in which the block's script ended; the bus
 path sends twenty more halt cycles, which are traced there but belong to no
 trial.
+
+Two engines run the lanes, with the same results (``tests/test_batch.py``):
+
+* ``compiled`` (the default): :mod:`dyrac.experiment.batch_kernel`, every
+  lane's cycles in compiled code, the task and participant objects called
+  only in the cycles where they decide something;
+* ``numpy``: :class:`~dyrac.harness.batch.BatchBench`, the objects' hooks
+  every cycle (used where numba is not installed).
 """
 
 from __future__ import annotations
@@ -31,6 +39,14 @@ from .task import BlockTask, TrialRecord
 
 #: lanes per batch: wide enough that the per-cycle array work is small per lane
 DEFAULT_WIDTH = 64
+ENGINES = ("compiled", "numpy")
+
+
+def default_engine() -> str:
+    """``compiled`` where numba is installed, else ``numpy``."""
+    import importlib.util
+
+    return "compiled" if importlib.util.find_spec("numba") is not None else "numpy"
 
 
 @dataclass
@@ -80,12 +96,16 @@ def _lane(cfg: dict[str, Any], protocol: StudyProtocol, job: BlockJob, period: f
 
 def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[BlockJob],
                width: int = DEFAULT_WIDTH, record_trace: bool = True,
-               on_done: Callable[[BlockRun], None] | None = None) -> list[BlockRun]:
+               on_done: Callable[[BlockRun], None] | None = None,
+               engine: str | None = None) -> list[BlockRun]:
     """Run every block of ``jobs``, ``width`` at a time; results in the order they end.
 
     Raises :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose
     script did not end (as :func:`~dyrac.experiment.simulate.run_block`).
     """
+    if _engine(engine) == "compiled":
+        it = iter(jobs)
+        return _compiled(cfg, protocol, lambda: next(it, None), None, width, record_trace, on_done)
     dbc = cached_protocol(cfg)
     period = dbc.SYNC.cycle_time_s
     bench = BatchBench(cfg, width, dbc)
@@ -109,15 +129,34 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
 
 def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[BlockJob]],
                width: int = DEFAULT_WIDTH, record_trace: bool = True,
-               on_done: Callable[[BlockRun], None] | None = None) -> list[BlockRun]:
+               on_done: Callable[[BlockRun], None] | None = None,
+               engine: str | None = None) -> list[BlockRun]:
     """Run chains of blocks: the blocks of a chain one after the other (a participant's, who
     learns from block to block), the chains side by side, up to ``width`` at once."""
     from collections import deque
 
+    width = max(1, min(width, len(chains)))
+    ready = deque((c, 0) for c in range(len(chains)))
+    if _engine(engine) == "compiled":
+        def next_job() -> BlockJob | None:
+            while ready:
+                c, pos = ready.popleft()
+                if pos < len(chains[c]):
+                    job = chains[c][pos]
+                    job_chain[id(job)] = (c, pos)
+                    return job
+            return None
+
+        job_chain: dict[int, tuple[int, int]] = {}
+
+        def after(job: BlockJob) -> None:
+            c, pos = job_chain.pop(id(job))
+            ready.append((c, pos + 1))
+
+        return _compiled(cfg, protocol, next_job, after, width, record_trace, on_done)
     dbc = cached_protocol(cfg)
     period = dbc.SYNC.cycle_time_s
-    bench = BatchBench(cfg, max(1, min(width, len(chains))), dbc)
-    ready = deque((c, 0) for c in range(len(chains)))
+    bench = BatchBench(cfg, width, dbc)
     where: dict[int, tuple[int, int]] = {}
     out: list[BlockRun] = []
 
@@ -146,11 +185,42 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
 
 
 def _finished(job: BlockJob, task: BlockTask, res: LaneResult) -> BlockRun:
+    return _block_run(job, task, res.failed, res.sim_time_s, res.lane.trace)
+
+
+def _block_run(job: BlockJob, task: BlockTask, failed: str | None, sim_time_s: float,
+               trace: Trace | None) -> BlockRun:
     key = job.spec.key
     if task.error is not None:
         raise BlockFailed(f"{key}: {type(task.error).__name__}: {task.error}") from task.error
-    if res.failed:
-        raise BlockFailed(f"{key}: the loop stopped: {res.failed}")
+    if failed:
+        raise BlockFailed(f"{key}: the loop stopped: {failed}")
     if not task.done():
-        raise BlockFailed(f"{key}: the block did not finish in {res.sim_time_s:g} s")
-    return BlockRun(job, task.records, res.sim_time_s, res.lane.trace)
+        raise BlockFailed(f"{key}: the block did not finish in {sim_time_s:g} s")
+    return BlockRun(job, task.records, sim_time_s, trace)
+
+
+def _engine(engine: str | None) -> str:
+    engine = engine or default_engine()
+    if engine not in ENGINES:
+        raise ValueError(f"unknown batch engine {engine!r} (choose from {', '.join(ENGINES)})")
+    return engine
+
+
+def _compiled(cfg: dict[str, Any], protocol: StudyProtocol, next_job: Callable[[], BlockJob | None],
+              after: Callable[[BlockJob], None] | None, width: int, record_trace: bool,
+              on_done: Callable[[BlockRun], None] | None) -> list[BlockRun]:
+    from .batch_compiled import CompiledBatch
+
+    out: list[BlockRun] = []
+
+    def done(job: BlockJob, task: BlockTask, failed: str | None, sim: float, trace: Trace | None) -> None:
+        run = _block_run(job, task, failed, sim, trace)
+        out.append(run)
+        if on_done is not None:
+            on_done(run)
+        if after is not None:
+            after(job)
+
+    CompiledBatch(cfg, protocol, width, record_trace).run(next_job, done)
+    return out

@@ -117,14 +117,18 @@ class PrecisionMeasure:
             if self._t_in is None:
                 self._t_in, self._itae_in = t, self._itae
             elif t - self._t_in >= self.hold - 1e-9:
-                self.result = PrecisionResult(
-                    onset=self.t_onset - self.t_jump, settled=True,
-                    travel_time=self._t_in - self.t_onset, itae=self._itae_in,
-                    travel_time_bound=None, itae_bound=None)
+                self.result = self.settled_result()
                 return True
         else:
             self._t_in = None
         return False
+
+    def settled_result(self) -> PrecisionResult:
+        """The result once the tool has held in the band (the in-band run began at ``_t_in``)."""
+        assert self.t_onset is not None and self._t_in is not None
+        return PrecisionResult(onset=self.t_onset - self.t_jump, settled=True,
+                               travel_time=self._t_in - self.t_onset, itae=self._itae_in,
+                               travel_time_bound=None, itae_bound=None)
 
     def finish(self) -> PrecisionResult:
         """The result at the trial's end (the next jump), settled or not."""

@@ -140,33 +140,23 @@ class BatchBench:
         self.cfg = cfg
         self.width = n = width
         self.protocol = p = protocol or cached_protocol(cfg)
-        self.period = period = p.SYNC.cycle_time_s
-        a, h = cfg["actuator"], cfg["handle"]
-        self.params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
-                                     stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
-                                     stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
-                                     damping_max=a["damping_max"],
-                                     wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
-                                     contact_substeps=a["contact_substeps"])
-        self.safe_k, self.safe_b = a["safe_stiffness"], a["safe_damping"]
-        self.handle_inertia, self.torque_limit = h["inertia"], h["torque_limit"]
-        self.limits = limiter_from(cfg, period).limits
-        self.controller: TeleopController = make_controller(cfg)
+        su = self.setup = bench_setup(cfg, p)
+        self.period = period = su.period
+        self.params = su.params
+        self.safe_k, self.safe_b = su.safe_k, su.safe_b
+        self.handle_inertia, self.torque_limit = su.handle_inertia, su.torque_limit
+        self.limits = su.limits
+        self.controller: TeleopController = su.controller
         self.laws = LaneLaws(n)
         self.controller.law = self.laws  # the controller's law is every lane's own
-        # the signals each value crosses the bus in
-        js, ss, hs = p.JOINT_STATE.signals, p.STIFF_STATE.signals, p.HANDLE_STATE.signals
-        self.q_motor, self.q_tool, self.q_tool_v, self.q_spring = js[0], js[1], js[2], js[3]
-        self.q_k, self.q_b = ss[0], ss[1]
-        self.q_hpos, self.q_hvel, self.q_htorque = hs[0], hs[1], hs[2]
-        self.q_pos_set = p.JOINT_CMD.signals[0]
-        self.q_k_set, self.q_b_set = p.STIFF_CMD.signals[0], p.STIFF_CMD.signals[1]
-        self.q_torque_cmd = p.HANDLE_CMD.signals[0]
-        self.q_wall = p.ENV_CFG.signals[0]
-        # start-up: requests one per NODE_CTRL interval (BenchMaster.write)
-        gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or period) / period - 1e-9))
-        self.enable_sync = gap + 1  #: SYNC on which the nodes enter ENABLED
-        self.first_applied = gap + 2  #: first SYNC at which the nodes apply commands
+        q = su.signals
+        self.q_motor, self.q_tool, self.q_tool_v, self.q_spring = q["motor"], q["tool"], q["tool_v"], q["spring"]
+        self.q_k, self.q_b = q["k"], q["b"]
+        self.q_hpos, self.q_hvel, self.q_htorque = q["handle_pos"], q["handle_vel"], q["handle_torque"]
+        self.q_pos_set, self.q_k_set, self.q_b_set = q["pos_set"], q["k_set"], q["b_set"]
+        self.q_torque_cmd, self.q_wall = q["torque_cmd"], q["wall"]
+        self.enable_sync = su.enable_sync  #: SYNC on which the nodes enter ENABLED
+        self.first_applied = su.first_applied  #: first SYNC at which the nodes apply commands
         self.actuator = ActuatorBatch(self.params, period, n)
         z = np.zeros(n)
         self.hx, self.hv, self.htau = z.copy(), z.copy(), z.copy()
@@ -359,6 +349,46 @@ class BatchBench:
                 done.append(slot)
         for slot in done:
             self._env_pending.discard(slot)
+
+
+@dataclass
+class BenchSetup:
+    """What a batch of the simulated bench takes from the configuration and the DBC."""
+
+    period: float  #: s, the SYNC period
+    params: ActuatorParams
+    safe_k: float  #: the actuator's impedance before the loop's commands apply
+    safe_b: float
+    handle_inertia: float
+    torque_limit: float  #: N m, the handle motor's saturation
+    limits: Limits  #: the loop's command limits
+    controller: TeleopController  #: a controller with the configured gains (its law: the config's)
+    signals: dict[str, Any]  #: name -> the DBC signal a value crosses the bus in
+    enable_sync: int  #: SYNC on which the nodes enter ENABLED
+    first_applied: int  #: first SYNC at which the nodes apply the loop's commands
+
+
+def bench_setup(cfg: dict[str, Any], p: Protocol) -> BenchSetup:
+    """The :class:`BenchSetup` of ``cfg`` with the compiled DBC ``p``."""
+    period = p.SYNC.cycle_time_s
+    a, h = cfg["actuator"], cfg["handle"]
+    params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
+                            stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                            stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
+                            damping_max=a["damping_max"],
+                            wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
+                            contact_substeps=a["contact_substeps"])
+    js, ss, hs = p.JOINT_STATE.signals, p.STIFF_STATE.signals, p.HANDLE_STATE.signals
+    signals = {"motor": js[0], "tool": js[1], "tool_v": js[2], "spring": js[3], "k": ss[0], "b": ss[1],
+               "handle_pos": hs[0], "handle_vel": hs[1], "handle_torque": hs[2],
+               "pos_set": p.JOINT_CMD.signals[0], "k_set": p.STIFF_CMD.signals[0],
+               "b_set": p.STIFF_CMD.signals[1], "torque_cmd": p.HANDLE_CMD.signals[0],
+               "wall": p.ENV_CFG.signals[0]}
+    # start-up: requests one per NODE_CTRL interval (BenchMaster.write)
+    gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or period) / period - 1e-9))
+    return BenchSetup(period, params, a["safe_stiffness"], a["safe_damping"], h["inertia"],
+                      h["torque_limit"], limiter_from(cfg, period).limits, make_controller(cfg),
+                      signals, gap + 1, gap + 2)
 
 
 class LaneLaws(Law):

@@ -64,6 +64,18 @@ class Trace(LoopListener):
         self._i = 0
         self.rows = 0
 
+    @classmethod
+    def from_array(cls, rows: np.ndarray, columns: tuple[str, ...] = COLUMNS) -> "Trace":
+        """A trace holding ``rows`` (rows, columns), as if they had been appended one by one."""
+        if rows.ndim != 2 or rows.shape[1] != len(columns):
+            raise ValueError(f"need a (rows, {len(columns)}) array, got shape {rows.shape}")
+        t = cls(columns)
+        if len(rows):
+            t._chunks = [np.array(rows, dtype=float)]
+            t._cur = t._chunks[0]
+            t._i = t.rows = len(rows)
+        return t
+
     def append(self, row: tuple[float, ...]) -> None:
         if self._i == len(self._cur):
             self._cur = np.empty((CHUNK, len(self.columns)))

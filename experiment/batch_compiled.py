@@ -1,0 +1,331 @@
+"""Blocks of the study on the compiled batch kernel (:mod:`dyrac.experiment.batch_kernel`).
+
+:class:`CompiledBatch` keeps ``width`` lanes, each one block: the block's
+:class:`~dyrac.experiment.task.BlockTask` and
+:class:`~dyrac.experiment.operators.SyntheticOperator`, built exactly as
+:func:`dyrac.experiment.batch.run_blocks` builds them for the numpy batch,
+and the lane's row of the kernel's state. The kernel runs the cycles; in a
+cycle it flags, this module copies the kernel's share of the objects' state
+into them (the dwell timer, the measure's running sums, the cursor, the
+sub-movements), calls the task's ``on_cycle`` with the cycle's row (the
+participant's ``observe`` and ``on_event`` run from there, random draws and
+learning included) and copies their state back. The objects decide; the
+kernel only repeats what they do in the cycles where nothing is decided.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any, Callable
+
+import numpy as np
+
+from dyrac.dbc.codec import quantize
+from dyrac.harness.batch import bench_setup, cached_protocol
+from dyrac.harness.parts import law_from, limiter_from
+from dyrac.loop.impedance import ExponentialLaw, FixedLaw, Law, PeakHoldLaw
+from dyrac.loop.row import CycleRow
+from dyrac.loop.trace import Trace
+from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
+
+from . import batch_kernel as K
+from .measures import PrecisionResult
+from .operators import SyntheticOperator, trial_rng
+from .study_protocol import PHASES, StudyProtocol
+from .task import ZERO_TOLERANCE, BlockTask
+
+F, G = K.F_, K.G_
+NAN = math.nan
+CHUNK = 8192  #: trace rows a lane's buffer holds before they are moved out
+SEGMENTS = 16  #: sub-movements a lane holds at first (grown when a participant plans more)
+DELAY = 256  #: cursor samples a lane's delay line holds at first (grown for longer delays)
+
+Done = Callable[[Any, BlockTask, "str | None", float, "Trace | None"], None]
+
+
+def _nan(v: float | None) -> float:
+    return NAN if v is None else v
+
+
+def _none(v: float) -> float | None:
+    return None if math.isnan(v) else v
+
+
+class CompiledBatch:
+    """``width`` lanes of study blocks on the compiled kernel, from one configuration."""
+
+    def __init__(self, cfg: dict[str, Any], protocol: StudyProtocol, width: int,
+                 record_trace: bool = True) -> None:
+        if width < 1:
+            raise ValueError("batch width must be at least 1")
+        self.cfg, self.protocol, self.width = cfg, protocol, width
+        self.record_trace = record_trace
+        self.dbc = dbc = cached_protocol(cfg)
+        su = self.setup = bench_setup(cfg, dbc)
+        self.period = period = su.period
+        a = su.params
+        self._sub = a.contact_substeps
+        self._range = (a.stiffness_min, a.stiffness_max, a.damping_max)
+        ctl = su.controller
+        lim = su.limits
+        self._lim = lim
+        g = np.zeros(K.NG)
+        jc = butterworth_coefficients(a.joint_cutoff_hz, period)
+        jf = butterworth_coefficients(a.joint_cutoff_hz, period / a.contact_substeps)
+        vals = {"PERIOD": period, "ENABLE": su.enable_sync, "FIRST": su.first_applied,
+                "SAFEK": su.safe_k, "SAFEB": su.safe_b, "HJ": su.handle_inertia, "HTLIM": su.torque_limit,
+                "KP": ctl.p.cm_kp, "KI": ctl.p.cm_ki, "C1": ctl.p.c1, "C2": ctl.p.c2,
+                "LOWPASS": float(ctl.p.velocity_filter == "lowpass"), "ALPHA": ctl.alpha(period),
+                "JMIN": lim.joint_min, "JMAX": lim.joint_max, "MAXSTEP": lim.joint_slew_rate * period,
+                "HT": lim.handle_torque, "M": a.inertia, "KW": a.wall_stiffness, "BW": a.wall_damping,
+                "MKMIN": a.stiffness_min, "MKMAX": a.stiffness_max, "MBMAX": a.damping_max,
+                "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
+                "HF": period / a.contact_substeps, "ZT": ZERO_TOLERANCE}
+        from .operators import MAX_WAIT, STILL_SPEED
+        vals.update(STILL=STILL_SPEED, MAXWAIT=MAX_WAIT)
+        vals.update({f"JC{j}": c for j, c in enumerate(jc)})
+        vals.update({f"JF{j}": c for j, c in enumerate(jf)})
+        for name, v in vals.items():
+            g[G[name]] = v
+        self.G = g
+        sig = su.signals
+        order = {"HPOS": "handle_pos", "HVEL": "handle_vel", "HTAUS": "handle_torque", "MOTOR": "motor",
+                 "TOOL": "tool", "TOOLV": "tool_v", "SPRING": "spring", "KS": "k", "BS": "b",
+                 "POSSET": "pos_set", "KSET": "k_set", "BSET": "b_set", "TAUCMD": "torque_cmd"}
+        self.Q = np.array([[sig[order[n]].minimum, sig[order[n]].maximum, sig[order[n]].scale,
+                            sig[order[n]].offset] for n in K.SIGNALS], dtype=float)
+        self.q_wall = sig["wall"]
+        n = width
+        self.F = np.zeros((n, K.NF))
+        self.SEG = np.zeros((n, SEGMENTS, 3))
+        self.DL = np.zeros((n, DELAY))
+        self.ENVQ = np.zeros((n, 4, 3))
+        self.ROW = np.zeros((n, K.NCOL))
+        self.TR = np.zeros((n, CHUNK if record_trace else 1, K.NCOL))
+        self.EV = np.zeros(n, dtype=np.int64)
+        self.active = np.zeros(n, dtype=bool)
+        self.jobs: list[Any] = [None] * n
+        self.tasks: list[BlockTask | None] = [None] * n
+        self.ops: list[SyntheticOperator | None] = [None] * n
+        self.chunks: list[list[np.ndarray] | None] = [None] * n
+        self._coef: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+
+    # -- lanes ----------------------------------------------------------------------------
+    def _start(self, slot: int, job: Any) -> None:
+        spec, person = job.spec, job.person
+        c = job.cfg or self.cfg
+        period = self.period
+        phase_index = PHASES.index(spec.phase)
+        seed, number, block = job.seed, person.number, spec.block
+        op = SyntheticOperator(person, spec.task, c["handle"]["inertia"], period,
+                               lambda trial: trial_rng(seed, number, phase_index, block, trial), job.learner)
+        task = BlockTask(spec, self.protocol, lambda pos, en: self._set_wall(slot, pos, en),
+                         listeners=[op.on_event], observers=[op.observe])
+        keep = self.record_trace if job.record_trace is None else job.record_trace
+        f = self.F[slot]
+        f[:] = 0.0
+        f[F["TREC"]] = 1.0 if (keep and self.record_trace) else 0.0
+        f[F["CYCLES"]] = max(1, round(task.max_duration() / period))
+        s0, d0 = mechanism_setpoints(self.setup.safe_k, self.setup.safe_b, *self._range)
+        f[F["SY"]], f[F["DY"]] = s0, d0
+        x0, v0 = op.operator.reference(0.0)
+        f[F["HX"]], f[F["REFX"]], f[F["REFV"]] = x0, x0, v0
+        f[F["KOP"]], f[F["BOP"]] = op.operator.stiffness, op.operator.damping
+        self._set_law(f, law_from(c, spec.mode))
+        limits = limiter_from(c, period).limits
+        lim = self._lim
+        if (limits.joint_min, limits.joint_max, limits.joint_slew_rate, limits.handle_torque) != (
+                lim.joint_min, lim.joint_max, lim.joint_slew_rate, lim.handle_torque):
+            raise ValueError("batch lanes share the joint and torque limits")
+        f[F["KLO"]], f[F["KHI"]], f[F["BHI"]] = limits.k_min, limits.k_max, limits.b_max
+        coarse, fine = self._coefficients(c["actuator"]["stiffness_cutoff_hz"])
+        for j in range(6):
+            f[F[f"SC{j}"]] = coarse[j]
+            f[F[f"SF{j}"]] = fine[j]
+        f[F["TASK"]] = K.TASKS[spec.task]
+        f[F["LEADIN"]] = task._lead_in
+        dy = self.protocol.dynamic
+        f[F["STARTOFF"]], f[F["STARTTOL"]], f[F["DWELL"]] = (dy["start_offset"], dy["start_tolerance"],
+                                                            dy["start_dwell"])
+        f[F["OALPHA"]] = op._alpha
+        env = c["environment"]
+        # the loop sends the configured environment with its first commands: it acts from SYNC 1
+        self.ENVQ[slot, 0] = (1.0, quantize(self.q_wall, float(env["wall_position"])),
+                              1.0 if env["wall_enabled"] else 0.0)
+        f[F["ENVN"]] = 1.0
+        self.jobs[slot], self.tasks[slot], self.ops[slot] = job, task, op
+        self.chunks[slot] = []
+        self._pull(slot)
+        self.active[slot] = True
+
+    def _coefficients(self, hz: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        c = self._coef.get(hz)
+        if c is None:
+            c = self._coef[hz] = (butterworth_coefficients(hz, self.period),
+                                  butterworth_coefficients(hz, self.period / self._sub))
+        return c
+
+    def _set_law(self, f: np.ndarray, law: Law) -> None:
+        if isinstance(law, FixedLaw):
+            f[F["LKIND"]], f[F["LK"]], f[F["LB"]] = 0.0, law.k, law.b
+            return
+        if not isinstance(law, ExponentialLaw) or type(law) not in (ExponentialLaw, PeakHoldLaw):
+            raise ValueError(f"the compiled batch does not know the law {law.name!r}: "
+                             "use the numpy engine")
+        p = law.p
+        f[F["LKIND"]] = 2.0 if isinstance(law, PeakHoldLaw) else 1.0
+        f[F["LKMIN"]], f[F["LKMAX"]], f[F["LDMIN"]], f[F["LDMAX"]] = p.k_min, p.k_max, p.d_min, p.d_max
+        f[F["LRATE"]], f[F["LVMIN"]], f[F["LINER"]], f[F["LBMAX"]] = law._rate, p.v_min, p.inertia, p.b_max
+        if isinstance(law, PeakHoldLaw):
+            f[F["LDECAY"]] = math.exp(-self.period / p.hold_decay)
+
+    def _set_wall(self, slot: int, pos: float, enabled: bool) -> None:
+        """As :meth:`dyrac.harness.batch.LaneControl.set_environment`: acts from the SYNC after next."""
+        f = self.F[slot]
+        k = self.ROW[slot, 1]
+        n = int(f[F["ENVN"]])
+        if n and self.ENVQ[slot, n - 1, 0] == k + 2:
+            n -= 1  # a second change in the same cycle replaces the first
+        if n == self.ENVQ.shape[1]:
+            raise RuntimeError("more than four wall changes pending")
+        self.ENVQ[slot, n] = (k + 2, quantize(self.q_wall, float(pos)), 1.0 if enabled else 0.0)
+        f[F["ENVN"]] = n + 1
+
+    # -- the objects' state in and out of the kernel's ------------------------------------
+    def _pull(self, i: int) -> None:
+        """The task's and the participant's state into lane ``i``'s row of the kernel's."""
+        task, op = self.tasks[i], self.ops[i]
+        assert task is not None and op is not None
+        f = self.F[i]
+        f[F["TST"]] = 6.0 if task._done else K.STATES[task._state]
+        f[F["STARTED"]] = 1.0 if task._started else 0.0
+        f[F["TSINCE"]] = _nan(task._since)
+        f[F["TNEXT"]] = task._t_next
+        rec = task._rec
+        f[F["TTARGET"]] = NAN if rec is None else rec.target
+        pm = task._pm
+        if pm is None:
+            f[F["PMON"]] = 0.0
+        else:
+            f[F["PMON"]], f[F["PMDONE"]] = 1.0, 1.0 if pm.result is not None else 0.0
+            f[F["PTJ"]], f[F["PTG"]], f[F["PH0"]] = pm.t_jump, pm.target, pm.h0
+            f[F["PTHR"]], f[F["PBAND"]], f[F["PHOLD"]] = pm.move_threshold, pm.band, pm.hold
+            f[F["PONS"]], f[F["PTIN"]] = _nan(pm.t_onset), _nan(pm._t_in)
+            f[F["PITIN"]], f[F["PITAE"]], f[F["PPT"]], f[F["PPW"]] = pm._itae_in, pm._itae, pm._prev_t, pm._prev_w
+        dm = task._dm
+        if dm is None:
+            f[F["DMON"]] = 0.0
+        else:
+            f[F["DMON"]], f[F["DMDONE"]] = 1.0, 1.0 if dm.result is not None else 0.0
+            f[F["DTG"]], f[F["DVO"]], f[F["DVH"]] = dm.target, dm._vout, dm._vhandle
+        segs = op._segs
+        if len(segs) > self.SEG.shape[1]:
+            self.SEG = np.concatenate([self.SEG, np.zeros_like(self.SEG)], axis=1)
+            return self._pull(i)
+        for j, seg in enumerate(segs):
+            self.SEG[i, j] = seg
+        f[F["OBASE"]], f[F["NSEG"]] = op._base, len(segs)
+        f[F["SEEN"]], f[F["SEENV"]], f[F["GOAL"]] = _nan(op._seen), op._seen_vel, _nan(op._goal)
+        f[F["KIND"]] = K.KINDS[op._kind]
+        f[F["PLANAT"]], f[F["DECIDEAT"]] = _nan(op._plan_at), _nan(op._decide_at)
+        f[F["WAITS"]], f[F["FREENEXT"]] = op._waiting_since, op._free_next
+        d = op._delay
+        assert d.maxlen is not None
+        if d.maxlen > self.DL.shape[1]:
+            self.DL = np.concatenate([self.DL, np.zeros((self.width, d.maxlen))], axis=1)
+        f[F["DLEN"]], f[F["DCNT"]], f[F["DHEAD"]] = d.maxlen, len(d), 0.0
+        if len(d):
+            self.DL[i, :len(d)] = list(d)
+
+    def _push(self, i: int) -> None:
+        """Lane ``i``'s kernel state (what the kernel changes) back into the objects."""
+        task, op = self.tasks[i], self.ops[i]
+        assert task is not None and op is not None
+        f = self.F[i].tolist()
+        task._since = _none(f[F["TSINCE"]])
+        pm = task._pm
+        if pm is not None:
+            pm.t_onset, pm._t_in = _none(f[F["PONS"]]), _none(f[F["PTIN"]])
+            pm._itae_in, pm._itae, pm._prev_t, pm._prev_w = (f[F["PITIN"]], f[F["PITAE"]], f[F["PPT"]],
+                                                             f[F["PPW"]])
+            if f[F["PMDONE"]] and pm.result is None:
+                pm.result = _settled(pm)
+        dm = task._dm
+        if dm is not None:
+            dm._vout, dm._vhandle = f[F["DVO"]], f[F["DVH"]]
+        n = int(f[F["NSEG"]])
+        op._base = f[F["OBASE"]]
+        op._segs = [tuple(s) for s in self.SEG[i, :n].tolist()]
+        op._seen, op._seen_vel = _none(f[F["SEEN"]]), f[F["SEENV"]]
+        m, cnt, head = int(f[F["DLEN"]]), int(f[F["DCNT"]]), int(f[F["DHEAD"]])
+        ring = self.DL[i, :m].tolist()
+        op._delay = deque((ring[(head + j) % m] for j in range(cnt)), maxlen=m)
+
+    # -- running --------------------------------------------------------------------------
+    def run(self, next_job: Callable[[], Any], done: Done) -> None:
+        """Run blocks until ``next_job`` has none left; ``done(job, task, failed, bench time,
+        trace)`` for each as it ends (``next_job`` is asked again after each)."""
+        for slot in range(self.width):
+            job = next_job()
+            if job is None:
+                break
+            self._start(slot, job)
+        while self.active.any():
+            K.advance(self.F, self.G, self.Q, self.SEG, self.DL, self.ENVQ, self.ROW, self.TR, self.EV,
+                      self.active, 1 << 30)
+            for i in np.flatnonzero(self.EV).tolist():
+                ev = int(self.EV[i])
+                self.EV[i] = 0
+                if not self._event(i, ev, done):
+                    continue
+                job = next_job()
+                if job is not None:
+                    self._start(i, job)
+
+    def _event(self, i: int, ev: int, done: Done) -> bool:
+        """Handle lane ``i``'s flags; True when the lane ended."""
+        if ev & K.EV_FLUSH:
+            self._flush(i)
+        row = self.ROW[i].tolist()
+        if ev & K.EV_FAIL:
+            self._end(i, done, f"controller output not finite at t = {row[0]:.3f} s")
+            return True
+        cycles = self.F[i, F["CYCLES"]]
+        if ev & K.EV_HOOK:
+            task = self.tasks[i]
+            assert task is not None
+            self._push(i)
+            task.on_cycle(CycleRow._make(row))
+            if task.done() or row[1] + 1 >= cycles:
+                self._end(i, done, None)
+                return True
+            self._pull(i)
+            return False
+        if ev & K.EV_CAP:
+            self._end(i, done, None)
+            return True
+        return False
+
+    def _flush(self, i: int) -> None:
+        n = int(self.F[i, F["TROWS"]])
+        chunks = self.chunks[i]
+        if n and chunks is not None:
+            chunks.append(self.TR[i, :n].copy())
+        self.F[i, F["TROWS"]] = 0.0
+
+    def _end(self, i: int, done: Done, failed: str | None) -> None:
+        self._flush(i)
+        self.active[i] = False
+        job, task, chunks = self.jobs[i], self.tasks[i], self.chunks[i]
+        self.jobs[i] = self.tasks[i] = self.ops[i] = self.chunks[i] = None
+        trace = None
+        if self.F[i, F["TREC"]] and chunks is not None:
+            trace = Trace.from_array(np.concatenate(chunks) if chunks else np.empty((0, K.NCOL)))
+        assert task is not None
+        done(job, task, failed, float(self.F[i, F["K"]]) * self.period, trace)
+
+
+def _settled(pm: Any) -> PrecisionResult:
+    """The result :meth:`PrecisionMeasure.update` makes when the hold is complete."""
+    return pm.settled_result()

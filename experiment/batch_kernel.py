@@ -1,0 +1,459 @@
+"""The compiled batch kernel: every lane's cycles in machine code, with Python only at events.
+
+:mod:`dyrac.experiment.batch` drives it; this module holds the state layout
+and the compiled cycle. What one call of :func:`advance` does, for every
+active lane, cycle after cycle, is what
+:class:`dyrac.harness.batch.BatchBench` does with numpy (and the bus path
+with frames), in the same order:
+
+1. the nodes' samples, each quantised to its DBC signal
+   (:func:`dyrac.dbc.codec.quantize_scalar`);
+2. the wall changes that are due, the start-up hold, the actuator's
+   physics (:func:`dyrac.sim_ecu.model.actuator_substeps` with the set points
+   of :func:`~dyrac.sim_ecu.model.mechanism_setpoints_scalar`), the handle
+   (:func:`~dyrac.sim_ecu.model.handle_step`) pulled toward the participant's
+   intent (a sum of :func:`~dyrac.sim_ecu.operators.min_jerk_segment`);
+3. the controller (:func:`dyrac.loop.controller.teleop_step`), the lane's
+   law (:func:`dyrac.loop.impedance.exponential_shape`,
+   :func:`~dyrac.loop.impedance.peak_hold_speed`) and the limits
+   (:func:`dyrac.loop.limits.limit_commands`), the commands quantised;
+4. the cycle's row into the lane's trace buffer, and the block's script:
+   the task's per-cycle checks and measures
+   (:class:`~dyrac.experiment.task.BlockTask`,
+   :class:`~dyrac.experiment.measures.PrecisionMeasure`,
+   :class:`~dyrac.experiment.measures.DynamicMeasure`) and the participant's
+   eyes (:meth:`~dyrac.experiment.operators.SyntheticOperator.observe`: the
+   delayed, smoothed cursor and the folding of finished sub-movements).
+
+**One text of the physics, the controller and the law.** The functions
+named above are not rewritten here: :func:`compiled` compiles the very
+functions the bus path runs, with the names they call bound to compiled
+versions (and the law's operations to ``math``'s). Only the task's and the
+participant's per-cycle bookkeeping is written again below, a few lines
+each, and ``tests/test_batch.py`` holds it to the Python objects' results.
+
+**Events.** Whenever the script or the participant would *decide*
+something in a cycle (a target appears, a trial ends, a sub-movement is
+planned, a correction is due, the block ends), the kernel leaves that lane's
+script untouched for the cycle and flags it (:data:`EV_HOOK`);
+:func:`advance` returns at the end of that cycle and Python runs the real
+objects' ``on_cycle`` for the row, with the kernel's state copied into them
+and back (:mod:`dyrac.experiment.batch`). The checks are conservative: a
+flag where nothing happens costs time, never a result. Random draws,
+learning and records stay in Python. A lane also returns for a full trace
+buffer (:data:`EV_FLUSH`), a non-finite command (:data:`EV_FAIL`) and its
+cycle cap (:data:`EV_CAP`).
+
+Why compiled and not numpy: a study's parallelism is its participants (each
+learns from trial to trial), about 24 lanes, and at that width the numpy
+batch's per-cycle cost is its few hundred array operations, each a fixed
+microsecond or so. Compiled, a lane's cycle costs a fraction of a
+microsecond and its arithmetic is the bus path's own: numba compiles
+without fast-math, so the operations are the same IEEE operations in the
+same order (no fused multiply-adds, no reassociation) and ``math.exp`` is
+the C library's, as in Python.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from typing import Any, Callable
+
+import numba
+import numpy as np
+
+from dyrac.dbc.codec import quantize_scalar
+from dyrac.loop.controller import teleop_step
+from dyrac.loop.impedance import exponential_shape, peak_hold_speed
+from dyrac.loop.limits import _clamp, limit_commands
+from dyrac.sim_ecu import model
+from dyrac.sim_ecu.operators import min_jerk_segment
+
+
+def compiled(fn: Callable, **names: Any) -> Any:
+    """``fn`` compiled with numba (no fast-math), the global ``names`` it calls rebound."""
+    g = dict(fn.__globals__)
+    g.update(names)
+    clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    clone.__qualname__ = fn.__qualname__
+    clone.__module__ = fn.__module__
+    return numba.njit(cache=True)(clone)
+
+
+_butterworth = compiled(model.butterworth_step)
+_trapezoid = compiled(model.trapezoid_step)
+_impedance = compiled(model.mechanism_impedance)
+_travel = compiled(model.travel_step_scalar, butterworth_step=_butterworth)
+_setpoints = compiled(model.mechanism_setpoints_scalar)
+_substeps = compiled(model.actuator_substeps, mechanism_impedance=_impedance,
+                     butterworth_step=_butterworth, travel_step=_travel, trapezoid_step=_trapezoid)
+_handle = compiled(model.handle_step, trapezoid_step=_trapezoid)
+_quantize = compiled(quantize_scalar)
+_teleop = compiled(teleop_step)
+_shape = compiled(exponential_shape)
+_held = compiled(peak_hold_speed)
+_limit = compiled(limit_commands)
+_mjs = compiled(min_jerk_segment)
+_clamp_c = compiled(_clamp)
+
+
+@numba.njit(cache=True)
+def _exp(x: float) -> float:
+    return math.exp(x)
+
+
+@numba.njit(cache=True)
+def _sqrt(x: float) -> float:
+    return math.sqrt(x)
+
+
+@numba.njit(cache=True)
+def _min(a: float, b: float) -> float:
+    return min(a, b)
+
+
+@numba.njit(cache=True)
+def _max(a: float, b: float) -> float:
+    return max(a, b)
+
+
+@numba.njit(cache=True)
+def _abs(a: float) -> float:
+    return abs(a)
+
+
+def _names(text: str) -> list[str]:
+    return text.split()
+
+
+#: per-lane state, one float64 column each (``F[lane, name]``)
+FIELDS = _names("""
+    K QY QYD SY SYD DY DYD X V WPOS WEN
+    HX HV HTAU REFX REFV KOP BOP
+    CTAU CQ CK CB HOLD
+    HVF MVF MPP LAWS LAST
+    LKIND LK LB LKMIN LKMAX LDMIN LDMAX LRATE LVMIN LINER LBMAX LDECAY
+    KLO KHI BHI
+    SC0 SC1 SC2 SC3 SC4 SC5 SF0 SF1 SF2 SF3 SF4 SF5
+    CYCLES ENVN TROWS TREC
+    TASK TST STARTED TSINCE TNEXT LEADIN TTARGET STARTOFF STARTTOL DWELL
+    PMON PMDONE PTJ PTG PH0 PTHR PBAND PHOLD PONS PTIN PITIN PITAE PPT PPW
+    DMON DMDONE DTG DVO DVH
+    OBASE NSEG SEEN SEENV OALPHA DLEN DCNT DHEAD GOAL KIND PLANAT DECIDEAT WAITS FREENEXT
+""")
+#: bench-wide constants (``G[name]``)
+GLOBALS = _names("""
+    PERIOD ENABLE FIRST SAFEK SAFEB HJ HTLIM KP KI C1 C2 LOWPASS ALPHA
+    JMIN JMAX MAXSTEP HT M KW BW MKMIN MKMAX MBMAX SUB MARGIN HC HF
+    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5 ZT STILL MAXWAIT
+""")
+#: the signals values cross the bus in (``Q[name] = (minimum, maximum, scale, offset)``)
+SIGNALS = _names("HPOS HVEL HTAUS MOTOR TOOL TOOLV SPRING KS BS POSSET KSET BSET TAUCMD")
+
+F_ = {n: i for i, n in enumerate(FIELDS)}
+G_ = {n: i for i, n in enumerate(GLOBALS)}
+Q_ = {n: i for i, n in enumerate(SIGNALS)}
+NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
+globals().update({f"F_{n}": i for n, i in F_.items()})
+globals().update({f"G_{n}": i for n, i in G_.items()})
+globals().update({f"Q_{n}": i for n, i in Q_.items()})
+
+NCOL = 17  #: the trace's columns (:data:`dyrac.loop.row.COLUMNS`)
+#: task codes (``TASK``), the script's states (``TST``), the cursor's goal kinds (``KIND``)
+TASKS = {"precision": 0, "dynamic": 1, "free": 2}
+STATES = {"homing": 0, "precision": 1, "approach": 2, "strike": 3, "after": 4, "free": 5, "done": 6}
+KINDS = {None: 0, "ring": 1, "start": 2, "box": 3, "free": 4}
+LAW_KINDS = {"fixed": 0, "exponential": 1, "peak_hold": 2}
+
+EV_HOOK = 1  #: the script or the participant decides something in this cycle: Python runs it
+EV_CAP = 2  #: the lane reached its cycle cap
+EV_FAIL = 4  #: a command was not finite
+EV_FLUSH = 8  #: the lane's trace buffer is full
+
+
+@numba.njit(cache=True)
+def _reference(SEG, i, base, nseg, t):
+    """The intent at ``t``: :meth:`SyntheticOperator.reference`."""
+    x, v = base, 0.0
+    for j in range(nseg):
+        t0, dur, d = SEG[i, j, 0], SEG[i, j, 1], SEG[i, j, 2]
+        if t <= t0:
+            continue
+        if t >= t0 + dur:
+            x += d
+            continue
+        dx, dv = _mjs((t - t0) / dur, d, dur)
+        x += dx
+        v += dv
+    return x, v
+
+
+@numba.njit(cache=True)
+def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C901
+    """Run every active lane until a lane flags an event (the end of that cycle) or
+    ``max_cycles`` have run; returns the cycles run."""
+    W = F.shape[0]
+    chunk = TR.shape[1]
+    period = G[G_PERIOD]
+    ran = 0
+    for _c in range(max_cycles):
+        flagged = False
+        for i in range(W):
+            if not active[i]:
+                continue
+            k = F[i, F_K]
+            t = k * period
+            # 1. the samples, as the frames carry them
+            hp = _quantize(Q[Q_HPOS, 0], Q[Q_HPOS, 1], Q[Q_HPOS, 2], Q[Q_HPOS, 3], F[i, F_HX])
+            hv = _quantize(Q[Q_HVEL, 0], Q[Q_HVEL, 1], Q[Q_HVEL, 2], Q[Q_HVEL, 3], F[i, F_HV])
+            ht = _quantize(Q[Q_HTAUS, 0], Q[Q_HTAUS, 1], Q[Q_HTAUS, 2], Q[Q_HTAUS, 3], F[i, F_HTAU])
+            qy, qyd, x, v = F[i, F_QY], F[i, F_QYD], F[i, F_X], F[i, F_V]
+            mp = _quantize(Q[Q_MOTOR, 0], Q[Q_MOTOR, 1], Q[Q_MOTOR, 2], Q[Q_MOTOR, 3], qy)
+            tp = _quantize(Q[Q_TOOL, 0], Q[Q_TOOL, 1], Q[Q_TOOL, 2], Q[Q_TOOL, 3], x)
+            tv = _quantize(Q[Q_TOOLV, 0], Q[Q_TOOLV, 1], Q[Q_TOOLV, 2], Q[Q_TOOLV, 3], v)
+            ka, ba = _impedance(F[i, F_SY], F[i, F_DY], G[G_MKMIN], G[G_MKMAX], G[G_MBMAX])
+            spring = ka * (qy - x) + ba * (qyd - v)
+            sp = _quantize(Q[Q_SPRING, 0], Q[Q_SPRING, 1], Q[Q_SPRING, 2], Q[Q_SPRING, 3], spring)
+            kk = _quantize(Q[Q_KS, 0], Q[Q_KS, 1], Q[Q_KS, 2], Q[Q_KS, 3], ka)
+            bb = _quantize(Q[Q_BS, 0], Q[Q_BS, 1], Q[Q_BS, 2], Q[Q_BS, 3], ba)
+
+            # 2. the nodes apply what arrived before this SYNC and advance one period
+            while F[i, F_ENVN] > 0 and ENVQ[i, 0, 0] <= k:
+                F[i, F_WPOS] = ENVQ[i, 0, 1]
+                F[i, F_WEN] = ENVQ[i, 0, 2]
+                n_env = int(F[i, F_ENVN])
+                for j in range(n_env - 1):
+                    ENVQ[i, j, 0] = ENVQ[i, j + 1, 0]
+                    ENVQ[i, j, 1] = ENVQ[i, j + 1, 1]
+                    ENVQ[i, j, 2] = ENVQ[i, j + 1, 2]
+                F[i, F_ENVN] = n_env - 1
+            if k == 1.0 or k == G[G_ENABLE]:
+                F[i, F_HOLD] = qy
+            if k >= G[G_FIRST]:
+                q_in, k_in, b_in, tau = F[i, F_CQ], F[i, F_CK], F[i, F_CB], F[i, F_CTAU]
+            else:
+                q_in, k_in, b_in, tau = F[i, F_HOLD], G[G_SAFEK], G[G_SAFEB], 0.0
+            wall_on = F[i, F_WEN] != 0.0
+            xw = F[i, F_WPOS]
+            s_set, d_set = _setpoints(k_in, b_in, G[G_MKMIN], G[G_MKMAX], G[G_MBMAX])
+            if wall_on and x + abs(v) * period > xw - G[G_MARGIN]:
+                jp = (G[G_JF0], G[G_JF1], G[G_JF2], G[G_JF3], G[G_JF4], G[G_JF5])
+                kp = (F[i, F_SF0], F[i, F_SF1], F[i, F_SF2], F[i, F_SF3], F[i, F_SF4], F[i, F_SF5])
+                h, nsub = G[G_HF], int(G[G_SUB])
+            else:
+                jp = (G[G_JC0], G[G_JC1], G[G_JC2], G[G_JC3], G[G_JC4], G[G_JC5])
+                kp = (F[i, F_SC0], F[i, F_SC1], F[i, F_SC2], F[i, F_SC3], F[i, F_SC4], F[i, F_SC5])
+                h, nsub = G[G_HC], 1
+            out = _substeps(jp, kp, kp, h, nsub, G[G_M], G[G_KW], G[G_BW], wall_on, xw,
+                            G[G_MKMIN], G[G_MKMAX], G[G_MBMAX], qy, qyd, F[i, F_SY], F[i, F_SYD],
+                            F[i, F_DY], F[i, F_DYD], x, v, q_in, s_set, d_set)
+            F[i, F_QY], F[i, F_QYD], F[i, F_SY], F[i, F_SYD] = out[0], out[1], out[2], out[3]
+            F[i, F_DY], F[i, F_DYD], F[i, F_X], F[i, F_V] = out[4], out[5], out[6], out[7]
+            lim = G[G_HTLIM]
+            tau = min(max(tau, -lim), lim)
+            x1, v1 = _reference(SEG, i, F[i, F_OBASE], int(F[i, F_NSEG]), t + period)
+            F[i, F_HTAU] = tau
+            F[i, F_HX], F[i, F_HV] = _handle(F[i, F_HX], F[i, F_HV], G[G_HJ], tau, F[i, F_REFX],
+                                             F[i, F_REFV], x1, v1, F[i, F_KOP], F[i, F_BOP], period)
+            F[i, F_REFX], F[i, F_REFV] = x1, v1
+
+            # 3. the controller, the lane's law, the limits
+            kind = int(F[i, F_LKIND])
+            if k == 0.0:
+                F[i, F_HVF], F[i, F_MVF], F[i, F_MPP] = hv, 0.0, mp
+                F[i, F_LAWS] = abs(hv) if kind == 2 else 0.0
+                if math.isfinite(mp):
+                    F[i, F_LAST] = _clamp_c(mp, G[G_JMIN], G[G_JMAX])
+            vm, vs, torque, q_set = _teleop(F[i, F_HVF], F[i, F_MVF], F[i, F_MPP], hp, hv, mp, sp,
+                                            period, G[G_LOWPASS] != 0.0, G[G_ALPHA], G[G_KP],
+                                            G[G_KI], G[G_C1], G[G_C2])
+            if kind == 0:
+                k_c, b_c = F[i, F_LK], F[i, F_LB]
+            else:
+                speed = abs(vm)
+                if kind == 2:
+                    speed = _held(_max, _abs, F[i, F_LAWS], vm, F[i, F_LDECAY])
+                    F[i, F_LAWS] = speed
+                k_c, b_c = _shape(_exp, _sqrt, _min, speed, F[i, F_LKMIN], F[i, F_LKMAX],
+                                  F[i, F_LDMIN], F[i, F_LDMAX], F[i, F_LRATE], F[i, F_LVMIN],
+                                  F[i, F_LINER], F[i, F_LBMAX])
+            F[i, F_HVF], F[i, F_MVF], F[i, F_MPP] = vm, vs, mp
+            finite = (math.isfinite(torque) and math.isfinite(q_set) and math.isfinite(k_c)
+                      and math.isfinite(b_c))
+            tau_s, q_s, k_s, b_s = _limit(_clamp_c, torque, q_set, k_c, b_c, F[i, F_LAST],
+                                          G[G_MAXSTEP], G[G_JMIN], G[G_JMAX], G[G_HT],
+                                          F[i, F_KLO], F[i, F_KHI], F[i, F_BHI])
+            if finite:
+                F[i, F_LAST] = q_s
+            else:
+                tau_s, q_s, k_s, b_s = 0.0, 0.0, 0.0, 0.0
+            F[i, F_CTAU] = _quantize(Q[Q_TAUCMD, 0], Q[Q_TAUCMD, 1], Q[Q_TAUCMD, 2], Q[Q_TAUCMD, 3], tau_s)
+            F[i, F_CQ] = _quantize(Q[Q_POSSET, 0], Q[Q_POSSET, 1], Q[Q_POSSET, 2], Q[Q_POSSET, 3], q_s)
+            F[i, F_CK] = _quantize(Q[Q_KSET, 0], Q[Q_KSET, 1], Q[Q_KSET, 2], Q[Q_KSET, 3], k_s)
+            F[i, F_CB] = _quantize(Q[Q_BSET, 0], Q[Q_BSET, 1], Q[Q_BSET, 2], Q[Q_BSET, 3], b_s)
+
+            # 4. the row, the trace, the script
+            row = ROW[i]
+            row[0], row[1], row[2], row[3], row[4], row[5] = t, k, hp, hv, tau_s, ht
+            row[6], row[7], row[8], row[9], row[10], row[11] = q_s, mp, tp, tv, k_s, kk
+            row[12], row[13], row[14], row[15], row[16] = b_s, bb, sp, abs(vm), 0.0
+            if F[i, F_TREC] != 0.0:
+                n_rows = int(F[i, F_TROWS])
+                for j in range(NCOL):
+                    TR[i, n_rows, j] = row[j]
+                F[i, F_TROWS] = n_rows + 1
+                if n_rows + 1 == chunk:
+                    EV[i] |= EV_FLUSH
+            F[i, F_K] = k + 1.0
+            if not finite:
+                EV[i] |= EV_FAIL
+                flagged = True
+                continue
+            if _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):
+                EV[i] |= EV_HOOK
+            elif k + 1.0 >= F[i, F_CYCLES]:
+                EV[i] |= EV_CAP
+            if EV[i] != 0:
+                flagged = True
+        ran += 1
+        if flagged:
+            break
+    return ran
+
+
+@numba.njit(cache=True)
+def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
+    """The block's script and the participant's eyes for one cycle of lane ``i``. Returns True
+    (and changes nothing) when the cycle holds a decision, for Python to run."""
+    nan = np.nan
+    eps = 1e-9
+    if F[i, F_STARTED] == 0.0:
+        return True
+    st = int(F[i, F_TST])
+    if st == 6:
+        return False
+    task = int(F[i, F_TASK])
+    since = F[i, F_TSINCE]
+    # the measure's state, changed below only if the cycle holds no decision
+    pm_upd = False
+    pons, ptin, pitin, pitae, ppt, ppw, pdone = (F[i, F_PONS], F[i, F_PTIN], F[i, F_PITIN],
+                                                 F[i, F_PITAE], F[i, F_PPT], F[i, F_PPW], F[i, F_PMDONE])
+    dm_upd = False
+    dvo, dvh = F[i, F_DVO], F[i, F_DVH]
+    if st == 0:  # homing: the handle held at zero for the lead-in
+        if abs(hp) < G[G_ZT]:
+            if math.isnan(since):
+                since = t
+            if t - since >= F[i, F_LEADIN] - eps:
+                return True
+        else:
+            since = nan
+    elif task == 0:  # precision
+        if t >= F[i, F_TNEXT] - eps:
+            return True
+        if F[i, F_PMON] != 0.0 and pdone == 0.0:
+            pm_upd = True
+            err = abs(tp - F[i, F_PTG])
+            moved = True
+            if math.isnan(pons):
+                if abs(hp - F[i, F_PH0]) < F[i, F_PTHR]:
+                    moved = False
+                else:
+                    pons = t
+                    ppt, ppw = t, 0.0
+            else:
+                w = (t - pons) * err
+                pitae += 0.5 * (ppw + w) * (t - ppt)
+                ppt, ppw = t, w
+            if moved:
+                if err < F[i, F_PBAND]:
+                    if math.isnan(ptin):
+                        ptin, pitin = t, pitae
+                    elif t - ptin >= F[i, F_PHOLD] - eps:
+                        pdone = 1.0
+                else:
+                    ptin = nan
+    elif task == 1:  # dynamic
+        if st == 2:  # approach to the start mark
+            if abs(tp - (F[i, F_TTARGET] - F[i, F_STARTOFF])) < F[i, F_STARTTOL]:
+                if math.isnan(since):
+                    since = t
+                if t - since >= F[i, F_DWELL] - eps:
+                    return True
+            else:
+                since = nan
+            if t >= F[i, F_TNEXT] - eps:
+                return True
+        elif st == 3:  # the strike
+            if F[i, F_DMON] != 0.0 and F[i, F_DMDONE] == 0.0:
+                if tp >= F[i, F_DTG]:
+                    return True
+                dm_upd = True
+                if tv > dvo:
+                    dvo = tv
+                if hv > dvh:
+                    dvh = hv
+            if t >= F[i, F_TNEXT] - eps:
+                return True
+        elif st == 4:
+            if t >= F[i, F_TNEXT] - eps:
+                return True
+    elif t >= F[i, F_TNEXT] - eps:  # free
+        return True
+
+    # the participant's eyes: the cursor, delayed and smoothed
+    n = int(F[i, F_DLEN])
+    cnt = int(F[i, F_DCNT])
+    head = int(F[i, F_DHEAD])
+    seen, seenv = F[i, F_SEEN], F[i, F_SEENV]
+    if cnt == n:
+        seen_in = DL[i, head]
+        if math.isnan(seen):
+            seen = seen_in
+        else:
+            a = F[i, F_OALPHA]
+            step = a * (seen_in - seen)
+            seen += step
+            seenv += a * (step / G[G_PERIOD] - seenv)
+    kind = int(F[i, F_KIND])
+    if kind == 4 and t >= F[i, F_FREENEXT]:
+        return True
+    plan_at, decide_at = F[i, F_PLANAT], F[i, F_DECIDEAT]
+    if not math.isnan(plan_at) and t >= plan_at:
+        return True
+    if not math.isnan(decide_at) and t >= decide_at:
+        if math.isnan(F[i, F_GOAL]) or math.isnan(seen) or (kind != 1 and kind != 2):
+            return True
+        if not (abs(seenv) > G[G_STILL] and t < F[i, F_WAITS] + G[G_MAXWAIT]):
+            return True
+
+    # nothing to decide: keep what this cycle changed
+    F[i, F_TSINCE] = since
+    if pm_upd:
+        F[i, F_PONS], F[i, F_PTIN], F[i, F_PITIN] = pons, ptin, pitin
+        F[i, F_PITAE], F[i, F_PPT], F[i, F_PPW], F[i, F_PMDONE] = pitae, ppt, ppw, pdone
+    if dm_upd:
+        F[i, F_DVO], F[i, F_DVH] = dvo, dvh
+    F[i, F_SEEN], F[i, F_SEENV] = seen, seenv
+    if cnt < n:
+        DL[i, (head + cnt) % n] = tp
+        F[i, F_DCNT] = cnt + 1
+    else:
+        DL[i, head] = tp
+        F[i, F_DHEAD] = (head + 1) % n
+    # fold the sub-movements that ended into the base
+    nseg = int(F[i, F_NSEG])
+    if nseg:
+        base = F[i, F_OBASE]
+        keep = 0
+        for j in range(nseg):
+            if SEG[i, j, 0] + SEG[i, j, 1] <= t:
+                base += SEG[i, j, 2]
+            else:
+                if keep != j:
+                    SEG[i, keep, 0], SEG[i, keep, 1], SEG[i, keep, 2] = SEG[i, j, 0], SEG[i, j, 1], SEG[i, j, 2]
+                keep += 1
+        F[i, F_OBASE] = base
+        F[i, F_NSEG] = keep
+    return False

@@ -260,7 +260,8 @@ class CompiledBatch:
         op._seen, op._seen_vel = _none(f[F["SEEN"]]), f[F["SEENV"]]
         m, cnt, head = int(f[F["DLEN"]]), int(f[F["DCNT"]]), int(f[F["DHEAD"]])
         ring = self.DL[i, :m].tolist()
-        op._delay = deque((ring[(head + j) % m] for j in range(cnt)), maxlen=m)
+        # the ring's oldest sample is at ``head`` (0 until it is full)
+        op._delay = deque(ring[head:] + ring[:head] if cnt == m else ring[:cnt], maxlen=m)
 
     # -- running --------------------------------------------------------------------------
     def run(self, next_job: Callable[[], Any], done: Done) -> None:

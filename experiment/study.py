@@ -180,6 +180,7 @@ def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None
         path = paths[run.job.key]
         if path is not None and run.trace is not None and run.records:
             save_trace(Path(path), run.trace, run.records, period)
+        run.trace = None  # written: a study's traces would not fit in memory together
         got[run.job.key] = (run.records, run.sim_time_s)
         if on_block is not None:
             on_block(run.job.key, run.records, run.sim_time_s)

@@ -2,7 +2,8 @@
 
 The bus path is :class:`dyrac.harness.rig.SimRig` (frames, E2E, nodes on the
 in-process bus); the batch is :class:`dyrac.harness.batch.BatchBench` (all
-trials at once, numpy). Both run the same physics, controller, law and
+trials at once, numpy) and, for the study's blocks, the compiled kernel
+(:mod:`dyrac.experiment.batch_kernel`). Both run the same physics, controller, law and
 limit functions; the batch reproduces quantisation, the one-cycle command
 delay, the start-up and the wall's timing. Laws computed with ``math.exp``
 on the bus and ``numpy.exp`` in the batch may differ in the last bit of
@@ -88,8 +89,10 @@ def test_lanes_refill_and_width_does_not_matter(bus_traces):
         _assert_same(lane.trace.array(), bus_traces[lane.tag])
 
 
-def test_batch_blocks_give_the_bus_path_trials():
-    """Synthetic participants, tasks and measures in the batch: the same trials as on the bus."""
+@pytest.fixture(scope="module")
+def block_jobs():
+    """Precision and dynamic blocks of two participants (one A, one L/H first) and their
+    bus-path outcomes."""
     cfg = load_config()
     protocol = load_study_protocol()
     jobs = []
@@ -97,11 +100,15 @@ def test_batch_blocks_give_the_bus_path_trials():
         person = Participant.draw(p, 3)
         for spec in protocol.blocks(p, ("reference",), trials_per_block=2)[2:4]:  # PA and DR/DA
             jobs.append(BlockJob(spec, person, 3, key=(p, spec.key)))
-    bus = {}
-    for job in jobs:
-        out = run_block(cfg, protocol, job.spec, job.person, job.seed)
-        bus[job.key] = out
-    runs = run_blocks(cfg, protocol, jobs, width=len(jobs))
+    bus = {job.key: run_block(cfg, protocol, job.spec, job.person, job.seed) for job in jobs}
+    return cfg, protocol, jobs, bus
+
+
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_batch_blocks_give_the_bus_path_trials(block_jobs, engine):
+    """Synthetic participants, tasks and measures in the batch: the same trials as on the bus."""
+    cfg, protocol, jobs, bus = block_jobs
+    runs = run_blocks(cfg, protocol, jobs, width=len(jobs), engine=engine)
     assert sorted(r.job.key for r in runs) == sorted(bus)
     for r in runs:
         ref = bus[r.job.key]
@@ -111,7 +118,61 @@ def test_batch_blocks_give_the_bus_path_trials():
         _assert_same(r.trace.array(), ref.trace.array()[:n])
 
 
-def test_learning_participants_in_chains_give_the_bus_path_trials():
+def test_compiled_engine_buffers_grow_and_give_the_same_trials(block_jobs, monkeypatch):
+    """Trace buffers of 100 rows (moved out 100 times a block), room for one sub-movement and a
+    two-sample delay line at first (grown as the participants need more): nothing changes."""
+    from dyrac.experiment import batch_compiled
+
+    monkeypatch.setattr(batch_compiled, "CHUNK", 100)
+    monkeypatch.setattr(batch_compiled, "SEGMENTS", 1)
+    monkeypatch.setattr(batch_compiled, "DELAY", 2)
+    cfg, protocol, jobs, bus = block_jobs
+    runs = run_blocks(cfg, protocol, jobs, width=3, engine="compiled")
+    assert sorted(r.job.key for r in runs) == sorted(bus)
+    for r in runs:
+        ref = bus[r.job.key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+        _assert_same(r.trace.array(), ref.trace.array()[:r.trace.rows])
+
+
+def test_compiled_and_numpy_engines_agree_on_every_task_and_learner():
+    """Familiarization (free motion), training and the task switch, learners carried from block
+    to block: the two batch engines give the same records and traces, bit for bit."""
+    import copy
+
+    from dyrac.experiment.batch import run_chains
+
+    cfg = load_config()
+    protocol = load_study_protocol()
+    chains = []
+    for p in (3, 12):
+        person = Participant.draw(p, 7)
+        specs = (protocol.blocks(p, ("familiarization",))[:2] + protocol.blocks(p, ("training",), 3)[:2]
+                 + protocol.blocks(p, ("task_switch",), 2)[:2])
+        learner = person.learner(7)
+        chains.append([BlockJob(s, person, 7, key=(p, s.key), learner=learner) for s in specs])
+    out = {}
+    for engine in ("compiled", "numpy"):
+        mine = [[dataclasses.replace(j, learner=copy.deepcopy(j.learner)) for j in c] for c in chains]
+        for c in mine:  # one learner per chain, shared by its blocks
+            for j in c[1:]:
+                j.learner = c[0].learner
+        out[engine] = {r.job.key: r for r in run_chains(cfg, protocol, mine, width=2, engine=engine)}
+    assert sorted(out["compiled"]) == sorted(out["numpy"]) and len(out["compiled"]) == 12
+    for key, r in out["compiled"].items():
+        ref = out["numpy"][key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+        np.testing.assert_array_equal(r.trace.array(), ref.trace.array())
+
+
+def test_unknown_batch_engine_is_refused():
+    cfg = load_config()
+    with pytest.raises(ValueError, match="unknown batch engine 'gpu'"):
+        run_blocks(cfg, load_study_protocol(), [], engine="gpu")
+
+
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_learning_participants_in_chains_give_the_bus_path_trials(engine):
     """A participant who learns from block to block: a chain of blocks in the batch, in order."""
     import copy
 
@@ -133,7 +194,7 @@ def test_learning_participants_in_chains_give_the_bus_path_trials():
             chains[-1].append(BlockJob(s, person, 5, key=(p, s.key), learner=chains[-1][0].learner))
         for s in specs:
             bus[(p, s.key)] = run_block(cfg, protocol, s, person, 5, learner=learner)
-    runs = run_chains(cfg, protocol, chains, width=2)
+    runs = run_chains(cfg, protocol, chains, width=2, engine=engine)
     assert sorted(r.job.key for r in runs) == sorted(bus)
     for r in runs:
         ref = bus[r.job.key]

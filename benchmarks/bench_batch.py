@@ -1,21 +1,24 @@
-"""The batch simulator against the bus path: trials per second, both in one run; the study's time.
+"""The batch simulators against the bus path: trials per second, all in one run; the study's time.
 
 0. The core alone: 2 s strikes against the wall (the ``strike`` operator of
    ``sim_ecu/operators.py``, no task, no participant) on ``SimRig`` (8 runs) and
-   as ``--width`` lanes of one batch: runs per second and their ratio.
+   as ``--width`` lanes of one numpy batch: runs per second and their ratio.
 1. The same blocks (participants 1..P, the reference phase, the first T
    trials of each block) on the bus path (``experiment.simulate.run_block``:
    frames, E2E, simulated nodes on the in-process bus, one block after the
-   other) and on the batch simulator (``experiment.batch.run_blocks``, every
-   block a lane of one batch), in this process, one after the other; it
-   checks that both give the same trials and prints trials per second, real-time
-   factors and their ratio.
-2. With ``--study``: the whole 24-participant study (every phase, traces
-   written) through ``run_simulated_study`` on the batch simulator with
-   ``--jobs`` processes, timed.
+   other), on the numpy batch and on the compiled batch
+   (``experiment.batch.run_blocks`` with ``engine="numpy"`` / ``"compiled"``,
+   every block a lane), in this process, one after the other; it checks that
+   all three give the same trials and prints trials per second, real-time
+   factors and the ratios to the bus path. The compiled kernel is loaded (or
+   compiled, the first time) before it is timed; that time is printed too.
+2. With ``--study``: the whole 24-participant study (every phase) through
+   ``run_simulated_study`` on the compiled batch with ``--jobs`` processes,
+   timed without traces and with them (the traces are written compressed:
+   most of that time is the compression).
 
 Run: ``python benchmarks/bench_batch.py [--participants 4] [--trials 6] [--width 64]
-[--study] [--jobs 2] [--json]``. The machines are shared: quote figures from a quiet one.
+[--study] [--jobs 2] [--json]``. The machines are shared: compare the ratios of one run.
 """
 
 from __future__ import annotations
@@ -70,31 +73,42 @@ def main() -> int:
     bus = {j.key: run_block(cfg, protocol, j.spec, j.person, j.seed, record_trace=True) for j in jobs}
     bus_wall = time.perf_counter() - t0
     t0 = time.perf_counter()
-    runs = run_blocks(cfg, protocol, jobs, width=args.width, record_trace=True)
-    batch_wall = time.perf_counter() - t0
-    same = all([dataclasses.asdict(r) for r in run.records]
-               == [dataclasses.asdict(r) for r in bus[run.job.key].records] for run in runs)
+    run_blocks(cfg, protocol, jobs[:1], width=1, record_trace=False, engine="compiled")  # load the kernel
+    kernel_load = time.perf_counter() - t0
+    walls, same = {}, True
+    for engine in ("numpy", "compiled"):
+        t0 = time.perf_counter()
+        runs = run_blocks(cfg, protocol, jobs, width=args.width, record_trace=True, engine=engine)
+        walls[engine] = time.perf_counter() - t0
+        same = same and all([dataclasses.asdict(r) for r in run.records]
+                            == [dataclasses.asdict(r) for r in bus[run.job.key].records] for run in runs)
     trials = sum(len(r.records) for r in runs)
-    bus_sim = sum(o.result.sim_time_s for o in bus.values())
-    batch_sim = sum(r.sim_time_s for r in runs)
+    sim = sum(o.result.sim_time_s for o in bus.values())
+
+    def path(wall: float) -> dict:
+        return {"wall_s": round(wall, 3), "trials_per_s": round(trials / wall, 2),
+                "realtime_factor": round(sim / wall, 1), "ratio_to_bus": round(bus_wall / wall, 1)}
+
     out = {"core": {"bus_runs_per_s": round(core_bus, 2), "batch_runs_per_s": round(core_batch, 2),
                     "ratio": round(core_batch / core_bus, 1)},
-           "blocks": len(jobs), "trials": trials, "same_trials": same,
-           "bus": {"wall_s": round(bus_wall, 2), "trials_per_s": round(trials / bus_wall, 2),
-                   "realtime_factor": round(bus_sim / bus_wall, 1)},
-           "batch": {"width": args.width, "wall_s": round(batch_wall, 2),
-                     "trials_per_s": round(trials / batch_wall, 2),
-                     "realtime_factor": round(batch_sim / batch_wall, 1)},
-           "throughput_ratio": round(bus_wall / batch_wall, 2)}
+           "blocks": len(jobs), "trials": trials, "same_trials": same, "bus": path(bus_wall),
+           "numpy": {"width": args.width, **path(walls["numpy"])},
+           "compiled": {"width": args.width, "kernel_load_s": round(kernel_load, 2),
+                        **path(walls["compiled"])},
+           "throughput_ratio": round(bus_wall / walls["compiled"], 1)}
     if args.study:
-        with tempfile.TemporaryDirectory(prefix="dyrac-bench-batch-") as tmp:
-            opts = StudyOptions(seed=args.seed, jobs=args.jobs, batch_width=args.width)
-            t0 = time.perf_counter()
-            s = run_simulated_study(tmp, cfg, protocol, opts, progress=not args.json)
-            wall = time.perf_counter() - t0
-        out["study"] = {"participants": 24, "jobs": args.jobs, "blocks": s.blocks_run, "trials": s.trials,
-                        "bench_time_s": round(s.sim_time_s, 1), "wall_s": round(wall, 1),
-                        "realtime_factor": round(s.sim_time_s / wall, 1)}
+        out["study"] = {}
+        for traces in (False, True):
+            with tempfile.TemporaryDirectory(prefix="dyrac-bench-batch-") as tmp:
+                opts = StudyOptions(seed=args.seed, jobs=args.jobs, batch_width=args.width,
+                                    traces=traces)
+                t0 = time.perf_counter()
+                s = run_simulated_study(tmp, cfg, protocol, opts, progress=False)
+                wall = time.perf_counter() - t0
+            out["study"]["with_traces" if traces else "no_traces"] = {
+                "participants": 24, "jobs": args.jobs, "blocks": s.blocks_run, "trials": s.trials,
+                "bench_time_s": round(s.sim_time_s, 1), "wall_s": round(wall, 1),
+                "realtime_factor": round(s.sim_time_s / wall, 1)}
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -102,19 +116,21 @@ def main() -> int:
     c = out["core"]
     print(f"core (2 s strikes, no participant): bus path {c['bus_runs_per_s']:.2f} runs/s, batch "
           f"(w {args.width}) {c['batch_runs_per_s']:.2f} runs/s: {c['ratio']:.1f}x")
-    b, v = out["bus"], out["batch"]
     print(f"{len(jobs)} blocks, {trials} trials (participants 1-{args.participants}, reference phase, "
-          f"{args.trials} trials per block); same trials both ways: {same}")
-    print(f"  bus path     : {b['wall_s']:7.2f} s  {b['trials_per_s']:8.2f} trials/s  "
-          f"{b['realtime_factor']:6.1f}x real time")
-    print(f"  batch (w {args.width:3d}) : {v['wall_s']:7.2f} s  {v['trials_per_s']:8.2f} trials/s  "
-          f"{v['realtime_factor']:6.1f}x real time")
-    print(f"  throughput ratio: {out['throughput_ratio']:.1f}x")
+          f"{args.trials} trials per block); same trials on all three paths: {same}")
+    for name, label in (("bus", "bus path         "), ("numpy", f"numpy batch (w {args.width})"),
+                        ("compiled", f"compiled (w {args.width})  ")):
+        b = out[name]
+        print(f"  {label}: {b['wall_s']:8.2f} s  {b['trials_per_s']:8.2f} trials/s  "
+              f"{b['realtime_factor']:7.1f}x real time  {b['ratio_to_bus']:6.1f}x the bus path")
+    print(f"  (the compiled kernel took {out['compiled']['kernel_load_s']:.1f} s to load or compile, "
+          "not counted)")
     if args.study:
-        st = out["study"]
-        print(f"24-participant study, every phase, --jobs {st['jobs']}: {st['blocks']} blocks, "
-              f"{st['trials']} trials, {st['bench_time_s']:.0f} s of bench time in {st['wall_s']:.1f} s "
-              f"({st['realtime_factor']:.0f}x real time)")
+        for key, text in (("no_traces", "without traces"), ("with_traces", "with traces   ")):
+            st = out["study"][key]
+            print(f"24-participant study, every phase, compiled, --jobs {st['jobs']}, {text}: "
+                  f"{st['blocks']} blocks, {st['trials']} trials, {st['bench_time_s']:.0f} s of bench "
+                  f"time in {st['wall_s']:.1f} s ({st['realtime_factor']:.0f}x real time)")
     return 0 if same else 1
 
 

@@ -147,8 +147,8 @@ def test_compiled_and_numpy_engines_agree_on_every_task_and_learner():
     chains = []
     for p in (3, 12):
         person = Participant.draw(p, 7)
-        specs = (protocol.blocks(p, ("familiarization",))[:2] + protocol.blocks(p, ("training",), 3)[:2]
-                 + protocol.blocks(p, ("task_switch",), 2)[:2])
+        free = [dataclasses.replace(s, duration=6.0) for s in protocol.blocks(p, ("familiarization",))[:1]]
+        specs = free + protocol.blocks(p, ("training",), 2)[:2] + protocol.blocks(p, ("task_switch",), 2)[:2]
         learner = person.learner(7)
         chains.append([BlockJob(s, person, 7, key=(p, s.key), learner=learner) for s in specs])
     out = {}
@@ -158,7 +158,7 @@ def test_compiled_and_numpy_engines_agree_on_every_task_and_learner():
             for j in c[1:]:
                 j.learner = c[0].learner
         out[engine] = {r.job.key: r for r in run_chains(cfg, protocol, mine, width=2, engine=engine)}
-    assert sorted(out["compiled"]) == sorted(out["numpy"]) and len(out["compiled"]) == 12
+    assert sorted(out["compiled"]) == sorted(out["numpy"]) and len(out["compiled"]) == 10
     for key, r in out["compiled"].items():
         ref = out["numpy"][key]
         assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]

@@ -1,51 +1,54 @@
 """Fit the synthetic participants' free parameters to the paper's H and L results only.
 
 ``python -m dyrac.experiment.fit [--participants N] [--trials N] [--iterations N]
-[--jobs N] [--out FILE]`` writes ``experiment/participant_fit.toml`` (or
-``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
+[--jobs N] [--seed N] [--out FILE]`` writes ``experiment/participant_fit.toml``
+(or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
 population means of the free parameters and one spread factor. The adaptive
 conditions (PA, DA) are never simulated or looked at here: A and A* are
 predictions of the fitted model.
 
-What is fitted (:data:`FREE`): six parameters, each paired with the one
-H/L figure it moves most (the other parameters keep their literature values,
-:data:`dyrac.experiment.operators.BASE_POPULATION`):
+What is fitted (:data:`FREE`): eight population means and one spread factor
+(the other parameters keep their literature values,
+:data:`dyrac.experiment.operators.BASE_POPULATION`). Each is listed with the
+H/L figure it moves most, though the fit moves them all together:
 
-* ``reach_time`` (the primary reach's duration) <- travel time with H;
+* ``reach_time`` (the primary reach's duration): travel time with H;
+* ``correction_time`` (a corrective sub-movement's duration): travel time
+  and ITAE with H;
+* ``undershoot`` (how short of the target the primary reach aims): ITAE;
 * ``arm_damping_ratio`` (how much the hand damps the handle, so how fast the
-  soft tool's ringing dies) <- travel time with L;
-* ``strike_speed`` (the fastest forward swing) <- output velocity with H,
+  soft tool's ringing dies): travel time with L;
+* ``strike_speed`` (the fastest forward swing): output velocity with H,
   where the gain is about 1;
 * ``overshoot`` (how far through the target the untrained strike aims: a
-  swing still accelerating at the impact lets the stiff tool catch up less)
-  <- gain with H;
+  swing still accelerating at the impact lets the stiff tool catch up less):
+  gain with H;
 * ``pause`` (the untrained pause at the reversal, which lets the soft
-  tool's stored energy ring away) <- gain with L;
-* ``spread`` (one factor on every between-participant s.d.) <- the
-  geometric mean of the ratios of the interquartile ranges of the
-  per-participant medians (all eight H/L figures).
+  tool's stored energy ring away): gain with L;
+* ``backswing_time`` (the untrained backswing's duration): output velocity
+  with L;
+* ``spread`` (one factor on every between-participant s.d.): the
+  interquartile ranges of the per-participant medians.
 
-ITAE and the output velocity with L are not paired with a parameter: they
-follow, and the fit reports how close they came.
-
-Targets: the paper's median over participants of the per-participant
-medians for H and L and the interquartile ranges of those per-participant
-medians, both computed from the paper's figure data
-(:mod:`dyrac.experiment.paper`).
+Targets: for travel time, ITAE, output velocity and gain with H and with L,
+the paper's median over participants of the per-participant medians and the
+interquartile range of those medians, from the paper's figure data
+(:mod:`dyrac.experiment.paper`). Residuals: the log ratio simulated / paper
+of each median, and of each IQR with weight :data:`IQR_WEIGHT`.
 
 Procedure (repeatable: fixed seed, common random numbers in every
-evaluation): a reduced protocol (training and reference phases, only the
-H and L conditions PR, PC, DR, DC, the first ``--trials`` trials of each
-block, ``--participants`` participants); then a diagonal secant iteration:
-every parameter moves at once by its own figure's log ratio (paper /
-simulated) divided by the parameter's elasticity (:data:`FREE` gives the
-first guess of its sign and size; from the second step on it is the secant
-of the last two evaluations, kept to the guessed sign and within a factor
-of 4 of the guess), each step limited to +-40 % (the pause: +-0.02 s);
-``--iterations`` evaluations in all; the evaluation with the smallest sum
-of squared log residuals is written. One evaluation costs
-participants x 8 blocks x trials; on two free cores 8 x 8 x 8 takes about
-two minutes.
+evaluation). One evaluation simulates the participants through the
+training and reference phases with only the H and L conditions (PR, PC, DR,
+DC), learning from trial to trial as in the study, on the compiled batch
+(:mod:`dyrac.experiment.batch`), and scores the reference phase by the
+analysis' rules. The iteration is Levenberg-Marquardt on the parameters in
+log units (the pause in seconds): a forward-difference Jacobian (steps of
+:data:`STEP`), the damped normal equations, each step limited to +-40 %
+(the pause: +-0.02 s) and kept within each parameter's bounds; a step that
+does not lower the cost is refused and the damping raised. ``--iterations``
+Jacobians in all; the evaluation with the smallest cost is written after
+every improvement (an interrupted fit keeps it). The Jacobian's evaluations
+run side by side in ``--jobs`` processes.
 """
 
 from __future__ import annotations
@@ -65,15 +68,20 @@ import numpy as np
 from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
 from .study_protocol import StudyProtocol, load_study_protocol
 
-#: the free parameters: name -> (start, low, high, paired figure, first guess of the elasticity
-#: d log(figure) / d log(parameter); for the pause d log(figure) / d pause in 1/s)
-FREE = {"reach_time": (0.45, 0.25, 0.9, ("travel_time", "PR"), 0.8),
-        "arm_damping_ratio": (0.45, 0.15, 1.2, ("travel_time", "PC"), -0.5),
-        "strike_speed": (14.0, 7.0, 30.0, ("max_output_velocity", "DC"), 0.9),
-        "overshoot": (0.30, 0.10, 0.50, ("gain", "DC"), -0.15),
-        "pause": (0.01, 0.0, 0.06, ("gain", "DR"), -4.0),
-        "spread": (1.0, 0.3, 3.0, None, 1.0)}
+#: the free parameters: name -> (start, low, high, the figure it moves most, or None)
+FREE = {"reach_time": (0.45, 0.25, 0.9, ("travel_time", "PR")),
+        "correction_time": (0.20, 0.10, 0.40, ("itae", "PR")),
+        "undershoot": (0.04, 0.005, 0.15, ("itae", "PC")),
+        "arm_damping_ratio": (0.45, 0.15, 1.2, ("travel_time", "PC")),
+        "strike_speed": (14.0, 7.0, 30.0, ("max_output_velocity", "DC")),
+        "overshoot": (0.30, 0.10, 0.50, ("gain", "DC")),
+        "pause": (0.01, 0.0, 0.06, ("gain", "DR")),
+        "backswing_time": (0.20, 0.10, 0.35, ("max_output_velocity", "DR")),
+        "spread": (1.0, 0.3, 3.0, None)}
 LINEAR = {"pause"}  #: parameters moved additively (their start can be 0)
+#: the Jacobian's step: log units (10 %), the pause in seconds
+STEP = {"pause": 0.01}
+LOG_STEP = math.log(1.1)
 HL_CONDITIONS = ("PR", "PC", "DR", "DC")
 SETTING = {"PR": "High", "PC": "Low", "DC": "High", "DR": "Low"}
 MEASURES = (("travel_time", "PR"), ("travel_time", "PC"), ("itae", "PR"), ("itae", "PC"),
@@ -105,38 +113,41 @@ class Setup:
     cfg: dict[str, Any]
     protocol_raw: dict[str, Any]
     participants: tuple[int, ...]
-    trials: int
+    trials: int | None  #: trials per block (None: the protocol's)
     seed: int
 
 
-def _participant(job: tuple) -> list[dict[str, Any]]:
-    """One participant through the reduced protocol; its reference-phase records as dicts."""
+def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
+    """Every participant through the reduced protocol on the batch; (median, IQR) per target."""
     from dataclasses import asdict
 
-    from .simulate import run_block
+    from .batch import BlockJob, run_chains
 
-    setup, population, p = job
+    setup, x = job
     protocol = StudyProtocol(setup.protocol_raw)
-    person = Participant.draw(p, setup.seed, population)
-    learner = person.learner(setup.seed)
-    out = []
-    for spec in protocol.blocks(p, ("training", "reference"), setup.trials):
-        if spec.condition not in HL_CONDITIONS:
-            continue
-        res = run_block(setup.cfg, protocol, spec, person, setup.seed, record_trace=False,
-                        learner=learner)
-        if spec.phase == "reference":
-            out += [dict(asdict(r), participant=p) for r in res.records]
-    return out
+    population = population_for(x)
+    chains = []
+    for p in setup.participants:
+        person = Participant.draw(p, setup.seed, population)
+        learner = person.learner(setup.seed)
+        chains.append([BlockJob(spec, person, setup.seed, key=p, record_trace=False, learner=learner)
+                       for spec in protocol.blocks(p, ("training", "reference"), setup.trials)
+                       if spec.condition in HL_CONDITIONS])
+    runs = run_chains(setup.cfg, protocol, chains, width=len(chains), record_trace=False)
+    rows = [dict(asdict(r), participant=run.job.key) for run in runs if run.job.spec.phase == "reference"
+            for r in run.records]
+    return summarise(rows)
 
 
 def evaluate(setup: Setup, x: dict[str, float], pool: Any = None) -> dict[tuple[str, str], tuple[float, float]]:
     """Simulated (median, IQR) of the per-participant medians for every target."""
-    population = population_for(x)
-    jobs = [(setup, population, p) for p in setup.participants]
-    results = pool.map(_participant, jobs, chunksize=1) if pool is not None else map(_participant, jobs)
-    rows = [r for part in results for r in part]
-    return summarise(rows)
+    return evaluate_many(setup, [x], pool)[0]
+
+
+def evaluate_many(setup: Setup, xs: list[dict[str, float]], pool: Any = None) -> list[dict]:
+    """:func:`evaluate` of several points, side by side in ``pool``'s processes when given."""
+    jobs = [(setup, x) for x in xs]
+    return list(pool.map(_evaluate, jobs, chunksize=1) if pool is not None else map(_evaluate, jobs))
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[tuple[str, str], tuple[float, float]]:
@@ -172,65 +183,87 @@ def residuals(sim: dict, target: dict) -> np.ndarray:
     return np.array(r)
 
 
-def _figure(sim: dict, target: dict, pair: tuple[str, str] | None) -> float:
-    """log(simulated / paper) of a parameter's figure (spread: the mean log IQR ratio)."""
-    if pair is not None:
-        return math.log(sim[pair][0] / target[pair][0]) if sim[pair][0] > 0 else math.nan
-    logs = [math.log(sim[k][1] / target[k][1]) for k in MEASURES if sim[k][1] > 0]
-    return float(np.mean(logs)) if logs else math.nan
+def cost_of(r: np.ndarray) -> float:
+    return float(r @ r)
+
+
+def _encode(x: dict[str, float]) -> np.ndarray:
+    return np.array([x[n] if n in LINEAR else math.log(x[n]) for n in FREE])
+
+
+def _decode(theta: np.ndarray) -> dict[str, float]:
+    out = {}
+    for n, v in zip(FREE, theta):
+        _, lo, hi, _ = FREE[n]
+        out[n] = min(hi, max(lo, float(v) if n in LINEAR else math.exp(float(v))))
+    return out
 
 
 def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr,
         out: Path | None = None) -> tuple[dict[str, float], dict, float]:
-    """The diagonal secant iteration (module docstring); with ``out``, the best point so far is
-    written after every evaluation (an interrupted fit keeps it)."""
+    """Levenberg-Marquardt on the free parameters (module docstring); with ``out``, the best
+    point so far is written after every improvement."""
     target = paper_targets()
     names = list(FREE)
-    x = {n: FREE[n][0] for n in names}
+    theta = _encode({n: FREE[n][0] for n in names})
     ctx = multiprocessing.get_context("spawn")
     pool = ctx.Pool(jobs) if jobs > 1 else None
-    best: tuple[float, dict, dict] | None = None
-    prev: tuple[dict, dict] | None = None  # (x, figure residuals) of the last evaluation
+    t_start = time.perf_counter()
+    evals = 0
+
+    def report(tag: str, x: dict, sim: dict, cost: float) -> None:
+        print(f"{tag}: cost {cost:.4f} ({time.perf_counter() - t_start:.0f} s, {evals} evaluations) "
+              + " ".join(f"{n}={v:.4g}" for n, v in x.items()), file=log, flush=True)
+        print("   " + " ".join(f"{k[0]}/{k[1]}={sim[k][0]:.4g}({target[k][0]:.4g})" for k in MEASURES),
+              file=log, flush=True)
+
     try:
-        for it in range(max(1, iterations)):
-            t0 = time.perf_counter()
-            sim = evaluate(setup, x, pool)
-            r = residuals(sim, target)
-            cost = float(r @ r)
-            fig = {n: _figure(sim, target, FREE[n][3]) for n in names}
-            print(f"eval {it + 1}: cost {cost:.4f} ({time.perf_counter() - t0:.0f} s) "
-                  + " ".join(f"{n}={v:.4g}" for n, v in x.items()), file=log, flush=True)
-            print("   " + " ".join(f"{k[0]}/{k[1]}={sim[k][0]:.4g}({target[k][0]:.4g})"
-                                   for k in MEASURES), file=log, flush=True)
-            if best is None or cost < best[0]:
-                best = (cost, dict(x), sim)
+        x = _decode(theta)
+        sim = evaluate(setup, x, None)
+        evals += 1
+        r = residuals(sim, target)
+        best = (cost_of(r), x, sim)
+        report("start", x, sim, best[0])
+        if out is not None:
+            write_fit(out, x, sim, best[0], setup, evals)
+        lam = 1e-2
+        for it in range(max(0, iterations)):
+            steps = np.array([STEP.get(n, LOG_STEP) for n in names])
+            points = []
+            for j in range(len(names)):
+                th = theta.copy()
+                th[j] += steps[j]
+                # at an upper bound, difference downward
+                if _decode(th)[names[j]] == _decode(theta)[names[j]]:
+                    th[j] = theta[j] - steps[j]
+                points.append(th)
+            sims = evaluate_many(setup, [_decode(th) for th in points], pool)
+            evals += len(points)
+            jac = np.column_stack([(residuals(sj, target) - r) / (th - theta)[j]
+                                   for j, (sj, th) in enumerate(zip(sims, points))])
+            jtj, jtr = jac.T @ jac, jac.T @ r
+            limit = np.array([0.02 if n in LINEAR else math.log(1.4) for n in names])
+            for _attempt in range(3):
+                a = jtj + lam * np.diag(np.diag(jtj) + 1e-9)
+                d = np.clip(np.linalg.solve(a, -jtr), -limit, limit)
+                cand = _encode(_decode(theta + d))  # within the bounds
+                xc = _decode(cand)
+                sc = evaluate(setup, xc, None)
+                evals += 1
+                rc = residuals(sc, target)
+                if cost_of(rc) < cost_of(r):
+                    theta, r, x, sim = cand, rc, xc, sc
+                    lam = max(1e-4, lam / 3)
+                    break
+                lam *= 4
+            report(f"iteration {it + 1}", x, sim, cost_of(r))
+            if cost_of(r) < best[0]:
+                best = (cost_of(r), x, sim)
                 if out is not None:
-                    write_fit(out, best[1], sim, cost, setup, it + 1)
-            new = dict(x)
-            for n in names:
-                start, lo, hi, _, guess = FREE[n]
-                e = guess
-                if prev is not None:
-                    px, pf = prev
-                    dxn = (x[n] - px[n]) if n in LINEAR else math.log(x[n] / px[n]) if px[n] > 0 else 0.0
-                    if abs(dxn) > 1e-9 and fig[n] == fig[n] and pf[n] == pf[n]:
-                        sec = (fig[n] - pf[n]) / dxn
-                        if sec * guess > 0:
-                            e = max(abs(guess) / 4, min(abs(guess) * 4, abs(sec))) * math.copysign(1, guess)
-                if fig[n] != fig[n]:
-                    continue
-                step = -fig[n] / e
-                if n in LINEAR:
-                    new[n] = min(hi, max(lo, x[n] + max(-0.02, min(0.02, step))))
-                else:
-                    step = max(-math.log(1.4), min(math.log(1.4), step))
-                    new[n] = min(hi, max(lo, x[n] * math.exp(step)))
-            prev = (dict(x), fig)
-            x = new
+                    write_fit(out, x, sim, best[0], setup, evals)
     finally:
         if pool is not None:
             pool.terminate()
-    assert best is not None
     cost, xb, simb = best
     return xb, simb, cost
 
@@ -241,8 +274,9 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
     target = paper_targets()
     lines = ["# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit).",
              "# Fitted to the paper's H and L results only; A and A* are predictions.",
-             f"# Reduced protocol: participants {setup.participants[0]}-{setup.participants[-1]}, "
-             f"{setup.trials} trials per block, training + reference, PR PC DR DC; seed {setup.seed}.",
+             f"# Protocol: participants {setup.participants[0]}-{setup.participants[-1]}, "
+             f"{setup.trials or 'all'} trials per block, training + reference, PR PC DR DC; "
+             f"seed {setup.seed}.",
              f"# Cost (sum of squared log residuals): {cost:.4f}"
              + (f", at evaluation {evaluation}" if evaluation else ""), "",
              "[fitted]"]
@@ -260,14 +294,16 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
-    ap.add_argument("--participants", type=int, default=8, help="participants per evaluation (default 8)")
-    ap.add_argument("--trials", type=int, default=8, help="trials per block (default 8; even)")
-    ap.add_argument("--iterations", type=int, default=5, help="evaluations (default 5)")
+    ap.add_argument("--participants", type=int, default=24, help="participants per evaluation (default 24)")
+    ap.add_argument("--trials", type=int, default=None,
+                    help="trials per block (default: the protocol's; an even number)")
+    ap.add_argument("--iterations", type=int, default=8, help="Jacobians (default 8)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--seed", type=int, default=11, help="seed of the fit's participants (default 11)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
     args = ap.parse_args(argv)
-    if args.participants < 2 or args.trials < 2 or args.trials % 2 or args.jobs < 1 or args.iterations < 0:
+    if (args.participants < 2 or (args.trials is not None and (args.trials < 2 or args.trials % 2))
+            or args.jobs < 1 or args.iterations < 0):
         print("error: need --participants >= 2, an even --trials >= 2, --jobs >= 1, --iterations >= 0",
               file=sys.stderr)
         return 2

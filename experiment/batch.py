@@ -43,10 +43,12 @@ ENGINES = ("compiled", "numpy")
 
 
 def default_engine() -> str:
-    """``compiled`` where numba is installed, else ``numpy``."""
-    import importlib.util
-
-    return "compiled" if importlib.util.find_spec("numba") is not None else "numpy"
+    """``compiled`` where numba can be imported, else ``numpy``."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return "numpy"
+    return "compiled"
 
 
 @dataclass

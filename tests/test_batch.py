@@ -213,8 +213,28 @@ def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
         r = subprocess.run(argv + (["--bus"] if engine == "bus" else []), capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         assert f'"engine": "{engine}"' in r.stdout
+        if engine == "batch":
+            assert '"batch_engine": "compiled"' in r.stdout
         out[engine] = (d / "trials.csv").read_text()
     assert out["batch"] == out["bus"] and out["batch"].count("\n") == 1 + 6 * 2
     r = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "experiment", "--batch-width", "0"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--batch-width" in r.stderr
+
+
+def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
+    """numba missing (an import that fails): the same trials on the numpy engine."""
+    import subprocess
+    import sys
+
+    out = {}
+    for name, pre in (("with", ""), ("without", "import sys; sys.modules['numba'] = None; ")):
+        d = tmp_path / name
+        code = (pre + "from dyrac.cli.main import main; sys.exit(main(['experiment', '--out', "
+                f"{str(d)!r}, '--participants', '1', '--phases', 'reference', '--trials-per-block', '2', "
+                "'--no-traces', '--quiet', '--json']))")
+        r = subprocess.run([sys.executable, "-c", "import sys; " + code], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        out[name] = ((d / "trials.csv").read_text(), r.stdout)
+    assert '"batch_engine": "numpy"' in out["without"][1] and '"batch_engine": "compiled"' in out["with"][1]
+    assert out["with"][0] == out["without"][0]

@@ -7,7 +7,7 @@ population means of the free parameters and one spread factor. The adaptive
 conditions (PA, DA) are never simulated or looked at here: A and A* are
 predictions of the fitted model.
 
-What is fitted (:data:`FREE`): eight population means and one spread factor
+What is fitted (:data:`FREE`): ten population means and one spread factor
 (the other parameters keep their literature values,
 :data:`dyrac.experiment.operators.BASE_POPULATION`). Each is listed with the
 H/L figure it moves most, though the fit moves them all together:
@@ -26,6 +26,10 @@ H/L figure it moves most, though the fit moves them all together:
 * ``pause`` (the untrained pause at the reversal, which lets the soft
   tool's stored energy ring away): gain with L;
 * ``backswing_time`` (the untrained backswing's duration): output velocity
+  with L;
+* ``tolerance`` (how close the cursor must look before a correction is
+  skipped) and ``check_interval`` (how often the participant looks again):
+  how long the soft tool's ringing is waited out, so travel time and ITAE
   with L;
 * ``spread`` (one factor on every between-participant s.d.): the
   interquartile ranges of the per-participant medians.
@@ -74,14 +78,16 @@ FREE = {"reach_time": (0.45, 0.25, 0.9, ("travel_time", "PR")),
         "undershoot": (0.04, 0.005, 0.15, ("itae", "PC")),
         "arm_damping_ratio": (0.45, 0.15, 1.2, ("travel_time", "PC")),
         "strike_speed": (14.0, 7.0, 30.0, ("max_output_velocity", "DC")),
-        "overshoot": (0.30, 0.10, 0.50, ("gain", "DC")),
+        "overshoot": (0.30, 0.10, 0.90, ("gain", "DC")),
         "pause": (0.01, 0.0, 0.06, ("gain", "DR")),
         "backswing_time": (0.20, 0.10, 0.35, ("max_output_velocity", "DR")),
+        "tolerance": (0.018, 0.008, 0.027, ("itae", "PC")),
+        "check_interval": (0.25, 0.15, 0.40, ("travel_time", "PC")),
         "spread": (1.0, 0.3, 3.0, None)}
 LINEAR = {"pause"}  #: parameters moved additively (their start can be 0)
-#: the Jacobian's step: log units (10 %), the pause in seconds
-STEP = {"pause": 0.01}
-LOG_STEP = math.log(1.1)
+#: the Jacobian's step: log units (20 %: the cost is a little rough at finer scales), the pause in seconds
+STEP = {"pause": 0.015}
+LOG_STEP = math.log(1.2)
 HL_CONDITIONS = ("PR", "PC", "DR", "DC")
 SETTING = {"PR": "High", "PC": "Low", "DC": "High", "DR": "Low"}
 MEASURES = (("travel_time", "PR"), ("travel_time", "PC"), ("itae", "PR"), ("itae", "PC"),
@@ -199,13 +205,14 @@ def _decode(theta: np.ndarray) -> dict[str, float]:
     return out
 
 
-def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr,
-        out: Path | None = None) -> tuple[dict[str, float], dict, float]:
-    """Levenberg-Marquardt on the free parameters (module docstring); with ``out``, the best
-    point so far is written after every improvement."""
+def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | None = None,
+        start: dict[str, float] | None = None) -> tuple[dict[str, float], dict, float]:
+    """Levenberg-Marquardt on the free parameters (module docstring) from ``start`` (default:
+    the literature values); with ``out``, the best point so far is written after every
+    improvement."""
     target = paper_targets()
     names = list(FREE)
-    theta = _encode({n: FREE[n][0] for n in names})
+    theta = _encode({n: (start or {}).get(n, FREE[n][0]) for n in names})
     ctx = multiprocessing.get_context("spawn")
     pool = ctx.Pool(jobs) if jobs > 1 else None
     t_start = time.perf_counter()
@@ -301,6 +308,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--seed", type=int, default=11, help="seed of the fit's participants (default 11)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
+    ap.add_argument("--start", metavar="FILE", default=None,
+                    help="start from the [fitted] values of an earlier fit's file (default: the "
+                         "literature values)")
     args = ap.parse_args(argv)
     if (args.participants < 2 or (args.trials is not None and (args.trials < 2 or args.trials % 2))
             or args.jobs < 1 or args.iterations < 0):
@@ -312,8 +322,15 @@ def main(argv: list[str] | None = None) -> int:
     # the fit starts from the literature values, not from an earlier fit
     setup = Setup(load_config(None, None), load_study_protocol(None).raw,
                   tuple(range(1, args.participants + 1)), args.trials, args.seed)
+    start = None
+    if args.start is not None:
+        try:
+            start = read_fit(Path(args.start), strict=True)
+        except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
+            print(f"error: --start {args.start}: {exc}", file=sys.stderr)
+            return 2
     try:
-        x, sim, cost = fit(setup, args.iterations, args.jobs, out=Path(args.out))
+        x, sim, cost = fit(setup, args.iterations, args.jobs, out=Path(args.out), start=start)
     except KeyboardInterrupt:
         print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
         return 130
@@ -321,11 +338,22 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def read_fit(path: Path = FIT_PATH) -> dict[str, float]:
+def read_fit(path: Path = FIT_PATH, strict: bool = False) -> dict[str, float]:
+    """The ``[fitted]`` values of a fit's file ({} if there is none; ``strict``: the file must
+    exist and name only free parameters, each within its bounds)."""
     if not path.exists():
+        if strict:
+            raise FileNotFoundError(f"no such file: {path}")
         return {}
     with path.open("rb") as f:
-        return {k: float(v) for k, v in tomllib.load(f).get("fitted", {}).items()}
+        values = {k: float(v) for k, v in tomllib.load(f).get("fitted", {}).items()}
+    if strict:
+        for k, v in values.items():
+            if k not in FREE:
+                raise ValueError(f"{k} is not a free parameter ({', '.join(FREE)})")
+            if not FREE[k][1] <= v <= FREE[k][2]:
+                raise ValueError(f"{k} = {v:g} is outside [{FREE[k][1]:g}, {FREE[k][2]:g}]")
+    return values
 
 
 if __name__ == "__main__":

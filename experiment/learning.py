@@ -67,7 +67,7 @@ NO_SCORE = {"precision": -2.0, "dynamic": 0.0}
 #: strategy dimensions, per task: name -> (kind, low, high). "log": the strategy holds log(value)
 #: and exploration scales it; "lin": it holds the value (s) and exploration adds explore * scale
 STRIKE = {"backswing": ("log", 0.08, 0.7), "backswing_time": ("log", 0.07, 0.5),
-          "pause": ("lin", 0.0, 0.15), "effort": ("log", 0.4, 1.0), "overshoot": ("log", 0.03, 0.7)}
+          "pause": ("lin", 0.0, 0.15), "effort": ("log", 0.4, 1.0), "overshoot": ("log", 0.03, 0.9)}
 REACH = {"reach_time": ("log", 0.18, 1.0), "tolerance": ("log", 0.005, 0.028)}
 DIMS = {"dynamic": STRIKE, "precision": REACH}
 PAUSE_SCALE = 0.05  #: s: one unit of exploration of the pause

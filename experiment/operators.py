@@ -157,7 +157,7 @@ BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "backswing": (0.30, 0.06, 0.15, 0.45),  # rad
     "backswing_time": (0.20, 0.04, 0.12, 0.35),  # s
     "pause": (0.01, 0.015, 0.0, 0.06),  # s between backswing and strike
-    "overshoot": (0.30, 0.07, 0.10, 0.50),  # rad aimed beyond the target
+    "overshoot": (0.30, 0.07, 0.10, 0.90),  # rad aimed beyond the target
     "effort": (0.85, 0.08, 0.6, 1.0),  # untrained strikes: fraction of strike_speed
     "learning_rate": (0.35, 0.25, 0.0, 1.0),  # -, see dyrac.experiment.learning
     "explore": (0.12, 0.04, 0.03, 0.25),  # s.d. of deliberate variation, log units

@@ -1,0 +1,71 @@
+"""The fit of the synthetic participants: only H and L are simulated, it is repeatable, its
+command refuses bad input in one line, and it lowers the cost it reports."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from dyrac.experiment import fit
+from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.harness.config import load_config
+
+
+def _setup(participants=2, trials=2):
+    return fit.Setup(load_config(None, None), load_study_protocol(None).raw,
+                     tuple(range(1, participants + 1)), trials, 11)
+
+
+def test_an_evaluation_simulates_only_h_and_l_and_is_repeatable(monkeypatch):
+    from dyrac.experiment import batch
+
+    seen = []
+    real = batch.run_chains
+
+    def spy(cfg, protocol, chains, **kw):
+        seen.extend(job.spec.condition for chain in chains for job in chain)
+        return real(cfg, protocol, chains, **kw)
+
+    monkeypatch.setattr(batch, "run_chains", spy)
+    setup = _setup()
+    x = {n: v[0] for n, v in fit.FREE.items()}
+    a = fit.evaluate(setup, x)
+    b = fit.evaluate(setup, x)
+    assert set(seen) == set(fit.HL_CONDITIONS)
+    assert a == b and set(a) == set(fit.MEASURES)
+    assert all(v[0] > 0 for v in a.values())
+
+
+def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
+    out = tmp_path / "fit.toml"
+    setup = _setup()
+    x, sim, cost = fit.fit(setup, 1, 1, log=open("/dev/null", "w"), out=out)
+    start = fit.cost_of(fit.residuals(fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()}),
+                                      fit.paper_targets()))
+    assert cost <= start
+    written = fit.read_fit(out, strict=True)
+    assert written == pytest.approx(x, rel=1e-5)
+    assert f"{cost:.4f}" in out.read_text()
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--trials", "3"], "even --trials"),
+    (["--participants", "1"], "--participants >= 2"),
+    (["--start", "/nonexistent/fit.toml"], "no such file"),
+])
+def test_the_fit_command_refuses_bad_input(argv, text):
+    r = subprocess.run([sys.executable, "-m", "dyrac.experiment.fit", *argv], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert text in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[fitted]\nreach_time = 5.0\n")
+    with pytest.raises(ValueError, match="reach_time = 5 is outside"):
+        fit.read_fit(bad, strict=True)
+    bad.write_text("[fitted]\nfoo = 1.0\n")
+    with pytest.raises(ValueError, match="foo is not a free parameter"):
+        fit.read_fit(bad, strict=True)

@@ -457,3 +457,39 @@ def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
         F[i, F_OBASE] = base
         F[i, F_NSEG] = keep
     return False
+
+
+def _refresh_cache() -> None:
+    """Drop the compiled kernel from Numba's cache when a file it compiles in has changed.
+
+    Numba checks a cached function against its own file only; :func:`advance` inlines
+    functions from other files (the physics, the controller, the law, the clamps), so a change
+    there would otherwise leave a stale kernel in the cache. The digest of every such file is
+    kept beside the cache; when it differs, every cached function of this module is flushed.
+    """
+    import hashlib
+    import sys
+    from pathlib import Path
+
+    mods = [model, sys.modules[quantize_scalar.__module__], sys.modules[teleop_step.__module__],
+            sys.modules[exponential_shape.__module__], sys.modules[limit_commands.__module__],
+            sys.modules[min_jerk_segment.__module__], sys.modules[__name__]]
+    h = hashlib.sha256()
+    for m in mods:
+        h.update(Path(m.__file__).read_bytes())
+    digest = h.hexdigest()
+    try:
+        stamp = Path(advance._cache._cache_path) / "batch_kernel.sources"
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        for obj in list(globals().values()):
+            cache = getattr(obj, "_cache", None)
+            if isinstance(obj, numba.core.registry.CPUDispatcher) and hasattr(cache, "flush"):
+                cache.flush()
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except (OSError, AttributeError):  # no cache to keep in step (read-only, or another Numba)
+        pass
+
+
+_refresh_cache()

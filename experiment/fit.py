@@ -45,9 +45,12 @@ evaluation). One evaluation simulates the participants through the
 training and reference phases with only the H and L conditions (PR, PC, DR,
 DC), learning from trial to trial as in the study, on the compiled batch
 (:mod:`dyrac.experiment.batch`), and scores the reference phase by the
-analysis' rules. The iteration is Levenberg-Marquardt on the parameters in
+analysis' rules. ``--participants`` defaults to 48 synthetic participants,
+twice the paper's 24: the targets are the paper's sample, the simulation
+estimates its population, and more participants make that estimate less
+noisy. The iteration is Levenberg-Marquardt on the parameters in
 log units (the pause in seconds): a forward-difference Jacobian (steps of
-:data:`STEP`), the damped normal equations, each step limited to +-40 %
+:data:`STEP`), the damped normal equations, each step limited to +-50 %
 (the pause: +-0.02 s) and kept within each parameter's bounds; a step that
 does not lower the cost is refused and the damping raised. ``--iterations``
 Jacobians in all; the evaluation with the smallest cost is written after
@@ -249,7 +252,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
             jac = np.column_stack([(residuals(sj, target) - r) / (th - theta)[j]
                                    for j, (sj, th) in enumerate(zip(sims, points))])
             jtj, jtr = jac.T @ jac, jac.T @ r
-            limit = np.array([0.02 if n in LINEAR else math.log(1.4) for n in names])
+            limit = np.array([0.02 if n in LINEAR else math.log(1.5) for n in names])
             for _attempt in range(3):
                 a = jtj + lam * np.diag(np.diag(jtj) + 1e-9)
                 d = np.clip(np.linalg.solve(a, -jtr), -limit, limit)
@@ -301,10 +304,12 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
-    ap.add_argument("--participants", type=int, default=24, help="participants per evaluation (default 24)")
+    ap.add_argument("--participants", type=int, default=48,
+                    help="synthetic participants per evaluation (default 48: twice the paper's 24, "
+                         "which halves the noise of the simulated medians)")
     ap.add_argument("--trials", type=int, default=None,
                     help="trials per block (default: the protocol's; an even number)")
-    ap.add_argument("--iterations", type=int, default=8, help="Jacobians (default 8)")
+    ap.add_argument("--iterations", type=int, default=10, help="Jacobians (default 10)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--seed", type=int, default=11, help="seed of the fit's participants (default 11)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")

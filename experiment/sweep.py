@@ -482,8 +482,8 @@ def plot_pareto(path: Path, table: list[dict[str, Any]], title: str) -> None:
 # -- the sweep --------------------------------------------------------------------------------
 @dataclass
 class SweepOptions:
-    participants: tuple[int, ...] = tuple(range(1, 9))
-    trials: int = 6
+    participants: tuple[int, ...] = tuple(range(1, 25))
+    trials: int = 10
     seed: int = 1
     jobs: int = 2  #: local worker processes
     width: int = 64  #: lanes per batch

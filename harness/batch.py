@@ -65,7 +65,7 @@ from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import ActuatorBatch, ActuatorParams, handle_step
 from dyrac.sim_ecu.operators import Operator
 
-from .parts import law_from, limiter_from, make_controller, protocol_from
+from .parts import actuator_params, law_from, limiter_from, make_controller, protocol_from
 
 
 @dataclass
@@ -372,12 +372,7 @@ def bench_setup(cfg: dict[str, Any], p: Protocol) -> BenchSetup:
     """The :class:`BenchSetup` of ``cfg`` with the compiled DBC ``p``."""
     period = p.SYNC.cycle_time_s
     a, h = cfg["actuator"], cfg["handle"]
-    params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
-                            stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
-                            stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
-                            damping_max=a["damping_max"],
-                            wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
-                            contact_substeps=a["contact_substeps"])
+    params = actuator_params(cfg)
     js, ss, hs = p.JOINT_STATE.signals, p.STIFF_STATE.signals, p.HANDLE_STATE.signals
     signals = {"motor": js[0], "tool": js[1], "tool_v": js[2], "spring": js[3], "k": ss[0], "b": ss[1],
                "handle_pos": hs[0], "handle_vel": hs[1], "handle_torque": hs[2],

@@ -169,16 +169,22 @@ def fault_plan(protocol: Protocol, specs: list[str] | tuple[str, ...] | None) ->
         raise ConfigError(str(exc)) from None
 
 
+def actuator_params(cfg: dict[str, Any]) -> ActuatorParams:
+    """The simulated actuator's physics from the ``[actuator]`` table."""
+    a = cfg["actuator"]
+    return ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
+                          stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
+                          stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
+                          damping_max=a["damping_max"],
+                          wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
+                          contact_substeps=a["contact_substeps"])
+
+
 def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
                   events: SafetyLog | None = None,
                   node_class: type[ActuatorNode] = ActuatorNode) -> ActuatorNode:
     a = cfg["actuator"]
-    params = ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
-                            stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
-                            stiffness_min=a["stiffness_min"], stiffness_max=a["stiffness_max"],
-                            damping_max=a["damping_max"],
-                            wall_stiffness=a["wall_stiffness"], wall_damping=a["wall_damping"],
-                            contact_substeps=a["contact_substeps"])
+    params = actuator_params(cfg)
     node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],
                                   safe_stiffness=a["safe_stiffness"], safe_damping=a["safe_damping"])
     return node_class(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)

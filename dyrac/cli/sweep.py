@@ -38,9 +38,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--search", type=int, metavar="N", help="N random points per law within the --range's")
     p.add_argument("--range", action="append", default=[], metavar="KEY=LO:HI",
                    help="with --search: the range of one key (repeatable)")
-    p.add_argument("--participants", type=int, default=8, metavar="N",
-                   help="synthetic participants 1..N (default 8)")
-    p.add_argument("--trials", type=int, default=6, metavar="N", help="trials per block (default 6)")
+    p.add_argument("--participants", type=int, default=24, metavar="N",
+                   help="synthetic participants 1..N (default 24, the paper's)")
+    p.add_argument("--trials", type=int, default=10, metavar="N", help="trials per block (default 10)")
     p.add_argument("--seed", type=int, default=1, metavar="S", help="participants' seed (default 1)")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
     p.add_argument("--batch-width", type=int, default=64, metavar="N",

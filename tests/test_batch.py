@@ -238,3 +238,24 @@ def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
         out[name] = ((d / "trials.csv").read_text(), r.stdout)
     assert '"batch_engine": "numpy"' in out["without"][1] and '"batch_engine": "compiled"' in out["with"][1]
     assert out["with"][0] == out["without"][0]
+
+
+def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypatch, tmp_path):
+    """Numba checks a cached function against its own file only: the kernel's digest of every file
+    it compiles in decides, and a mismatch flushes every cached function of the kernel."""
+    from pathlib import Path
+
+    from dyrac.experiment import batch_kernel as K
+
+    stamp = Path(K.advance._cache._cache_path) / "batch_kernel.sources"
+    flushed = []
+    for name in ("advance", "_script", "_reference", "_substeps"):
+        fn = getattr(K, name)
+        monkeypatch.setattr(fn._cache, "flush", lambda name=name: flushed.append(name))
+    K._refresh_cache()  # the digest matches: nothing is flushed
+    assert flushed == [] and stamp.exists()
+    digest = stamp.read_text()
+    stamp.write_text("a digest of other files")
+    K._refresh_cache()
+    assert sorted(flushed) == ["_reference", "_script", "_substeps", "advance"]
+    assert stamp.read_text() == digest

@@ -259,3 +259,28 @@ def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypat
     K._refresh_cache()
     assert sorted(flushed) == ["_reference", "_script", "_substeps", "advance"]
     assert stamp.read_text() == digest
+
+
+def test_sweep_style_lanes_of_different_laws_bandwidths_and_ranges_agree_across_engines():
+    """Lanes of one batch with their own law (paper's, peak-hold), stiffness-motor bandwidth and
+    k_min, as a sweep runs them: the compiled engine gives the numpy engine's trials and traces."""
+    protocol = load_study_protocol()
+    variants = [{}, {"impedance.law": "peak_hold", "impedance.hold_decay": 0.25},
+                {"actuator.stiffness_cutoff_hz": 5.0, "impedance.k_min": 20.0},
+                {"impedance.law": "peak_hold", "impedance.hold_decay": 0.6, "actuator.stiffness_cutoff_hz": 20.0}]
+    cfgs = [load_config(None, v) for v in variants]
+    jobs = []
+    for i, c in enumerate(cfgs):
+        for spec in protocol.blocks(4, ("reference",), 2):
+            if spec.condition in ("PA", "DA"):
+                jobs.append(BlockJob(spec, Participant.draw(4, 2), 2, key=(i, spec.key), cfg=c))
+    out = {e: {r.job.key: r for r in run_blocks(cfgs[0], protocol, jobs, width=len(jobs), engine=e)}
+           for e in ("compiled", "numpy")}
+    assert len(out["compiled"]) == len(jobs) == 8
+    vel = set()
+    for key, r in out["compiled"].items():
+        ref = out["numpy"][key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+        np.testing.assert_array_equal(r.trace.array(), ref.trace.array())
+        vel.update(x.max_output_velocity for x in r.records if x.max_output_velocity is not None)
+    assert len(vel) >= 6  # the variants do differ

@@ -51,7 +51,8 @@ estimates its population, and more participants make that estimate less
 noisy. The iteration is Levenberg-Marquardt on the parameters in
 log units (the pause in seconds): a forward-difference Jacobian (steps of
 :data:`STEP`), the damped normal equations, each step limited to +-50 %
-(the pause: +-0.02 s) and kept within each parameter's bounds; a step that
+(the pause: +-0.02 s) and kept within each parameter's bounds (a parameter at
+a bound that the step would push past it is held, and the step solved for the others); a step that
 does not lower the cost is refused and the damping raised. ``--iterations``
 Jacobians in all; the evaluation with the smallest cost is written after
 every improvement (an interrupted fit keeps it). The Jacobian's evaluations
@@ -208,6 +209,23 @@ def _decode(theta: np.ndarray) -> dict[str, float]:
     return out
 
 
+def _projected_step(a: np.ndarray, g: np.ndarray, theta: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray) -> np.ndarray:
+    """The damped Gauss-Newton step ``a d = -g`` with the parameters held that sit at a bound
+    and would be pushed past it (their share of the step would only be clipped away)."""
+    free = np.ones(len(theta), dtype=bool)
+    d = np.zeros(len(theta))
+    for _ in range(len(theta)):
+        d = np.zeros(len(theta))
+        if free.any():
+            d[free] = np.linalg.solve(a[np.ix_(free, free)], -g[free])
+        out = free & (((theta >= hi - 1e-12) & (d > 0)) | ((theta <= lo + 1e-12) & (d < 0)))
+        if not out.any():
+            break
+        free &= ~out
+    return d
+
+
 def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | None = None,
         start: dict[str, float] | None = None) -> tuple[dict[str, float], dict, float]:
     """Levenberg-Marquardt on the free parameters (module docstring) from ``start`` (default:
@@ -253,9 +271,12 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
                                    for j, (sj, th) in enumerate(zip(sims, points))])
             jtj, jtr = jac.T @ jac, jac.T @ r
             limit = np.array([0.02 if n in LINEAR else math.log(1.5) for n in names])
+            lo = _encode({n: FREE[n][1] if FREE[n][1] > 0 or n in LINEAR else 1e-9 for n in names})
+            hi = _encode({n: FREE[n][2] for n in names})
             for _attempt in range(3):
                 a = jtj + lam * np.diag(np.diag(jtj) + 1e-9)
-                d = np.clip(np.linalg.solve(a, -jtr), -limit, limit)
+                d = _projected_step(a, jtr, theta, lo, hi)
+                d = np.clip(d, -limit, limit)
                 cand = _encode(_decode(theta + d))  # within the bounds
                 xc = _decode(cand)
                 sc = evaluate(setup, xc, None)

@@ -4,8 +4,12 @@
 [--jobs N] [--seed N] [--out FILE]`` writes ``experiment/participant_fit.toml``
 (or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
 population means of the free parameters and one spread factor. The adaptive
-conditions (PA, DA) are never simulated or looked at here: A and A* are
-predictions of the fitted model.
+conditions' results (PA, DA) are never looked at here: A and A* are
+predictions of the fitted model. Their training blocks are simulated, as
+practice: a participant's learning history is the study's (a condition met
+for the first time starts from the strategy last used for its task, so what
+a participant practised with A shapes its first H and L trials), but nothing
+they score enters the cost.
 
 What is fitted (:data:`FREE`): ten population means and one spread factor
 (the other parameters keep their literature values,
@@ -42,10 +46,12 @@ of each median, and of each IQR with weight :data:`IQR_WEIGHT`.
 
 Procedure (repeatable: fixed seed, common random numbers in every
 evaluation). One evaluation simulates the participants through the
-training and reference phases with only the H and L conditions (PR, PC, DR,
-DC), learning from trial to trial as in the study, on the compiled batch
-(:mod:`dyrac.experiment.batch`), and scores the reference phase by the
-analysis' rules. ``--participants`` defaults to 48 synthetic participants,
+training and reference phases, every condition in the study's order,
+learning from trial to trial as in the study, on the compiled batch
+(:mod:`dyrac.experiment.batch`), and scores the reference phase's H and L
+blocks (PR, PC, DR, DC) by the analysis' rules (familiarization shows no
+score, so nothing is learned there, and the task switch comes after the
+reference phase: neither is simulated). ``--participants`` defaults to 48 synthetic participants,
 twice the paper's 24: the targets are the paper's sample, the simulation
 estimates its population, and more participants make that estimate less
 noisy. The iteration is Levenberg-Marquardt on the parameters in
@@ -141,10 +147,11 @@ def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
         person = Participant.draw(p, setup.seed, population)
         learner = person.learner(setup.seed)
         chains.append([BlockJob(spec, person, setup.seed, key=p, record_trace=False, learner=learner)
-                       for spec in protocol.blocks(p, ("training", "reference"), setup.trials)
-                       if spec.condition in HL_CONDITIONS])
+                       for spec in protocol.blocks(p, ("training", "reference"), setup.trials)])
     runs = run_chains(setup.cfg, protocol, chains, width=len(chains), record_trace=False)
-    rows = [dict(asdict(r), participant=run.job.key) for run in runs if run.job.spec.phase == "reference"
+    # scored: the H and L blocks of the reference phase only (the A blocks are practice here)
+    rows = [dict(asdict(r), participant=run.job.key) for run in runs
+            if run.job.spec.phase == "reference" and run.job.spec.condition in HL_CONDITIONS
             for r in run.records]
     return summarise(rows)
 
@@ -227,7 +234,8 @@ def _projected_step(a: np.ndarray, g: np.ndarray, theta: np.ndarray, lo: np.ndar
 
 
 def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | None = None,
-        start: dict[str, float] | None = None) -> tuple[dict[str, float], dict, float]:
+        start: dict[str, float] | None = None,
+        started_from: str | None = None) -> tuple[dict[str, float], dict, float]:
     """Levenberg-Marquardt on the free parameters (module docstring) from ``start`` (default:
     the literature values); with ``out``, the best point so far is written after every
     improvement."""
@@ -253,7 +261,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
         best = (cost_of(r), x, sim)
         report("start", x, sim, best[0])
         if out is not None:
-            write_fit(out, x, sim, best[0], setup, evals)
+            write_fit(out, x, sim, best[0], setup, evals, started_from)
         lam = 1e-2
         for it in range(max(0, iterations)):
             steps = np.array([STEP.get(n, LOG_STEP) for n in names])
@@ -291,7 +299,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
             if cost_of(r) < best[0]:
                 best = (cost_of(r), x, sim)
                 if out is not None:
-                    write_fit(out, x, sim, best[0], setup, evals)
+                    write_fit(out, x, sim, best[0], setup, evals, started_from)
     finally:
         if pool is not None:
             pool.terminate()
@@ -300,16 +308,17 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
 
 
 def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Setup,
-              evaluation: int | None = None) -> None:
+              evaluation: int | None = None, started_from: str | None = None) -> None:
     """Write the fitted values (atomically: a temporary file, then a rename)."""
     target = paper_targets()
     lines = ["# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit).",
              "# Fitted to the paper's H and L results only; A and A* are predictions.",
              f"# Protocol: participants {setup.participants[0]}-{setup.participants[-1]}, "
-             f"{setup.trials or 'all'} trials per block, training + reference, PR PC DR DC; "
+             f"{setup.trials or 'all'} trials per block, training + reference (scored: PR PC DR DC); "
              f"seed {setup.seed}.",
              f"# Cost (sum of squared log residuals): {cost:.4f}"
-             + (f", at evaluation {evaluation}" if evaluation else ""), "",
+             + (f", at evaluation {evaluation}" if evaluation else "")
+             + (f" of a fit started from the values of {started_from}" if started_from else ""), "",
              "[fitted]"]
     for k, v in x.items():
         lines.append(f"{k} = {v:.6g}")
@@ -356,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
     try:
-        x, sim, cost = fit(setup, args.iterations, args.jobs, out=Path(args.out), start=start)
+        x, sim, cost = fit(setup, args.iterations, args.jobs, out=Path(args.out), start=start,
+                           started_from=Path(args.start).name if args.start else None)
     except KeyboardInterrupt:
         print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
         return 130

@@ -18,7 +18,7 @@ def _setup(participants=2, trials=2):
                      tuple(range(1, participants + 1)), trials, 11)
 
 
-def test_an_evaluation_simulates_only_h_and_l_and_is_repeatable(monkeypatch):
+def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
     from dyrac.experiment import batch
 
     seen = []
@@ -33,7 +33,8 @@ def test_an_evaluation_simulates_only_h_and_l_and_is_repeatable(monkeypatch):
     x = {n: v[0] for n, v in fit.FREE.items()}
     a = fit.evaluate(setup, x)
     b = fit.evaluate(setup, x)
-    assert set(seen) == set(fit.HL_CONDITIONS)
+    # every condition is practised in the study's order; only H and L are scored
+    assert set(seen) == {"PR", "PC", "PA", "DR", "DC", "DA"}
     assert a == b and set(a) == set(fit.MEASURES)
     assert all(v[0] > 0 for v in a.values())
 

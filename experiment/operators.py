@@ -94,15 +94,16 @@ participant, phase, block, trial)``. Sources:
   0.30 rad in 0.20 s, pause 0.01 s; aiming 0.3 rad through the target (a
   hammer is swung through the nail: the peak speed falls near the target).
 
-How the values were set. Each comes from the ranges above. Five population
+How the values were set. Each comes from the ranges above. Ten population
 means and one spread factor are then **fitted to the paper's H and L results
 only** (``python -m dyrac.experiment.fit``; the procedure is in that module,
 the values in ``participant_fit.toml`` beside this file, read at import):
-``reach_time``, ``arm_damping_ratio``, ``strike_speed``, ``overshoot``,
-``pause`` and ``spread`` (a factor on every between-participant s.d.).
-:data:`BASE_POPULATION` keeps the literature values; :data:`POPULATION` is
-what the study draws from. The adaptive conditions play no part in the fit:
-their outcome is the model's prediction.
+``reach_time``, ``correction_time``, ``undershoot``, ``arm_damping_ratio``,
+``tolerance``, ``check_interval``, ``strike_speed``, ``overshoot``, ``pause``,
+``backswing_time`` and ``spread`` (a factor on every between-participant
+s.d.). :data:`BASE_POPULATION` keeps the literature values; :data:`POPULATION`
+is what the study draws from. The adaptive conditions' results play no part
+in the fit: their outcome is the model's prediction.
 
 Learning. Each participant adjusts what a person can adjust from the score
 shown after every trial (:mod:`dyrac.experiment.learning`): the strike's

@@ -304,13 +304,15 @@ def test_parallel_study_writes_the_same_files(tmp_path, protocol):
 
 
 def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
-    """12 synthetic participants, reference phase, 6 trials per block (3 counted precision
-    trials and 6 strikes per participant and condition): B1 and B2 at p < 0.05, from the
-    simulation. About 30-60 s."""
+    """12 synthetic participants, training and reference phases, 6 trials per block (3 counted
+    precision trials and 6 strikes per participant and condition in the reference phase, after
+    12 trials of training each): B1 and B2 at p < 0.05, from the simulation. Untrained
+    participants would not show B2: their strikes come before the soft tool's resonance helps
+    (the README's first sweep); those who practised find it."""
     from dyrac.experiment.analysis import analyze
 
     cfg = load_config()
-    opts = StudyOptions(participants=tuple(range(1, 13)), seed=1, phases=("reference",),
+    opts = StudyOptions(participants=tuple(range(1, 13)), seed=1, phases=("training", "reference"),
                         trials_per_block=6, traces=False, jobs=2)
     run_simulated_study(tmp_path, cfg, protocol, opts, progress=False)
     a = analyze(read_trials(tmp_path / "trials.csv"))

@@ -42,9 +42,11 @@ def _rows(path: Path, drop: tuple[str, ...] = ()) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
 
 
-def _same_study(a: Path, b: Path) -> None:
+def _same_study(a: Path, b: Path, bus: bool = False) -> None:
     assert _rows(a / "trials.csv") == _rows(b / "trials.csv")
-    assert _rows(a / "blocks.csv", ("wall_time_s",)) == _rows(b / "blocks.csv", ("wall_time_s",))
+    # the bus path's blocks run 20 halt cycles longer (they belong to no trial)
+    drop = ("wall_time_s", "sim_time_s") if bus else ("wall_time_s",)
+    assert _rows(a / "blocks.csv", drop) == _rows(b / "blocks.csv", drop)
     assert _rows(a / "participants.csv") == _rows(b / "participants.csv")
     assert (a / "study.json").read_text() == (b / "study.json").read_text()
     ta = sorted(p.relative_to(a) for p in (a / "traces").rglob("*") if p.is_file())
@@ -54,7 +56,10 @@ def _same_study(a: Path, b: Path) -> None:
         with np.load(a / rel) as za, np.load(b / rel) as zb:
             assert za.files == zb.files
             for k in za.files:
-                assert np.array_equal(za[k], zb[k]), (rel, k)
+                x, y = za[k], zb[k]
+                if bus and x.ndim == 1 and len(x) == len(y) + 20:  # a trace column: its halt cycles
+                    x = x[:len(y)]
+                assert np.array_equal(x, y), (rel, k)
     names_a = sorted(p.name for p in a.iterdir())
     assert names_a == sorted(p.name for p in b.iterdir())
     assert not [p for p in a.rglob("*.tmp*")]
@@ -127,8 +132,10 @@ def test_random_kills(reference, tmp_path: Path) -> None:
 def test_second_run_refused(reference, tmp_path: Path) -> None:
     ref, protocol = reference
     out = tmp_path / "study"
-    first = subprocess.Popen(_cmd(out, protocol), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True)
+    # the first on the bus path (the same trials, seconds rather than a fraction of one on the
+    # compiled batch), so that it still holds the lock when the second starts
+    first = subprocess.Popen(_cmd(out, protocol) + ["--bus"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
     try:
         for _ in range(200):  # until the first holds the lock
             if (out / "study.json").exists():
@@ -141,7 +148,7 @@ def test_second_run_refused(reference, tmp_path: Path) -> None:
     finally:
         first.communicate(timeout=120)
     assert first.returncode == 0
-    _same_study(out, ref)
+    _same_study(out, ref, bus=True)
 
 
 def test_a_cut_line_is_dropped_never_merged(tmp_path: Path) -> None:

@@ -434,10 +434,13 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
     import signal
     import time
 
-    args = ["experiment", "--participants", "2", "--phases", "reference", "--trials-per-block",
+    # three participants on two processes: the third is still running when the first ends
+    args = ["experiment", "--participants", "3", "--phases", "reference", "--trials-per-block",
             "2", "--quiet", "--no-traces"]
     out = tmp_path / "cut"
-    proc = subprocess.Popen(DYRAC + args + ["--out", str(out), "--jobs", "2"],
+    # interrupted on the bus path (seconds per block: the signal lands mid-study; the compiled
+    # batch would end it in a fraction of a second), resumed on the batch (the same trials)
+    proc = subprocess.Popen(DYRAC + args + ["--out", str(out), "--jobs", "2", "--bus"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     blocks = out / "blocks.csv"
     deadline = time.monotonic() + 120
@@ -451,7 +454,7 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
         pytest.skip("the study finished before the interruption landed")
     assert proc.returncode == 143 and "interrupted (SIGTERM)" in err
     done = len(blocks.read_text().splitlines()) - 1
-    assert 2 <= done < 12
+    assert 2 <= done < 18
     again = dyrac(*args, "--out", str(out), "--json")
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["blocks_skipped"] == done

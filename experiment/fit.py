@@ -70,6 +70,7 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing
+import signal
 import sys
 import time
 import tomllib
@@ -243,7 +244,9 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
     names = list(FREE)
     theta = _encode({n: (start or {}).get(n, FREE[n][0]) for n in names})
     ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(jobs) if jobs > 1 else None
+    # workers leave Ctrl-C to this process (which ends them): no traceback from each of them
+    pool = ctx.Pool(jobs, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN)) \
+        if jobs > 1 else None
     t_start = time.perf_counter()
     evals = 0
 
@@ -328,8 +331,16 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
         (sm, si), (tm, ti) = sim[key], target[key]
         lines.append(f"{key[0]}_{key[1]} = [{sm:.6g}, {tm:.6g}, {si:.6g}, {ti:.6g}]")
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    try:
+        tmp.write_text("\n".join(lines) + "\n")
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a full disk leaves the last whole file, and no scrap
+        raise
+
+
+class _Terminated(Exception):
+    """SIGTERM arrived: end as Ctrl-C does."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -357,6 +368,11 @@ def main(argv: list[str] | None = None) -> int:
     # the fit starts from the literature values, not from an earlier fit
     setup = Setup(load_config(None, None), load_study_protocol(None).raw,
                   tuple(range(1, args.participants + 1)), args.trials, args.seed)
+    out = Path(args.out)
+    if out.is_dir() or not out.parent.is_dir():
+        print(f"error: --out {args.out}: " + ("is a directory" if out.is_dir() else
+                                              f"no such directory: {out.parent}"), file=sys.stderr)
+        return 2
     start = None
     if args.start is not None:
         try:
@@ -364,12 +380,23 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
+    def terminated(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    signal.signal(signal.SIGTERM, terminated)
     try:
-        x, sim, cost = fit(setup, args.iterations, args.jobs, out=Path(args.out), start=start,
+        x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
                            started_from=Path(args.start).name if args.start else None)
     except KeyboardInterrupt:
         print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
         return 130
+    except _Terminated:
+        print(f"terminated (SIGTERM): {args.out} holds the best evaluation so far (if any)",
+              file=sys.stderr)
+        return 143
+    except OSError as exc:
+        print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     print(f"wrote {args.out} (cost {cost:.4f})")
     return 0
 

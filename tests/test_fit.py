@@ -55,11 +55,40 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
     (["--trials", "3"], "even --trials"),
     (["--participants", "1"], "--participants >= 2"),
     (["--start", "/nonexistent/fit.toml"], "no such file"),
+    (["--start", "/"], "Is a directory"),
+    (["--out", "/nonexistent/dir/fit.toml"], "no such directory"),
+    (["--out", "/"], "is a directory"),
 ])
 def test_the_fit_command_refuses_bad_input(argv, text):
     r = subprocess.run([sys.executable, "-m", "dyrac.experiment.fit", *argv], capture_output=True, text=True)
     assert r.returncode == 2
     assert text in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_failed_write_keeps_the_last_whole_file_and_no_scrap(tmp_path, monkeypatch):
+    out = tmp_path / "fit.toml"
+    out.write_text("[fitted]\nreach_time = 0.5\n")
+    real = type(out).replace
+
+    def full_disk(self, target):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(type(out), "replace", full_disk)
+    setup = _setup()
+    sim = fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()})
+    with pytest.raises(OSError):
+        fit.write_fit(out, {"reach_time": 0.4}, sim, 1.0, setup)
+    monkeypatch.setattr(type(out), "replace", real)
+    assert fit.read_fit(out) == {"reach_time": 0.5}
+    assert [p.name for p in tmp_path.iterdir()] == ["fit.toml"]
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_start_value_that_is_not_a_number_is_refused(tmp_path, value):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f"[fitted]\nreach_time = {value}\n")
+    with pytest.raises(ValueError, match="is outside"):
+        fit.read_fit(bad, strict=True)
 
 
 def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
@@ -70,3 +99,32 @@ def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
     bad.write_text("[fitted]\nfoo = 1.0\n")
     with pytest.raises(ValueError, match="foo is not a free parameter"):
         fit.read_fit(bad, strict=True)
+
+
+@pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")])
+def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_path, sig, status, word):
+    """Ctrl-C (to the whole process group, as a terminal sends it) or SIGTERM during the fit's
+    Jacobian: the best evaluation so far stays in a whole file, no scrap, one line, no worker left."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "fit.toml"
+    p = subprocess.Popen([sys.executable, "-m", "dyrac.experiment.fit", "--out", str(out), "--participants",
+                          "6", "--trials", "4", "--iterations", "50"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not out.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)  # into the Jacobian, its workers busy
+        os.killpg(p.pid, getattr(signal, sig)) if sig == "SIGINT" else p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == status
+    lines = [x for x in err.splitlines() if not x.startswith(("   ", "start", "iteration"))]
+    assert len(lines) == 1 and lines[0].startswith(word) and "Traceback" not in err
+    assert fit.read_fit(out, strict=True)
+    assert [x.name for x in tmp_path.iterdir()] == ["fit.toml"]

@@ -29,12 +29,21 @@ def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
         return real(cfg, protocol, chains, **kw)
 
     monkeypatch.setattr(batch, "run_chains", spy)
+    scored = []
+    real_summarise = fit.summarise
+
+    def summarise(rows):
+        scored.extend(r["condition"] for r in rows)
+        return real_summarise(rows)
+
+    monkeypatch.setattr(fit, "summarise", summarise)
     setup = _setup()
     x = {n: v[0] for n, v in fit.FREE.items()}
     a = fit.evaluate(setup, x)
     b = fit.evaluate(setup, x)
     # every condition is practised in the study's order; only H and L are scored
     assert set(seen) == {"PR", "PC", "PA", "DR", "DC", "DA"}
+    assert set(scored) == set(fit.HL_CONDITIONS)
     assert a == b and set(a) == set(fit.MEASURES)
     assert all(v[0] > 0 for v in a.values())
 

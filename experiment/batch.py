@@ -140,6 +140,8 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
     width = max(1, min(width, len(chains)))
     ready = deque((c, 0) for c in range(len(chains)))
     if _engine(engine) == "compiled":
+        job_chain: dict[int, tuple[int, int]] = {}
+
         def next_job() -> BlockJob | None:
             while ready:
                 c, pos = ready.popleft()
@@ -148,8 +150,6 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
                     job_chain[id(job)] = (c, pos)
                     return job
             return None
-
-        job_chain: dict[int, tuple[int, int]] = {}
 
         def after(job: BlockJob) -> None:
             c, pos = job_chain.pop(id(job))

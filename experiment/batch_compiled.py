@@ -30,8 +30,7 @@ from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
 
 from . import batch_kernel as K
-from .measures import PrecisionResult
-from .operators import SyntheticOperator, trial_rng
+from .operators import MAX_WAIT, STILL_SPEED, SyntheticOperator, trial_rng
 from .study_protocol import PHASES, StudyProtocol
 from .task import ZERO_TOLERANCE, BlockTask
 
@@ -82,7 +81,6 @@ class CompiledBatch:
                 "MKMIN": a.stiffness_min, "MKMAX": a.stiffness_max, "MBMAX": a.damping_max,
                 "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
                 "HF": period / a.contact_substeps, "ZT": ZERO_TOLERANCE}
-        from .operators import MAX_WAIT, STILL_SPEED
         vals.update(STILL=STILL_SPEED, MAXWAIT=MAX_WAIT)
         vals.update({f"JC{j}": c for j, c in enumerate(jc)})
         vals.update({f"JF{j}": c for j, c in enumerate(jf)})
@@ -250,7 +248,7 @@ class CompiledBatch:
             pm._itae_in, pm._itae, pm._prev_t, pm._prev_w = (f[F["PITIN"]], f[F["PITAE"]], f[F["PPT"]],
                                                              f[F["PPW"]])
             if f[F["PMDONE"]] and pm.result is None:
-                pm.result = _settled(pm)
+                pm.result = pm.settled_result()
         dm = task._dm
         if dm is not None:
             dm._vout, dm._vhandle = f[F["DVO"]], f[F["DVH"]]
@@ -326,7 +324,3 @@ class CompiledBatch:
         assert task is not None
         done(job, task, failed, float(self.F[i, F["K"]]) * self.period, trace)
 
-
-def _settled(pm: Any) -> PrecisionResult:
-    """The result :meth:`PrecisionMeasure.update` makes when the hold is complete."""
-    return pm.settled_result()

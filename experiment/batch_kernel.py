@@ -323,6 +323,17 @@ def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C
 
 
 @numba.njit(cache=True)
+def _dwell(inside, since, t, need):
+    """:class:`BlockTask`'s dwell timer: (its new start, or NaN when outside; whether it has
+    been inside for ``need`` s)."""
+    if not inside:
+        return np.nan, False
+    if math.isnan(since):
+        since = t
+    return since, t - since >= need - 1e-9
+
+
+@numba.njit(cache=True)
 def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
     """The block's script and the participant's eyes for one cycle of lane ``i``. Returns True
     (and changes nothing) when the cycle holds a decision, for Python to run."""
@@ -342,13 +353,9 @@ def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
     dm_upd = False
     dvo, dvh = F[i, F_DVO], F[i, F_DVH]
     if st == 0:  # homing: the handle held at zero for the lead-in
-        if abs(hp) < G[G_ZT]:
-            if math.isnan(since):
-                since = t
-            if t - since >= F[i, F_LEADIN] - eps:
-                return True
-        else:
-            since = nan
+        since, held = _dwell(abs(hp) < G[G_ZT], since, t, F[i, F_LEADIN])
+        if held:
+            return True
     elif task == 0:  # precision
         if t >= F[i, F_TNEXT] - eps:
             return True
@@ -376,14 +383,9 @@ def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
                     ptin = nan
     elif task == 1:  # dynamic
         if st == 2:  # approach to the start mark
-            if abs(tp - (F[i, F_TTARGET] - F[i, F_STARTOFF])) < F[i, F_STARTTOL]:
-                if math.isnan(since):
-                    since = t
-                if t - since >= F[i, F_DWELL] - eps:
-                    return True
-            else:
-                since = nan
-            if t >= F[i, F_TNEXT] - eps:
+            since, held = _dwell(abs(tp - (F[i, F_TTARGET] - F[i, F_STARTOFF])) < F[i, F_STARTTOL],
+                                 since, t, F[i, F_DWELL])
+            if held or t >= F[i, F_TNEXT] - eps:
                 return True
         elif st == 3:  # the strike
             if F[i, F_DMON] != 0.0 and F[i, F_DMDONE] == 0.0:

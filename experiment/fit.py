@@ -11,17 +11,20 @@ for the first time starts from the strategy last used for its task, so what
 a participant practised with A shapes its first H and L trials), but nothing
 they score enters the cost.
 
-What is fitted (:data:`FREE`): ten population means and one spread factor
+What is fitted (:data:`FREE`): twelve population means and one spread factor
 (the other parameters keep their literature values,
 :data:`dyrac.experiment.operators.BASE_POPULATION`). Each is listed with the
 H/L figure it moves most, though the fit moves them all together:
 
 * ``reach_time`` (the primary reach's duration): travel time with H;
+* ``homing_time`` (the slow landing after it): travel time against ITAE (a
+  long landing at a small error adds travel time and little ITAE);
 * ``correction_time`` (a corrective sub-movement's duration): travel time
   and ITAE with H;
 * ``undershoot`` (how short of the target the primary reach aims): ITAE;
-* ``arm_damping_ratio`` (how much the hand damps the handle, so how fast the
-  soft tool's ringing dies): travel time with L;
+* ``arm_stiffness`` and ``arm_damping_ratio`` (the hand's hold on the handle
+  in reaches: how much of the soft tool's ringing the hand lets through and
+  how fast it dies): travel time and ITAE with L;
 * ``strike_speed`` (the fastest forward swing): output velocity with H,
   where the gain is about 1;
 * ``overshoot`` (how far through the target the untrained strike aims: a
@@ -44,25 +47,28 @@ interquartile range of those medians, from the paper's figure data
 (:mod:`dyrac.experiment.paper`). Residuals: the log ratio simulated / paper
 of each median, and of each IQR with weight :data:`IQR_WEIGHT`.
 
-Procedure (repeatable: fixed seed, common random numbers in every
-evaluation). One evaluation simulates the participants through the
-training and reference phases, every condition in the study's order,
-learning from trial to trial as in the study, on the compiled batch
-(:mod:`dyrac.experiment.batch`), and scores the reference phase's H and L
-blocks (PR, PC, DR, DC) by the analysis' rules (familiarization shows no
-score, so nothing is learned there, and the task switch comes after the
-reference phase: neither is simulated). ``--participants`` defaults to 48 synthetic participants,
-twice the paper's 24: the targets are the paper's sample, the simulation
-estimates its population, and more participants make that estimate less
-noisy. The iteration is Levenberg-Marquardt on the parameters in
-log units (the pause in seconds): a forward-difference Jacobian (steps of
-:data:`STEP`), the damped normal equations, each step limited to +-50 %
-(the pause: +-0.02 s) and kept within each parameter's bounds (a parameter at
-a bound that the step would push past it is held, and the step solved for the others); a step that
-does not lower the cost is refused and the damping raised. ``--iterations``
-Jacobians in all; the evaluation with the smallest cost is written after
-every improvement (an interrupted fit keeps it). The Jacobian's evaluations
-run side by side in ``--jobs`` processes.
+Procedure (repeatable: fixed seed, common random numbers in every evaluation).
+One evaluation simulates the participants through the training and reference
+phases, every condition in the study's order, learning from trial to trial as
+in the study, on the compiled batch (:mod:`dyrac.experiment.batch`), and
+scores the reference phase's H and L blocks (PR, PC, DR, DC) by the analysis'
+rules (familiarization shows no score, so nothing is learned there, and the
+task switch comes after the reference phase: neither is simulated). The
+participants are by default the study's own (``--seed 1``, ``--participants
+24``: the defaults of ``dyrac experiment``): the paper's figures are of its
+own 24 people, and the fit calibrates the simulated study's 24 on the same
+settings, as a model is calibrated on a participant's H and L trials and then
+asked to predict its A trials. Another seed is a new sample of the same
+population; how far its figures move is sampling noise (the README gives the
+spread over several seeds). The iteration is Levenberg-Marquardt on the
+parameters in log units (the pause in seconds): a forward-difference Jacobian
+(steps of :data:`STEP`), the damped normal equations, each step limited to
++-50 % (the pause: +-0.02 s) and kept within each parameter's bounds (a
+parameter at a bound that the step would push past it is held, and the step
+solved for the others); a step that does not lower the cost is refused and the
+damping raised. ``--iterations`` Jacobians in all; the evaluation with the
+smallest cost is written after every improvement (an interrupted fit keeps
+it). The Jacobian's evaluations run side by side in ``--jobs`` processes.
 """
 
 from __future__ import annotations
@@ -85,8 +91,10 @@ from .study_protocol import StudyProtocol, load_study_protocol
 
 #: the free parameters: name -> (start, low, high, the figure it moves most, or None)
 FREE = {"reach_time": (0.45, 0.25, 0.9, ("travel_time", "PR")),
+        "homing_time": (0.25, 0.10, 0.60, ("travel_time", "PR")),
         "correction_time": (0.20, 0.10, 0.40, ("itae", "PR")),
-        "undershoot": (0.04, 0.005, 0.15, ("itae", "PC")),
+        "undershoot": (0.04, 0.005, 0.30, ("itae", "PC")),
+        "arm_stiffness": (25.0, 10.0, 45.0, ("itae", "PC")),
         "arm_damping_ratio": (0.45, 0.15, 1.2, ("travel_time", "PC")),
         "strike_speed": (14.0, 7.0, 30.0, ("max_output_velocity", "DC")),
         "overshoot": (0.30, 0.10, 0.90, ("gain", "DC")),
@@ -344,15 +352,20 @@ class _Terminated(Exception):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .study import StudyOptions
+
+    # the study's defaults (its protocol's participant count, its seed): its participants are the fit's
+    n_study, seed_study = load_study_protocol(None).table("study")["participants"], StudyOptions().seed
     ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
-    ap.add_argument("--participants", type=int, default=48,
-                    help="synthetic participants per evaluation (default 48: twice the paper's 24, "
-                         "which halves the noise of the simulated medians)")
+    ap.add_argument("--participants", type=int, default=n_study,
+                    help=f"synthetic participants per evaluation, numbered from 1 (default "
+                         f"{n_study}: the study's)")
     ap.add_argument("--trials", type=int, default=None,
                     help="trials per block (default: the protocol's; an even number)")
     ap.add_argument("--iterations", type=int, default=10, help="Jacobians (default 10)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--seed", type=int, default=11, help="seed of the fit's participants (default 11)")
+    ap.add_argument("--seed", type=int, default=seed_study,
+                    help=f"seed of the fit's participants (default {seed_study}: the study's)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
     ap.add_argument("--start", metavar="FILE", default=None,
                     help="start from the [fitted] values of an earlier fit's file (default: the "

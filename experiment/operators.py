@@ -23,12 +23,19 @@ sub-movements; intermittent control as in Gawthrop, Loram et al. 2011):
 
 1. ``reaction_time`` after the target appears, a primary sub-movement toward
    it, of duration ``reach_time`` for 0.3 rad (slowly growing with distance),
-   undershooting by ``undershoot`` with signal-dependent endpoint scatter
-   ``endpoint_cv`` (Harris and Wolpert 1998);
-2. once the cursor shows the result (primary's end + ``visual_delay``), and
+   short of the target by ``undershoot`` of the distance, then a **homing
+   phase**: a slow sub-movement of ``homing_time`` over the rest of the way
+   (Woodworth's two components, an initial impulse and a controlled landing;
+   Elliott, Helsen and Chua 2001, Psychol. Bull. 127:342; the deceleration
+   lengthens with the precision asked, MacKenzie et al. 1987). Each
+   sub-movement's endpoint scatters with an s.d. proportional to its mean
+   speed (signal-dependent noise: Meyer et al. 1988's S = K D / T; Harris
+   and Wolpert 1998), ``endpoint_cv`` of the distance at
+   :data:`SCATTER_DURATION`: a hurried reach misses more often;
+2. once the cursor shows the result (homing's end + ``visual_delay``), and
    then at intervals, if the perceived cursor is off the target by more
    than ``tolerance``, a corrective sub-movement of ``correction_time`` by
-   the perceived error (scatter ``endpoint_cv`` again). A correction waits
+   the perceived error (scattered by the same rule). A correction waits
    until the cursor looks still (perceived speed below :data:`STILL_SPEED`,
    for at most :data:`MAX_WAIT`): people do not correct a cursor that is
    still on its way. After a correction the next decision waits for its
@@ -71,7 +78,9 @@ participant, phase, block, trial)``. Sources:
   law with an intercept of 0.1-0.2 s and a slope of ~0.1 s/bit for the
   wrist (Meyer et al. 1988) gives 0.43-0.53 s: mean 0.45 s, s.d. 0.07;
   primary movements undershoot by a few percent (Elliott et al. 2010,
-  Psychol. Bull. 136:1023): 4 %; endpoint scatter ~5-8 % of the distance
+  Psychol. Bull. 136:1023): 4 %; the homing phase, the slow end of an aimed
+  movement, ~0.1-0.4 s (Elliott et al. 2001; its length grows with the
+  index of difficulty): 0.25 s; endpoint scatter ~5-8 % of the distance
   (Meyer et al. 1988; signal-dependent noise, Harris and Wolpert 1998): 6 %;
 * corrective sub-movements 0.15-0.25 s (Meyer et al. 1988; Novak et al.
   2000): 0.2 s; checks every ~0.2-0.3 s (the psychological refractory
@@ -94,11 +103,12 @@ participant, phase, block, trial)``. Sources:
   0.30 rad in 0.20 s, pause 0.01 s; aiming 0.3 rad through the target (a
   hammer is swung through the nail: the peak speed falls near the target).
 
-How the values were set. Each comes from the ranges above. Ten population
+How the values were set. Each comes from the ranges above. Twelve population
 means and one spread factor are then **fitted to the paper's H and L results
 only** (``python -m dyrac.experiment.fit``; the procedure is in that module,
 the values in ``participant_fit.toml`` beside this file, read at import):
-``reach_time``, ``correction_time``, ``undershoot``, ``arm_damping_ratio``,
+``reach_time``, ``homing_time``, ``correction_time``, ``undershoot``,
+``arm_stiffness``, ``arm_damping_ratio``,
 ``tolerance``, ``check_interval``, ``strike_speed``, ``overshoot``, ``pause``,
 ``backswing_time`` and ``spread`` (a factor on every between-participant
 s.d.). :data:`BASE_POPULATION` keeps the literature values; :data:`POPULATION`
@@ -135,6 +145,9 @@ from .learning import Learner
 ZERO_TOLERANCE = 0.03  #: rad: the zero position the handle is brought to before a block
 STILL_SPEED = 0.2  #: rad/s: below this the perceived cursor looks still (a correction may start)
 MAX_WAIT = 0.6  #: s: a participant waits at most this long for the cursor to look still
+#: s: the duration at which a sub-movement's endpoint s.d. is ``endpoint_cv`` of its distance
+#: (the literature's primary reach, below); faster ones scatter more, slower ones less
+SCATTER_DURATION = 0.45
 
 #: name: (population mean, between-participant s.d., low clip, high clip): the literature
 #: values above, before the fit (:mod:`dyrac.experiment.fit`)
@@ -145,7 +158,7 @@ BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "perception_tau": (0.08, 0.015, 0.04, 0.15),  # s
     "reach_time": (0.45, 0.07, 0.30, 0.65),  # s, primary sub-movement for 0.3 rad
     "reach_jitter": (0.10, 0.02, 0.04, 0.2),  # CV of the duration
-    "undershoot": (0.04, 0.02, 0.0, 0.12),  # fraction of the distance
+    "undershoot": (0.04, 0.02, 0.0, 0.30),  # fraction of the distance left to the homing phase
     "endpoint_cv": (0.06, 0.015, 0.03, 0.12),  # endpoint s.d. / distance
     "correction_time": (0.20, 0.03, 0.12, 0.30),  # s
     "check_interval": (0.25, 0.04, 0.15, 0.40),  # s
@@ -162,6 +175,7 @@ BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "effort": (0.85, 0.08, 0.6, 1.0),  # untrained strikes: fraction of strike_speed
     "learning_rate": (0.35, 0.25, 0.0, 1.0),  # -, see dyrac.experiment.learning
     "explore": (0.12, 0.04, 0.03, 0.25),  # s.d. of deliberate variation, log units
+    "homing_time": (0.25, 0.05, 0.10, 0.60),  # s, the homing phase (drawn last: the others' draws stay)
 }
 
 #: the fitted free parameters (written by ``python -m dyrac.experiment.fit``)
@@ -220,6 +234,7 @@ class Participant:
     effort: float
     learning_rate: float
     explore: float
+    homing_time: float
 
     @classmethod
     def draw(cls, number: int, seed: int,
@@ -253,6 +268,13 @@ class Participant:
     def learner(self, seed: int) -> "Learner":
         """A fresh learner for this participant (nothing learned yet)."""
         return Learner(self.start_strategy(), self.learning_rate, self.explore, seed, self.number)
+
+
+def endpoint_sd(person: "Participant", distance: float, duration: float) -> float:
+    """rad: the endpoint s.d. of a sub-movement of ``distance`` in ``duration`` s: proportional
+    to its mean speed (Meyer et al. 1988, S = K D / T), ``endpoint_cv`` of the distance for a
+    movement of :data:`SCATTER_DURATION`."""
+    return person.endpoint_cv * abs(distance) * SCATTER_DURATION / duration
 
 
 def trial_rng(seed: int, participant: int, phase_index: int, block: int, trial: int) -> np.random.Generator:
@@ -407,11 +429,16 @@ class SyntheticOperator:
         dist = goal - self.intent_end
         start = t + self.period
         if abs(dist) > 1e-3:
-            d = dist * (1.0 - p.undershoot) + rng.normal(0.0, p.endpoint_cv * abs(dist))
+            z = rng.standard_normal()
             reach = self._plan.get("reach_time", p.reach_time) if self._kind == "ring" else p.reach_time
             dur = reach * (abs(dist) / 0.3) ** 0.33 * math.exp(rng.normal(0.0, p.reach_jitter))
+            d = dist * (1.0 - p.undershoot) + z * endpoint_sd(p, dist, dur)
             self._move(start, dur, d)
-            self._decide_at = start + dur + p.visual_delay
+            # the homing phase: the rest of the way, slowly, as the primary ends
+            rest = dist * p.undershoot
+            home = p.homing_time
+            self._move(start + dur, home, rest + rng.standard_normal() * endpoint_sd(p, rest, home))
+            self._decide_at = start + dur + home + p.visual_delay
         else:
             self._decide_at = start + p.visual_delay
         self._waiting_since = self._decide_at
@@ -429,8 +456,9 @@ class SyntheticOperator:
             self._waiting_since = self._decide_at
             return
         start = t + self.period
-        d = err + self._rng.normal(0.0, p.endpoint_cv * abs(err))
+        z = self._rng.standard_normal()
         dur = p.correction_time * math.exp(self._rng.normal(0.0, p.reach_jitter))
+        d = err + z * endpoint_sd(p, err, dur)
         self._move(start, dur, d)
         self._decide_at = start + dur + p.visual_delay
         self._waiting_since = self._decide_at

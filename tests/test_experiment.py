@@ -231,6 +231,52 @@ def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
     assert abs(xs[-1] - 0.3) < 0.03  # on the target after corrections
 
 
+def _planned_reach(person, protocol, trial=2, target=0.3):
+    """The sub-movements a participant plans for one precision target: (t0, duration, displacement)."""
+    op = SyntheticOperator(person, "precision", 0.01, 0.001, lambda k: trial_rng(1, 1, 2, 1, k))
+    spec = protocol.blocks(1, ("reference",), trials_per_block=2)[0]
+
+    class Ev:
+        def __init__(self, kind, t, **kw):
+            self.kind, self.t, self.task, self.trial = kind, t, "precision", kw.get("trial", 0)
+            self.target, self.marker_position, self.tolerance = kw.get("target"), None, 0.03
+            self.block = spec
+
+    op.on_event(Ev("block_start", 0.0))
+    op._segs, op._base = [], 0.0  # the approach to zero is not looked at
+    op.on_event(Ev("target", 0.0, trial=trial, target=target))
+    row = CycleRow(*([0.0] * len(CycleRow._fields)))
+    op.observe(row._replace(t=1.0))  # past the reaction time: the reach is planned
+    return op._segs, op
+
+
+def test_a_reach_is_a_primary_movement_then_a_slow_homing_phase(protocol):
+    from dataclasses import replace
+
+    person = replace(Participant.draw(1, 1), undershoot=0.2, homing_time=0.3, endpoint_cv=0.0)
+    segs, op = _planned_reach(person, protocol)
+    assert len(segs) == 2
+    (t0, d0, x0), (t1, d1, x1) = segs
+    assert x0 == pytest.approx(0.3 * 0.8) and x1 == pytest.approx(0.3 * 0.2)
+    assert t1 == pytest.approx(t0 + d0)  # the landing starts where the primary ends
+    assert d1 == pytest.approx(0.3)
+    assert 1.875 * x1 / d1 < 0.5 * 1.875 * x0 / d0  # and is slow beside it
+    assert op._decide_at == pytest.approx(t1 + d1 + person.visual_delay)  # then the eyes judge
+
+
+def test_a_hurried_reach_scatters_more(protocol):
+    from dataclasses import replace
+    from dyrac.experiment.operators import endpoint_sd
+
+    base = Participant.draw(1, 1)
+    assert endpoint_sd(base, 0.3, 0.225) == pytest.approx(2.0 * endpoint_sd(base, 0.3, 0.45))
+    spread = {}
+    for reach in (0.25, 0.5):
+        person = replace(base, reach_time=reach, reach_jitter=0.0)
+        spread[reach] = np.std([_planned_reach(person, protocol, trial=k)[0][0][2] for k in range(300)])
+    assert 1.6 < spread[0.25] / spread[0.5] < 2.4  # twice the speed, twice the scatter
+
+
 def test_study_resumes_after_an_interruption_with_the_same_results(tmp_path, protocol):
     cfg = load_config()
     opts = StudyOptions(participants=(1,), seed=3, phases=("task_switch",), trials_per_block=2)

@@ -45,7 +45,9 @@ Targets: for travel time, ITAE, output velocity and gain with H and with L,
 the paper's median over participants of the per-participant medians and the
 interquartile range of those medians, from the paper's figure data
 (:mod:`dyrac.experiment.paper`). Residuals: the log ratio simulated / paper
-of each median, and of each IQR with weight :data:`IQR_WEIGHT`.
+of each median, and of each IQR with weight :data:`IQR_WEIGHT` (log 1.1 / log 2:
+each residual in units of its goal, a median within 10 %, an IQR within a
+factor of 2).
 
 Procedure (repeatable: fixed seed, common random numbers in every evaluation).
 One evaluation simulates the participants through the training and reference
@@ -89,17 +91,18 @@ import numpy as np
 from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
 from .study_protocol import StudyProtocol, load_study_protocol
 
-#: the free parameters: name -> (start, low, high, the figure it moves most, or None)
-FREE = {"reach_time": (0.45, 0.25, 0.9, ("travel_time", "PR")),
+#: the free parameters: name -> (start, low, high, the figure it moves most, or None); the bounds
+#: lie within the population's clip range (BASE_POPULATION), so every value written is in effect
+FREE = {"reach_time": (0.45, 0.30, 0.65, ("travel_time", "PR")),
         "homing_time": (0.25, 0.10, 0.60, ("travel_time", "PR")),
-        "correction_time": (0.20, 0.10, 0.40, ("itae", "PR")),
+        "correction_time": (0.20, 0.12, 0.30, ("itae", "PR")),
         "undershoot": (0.04, 0.005, 0.30, ("itae", "PC")),
         "arm_stiffness": (25.0, 10.0, 45.0, ("itae", "PC")),
-        "arm_damping_ratio": (0.45, 0.15, 1.2, ("travel_time", "PC")),
+        "arm_damping_ratio": (0.45, 0.2, 0.8, ("travel_time", "PC")),
         "strike_speed": (14.0, 7.0, 30.0, ("max_output_velocity", "DC")),
         "overshoot": (0.30, 0.10, 0.90, ("gain", "DC")),
         "pause": (0.01, 0.0, 0.06, ("gain", "DR")),
-        "backswing_time": (0.20, 0.10, 0.35, ("max_output_velocity", "DR")),
+        "backswing_time": (0.20, 0.12, 0.35, ("max_output_velocity", "DR")),
         "tolerance": (0.018, 0.008, 0.027, ("itae", "PC")),
         "check_interval": (0.25, 0.15, 0.40, ("travel_time", "PC")),
         "spread": (1.0, 0.3, 3.0, None)}
@@ -111,7 +114,9 @@ HL_CONDITIONS = ("PR", "PC", "DR", "DC")
 SETTING = {"PR": "High", "PC": "Low", "DC": "High", "DR": "Low"}
 MEASURES = (("travel_time", "PR"), ("travel_time", "PC"), ("itae", "PR"), ("itae", "PC"),
             ("max_output_velocity", "DC"), ("max_output_velocity", "DR"), ("gain", "DC"), ("gain", "DR"))
-IQR_WEIGHT = 0.5
+#: the IQRs' residuals weigh by the goals' tolerances: a median is to be within 10 % of the
+#: paper's, an IQR within a factor of 2, so an IQR off by 2x weighs as a median off by 10 %
+IQR_WEIGHT = math.log(1.1) / math.log(2.0)
 
 
 def paper_targets() -> dict[tuple[str, str], tuple[float, float]]:

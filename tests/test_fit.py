@@ -136,3 +136,23 @@ def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_
     assert len(lines) == 1 and lines[0].startswith(word) and "Traceback" not in err
     assert fit.read_fit(out, strict=True)
     assert [x.name for x in tmp_path.iterdir()] == ["fit.toml"]
+
+
+def test_every_value_the_fit_can_write_is_the_value_in_effect():
+    """A free parameter's bounds lie within the population's clip range: a value outside it would
+    be clipped when participants are drawn, written in the file but never simulated."""
+    from dyrac.experiment.operators import BASE_POPULATION
+
+    for name, (start, lo, hi, _) in fit.FREE.items():
+        if name == "spread":
+            continue
+        assert lo <= start <= hi
+        for value in (lo, hi):
+            assert fit.population_for({name: value})[name][0] == value, name
+
+
+def test_the_shipped_fit_is_within_its_bounds():
+    from dyrac.experiment.operators import FIT_PATH
+
+    values = fit.read_fit(FIT_PATH, strict=True)
+    assert set(values) == set(fit.FREE)

@@ -206,8 +206,8 @@ def test_synthetic_participants_stay_in_their_ranges():
             assert lo <= getattr(person, name) <= hi
 
 
-def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
-    person = Participant.draw(1, 1)
+def _shown_a_target(person, protocol, trial=2, target=0.3):
+    """A participant on a precision block, shown a target at t = 0 (after the block's start)."""
     op = SyntheticOperator(person, "precision", 0.01, 0.001, lambda k: trial_rng(1, 1, 2, 1, k))
     spec = protocol.blocks(1, ("reference",), trials_per_block=2)[0]
 
@@ -218,8 +218,13 @@ def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
             self.block = spec
 
     op.on_event(Ev("block_start", 0.0))
-    op.on_event(Ev("target", 0.0, trial=2, target=0.3))
-    row = CycleRow(*([0.0] * len(CycleRow._fields)))
+    op._segs, op._base = [], 0.0  # the approach to zero is not looked at
+    op.on_event(Ev("target", 0.0, trial=trial, target=target))
+    return op, CycleRow(*([0.0] * len(CycleRow._fields)))
+
+
+def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
+    op, row = _shown_a_target(Participant.draw(1, 1), protocol)
     xs = []
     for k in range(1500):
         t = k * 0.001
@@ -233,19 +238,7 @@ def test_synthetic_operator_reaches_with_a_reaction_time(protocol):
 
 def _planned_reach(person, protocol, trial=2, target=0.3):
     """The sub-movements a participant plans for one precision target: (t0, duration, displacement)."""
-    op = SyntheticOperator(person, "precision", 0.01, 0.001, lambda k: trial_rng(1, 1, 2, 1, k))
-    spec = protocol.blocks(1, ("reference",), trials_per_block=2)[0]
-
-    class Ev:
-        def __init__(self, kind, t, **kw):
-            self.kind, self.t, self.task, self.trial = kind, t, "precision", kw.get("trial", 0)
-            self.target, self.marker_position, self.tolerance = kw.get("target"), None, 0.03
-            self.block = spec
-
-    op.on_event(Ev("block_start", 0.0))
-    op._segs, op._base = [], 0.0  # the approach to zero is not looked at
-    op.on_event(Ev("target", 0.0, trial=trial, target=target))
-    row = CycleRow(*([0.0] * len(CycleRow._fields)))
+    op, row = _shown_a_target(person, protocol, trial, target)
     op.observe(row._replace(t=1.0))  # past the reaction time: the reach is planned
     return op._segs, op
 

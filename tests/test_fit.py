@@ -141,8 +141,6 @@ def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_
 def test_every_value_the_fit_can_write_is_the_value_in_effect():
     """A free parameter's bounds lie within the population's clip range: a value outside it would
     be clipped when participants are drawn, written in the file but never simulated."""
-    from dyrac.experiment.operators import BASE_POPULATION
-
     for name, (start, lo, hi, _) in fit.FREE.items():
         if name == "spread":
             continue

@@ -343,21 +343,24 @@ def test_parallel_study_writes_the_same_files(tmp_path, protocol):
 
 
 def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
-    """12 synthetic participants, training and reference phases, 6 trials per block (3 counted
-    precision trials and 6 strikes per participant and condition in the reference phase, after
-    12 trials of training each): B1 and B2 at p < 0.05, from the simulation. Untrained
-    participants would not show B2: their strikes come before the soft tool's resonance helps
-    (the README's first sweep); those who practised find it."""
+    """The study's 24 synthetic participants, training and reference phases, every trial (the
+    reference phase's results are the whole study's): B1 and B2 at p < 0.05, from the simulation.
+    Untrained participants would not show B2: their strikes come before the soft tool's
+    resonance helps (the README's first sweep); those who practised find it. A shortened
+    protocol does not do: with the first 6 or 10 trials of every block (3 or 5 counted
+    precision trials, and less training) B1 is not significant for 12 participants (p = 0.18,
+    0.79): too few trials for travel times that are either a reach landing in the band at once
+    or a corrected one."""
     from dyrac.experiment.analysis import analyze
 
     cfg = load_config()
-    opts = StudyOptions(participants=tuple(range(1, 13)), seed=1, phases=("training", "reference"),
-                        trials_per_block=6, traces=False, jobs=2)
+    opts = StudyOptions(participants=tuple(range(1, 25)), seed=1, phases=("training", "reference"),
+                        traces=False, jobs=2)
     run_simulated_study(tmp_path, cfg, protocol, opts, progress=False)
     a = analyze(read_trials(tmp_path / "trials.csv"))
     b1 = a.pair("travel_time", "median", "Low", "High")
     b2 = a.pair("max_output_velocity", "median", "Low", "High")
-    assert b1.n == 12 and b2.n == 12
+    assert b1.n == 24 and b2.n == 24
     assert b1.p < 0.05 and b1.median_diff > 0 and b1.verdict == "supported"  # L slower than H
     assert b2.p < 0.05 and b2.median_diff > 0 and b2.verdict == "supported"  # L faster than H
     assert a.pair("itae", "median", "Low", "High").verdict == "supported"

@@ -343,6 +343,21 @@ class StudyDir:
                     continue  # a line cut short by an interruption
         return out
 
+    def blocks_since(self, before: set[tuple[int, str, int]]) -> tuple[int, int, float]:
+        """(blocks, trials, bench time in s) of the whole block rows on disk not in ``before``."""
+        if not self.blocks_path.exists():
+            return 0, 0, 0.0
+        blocks, trials, sim = 0, 0, 0.0
+        with self.blocks_path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                try:
+                    key, n, t = self._block_key(row), int(row["trials"]), float(row["sim_time_s"])
+                except (KeyError, TypeError, ValueError):
+                    continue  # a line cut short by an interruption
+                if key not in before:
+                    blocks, trials, sim = blocks + 1, trials + n, sim + t
+        return blocks, trials, sim
+
     def trials_of(self, participant: int, phase: str, block: int) -> list[int]:
         """Trial numbers already written for a block (the bench resumes after the last)."""
         if not self.trials_path.exists():

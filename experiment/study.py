@@ -360,6 +360,9 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                         record(p, g, spec, records, sim, wall)
     except KeyboardInterrupt:
         summary.interrupted = True
+        # the signal may land between a block's row reaching the disk and its count here: the
+        # summary counts what is on disk
+        summary.blocks_run, summary.trials, summary.sim_time_s = store.blocks_since(done)
     summary.wall_time_s = time.perf_counter() - wall0
     return summary
 

@@ -113,3 +113,23 @@ def test_experiment_sigint_json(tmp_path: Path) -> None:
     assert s["blocks_run"] >= 1
     again = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and json.loads(again.stdout)["blocks_skipped"] == s["blocks_run"]
+
+
+def test_experiment_interrupted_just_after_a_block_reached_the_disk_counts_it(tmp_path: Path) -> None:
+    """SIGINT between a block's row reaching blocks.csv and the run counting it (the store's test
+    hook sends it there): the summary says what is on disk, and the resumed run skips just that."""
+    protocol = tmp_path / "tiny.toml"
+    protocol.write_text('[task_switch]\norders = [["PA", "DA", "PA", "DA", "PA", "DA"]]\n')
+    out = tmp_path / "study"
+    argv = DYRAC + ["experiment", "--protocol", str(protocol), "--out", str(out), "--participants", "1",
+                    "--phases", "task_switch", "--trials-per-block", "2", "--quiet", "--json"]
+    env = dict(os.environ, DYRAC_STORE_KILL="block:1:INT")
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=120, env=env)
+    assert first.returncode == 130, first.stderr
+    s = json.loads(first.stdout)
+    blocks = (out / "blocks.csv").read_text().splitlines()[1:]
+    trials = (out / "trials.csv").read_text().splitlines()[1:]
+    assert s["interrupted"] is True and s["blocks_run"] == len(blocks) == 1
+    assert s["trials"] == len(trials) == 2
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and json.loads(again.stdout)["blocks_skipped"] == 1

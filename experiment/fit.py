@@ -402,6 +402,9 @@ def main(argv: list[str] | None = None) -> int:
         raise _Terminated()
 
     signal.signal(signal.SIGTERM, terminated)
+    # Ctrl-C ends the fit even when started with SIGINT ignored (a background job of a script,
+    # where Python would leave it ignored), as it ends every dyrac command
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
                            started_from=Path(args.start).name if args.start else None)

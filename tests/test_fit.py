@@ -112,7 +112,9 @@ def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
 
 @pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")])
 def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_path, sig, status, word):
-    """SIGINT (Ctrl-C) or SIGTERM to the fit during its Jacobian: the best evaluation so far stays in a whole file, no scrap, one line, no worker left."""
+    """SIGINT (Ctrl-C) or SIGTERM to the fit during its Jacobian: the best evaluation so far stays in a whole file, no scrap, one line, no worker left.
+    The fit starts with SIGINT ignored, as a background job of a script does (Python would leave
+    it so, and the fit would run on): Ctrl-C must still end it."""
     import os
     import signal
     import time
@@ -120,7 +122,8 @@ def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_
     out = tmp_path / "fit.toml"
     p = subprocess.Popen([sys.executable, "-m", "dyrac.experiment.fit", "--out", str(out), "--participants",
                           "6", "--trials", "4", "--iterations", "50"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         deadline = time.monotonic() + 120
         while not out.exists() and time.monotonic() < deadline:

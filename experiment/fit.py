@@ -357,6 +357,8 @@ class _Terminated(Exception):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dyrac.cli.common import seed as seed_arg
+
     from .study import StudyOptions
 
     # the study's defaults (its protocol's participant count, its seed): its participants are the fit's
@@ -369,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="trials per block (default: the protocol's; an even number)")
     ap.add_argument("--iterations", type=int, default=10, help="Jacobians (default 10)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--seed", type=int, default=seed_study,
+    ap.add_argument("--seed", type=seed_arg, default=seed_study,
                     help=f"seed of the fit's participants (default {seed_study}: the study's)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
     ap.add_argument("--start", metavar="FILE", default=None,

@@ -120,3 +120,17 @@ def test_console_script_is_installed():
     exe = os.path.join(os.path.dirname(sys.executable), "dyrac")
     out = subprocess.run([exe, "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "sim-ecu" in out.stdout
+
+
+@pytest.mark.parametrize("cmd", [DYRAC + ["experiment", "--out", "OUT"], DYRAC + ["sweep", "--out", "OUT"],
+                                 DYRAC + ["analyze", "OUT"], [sys.executable, "-m", "dyrac.experiment.fit",
+                                                              "--out", "OUT/fit.toml"]])
+@pytest.mark.parametrize("seed", ["-1", "1.5", "nan"])
+def test_a_seed_numpy_cannot_take_is_one_line_exit_2(cmd, seed, tmp_path):
+    """Every command that draws from a seed refuses one numpy's generators would reject (a
+    negative seed raised a traceback after the set-up)."""
+    argv = [str(tmp_path) + a[3:] if a.startswith("OUT") else a for a in cmd] + ["--seed", seed]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr and "--seed" in p.stderr.strip().splitlines()[-1]
+    assert list(tmp_path.iterdir()) == []  # nothing written

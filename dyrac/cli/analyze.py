@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from .common import UsageError, need, print_json
+from .common import seed as seed_arg
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_folder, check_outputs
 
@@ -25,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--unsettled", choices=("bound", "drop"), default="bound",
                    help="counted precision trials that never settled: enter with the lower bound "
                         "they prove (default) or leave them out")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap CIs (default 0)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the bootstrap CIs (default 0)")
     p.add_argument("--no-plots", action="store_true", help="tables only")
     p.add_argument("--json", action="store_true", help="print the verdicts and tests as JSON")
     add_force(p)

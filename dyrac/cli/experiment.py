@@ -12,6 +12,7 @@ from dyrac.telemetry.sinks import rerun_off
 from ..harness.config import ConfigError, load_config
 from ..harness.parts import protocol_from
 from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
+from .common import seed as seed_arg
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 
@@ -38,7 +39,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help=f"study folder (default {DEFAULT_OUT}; created; resumed if it holds this study)")
     p.add_argument("--participants", type=int, metavar="N",
                    help="simulate participants 1..N (default: the protocol's, 24)")
-    p.add_argument("--seed", type=int, default=1, metavar="S",
+    p.add_argument("--seed", type=seed_arg, default=1, metavar="S",
                    help="seed of the synthetic participants and their trials (default 1)")
     p.add_argument("--phases", metavar="LIST", default="all",
                    help="comma-separated phases to run: familiarization, training, reference, "

@@ -9,6 +9,7 @@ from typing import Any
 
 from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_config, print_json
+from .common import seed as seed_arg
 
 DEFAULT_OUT = "out/sweep"
 #: the first sweep when no --grid or --search is given
@@ -41,7 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--participants", type=int, default=24, metavar="N",
                    help="synthetic participants 1..N (default 24, the paper's)")
     p.add_argument("--trials", type=int, default=10, metavar="N", help="trials per block (default 10)")
-    p.add_argument("--seed", type=int, default=1, metavar="S", help="participants' seed (default 1)")
+    p.add_argument("--seed", type=seed_arg, default=1, metavar="S", help="participants' seed (default 1)")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
     p.add_argument("--batch-width", type=int, default=64, metavar="N",
                    help="units simulated side by side in a batch (default 64)")

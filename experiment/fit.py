@@ -352,17 +352,15 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
         raise
 
 
-class _Terminated(Exception):
-    """SIGTERM arrived: end as Ctrl-C does."""
-
-
 def main(argv: list[str] | None = None) -> int:
     from dyrac.cli.common import seed as seed_arg
+    from dyrac.cli.interrupts import stop_on_signals
 
     from .study import StudyOptions
 
+    protocol = load_study_protocol(None)
     # the study's defaults (its protocol's participant count, its seed): its participants are the fit's
-    n_study, seed_study = load_study_protocol(None).table("study")["participants"], StudyOptions().seed
+    n_study, seed_study = protocol.table("study")["participants"], StudyOptions().seed
     ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
     ap.add_argument("--participants", type=int, default=n_study,
                     help=f"synthetic participants per evaluation, numbered from 1 (default "
@@ -386,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
     from dyrac.harness.config import load_config
 
     # the fit starts from the literature values, not from an earlier fit
-    setup = Setup(load_config(None, None), load_study_protocol(None).raw,
+    setup = Setup(load_config(None, None), protocol.raw,
                   tuple(range(1, args.participants + 1)), args.trials, args.seed)
     out = Path(args.out)
     if out.is_dir() or not out.parent.is_dir():
@@ -400,26 +398,19 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
-    def terminated(signum: int, frame: Any) -> None:
-        raise _Terminated()
-
-    signal.signal(signal.SIGTERM, terminated)
-    # Ctrl-C ends the fit even when started with SIGINT ignored (a background job of a script,
-    # where Python would leave it ignored), as it ends every dyrac command
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
-                           started_from=Path(args.start).name if args.start else None)
-    except KeyboardInterrupt:
-        print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
-        return 130
-    except _Terminated:
-        print(f"terminated (SIGTERM): {args.out} holds the best evaluation so far (if any)",
-              file=sys.stderr)
-        return 143
-    except OSError as exc:
-        print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
+    # SIGINT and SIGTERM end the fit as they end every dyrac command (also when it was started
+    # with SIGINT ignored, as a background job of a script is, where Python would leave it so)
+    with stop_on_signals(raise_=True) as stop:
+        try:
+            x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
+                               started_from=Path(args.start).name if args.start else None)
+        except KeyboardInterrupt:
+            word = "terminated (SIGTERM)" if stop.signum == signal.SIGTERM else "interrupted"
+            print(f"{word}: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
+            return stop.status or 130
+        except OSError as exc:
+            print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
     print(f"wrote {args.out} (cost {cost:.4f})")
     return 0
 

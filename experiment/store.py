@@ -59,7 +59,7 @@ import os
 import signal
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -331,31 +331,31 @@ class StudyDir:
         return int(row["participant"]), row["phase"], int(row["block"])
 
     # -- state -------------------------------------------------------------------------
-    def done_blocks(self) -> set[tuple[int, str, int]]:
+    def _block_rows(self) -> Iterator[tuple[tuple[int, str, int], dict[str, str]]]:
+        """(key, row) of every row of ``blocks.csv`` whose key reads."""
         if not self.blocks_path.exists():
-            return set()
-        out = set()
+            return
         with self.blocks_path.open(newline="") as f:
             for row in csv.DictReader(f):
                 try:
-                    out.add(self._block_key(row))
+                    key = self._block_key(row)
                 except (KeyError, TypeError, ValueError):
                     continue  # a line cut short by an interruption
-        return out
+                yield key, row
+
+    def done_blocks(self) -> set[tuple[int, str, int]]:
+        return {key for key, _ in self._block_rows()}
 
     def blocks_since(self, before: set[tuple[int, str, int]]) -> tuple[int, int, float]:
         """(blocks, trials, bench time in s) of the whole block rows on disk not in ``before``."""
-        if not self.blocks_path.exists():
-            return 0, 0, 0.0
         blocks, trials, sim = 0, 0, 0.0
-        with self.blocks_path.open(newline="") as f:
-            for row in csv.DictReader(f):
-                try:
-                    key, n, t = self._block_key(row), int(row["trials"]), float(row["sim_time_s"])
-                except (KeyError, TypeError, ValueError):
-                    continue  # a line cut short by an interruption
-                if key not in before:
-                    blocks, trials, sim = blocks + 1, trials + n, sim + t
+        for key, row in self._block_rows():
+            try:
+                n, t = int(row["trials"]), float(row["sim_time_s"])
+            except (KeyError, TypeError, ValueError):
+                continue  # a line cut short by an interruption
+            if key not in before:
+                blocks, trials, sim = blocks + 1, trials + n, sim + t
         return blocks, trials, sim
 
     def trials_of(self, participant: int, phase: str, block: int) -> list[int]:

@@ -89,7 +89,7 @@ from typing import Any
 import numpy as np
 
 from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
-from .study_protocol import StudyProtocol, load_study_protocol
+from .study_protocol import StudyProtocol, load_study_protocol, seed_arg
 
 #: the free parameters: name -> (start, low, high, the figure it moves most, or None); the bounds
 #: lie within the population's clip range (BASE_POPULATION), so every value written is in effect
@@ -352,10 +352,11 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
         raise
 
 
-def main(argv: list[str] | None = None) -> int:
-    from dyrac.cli.common import seed as seed_arg
-    from dyrac.cli.interrupts import stop_on_signals
+class _Terminated(Exception):
+    """SIGTERM arrived: end as Ctrl-C does."""
 
+
+def main(argv: list[str] | None = None) -> int:
     from .study import StudyOptions
 
     protocol = load_study_protocol(None)
@@ -398,19 +399,27 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
-    # SIGINT and SIGTERM end the fit as they end every dyrac command (also when it was started
-    # with SIGINT ignored, as a background job of a script is, where Python would leave it so)
-    with stop_on_signals(raise_=True) as stop:
-        try:
-            x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
-                               started_from=Path(args.start).name if args.start else None)
-        except KeyboardInterrupt:
-            word = "terminated (SIGTERM)" if stop.signum == signal.SIGTERM else "interrupted"
-            print(f"{word}: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
-            return stop.status or 130
-        except OSError as exc:
-            print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
-            return 1
+    def terminated(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    signal.signal(signal.SIGTERM, terminated)
+    # Ctrl-C ends the fit even when started with SIGINT ignored (a background job of a script,
+    # where Python would leave it ignored), as it ends every dyrac command (this layer cannot use
+    # dyrac.cli.interrupts)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
+                           started_from=Path(args.start).name if args.start else None)
+    except KeyboardInterrupt:
+        print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print(f"terminated (SIGTERM): {args.out} holds the best evaluation so far (if any)",
+              file=sys.stderr)
+        return 143
+    except OSError as exc:
+        print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     print(f"wrote {args.out} (cost {cost:.4f})")
     return 0
 

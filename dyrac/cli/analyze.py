@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from .common import UsageError, need, print_json
-from .common import seed as seed_arg
+from dyrac.experiment.study_protocol import seed_arg
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_folder, check_outputs
 

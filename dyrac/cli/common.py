@@ -73,17 +73,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def seed(text: str) -> int:
-    """A ``--seed``: a whole number >= 0 (what numpy's generators take)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value
-
-
 def add_bus(p: argparse.ArgumentParser, required: bool = False) -> None:
     """python-can's bus options, as ``python -m can.logger`` has them.
 

@@ -12,7 +12,7 @@ from dyrac.telemetry.sinks import rerun_off
 from ..harness.config import ConfigError, load_config
 from ..harness.parts import protocol_from
 from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
-from .common import seed as seed_arg
+from dyrac.experiment.study_protocol import seed_arg
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 

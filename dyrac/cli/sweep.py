@@ -9,7 +9,7 @@ from typing import Any
 
 from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_config, print_json
-from .common import seed as seed_arg
+from dyrac.experiment.study_protocol import seed_arg
 
 DEFAULT_OUT = "out/sweep"
 #: the first sweep when no --grid or --search is given

@@ -40,9 +40,13 @@ from dyrac.harness.config import load_config
 from dyrac.harness.parts import make_operator_from
 from dyrac.harness.rig import SimRig
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--participants", type=int, default=4)
     ap.add_argument("--trials", type=int, default=6, help="trials per block (default 6)")
     ap.add_argument("--width", type=int, default=64, help="batch width (default 64)")
@@ -135,4 +139,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_batch"))

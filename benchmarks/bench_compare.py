@@ -29,6 +29,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 #: one run, in a fresh interpreter: prints the wall and CPU time per cycle in us
 PROBE = r"""
 import sys, time
@@ -68,6 +71,7 @@ def one_run(tree: Path | None, mode: str, seconds: float) -> tuple[float, float]
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--before", required=True, metavar="DIR", help="the other checkout")
     ap.add_argument("--seconds", type=float, default=3.0, help="simulated seconds per run")
     ap.add_argument("--rounds", type=int, default=5, help="alternated runs per tree and mode")
@@ -111,4 +115,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_compare"))

@@ -29,6 +29,9 @@ from dyrac.loop.controller import Measurements
 from dyrac.loop.impedance import MODES
 from dyrac.loop.trace import Trace
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 
 def best_of(fn, number: int, repeat: int = 5) -> float:
     """Best per-call time in seconds over ``repeat`` batches of ``number`` calls."""
@@ -102,6 +105,7 @@ def bench_lockstep(seconds: float, repeat: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="lockstep runs per mode")
     ap.add_argument("--calls", type=int, default=20000, help="calls per timing batch")
@@ -134,4 +138,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_core"))

@@ -34,6 +34,9 @@ from dyrac.harness.config import load_config
 from dyrac.experiment.study_protocol import load_study_protocol
 from dyrac.experiment.study import StudyOptions, run_simulated_study
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 PAPER_PARTICIPANTS = 24
 
 
@@ -43,6 +46,7 @@ def du(path: Path) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--participants", type=int, default=1, help="participants to simulate (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--phases", default="all", help="phases to run (default all)")
@@ -92,4 +96,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_experiment"))

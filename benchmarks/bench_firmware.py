@@ -33,6 +33,9 @@ from dyrac.hal.endpoint import Endpoint, Frame  # noqa: E402
 from dyrac.sim_ecu.actuator import ActuatorNode  # noqa: E402
 from tests import firmware as fw  # noqa: E402
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 
 def cycle_frames(protocol, cycles: int, wall: bool) -> list[tuple[int, bytes]]:
     p = protocol
@@ -92,6 +95,7 @@ def run_c(frames) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--cycles", type=int, default=20000)
     ap.add_argument("--repeat", type=int, default=5, help="best of N runs")
     ap.add_argument("--json", action="store_true")
@@ -116,4 +120,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_firmware"))

@@ -27,6 +27,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 ROOT = Path(__file__).resolve().parents[1]
 
 RUN_WITH_NODES = r"""
@@ -72,6 +75,7 @@ def peak_rss_mb(cmd: list[str]) -> tuple[float, dict]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--seconds", type=float, default=5.0, help="the 1x bench time (default 5 s)")
     ap.add_argument("--factor", type=float, default=20.0, help="the long run's multiple (default 20)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per variant and length (lowest kept)")
@@ -104,4 +108,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_memory"))

@@ -41,6 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
@@ -125,6 +128,7 @@ def run_bench(duration: float, priority: int, cpus: str, telemetry: bool, tmp: P
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_record_option(ap)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority (0: none)")
     ap.add_argument("--cpus", default="", help="CPU list for the loop and cyclictest, e.g. 1")
@@ -170,4 +174,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_realtime"))

@@ -46,6 +46,9 @@ from dyrac.loop.trace import Trace
 from dyrac.telemetry.sinks import Sinks
 from dyrac.telemetry.session import RunTelemetry
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 VARIANTS = ("off", "end", "thread")
 
 
@@ -137,6 +140,7 @@ def bench_realtime(seconds: float, interval: float) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--seconds", type=float, default=10.0, help="bench time per run (default 10)")
     ap.add_argument("--repeat", type=int, default=5, help="runs per variant (default 5)")
     ap.add_argument("--interval", type=float, default=0.25, help="consumer thread interval, s")
@@ -176,4 +180,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_telemetry"))

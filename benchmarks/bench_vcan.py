@@ -28,9 +28,13 @@ from dyrac.harness.rig import BusRig
 from dyrac.harness.parts import protocol_from
 from dyrac.harness.config import load_config
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--channel", default="vcan0")
     args = ap.parse_args()
@@ -90,4 +94,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_vcan"))

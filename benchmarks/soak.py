@@ -39,6 +39,9 @@ from dyrac.harness.progress import ProgressLine
 from dyrac.hal import endpoint as endpoint_mod
 from dyrac.hal.faults import FaultyBus
 
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
+
 SETPOINTS = ("JOINT_CMD", "STIFF_CMD", "HANDLE_CMD")
 STATES = ("JOINT_STATE", "STIFF_STATE", "HANDLE_STATE")
 ALL = SETPOINTS + STATES
@@ -72,6 +75,7 @@ def random_fault(rng: random.Random, seg: float) -> tuple[str, str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_record_option(ap)
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--segment", type=float, default=10.0, help="bench seconds per segment")
     ap.add_argument("--seed", type=int, default=1)
@@ -171,4 +175,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "soak"))

@@ -346,7 +346,7 @@ def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
     """The study's 24 synthetic participants, training and reference phases, every trial (the
     reference phase's results are the whole study's): B1 and B2 at p < 0.05, from the simulation.
     Untrained participants would not show B2: their strikes come before the soft tool's
-    resonance helps (the README's first sweep); those who practised find it. A shortened
+    resonance helps (the first sweep, docs/experiment/sweeps.md); those who practised find it. A shortened
     protocol does not do: with the first 6 or 10 trials of every block (3 or 5 counted
     precision trials, and less training) B1 is not significant for 12 participants (p = 0.18,
     0.79): too few trials for travel times that are either a reach landing in the band at once

@@ -15,7 +15,7 @@ replaced by a sentinel that ends the case once everything was checked (a
 fake, stated here: rig runs, the simulated study, sysid's identification,
 the analysis statistics, opening a real bus); frame logs are really read and
 analyze really validates. The shipped DBC is parsed once (a cache for speed).
-The number of cases tried is printed (README, "What the tool refuses").
+The number of cases tried is printed (docs/configuration.md, "What the tool refuses").
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@ moments, and through the store's test hook at each write point: between a
 block's trials, its trace and its blocks.csv row, and in the middle of a
 trial row), resumed each time, and the final files must equal those of an
 uninterrupted run row for row (blocks.csv's wall_time_s aside: it is a
-wall-clock measurement). The counts are printed (README, "What the tool
-refuses and what survives").
+wall-clock measurement). The counts are printed (docs/configuration.md,
+"What the tool refuses and what survives").
 """
 
 from __future__ import annotations

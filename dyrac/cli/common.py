@@ -82,7 +82,7 @@ def add_bus(p: argparse.ArgumentParser, required: bool = False) -> None:
     ``required`` is kept for callers; the interface is never required on the
     command line, since python-can's configuration may name it.
     """
-    g = p.add_argument_group("bus (python-can's options; see the README for what decides when "
+    g = p.add_argument_group("bus (python-can's options; docs/cli/index.md says what decides when "
                              "one is not given)")
     g.add_argument("-i", "--interface", metavar="INTERFACE",
                    help="python-can interface (socketcan, pcan, kvaser, vector, ixxat, virtual, ...); "
@@ -137,7 +137,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="rotate the frame log after this much bench time per file")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop:JOINT_CMD@1.0-1.2 (repeatable; grammar in "
-                        "the README and hal/faults.py)")
+                        "docs/bench/safety.md and hal/faults.py)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--force", action="store_true",
                    help="overwrite existing files that are not previous outputs of the same kind")

@@ -91,7 +91,8 @@ class Block:
 
     @property
     def id(self) -> str:
-        return f"{self.page.relative_to(ROOT)}:{self.line}"
+        page = self.page.relative_to(ROOT) if self.page.is_relative_to(ROOT) else self.page
+        return f"{page}:{self.line}"
 
     @property
     def vcan(self) -> bool:
@@ -147,7 +148,7 @@ def parse_console(block: Block) -> Block:
             cmd = text[2:]
             while cmd.endswith("\\"):
                 _, more = next(lines)
-                cmd = cmd[:-1] + " " + more.strip()
+                cmd = cmd[:-1].rstrip() + " " + more.strip()
             current = Command(n, cmd.strip())
             if current.text.endswith("&") and not current.text.endswith("&&"):
                 current.text, current.background = current.text[:-1].rstrip(), True

@@ -128,22 +128,34 @@ def _anchors(page: Path) -> set[str]:
     return found
 
 
-def readme_links() -> list[tuple[str, str]]:
-    text = (dx.ROOT / "README.md").read_text(encoding="utf-8")
-    return re.findall(r"\]\(([^)\s]+)\)", text)
-
-
-def test_readme_links_resolve():
-    links = readme_links()
-    assert len(links) >= 10
+def broken_links(page: Path) -> list[str]:
+    """The relative links of a markdown page (outside the site) that reach no file or heading."""
+    bad, links = [], re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8"))
     for link in links:
         if re.match(r"^[a-z]+:", link):
             continue
         target, _, anchor = link.partition("#")
-        path = (dx.ROOT / target) if target else dx.ROOT / "README.md"
-        assert path.exists(), f"README.md links to {link}: no such file"
-        if anchor:
-            assert anchor in _anchors(path), f"README.md links to {link}: no such heading in {target}"
+        path = (page.parent / target) if target else page
+        if not path.exists():
+            bad.append(f"{link}: no such file")
+        elif anchor and anchor not in _anchors(path):
+            bad.append(f"{link}: no such heading in {target or page.name}")
+    return bad
+
+
+def test_readme_links_resolve():
+    text = (dx.ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(re.findall(r"\]\(docs/", text)) >= 20
+    assert not broken_links(dx.ROOT / "README.md")
+
+
+def test_the_link_check_catches_a_missing_page_and_anchor(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "a.md").write_text("# A page\n\n## Bus options\n", encoding="utf-8")
+    page = tmp_path / "README.md"
+    page.write_text("[ok](docs/a.md#bus-options) [gone](docs/b.md) [typo](docs/a.md#bus-option) "
+                    "[web](https://example.org/x)\n", encoding="utf-8")
+    assert broken_links(page) == ["docs/b.md: no such file", "docs/a.md#bus-option: no such heading in docs/a.md"]
 
 
 def test_slugs_as_github_makes_them():
@@ -203,3 +215,113 @@ def test_a_results_block_is_replaced_whole_and_an_edit_is_caught(tmp_path):
     body, sha = results_page.blocks(edited)["bench_x"]
     assert results_page.digest(body) != sha
     assert not list(tmp_path.glob(".results-*")), "a temporary file was left behind"
+
+
+# --- the example runner itself: shown failing against stale examples ---------------------------
+
+def _block(tmp_path: Path, text: str) -> "dx.Block":
+    page = tmp_path / "page.md"
+    page.write_text(text, encoding="utf-8")
+    blocks = dx.console_blocks([page])
+    assert len(blocks) == 1
+    return blocks[0]
+
+
+def _run(tmp_path: Path, text: str) -> list[str]:
+    return dx.run_block(_block(tmp_path, text), dx.example_folder(tmp_path / "ex"))
+
+
+def test_a_stale_output_fails_and_a_placeholder_matches_what_varies(tmp_path):
+    stale = _run(tmp_path, "```console\n$ echo 'worst-case load: 44.6%'\nworst-case load: 43.3%\n```\n")
+    assert len(stale) == 1 and "-worst-case load: 43.3%" in stale[0] and "+worst-case load: 44.6%" in stale[0]
+    assert not _run(tmp_path, "```console\n$ echo 'in 0.192 s (15.6x real time)'\nin <n> s (<n>x real time)\n```\n")
+    assert _run(tmp_path, "```console\n$ echo 'in 0.192 s'\nin <n> s (<n>x real time)\n```\n")
+
+
+def test_placeholders():
+    assert dx.matches(["took <n> s, <n>x, <n>"], "took 0.192 s, -1.5e-06x, 12\n")
+    assert not dx.matches(["took <n> s"], "took fast s\n")
+    assert dx.matches(["at <date> UTC, <time> left"], "at 2026-12-15 20:47:43 UTC, 0:13 left\n")
+    assert dx.matches(["wrote <path>"], "wrote out/x/bode.png\n")
+    assert not dx.matches(["wrote <path>"], "wrote two words\n")
+    assert dx.matches(["first", "...", "last"], "first\nlast\n")
+    assert dx.matches(["first", "...", "last"], "first\na\nb\nlast\n")
+    assert not dx.matches(["first", "...", "last"], "first\na\nlast\nmore\n")
+    assert dx.matches(["a <any>"], "a whatever: 1, 2\n") and not dx.matches(["a <any>"], "a x\nb\n")
+    assert dx.matches(["max <= 16 ms (<n> ms)"], "max <= 16 ms (10.00 ms)\n")  # a literal "<" is literal
+    assert dx.matches(["x"], "x   \n\n\n")  # trailing spaces and blank lines do not count
+
+
+def test_an_exit_status_must_be_shown(tmp_path):
+    failed = _run(tmp_path, "```console\n$ sh -c 'echo no; exit 2'\nno\n```\n")
+    assert len(failed) == 1 and "exited 2 (shown: 0)" in failed[0]
+    assert not _run(tmp_path, "```console\n$ sh -c 'echo no; exit 2'\nno\n[exit 2]\n```\n")
+    assert _run(tmp_path, "```console\n$ true\n[exit 1]\n```\n")
+
+
+def test_commands_share_the_folder_and_background_ones_are_stopped(tmp_path):
+    text = ("```console\n$ sleep 600 &\n$ printf 'x = 1\\n' > f.toml\n$ cat f.toml\nx = 1\n"
+            "$ ls -d dbc scripts\ndbc\nscripts\n```\n")
+    block = _block(tmp_path, text)
+    assert block.commands[0].background and block.commands[0].text == "sleep 600"
+    start = __import__("time").monotonic()
+    assert not dx.run_block(block, dx.example_folder(tmp_path / "ex"))
+    assert __import__("time").monotonic() - start < 60
+    assert (tmp_path / "ex" / "f.toml").exists() and not (dx.ROOT / "f.toml").exists()
+    assert subprocess.run(["pgrep", "-f", "^sleep 600$"], capture_output=True).returncode != 0
+
+
+def test_block_options_and_continuations(tmp_path):
+    b = _block(tmp_path, "```{code-block} console\n:class: vcan\n\n$ echo a \\\n  b\na b\n```\n")
+    assert b.vcan and b.not_run is None and b.commands[0].text == "echo a b"
+    b = _block(tmp_path, "```{code-block} console\n:caption: Not run by the tests: takes an hour\n\n"
+                         "$ sleep 3600\n```\n")
+    assert b.not_run == "takes an hour"
+    with pytest.raises(ValueError, match="output before the first"):
+        _block(tmp_path, "```console\noutput\n$ echo\n```\n")
+
+
+def test_shell_lines_are_parsed_as_the_command_would():
+    assert dx.dyrac_argv("sudo dyrac check -i socketcan -c can0   # bring-up") == ["check", "-i", "socketcan", "-c", "can0"]
+    assert dx.dyrac_argv(".venv/bin/dyrac sim --mode L &") == ["sim", "--mode", "L"]
+    assert dx.dyrac_argv("make -C firmware") is None
+
+
+def test_a_renamed_option_in_a_shell_block_fails(parser, capsys):
+    with pytest.raises(SystemExit):
+        parser.parse_args(["sim", "--operater", "step"])
+
+
+# --- the command reference ----------------------------------------------------------------------
+
+def test_the_reference_has_every_command_and_option(parser):
+    import argparse
+
+    sys.path.insert(0, str(dx.ROOT / "docs" / "_ext"))
+    import cli_reference
+
+    text = cli_reference.render()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        assert f"\n## dyrac {name}\n" in text
+        for a in p._actions:
+            if a.help == argparse.SUPPRESS:
+                continue
+            for opt in a.option_strings:
+                if opt not in ("-h", "--help"):
+                    assert opt in text, f"dyrac {name} {opt} is not in the reference"
+
+
+def test_the_build_fails_on_a_broken_anchor(tmp_path):
+    """The build's warnings-as-errors is what catches broken links: shown on a two-page site."""
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "index.md").write_text("# Home\n\n```{toctree}\ncli/reference\nother\n```\n\n"
+                                  "[fine](other.md#a-heading)\n", encoding="utf-8")
+    (src / "other.md").write_text("# Other\n\n## A heading\n\n[broken](index.md#no-such-heading)\n",
+                                  encoding="utf-8")
+    r = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
+                        "-c", str(dx.ROOT / "docs"), str(src), str(tmp_path / "html")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and "no-such-heading" in r.stderr, r.stderr
+    assert "a-heading" not in r.stderr

@@ -92,6 +92,7 @@ def _write(app: object) -> None:
     path = Path(app.srcdir) / "cli" / "reference.md"  # type: ignore[attr-defined]
     text = render()
     if not path.exists() or path.read_text(encoding="utf-8") != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text, encoding="utf-8")
 
 

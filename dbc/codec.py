@@ -20,8 +20,6 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
-
 from .e2e import crc16
 
 HEADER_SIGNALS = ("CRC", "Counter")
@@ -192,6 +190,8 @@ def quantize(info: SignalInfo, value: Any) -> Any:
     rounded to its scale (``round((phys - offset) / scale) * scale + offset``, as the compiled
     codec and cantools do). Floats or numpy arrays alike (the batch simulator quantises every
     signal of a batch of trials with it); NaN is the caller's to refuse."""
+    import numpy as np  # the batch simulator's arrays (the 1 kHz path never quantizes)
+
     lo, hi, scale, offset = info.minimum, info.maximum, info.scale, info.offset
     if isinstance(value, np.ndarray):
         v = np.minimum(np.maximum(value, lo), hi)

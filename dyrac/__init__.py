@@ -1,0 +1,5 @@
+"""dyrac-bench: the CAN-bus interface and firmware-in-the-loop harness of the Dyrac teleoperation bench."""
+
+from dyrac import _mf4
+
+_mf4.install()  # python-can's asammdf chain only when an .mf4 file is opened

@@ -1,49 +1,72 @@
-"""The ``dyrac`` command. One module per subcommand, each with ``add_subparser``."""
+"""The ``dyrac`` command. One module per subcommand, each with ``add_subparser``.
+
+Start-up imports only what the command given needs: ``dyrac --help`` and
+``dyrac --version`` load no subcommand, ``dyrac sim ...`` loads ``sim``'s module
+alone (:data:`COMMANDS` holds the name, the module and the line ``--help``
+shows). A SIGINT or SIGTERM from :func:`main`'s first line on ends the
+command with 130 or 143 and one line, however far the start-up got.
+"""
 
 from __future__ import annotations
 
-import argparse
+import importlib
 import sys
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-from dyrac.dbc import DbcError, EncodeError
-from dyrac.hal.bus import BusError
-from dyrac.telemetry import TelemetryError
-
-from ..harness.config import ConfigError
-from ..harness.rig import IdentityError
-from . import (analyze, busload, check, conformance, experiment, monitor, replay, run, sim, sim_ecu,
-               sweep, sysid)
-from .common import UsageError
 from .interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
 
-SUBCOMMANDS = (sim, run, sim_ecu, check, conformance, busload, replay, monitor, sysid, experiment, sweep,
-               analyze)
+if TYPE_CHECKING:
+    import argparse
+    from types import ModuleType
+
+#: every subcommand: its name, its module in dyrac.cli, its line in ``dyrac --help``
+#: (the same as the module's own ``help=``: tests/test_cli.py holds them together)
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("sim", "sim", "run the simulated bench (lockstep, in-process bus)"),
+    ("run", "run", "run the loop against devices on a CAN bus"),
+    ("sim-ecu", "sim_ecu", "serve simulated nodes on a CAN bus until stopped"),
+    ("check", "check", "bring-up: is the bus sane and every node present and compatible?"),
+    ("conformance", "conformance", "test one node (firmware or simulated) against the protocol"),
+    ("busload", "busload", "worst-case bus load computed from the DBC"),
+    ("replay", "replay", "replay a frame log onto a CAN bus"),
+    ("monitor", "monitor", "decode every frame of a bus or a log into Rerun (passive)"),
+    ("sysid", "sysid", "identify the perceived impedance per mode (Bode plot)"),
+    ("experiment", "experiment", "run the paper's study (simulated participants, or --bench with a person)"),
+    ("sweep", "sweep", "sweep impedance laws and the stiffness motor's bandwidth over the synthetic "
+     "participants and both tasks"),
+    ("analyze", "analyze", "the paper's analysis of a study (tables, hypotheses, plots)"),
+)
+
+#: errors that are the user's input or the bench's state: one line, exit 2 (module, class);
+#: looked up only among the modules already imported (a class never loaded was never raised)
+USER_ERRORS = (("dyrac.cli.common", "UsageError"), ("dyrac.harness.config", "ConfigError"),
+               ("dyrac.dbc.codec", "DbcError"), ("dyrac.dbc.codec", "EncodeError"),
+               ("dyrac.hal.bus", "BusError"), ("dyrac.telemetry", "TelemetryError"),
+               ("dyrac.harness.rig", "IdentityError"))
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit 2), as every other error of the tool."""
+def command_module(name: str) -> ModuleType:
+    """The module of subcommand ``name`` (imported now)."""
+    for command, module, _ in COMMANDS:
+        if command == name:
+            return importlib.import_module(f"dyrac.cli.{module}")
+    raise KeyError(name)
 
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
-
-class _Version(argparse.Action):
-    """``--version``: the version, and the shipped DBC with its protocol identity."""
-
-    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: object):
-        super().__init__(option_strings, dest=dest, nargs=0, default=argparse.SUPPRESS,
-                         help="print the version, the shipped DBC and its protocol identity, and exit")
-
-    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
-        print(version_text())
-        parser.exit(0)
+def _user_errors() -> tuple[type[BaseException], ...]:
+    found = []
+    for module, name in USER_ERRORS:
+        m = sys.modules.get(module)
+        cls = getattr(m, name, None) if m is not None else None
+        if isinstance(cls, type):
+            found.append(cls)
+    return tuple(found)
 
 
 def version_text() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
-    from dyrac.dbc import load_protocol
+    from dyrac.dbc import DbcError, load_protocol
 
     try:
         v = version("dyrac-bench")
@@ -58,44 +81,93 @@ def version_text() -> str:
     return f"dyrac-bench {v} ({dbc})"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="dyrac", description="Dyrac teleoperation bench: CAN-bus hardware "
-                     "interface and firmware-in-the-loop harness.")
-    parser.add_argument("-V", "--version", action=_Version)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command's parser: every subcommand's, or with ``only`` just that one's.
+
+    With ``only`` the other subcommands are listed (``--help``, the choices of an
+    error) without importing their modules; ``only=""`` imports none.
+    """
+    import argparse
+
+    class Parser(argparse.ArgumentParser):
+        """argparse with one-line errors (exit 2), as every other error of the tool."""
+
+        def error(self, message: str) -> None:  # type: ignore[override]
+            self.exit(2, f"{self.prog}: error: {message}\n")
+
+    class Version(argparse.Action):
+        """``--version``: the version, and the shipped DBC with its protocol identity."""
+
+        def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                     **kwargs: object) -> None:
+            super().__init__(option_strings, dest=dest, nargs=0, default=argparse.SUPPRESS,
+                             help="print the version, the shipped DBC and its protocol identity, and exit")
+
+        def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+            print(version_text())
+            parser.exit(0)
+
+    parser = Parser(prog="dyrac", description="Dyrac teleoperation bench: CAN-bus hardware "
+                    "interface and firmware-in-the-loop harness.")
+    parser.add_argument("-V", "--version", action=Version)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
-    for module in SUBCOMMANDS:
-        module.add_subparser(sub)
+    for name, _, line in COMMANDS:
+        if only is None or name == only:
+            command_module(name).add_subparser(sub)
+        else:
+            sub.add_parser(name, help=line)  # listed only: parsing never reaches it
     return parser
 
 
-_parser: list[argparse.ArgumentParser] = []  # built once per process (in-process callers)
+def _command_in(argv: Sequence[str]) -> str:
+    """The subcommand named in ``argv`` ("" if none: the top level's options have no values)."""
+    for arg in argv:
+        if arg == "--":
+            break
+        if not arg.startswith("-"):
+            return arg if any(arg == name for name, _, _ in COMMANDS) else ""
+    return ""
+
+
+_parsers: dict[str, argparse.ArgumentParser] = {}  # built once per command (in-process callers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     clear_interrupt()
-    if not _parser:
-        _parser.append(build_parser())
-    parser = _parser[0]
-    args = parser.parse_args(argv)
+    command = "dyrac"
     try:
-        # SIGTERM as SIGINT everywhere (status 143); commands that stop cleanly install their own
+        # SIGTERM as SIGINT from here on (status 143), start-up included; commands that stop
+        # cleanly install their own inside
         with stop_on_signals(raise_=True):
+            args_list = list(sys.argv[1:] if argv is None else argv)
+            only = _command_in(args_list)
+            if only not in _parsers:
+                _parsers[only] = build_parser(only)
+            args = _parsers[only].parse_args(args_list)
+            command = f"dyrac {args.command}"
             return int(args.run(args) or 0)
-    except (UsageError, ConfigError, DbcError, BusError, EncodeError, TelemetryError,
-            IdentityError) as exc:
-        print(f"dyrac {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
+        import signal
+
         status = interrupted_status()
-        print(f"dyrac {args.command}: interrupted", file=sys.stderr)
+        try:
+            name = f" ({signal.Signals(status - 128).name})"
+        except ValueError:
+            name = ""
+        print(f"{command}: interrupted{name}", file=sys.stderr)
         return status
     except BrokenPipeError:
         return 0
-    except OSError as exc:  # a file or device the run needs: one line, not a traceback
-        where = f"{exc.filename}: " if exc.filename else ""
-        print(f"dyrac {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if isinstance(exc, _user_errors()):
+            print(f"{command}: error: {exc}", file=sys.stderr)
+            return 2
+        if isinstance(exc, OSError):  # a file or device the run needs: one line, not a traceback
+            where = f"{exc.filename}: " if exc.filename else ""
+            print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":

@@ -9,10 +9,12 @@ Time is the SYNC tick. One :meth:`Tester.cycle`:
 
 1. ``realtime``: sleep to the cycle's deadline (t0 + k * period);
 2. SYNC(k) out, then the *answer window*: the node's state frames of this
-   SYNC must all arrive within it. In lockstep the window lasts until they
-   are all in (at most ``deadline`` s of wall time); with a ``pump`` (nodes
-   in the same process) it is the pump's call: what the node sent while it
-   was serviced is all there is. In real time it is ``deadline`` s after SYNC;
+   SYNC must all arrive within it. In lockstep over a bus the window lasts
+   until they are all in, however long that takes, unless the node sent none
+   of them for ``deadline`` s of wall time (it is then silent, and not waited
+   for until it sends again: :meth:`Tester._await_answers`); with a ``pump``
+   (nodes in the same process) it is the pump's call: what the node sent while
+   it was serviced is all there is. In real time it is ``deadline`` s after SYNC;
 3. this cycle's frames out (set points, injected frames, a due lifecycle
    request no faster than NODE_CTRL's GenMsgDelayTime, the master
    heartbeat), then whatever the node sends until the next SYNC.
@@ -46,7 +48,9 @@ class NodeSilent(RuntimeError):
 class TesterSettings:
     __test__ = False  # not a pytest class
     clock: str = "lockstep"  #: "lockstep" or "realtime"
-    deadline: float = 0.2  #: s after SYNC for the node's state frames (the answer window)
+    #: real time: s after SYNC for the node's state frames (the answer window); lockstep over a
+    #: bus: s without any of them before the node counts as silent
+    deadline: float = 0.2
     max_delta: int = 2  #: E2E: the largest counter jump the node accepts (bus.max_delta_counter)
     silent_cycles: int = 25  #: cycles without any answer -> the node is gone, the suite stops
 
@@ -118,6 +122,8 @@ class Tester:
         self._t_last = 0.0
         self._t0 = 0.0
         self._silent = 0
+        self._deaf = False  #: lockstep over a bus: the node stopped sending its state frames
+        self._deaf_at = 0  #: its state frames received when it was found silent
         self.started = False
 
     # -- receive handlers ------------------------------------------------------------
@@ -211,13 +217,14 @@ class Tester:
                 pass
         self._fresh.clear()
         self._in_window = True
+        before = [rx.received for rx in self.rx_states]
         self._t_sync = time.perf_counter()
         ep.send((self.tx_sync.message(k & 0xFFFFFFFF),))
         want = len(self.rx_states)
         if self.pump is not None:
             self.pump()
             ep.poll(0.0)
-        else:
+        elif self.realtime:
             end = self._t_sync + self.settings.deadline
             ep.poll(0.0)
             while len(self._fresh) < want:
@@ -225,6 +232,8 @@ class Tester:
                 if remaining <= 0:
                     break
                 ep.poll(remaining)
+        else:
+            self._await_answers(before)
         self._in_window = False
         answered = len(self._fresh) == want
         self.latency.append(self._t_last - self._t_sync if answered else None)
@@ -260,6 +269,31 @@ class Tester:
         if self._silent >= self.settings.silent_cycles:
             raise NodeSilent(f"the {self.node} sent no state frame within the answer window for "
                              f"{self._silent} SYNC periods ({self.late_frames} came late)")
+
+    def _await_answers(self, before: list[int]) -> None:
+        """Lockstep over a bus: the window lasts until a frame of each state message has come.
+
+        No deadline (what the suite sees never depends on the machine's load): a frame
+        counts when it arrives, valid or refused. A node that sends none of its state
+        frames for ``deadline`` s of wall time is silent: later windows do not wait for
+        it until one of its state frames arrives again.
+        """
+        ep = self.ep
+        heard = sum(before)
+        if self._deaf and heard != self._deaf_at:
+            self._deaf = False
+        quiet_since = time.perf_counter()
+        ep.poll(0.0)
+        while not self._deaf and any(rx.received == n for rx, n in zip(self.rx_states, before)):
+            now = time.perf_counter()
+            got = sum(rx.received for rx in self.rx_states)
+            if got != heard:
+                heard, quiet_since = got, now
+            left = quiet_since + self.settings.deadline - now
+            if left <= 0:
+                self._deaf, self._deaf_at = True, got
+                break
+            ep.poll(min(left, 0.05))
 
     def run(self, cycles: int) -> None:
         for _ in range(cycles):

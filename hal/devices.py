@@ -161,6 +161,14 @@ class RemoteNode:
         self.rx_identity = identity
         self._seen_updates = 0
         self._last: NodeStatus | None = None
+        self.cyclic: tuple[RxFrame, ...] = ()  #: the inputs it sends on every SYNC
+        self.silent = False  #: lockstep over a bus: it did not answer the last SYNC (BenchMaster.read)
+        self._heard = 0  #: frames of its cyclic inputs received, valid or not, when last looked at
+        self._told_silent = False  #: its silence is logged (until it is heard again)
+
+    def answers_heard(self) -> int:
+        """Frames of this node's cyclic inputs received so far, valid or refused."""
+        return sum(rx.received for rx in self.cyclic)
 
     @property
     def identity(self) -> NodeIdentity | None:
@@ -225,6 +233,7 @@ class HandleDevice(RemoteNode):
                          ep.receiver(protocol.HANDLE_IDENTITY))
         self.rx_state = ep.receiver(protocol.HANDLE_STATE)
         self._tx_cmd = ep.transmitter(protocol.HANDLE_CMD)
+        self.cyclic = (self.rx_state,)
         master.cyclic_inputs.append(self.rx_state)
 
     @property
@@ -252,6 +261,7 @@ class DyracActuator(RemoteNode):
         self._tx_joint = ep.transmitter(protocol.JOINT_CMD)
         self._tx_stiffness = ep.transmitter(protocol.STIFF_CMD)
         self._tx_env = ep.transmitter(protocol.ENV_CFG)
+        self.cyclic = (self.rx_joint, self.rx_stiffness)
         master.cyclic_inputs += [self.rx_joint, self.rx_stiffness]
 
     @property
@@ -306,6 +316,9 @@ class BenchMaster:
         self._env_due = True
         self._seen: list[int] = []
         self.nodes: tuple[RemoteNode, ...] = (self.actuator, self.handle)
+        #: per node, its cyclic inputs with their places in cyclic_inputs (the lockstep wait)
+        self._owed = tuple((node, tuple((self.cyclic_inputs.index(rx), rx) for rx in node.cyclic))
+                           for node in self.nodes)
         self._miss_runs = [0] * len(self.cyclic_inputs)  #: consecutive misses per cyclic input
         self.missing_run = 0  #: the longest current run of misses of any cyclic input
         # the receivers and senders the cycle uses, bound once (1 kHz path)
@@ -360,6 +373,7 @@ class BenchMaster:
         for node in self.nodes:
             node._last = None
             node._seen_updates = -1
+            node.silent = node._told_silent = False
         for i in range(len(self._miss_runs)):
             self._miss_runs[i] = 0
         self.missing_run = 0
@@ -376,8 +390,20 @@ class BenchMaster:
                 return False
         return True
 
-    def read(self, cycle: int, timeout: float = 0.0) -> Reading:
+    def read(self, cycle: int, timeout: float = 0.0, node_timeout: float = 0.0,
+             wait_silent: bool = True) -> Reading:
         """Cycle ``cycle``'s inputs: take frames until every cyclic input is fresh or ``timeout`` s pass.
+
+        With ``node_timeout`` > 0 (lockstep over a bus) there is no deadline:
+        the read waits for every input as long as it takes, so what the loop
+        reads never depends on how loaded the machine is. A node that is
+        gone is told apart by a rule of its own (:meth:`_wait_for_answers`):
+        it sent none of its cyclic inputs' frames for ``node_timeout`` s of
+        wall time. Every read gives every node that long again (a node may
+        leave a SYNC or two unanswered: the first ones of a new loop, whose
+        counter it adopts at the third frame), unless ``wait_silent`` is
+        false (a run that is halting): then a node found
+        :attr:`RemoteNode.silent` is not waited for until a frame of it arrives.
 
         Inputs that did not arrive keep their last valid values; they are
         counted as ``NO_NEW_DATA`` and, where a run of misses starts, logged
@@ -385,8 +411,14 @@ class BenchMaster:
         of consecutive misses of any input (:meth:`stale_inputs` names them).
         """
         ep = self.endpoint
-        ep.poll(0.0)
-        fresh = self._all_fresh()
+        if node_timeout > 0:
+            # what has arrived before this cycle's frames (no frame is taken between SYNC and here)
+            before = [rx.received for rx in self.cyclic_inputs]
+            ep.poll(0.0)
+            fresh = self._all_fresh() or self._wait_for_answers(cycle, node_timeout, before, wait_silent)
+        else:
+            ep.poll(0.0)
+            fresh = self._all_fresh()
         if not fresh and timeout > 0:
             deadline = time.monotonic() + timeout
             while not fresh:
@@ -405,6 +437,51 @@ class BenchMaster:
                 if st is not None:
                     changes = changes + (_new(NodeChange, (node.name, st)),)
         return _new(Reading, (meas, missing, changes))
+
+    def _wait_for_answers(self, cycle: int, node_timeout: float, before: list[int],
+                          wait_silent: bool) -> bool:
+        """Lockstep over a bus: take frames until each cyclic input's frame of this cycle is in.
+
+        No deadline: an input is waited for until a frame of it arrives (valid, or
+        refused: then it is missing), as long as its node is heard from: a frame of
+        any of its cyclic inputs within ``node_timeout`` s of the read's start or of
+        the node's previous frame. A node quiet for that long is silent (a
+        ``detected`` event, once until it is heard again). Returns whether every
+        input is fresh.
+        """
+        ep = self.endpoint
+        start = time.monotonic()
+        for node in self.nodes:
+            heard = node.answers_heard()
+            if heard != node._heard:
+                node._heard, node._told_silent = heard, False
+                node.silent = False
+            elif wait_silent:
+                node.silent = False
+        quiet_since = dict.fromkeys(self.nodes, start)
+        while True:
+            owing = [node for node, inputs in self._owed
+                     if not node.silent and any(rx.received == before[i] for i, rx in inputs)]
+            if not owing:
+                return self._all_fresh()
+            now = time.monotonic()
+            wait = 0.05  # s: look at the clock at least this often
+            for node in owing:
+                heard = node.answers_heard()
+                if heard != node._heard:
+                    node._heard, node._told_silent = heard, False
+                    quiet_since[node] = now
+                left = quiet_since[node] + node_timeout - now
+                if left > 0:
+                    wait = min(wait, left)
+                    continue
+                node.silent = True
+                if not node._told_silent and ep.events is not None:
+                    node._told_silent = True
+                    ep.events.add("detected", ep.name, f"{node.name} silent: no answer to SYNC for "
+                                  f"{node_timeout:g} s", cycle * self.period)
+            if not all(node.silent for node in owing):
+                ep.poll(wait)
 
     def _account(self, cycle: int) -> tuple[str, ...]:
         """Count this cycle's missing inputs (NO_NEW_DATA, runs of misses, first-miss events)."""

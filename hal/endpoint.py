@@ -107,6 +107,13 @@ class RxFrame:
         """At least one valid frame has been received."""
         return self.updates > 0
 
+    @property
+    def received(self) -> int:
+        """Frames of this message received so far, valid or refused (not the cycles a
+        caller counted as ``NO_NEW_DATA``)."""
+        counts = self.e2e.counts
+        return sum(counts) - counts[E2EStatus.NO_NEW_DATA]
+
 
 @dataclass
 class LinkStats:

@@ -139,7 +139,9 @@ def law_from(cfg: dict[str, Any], mode: str | None = None) -> Law:
 def loop_settings(cfg: dict[str, Any], realtime: bool) -> LoopSettings:
     lp = cfg["loop"]
     return LoopSettings(
-        read_timeout=lp["read_timeout_realtime"] if realtime else lp["read_timeout_lockstep"],
+        # real time: a deadline after SYNC; lockstep: no deadline, a bound on a node's silence
+        read_timeout=lp["read_timeout_realtime"] if realtime else 0.0,
+        node_timeout=0.0 if realtime else lp["read_timeout_lockstep"],
         stale_cycles=lp["stale_cycles"], startup_timeout=lp["startup_timeout"],
         halt_stiffness=cfg["limits"]["halt_stiffness"], halt_damping=cfg["limits"]["halt_damping"],
         wall_enabled=cfg["environment"]["wall_enabled"],

@@ -232,7 +232,7 @@ class SimRig(Rig):
     def _settings(self, cfg: dict[str, Any]) -> LoopSettings:
         # in one process the nodes have answered once they were serviced: waiting longer
         # for a frame that did not come cannot bring it
-        return dataclasses.replace(loop_settings(cfg, realtime=False), read_timeout=0.0)
+        return dataclasses.replace(loop_settings(cfg, realtime=False), read_timeout=0.0, node_timeout=0.0)
 
     def _after_sync(self) -> Callable[[], None]:
         return self.service_nodes
@@ -274,6 +274,7 @@ class BusRig(Rig):
                               "sends apply (node=loop, no babble)")
         self.realtime = realtime
         self.protocol = protocol
+        self._node_timeout = cfg["loop"]["read_timeout_lockstep"]
         bc = bus_config(cfg, protocol)
         spec = LogSpec.of(log)
         # SocketCAN's kernel knows each frame's direction; elsewhere the loop's own frames are T
@@ -302,8 +303,12 @@ class BusRig(Rig):
         self.master = holder["m"] = BenchMaster(ep, protocol)
         ep.install_filters()
 
-    def verify_identity(self, require: bool = False, timeout: float = 0.3) -> list[str]:
+    def verify_identity(self, require: bool = False, timeout: float | None = None) -> list[str]:
         """Ask every node for its identity before enabling anything.
+
+        ``timeout``: s to wait for the answers; by default 0.3 in real time and, in
+        lockstep, ``loop.read_timeout_lockstep`` (a loaded machine may take its time,
+        only a node that stays silent that long is reported as silent).
 
         A node whose identity differs from the loaded DBC's raises
         :class:`IdentityError`: the run is refused before any node is
@@ -311,6 +316,8 @@ class BusRig(Rig):
         identity frame) is a warning line in the returned list, or an
         :class:`IdentityError` with ``require``.
         """
+        if timeout is None:
+            timeout = 0.3 if self.realtime else self._node_timeout
         bad, silent = identity_findings(self.protocol, self.master.identify(timeout))
         if bad:
             raise IdentityError(f"{bad[0]}: refusing to enable it")

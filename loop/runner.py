@@ -5,7 +5,8 @@ One cycle ``k`` (bench time t = k * period), :meth:`TeleopLoop.step`:
 1. ``clock.wait(k)``: real time sleeps to the deadline; lockstep returns.
 2. SYNC(k) out. Every node samples its state on it and sends it.
 3. read: hal takes frames until every cyclic input of this cycle arrived, or
-   the read timeout passed, and returns typed measurements, the inputs that
+   the read timeout passed (real time; in lockstep over a bus there is no
+   deadline, only a node that stopped answering ends the wait), and returns typed measurements, the inputs that
    did not come and the node status changes it saw
    (:meth:`dyrac.hal.devices.BenchMaster.read`).
 4. update: the pure controller turns measurements into commands; the
@@ -65,7 +66,10 @@ STARTUP_RETRY_CYCLES = 25  #: cycles between repeats of lifecycle requests durin
 
 @dataclass(frozen=True)
 class LoopSettings:
-    read_timeout: float = 0.2  #: s to wait for a cycle's inputs after SYNC
+    read_timeout: float = 0.2  #: s to wait for a cycle's inputs after SYNC (a deadline: real time)
+    #: lockstep over a bus (> 0): wait for every input as long as it takes; a node that sent
+    #: none of its inputs for this many s of wall time is gone (BenchMaster.read)
+    node_timeout: float = 0.0
     stale_cycles: int = 3  #: consecutive cycles with a missing input -> halt
     startup_timeout: float = 0.5  #: s of bench time for nodes to reach ENABLED
     halt_stiffness: float = 10.0  #: N m/rad commanded when halting
@@ -276,7 +280,9 @@ class TeleopLoop:
         m.sync(k)
         if self.after_sync is not None:
             self.after_sync()
-        meas, missing, changes = m.read(k, self.settings.read_timeout)
+        s = self.settings
+        # halting: a node that stopped answering is not waited for again
+        meas, missing, changes = m.read(k, s.read_timeout, s.node_timeout, self.phase is not _HALTING)
         if changes:
             for node, status in changes:
                 for fn in self._on_node:
@@ -342,7 +348,7 @@ class TeleopLoop:
             m.sync(k)
             if self.after_sync is not None:
                 self.after_sync()
-            changes = m.read(k, s.read_timeout).changes
+            changes = m.read(k, s.read_timeout, s.node_timeout, False).changes
             for node, status in changes:
                 for fn in self._on_node:
                     fn(end, node, status)

@@ -152,10 +152,10 @@ def test_sigterm_ends_the_node_cleanly(vcan, c_node):
 
 
 def _conformance(tmp_path, *args: str) -> subprocess.CompletedProcess:
-    # lockstep with a 1 s answer window: inside a guest kernel a process may stall for 100+ ms
+    # lockstep: every answer is awaited, however long a guest kernel stalls a process
     junit = tmp_path / "c.xml"
     out = subprocess.run(DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan",
-                                  "--channel", "vcan0", "--clock", "lockstep", "--deadline", "1.0",
+                                  "--channel", "vcan0", "--clock", "lockstep",
                                   "--junit", str(junit), *args], capture_output=True, text=True,
                          timeout=300)
     out.junit = junit.read_text() if junit.exists() else ""

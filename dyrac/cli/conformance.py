@@ -36,8 +36,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="realtime: SYNC every period of wall time (default on a bus); lockstep: each "
                         "SYNC waits for the node's answer (default with --sim; the vcan guest)")
     p.add_argument("--deadline", type=float, metavar="SECONDS",
-                   help="answer window after SYNC for the node's state frames (default: the "
-                        "configuration's loop.read_timeout_realtime / _lockstep)")
+                   help="realtime: the answer window after SYNC for the node's state frames; "
+                        "lockstep: how long a node may send none of them before it is silent "
+                        "(default: the configuration's loop.read_timeout_realtime / _lockstep)")
     p.add_argument("--watchdog-timeout", type=float, metavar="SECONDS",
                    help="the node's stated set-point timeout (default: the configuration's "
                         "actuator/handle.watchdog_timeout)")
@@ -121,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
             target.close()
         if bus is not None:
             bus.shutdown()
-    title = (f"dyrac conformance: {where}, {clock}, answer window {deadline * 1e3:g} ms, "
+    window = (f"answer window {deadline * 1e3:g} ms" if clock == "realtime" or args.sim
+              else f"answers awaited (silent after {deadline:g} s)")
+    title = (f"dyrac conformance: {where}, {clock}, {window}, "
              f"DBC {protocol.path.name} {protocol.identity}")
     if args.junit:
         write_junit(args.junit, junit(results, f"conformance.{args.node}"))

@@ -79,3 +79,38 @@ def vcan():
             pytest.fail(msg)
         pytest.skip(msg)
     return "vcan0"
+
+
+# -- running the tiers (scripts/test) -----------------------------------------------------
+def pytest_addoption(parser):
+    parser.addoption("--shard", metavar="I/N", default=None,
+                     help="run only part I of N of the selected tests (every N-th, from the I-th; "
+                          "scripts/test runs the vcan tier's two parts in two guest kernels at once)")
+
+
+def pytest_ignore_collect(collection_path, config):
+    """With ``-m vcan`` (the vcan tier) a test file that never names vcan is not even imported.
+
+    Every vcan test says so in its file (``pytest.mark.vcan`` or the ``vcan`` fixture):
+    inside a guest kernel, importing the other test modules is most of the start.
+    """
+    if (config.getoption("markexpr") == "vcan" and collection_path.suffix == ".py"
+            and collection_path.name.startswith("test_")):
+        return True if "vcan" not in collection_path.read_text() else None
+    return None
+
+
+def pytest_collection_modifyitems(config, items):
+    shard = config.getoption("shard")
+    if not shard:
+        return
+    try:
+        i, n = (int(x) for x in shard.split("/"))
+        if not 1 <= i <= n:
+            raise ValueError
+    except ValueError:
+        raise pytest.UsageError(f"--shard must be I/N with 1 <= I <= N, not {shard!r}") from None
+    keep = items[i - 1::n]
+    kept = {id(it) for it in keep}
+    config.hook.pytest_deselected(items=[it for it in items if id(it) not in kept])
+    items[:] = keep

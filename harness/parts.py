@@ -8,7 +8,7 @@ the same parts everywhere. :mod:`dyrac.harness.rig` puts them together.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dyrac.dbc import DbcError, Protocol, load_protocol
 from dyrac.hal.bus import BusConfig
@@ -19,12 +19,14 @@ from dyrac.loop.controller import ControllerParams, TeleopController
 from dyrac.loop.impedance import ImpedanceParams, Law, make_law
 from dyrac.loop.limits import CommandLimiter, Limits
 from dyrac.loop.runner import LoopSettings
-from dyrac.sim_ecu.actuator import ActuatorNode, ActuatorNodeConfig
-from dyrac.sim_ecu.handle import HandleNode, HandleNodeConfig
-from dyrac.sim_ecu.model import ActuatorParams, HandleParams
 from dyrac.sim_ecu.operators import Operator, make_operator
 
 from .config import ConfigError
+
+if TYPE_CHECKING:  # the simulated nodes are imported where they are built (a loop alone needs none)
+    from dyrac.sim_ecu.actuator import ActuatorNode
+    from dyrac.sim_ecu.handle import HandleNode
+    from dyrac.sim_ecu.model import ActuatorParams
 
 
 def protocol_from(cfg: dict[str, Any]) -> Protocol:
@@ -173,6 +175,8 @@ def fault_plan(protocol: Protocol, specs: list[str] | tuple[str, ...] | None) ->
 
 def actuator_params(cfg: dict[str, Any]) -> ActuatorParams:
     """The simulated actuator's physics from the ``[actuator]`` table."""
+    from dyrac.sim_ecu.model import ActuatorParams
+
     a = cfg["actuator"]
     return ActuatorParams(inertia=a["inertia"], joint_cutoff_hz=a["joint_cutoff_hz"],
                           stiffness_cutoff_hz=a["stiffness_cutoff_hz"],
@@ -184,21 +188,26 @@ def actuator_params(cfg: dict[str, Any]) -> ActuatorParams:
 
 def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
                   events: SafetyLog | None = None,
-                  node_class: type[ActuatorNode] = ActuatorNode) -> ActuatorNode:
+                  node_class: type[ActuatorNode] | None = None) -> ActuatorNode:
+    from dyrac.sim_ecu.actuator import ActuatorNode, ActuatorNodeConfig
+
     a = cfg["actuator"]
     params = actuator_params(cfg)
     node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],
                                   safe_stiffness=a["safe_stiffness"], safe_damping=a["safe_damping"])
-    return node_class(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return (node_class or ActuatorNode)(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
 
 
 def handle_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
                 operator: Operator, events: SafetyLog | None = None,
-                node_class: type[HandleNode] = HandleNode) -> HandleNode:
+                node_class: type[HandleNode] | None = None) -> HandleNode:
+    from dyrac.sim_ecu.handle import HandleNode, HandleNodeConfig
+    from dyrac.sim_ecu.model import HandleParams
+
     h = cfg["handle"]
     node_cfg = HandleNodeConfig(model=HandleParams(inertia=h["inertia"], torque_limit=h["torque_limit"]),
                                 watchdog_timeout=h["watchdog_timeout"], operator=operator)
-    return node_class(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return (node_class or HandleNode)(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
 
 
 def cycles_for(duration: float, period: float) -> int:

@@ -61,6 +61,13 @@ def test_a_subcommand_loads_its_own_module_only(tmp_path):
     assert status == 0 and loaded == ["dyrac.cli.busload"]
 
 
+def test_the_loop_alone_loads_no_simulated_node(tmp_path):
+    """`dyrac run` drives nodes elsewhere: the simulation's physics (scipy) is not imported."""
+    _, loaded = _loaded(tmp_path, "run", "--interface", "virtual", "--channel", "alone", "--clock",
+                        "realtime", "--duration", "0.01", modules=("scipy", "dyrac.sim_ecu.model"))
+    assert loaded == []
+
+
 def test_sim_does_not_load_the_mf4_chain(tmp_path):
     status, loaded = _loaded(tmp_path, "sim", "--duration", "0.1", "--log", str(tmp_path / "r.blf"))
     assert status == 0

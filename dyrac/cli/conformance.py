@@ -122,8 +122,12 @@ def run(args: argparse.Namespace) -> int:
             target.close()
         if bus is not None:
             bus.shutdown()
-    window = (f"answer window {deadline * 1e3:g} ms" if clock == "realtime" or args.sim
-              else f"answers awaited (silent after {deadline:g} s)")
+    if clock == "realtime":
+        window = f"answer window {deadline * 1e3:g} ms"
+    elif args.sim:
+        window = "answers while the node is serviced"
+    else:
+        window = f"every answer awaited (a node silent for {deadline:g} s is gone)"
     title = (f"dyrac conformance: {where}, {clock}, {window}, "
              f"DBC {protocol.path.name} {protocol.identity}")
     if args.junit:

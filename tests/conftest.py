@@ -114,3 +114,36 @@ def pytest_collection_modifyitems(config, items):
     kept = {id(it) for it in keep}
     config.hook.pytest_deselected(items=[it for it in items if id(it) not in kept])
     items[:] = keep
+
+
+@pytest.fixture(scope="session", autouse=True)
+def fork_server(request, tmp_path_factory):
+    """The vcan tier's ``dyrac`` processes forked from one server (tests/forkserver.py).
+
+    Only with ``-m vcan`` (inside a guest kernel an import costs seconds), and not with
+    ``DYRAC_FORKSERVER=0``; the tests' processes start through :class:`tests.forkserver.Popen`.
+    """
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from . import forkserver
+
+    if request.config.getoption("markexpr") != "vcan" or os.environ.get(forkserver.ENV) == "0":
+        yield None
+        return
+    sock = tmp_path_factory.mktemp("forkserver") / "s"
+    server = subprocess.Popen([sys.executable, "-m", "tests.forkserver", str(sock)], stdout=subprocess.PIPE,
+                              text=True, cwd=Path(__file__).resolve().parents[1])
+    line = server.stdout.readline()
+    if line.strip() != "ready":
+        server.kill()
+        pytest.fail(f"the fork server did not start: {line}{server.communicate()[0]}")
+    os.environ[forkserver.ENV] = str(sock)
+    try:
+        yield sock
+    finally:
+        del os.environ[forkserver.ENV]
+        server.terminate()
+        server.wait(30)

@@ -25,6 +25,8 @@ from dyrac.telemetry.sinks import Sinks
 from dyrac.telemetry.readback import Recording
 from dyrac.telemetry.recording import close_recording, open_recording
 
+from . import forkserver
+
 PROTOCOL = load_protocol()
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 
@@ -229,28 +231,28 @@ def test_monitor_usage_errors(capsys, tmp_path, no_can_config_files):
 def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
     """`dyrac sim-ecu` and `dyrac run` as processes on vcan0, `dyrac monitor` as a third."""
     rrd, csv, run_rrd = tmp_path / "mon.rrd", tmp_path / "run.csv", tmp_path / "run.rrd"
-    mon = subprocess.Popen(DYRAC + ["monitor", "--interface", "socketcan", "--channel", vcan,
+    mon = forkserver.Popen(DYRAC + ["monitor", "--interface", "socketcan", "--channel", vcan,
                                     "--rrd", str(rrd), "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # a guest kernel is not real time: a generous SYNC timeout, as the vcan tier uses
-    ecu = subprocess.Popen(DYRAC + ["sim-ecu", "--interface", "socketcan", "--channel", vcan,
+    ecu = forkserver.Popen(DYRAC + ["sim-ecu", "--interface", "socketcan", "--channel", vcan,
                                     "--sync-timeout", "5"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert "listening" in mon.stderr.readline()
         assert "dyrac sim-ecu:" in ecu.stderr.readline()
-        run = subprocess.run(DYRAC + ["run", "--interface", "socketcan", "--channel", vcan,
+        run = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", vcan,
                                       "--clock", "lockstep", "--duration", "1.0", "--mode", "H",
                                       "--trace", str(csv), "--rrd", str(run_rrd)],
-                             capture_output=True, text=True, timeout=120)
+                             capture_output=True, text=True, timeout=600)
         assert run.returncode == 0, run.stderr
-        time.sleep(0.5)
     finally:
+        # on SIGTERM the monitor still takes every frame queued in its socket
         for p in (ecu, mon):
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        ecu.communicate(timeout=30)
-        stdout, stderr = mon.communicate(timeout=60)
+        ecu.communicate(timeout=600)
+        stdout, stderr = mon.communicate(timeout=600)
     assert mon.returncode == 143, stderr  # ended by SIGTERM
     s = json.loads(stdout)
     assert s["errors"]["crc_errors"] == 0 and s["errors"]["unknown_ids"] == 0
@@ -258,11 +260,10 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
     r = Recording(rrd)
     t, v = r.scalars(paths.signal_path("JOINT_STATE", "ToolPos"))
     by_cycle = dict(zip(np.round(t / 0.001).astype(int), v))
-    # A guest kernel is slow: where the loop's own read timed out (an input missing in the
-    # trace), the late frame came after the next SYNC and belongs to the next cycle for
-    # everyone on the bus. Every other cycle must match.
+    # lockstep waits for every input: every cycle of the trace is complete, and the monitor
+    # decoded the same frames
     fresh = d["missing"] == 0
-    assert fresh.mean() > 0.95
+    assert fresh.all()
     cycles = d["cycle"][fresh].astype(int)
     absent = [int(c) for c in cycles if c not in by_cycle]
     assert not absent, (len(absent), absent[:20], s)

@@ -12,6 +12,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+from . import forkserver
 from .test_check import other_dbc
 from .test_vcan import DYRAC, SimEcu
 
@@ -35,7 +36,7 @@ def sim_ecu(vcan):
 def test_conformance_of_a_sim_ecu_process(tmp_path, sim_ecu, node):
     sim_ecu("--node", node, "--sync-timeout", "5")
     xml = tmp_path / "junit.xml"
-    out = subprocess.run(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
+    out = forkserver.run(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
                                   "vcan0", "--clock", "lockstep", "--junit", str(xml)],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -46,8 +47,9 @@ def test_conformance_of_a_sim_ecu_process(tmp_path, sim_ecu, node):
 
 def test_check_over_vcan(sim_ecu):
     sim_ecu("--node", "all", "--sync-timeout", "0.01")
-    out = subprocess.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json"],
-                         capture_output=True, text=True, timeout=60)
+    # listening 2 s (and as long at most for the identities): the nodes are heard however loaded
+    out = forkserver.run(DYRAC + ["check", "--interface", "socketcan", "--channel", "vcan0", "--json",
+                                  "--listen", "2"], capture_output=True, text=True, timeout=600)
     r = json.loads(out.stdout)
     # a guest kernel is not real time: its idle heartbeats may come late, the only reason allowed
     assert all("status every" in reason for reason in r["reasons"]), r["reasons"]
@@ -61,8 +63,8 @@ def test_run_refuses_a_sim_ecu_built_from_another_dbc(tmp_path, sim_ecu, protoco
     cfg = tmp_path / "other.toml"
     cfg.write_text(f'[bus]\ndbc = "{other_dbc(tmp_path, protocol)}"\n')
     sim_ecu("--node", "all", "--sync-timeout", "5", "--config", str(cfg))
-    out = subprocess.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",
-                                  "lockstep", "--duration", "0.2"], capture_output=True, text=True, timeout=60)
+    out = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",
+                                  "lockstep", "--duration", "0.2"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 2
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and "refusing to enable it" in err[0], out.stderr

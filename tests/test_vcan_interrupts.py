@@ -17,6 +17,7 @@ import pytest
 from dyrac.hal.log import read_log
 from dyrac.loop.trace import read_csv
 
+from . import forkserver
 from .test_vcan import SimEcu
 
 pytestmark = pytest.mark.vcan
@@ -36,19 +37,19 @@ def two_nodes(vcan):
 def test_run_on_vcan_interrupted_halts_safely_and_keeps_its_files(tmp_path, two_nodes, sig):
     trace, log = tmp_path / "t.csv", tmp_path / "f.blf"
     # lockstep: a guest kernel's latencies (tens of ms) would halt a real-time run as stale
-    proc = subprocess.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
+    proc = forkserver.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
                                      "--clock", "lockstep", "--duration", "600", "--trace",
                                      str(trace), "--log", str(log), "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 600  # a guard against a hang, not a time the run may take
         while time.monotonic() < deadline and proc.poll() is None:
-            if trace.exists() and trace.read_bytes().count(b"\n") > 1100:  # a batch is out
+            if trace.exists() and trace.read_bytes().count(b"\n") > 1100:  # a batch is out: mid-run
                 break
             time.sleep(0.1)
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:  # never leave a loop running into the next test
             proc.kill()

@@ -293,16 +293,21 @@ class FrameRecorder:
                 msg = recv(0.0)
         return n
 
-    def settle(self, quiet: float = 0.05, limit: float = 2.0) -> int:
+    def settle(self, quiet: float = 0.05, limit: float = 2.0, at_least: int = 0) -> int:
         """Wait until every frame already on the bus is written; the count so far.
 
         Threaded: frames still in the socket are part of the run, so wait until
-        the notifier has been quiet for ``quiet`` s (at most ``limit`` s).
+        at least ``at_least`` frames are written (the frames the caller knows were
+        on the bus: however loaded the machine, they are waited for, up to 60 s),
+        then until the notifier has been quiet for ``quiet`` s (at most ``limit`` s).
         Otherwise: drain.
         """
         if self._notifier is None:
             self.drain()
             return self.frames
+        t_end = time.monotonic() + 60.0
+        while self.frames < at_least and time.monotonic() < t_end:
+            time.sleep(0.005)
         t_end = time.monotonic() + limit
         seen = -1
         while self.frames != seen and time.monotonic() < t_end:

@@ -303,6 +303,15 @@ class BusRig(Rig):
         self.master = holder["m"] = BenchMaster(ep, protocol)
         ep.install_filters()
 
+    def _finish(self, result: RunResult) -> None:
+        if self.recorder is not None and not self.faults.rules:
+            # every frame the loop sent or took is on the bus, so in the log: wait for them all
+            # (with loop-side faults some frames it sent never reached the bus)
+            st = self.master.endpoint.stats
+            result.link["logged_frames"] = self.recorder.settle(at_least=st.tx_frames + st.rx_frames)
+            return
+        super()._finish(result)
+
     def verify_identity(self, require: bool = False, timeout: float | None = None) -> list[str]:
         """Ask every node for its identity before enabling anything.
 

@@ -23,7 +23,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_bus(p, required=True)
     add_config(p)
     p.add_argument("--listen", type=float, default=0.5, metavar="SECONDS",
-                   help="how long to listen for status frames (default 0.5)")
+                   help="how long to listen for status frames, and at most to wait for the "
+                        "identities (default 0.5)")
     p.add_argument("--require-identity", action="store_true",
                    help="a node that does not announce its identity makes the bench not ready")
     p.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(bc)
     try:
         report = bring_up(bus, bc, protocol, cfg["bus"]["max_delta_counter"], listen=args.listen,
-                          require_identity=args.require_identity)
+                          identify_timeout=max(0.3, args.listen), require_identity=args.require_identity)
     finally:
         bus.shutdown()
     if args.json:

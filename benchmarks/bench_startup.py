@@ -9,7 +9,7 @@ Python command pays) and to ``cantools --version`` (a Python CAN tool).
 Targets on the project's 2-core machine: ``dyrac --version`` and ``dyrac --help``
 at most 0.3 s, ``dyrac sim --duration 0.1`` at most 1 s.
 
-Run: ``python benchmarks/bench_startup.py [--repeat 15] [--json]``.
+Run: ``python benchmarks/bench_startup.py [--repeat 15] [--json] [--record]``.
 """
 
 from __future__ import annotations
@@ -24,6 +24,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import results_page  # benchmarks/results_page.py: --record
+from results_page import add_record_option
 
 BIN = Path(sys.executable).parent
 
@@ -55,6 +58,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15, help="rounds (default 15)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    add_record_option(ap)
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
@@ -90,4 +94,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(results_page.main(main, "bench_startup"))

@@ -93,33 +93,144 @@ class BusConfig:
     data_sample_point: float = 80.0
 
 
-def resolve_interface(interface: str | None, channel: str | None,
-                      context: str | None = None) -> tuple[str, str]:
-    """Interface and channel: the ones given, python-can's configuration for the rest.
+#: what the bench never takes from python-can's configuration: the bus's rates, mode and timing
+#: come from the DBC, the command line and ``--config`` (a ``~/.canrc`` left from another project
+#: must not change the bench's bus); everything else it names is an adapter keyword
+_NOT_FROM_PYTHON_CAN = frozenset({"interface", "channel", "bitrate", "data_bitrate", "fd", "timing",
+                                  "f_clock", "f_clock_mhz", "brp", "tseg1", "tseg2", "sjw",
+                                  "nof_samples", "strict", *_NOM_KEYS, *_DATA_KEYS})
 
-    python-can's own loader (:func:`can.util.load_config`) fills what is not
-    given, from ``can.rc``, the ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG``
-    environment variables and its configuration files (``~/can.conf``,
-    ``/etc/can.conf``, ``~/.can``, ``~/.canrc``; section ``[default]``, or
-    ``context``). :class:`BusError` (one line) when no interface or channel results.
+
+@dataclass(frozen=True)
+class BusChoice:
+    """Where the bus is: interface, channel, and what python-can's configuration adds.
+
+    :param options: adapter keywords from python-can's configuration (empty when it was
+        not read), the lowest-precedence ``can.Bus`` keywords.
+    :param python_can: python-can's configuration was read (interface or channel missing).
     """
-    if interface == INPROC:
-        return INPROC, channel or "dyrac"
-    given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v}
+
+    interface: str
+    channel: str
+    options: dict[str, Any] = field(default_factory=dict)
+    python_can: bool = False
+
+
+def _python_can_config(given: dict[str, Any], context: str | None) -> dict[str, Any]:
+    """python-can's own loader over ``given``; :class:`BusError` (one line naming the source).
+
+    :func:`can.util.load_config` reads ``can.rc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
+    ``CAN_CONFIG`` and its configuration files. A file it cannot parse, or a
+    ``CAN_CONFIG`` that is not JSON, is named in the message.
+    """
+    import configparser
+    import json
+
     try:
-        conf = can.util.load_config(config=given, context=context)
+        return dict(can.util.load_config(config=given, context=context))
     except can.CanInterfaceNotImplementedError:
-        if interface:
-            raise BusError(f"unknown interface {interface!r} (python-can has "
+        name = given.get("interface")
+        if name:
+            raise BusError(f"unknown interface {name!r} (python-can has "
                            f"{', '.join(sorted(can.VALID_INTERFACES))}; or inproc)") from None
+        configured = _configured_interface(context)
+        if configured:
+            raise BusError(f"python-can configuration: unknown interface {configured!r} (python-can "
+                           f"has {', '.join(sorted(can.VALID_INTERFACES))})") from None
         raise BusError("no CAN interface: give -i/--interface, set bus.interface in --config, "
                        "CAN_INTERFACE, or interface in ~/.canrc [default]") from None
-    except (ValueError, TypeError) as exc:  # a malformed python-can configuration
-        raise BusError(f"python-can configuration: {exc}") from None
+    except configparser.Error as exc:
+        raise BusError(_config_file_problem(getattr(exc, "source", None), exc)) from None
+    except json.JSONDecodeError as exc:
+        raise BusError(f"python-can configuration: CAN_CONFIG is not JSON ({exc.msg} at "
+                       f"character {exc.pos})") from None
+    except Exception as exc:  # python-can fails its own way on each malformed source
+        source = _broken_config_file()
+        if source is not None:
+            raise BusError(_config_file_problem(source, exc)) from None
+        raise BusError(f"python-can configuration: {_first_line(exc)}") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0].rstrip(":").strip() if text else type(exc).__name__
+
+
+def _config_file_problem(source: str | None, exc: BaseException) -> str:
+    import configparser
+
+    where = source or "a python-can configuration file"
+    reason = _first_line(exc)
+    line = getattr(exc, "lineno", None)
+    if isinstance(exc, configparser.MissingSectionHeaderError):
+        reason = "no [section] header before its first setting"
+    elif isinstance(exc, (configparser.DuplicateSectionError, configparser.DuplicateOptionError)):
+        reason = reason.split(": ", 1)[-1].replace("already exists", "given twice")
+    elif isinstance(exc, configparser.ParsingError):
+        reason = "a line that is neither [section] nor key = value"
+        errors = getattr(exc, "errors", None)
+        line = errors[0][0] if errors else line
+    elif isinstance(exc, UnicodeDecodeError):
+        reason = f"not {exc.encoding} text"
+    return (f"python-can configuration file {where}" + (f", line {line}" if line else "")
+            + f": {reason} (fix or remove it, or give -i/--interface and -c/--channel)")
+
+
+def _broken_config_file() -> str | None:
+    """The first of python-can's configuration files that its loader cannot read (None: all read)."""
+    for path in (os.path.expanduser(p) for p in can.util.CONFIG_FILES):
+        if not os.path.isfile(path):
+            continue
+        try:
+            can.util.load_file_config(path)
+        except Exception:  # configparser's errors, a file that is not text, ...
+            return path
+    return None
+
+
+def _configured_interface(context: str | None) -> str | None:
+    """The interface python-can's environment or files name, for a message (None: none)."""
+    try:
+        for source in (lambda: can.util.load_environment_config(context),
+                       lambda: can.util.load_environment_config(),
+                       lambda: can.util.load_file_config(section=context or "default"),
+                       lambda: can.util.load_file_config()):
+            value = source().get("interface") or source().get("bustype")
+            if value:
+                return str(value)
+    except Exception:  # already known to be broken: the caller says so
+        return None
+    return None
+
+
+def resolve_interface(interface: str | None, channel: str | None,
+                      context: str | None = None) -> BusChoice:
+    """Interface and channel: the ones given, python-can's configuration for the rest.
+
+    When both are given, python-can's configuration is not read at all (a broken
+    ``~/.canrc`` cannot stop a command that names its bus). Otherwise python-can's
+    own loader (:func:`can.util.load_config`) fills what is missing, from ``can.rc``,
+    the ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG`` environment variables and its
+    configuration files (``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc``;
+    section ``[default]``, or ``context``), and whatever else it names becomes the
+    lowest-precedence adapter keywords (never the bit rates, CAN FD mode or timing:
+    :data:`_NOT_FROM_PYTHON_CAN`). :class:`BusError` (one line) when no interface or
+    channel results, or python-can's configuration cannot be read.
+    """
+    if interface == INPROC:
+        return BusChoice(INPROC, channel or "dyrac")
+    if interface and channel:
+        if interface not in can.VALID_INTERFACES:
+            raise BusError(f"unknown interface {interface!r} (python-can has "
+                           f"{', '.join(sorted(can.VALID_INTERFACES))}; or inproc)")
+        return BusChoice(interface, channel)
+    given = {k: v for k, v in (("interface", interface), ("channel", channel)) if v}
+    conf = _python_can_config(given, context)
     if conf.get("channel") in (None, ""):
         raise BusError(f"interface {conf['interface']} needs a channel: give -c/--channel, set "
                        "bus.channel in --config, CAN_CHANNEL, or channel in ~/.canrc [default]")
-    return str(conf["interface"]), str(conf["channel"])
+    extra = {k: v for k, v in conf.items() if k not in _NOT_FROM_PYTHON_CAN}
+    return BusChoice(str(conf["interface"]), str(conf["channel"]), extra, python_can=True)
 
 
 def _explicit_timing(options: dict[str, Any]) -> can.BitTimingFd | None:
@@ -248,8 +359,8 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
     kwargs.update(extra)
     if config.interface == "socketcan":
         check_socketcan_channel(config)
-    try:
-        return can.Bus(interface=config.interface, channel=config.channel, **kwargs)
+    try:  # python-can's configuration was read, if at all, when the bus was chosen (resolve_interface)
+        return can.Bus(interface=config.interface, channel=config.channel, ignore_config=True, **kwargs)
     except Exception as exc:  # python-can raises many kinds, all mean "cannot open"
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BusError(f"cannot open {config.interface} channel {config.channel!r}: {reason}") from None

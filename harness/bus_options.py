@@ -10,15 +10,18 @@ Precedence, per setting (the first that names it wins):
 interface, channel  command line > ``[bus]`` of the ``--config`` file > python-can's own
                     configuration (``can.rc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG``,
                     ``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc``, in python-can's
-                    order) > an error naming the four places. The shipped defaults' ``inproc``
-                    is only for the simulated bench (``dyrac sim``), never for a bus command.
+                    order) > an error naming the four places. python-can's configuration is
+                    read only when the first two leave one of them open. The shipped defaults'
+                    ``inproc`` is only for the simulated bench (``dyrac sim``), never for a bus
+                    command.
 bit rates           ``-b``/``--data-bitrate`` > ``bus.bitrate``/``bus.data_bitrate`` of the file
                     > the DBC (``Baudrate``, ``BaudrateCANFD``). python-can's configured
                     ``bitrate`` does not override the DBC: a stale ``~/.canrc`` must not change
                     the bench's bus.
 CAN FD              ``--fd``/``--no-fd`` > ``bus.fd`` > the shipped ``true``
-adapter keywords    ``--bus-kwargs`` > ``[bus.options]`` > python-can's configuration (which
-                    ``can.Bus`` itself merges in, as it always does)
+adapter keywords    ``--bus-kwargs`` > ``[bus.options]`` > python-can's configuration, when it
+                    was read (its other keys; ``can.Bus`` is then opened with
+                    ``ignore_config=True``, so nothing else comes from it)
 ==================  =========================================================================
 """
 
@@ -54,10 +57,10 @@ def load_bus_config(path: str | Path | None, options: BusOptions,
         file_bus = table if isinstance(table, dict) else {}
     interface = options.interface or file_bus.get("interface") or None
     channel = options.channel or file_bus.get("channel") or None
-    interface, channel = resolve_interface(interface, channel)
+    choice = resolve_interface(interface, channel)
     over = dict(overrides or {})
-    over["bus.interface"] = interface
-    over["bus.channel"] = channel
+    over["bus.interface"] = choice.interface
+    over["bus.channel"] = choice.channel
     if options.fd is not None:
         over["bus.fd"] = options.fd
     if options.bitrate is not None:
@@ -65,5 +68,5 @@ def load_bus_config(path: str | Path | None, options: BusOptions,
     if options.data_bitrate is not None:
         over["bus.data_bitrate"] = options.data_bitrate
     cfg = load_config(path, over)
-    cfg["bus"]["options"].update(options.kwargs)
+    cfg["bus"]["options"] = {**choice.options, **cfg["bus"]["options"], **options.kwargs}
     return cfg

@@ -8,9 +8,8 @@ import math
 from dyrac.hal.bus import open_bus
 
 from ..harness.bringup import BringUpReport, bring_up
-from ..harness.config import load_config
 from ..harness.parts import bus_config, protocol_from
-from .common import UsageError, add_bus, add_config, overrides, print_json
+from .common import UsageError, add_bus, add_config, load_bus_settings, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "protocol identity and compare it with the DBC. Sends nothing "
                                    "that changes a node's state. Exit 0 ready, 1 not ready (one line "
                                    "per reason), 2 bad input.")
-    add_bus(p, required=True)
+    add_bus(p)
     add_config(p)
     p.add_argument("--listen", type=float, default=0.5, metavar="SECONDS",
                    help="how long to listen for status frames, and at most to wait for the "
@@ -34,9 +33,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.listen) and 0 < args.listen <= 600):
         raise UsageError(f"--listen must be a number of seconds in (0, 600], got {args.listen:g}")
-    if not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
-    cfg = load_config(args.config, overrides(args))
+    cfg = load_bus_settings(args)
     protocol = protocol_from(cfg)
     bc = bus_config(cfg, protocol)
     bus = open_bus(bc)

@@ -8,11 +8,11 @@ from pathlib import Path
 
 from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
 from dyrac.conformance.report import junit, text, write_junit
-from dyrac.hal.bus import open_bus
+from dyrac.hal.bus import BusError, open_bus
 
 from ..harness.config import load_config
 from ..harness.parts import bus_config, protocol_from
-from .common import UsageError, add_bus, add_config, overrides, print_json
+from .common import UsageError, add_bus, add_config, bus_options, load_bus_settings, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "identity. Exit 0 when every check passes, 1 otherwise. "
                                    "The node must be free to move (no hand on the handle).")
     p.add_argument("--node", required=True, choices=("actuator", "handle"), help="the node under test")
-    add_bus(p, required=False)
+    add_bus(p)
     add_config(p)
     p.add_argument("--sim", action="store_true",
                    help="test the simulated node in this process (lockstep) instead of a bus")
@@ -68,15 +68,22 @@ def run(args: argparse.Namespace) -> int:
     for name in ("deadline", "watchdog_timeout", "safe_stiffness"):
         _positive(name.replace("_", "-"), getattr(args, name))
     _check_output(args.junit)
-    if args.sim and args.interface:
-        raise UsageError("--sim tests the simulated node in this process; it takes no --interface")
+    simulated = args.sim or args.mutants
+    given = bus_options(args)
+    if simulated and (given.interface or given.channel):
+        raise UsageError(f"{'--sim' if args.sim else '--mutants'} tests simulated nodes in this "
+                         "process; it takes no --interface or --channel")
     if args.mutant and not args.sim:
         raise UsageError("--mutant needs --sim")
-    if not args.sim and not args.mutants and not args.interface:
-        raise UsageError("give the bus (--interface, --channel) or --sim")
-    if args.interface and not args.channel:
-        raise UsageError(f"--channel is required with --interface {args.interface}")
-    cfg = load_config(args.config, overrides(args))
+    if simulated:
+        cfg = load_config(args.config)
+    else:  # the bus as every bus command chooses it: -i/-c, --config's [bus], python-can's configuration
+        try:
+            cfg = load_bus_settings(args)
+        except BusError as exc:
+            if str(exc).startswith("no CAN interface"):
+                raise UsageError(f"{exc}; or test the simulated node with --sim") from None
+            raise
     from dyrac.conformance.mutants import BY_NAME, MUTANTS
 
     if args.mutants:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -45,9 +45,10 @@ def junit(results: list[CheckResult], suite_name: str) -> bytes:
 def write_junit(path: str | Path, data: bytes) -> None:
     """Write the XML whole or not at all (a temporary file beside it, then a rename)."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=p.parent or ".")
+    # created by open(): the mode every other output gets (mkstemp's 0600 would survive the rename)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "xb") as f:
             f.write(data)
         os.replace(tmp, p)
     except BaseException:

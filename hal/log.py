@@ -45,15 +45,19 @@ many frames were read, and the frames before the damage.
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import importlib.util
 import logging
-import contextlib
+import math
 import os
 import signal
+import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterator, TextIO
 
@@ -142,7 +146,13 @@ class CandumpWriter(TextIOMessageWriter):
 
 
 def candump_line(msg: can.Message, channel: str = "can0") -> str:
-    """One ``candump -l -x`` line for ``msg`` (with its newline)."""
+    """One ``candump -l -x`` line for ``msg`` (with its newline).
+
+    The time is ``msg.timestamp`` to the nearest microsecond. What candump prints is
+    the kernel's receive time truncated to whole microseconds (a ``timeval``); a
+    :class:`FrameRecorder` on SocketCAN hands its frames over with exactly that time
+    (:class:`KernelMicroseconds`), so its lines equal candump's.
+    """
     us = int(round((msg.timestamp or 0.0) * 1e6))
     ch = msg.channel if isinstance(msg.channel, str) and msg.channel else channel
     if isinstance(msg.channel, int):
@@ -162,6 +172,98 @@ def candump_line(msg: can.Message, channel: str = "can0") -> str:
     return f"({us // 1_000_000:010d}.{us % 1_000_000:06d}) {ch} {frame} {direction}\n"
 
 
+_DAYS = ("Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun")
+_MONTHS = ("Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec")
+
+
+def asc_date(t: float) -> str:
+    """``t`` (epoch s) as Vector's English ASC header writes a date, local time, whole ms:
+    ``Mon Dec 21 07:20:49.656 pm 2026`` (the form can-utils' ``asc2log`` and python-can read;
+    names in English whatever the locale)."""
+    dt = datetime.fromtimestamp(t)
+    hour = dt.hour % 12 or 12
+    return (f"{_DAYS[dt.weekday()]} {_MONTHS[dt.month - 1]} {dt.day:02d} {hour:02d}:{dt.minute:02d}:"
+            f"{dt.second:02d}.{dt.microsecond // 1000:03d} {'pm' if dt.hour >= 12 else 'am'} {dt.year}")
+
+
+class AscWriter(can.Listener):
+    """An ``.asc`` file as python-can's :class:`can.ASCWriter` writes it, dated by its first frame.
+
+    python-can dates the file's ``date`` line when the writer opens and counts frame
+    times from the first frame, so the two disagree (by the time before the first
+    frame, or more: a lockstep log's frames carry bench time from the run's start).
+    ``asc2log`` adds the frames' times to the ``date`` line. Here both are the first
+    frame's time to the millisecond (the ``date`` line's resolution), in the English
+    form with am/pm that ``asc2log`` parses, so the absolute times it gives are the
+    frames' own. A file without frames is dated when it is closed.
+    """
+
+    def __init__(self, file: str | Path | TextIO, channel: int = 1) -> None:
+        self._file: TextIO = open(file, "w", encoding="ascii", newline="\n") \
+            if isinstance(file, (str, Path)) else file
+        self._channel = channel
+        self._writer: can.ASCWriter | None = None
+
+    def _open(self, t: float) -> can.ASCWriter:
+        self._writer = _DatedAscWriter(self._file, math.floor(t * 1000) / 1000, channel=self._channel)
+        return self._writer
+
+    def on_message_received(self, msg: can.Message) -> None:
+        (self._writer or self._open(msg.timestamp or 0.0)).on_message_received(msg)
+
+    def file_size(self) -> int:
+        return self._file.tell()
+
+    def stop(self) -> None:
+        (self._writer or self._open(time.time())).stop()
+
+
+class _DatedAscWriter(can.ASCWriter):
+    """python-can's writer with the ``date`` line, the trigger block and the frame times all
+    counted from ``t0`` (epoch s, whole ms)."""
+
+    def __init__(self, file: TextIO, t0: float, channel: int = 1) -> None:
+        self._t0 = t0
+        super().__init__(file, channel=channel)
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        return asc_date(self._t0)
+
+    def log_event(self, message: str, timestamp: float | None = None) -> None:
+        if not self.header_written:  # python-can would count from this frame's own time
+            self.started = self.last_timestamp = self._t0
+            self.file.write(f"Begin Triggerblock {asc_date(self._t0)}\n")
+            self.header_written = True
+            super().log_event("Start of measurement", self._t0)
+        super().log_event(message, timestamp)
+
+
+def _mf4_writer(path: Path) -> can.Listener:
+    from can.io.mf4 import MF4Writer
+
+    class Mf4Writer(MF4Writer):
+        """python-can's MF4 writer whose measurement starts at the first frame.
+
+        python-can sets the header's start time when the writer opens and stores
+        frame times relative to it, so the frames of a log begin at a negative time
+        in asammdf when their timestamps are older (a lockstep log's bench time from
+        the run's start). Here the start time is the first frame's (to the
+        microsecond, the header's resolution), and the first frame is at 0.
+        """
+
+        _first = True
+
+        def on_message_received(self, msg: can.Message) -> None:
+            if self._first and msg.timestamp is not None:
+                self._first = False
+                start = datetime.fromtimestamp(math.floor(msg.timestamp * 1e6) / 1e6, timezone.utc)
+                self._mdf.header.start_time = start
+                self._start_time = self.last_timestamp = start.timestamp()
+            super().on_message_received(msg)
+
+    return Mf4Writer(str(path))
+
+
 def open_writer(path: str | Path, channel: str) -> can.Listener:
     """The writer for ``path``'s format (``channel``: the name a ``.log`` line gets)."""
     p = Path(path)
@@ -170,7 +272,62 @@ def open_writer(path: str | Path, channel: str) -> can.Listener:
         return CandumpWriter(p, channel=channel)
     if suffix == ".log.gz":
         return CandumpWriter(gzip.open(p, "wt", encoding="ascii"), channel=channel)
+    if suffix == ".asc":
+        return AscWriter(p)
+    if suffix == ".asc.gz":
+        return AscWriter(gzip.open(p, "wt", encoding="ascii", newline="\n"))
+    if suffix == ".mf4":
+        return _mf4_writer(p)
     return can.Logger(str(p))
+
+
+class KernelMicroseconds:
+    """A SocketCAN socket whose frames carry the receive time candump prints.
+
+    python-can asks the kernel for nanosecond receive times (``SO_TIMESTAMPNS``) and
+    turns them into float seconds, which at epoch magnitudes cannot hold the
+    nanoseconds; ``candump`` asks for a ``timeval`` (``SO_TIMESTAMP``), which the
+    kernel fills with the same time truncated to whole microseconds. This wrapper
+    truncates the nanoseconds python-can receives in the same way, so a frame's
+    float timestamp is the kernel's microsecond (within a fraction of one) and a
+    ``.log`` line's time equals candump's. Everything else is the socket's own.
+    """
+
+    _TIMESPEC = struct.Struct("@ll")
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sock, name)
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def recvmsg(self, *args: Any) -> tuple[bytes, list[tuple[int, int, bytes]], int, Any]:
+        data, ancillary, flags, address = self._sock.recvmsg(*args)
+        out = []
+        for level, kind, cdata in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= self._TIMESPEC.size:
+                seconds, nanoseconds = self._TIMESPEC.unpack_from(cdata)
+                cdata = self._TIMESPEC.pack(seconds, nanoseconds - nanoseconds % 1000)
+            out.append((level, kind, cdata))
+        return data, out, flags, address
+
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux's value; python-can asks for it
+
+
+def kernel_microseconds(bus: can.BusABC) -> can.BusABC:
+    """``bus`` with :class:`KernelMicroseconds` receive times, when it is a SocketCAN bus."""
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:  # not on Linux
+        return bus
+    sock = getattr(bus, "socket", None)
+    if isinstance(bus, SocketcanBus) and isinstance(sock, socket.socket):
+        bus.socket = KernelMicroseconds(sock)  # type: ignore[assignment]
+    return bus
 
 
 class RotatingWriter(can.Listener):
@@ -245,6 +402,7 @@ class FrameRecorder:
         self._lock = threading.Lock()
         self.bus = open_bus(config, **bus_kwargs)
         enlarge_receive_buffer(self.bus)  # a kernel socket must not drop frames while we write
+        kernel_microseconds(self.bus)  # a .log line's time as candump prints it
         channel = label or str(config.channel)
         try:
             if max_bytes or max_seconds:
@@ -274,8 +432,10 @@ class FrameRecorder:
         self.writer.on_message_received(msg)  # type: ignore[union-attr]
         self.frames += 1
 
-    def drain(self) -> int:
+    def drain(self, wait: float = 0.0) -> int:
         """Write every frame waiting on the listener (non-threaded use).
+
+        :param wait: s to wait for a first frame when none is waiting.
 
         SIGINT and SIGTERM wait until the frames taken are written: an interrupt
         in the middle of a writer's block would leave a broken record in the file.
@@ -286,7 +446,7 @@ class FrameRecorder:
         recv = self.bus.recv
         write = self._write
         with _signals_deferred():
-            msg = recv(0.0)
+            msg = recv(wait)
             while msg is not None:
                 write(msg)
                 n += 1

@@ -26,6 +26,10 @@ handle_speed_f      rad/s      filtered handle speed the impedance law used
 missing             -          cyclic inputs that did not arrive this cycle
 ==================  =========  =====================================================
 
+Beside a CSV trace, ``NAME.schema.json`` (:func:`schema_path`) holds the same table
+as a Frictionless Table Schema: each column's type, unit and meaning
+(:func:`table_schema`), so a reader of the file needs nothing else.
+
 Values are as decoded from the frames, i.e. quantised at the DBC's scale;
 commands are the values handed to the encoder (before its saturation at the
 DBC range).
@@ -41,11 +45,70 @@ import numpy as np
 from .listener import LoopListener
 from .row import COLUMNS, CycleRow
 
-__all__ = ["CHUNK", "COLUMNS", "CycleRow", "INTEGER_COLUMNS", "Trace", "TraceSummary", "TraceWriter",
-           "columns_of", "read_csv"]
+__all__ = ["CHUNK", "COLUMNS", "COLUMN_INFO", "CycleRow", "INTEGER_COLUMNS", "Trace", "TraceSummary",
+           "TraceWriter", "columns_of", "read_csv", "schema_path", "table_schema", "write_schema"]
 
 
 INTEGER_COLUMNS = ("cycle", "missing")  #: written as integers in CSV
+
+#: each column's unit and meaning (the table above, as data: the CSV's schema file holds it)
+COLUMN_INFO: dict[str, tuple[str, str]] = {
+    "t": ("s", "bench time of the cycle's SYNC (cycle * period)"),
+    "cycle": ("1", "cycle number"),
+    "handle_pos": ("rad", "handle position (HANDLE_STATE.Pos)"),
+    "handle_vel": ("rad/s", "handle velocity (HANDLE_STATE.Vel)"),
+    "handle_torque_cmd": ("N m", "handle torque commanded (HANDLE_CMD.TorqueCmd)"),
+    "handle_torque": ("N m", "handle torque applied by the device (HANDLE_STATE.Torque)"),
+    "joint_pos_set": ("rad", "joint motor set point (JOINT_CMD.PosSet)"),
+    "joint_pos": ("rad", "joint motor actual position (JOINT_STATE.MotorPos)"),
+    "tool_pos": ("rad", "end-effector position (JOINT_STATE.ToolPos)"),
+    "tool_vel": ("rad/s", "end-effector velocity (JOINT_STATE.ToolVel)"),
+    "k_set": ("N m/rad", "stiffness set point (STIFF_CMD.KSet)"),
+    "k": ("N m/rad", "actual stiffness (STIFF_STATE.K)"),
+    "b_set": ("N m s/rad", "damping set point (STIFF_CMD.BSet)"),
+    "b": ("N m s/rad", "actual damping (STIFF_STATE.B)"),
+    "spring_torque": ("N m", "elastic element torque (JOINT_STATE.SpringTorque)"),
+    "handle_speed_f": ("rad/s", "filtered handle speed the impedance law used"),
+    "missing": ("1", "cyclic inputs that did not arrive this cycle"),
+}
+assert tuple(COLUMN_INFO) == COLUMNS
+
+#: the ``$schema`` of :func:`table_schema`: a Frictionless Table Schema
+TABLE_SCHEMA_URL = "https://specs.frictionlessdata.io/schemas/table-schema.json"
+
+
+def table_schema() -> dict:
+    """The trace CSV's columns as a Frictionless Table Schema, each field with its ``unit``.
+
+    ``unit`` is the SI unit as the README writes it (``N m s/rad``; ``1`` for counts).
+    """
+    return {"$schema": TABLE_SCHEMA_URL, "title": "dyrac-bench trace", "primaryKey": "cycle",
+            "fields": [{"name": c, "type": "integer" if c in INTEGER_COLUMNS else "number",
+                        "unit": COLUMN_INFO[c][0], "description": COLUMN_INFO[c][1],
+                        "constraints": {"required": True}} for c in COLUMNS]}
+
+
+def schema_path(csv_path: str | Path) -> Path:
+    """Where a trace's schema lives: beside it, ``run.csv`` -> ``run.schema.json``."""
+    p = Path(csv_path)
+    stem = p.stem if p.suffix.lower() == ".csv" else p.name
+    return p.with_name(f"{stem}.schema.json")
+
+
+def write_schema(csv_path: str | Path) -> Path:
+    """Write the schema beside the trace ``csv_path``, whole (a temporary file, then a rename)."""
+    import json
+    import os
+
+    dest = schema_path(csv_path)
+    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(table_schema(), indent=2) + "\n")
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return dest
 _INDEX = {c: i for i, c in enumerate(COLUMNS)}
 CHUNK = 1 << 14
 
@@ -108,6 +171,8 @@ class Trace(LoopListener):
             if c in INTEGER_COLUMNS:
                 fmt[i] = "%d"
         np.savetxt(path, a, delimiter=",", header=",".join(self.columns), comments="", fmt=fmt)
+        if self.columns == COLUMNS:
+            write_schema(path)
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:
@@ -155,6 +220,7 @@ class TraceWriter(LoopListener):
         self.batch = batch
         self.rows = 0  #: rows written or waiting
         self._fmt = _row_format(COLUMNS)
+        self.schema = write_schema(self.path)  #: the units and meanings of the columns, beside it
         self._f = open(self.path, "wb", buffering=0)  # noqa: SIM115 (closed by close())
         self._pending: list[tuple] = []
         self.error: BaseException | None = None

@@ -8,6 +8,7 @@ examples (lib.h) and, in the vcan tier, against lines written by candump itself.
 from __future__ import annotations
 
 import gzip
+import shutil
 import logging
 import re
 import signal
@@ -317,3 +318,140 @@ def test_replay_refuses_fd_frames_on_a_classic_bus(tmp_path, capsys):
     assert main(["replay", str(log), "-i", "virtual", "-c", channel("replay-cc"), "--no-fd"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "holds CAN FD frames" in err
+
+
+# -- times exactly as the tools that read the files have them -----------------------------------
+class _KernelSocket:
+    """What recvmsg gives on a SocketCAN socket with SO_TIMESTAMPNS (the host kernel has no CAN):
+    one CAN FD frame per call, with its receive time in nanoseconds."""
+
+    def __init__(self, times_ns):
+        from can.interfaces.socketcan.socketcan import build_can_frame
+
+        self.frame = build_can_frame(can.Message(arbitration_id=0x180, is_extended_id=False, is_fd=True,
+                                                 bitrate_switch=True, data=bytes(16)))
+        self.times = list(times_ns)
+
+    def recvmsg(self, *args):
+        import socket
+        import struct
+
+        ns = self.times.pop(0)
+        stamp = struct.pack("@ll", ns // 1_000_000_000, ns % 1_000_000_000)
+        return self.frame, [(socket.SOL_SOCKET, 35, stamp)], 0, ("vcan0",)
+
+
+def _kernel_times(n=4000):
+    import random
+
+    rng = random.Random(7)
+    base = 1_797_367_104 * 1_000_000_000
+    return [base + rng.randrange(0, 10**12) for _ in range(n)]
+
+
+def test_log_times_are_the_kernels_microseconds_as_candump_prints_them():
+    # candump prints the kernel's receive time truncated to whole microseconds (a timeval);
+    # python-can's own capture code, reading through the recorder's socket wrapper, gives that
+    from can.interfaces.socketcan.socketcan import capture_message
+
+    from dyrac.hal.log import KernelMicroseconds
+
+    times = _kernel_times()
+    sock = KernelMicroseconds(_KernelSocket(times))
+    for ns in times:
+        line = candump_line(capture_message(sock, True))
+        us = ns // 1000
+        assert line.startswith(f"({us // 1_000_000:010d}.{us % 1_000_000:06d}) vcan0 180##5"), (ns, line)
+
+
+def test_without_the_wrapper_python_cans_float_times_miss_candumps():
+    # the defect the wrapper removes: nanoseconds in a float at epoch magnitude
+    from can.interfaces.socketcan.socketcan import capture_message
+
+    times = _kernel_times()
+    sock = _KernelSocket(times)
+    wrong = sum(not candump_line(capture_message(sock, True)).startswith(
+        f"({ns // 1000 // 1_000_000:010d}.{ns // 1000 % 1_000_000:06d})") for ns in times)
+    assert wrong > len(times) // 4
+
+
+@pytest.mark.skipif(not mf4_available(), reason="asammdf is not installed")
+def test_mf4_starts_at_its_first_frame(tmp_path):
+    import asammdf
+
+    path = tmp_path / "run.mf4"
+    cfg = load_config()
+    with SimRig(cfg, log=str(path)) as rig:  # a lockstep log: frame times are bench time from the start
+        rig.run(cfg, 0.05)
+    first = next(iter(read_log(path)))
+    mdf = asammdf.MDF(str(path))
+    start = mdf.header.start_time.timestamp()
+    times = mdf.get("CAN_DataFrame.ID").timestamps
+    mdf.close()
+    assert start == pytest.approx(first.timestamp, abs=1e-6)
+    assert times.min() == 0.0 and times[0] == 0.0  # no frame before the measurement's start
+
+
+def test_asc_is_dated_by_its_first_frame_in_the_form_asc2log_reads(tmp_path):
+    from datetime import datetime
+
+    from dyrac.hal.log import asc_date
+
+    path = tmp_path / "run.asc"
+    w = open_writer(path, "can1")
+    sent = varied_frames()
+    for m in sent:
+        w.on_message_received(m)
+    w.stop()
+    head = path.read_text().splitlines()
+    first = datetime.fromtimestamp(sent[0].timestamp)
+    assert head[0] == f"date {asc_date(sent[0].timestamp)}"
+    assert re.fullmatch(r"date (Mon|Tue|Wed|Thu|Fri|Sat|Sun) [A-Z][a-z]{2} \d\d \d\d:\d\d:\d\d\.\d{3} [ap]m \d{4}",
+                        head[0]), head[0]
+    assert head[3] == f"Begin Triggerblock {asc_date(sent[0].timestamp)}"
+    hour = first.hour % 12 or 12
+    assert f" {hour:02d}:{first.minute:02d}:{first.second:02d}." in head[0]
+    # python-can reads its frames back at their own times from the first
+    back = list(read_log(path))
+    assert [round(b.timestamp - back[0].timestamp, 6) for b in back] == \
+        [round(m.timestamp - sent[0].timestamp, 6) for m in sent]
+
+
+def _has_en_us_locale() -> bool:
+    out = subprocess.run(["locale", "-a"], capture_output=True, text=True)
+    return any(name.lower().replace("-", "") in ("en_us", "en_us.iso88591", "en_us.utf8")
+               for name in out.stdout.split())
+
+
+@pytest.mark.skipif(shutil.which("asc2log") is None, reason="can-utils' asc2log is not installed")
+def test_asc2log_reads_our_asc_into_our_log_lines(tmp_path):
+    # asc2log (can-utils) reads the date line with setlocale(LC_TIME, "en_US") for an am/pm date:
+    # without that locale it reads no date line at all (scripts/test generates it)
+    if not _has_en_us_locale():
+        pytest.skip("asc2log needs the en_US locale to read any ASC date line (localedef -i en_US -f ISO-8859-1 en_US)")
+    sent = [can.Message(timestamp=1_797_367_104.000_250 + i * 0.000_731, arbitration_id=0x80 + i,
+                        is_extended_id=False, is_fd=True, bitrate_switch=bool(i & 1), is_rx=bool(i & 2),
+                        channel="can0", data=bytes(range(8 + (i % 3) * 4))) for i in range(40)]
+    asc, log = tmp_path / "run.asc", tmp_path / "run.log"
+    for path in (asc, log):
+        w = open_writer(path, "can0")
+        for m in sent:
+            w.on_message_received(m)
+        w.stop()
+    out = subprocess.run(["asc2log", "-I", str(asc), "-O", str(tmp_path / "back.log")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "Not able to determine" not in out.stderr, out.stderr
+    theirs = (tmp_path / "back.log").read_text().splitlines()
+    ours = log.read_text().splitlines()
+    assert len(theirs) == len(ours) == len(sent)
+    line = re.compile(r"^\((\d+)\.(\d{6})\) \S+ ([0-9A-F]{3})##([0-9A-F])([0-9A-F]*) ([RT])$")
+    offsets = set()
+    for a, b in zip(ours, theirs):
+        ma, mb = line.match(a), line.match(b)
+        assert ma and mb, (a, b)
+        # the same frame: id, BRS/ESI (can-utils before 2025.01 prints no FDF bit), data, direction
+        assert (ma[3], int(ma[4], 16) & 3, ma[5], ma[6]) == (mb[3], int(mb[4], 16) & 3, mb[5], mb[6])
+        offsets.add((int(mb[1]) * 10**6 + int(mb[2])) - (int(ma[1]) * 10**6 + int(ma[2])))
+    # the same times to the microsecond; asc2log leaves tm_isdst unset when it parses the date
+    # (can-utils' get_date), so its clock may stand a whole hour off ours, never anything else
+    assert len(offsets) == 1 and offsets.pop() in (0, 3_600_000_000, -3_600_000_000)

@@ -89,7 +89,7 @@ def test_our_log_lines_are_candumps_lines(vcan, tmp_path):
     assert len(ours) == len(frames()) == len(theirs), (ours, theirs, err)
     for a, b in zip(ours, theirs):
         assert STAMP.match(a) and STAMP.match(b), (a, b)
-        assert STAMP.sub("", a) == STAMP.sub("", b)
+        assert a == b  # to the microsecond: the kernel's receive time, as candump prints it
     assert [m.bitrate_switch for m in read_log(log) if m.arbitration_id not in (PROBE, END)] == \
         [m.bitrate_switch for m in frames()]
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -58,6 +59,7 @@ KINDS: dict[str, Callable[[Path, bytes], bool]] = {
     "rrd": lambda p, b: b.startswith(b"RRF"),
     "png": lambda p, b: b.startswith(b"\x89PNG"),
     "bode": lambda p, b: b.startswith(b"f_hz,"),
+    "schema": lambda p, b: b.startswith(b'{\n  "$schema": "https://specs.frictionlessdata.io/'),
 }
 #: folder kinds: what a previous output folder of the kind holds
 FOLDER_KINDS: dict[str, Callable[[Path], bool]] = {
@@ -70,6 +72,7 @@ FOLDER_KINDS: dict[str, Callable[[Path], bool]] = {
 
 _KIND_NAMES = {"trace": "a trace (a CSV starting with the trace header)", "log": "a frame log",
                "rrd": "a Rerun recording", "png": "a PNG image", "bode": "a bode.csv",
+               "schema": "a trace's schema (a Frictionless Table Schema)",
                "study": "a study folder (no study.json)", "sysid": "a sysid folder",
                "analysis": "an analysis folder", "recordings": "a folder of recordings"}
 
@@ -88,7 +91,11 @@ def check_run_outputs(args: argparse.Namespace, cfg: dict) -> None:
     """``dyrac sim``/``dyrac run``: --trace, --log and --rrd against the run's inputs."""
     from dyrac.dbc.protocol import DEFAULT_DBC
 
-    check_outputs([Output("--trace", getattr(args, "trace", None), "trace"),
+    from dyrac.loop.trace import schema_path
+
+    trace = getattr(args, "trace", None)
+    check_outputs([Output("--trace", trace, "trace"),
+                   Output("--trace (its schema)", schema_path(trace) if trace else None, "schema"),
                    Output("--log", getattr(args, "log", None), "log"),
                    Output("--rrd", getattr(args, "rrd", None), "rrd")],
                   [("configuration", getattr(args, "config", None)),
@@ -210,10 +217,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     an exception it is synced and renamed over ``path``; otherwise removed.
     """
     final = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{final.suffix}",
-                                dir=final.parent if str(final.parent) else ".")
-    os.close(fd)
-    tmp = Path(name)
+    # a name only: the writer creates the file, so it gets the mode every other output gets
+    # (0666 less the umask; a file made by mkstemp would keep 0600 through the rename)
+    tmp = (final.parent if str(final.parent) else Path(".")) / \
+        f".{final.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{final.suffix}"
     try:
         yield tmp
         with tmp.open("rb") as f:

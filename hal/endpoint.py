@@ -253,6 +253,14 @@ class Endpoint:
             out[tx.codec.name] = out.get(tx.codec.name, 0) + tx.sent
         return out
 
+    def receivers(self) -> tuple[RxFrame, ...]:
+        """The receivers registered (each with its codec and E2E counters), in registration order."""
+        return tuple(self._rx.values())
+
+    def transmitters(self) -> tuple[TxFrame, ...]:
+        """The transmitters registered (each with its codec and frames sent), in registration order."""
+        return tuple(self._tx)
+
     def refused(self) -> int:
         """Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE)."""
         return sum(rx.e2e.counts[s] for rx in self._rx.values() for s in REFUSED)

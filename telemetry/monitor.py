@@ -6,7 +6,9 @@ sends one, and for each frame:
 * looks its id up in the compiled protocol (unknown ids are counted);
 * checks it with an :class:`~dyrac.dbc.e2e.E2EReceiver` of its own per message,
   exactly as a receiving node would (CRC and rolling counter);
-* decodes the frames that pass into physical signal values.
+* decodes the frames that pass into physical signal values, shown as
+  :mod:`dyrac.telemetry.labels` says: quantities as plots, enumerated
+  signals, a node's status and an identity as labels (never numbers).
 
 Time. A frame gets ``capture_time``: its timestamp from the first frame on
 (the kernel's or the adapter's on a live bus, the file's for a log). Once a
@@ -25,7 +27,9 @@ while the SYNC counter advances (a lockstep run slower or faster than real
 time is judged on its own clock), else in capture time (SYNC stopped), where
 a period counts as at least :data:`CAPTURE_PERIOD_FLOOR` (a lockstep loop may
 pause within one cycle for milliseconds of wall time). Node state changes
-(the ``*_STATUS`` frames) are logged as events.
+(the ``*_STATUS`` frames) are logged as events and on the node's state lane;
+each message's E2E status is a label (``e2e/<MESSAGE>``) written where it
+changes, and so is every enumerated signal.
 
 On a real CAN bus a listening controller still acknowledges frames; put the
 adapter in listen-only mode if even that must not happen (on SocketCAN:
@@ -50,6 +54,8 @@ from dyrac.dbc.e2e import APPLICABLE, E2EReceiver, E2EStatus
 from dyrac.hal.devices import status_text
 
 from . import paths
+from .blueprint import monitor_guide
+from .labels import E2E_COLORS, MessageView, message_view, state_color
 
 TIMEOUT_PERIODS = 3.0  #: a cyclic message missing this many cycle times is a timeout
 MIN_RATE_SPAN = 0.1  #: s of capture time at least behind a frames/s sample (shorter ones wait)
@@ -73,10 +79,13 @@ class _Track:
 
     __slots__ = ("codec", "e2e", "decode", "cap", "bench", "status", "values", "stats",
                  "last_time", "last_bench", "is_status", "node", "last_state", "period_s",
-                 "batch_frames", "out")
+                 "batch_frames", "out", "view", "last_e2e", "last_labels")
 
     def __init__(self, codec: MessageCodec, max_delta: int) -> None:
         self.codec = codec
+        self.view: MessageView = message_view(codec)
+        self.last_e2e = ""  #: the E2E label last written
+        self.last_labels: dict[str, str] = {}  #: each label last written
         self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
         self.decode = codec.decode
         self.cap: list[float] = []
@@ -119,25 +128,36 @@ class BusMonitor:
         self._batch_t0: float | None = None
         self._last_cap = 0.0
         self._events: list[tuple[float, float, str, str, str]] = []
+        self._states_seen: dict[str, list[str]] = {}
         if rec is not None:
             self._static()
 
     # -- static --------------------------------------------------------------------------
     def _static(self) -> None:
         rec = self.rec
+        colors = np.array(list(E2E_COLORS.values()), dtype=np.uint32)
         for t in self._tracks.values():
-            for s in t.codec.signals:
-                rec.log(paths.signal_path(t.codec.name, s.name),
-                        rr.SeriesLines(names=[f"{s.name} ({s.unit})" if s.unit else s.name]),
-                        static=True)
-            rec.log(f"{paths.BUS}/{t.codec.name}/e2e", rr.SeriesPoints(names=["E2E status"]),
+            sig = t.codec.signals
+            for idx in t.view.quantities.values():
+                for i in idx:
+                    s = sig[i]
+                    rec.log(paths.signal_path(t.codec.name, s.name),
+                            rr.SeriesLines(names=[f"{s.name} ({s.unit.replace('.', ' ')})" if s.unit else s.name]),
+                            static=True)
+            rec.log(paths.e2e_path(t.codec.name), rr.StateConfiguration(values=list(E2E_COLORS), colors=colors),
                     static=True)
         rec.log(paths.BUS_RX_FPS, rr.SeriesLines(names=list(self._names)), static=True)
         rec.log(paths.BUS_ERRORS, rr.SeriesLines(names=list(paths.ERROR_SERIES)), static=True)
+        rec.log(paths.GUIDE, rr.TextDocument(monitor_guide(self.views), media_type="text/markdown"), static=True)
+
+    @property
+    def views(self) -> list[MessageView]:
+        """How every message's signals are shown, for the blueprint."""
+        return [t.view for t in self._tracks.values()]
 
     @property
     def messages(self) -> list[tuple[str, tuple[str, ...]]]:
-        """(message, signal names) of every message, for the blueprint."""
+        """(message, signal names) of every message."""
         return [(t.codec.name, t.codec.signal_names) for t in self._tracks.values()]
 
     # -- per frame -----------------------------------------------------------------------
@@ -240,32 +260,76 @@ class BusMonitor:
                 continue
             cap = np.asarray(track.cap)
             bench = np.asarray(track.bench)
-            status = np.asarray(track.status, dtype=float)
             ok = np.array([v is not None for v in track.values])
             name = track.codec.name
+            quantities = [i for idx in track.view.quantities.values() for i in idx]
+            e2e_rows = self._changes(track, [E2EStatus(x).name for x in track.status])
+            label_rows = self._label_changes(track)
             for has_bench in (True, False):
                 sel = ~np.isnan(bench) if has_bench else np.isnan(bench)
                 if not sel.any():
                     continue
-                rec.send_columns(f"{paths.BUS}/{name}/e2e",
-                                 indexes=self._index(cap[sel], bench[sel] if has_bench else None),
-                                 columns=rr.Scalars.columns(scalars=status[sel]))
+                self._send_labels(paths.e2e_path(name), e2e_rows, sel, cap, bench, has_bench)
+                for label, rows in label_rows.items():
+                    self._send_labels(paths.signal_path(name, label), rows, sel, cap, bench, has_bench)
                 good = sel & ok
-                if good.any() and track.codec.signals:
+                if good.any() and quantities:
                     values = np.array([v for v, g in zip(track.values, good) if g], dtype=float)
                     index = self._index(cap[good], bench[good] if has_bench else None)
-                    for i, s in enumerate(track.codec.signals):
-                        rec.send_columns(paths.signal_path(name, s.name), indexes=index,
+                    for i in quantities:
+                        rec.send_columns(paths.signal_path(name, track.codec.signals[i].name), indexes=index,
                                          columns=rr.Scalars.columns(scalars=values[:, i]))
             sent += n
             track.cap.clear(), track.bench.clear(), track.status.clear(), track.values.clear()
         self._health()
         for cap, bench, node, text, level in self._events:
+            seen = self._states_seen.setdefault(node, [])
+            if text not in seen:  # each status in its state's colour
+                seen.append(text)
+                rec.log(paths.state_path(node), rr.StateConfiguration(
+                    values=list(seen), colors=np.array([state_color(x) for x in seen], dtype=np.uint32)),
+                    static=True)
             self._time(cap, bench)
             rec.log(paths.EVENTS, rr.TextLog(f"{node} {text}", level=level))
             rec.log(paths.state_path(node), rr.StateChange(state=[text]))
         self._events.clear()
         return sent
+
+    @staticmethod
+    def _changes(track: _Track, labels: list[str], key: str | None = None) -> list[tuple[int, str]]:
+        """(row, label) where ``labels`` differ from the one before (the last batch's included)."""
+        last = track.last_e2e if key is None else track.last_labels.get(key, "")
+        out = []
+        for i, label in enumerate(labels):
+            if label and label != last:
+                out.append((i, label))
+                last = label
+        if key is None:
+            track.last_e2e = last
+        else:
+            track.last_labels[key] = last
+        return out
+
+    def _label_changes(self, track: _Track) -> dict[str, list[tuple[int, str]]]:
+        view = track.view
+        names = view.label_names()
+        if not names:
+            return {}
+        per: dict[str, list[str]] = {n: [] for n in names}
+        for v in track.values:
+            labels = view.labels(v) if v is not None else {}
+            for n in names:
+                per[n].append(labels.get(n, ""))
+        return {n: self._changes(track, per[n], key=n) for n in names}
+
+    def _send_labels(self, entity: str, rows: list[tuple[int, str]], sel: np.ndarray, cap: np.ndarray,
+                     bench: np.ndarray, has_bench: bool) -> None:
+        rows = [(i, text) for i, text in rows if sel[i]]
+        if not rows:
+            return
+        idx = np.array([i for i, _ in rows])
+        self.rec.send_columns(entity, indexes=self._index(cap[idx], bench[idx] if has_bench else None),
+                              columns=rr.StateChange.columns(state=[text for _, text in rows]))
 
     def _time(self, cap: float, bench: float) -> None:
         self.rec.set_time(paths.CAPTURE_TIMELINE, duration=np.timedelta64(int(round(cap * 1e9)), "ns"))

@@ -13,10 +13,20 @@ Hand-off, per cycle, in the loop's thread:
 
 * the cycle's trace row (the :data:`~dyrac.loop.trace.COLUMNS`) plus the
   cycle's lateness: one slot;
-* on in-process buses (``inproc``, ``virtual``), the frames of the cycle,
-  taken from a listening bus of this process: one slot each. On SocketCAN the
-  consumer opens its own socket on the channel and logs what the kernel gives
-  it, so frames cost the loop nothing at all.
+* every 50 ms of bench time a health sample (the endpoint's counters,
+  :mod:`dyrac.telemetry.health`), and at once every node status change, the
+  halt, the run's safety events and its end: short records of one or a few
+  slots (:meth:`RingWriter.blob`);
+* with a frame log on in-process buses (``inproc``, ``virtual``), the frames
+  of the cycle, taken from a listening bus of this process: one slot each. On
+  SocketCAN the consumer opens its own socket on the channel and logs what
+  the kernel gives it, so frames cost the loop nothing at all.
+
+The consumer writes the recording through the same
+:class:`~dyrac.telemetry.writer.RunWriter` as the in-process consumer: the
+run's layout and name, the trace, period, lateness and overruns per cycle,
+the bus health, node states, events; and the frame log through hal's writers
+(the same formats, rotation, direction and channel as in-process).
 
 The ring never blocks the producer: when it is full (the consumer fell
 behind: a slow viewer, network or disk) the record is dropped and counted
@@ -26,8 +36,9 @@ reordered with later stores; the consumer reads the head, then the slots).
 
 Ring layout (little-endian): a 64-byte header (u64 head, u64 tail, u64
 closed, u64 capacity) then ``capacity`` slots of :data:`SLOT` bytes: u8 kind,
-then a row (18 doubles) or a frame (f64 timestamp, u32 id, u8 flags, u8
-length, 64 data bytes).
+then a row (18 doubles), a frame (f64 timestamp, u32 id, u8 flags, u8
+length, 64 data bytes) or one part of a blob (u8 what, u8 part, u8 parts,
+u16 length, 144 bytes). A blob's parts are written all or none.
 """
 
 from __future__ import annotations
@@ -42,17 +53,23 @@ from typing import Any
 import can
 
 from dyrac.hal.bus import BusConfig
+from dyrac.hal.log import LogSpec
 from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS
 
 HEADER = 64
 SLOT = 152
-KIND_ROW, KIND_FRAME = 1, 2
+KIND_ROW, KIND_FRAME, KIND_BLOB = 1, 2, 3
+#: what a blob holds: the run's start (JSON), a health sample (packed), a node's new status, the
+#: halt, safety events and the run's end (JSON)
+B_START, B_HEALTH, B_STATE, B_HALT, B_SAFETY, B_END = 1, 2, 3, 4, 5, 6
 _ROW = struct.Struct(f"<B7x{len(COLUMNS) + 1}d")
 _FRAME = struct.Struct("<B7xdIBB64s")
+_BLOB = struct.Struct("<BBBBH2x144s")
+BLOB_PART = 144
 _U64 = struct.Struct("<Q")
 F_EXT, F_FD, F_BRS, F_ERR = 1, 2, 4, 8
-assert _ROW.size <= SLOT and _FRAME.size <= SLOT
+assert _ROW.size <= SLOT and _FRAME.size <= SLOT and _BLOB.size <= SLOT
 
 
 class RingWriter:
@@ -65,14 +82,16 @@ class RingWriter:
         self._tail = 0
         self.rows = 0
         self.frames = 0
+        self.blobs = 0
         self.dropped_rows = 0
         self.dropped_frames = 0
+        self.dropped_blobs = 0
 
-    def _room(self) -> bool:
-        if self.head - self._tail < self.capacity:
+    def _room(self, n: int = 1) -> bool:
+        if self.head - self._tail + n <= self.capacity:
             return True
         self._tail = _U64.unpack_from(self.buf, 8)[0]  # read the consumer's tail only when needed
-        return self.head - self._tail < self.capacity
+        return self.head - self._tail + n <= self.capacity
 
     def row(self, row: tuple[float, ...], lateness: float) -> None:
         if not self._room():
@@ -96,6 +115,20 @@ class RingWriter:
         _U64.pack_into(self.buf, 0, self.head)
         self.frames += 1
 
+    def blob(self, what: int, data: bytes) -> None:
+        """A record of any length, in parts of :data:`BLOB_PART` bytes: all of them or none."""
+        parts = max(1, -(-len(data) // BLOB_PART))
+        if parts > 255 or not self._room(parts):
+            self.dropped_blobs += 1
+            return
+        for i in range(parts):
+            chunk = data[i * BLOB_PART:(i + 1) * BLOB_PART]
+            _BLOB.pack_into(self.buf, HEADER + ((self.head + i) % self.capacity) * SLOT, KIND_BLOB,
+                            what, i, parts, len(chunk), chunk)
+        self.head += parts
+        _U64.pack_into(self.buf, 0, self.head)  # published once the last part is written
+        self.blobs += 1
+
 
 @dataclass(frozen=True)
 class OffloadTargets:
@@ -109,14 +142,21 @@ class OffloadTargets:
     interval: float = 0.25  #: s between Rerun batches
     slow: float = 0.0  #: s the consumer sleeps per batch (tests: a consumer that falls behind)
     app_id: str = "dyrac"
+    name: str | None = None  #: the recording's name (:func:`~dyrac.telemetry.sinks.recording_name`)
+    log_max_bytes: int = 0  #: rotate the frame log after this many bytes (0: never)
+    log_max_seconds: float = 0.0  #: rotate it after this much frame time (0: never)
+    log_label: str = "can0"  #: the channel name of frames handed through the ring
+    local_ids: frozenset[int] | None = None  #: ids of frames this machine sends (T), for ring frames
 
 
 @dataclass
 class OffloadStats:
     rows: int = 0
     frames: int = 0
+    blobs: int = 0
     dropped_rows: int = 0
     dropped_frames: int = 0
+    dropped_blobs: int = 0
     consumed_rows: int = 0
     consumed_frames: int = 0
     logged_frames: int = 0
@@ -164,8 +204,22 @@ class Offload(LoopListener):
                 raise RuntimeError(msg["error"])
 
     def on_start(self, loop: Any) -> None:
+        import json
+
+        from dyrac.loop.impedance import MODE_TEXT
+
+        from .health import HealthSampler
+
         self._clock = loop.clock
         self._period = loop.master.period
+        self._sampler = HealthSampler(loop.master.endpoint, loop.master.period)
+        self._events = getattr(loop, "events", None)
+        self._events_seen = 0
+        mode = loop.controller.law.mode
+        self.ring.blob(B_START, json.dumps({
+            "period": self._period, "realtime": bool(loop.clock.realtime), "mode": mode,
+            "mode_text": MODE_TEXT.get(mode, mode), "every": self._sampler.every,
+            "layout": self._sampler.layout.as_dict()}).encode())
 
     def on_cycle(self, row: tuple[float, ...]) -> None:
         k = int(row[1])
@@ -174,12 +228,45 @@ class Offload(LoopListener):
         late = float(clock._wake[k] - k * self._period) if k < n else 0.0
         ring = self.ring
         ring.row(row, late)
+        if self._sampler.due(k):  # every 50 ms of bench time: the counters, and new safety events
+            ring.blob(B_HEALTH, self._sampler.take(k).pack())
+            self._safety()
         tap = self.tap
         if tap is not None:
             msg = tap.recv(0.0)
             while msg is not None:
                 ring.frame(msg)
                 msg = tap.recv(0.0)
+
+    def _safety(self) -> None:
+        log = self._events
+        if log is None or len(log.events) == self._events_seen:
+            return
+        import json
+
+        new = log.events[self._events_seen:]
+        self._events_seen += len(new)
+        self.ring.blob(B_SAFETY, json.dumps([[e.t, e.kind, e.node, e.detail] for e in new]).encode())
+
+    def on_node_state(self, cycle: int, node: str, status: Any) -> None:
+        import json
+
+        from dyrac.dbc import NodeState
+
+        self.ring.blob(B_STATE, json.dumps([cycle, node, status.text(compact=True),
+                                            status.state == NodeState.FAULT]).encode())
+
+    def on_halt(self, cycle: int, reason: str | None) -> None:
+        if reason is not None:
+            import json
+
+            self.ring.blob(B_HALT, json.dumps([cycle, reason]).encode())
+
+    def on_end(self, result: Any) -> None:
+        import json
+
+        self._safety()
+        self.ring.blob(B_END, json.dumps([result.cycles, result.sim_time_s, result.stop_reason]).encode())
 
     def finish(self, timeout: float = 60.0) -> OffloadStats:
         """Close the ring, wait for the consumer to drain it, return the counts."""
@@ -192,8 +279,8 @@ class Offload(LoopListener):
                 r.frame(msg)
                 msg = self.tap.recv(0.0)
         _U64.pack_into(self.shm.buf, 16, 1)
-        stats = OffloadStats(rows=r.rows, frames=r.frames, dropped_rows=r.dropped_rows,
-                             dropped_frames=r.dropped_frames)
+        stats = OffloadStats(rows=r.rows, frames=r.frames, blobs=r.blobs, dropped_rows=r.dropped_rows,
+                             dropped_frames=r.dropped_frames, dropped_blobs=r.dropped_blobs)
         deadline = time.monotonic() + timeout
         result: dict[str, Any] = {}
         while time.monotonic() < deadline and self.proc.is_alive():
@@ -226,6 +313,129 @@ class Offload(LoopListener):
         return stats
 
 
+class _Consumer:
+    """The consumer process's side: rows, blobs and frames into the recording and the log."""
+
+    def __init__(self, targets: OffloadTargets) -> None:
+        self.targets = targets
+        self.rec: Any = None
+        self.writer: Any = None
+        self.rows: list[tuple[float, ...]] = []
+        self.samples: list[Any] = []
+        self.later: list[tuple[int, Any]] = []  #: node states, halt, safety, end: after the rows
+        self.parts: list[bytes] = []
+        self.log_writer: can.Listener | None = None
+        self.recorder: Any = None
+        self.logged = 0
+        self.task = None
+
+    def open(self) -> None:
+        t = self.targets
+        if t.rrd or t.connect or t.viewer:
+            from .blueprint import run_blueprint
+            from .recording import open_recording  # the same sinks and checks as in-process
+            from .sinks import Sinks
+
+            self.rec = open_recording(Sinks(rrd=t.rrd, viewer=t.viewer, connect=t.connect),
+                                      run_blueprint(realtime=True), app_id=t.app_id, name=t.name)
+        if t.log and t.log_bus is not None:  # SocketCAN: a socket of its own, the kernel's times
+            from dyrac.hal.log import FrameRecorder
+
+            self.recorder = FrameRecorder(t.log, t.log_bus, threaded=False, max_bytes=t.log_max_bytes,
+                                          max_seconds=t.log_max_seconds)
+        elif t.log:
+            from dyrac.hal.log import RotatingWriter, open_writer
+
+            self.log_writer = RotatingWriter(t.log, t.log_label, t.log_max_bytes, t.log_max_seconds) \
+                if (t.log_max_bytes or t.log_max_seconds) else open_writer(t.log, t.log_label)
+
+    def frame(self, ts: float, fid: int, flags: int, data: bytes) -> None:
+        if self.log_writer is None:
+            return
+        ids = self.targets.local_ids
+        self.log_writer.on_message_received(can.Message(
+            timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & F_EXT),
+            is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
+            is_error_frame=bool(flags & F_ERR), data=data, channel=self.targets.log_label,
+            is_rx=ids is None or fid not in ids))
+        self.logged += 1
+
+    def part(self, what: int, part: int, parts: int, chunk: bytes) -> None:
+        if part == 0:
+            self.parts = []
+        self.parts.append(chunk)
+        if part == parts - 1 and len(self.parts) == parts:
+            self.blob(what, b"".join(self.parts))
+            self.parts = []
+
+    def blob(self, what: int, data: bytes) -> None:
+        import json
+
+        if what == B_HEALTH:
+            if self.writer is not None:
+                from .health import HealthSample
+
+                self.samples.append(HealthSample.unpack(data, self.writer.layout))
+            return
+        value = json.loads(data)
+        if what == B_START:
+            if self.rec is not None:
+                from .health import HealthLayout
+                from .writer import RunWriter
+
+                self.writer = RunWriter(self.rec, value["period"], value["realtime"],
+                                        HealthLayout.from_dict(value["layout"]))
+                self.writer.start(value["mode"], value["mode_text"], value["every"])
+            return
+        self.later.append((what, value))
+
+    def drain_socket(self, wait: float = 0.0) -> None:
+        if self.recorder is not None:
+            self.recorder.drain(wait)
+
+    def send(self) -> None:
+        """What came since the last batch: rows first (health samples count their missing inputs)."""
+        w = self.writer
+        rows, self.rows = self.rows, []
+        samples, self.samples = self.samples, []
+        later, self.later = self.later, []
+        if w is None:
+            return
+        import numpy as np
+
+        from dyrac.loop.trace import CycleRow
+
+        if rows:
+            a = np.asarray(rows)
+            w.rows(CycleRow._make(a[:, i] for i in range(len(COLUMNS))))
+            if w.realtime:
+                w.timing(a[:, 1].astype(np.int64), a[:, len(COLUMNS)])
+        w.health(samples)
+        for what, v in later:
+            if what == B_STATE:
+                w.node_state(v[0] * w.period, v[1], v[2], v[3])
+            elif what == B_HALT:
+                w.halt(v[0], v[1])
+            elif what == B_SAFETY:
+                for t, kind, node, detail in v:
+                    w.safety(t, kind, node, detail)
+            elif what == B_END:
+                w.end(v[0], v[1], v[2])
+
+    def close(self) -> None:
+        try:
+            if self.log_writer is not None:
+                self.log_writer.stop()
+            if self.recorder is not None:
+                self.recorder.close()
+                self.logged = self.recorder.frames
+        finally:
+            if self.rec is not None:
+                from .recording import close_recording
+
+                close_recording(self.rec)
+
+
 def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> None:
     """The consumer process: drain the ring into Rerun and the frame log until it is closed."""
     import signal
@@ -233,28 +443,19 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when it ends
     shm = shared_memory.SharedMemory(name=name)
     buf = shm.buf
-    rows: list[tuple[float, ...]] = []
-    n_rows = n_frames = logged = 0
-    rec = writer = bus = None
+    c = _Consumer(targets)
+    n_rows = n_frames = 0
     error = ""
     try:
-        if targets.rrd or targets.connect or targets.viewer:
-            from .recording import open_recording  # the same sinks and checks as in-process
-            from .sinks import Sinks
-
-            rec = open_recording(Sinks(rrd=targets.rrd, viewer=targets.viewer, connect=targets.connect))
-        if targets.log:
-            writer = can.Logger(targets.log)
-        if targets.log_bus is not None:
-            from dyrac.hal.bus import enlarge_receive_buffer, open_bus
-
-            bus = open_bus(targets.log_bus)
-            enlarge_receive_buffer(bus)
+        c.open()
         conn.send({"ready": True})
     except Exception as exc:  # reported to the parent, which says it in one line
+        from dyrac.hal.bus import BusError
+
         from . import TelemetryError
 
-        text = str(exc) if isinstance(exc, TelemetryError) else f"telemetry process: {type(exc).__name__}: {exc}"
+        text = str(exc) if isinstance(exc, (TelemetryError, BusError)) else \
+            f"telemetry process: {type(exc).__name__}: {exc}"
         conn.send({"error": text})
         error = text
     tail = _U64.unpack_from(buf, 8)[0]
@@ -267,110 +468,82 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
                 off = HEADER + (tail % capacity) * SLOT
                 kind = buf[off]
                 if kind == KIND_ROW:
-                    rows.append(_ROW.unpack_from(buf, off)[1:])
+                    c.rows.append(_ROW.unpack_from(buf, off)[1:])
                     n_rows += 1
                 elif kind == KIND_FRAME:
                     _, ts, fid, flags, length, data = _FRAME.unpack_from(buf, off)
                     n_frames += 1
-                    if writer is not None:
-                        writer.on_message_received(can.Message(
-                            timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & F_EXT),
-                            is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
-                            is_error_frame=bool(flags & F_ERR), data=data[:length]))
-                        logged += 1
+                    c.frame(ts, fid, flags, data[:length])
+                elif kind == KIND_BLOB:
+                    _, what, part, parts, length, chunk = _BLOB.unpack_from(buf, off)
+                    c.part(what, part, parts, chunk[:length])
                 tail += 1
             _U64.pack_into(buf, 8, tail)
-            if bus is not None and writer is not None:
-                msg = bus.recv(0.0)
-                while msg is not None:
-                    writer.on_message_received(msg)
-                    logged += 1
-                    msg = bus.recv(0.0)
+            c.drain_socket()
             now = time.monotonic()
-            if rows and (now - last_send >= targets.interval or closed):
-                if rec is not None:
-                    _send_rows(rec, rows)
-                rows = []
+            if (c.rows or c.later or c.samples) and (now - last_send >= targets.interval or closed):
+                c.send()
                 last_send = now
                 if targets.slow:
                     time.sleep(targets.slow)
             if closed and tail >= _U64.unpack_from(buf, 0)[0]:
-                if bus is not None and writer is not None:  # frames still in the socket
-                    end = time.monotonic() + 0.1
-                    while time.monotonic() < end:
-                        msg = bus.recv(0.02)
-                        if msg is None:
-                            break
-                        writer.on_message_received(msg)
-                        logged += 1
+                if c.recorder is not None:  # frames still in the socket
+                    c.recorder.settle()
                 break
             if tail >= head:
-                if bus is not None:
-                    msg = bus.recv(0.002)
-                    if msg is not None and writer is not None:
-                        writer.on_message_received(msg)
-                        logged += 1
+                if c.recorder is not None:
+                    c.drain_socket(0.002)
                 else:
                     time.sleep(0.002)
     except Exception as exc:
         error = error or f"{type(exc).__name__}: {exc}"
     finally:
-        if writer is not None:
-            writer.stop()
-        if bus is not None:
-            bus.shutdown()
-        if rec is not None:
-            from .recording import close_recording
-
-            close_recording(rec)
+        try:
+            c.close()
+        except Exception as exc:
+            error = error or f"{type(exc).__name__}: {exc}"
         del buf
         shm.close()
-        conn.send({"done": True, "rows": n_rows, "frames": n_frames, "logged": logged, "error": error})
+        conn.send({"done": True, "rows": n_rows, "frames": n_frames, "logged": c.logged, "error": error})
         conn.close()
 
 
-def _send_rows(rec: Any, rows: list[tuple[float, ...]]) -> None:
-    import numpy as np
-    import rerun as rr
-
-    from .paths import TIMELINE, trace_path
-
-    a = np.asarray(rows)
-    t = rr.TimeColumn(TIMELINE, duration=a[:, 0])
-    for i, col in enumerate(COLUMNS):
-        if col == "t":
-            continue
-        rr.send_columns(trace_path(col), indexes=[t], columns=rr.Scalars.columns(scalars=a[:, i]),
-                        recording=rec)
-    rr.send_columns("timing/lateness_us", indexes=[t],
-                    columns=rr.Scalars.columns(scalars=a[:, len(COLUMNS)] * 1e6), recording=rec)
-
-
 def start_offload(cfg: dict[str, Any], rrd: str | None, connect: str | None, viewer: bool,
-                  log: str | None, interval: float | None = None) -> Offload | None:
+                  log: "str | LogSpec | None", interval: float | None = None,
+                  name: str | None = None) -> Offload | None:
     """The run's consumer process for these outputs (None when there is nothing to consume).
 
     On SocketCAN the consumer logs frames from its own socket; on any other
     interface the loop's process opens a listening bus (drained once a cycle
     into the ring): python-can's in-process interfaces cannot be shared
     across processes, and an adapter may not allow a second handle.
+
+    :param log: the frame log (a path, or a :class:`~dyrac.hal.log.LogSpec` with rotation).
+    :param name: the recording's name.
     """
     from dyrac.hal.bus import open_bus
-    from dyrac.hal.log import check_log_path
+    from dyrac.hal.log import LogSpec, check_log_path
     from dyrac.harness.parts import bus_config, protocol_from
 
     from . import TelemetryError
 
     if not (rrd or connect or viewer or log):
         return None
-    if log is not None:
-        check_log_path(log)
-    bc = bus_config(cfg, protocol_from(cfg))
+    spec = LogSpec.of(log)
+    if spec is not None:
+        check_log_path(spec)
+    protocol = protocol_from(cfg)
+    bc = bus_config(cfg, protocol)
     own = bc.interface == "socketcan"
-    tap = open_bus(bc) if log is not None and not own else None
-    targets = OffloadTargets(rrd=rrd, connect=connect, viewer=viewer, log=log,
-                             log_bus=bc if (log is not None and own) else None,
-                             interval=interval or 0.25)
+    tap = open_bus(bc) if spec is not None and not own else None
+    loop_ids = frozenset(m.frame_id for m in protocol.messages if "MASTER" in m.senders)
+    targets = OffloadTargets(rrd=rrd, connect=connect, viewer=viewer,
+                             log=str(spec.path) if spec is not None else None,
+                             log_bus=bc if (spec is not None and own) else None,
+                             interval=interval or 0.25, name=name,
+                             log_max_bytes=spec.max_bytes if spec else 0,
+                             log_max_seconds=spec.max_seconds if spec else 0.0,
+                             log_label=str(cfg["bus"]["channel"]), local_ids=loop_ids)
     try:
         off = Offload(targets, slots=cfg["realtime"]["ring_slots"], tap=tap)
     except BaseException:

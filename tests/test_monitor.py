@@ -183,8 +183,9 @@ def test_health_counts_crc_counter_unknown_and_error_frames(tmp_path):
     r = Recording(path)
     # refused frames are not decoded: 4 applied of 7, every one has its E2E status row
     assert r.rows(paths.signal_path("JOINT_STATE", "ToolPos")) == 4
-    _, status = r.scalars(f"{paths.BUS}/JOINT_STATE/e2e")
-    assert list(status) == [0, 0, 2, 4, 3, 0, 1]
+    # each frame's E2E status as a label where it changes (OK, OK, REPEATED, ERROR, ...)
+    _, status = r.column(paths.e2e_path("JOINT_STATE"), "StateChange:state")
+    assert [x[0] for x in status] == ["OK", "REPEATED", "ERROR", "WRONG_SEQUENCE", "OK", "OK_SOME_LOST"]
     _, errors = r.scalar_batches(paths.BUS_ERRORS)
     assert list(errors[-1]) == [1, 2, 1, 2, 1, 1]
 
@@ -274,3 +275,33 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
     k = np.round(run_t / 0.001).astype(int)
     assert np.array_equal(k, d["cycle"].astype(int))
     assert np.allclose(run_v, d["tool_pos"], rtol=0, atol=1e-12)  # the CSV holds 10 digits
+
+
+def test_monitor_shows_enumerations_statuses_and_identities_as_labels(tmp_path):
+    log, rrd = tmp_path / "run.blf", tmp_path / "bus.rrd"
+    cfg = load_config(overrides={"operator.profile": "step"})
+    with SimRig(cfg, log=str(log)) as rig:
+        rig.run(cfg, 0.3)
+    assert main(["monitor", "--log", str(log), "--rrd", str(rrd)]) == 0
+    r = Recording(rrd)
+    _, commands = r.column(paths.signal_path("NODE_CTRL", "Command"), "StateChange:state")
+    assert {"CONFIGURE", "ENABLE", "DISABLE"} <= {c[0] for c in commands}
+    _, state = r.column(paths.signal_path("ACTUATOR_STATUS", "State"), "StateChange:state")
+    assert [s[0] for s in state] == ["DISABLED", "READY", "ENABLED", "DISABLED"]
+    # sent at boot, before the first SYNC: on the capture timeline only
+    _, ident = r.column(paths.signal_path("ACTUATOR_IDENTITY", "identity"), "StateChange:state",
+                        paths.CAPTURE_TIMELINE)
+    assert ident == [[f"{PROTOCOL.identity.major}.{PROTOCOL.identity.minor} "
+                      f"#{PROTOCOL.identity.dbc_hash:08x} firmware 1"]]
+    # no enumeration, version or hash is plotted as a number
+    for message, signal_name in [("NODE_CTRL", "Command"), ("ACTUATOR_STATUS", "State"),
+                                 ("ACTUATOR_STATUS", "Faults"), ("ACTUATOR_IDENTITY", "DbcHash"),
+                                 ("ACTUATOR_IDENTITY", "ProtocolMajor"), ("ENV_CFG", "WallEnable")]:
+        for timeline in (paths.TIMELINE, paths.CAPTURE_TIMELINE):
+            t, _ = r.scalars(paths.signal_path(message, signal_name), timeline)
+            assert len(t) == 0, (message, signal_name)
+    _, wall = r.column(paths.signal_path("ENV_CFG", "WallEnable"), "StateChange:state")
+    assert wall == [["OFF"]]
+    assert r.rows(paths.signal_path("JOINT_STATE", "ToolPos")) > 200  # quantities still plotted
+    guide = r.static_value(paths.GUIDE, "TextDocument:text")
+    assert "JOINT_STATE (rad)" in (guide[0] if isinstance(guide, list) else guide)

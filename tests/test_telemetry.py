@@ -13,6 +13,7 @@ from dyrac.harness.config import load_config
 from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS, Trace, read_csv
 from dyrac.telemetry import paths
+from dyrac.telemetry.labels import E2E_COLORS, STATE_COLORS
 from dyrac.telemetry.sinks import Sinks
 from dyrac.telemetry.readback import Recording
 from dyrac.telemetry.session import RunTelemetry
@@ -67,13 +68,21 @@ def test_events_states_timing_and_bus_health(tmp_path):
         assert st_t[0] == 0.0 and st_t[2] < 0.02 and st_t[3] == pytest.approx(1.0)
         assert f"{node} ENABLED" in texts
     _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
-    assert mode == [["A"]]
-    # lockstep: no wall-clock deadlines, so no per-cycle period or lateness rows
+    assert mode == [["A (self-adapting impedance)"]]
+    # each label in its state's colour: FAULT red, ENABLED green (the lanes' static configuration)
+    values = rec.static_value(paths.state_path("actuator"), "StateConfiguration:values")
+    colors = rec.static_value(paths.state_path("actuator"), "StateConfiguration:colors")
+    assert dict(zip(values, colors))["ENABLED"] == STATE_COLORS["ENABLED"]
+    # lockstep: no wall-clock deadlines, so no per-cycle period or lateness, and a note saying so
     assert rec.rows(paths.TIMING_PERIOD) == 0 and rec.rows(paths.TIMING_LATENESS) == 0
-    _, overruns = rec.scalars(paths.TIMING_OVERRUNS)
-    assert list(overruns) == [0.0]
+    note = rec.static_value(paths.TIMING_CLOCK, "TextDocument:text")
+    assert "Lockstep: no wall-clock timing" in (note[0] if isinstance(note, list) else note)
+    # the health series over time: one row per 50 ms of bench time, not one at the end
     names = rec.static_value(paths.BUS_RX_FPS, "SeriesLines:names")
-    _, fps = rec.scalar_batches(paths.BUS_RX_FPS)
+    t, fps = rec.scalar_batches(paths.BUS_RX_FPS)
+    assert len(t) == 20 and np.allclose(t, np.arange(1, 21) * 0.05 - 0.001)
+    st, speed = rec.scalars(paths.TIMING_SPEED)
+    assert len(st) == 19 and np.all(speed > 0)
     by_name = dict(zip(names, fps[-1]))
     assert by_name["JOINT_STATE"] == pytest.approx(1000, rel=0.01)
     assert by_name["HANDLE_STATE"] == pytest.approx(1000, rel=0.01)
@@ -84,6 +93,10 @@ def test_events_states_timing_and_bus_health(tmp_path):
     _, errors = rec.scalar_batches(paths.BUS_ERRORS)
     assert rec.static_value(paths.BUS_ERRORS, "SeriesLines:names") == list(paths.ERROR_SERIES)
     assert np.all(errors == 0)
+    # every received message's E2E status, a label: all OK in a clean run
+    for name in ("JOINT_STATE", "STIFF_STATE", "HANDLE_STATE", "ACTUATOR_STATUS"):
+        _, labels = rec.column(paths.e2e_path(name), "StateChange:state")
+        assert labels == [["OK"]], name
 
 
 def test_task_view_cursor_ring_and_lines(tmp_path):
@@ -132,7 +145,7 @@ def test_cli_sim_rrd_matches_its_trace_csv(tmp_path):
         assert len(v) == len(d[col]) == 800
         assert np.allclose(v, d[col], rtol=1e-9, atol=1e-12), col
     _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
-    assert mode == [["L"]]
+    assert mode == [["L (low impedance)"]]
 
 
 def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
@@ -220,6 +233,77 @@ def test_cli_run_rrd_against_node_threads(tmp_path):
     t, v = rec.scalars(paths.trace_path("handle_pos"))
     assert len(t) == 600 and np.allclose(v, d["handle_pos"], rtol=0, atol=1e-12)
     _, mode = rec.column(paths.state_path("mode"), "StateChange:state")
-    assert mode == [["H"]]
+    assert mode == [["H (high impedance)"]]
     _, texts = rec.texts(paths.EVENTS)
     assert "lockstep clock" in texts[0] and texts[-1].startswith("run ended after 600 cycles")
+
+
+def test_a_faulted_run_shows_its_faults_over_time(tmp_path):
+    # every 4th JOINT_STATE frame corrupted from 0.3 s to 0.5 s (the loop refuses them: E2E ERROR),
+    # then a set-point blackout from 0.8 s (the actuator faults 10 ms later, the loop halts)
+    cfg = load_config(overrides={"operator.profile": "step"})
+    path = tmp_path / "fault.rrd"
+    tele = RunTelemetry(Sinks(rrd=path), interval=None)
+    with SimRig(cfg, faults=["flip:JOINT_STATE@0.3-0.5,every=4", "drop:JOINT_CMD@0.8-inf"]) as rig:
+        result = rig.run(cfg, 1.5, listeners=[tele.listener])
+    tele.finish(result)
+    rec = Recording(path)
+    assert result.stop_reason and "FAULT" in result.stop_reason
+    t, labels = rec.column(paths.e2e_path("JOINT_STATE"), "StateChange:state")
+    labels = [x[0] for x in labels]
+    assert labels[:3] == ["OK", "ERROR", "OK"], labels
+    assert t[1] == pytest.approx(0.3, abs=0.051) and t[2] == pytest.approx(0.5, abs=0.051)
+    # the CRC error count rises during the corruption, not only at the end
+    et, errors = rec.scalar_batches(paths.BUS_ERRORS)
+    crc = errors[:, paths.ERROR_SERIES.index("crc_errors")]
+    assert crc[et < 0.3].max() == 0 and crc[(et > 0.35) & (et < 0.5)].min() > 0
+    assert crc[(et > 0.5) & (et < 0.55)].max() == pytest.approx(50, abs=2)  # 200 frames, every 4th
+    _, states = rec.column(paths.state_path("actuator"), "StateChange:state")
+    assert [s[0] for s in states][-1].startswith("FAULT (SETPOINT_TIMEOUT")
+    values = rec.static_value(paths.state_path("actuator"), "StateConfiguration:values")
+    colors = rec.static_value(paths.state_path("actuator"), "StateConfiguration:colors")
+    fault = [c for v, c in zip(values, colors) if v.startswith("FAULT")]
+    assert fault and set(fault) == {STATE_COLORS["FAULT"]}
+    assert rec.static_value(paths.e2e_path("JOINT_STATE"), "StateConfiguration:values") == list(E2E_COLORS)
+    _, texts = rec.texts(paths.EVENTS)
+    _, levels = rec.texts(paths.EVENTS, "TextLog:level")
+    events = list(zip(texts, levels))
+    assert ("fault injected: actuator: flip:JOINT_STATE@0.3-0.5,every=4", "WARN") in events or \
+        any(x.startswith("fault injected:") and "flip:JOINT_STATE" in x for x in texts), texts
+    assert any(x.startswith("detected: loop: JOINT_STATE ERROR") for x in texts), texts
+    assert any(x.startswith("halt: actuator FAULT") and lv == "ERROR" for x, lv in events), events
+    assert texts[-1].startswith("run stopped after")
+
+
+def test_the_real_time_consumer_process_writes_the_same_recording(tmp_path):
+    from dyrac.telemetry.offload import Offload, OffloadTargets
+
+    cfg = load_config(None, {"operator.profile": "step"})
+    rrd = tmp_path / "rt.rrd"
+    trace = Trace()
+    with SimRig(cfg, faults=["drop:JOINT_CMD@0.4-inf"]) as rig:
+        rig.realtime = True  # the in-process bench paced by the wall clock, as bench_realtime runs it
+        off = Offload(OffloadTargets(rrd=str(rrd), name="dyrac run, a test"))
+        off.wait_ready()
+        result = rig.run(cfg, 0.6, trace=trace, listeners=[off])
+        st = off.finish()
+    assert st.error == "" and st.dropped_rows == st.dropped_blobs == 0 and st.blobs > 10
+    rec = Recording(rrd)
+    assert rec.name == "dyrac run, a test" and len(rec.blueprints) == 1
+    n = result.cycles
+    _, v = rec.scalars(paths.trace_path("tool_pos"))
+    assert np.array_equal(v, trace.as_dict()["tool_pos"])
+    assert rec.rows(paths.TIMING_LATENESS) == rec.rows(paths.TIMING_PERIOD) == rec.rows(paths.TIMING_OVERRUNS) == n
+    t, fps = rec.scalar_batches(paths.BUS_RX_FPS)
+    assert len(t) >= n // 50 - 1 and fps.shape[1] == len(rec.static_value(paths.BUS_RX_FPS, "SeriesLines:names"))
+    _, states = rec.column(paths.state_path("actuator"), "StateChange:state")
+    assert [s[0] for s in states][:3] == ["DISABLED", "READY", "ENABLED"]
+    assert [s[0] for s in states][-1].startswith("FAULT")
+    _, texts = rec.texts(paths.EVENTS)
+    assert texts[0].startswith("mode A") and "real-time clock" in texts[0]
+    late_t, late = rec.scalars(paths.TIMING_LATENESS)
+    assert np.allclose(late_t, np.arange(n) * 0.001) and np.all(late > -1e-3)
+    assert any(x.startswith("fault injected:") for x in texts)
+    assert any(x.startswith("halt: ") for x in texts) and texts[-1].startswith("run stopped after")
+    _, labels = rec.column(paths.e2e_path("JOINT_STATE"), "StateChange:state")
+    assert labels[0] == ["OK"]

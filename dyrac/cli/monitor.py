@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
         probe = BusMonitor(protocol, None)
         source = f"log {args.log}" if args.log else f"{cfg['bus']['interface']} {cfg['bus']['channel']}"
-        rec = open_recording(sinks, monitor_blueprint(probe.messages), app_id="dyrac-monitor",
+        rec = open_recording(sinks, monitor_blueprint(probe.views), app_id="dyrac-monitor",
                              name=recording_name("monitor", source))
     try:
         monitor = BusMonitor(protocol, rec, max_delta=cfg["bus"]["max_delta_counter"])

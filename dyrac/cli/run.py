@@ -70,17 +70,17 @@ def run(args: argparse.Namespace) -> int:
     rows = TraceSummary()
     result = None
     extra: dict = {}
+    name = recording_name("run", f"mode {cfg['impedance']['mode']}",
+                          f"{cfg['bus']['interface']} {cfg['bus']['channel']}", args.clock)
     with stop_on_signals() as stop:
         off = None
-        tele = None if offloaded else run_telemetry(args, realtime=realtime, name=recording_name(
-            "run", f"mode {cfg['impedance']['mode']}", f"{cfg['bus']['interface']} {cfg['bus']['channel']}",
-            args.clock))
+        tele = None if offloaded else run_telemetry(args, realtime=realtime, name=name)
         try:
             with BusRig(cfg, realtime=realtime, log=None if offloaded else log_spec(args),
                         faults=args.fault) as rig:
                 # the consumer process starts before the real-time settings: it must not inherit them
-                off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, args.log,
-                                    args.telemetry_interval) if offloaded else None
+                off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, log_spec(args),
+                                    args.telemetry_interval, name=name) if offloaded else None
                 for line in rig.verify_identity(require=args.require_identity):
                     print(f"dyrac run: warning: {line}", file=sys.stderr)
                 trace = open_trace(args.trace, background=realtime)

@@ -3,15 +3,14 @@
 A run (``dyrac sim``, ``dyrac run``)::
 
     +--------------------+-----------------------------+-------------------------------+
-    |                    | Position (rad): handle,     | tabs:                         |
-    |  task view         |   joint set, joint, tool    |  Bus health: E2E status per   |
-    |  (cursor, target,  | Velocity (rad/s)            |    message, frames/s received |
-    |   instruction and  | Torque (N m)                |    and sent, errors (count)   |
-    |   result lines)    | Stiffness | Damping         |  Node states (a timeline)     |
-    +--------------------+                             |  Loop timing (period,         |
-    |  events            |                             |    lateness, overruns; or the |
-    |                    |                             |    lockstep note and speed)   |
-    |                    |                             |  Missing inputs, Guide        |
+    |  task view         | Position (rad): handle,     | tabs:                         |
+    |  (cursor, target,  |   joint set, joint, tool    |  Loop timing (period,         |
+    |   instruction and  | Velocity (rad/s)            |    lateness, overruns; or the |
+    |   result lines)    | Torque (N m)                |    lockstep note and speed)   |
+    +--------------------+ Stiffness | Damping         |  Bus health: E2E status per   |
+    |  node states       |                             |    message, errors (count)    |
+    +--------------------+                             |  Frame rates: received, sent  |
+    |  events            |                             |  Missing inputs, Guide        |
     +--------------------+-----------------------------+-------------------------------+
 
 Every view is named for what it shows and in which unit; one plot holds one
@@ -47,6 +46,8 @@ IMPEDANCE_PLOTS = (
 )
 #: trace columns no plot shows: the cycle number is the timeline itself
 NOT_PLOTTED = ("t", "cycle")
+#: short titles of the other columns' plots (a tab's title must fit)
+SHORT_TITLES = {"missing": "Missing inputs per cycle (count)"}
 
 E2E_VIEW = "E2E status of each message received (worst frame per 50 ms)"
 RX_VIEW = "Frames received per second, per message"
@@ -65,8 +66,18 @@ def _series(name: str, columns: Iterable[str]) -> rrb.TimeSeriesView:
                               contents=[f"+ /{paths.trace_path(c)}" for c in columns])
 
 
-def _plot(name: str, *entity_paths: str) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(name=name, origin="/", contents=[f"+ /{p}" for p in entity_paths])
+def _plot(name: str, *entity_paths: str, legend: bool = True) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(name=name, origin="/", contents=[f"+ /{p}" for p in entity_paths],
+                              plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=legend))
+
+
+def events_view() -> rrb.TextLogView:
+    """The events: level and text (the entity is always ``events``)."""
+    from rerun.blueprint.encodings import TextLogColumn
+
+    return rrb.TextLogView(name="Events", origin=f"/{paths.EVENTS}", columns=rrb.TextLogColumns(
+        text_log_columns=[TextLogColumn("LogLevel"), TextLogColumn("Body"),
+                          TextLogColumn("EntityPath", visible=False)]))
 
 
 def task_view() -> rrb.Spatial2DView:
@@ -83,6 +94,9 @@ def other_plots(columns: tuple[str, ...] = COLUMNS) -> list[tuple[str, tuple[str
             by_unit.setdefault(COLUMN_INFO.get(c, ("1", c))[0], []).append(c)
     out = []
     for unit, cols in by_unit.items():
+        if len(cols) == 1 and cols[0] in SHORT_TITLES:
+            out.append((SHORT_TITLES[cols[0]], tuple(cols)))
+            continue
         what = COLUMN_INFO[cols[0]][1] if len(cols) == 1 and cols[0] in COLUMN_INFO else ", ".join(cols)
         out.append((f"{what[:1].upper()}{what[1:]} ({'count' if unit == '1' else unit})", tuple(cols)))
     return out
@@ -104,6 +118,8 @@ def run_guide(realtime: bool, columns: tuple[str, ...] = COLUMNS) -> str:
         "## Left and centre\n\n"
         "* **Task view**: the participant's screen: the tool as the cursor, the target ring "
         "(precision task) or box (dynamic task), the instruction and the result.\n"
+        f"* **{STATES_VIEW}**: each node's lifecycle state and fault bits as it reported them "
+        "(FAULT red, ENABLED green, READY amber, DISABLED grey), and the impedance mode.\n"
         "* **Events**: the mode, every node state change with its faults, injected faults and "
         "what detected them, limits applied, the halt and its reason, the end of the run.\n"
         "* **Position**, **Velocity**, **Torque**, **Stiffness**, **Damping**: the trace "
@@ -114,41 +130,41 @@ def run_guide(realtime: bool, columns: tuple[str, ...] = COLUMNS) -> str:
         "its frames in each 50 ms: OK; OK_SOME_LOST (counter jumped, frames lost); REPEATED, "
         "WRONG_SEQUENCE (refused counters); ERROR (CRC or length: corruption, wrong data id); "
         "NO_NEW_DATA (a cyclic message sent nothing).\n"
-        f"* **{RX_VIEW}**, **{TX_VIEW}**: per message, per 50 ms of bench time.\n"
         f"* **{ERRORS_VIEW}**: CRC errors, counter errors, lost frames, timeouts (missing cyclic "
         "inputs), error frames, unknown ids.\n\n"
-        "## Node states\n\n"
-        f"* **{STATES_VIEW}**: each node's lifecycle state and fault bits as it reported them "
-        "(FAULT red, ENABLED green, READY amber, DISABLED grey), and the impedance mode.\n\n"
+        "## Frame rates\n\n"
+        f"* **{RX_VIEW}**, **{TX_VIEW}**: per message, per 50 ms of bench time.\n\n"
         "## Loop timing\n\n" + timing + "\n## Other tabs\n\n" + others)
 
 
 def run_blueprint(columns: tuple[str, ...] = COLUMNS, realtime: bool = False) -> rrb.Blueprint:
     """The layout of a run; the right column opens on loop timing in real time, else bus health."""
-    left = rrb.Vertical(task_view(), rrb.TextLogView(name="Events", origin=f"/{paths.EVENTS}"),
-                        row_shares=[3, 2])
+    left = rrb.Vertical(task_view(), rrb.StateTimelineView(name=STATES_VIEW, origin=f"/{paths.STATE}"),
+                        events_view(), row_shares=[5, 2, 3])
     centre = rrb.Vertical(*(_series(n, c) for n, c in KEY_PLOTS),
                           rrb.Horizontal(*(_series(n, c) for n, c in IMPEDANCE_PLOTS)),
                           row_shares=[1, 1, 1, 1])
     if realtime:
-        timing = rrb.Vertical(_plot(PERIOD_VIEW, paths.TIMING_PERIOD), _plot(LATENESS_VIEW, paths.TIMING_LATENESS),
-                              _plot(OVERRUNS_VIEW, paths.TIMING_OVERRUNS), name="Loop timing")
+        timing = rrb.Vertical(_plot(PERIOD_VIEW, paths.TIMING_PERIOD, legend=False),
+                              _plot(LATENESS_VIEW, paths.TIMING_LATENESS, legend=False),
+                              _plot(OVERRUNS_VIEW, paths.TIMING_OVERRUNS, legend=False), name="Loop timing")
     else:
         timing = rrb.Vertical(rrb.TextDocumentView(name=CLOCK_VIEW, origin=f"/{paths.TIMING_CLOCK}"),
-                              _plot(SPEED_VIEW, paths.TIMING_SPEED), row_shares=[1, 3], name="Loop timing")
+                              _plot(SPEED_VIEW, paths.TIMING_SPEED, legend=False), row_shares=[1, 3],
+                              name="Loop timing")
     bus = rrb.Vertical(rrb.StateTimelineView(name=E2E_VIEW, origin=f"/{paths.E2E}"),
-                       _plot(RX_VIEW, paths.BUS_RX_FPS), _plot(TX_VIEW, paths.BUS_TX_FPS),
-                       _plot(ERRORS_VIEW, paths.BUS_ERRORS), row_shares=[3, 2, 2, 2], name="Bus health")
-    tabs = [timing, bus, rrb.StateTimelineView(name=STATES_VIEW, origin=f"/{paths.STATE}")]
+                       _plot(ERRORS_VIEW, paths.BUS_ERRORS), row_shares=[3, 2], name="Bus health")
+    rates = rrb.Vertical(_plot(RX_VIEW, paths.BUS_RX_FPS), _plot(TX_VIEW, paths.BUS_TX_FPS), name="Frame rates")
+    tabs = [timing, bus, rates]
     tabs += [_series(title, cols) for title, cols in other_plots(columns)]
     tabs.append(rrb.TextDocumentView(name="Guide", origin=f"/{paths.GUIDE}"))
     right = rrb.Tabs(*tabs, name="Loop and bus", active_tab=0 if realtime else 1)  # by index
     return rrb.Blueprint(rrb.Horizontal(left, centre, right, column_shares=[2, 3, 3]), *_panels())
 
 
-def _panels() -> tuple:
-    # room for the views: the time panel stays (scrubbing), the side panels fold away
-    return (rrb.TimePanel(state="expanded"), rrb.BlueprintPanel(state="collapsed"),
+def _panels(timeline: str | None = None) -> tuple:
+    # room for the views: the time panel keeps its bar (scrubbing), the side panels fold away
+    return (rrb.TimePanel(state="collapsed", timeline=timeline), rrb.BlueprintPanel(state="collapsed"),
             rrb.SelectionPanel(state="collapsed"))
 
 
@@ -194,12 +210,14 @@ def monitor_blueprint(views: Iterable[MessageView]) -> rrb.Blueprint:
     labels = rrb.StateTimelineView(name=MONITOR_LABELS_VIEW, origin="/",
                                    contents=[f"+ /{p}" for p in label_paths(views)])
     health = rrb.Tabs(
-        rrb.Vertical(rrb.StateTimelineView(name=MONITOR_E2E_VIEW, origin=f"/{paths.E2E}"),
-                     _plot(RX_VIEW, paths.BUS_RX_FPS), _plot(ERRORS_VIEW, paths.BUS_ERRORS),
-                     row_shares=[3, 2, 2], name="Bus health"),
+        rrb.StateTimelineView(name=MONITOR_E2E_VIEW, origin=f"/{paths.E2E}"),
+        rrb.Vertical(_plot(RX_VIEW, paths.BUS_RX_FPS), _plot(ERRORS_VIEW, paths.BUS_ERRORS),
+                     name="Rates and errors"),
         rrb.Vertical(rrb.StateTimelineView(name="Node states", origin=f"/{paths.STATE}"),
-                     rrb.TextLogView(name="Events", origin=f"/{paths.EVENTS}"), name="Nodes"),
+                     events_view(), name="Nodes"),
         rrb.TextDocumentView(name="Guide", origin=f"/{paths.GUIDE}"),
         name="Health", active_tab=0)
     left = rrb.Vertical(rrb.Grid(*plots), labels, row_shares=[3, 1])
-    return rrb.Blueprint(rrb.Horizontal(left, health, column_shares=[3, 2]), *_panels())
+    # on capture time: every frame has it (bench time only from the first SYNC on; identities come before)
+    return rrb.Blueprint(rrb.Horizontal(left, health, column_shares=[3, 2]),
+                         *_panels(timeline=paths.CAPTURE_TIMELINE))

@@ -35,6 +35,7 @@ WINDOW = 0.05  #: s of bench time per health sample
 SEVERITY = (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE,
             E2EStatus.ERROR)
 NO_NEW_DATA = E2EStatus.NO_NEW_DATA.name
+_NND = int(E2EStatus.NO_NEW_DATA)
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,9 @@ def health_series(previous: HealthSample | None, samples: Sequence[HealthSample]
             prev = s
             continue
         out.cycles.append(s.cycle)
-        out.rx_fps.append([(sum(a) - sum(b)) / span for a, b in zip(s.rx, prev.rx)])
+        # frames received: every status but NO_NEW_DATA, which a receiver's owner counts for a
+        # frame that did not come
+        out.rx_fps.append([(sum(a) - a[_NND] - sum(b) + b[_NND]) / span for a, b in zip(s.rx, prev.rx)])
         out.tx_fps.append([(a - b) / span for a, b in zip(s.tx, prev.tx)])
         out.e2e.append([window_status(b, a, c, span) for a, b, c in zip(s.rx, prev.rx, layout.rx_cycle_s)])
         crc = sum(c[E2EStatus.ERROR] for c in s.rx)

@@ -327,6 +327,14 @@ class BusMonitor:
         rows = [(i, text) for i, text in rows if sel[i]]
         if not rows:
             return
+        if entity.endswith("/State"):  # a node's status: in its state's colour, as on the state lanes
+            seen = self._states_seen.setdefault(entity, [])
+            new = [text for _, text in rows if text not in seen]
+            if new:
+                seen.extend(dict.fromkeys(new))
+                self.rec.log(entity, rr.StateConfiguration(
+                    values=list(seen), colors=np.array([state_color(x) for x in seen], dtype=np.uint32)),
+                    static=True)
         idx = np.array([i for i, _ in rows])
         self.rec.send_columns(entity, indexes=self._index(cap[idx], bench[idx] if has_bench else None),
                               columns=rr.StateChange.columns(state=[text for _, text in rows]))

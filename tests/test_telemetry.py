@@ -307,3 +307,18 @@ def test_the_real_time_consumer_process_writes_the_same_recording(tmp_path):
     assert any(x.startswith("halt: ") for x in texts) and texts[-1].startswith("run stopped after")
     _, labels = rec.column(paths.e2e_path("JOINT_STATE"), "StateChange:state")
     assert labels[0] == ["OK"]
+
+
+def test_frames_per_second_count_frames_not_missing_inputs(tmp_path):
+    # a corrupted state frame is still a frame received; the loop's NO_NEW_DATA count is not
+    cfg = load_config(overrides={"operator.profile": "hold"})
+    path = tmp_path / "flip.rrd"
+    tele = RunTelemetry(Sinks(rrd=path), interval=None)
+    with SimRig(cfg, faults=["flip:JOINT_STATE@0.1-0.3,every=4"]) as rig:
+        result = rig.run(cfg, 0.4, listeners=[tele.listener])
+    tele.finish(result)
+    rec = Recording(path)
+    names = rec.static_value(paths.BUS_RX_FPS, "SeriesLines:names")
+    t, fps = rec.scalar_batches(paths.BUS_RX_FPS)
+    joint = fps[:, names.index("JOINT_STATE")]
+    assert np.allclose(joint, 1000.0), joint

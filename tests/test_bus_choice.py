@@ -53,6 +53,7 @@ COMMANDS = {
     "run": lambda tmp: ["run", "--duration", "0.1"],
     "sim-ecu": lambda tmp: ["sim-ecu", "--duration", "0.1"],
     "monitor": lambda tmp: ["monitor", "--duration", "0.1"],
+    "top": lambda tmp: ["top", "--duration", "0.1"],
     "replay": lambda tmp: ["replay", _replay_log(tmp)],
     "check": lambda tmp: ["check"],
     "conformance": lambda tmp: ["conformance", "--node", "actuator"],

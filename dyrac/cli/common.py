@@ -39,6 +39,17 @@ def need(module: str, what: str) -> None:
                          f"pip install 'dyrac-bench[{extra}]'") from None
 
 
+def need_module(module: str, what: str):  # -> the module
+    """Import a dependency of one command; one line (exit 2) naming the package when it is missing."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise UsageError(f"{what} needs the {module} package, which is not installed: "
+                         f"pip install {module}") from None
+
+
 def need_rerun_if_asked(args: argparse.Namespace) -> None:
     from dyrac.telemetry.sinks import rerun_off
 

@@ -30,11 +30,13 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("busload", "busload", "worst-case bus load computed from the DBC"),
     ("replay", "replay", "replay a frame log onto a CAN bus"),
     ("monitor", "monitor", "decode every frame of a bus or a log into Rerun (passive)"),
+    ("top", "top", "the bus decoded live in the terminal: rates, E2E, node states"),
     ("sysid", "sysid", "identify the perceived impedance per mode (Bode plot)"),
     ("experiment", "experiment", "run the paper's study (simulated participants, or --bench with a person)"),
     ("sweep", "sweep", "sweep impedance laws and the stiffness motor's bandwidth over the synthetic "
      "participants and both tasks"),
     ("analyze", "analyze", "the paper's analysis of a study (tables, hypotheses, plots)"),
+    ("completion", "completion", "print the shell completion script of dyrac (bash, zsh, tcsh)"),
 )
 
 #: errors that are the user's input or the bench's state: one line, exit 2 (module, class);

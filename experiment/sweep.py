@@ -441,6 +441,22 @@ def write_points(path: Path, table: list[dict[str, Any]]) -> None:
 
 def plot_pareto(path: Path, table: list[dict[str, Any]], title: str) -> None:
     """Two panels: travel time vs output velocity, ITAE vs gain; the front and the markers."""
+    import matplotlib.pyplot as plt
+
+    fig = pareto_figure(table, title)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def pareto_figure(table: list[dict[str, Any]], title: str) -> Any:
+    """The figure of :func:`plot_pareto` (a matplotlib ``Figure``), every label inside it.
+
+    The points sit inside margins of their axes, and each marker's label is put on
+    the side of its point that faces the axes' middle, so a marker at an extreme
+    (H and L are) keeps its label on the figure.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -462,21 +478,24 @@ def plot_pareto(path: Path, table: list[dict[str, Any]], title: str) -> None:
                        key=lambda r: r["travel_time_ms"])
         if xk == "travel_time_ms" and front:
             ax.plot([r[xk] for r in front], [r[yk] for r in front], "k--", lw=1, label="Pareto front")
-        for r in table:
-            if r["marker"] and r[xk] is not None and r[yk] is not None:
-                ax.scatter([r[xk]], [r[yk]], s=140, facecolors="none", edgecolors="red", linewidths=1.5)
-                ax.annotate({"paper": "paper's A"}.get(r["marker"], r["marker"]), (r[xk], r[yk]),
-                            textcoords="offset points", xytext=(6, 6), color="red")
+        marked = [r for r in table if r["marker"] and r[xk] is not None and r[yk] is not None]
+        for r in marked:
+            ax.scatter([r[xk]], [r[yk]], s=140, facecolors="none", edgecolors="red", linewidths=1.5)
+        ax.margins(x=0.08, y=0.1)
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="lower right", fontsize=8)
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        for r in marked:  # the label on the side facing the middle of the axes
+            right = r[xk] > 0.5 * (x0 + x1)
+            top = r[yk] > 0.5 * (y0 + y1)
+            ax.annotate({"paper": "paper's A"}.get(r["marker"], r["marker"]), (r[xk], r[yk]),
+                        textcoords="offset points", xytext=(-8 if right else 8, -8 if top else 8),
+                        ha="right" if right else "left", va="top" if top else "bottom", color="red")
+    axes[0].legend(loc="best", fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    return fig
 
 
 # -- the sweep --------------------------------------------------------------------------------

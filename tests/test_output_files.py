@@ -91,3 +91,41 @@ def test_the_atomic_writers_give_the_plain_mode(tmp_path):
     for p in (tmp_path / "a.png", tmp_path / "f" / "t.md", tmp_path / "j.xml"):
         assert stat.S_IMODE(p.stat().st_mode) == want, p
     assert sorted(x.name for x in tmp_path.iterdir()) == ["a.png", "f", "j.xml"]
+
+
+def _clipped(fig) -> list[str]:
+    """What of ``fig`` a reader would find cut: the drawing past the figure's edge (matplotlib's
+    own tight box: only what is drawn counts), a point's label past its axes' frame."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    tight, page = fig.get_tightbbox(renderer), fig.bbox_inches
+    out = []
+    if tight.x0 < page.x0 - 0.01 or tight.y0 < page.y0 - 0.01 or tight.x1 > page.x1 + 0.01 \
+            or tight.y1 > page.y1 + 0.01:
+        out.append(f"the drawing {tight} goes past the figure {page}")
+    for ax in fig.axes:  # a point's label inside its axes, clear of the frame and the next panel
+        box = ax.bbox
+        for t in ax.texts:
+            e = t.get_window_extent(renderer)
+            gap = 2  # px of clearance from the frame: a label touching it reads as cut
+            if e.x0 < box.x0 + gap or e.x1 > box.x1 - gap or e.y0 < box.y0 + gap or e.y1 > box.y1 - gap:
+                out.append(t.get_text())
+    return out
+
+
+def test_pareto_plot_keeps_every_label_inside_the_figure():
+    pytest.importorskip("matplotlib")
+    from dyrac.experiment.sweep import pareto_figure
+
+    def row(law, marker, tt, ov, itae, gain, pareto=False):
+        return {"law": law, "marker": marker, "travel_time_ms": tt, "output_velocity": ov,
+                "itae_mrad_s2": itae, "gain": gain, "pareto": pareto}
+
+    # the markers at the extremes of both panels (as H, L and the paper's A are in the first sweep)
+    table = [row("fixed", "H", 305, 12.6, 2.85, 0.95, True), row("fixed", "L", 473, 13.0, 4.77, 1.03, True),
+             row("exponential", "paper", 307, 10.4, 2.85, 0.74), row("peak_hold", "", 309, 11.7, 2.9, 0.9)]
+    fig = pareto_figure(table, "a title")
+    assert _clipped(fig) == []
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)

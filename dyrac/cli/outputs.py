@@ -95,7 +95,8 @@ def check_run_outputs(args: argparse.Namespace, cfg: dict) -> None:
 
     trace = getattr(args, "trace", None)
     check_outputs([Output("--trace", trace, "trace"),
-                   Output("--trace (its schema)", schema_path(trace) if trace else None, "schema"),
+                   Output("--trace (its schema)", schema_path(trace) if trace and Path(trace).name else None,
+                          "schema"),
                    Output("--log", getattr(args, "log", None), "log"),
                    Output("--rrd", getattr(args, "rrd", None), "rrd")],
                   [("configuration", getattr(args, "config", None)),

@@ -46,8 +46,8 @@ def test_trace_units_sit_beside_it_and_pandas_reads_both(tmp_path):
     assert frame["tool_pos"].iloc[-1] == pytest.approx(0.3, abs=0.02)  # values, not text
 
 
-def test_schema_matches_the_readme_table():
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
+def test_schema_matches_the_documented_table():
+    readme = (Path(__file__).parents[1] / "docs" / "cli" / "outputs.md").read_text()
     for f in table_schema()["fields"]:
         unit = "-" if f["unit"] == "1" else f["unit"]
         assert f"| `{f['name']}` | {unit} |" in readme, f["name"]

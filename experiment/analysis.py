@@ -39,11 +39,27 @@ on the bench. The paper's "Statistical Evaluation", step by step:
    confidence interval a percentile bootstrap over participants
    (:func:`scipy.stats.bootstrap`, 10 000 resamples, seeded: the same data
    give the same interval), the paper's method.
-5. **Verdicts** at alpha = 0.05. B1, B2, H1.2, H1.3, H2.2, H2.3 (a
-   difference is expected) are supported when p < 0.05 and the median
-   difference points the expected way (B1: Low - High shows High better;
-   the others: the first setting better); H1.1,
-   H1.4, H2.1, H2.4 (no difference expected) are supported when p >= 0.05.
+5. **Verdicts** at alpha = 0.05, under two rules side by side.
+   *The paper's rule* (:data:`PAPER_RULE`), exactly as its "Statistical
+   Evaluation" states it: "H1.1 and H1.4 (no significant difference in
+   performance between adaptive setting and reference setting results) are
+   supported if the null-hypothesis of Wilcoxon's signed-rank test could not
+   be rejected at the 5 %-level. H1.2 and H1.3 (significantly better
+   performance of adaptive setting results than counter-reference setting
+   results) are supported if the null-hypothesis of Wilcoxon's signed-rank
+   test could be rejected at a level better than 5 %." (lines 962-963; H2.1
+   to H2.4 are the same tests on the task switch, line 964). The rule looks
+   at p only, not at the sign of the difference. B1 and B2 have no rule of
+   their own; the paper's results read a significant Low - High difference as
+   "supporting hypothesis B1" and none as "contradicting" it (lines 1761,
+   1767), so the same direction-blind rule: supported when p < 0.05.
+   *The directional rule* adds the sign to the hypotheses that expect a
+   difference (B1, B2, H1.2, H1.3, H2.2, H2.3): supported when p < 0.05 and
+   the median difference points the expected way (B1: Low - High shows High
+   better; the others: the first setting better). The two differ only where
+   a difference is significant and of the unexpected sign. The paper's own
+   verdicts follow its rule; a simulated effect of the sign opposite to the
+   paper's is listed by :func:`agreement` whatever the verdicts.
 """
 
 from __future__ import annotations
@@ -216,7 +232,8 @@ class PairResult:
     median_diff: float
     ci: tuple[float, float]
     p: float
-    verdict: str  #: supported, contradicted, n/a
+    verdict: str  #: under the paper's rule (direction-blind): supported, contradicted, n/a
+    directional: str = "n/a"  #: under the directional rule
 
     @property
     def significant(self) -> bool:
@@ -257,11 +274,14 @@ class Analysis:
                 return r
         raise KeyError((measure, statistic, first, second))
 
-    def verdicts(self) -> dict[str, dict[str, str]]:
-        """hypothesis -> {measure/statistic: verdict}."""
+    def verdicts(self, rule: str = "paper") -> dict[str, dict[str, str]]:
+        """hypothesis -> {measure/statistic: verdict} under the paper's rule or the directional one."""
+        if rule not in ("paper", "directional"):
+            raise ValueError(f"rule must be 'paper' or 'directional', got {rule!r}")
         out: dict[str, dict[str, str]] = {}
         for r in self.pairs:
-            out.setdefault(r.hypothesis, {})[f"{r.measure}/{r.statistic}"] = r.verdict
+            out.setdefault(r.hypothesis, {})[f"{r.measure}/{r.statistic}"] = (
+                r.verdict if rule == "paper" else r.directional)
         return out
 
 
@@ -315,7 +335,26 @@ def wilcoxon_p(d: np.ndarray) -> float:
         return float(stats.wilcoxon(d, alternative="two-sided", method="exact").pvalue)
 
 
-def _verdict(hyp: str, p: float, diff: float, lower_is_better: bool) -> str:
+#: the paper's verdict rule, as its text states it (lines 962-963)
+PAPER_RULE = ("H1.1 and H1.4 (no significant difference in performance between adaptive setting "
+              "and reference setting results) are supported if the null-hypothesis of Wilcoxon's "
+              "signed-rank test could not be rejected at the 5 %-level. H1.2 and H1.3 "
+              "(significantly better performance of adaptive setting results than "
+              "counter-reference setting results) are supported if the null-hypothesis of "
+              "Wilcoxon's signed-rank test could be rejected at a level better than 5 %.")
+
+
+def _verdict(hyp: str, p: float) -> str:
+    """The paper's rule: p alone decides (a difference expected: p < alpha; none: p >= alpha)."""
+    if p != p:
+        return "n/a"
+    if hyp in EXPECT_DIFFERENCE:
+        return "supported" if p < ALPHA else "contradicted"
+    return "supported" if p >= ALPHA else "contradicted"
+
+
+def _verdict_directional(hyp: str, p: float, diff: float, lower_is_better: bool) -> str:
+    """The directional rule: an expected difference must also have the expected sign."""
     if p != p:
         return "n/a"
     if hyp in EXPECT_DIFFERENCE:
@@ -383,7 +422,8 @@ def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0)
                 diff = float(np.median(d))
                 ci = bootstrap_median_ci(d, rng)
                 pairs.append(PairResult(m.name, stat, first, second, hyp, len(d), diff, ci, p_val,
-                                        _verdict(hyp, p_val, diff, m.lower_is_better)))
+                                        _verdict(hyp, p_val),
+                                        _verdict_directional(hyp, p_val, diff, m.lower_is_better)))
     return Analysis(participants, cells, pairs, counts, {"unsettled": unsettled, "seed": seed},
                     summaries)
 
@@ -407,6 +447,120 @@ def _fmt_v(v: float) -> str:
     return f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}"
 
 
+@dataclass(frozen=True)
+class Agreement:
+    """How the verdicts and signs of an analysis compare with the paper's own."""
+
+    #: (rule, "median" | "best" | "all") -> (verdicts equal to the paper's, tests compared)
+    counts: dict[tuple[str, str], tuple[int, int]]
+    #: every test whose median difference has the sign opposite to the paper's (a zero on
+    #: either side is not a sign)
+    opposite: list[PairResult]
+    #: every test whose verdict differs from the paper's under the paper's rule
+    differ: list[PairResult]
+
+    def count(self, rule: str = "paper", which: str = "median") -> tuple[int, int]:
+        return self.counts[(rule, which)]
+
+
+def paper_directional(r: PairResult) -> str | None:
+    """The paper's own result under the directional rule (its difference's sign and its p)."""
+    pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+    if pp is None:
+        return None
+    return _verdict_directional(r.hypothesis, float(pp["p"]), float(pp["median_diff"]),
+                                _measure(r.measure).lower_is_better)
+
+
+def opposite_sign(r: PairResult) -> bool | None:
+    """Whether the median difference's sign is opposite to the paper's (None: no paper value)."""
+    pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+    if pp is None or r.median_diff != r.median_diff:
+        return None
+    return r.median_diff * float(pp["median_diff"]) < 0
+
+
+def agreement(a: Analysis) -> Agreement:
+    """Count the verdicts equal to the paper's, under its rule and under the directional rule
+    (the paper's own differences judged by the same rule), on the medians, on the 10th/90th
+    percentiles and on all tests; list the effects of the opposite sign."""
+    tally: dict[tuple[str, str], list[int]] = {}
+    opposite, differ = [], []
+    for r in a.pairs:
+        pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+        if pp is None or r.verdict == "n/a":
+            continue
+        which = "median" if r.statistic == "median" else "best"
+        for rule, mine, theirs in (("paper", r.verdict, pp["verdict"]),
+                                   ("directional", r.directional, paper_directional(r))):
+            for w in (which, "all"):
+                t = tally.setdefault((rule, w), [0, 0])
+                t[0] += mine == theirs
+                t[1] += 1
+        if r.verdict != pp["verdict"]:
+            differ.append(r)
+        if opposite_sign(r):
+            opposite.append(r)
+    counts = {k: (v[0], v[1]) for k, v in tally.items()}
+    for rule in ("paper", "directional"):
+        for w in ("median", "best", "all"):
+            counts.setdefault((rule, w), (0, 0))
+    return Agreement(counts, opposite, differ)
+
+
+def _signed(v: float) -> str:
+    return "n/a" if v != v else (("+" if v > 0 else "") + _fmt_v(v))
+
+
+def agreement_lines(a: Analysis) -> list[str]:
+    """The agreement in words: the counts under both rules and every effect of the opposite sign."""
+    g = agreement(a)
+    out = []
+    for rule, name in (("paper", "the paper's rule (p only)"), ("directional", "the directional rule")):
+        (mm, mn), (bm, bn), (am, an) = (g.count(rule, w) for w in ("median", "best", "all"))
+        out.append(f"verdicts as the paper's under {name}: {mm} of {mn} on the medians, "
+                   f"{bm} of {bn} on the 10th/90th percentiles, {am} of {an} in all")
+    if g.opposite:
+        out.append(f"effects of the sign opposite to the paper's ({len(g.opposite)}):")
+        for r in g.opposite:
+            m = _measure(r.measure)
+            pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+            unit = "" if m.unit == "-" else f" {m.unit}"
+            out.append(f"  {r.hypothesis:5s} {r.measure}/{r.statistic} {r.first} - {r.second}: "
+                       f"{_signed(r.median_diff * m.scale)} {_fmt_ci(r.ci, m.scale)}{unit}, "
+                       f"p {_fmt_p(r.p)}; paper {_signed(float(pp['median_diff']))} "
+                       f"[{pp['ci'][0]:g}, {pp['ci'][1]:g}], p {_fmt_paper_p(pp)}")
+    else:
+        out.append("effects of the sign opposite to the paper's: none")
+    return out
+
+
+def pair_line(r: PairResult) -> str:
+    """One test on a line: the difference, its CI and p, both verdicts, the paper's beside."""
+    m = _measure(r.measure)
+    head = f"{r.hypothesis:5s} {r.measure:19s} {r.first:>9s} - {r.second:<4s}"
+    if r.p != r.p:
+        return f"{head} n/a"
+    unit = "" if m.unit == "-" else f" {m.unit}"
+    mine = (f"{_signed(r.median_diff * m.scale):>7s} {_fmt_ci(r.ci, m.scale) + unit:25s} "
+            f"{_fmt_p(r.p):8s} {r.verdict:13s}{r.directional:13s}")
+    pp = _paper().pair(r.measure, r.statistic, r.first, r.second)
+    if pp is None:
+        return f"{head} {mine}"
+    mark = "  opposite sign" if opposite_sign(r) else ""
+    return (f"{head} {mine}| {_signed(float(pp['median_diff']))} "
+            f"[{pp['ci'][0]:g}, {pp['ci'][1]:g}] {_fmt_paper_p(pp)} {pp['verdict']}{mark}")
+
+
+#: the column heads of :func:`pair_line`
+PAIR_HEAD = (f"{'hyp':5s} {'measure':19s} {'pair':>16s} {'diff.':>7s} {'[95 % CI]':25s} "
+             f"{'p':8s} {'paper rule':13s}{'directional':13s}| the paper's diff., CI, p, verdict")
+
+
+def _fmt_paper_p(pp: dict[str, Any]) -> str:
+    return "< 0.001" if pp["p_below"] else format(float(pp["p"]), "g")
+
+
 def pair_rows(a: Analysis) -> list[dict[str, Any]]:
     out = []
     for r in a.pairs:
@@ -415,7 +569,9 @@ def pair_rows(a: Analysis) -> list[dict[str, Any]]:
                     "hypothesis": r.hypothesis, "n": r.n, "unit": m.unit,
                     "median_diff": r.median_diff * m.scale, "ci_low": r.ci[0] * m.scale,
                     "ci_high": r.ci[1] * m.scale, "p": r.p, "verdict": r.verdict,
-                    **_paper_pair(r)})
+                    "verdict_directional": r.directional, **_paper_pair(r),
+                    "paper_verdict_directional": paper_directional(r),
+                    "opposite_sign": opposite_sign(r)})
     return out
 
 
@@ -473,10 +629,18 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
              f"(two-sided, exact) on per-participant statistics; median of paired differences with "
              f"a 95 % percentile-bootstrap CI; alpha = {ALPHA:g}. Beside every figure: the paper's "
              f"(from its figure data and tables, experiment/paper_results.toml).", ""]
+    lines += ["## Verdict rules", "",
+              f"The paper's rule (its lines 962-963): \"{PAPER_RULE}\" It looks at p only; B1 and "
+              "B2 are read the same way (a significant Low - High difference supports them). The "
+              "directional rule also asks a difference that is expected to be of the expected sign. "
+              "Each cell: the verdict under the paper's rule, the directional rule's in brackets "
+              "where it differs, and the paper's own.", ""]
+    lines += [f"  - {t.strip()}" if t.startswith("  ") else f"- {t}" for t in agreement_lines(a)] + [""]
     lines += ["## Hypotheses", "", "| Hypothesis | | " +
               " | ".join(f"{_measure(m).label} {s}" for m, s in _stat_columns()) + " |",
               "|---|---|" + "---|" * len(_stat_columns())]
     v = a.verdicts()
+    vd = a.verdicts("directional")
     for h, text in HYPOTHESES.items():
         cols = []
         for m, s in _stat_columns():
@@ -485,6 +649,9 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
             for first, second, hp, hd in PAIRS:
                 if h == (hp if _measure(m).task == "precision" else hd):
                     pp = paper.pair(m, s, first, second)
+            dmine = vd.get(h, {}).get(f"{m}/{s}", "")
+            if dmine != mine:
+                mine = f"{mine} [directional: {dmine}]"
             cols.append(f"{mine} (paper: {pp['verdict']})" if pp and mine else mine)
         lines.append(f"| {h} | {text} | " + " | ".join(cols) + " |")
     lines.append("")
@@ -517,9 +684,12 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
             lines += [f"## {m.label}: per-participant {what}", "",
                       f"Median difference ({m.unit}) and 95 % CI; a {better} difference means "
                       f"the first setting performed better. The paper's own in the last columns.", "",
+                      f"Hyp.: the verdict under the paper's rule; directional: under the "
+                      f"directional rule; sign: whether the difference has the paper's sign.", "",
                       f"| Impedance setting pair | Median diff. ({m.unit}) | 95 % CI ({m.unit}) "
-                      "| p | n | Hyp. | paper diff. | paper CI | paper p | paper verdict |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+                      "| p | n | Hyp. | directional | paper diff. | paper CI | paper p | paper verdict "
+                      "| sign |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
             src = ""
             for r in a.pairs:
                 if r.measure != m.name or r.statistic != stat:
@@ -528,13 +698,15 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
                 mark = {"supported": "supported", "contradicted": "contradicted"}.get(r.verdict, "n/a")
                 pp = paper.pair(m.name, stat, r.first, r.second)
                 if pp:
+                    opp = opposite_sign(r)
                     pcols = (f"{pp['median_diff']:g} | [{pp['ci'][0]:g}, {pp['ci'][1]:g}] | "
-                             f"{'< 0.001' if pp['p_below'] else format(pp['p'], 'g')} | {pp['verdict']}")
+                             f"{_fmt_paper_p(pp)} | {pp['verdict']} | "
+                             f"{'opposite' if opp else ('n/a' if opp is None else 'same')}")
                     src = pp["source"].split(",")[0]
                 else:
-                    pcols = " | | | "
+                    pcols = " | | | | "
                 lines.append(f"| {r.first} - {r.second} | {_fmt_v(r.median_diff * m.scale)} | {ci} | "
-                             f"{_fmt_p(r.p)} | {r.n} | {r.hypothesis} {mark} | {pcols} |")
+                             f"{_fmt_p(r.p)} | {r.n} | {r.hypothesis} {mark} | {r.directional} | {pcols} |")
             lines += ["", f"Paper: {src}." if src else "", ""]
     lines += ["## Per-participant statistics", "",
               "Medians per setting (participant rows); units as in the tables above.", ""]

@@ -119,11 +119,68 @@ def test_expected_outcome_gives_the_expected_verdicts():
     assert len(a.pairs) == len(PAIRS) * 8
 
 
-def test_direction_matters_for_b1():
-    # L better than H in precision: significant, but the wrong way round for B1
+def test_the_papers_rule_is_blind_to_direction_and_the_directional_rule_is_not():
+    # L better than H in precision: significant, but the wrong way round for B1; the paper's
+    # rule (p only, its lines 962-963) supports B1, the directional rule does not
     rows = make_rows(tt={"High": 0.5, "Low": 0.3, "Adaptive": 0.3, "Adaptive*": 0.3})
-    r = analyze(rows).pair("travel_time", "median", "Low", "High")
-    assert r.p < 0.05 and r.median_diff < 0 and r.verdict == "contradicted"
+    a = analyze(rows)
+    r = a.pair("travel_time", "median", "Low", "High")
+    assert r.p < 0.05 and r.median_diff < 0
+    assert r.verdict == "supported" and r.directional == "contradicted"
+    assert a.verdicts()["B1"]["travel_time/median"] == "supported"
+    assert a.verdicts("directional")["B1"]["travel_time/median"] == "contradicted"
+    # where a difference is expected to be absent, both rules read p alike
+    h11 = a.pair("travel_time", "median", "Adaptive", "High")
+    assert h11.verdict == h11.directional
+
+
+def test_agreement_counts_the_papers_verdicts_and_lists_every_opposite_sign():
+    from dyrac.experiment.analysis import agreement, agreement_lines, opposite_sign
+
+    # A slower than H in dynamics, significantly: the paper has A - H > 0, p = 0.34
+    rows = make_rows(vel={"High": 12.0, "Low": 15.0, "Adaptive": 10.0, "Adaptive*": 12.0})
+    a = analyze(rows)
+    g = agreement(a)
+    h13 = a.pair("max_output_velocity", "median", "Adaptive", "High")
+    assert h13.median_diff < 0 and h13.p < 0.05 and any(r is h13 for r in g.opposite)
+    # significant and of the wrong sign: the paper's rule supports H1.3, the directional does not
+    assert (h13.verdict, h13.directional) == ("supported", "contradicted")
+    total = g.count("paper", "all")
+    assert total[1] == 40 and g.count("paper", "median")[1] == 20
+    assert total[0] == sum(1 for r in a.pairs
+                           if r.verdict == _paper_verdict(r)), "the count is of equal verdicts"
+    assert {id(r) for r in g.opposite} == {id(r) for r in a.pairs if opposite_sign(r)}
+    assert all(r.median_diff * _paper_diff(r) < 0 for r in g.opposite)
+    text = "\n".join(agreement_lines(a))
+    assert f"{total[0]} of 40 in all" in text
+    for r in g.opposite:
+        assert f"{r.measure}/{r.statistic} {r.first} - {r.second}" in text
+
+
+def _paper_verdict(r):
+    from dyrac.experiment.paper import PAPER
+
+    return PAPER.pair(r.measure, r.statistic, r.first, r.second)["verdict"]
+
+
+def _paper_diff(r):
+    from dyrac.experiment.paper import PAPER
+
+    return PAPER.pair(r.measure, r.statistic, r.first, r.second)["median_diff"]
+
+
+def test_the_papers_own_verdicts_follow_its_rule():
+    # the shipped paper verdicts are what the rule gives on the paper's own p-values
+    from dyrac.experiment.analysis import EXPECT_DIFFERENCE, _verdict
+    from dyrac.experiment.paper import PAPER
+
+    n = 0
+    for m, stats_ in PAPER.raw["pairs"].items():
+        for stat, pairs in stats_.items():
+            for name, pp in pairs.items():
+                assert _verdict(pp["hypothesis"], float(pp["p"])) == pp["verdict"], (m, stat, name)
+                n += 1
+    assert n == 40 and len(EXPECT_DIFFERENCE) == 6
 
 
 def test_bootstrap_ci_is_seeded():

@@ -34,7 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dyrac.experiment.analysis import analyze, pair_rows, write_report
+    from dyrac.experiment.analysis import PAIR_HEAD, agreement, agreement_lines, analyze, pair_line, pair_rows, write_report
     from dyrac.experiment.store import read_trials, study_conditions
 
     if not args.no_plots:
@@ -58,15 +58,21 @@ def run(args: argparse.Namespace) -> int:
             written = [out / p.relative_to(tmp) for p in write_report(
                 a, tmp, plots=not args.no_plots, rows=rows, traces_dir=csv_path.parent / "traces")]
     if args.json:
+        g = agreement(a)
         print_json({"participants": a.participants, "counts": a.counts,
-                    "verdicts": a.verdicts(), "tests": pair_rows(a),
+                    "verdicts": a.verdicts(), "verdicts_directional": a.verdicts("directional"),
+                    "agreement": {f"{rule}/{w}": list(v) for (rule, w), v in g.counts.items()},
+                    "tests": pair_rows(a),
                     "files": [str(p) for p in written]})
         return 0
     print(f"{len(a.participants)} participants, {a.counts['trials']} trials -> {out}/")
+    print("the medians' tests: the median paired difference, its 95 % CI and p; the verdict under "
+          "the paper's rule (p only) and under the directional rule; the paper's own")
+    print("  " + PAIR_HEAD)
     for r in a.pairs:
-        if r.statistic != "median":
-            continue
-        print(f"  {r.hypothesis:5s} {r.measure:20s} {r.first:>9s} - {r.second:<4s} "
-              f"p = {r.p:.3g}  {r.verdict}" if r.p == r.p else
-              f"  {r.hypothesis:5s} {r.measure:20s} {r.first:>9s} - {r.second:<4s} n/a")
+        if r.statistic == "median":
+            print("  " + pair_line(r))
+    for line in agreement_lines(a):
+        print(line)
+    return 0
     return 0

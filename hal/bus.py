@@ -42,6 +42,8 @@ import can
 
 #: name of the project's own in-process interface (see :mod:`dyrac.hal.inproc`)
 INPROC = "inproc"
+#: the project's bus between processes of one host (see :mod:`dyrac.hal.unixcan`)
+UNIXCAN = "unixcan"
 
 #: interfaces whose python-can driver has no CAN FD (python-can 4.6)
 CLASSIC_ONLY = frozenset({"gs_usb", "serial", "robotell", "seeedstudio", "canalystii", "cantact",
@@ -54,7 +56,7 @@ TIMING_FD_CLOCKS: dict[str, tuple[int, ...]] = {
     "vector": (80_000_000,),
 }
 #: interfaces whose bit rates are set outside python-can (or do not exist)
-KERNEL_TIMED = frozenset({"socketcan", "virtual", INPROC})
+KERNEL_TIMED = frozenset({"socketcan", "virtual", INPROC, UNIXCAN})
 _IXXAT_PRESETS = {"bitrate": (250_000, 500_000, 1_000_000),
                   "data_bitrate": (500_000, 833_333, 1_000_000, 1_538_461, 2_000_000, 4_000_000,
                                    5_000_000, 6_666_666, 8_000_000, 10_000_000)}
@@ -220,7 +222,7 @@ def resolve_interface(interface: str | None, channel: str | None,
     if interface == INPROC:
         return BusChoice(INPROC, channel or "dyrac")
     if interface and channel:
-        if interface not in can.VALID_INTERFACES:
+        if interface not in can.VALID_INTERFACES and interface != UNIXCAN:
             raise BusError(f"unknown interface {interface!r} (python-can has "
                            f"{', '.join(sorted(can.VALID_INTERFACES))}; or inproc)")
         return BusChoice(interface, channel)
@@ -356,6 +358,14 @@ def open_bus(config: BusConfig, **extra: Any) -> can.BusABC:
 
         return InProcessBus(channel=config.channel, fd=config.fd, **extra)
     kwargs = adapter_kwargs(config)
+    if config.interface == UNIXCAN:  # opened directly: it needs no python-can registration
+        from .unixcan import UnixCanBus
+
+        kwargs.update(extra)
+        try:
+            return UnixCanBus(channel=config.channel, **kwargs)
+        except (can.CanError, ValueError, TypeError) as exc:
+            raise BusError(f"cannot open {UNIXCAN} channel {config.channel!r}: {exc}") from None
     kwargs.update(extra)
     if config.interface == "socketcan":
         check_socketcan_channel(config)

@@ -132,8 +132,9 @@ class LinkStats:
 
 def _prefiltering_buses() -> tuple[type, ...]:
     from .inproc import InProcessBus
+    from .unixcan import UnixCanBus
 
-    kinds: list[type] = [InProcessBus]
+    kinds: list[type] = [InProcessBus, UnixCanBus]
     try:
         from can.interfaces.socketcan import SocketcanBus
 
@@ -141,6 +142,12 @@ def _prefiltering_buses() -> tuple[type, ...]:
     except ImportError:  # not on Linux
         pass
     return tuple(kinds)
+
+
+def _batching_buses() -> tuple[type, ...]:
+    from .unixcan import UnixCanBus
+
+    return (UnixCanBus,)
 
 
 class Endpoint:
@@ -160,6 +167,9 @@ class Endpoint:
         self._rx: dict[int, RxFrame] = {}
         self._tx: list[TxFrame] = []
         self.stats = LinkStats()
+        # a bus of a kind that sends a batch in one go (not a wrapper: faults act per frame)
+        self._send_batch: Callable[[list[can.Message] | tuple[can.Message, ...]], None] | None = \
+            bus.send_batch if type(bus) in _batching_buses() else None
         self.on_error_frame: Callable[[can.Message], None] | None = None
 
     def receiver(self, codec: MessageCodec,
@@ -228,7 +238,21 @@ class Endpoint:
         return n
 
     def send(self, messages: list[can.Message] | tuple[can.Message, ...]) -> int:
-        """Send a batch; returns how many failed (counted, never raised)."""
+        """Send a batch; returns how many failed (counted, never raised).
+
+        A bus that sends a batch at once (``send_batch``: :mod:`dyrac.hal.unixcan`) gets it
+        whole; if it refuses the batch (nothing sent), the frames go one by one, so the
+        failures counted are the same as frame by frame.
+        """
+        batch = self._send_batch
+        if batch is not None and messages:
+            try:
+                batch(messages)
+            except can.CanError:
+                pass  # one frame it cannot carry: frame by frame below counts which
+            else:
+                self.stats.tx_frames += len(messages)
+                return 0
         failed = 0
         send = self.bus.send  # bound once per batch
         for msg in messages:

@@ -116,9 +116,8 @@ def encode_frames(messages: Any, stamp: float, fd: bool) -> bytes:
         # an error frame's id is its error class (up to 29 bits, as SocketCAN reports it)
         if aid < 0 or aid > (0x1FFFFFFF if msg.is_extended_id or msg.is_error_frame else 0x7FF):
             raise can.CanOperationError(f"arbitration id 0x{aid:X} out of range")
-        flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
-                 | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
-                 | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
+        flags = (bool(msg.is_extended_id) | bool(msg.is_remote_frame) << 1 | bool(msg.is_error_frame) << 2
+                 | bool(msg.is_fd) << 3 | bool(msg.bitrate_switch) << 4 | bool(msg.error_state_indicator) << 5)
         dlc = msg.dlc if msg.dlc is not None else n
         parts.append(pack(stamp, aid, flags, min(max(dlc, 0), 255), n))
         if n:
@@ -204,6 +203,7 @@ class UnixCanBus(can.BusABC):
                 f"unixcan: socket path {self._path} is longer than {_SUN_PATH_MAX} bytes "
                 "(choose a shorter folder or channel name)")
         self._epoll = select.epoll()
+        self._listener_fd = -1
         self._joined: select.epoll | None = None
         self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_CLOEXEC)
         try:
@@ -212,6 +212,7 @@ class UnixCanBus(can.BusABC):
                 self._listener.bind(str(self._path))
                 self._listener.listen(_LISTEN_BACKLOG)
                 self._listener.setblocking(False)
+                self._listener_fd = self._listener.fileno()
                 self._epoll.register(self._listener.fileno(), select.EPOLLIN)
                 # the same listener alone: a send asks it (one cheap call) whether a member joined
                 self._joined = select.epoll()
@@ -344,23 +345,47 @@ class UnixCanBus(can.BusABC):
         else:
             self._rx.extend(m for m in frames if m.arbitration_id in accept and not m.is_extended_id)
 
-    def _pump(self, timeout: float) -> None:
-        """Take every packet waiting (after waiting up to ``timeout`` s for one; -1: no limit)."""
+    def _pump(self, timeout: float) -> bool:
+        """Take the packets waiting (after waiting up to ``timeout`` s for one; -1: no limit).
+
+        Returns whether a socket was ready (a packet, a new member or a member leaving).
+        One sender ready: its next packet (the connection keeps its order; the rest is
+        taken on the next call, the sockets are level-triggered). Several: everything
+        they hold, queued in the order of the frames' stamps.
+        """
         try:
             events = self._epoll.poll(timeout)
         except InterruptedError:
-            return
-        listener = self._listener.fileno()
-        packets: list[bytes] = []
-        senders = 0
-        for fd, _ev in events:
-            if fd == listener:
-                self._take_new_members()
-                continue
-            s = self._conns.get(fd)
+            return True
+        if not events:
+            return False
+        conns = self._conns
+        if len(events) == 1:
+            fd = events[0][0]
+            s = conns.get(fd)
             if s is None:
+                if fd == self._listener_fd:
+                    self._take_new_members()
+                return True
+            try:
+                packet = s.recv(_MAX_PACKET)
+            except (BlockingIOError, InterruptedError):
+                return True
+            except OSError:
+                self._remove(s)
+                return True
+            if packet:
+                self._queue(packet)
+            else:  # the member closed its end
+                self._remove(s)
+            return True
+        packets: list[bytes] = []
+        for fd, _ev in events:
+            s = conns.get(fd)
+            if s is None:
+                if fd == self._listener_fd:
+                    self._take_new_members()
                 continue
-            senders += 1
             while True:
                 try:
                     packet = s.recv(_MAX_PACKET)
@@ -369,49 +394,51 @@ class UnixCanBus(can.BusABC):
                 except OSError:
                     self._remove(s)
                     break
-                if not packet:  # the member closed its end
+                if not packet:
                     self._remove(s)
                     break
                 packets.append(packet)
-        if senders <= 1:
-            for packet in packets:
-                self._queue(packet)
-            return
-        # frames from several senders: queued in the order they were sent (their stamps;
-        # a sender's own frames keep their order, the sort is stable)
-        frames = [m for packet in packets for m in self._decode(packet)]
-        frames.sort(key=_stamp)
-        self._queue(None, frames=frames)
+        if len(packets) == 1:
+            self._queue(packets[0])
+        elif packets:
+            # frames from several senders: queued in the order they were sent (their stamps;
+            # a sender's own frames keep their order, the sort is stable)
+            frames = [m for packet in packets for m in self._decode(packet)]
+            frames.sort(key=_stamp)
+            self._queue(None, frames=frames)
+        return True
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._take(timeout)
+        return msg, msg is not None and self._accept is not None
+
+    def _take(self, timeout: float | None) -> can.Message | None:
         if not self._open:
             raise can.CanOperationError("bus is shut down")
         rx = self._rx
-        filtered = self._accept is not None
-        if not rx:
-            self._pump(0)
         if rx:
-            return rx.popleft(), filtered
-        if timeout == 0:
-            return None, False
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while not rx:
-            remaining = -1.0 if deadline is None else deadline - time.monotonic()
-            if deadline is not None and remaining <= 0:
-                return None, False
-            self._pump(remaining)
-        return rx.popleft(), filtered
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        """As :meth:`can.BusABC.recv`, with a short path when no software filtering is left to do."""
-        if self._filters is None or self._accept is not None:
-            rx = self._rx
-            if not rx and self._open:
-                self._pump(0)
+            return rx.popleft()
+        pump = self._pump
+        while pump(0):  # what is waiting, until a frame passes the filters or nothing is left
             if rx:
                 return rx.popleft()
-            if timeout == 0:
+        if timeout == 0:
+            return None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not rx:
+            if deadline is None:
+                pump(-1)
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
                 return None
+            pump(remaining)
+        return rx.popleft()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """As :meth:`can.BusABC.recv`; directly when no software filtering is left to do."""
+        if self._filters is None or self._accept is not None:
+            return self._take(timeout)
         return super().recv(timeout)
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:

@@ -19,8 +19,8 @@ Hand-off, per cycle, in the loop's thread:
   slots (:meth:`RingWriter.blob`);
 * with a frame log on in-process buses (``inproc``, ``virtual``), the frames
   of the cycle, taken from a listening bus of this process: one slot each. On
-  SocketCAN the consumer opens its own socket on the channel and logs what
-  the kernel gives it, so frames cost the loop nothing at all.
+  SocketCAN (and ``unixcan``) the consumer opens its own bus on the channel and
+  logs what it hears there, so frames cost the loop nothing at all.
 
 The consumer writes the recording through the same
 :class:`~dyrac.telemetry.writer.RunWriter` as the in-process consumer: the
@@ -338,11 +338,13 @@ class _Consumer:
 
             self.rec = open_recording(Sinks(rrd=t.rrd, viewer=t.viewer, connect=t.connect),
                                       run_blueprint(realtime=True), app_id=t.app_id, name=t.name)
-        if t.log and t.log_bus is not None:  # SocketCAN: a socket of its own, the kernel's times
+        if t.log and t.log_bus is not None:  # a bus of its own: SocketCAN (the kernel's times), unixcan
             from dyrac.hal.log import FrameRecorder
 
+            # SocketCAN's kernel knows each frame's direction; on unixcan the loop's frames are T
+            local = None if t.log_bus.interface == "socketcan" else t.local_ids
             self.recorder = FrameRecorder(t.log, t.log_bus, threaded=False, max_bytes=t.log_max_bytes,
-                                          max_seconds=t.log_max_seconds)
+                                          max_seconds=t.log_max_seconds, local_ids=local)
         elif t.log:
             from dyrac.hal.log import RotatingWriter, open_writer
 
@@ -513,9 +515,9 @@ def start_offload(cfg: dict[str, Any], rrd: str | None, connect: str | None, vie
                   name: str | None = None) -> Offload | None:
     """The run's consumer process for these outputs (None when there is nothing to consume).
 
-    On SocketCAN the consumer logs frames from its own socket; on any other
-    interface the loop's process opens a listening bus (drained once a cycle
-    into the ring): python-can's in-process interfaces cannot be shared
+    On SocketCAN and ``unixcan`` the consumer logs frames from a bus of its own;
+    on any other interface the loop's process opens a listening bus (drained once
+    a cycle into the ring): python-can's in-process interfaces cannot be shared
     across processes, and an adapter may not allow a second handle.
 
     :param log: the frame log (a path, or a :class:`~dyrac.hal.log.LogSpec` with rotation).
@@ -534,7 +536,7 @@ def start_offload(cfg: dict[str, Any], rrd: str | None, connect: str | None, vie
         check_log_path(spec)
     protocol = protocol_from(cfg)
     bc = bus_config(cfg, protocol)
-    own = bc.interface == "socketcan"
+    own = bc.interface in ("socketcan", "unixcan")  # buses another process can open on the channel
     tap = open_bus(bc) if spec is not None and not own else None
     loop_ids = frozenset(m.frame_id for m in protocol.messages if "MASTER" in m.senders)
     targets = OffloadTargets(rrd=rrd, connect=connect, viewer=viewer,

@@ -294,3 +294,37 @@ def test_lockstep_across_processes_equals_lockstep_in_process(tmp_path, root):
                                   "--trace", str(inproc)], capture_output=True, text=True, env=env)
     assert sim.returncode == 0, sim.stderr
     assert over.read_text() == inproc.read_text()
+
+
+def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_path, root):
+    """Real time on unixcan: the telemetry process logs every frame from a bus of its own."""
+    from dyrac.dbc import load_protocol
+
+    protocol = load_protocol()
+    conf = tmp_path / "slow.toml"  # a loaded machine may answer late: keep the run going
+    conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
+                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n")
+    env = os.environ.copy()
+    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rt", "--sync-timeout", "10",
+                                     "--config", str(conf)], stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert "dyrac sim-ecu:" in node.stderr.readline()
+        log = tmp_path / "run.asc"
+        run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "rt", "--duration", "0.3", "--config",
+                                      str(conf), "--log", str(log), "--json"],
+                             capture_output=True, text=True, env=env, timeout=300)
+        assert run.returncode == 0, run.stderr
+    finally:
+        node.terminate()
+        node.wait(20)
+    summary = json.loads(run.stdout)
+    frames = list(can.ASCReader(str(log)))
+    assert len(frames) == summary["link"]["logged_frames"]
+    # every frame the loop sent is there: SYNC's cycle numbers count up without a gap
+    cycles = [protocol.SYNC.decode(bytes(f.data))[0] for f in frames
+              if f.arbitration_id == protocol.SYNC.frame_id]
+    assert cycles[:300] == list(range(300))
+    sent = {m.frame_id for m in protocol.messages if "MASTER" in m.senders}
+    assert {m.is_rx for m in frames if m.arbitration_id in sent} == {False}
+    assert {m.is_rx for m in frames if m.arbitration_id not in sent} == {True}
+    assert any(m.is_fd for m in frames)

@@ -12,6 +12,7 @@ counted in :class:`LinkStats`.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -130,11 +131,16 @@ class LinkStats:
     last_rx_error: str = ""
 
 
+def _batching_buses() -> tuple[type, ...]:
+    # a bus of the module's class exists only once the module is imported: none to import here
+    unixcan = sys.modules.get(__package__ + ".unixcan")
+    return (unixcan.UnixCanBus,) if unixcan is not None else ()
+
+
 def _prefiltering_buses() -> tuple[type, ...]:
     from .inproc import InProcessBus
-    from .unixcan import UnixCanBus
 
-    kinds: list[type] = [InProcessBus, UnixCanBus]
+    kinds: list[type] = [InProcessBus, *_batching_buses()]
     try:
         from can.interfaces.socketcan import SocketcanBus
 
@@ -142,12 +148,6 @@ def _prefiltering_buses() -> tuple[type, ...]:
     except ImportError:  # not on Linux
         pass
     return tuple(kinds)
-
-
-def _batching_buses() -> tuple[type, ...]:
-    from .unixcan import UnixCanBus
-
-    return (UnixCanBus,)
 
 
 class Endpoint:

@@ -493,10 +493,9 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
                     c.recorder.settle()
                 break
             if tail >= head:
-                if c.recorder is not None:
-                    c.drain_socket(0.002)
-                else:
-                    time.sleep(0.002)
+                # a sleep, not a wait on the bus: frames queue in the socket meanwhile and
+                # their senders (the loop) wake nobody here (drained once per pass above)
+                time.sleep(0.002)
     except Exception as exc:
         error = error or f"{type(exc).__name__}: {exc}"
     finally:

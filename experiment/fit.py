@@ -1,7 +1,7 @@
 """Fit the synthetic participants' free parameters to the paper's H and L results only.
 
 ``python -m dyrac.experiment.fit [--participants N] [--trials N] [--iterations N]
-[--jobs N] [--seed N] [--out FILE]`` writes ``experiment/participant_fit.toml``
+[--jobs N] [--seeds LIST] [--out FILE]`` writes ``experiment/participant_fit.toml``
 (or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
 population means of the free parameters and one spread factor. The adaptive
 conditions' results (PA, DA) are never looked at here: A and A* are
@@ -56,13 +56,14 @@ in the study, on the compiled batch (:mod:`dyrac.experiment.batch`), and
 scores the reference phase's H and L blocks (PR, PC, DR, DC) by the analysis'
 rules (familiarization shows no score, so nothing is learned there, and the
 task switch comes after the reference phase: neither is simulated). The
-participants are by default the study's own (``--seed 1``, ``--participants
-24``: the defaults of ``dyrac experiment``): the paper's figures are of its
-own 24 people, and the fit calibrates the simulated study's 24 on the same
-settings, as a model is calibrated on a participant's H and L trials and then
-asked to predict its A trials. Another seed is a new sample of the same
-population; how far its figures move is sampling noise (the README gives the
-spread over several seeds). The iteration is Levenberg-Marquardt on the
+participants are several samples of 24 (``--seeds``, default
+:data:`DEFAULT_SEEDS`: four samples, 96 people), pooled into one population
+whose median and IQR of per-participant medians are scored: one sample of 24
+scatters by more than the goals (a sample's median moves by 4-39 %
+from seed to seed), so a fit on one sample fits that sample's draw, not the
+population. The study's own sample (seed 1, the default of ``dyrac
+experiment``) and every other seed are never seen by the fit; the held-out
+samples are judged by ``benchmarks/heldout_samples.py``. The iteration is Levenberg-Marquardt on the
 parameters in log units (the pause in seconds): a forward-difference Jacobian
 (steps of :data:`STEP`), the damped normal equations, each step limited to
 +-50 % (the pause: +-0.02 s) and kept within each parameter's bounds (a
@@ -117,6 +118,30 @@ MEASURES = (("travel_time", "PR"), ("travel_time", "PC"), ("itae", "PR"), ("itae
 #: the IQRs' residuals weigh by the goals' tolerances: a median is to be within 10 % of the
 #: paper's, an IQR within a factor of 2, so an IQR off by 2x weighs as a median off by 10 %
 IQR_WEIGHT = math.log(1.1) / math.log(2.0)
+#: the samples of the shipped fit: four of 24 participants (96 in all); the study's sample
+#: (seed 1) and every other seed are samples the fit never saw
+DEFAULT_SEEDS = (101, 102, 103, 104)
+
+
+def _seeds_arg(text: str) -> tuple[int, ...]:
+    """``101,102`` or ``101-104`` (or a mix): at least two distinct seeds."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                a, b = part.split("-", 1)
+                lo, hi = seed_arg(a.strip()), seed_arg(b.strip())
+                if hi < lo:
+                    raise ValueError
+                out += range(lo, hi + 1)
+            else:
+                out.append(seed_arg(part.strip()))
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(f"{text!r}: seeds as a list (101,102) or a range (101-104)") from None
+    if len(set(out)) < 2:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: at least two samples (one sample of 24 scatters too much to fit on)")
+    return tuple(dict.fromkeys(out))
 
 
 def paper_targets() -> dict[tuple[str, str], tuple[float, float]]:
@@ -142,9 +167,9 @@ def population_for(x: dict[str, float]) -> dict[str, tuple[float, float, float, 
 class Setup:
     cfg: dict[str, Any]
     protocol_raw: dict[str, Any]
-    participants: tuple[int, ...]
+    participants: tuple[int, ...]  #: participant numbers of every sample
     trials: int | None  #: trials per block (None: the protocol's)
-    seed: int
+    seeds: tuple[int, ...]  #: one sample of ``participants`` per seed, pooled into one population
 
 
 def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
@@ -157,11 +182,13 @@ def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
     protocol = StudyProtocol(setup.protocol_raw)
     population = population_for(x)
     chains = []
-    for p in setup.participants:
-        person = Participant.draw(p, setup.seed, population)
-        learner = person.learner(setup.seed)
-        chains.append([BlockJob(spec, person, setup.seed, key=p, record_trace=False, learner=learner)
-                       for spec in protocol.blocks(p, ("training", "reference"), setup.trials)])
+    for seed in setup.seeds:
+        for p in setup.participants:
+            person = Participant.draw(p, seed, population)
+            learner = person.learner(seed)
+            chains.append([BlockJob(spec, person, seed, key=(seed, p), record_trace=False,
+                                    learner=learner)
+                           for spec in protocol.blocks(p, ("training", "reference"), setup.trials)])
     runs = run_chains(setup.cfg, protocol, chains, width=len(chains), record_trace=False)
     # scored: the H and L blocks of the reference phase only (the A blocks are practice here)
     rows = [dict(asdict(r), participant=run.job.key) for run in runs
@@ -248,8 +275,8 @@ def _projected_step(a: np.ndarray, g: np.ndarray, theta: np.ndarray, lo: np.ndar
 
 
 def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | None = None,
-        start: dict[str, float] | None = None,
-        started_from: str | None = None) -> tuple[dict[str, float], dict, float]:
+        start: dict[str, float] | None = None, started_from: str | None = None,
+        earlier: tuple[int, ...] = ()) -> tuple[dict[str, float], dict, float]:
     """Levenberg-Marquardt on the free parameters (module docstring) from ``start`` (default:
     the literature values); with ``out``, the best point so far is written after every
     improvement."""
@@ -277,7 +304,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
         best = (cost_of(r), x, sim)
         report("start", x, sim, best[0])
         if out is not None:
-            write_fit(out, x, sim, best[0], setup, evals, started_from)
+            write_fit(out, x, sim, best[0], setup, evals, started_from, earlier)
         lam = 1e-2
         for it in range(max(0, iterations)):
             steps = np.array([STEP.get(n, LOG_STEP) for n in names])
@@ -315,7 +342,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
             if cost_of(r) < best[0]:
                 best = (cost_of(r), x, sim)
                 if out is not None:
-                    write_fit(out, x, sim, best[0], setup, evals, started_from)
+                    write_fit(out, x, sim, best[0], setup, evals, started_from, earlier)
     finally:
         if pool is not None:
             pool.terminate()
@@ -324,20 +351,26 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
 
 
 def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Setup,
-              evaluation: int | None = None, started_from: str | None = None) -> None:
+              evaluation: int | None = None, started_from: str | None = None,
+              earlier: tuple[int, ...] = ()) -> None:
     """Write the fitted values (atomically: a temporary file, then a rename)."""
     target = paper_targets()
     lines = ["# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit).",
              "# Fitted to the paper's H and L results only; A and A* are predictions.",
-             f"# Protocol: participants {setup.participants[0]}-{setup.participants[-1]}, "
-             f"{setup.trials or 'all'} trials per block, training + reference (scored: PR PC DR DC); "
-             f"seed {setup.seed}.",
+             f"# Protocol: participants {setup.participants[0]}-{setup.participants[-1]} of "
+             f"{len(setup.seeds)} samples (seeds {' '.join(map(str, setup.seeds))}), pooled; "
+             f"{setup.trials or 'all'} trials per block, training + reference (scored: PR PC DR DC).",
              f"# Cost (sum of squared log residuals): {cost:.4f}"
              + (f", at evaluation {evaluation}" if evaluation else "")
              + (f" of a fit started from the values of {started_from}" if started_from else ""), "",
              "[fitted]"]
     for k, v in x.items():
         lines.append(f"{k} = {v:.6g}")
+    lines += ["", "# the samples the fit saw (a study on any other seed is held out)", "[samples]",
+              f"seeds = [{', '.join(map(str, setup.seeds))}]",
+              "# seeds the earlier fits of this chain saw (--start), so not held out either",
+              f"earlier = [{', '.join(map(str, earlier))}]",
+              f"participants = {len(setup.participants)}"]
     lines += ["", "# what the fit reached: [simulated median, paper median, simulated IQR, paper IQR]",
               "[reached]"]
     for key in MEASURES:
@@ -370,8 +403,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="trials per block (default: the protocol's; an even number)")
     ap.add_argument("--iterations", type=int, default=10, help="Jacobians (default 10)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--seed", type=seed_arg, default=seed_study,
-                    help=f"seed of the fit's participants (default {seed_study}: the study's)")
+    ap.add_argument("--seeds", type=_seeds_arg, default=DEFAULT_SEEDS,
+                    help=f"the samples the fit sees, pooled into one population: a list "
+                         f"(101,102) or a range (101-104) of seeds, at least two (default "
+                         f"{DEFAULT_SEEDS[0]}-{DEFAULT_SEEDS[-1]}; the study's own sample, seed "
+                         f"{seed_study}, is not among them: it is judged as held out)")
     ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
     ap.add_argument("--start", metavar="FILE", default=None,
                     help="start from the [fitted] values of an earlier fit's file (default: the "
@@ -386,16 +422,17 @@ def main(argv: list[str] | None = None) -> int:
 
     # the fit starts from the literature values, not from an earlier fit
     setup = Setup(load_config(None, None), protocol.raw,
-                  tuple(range(1, args.participants + 1)), args.trials, args.seed)
+                  tuple(range(1, args.participants + 1)), args.trials, args.seeds)
     out = Path(args.out)
     if out.is_dir() or not out.parent.is_dir():
         print(f"error: --out {args.out}: " + ("is a directory" if out.is_dir() else
                                               f"no such directory: {out.parent}"), file=sys.stderr)
         return 2
-    start = None
+    start, earlier = None, ()
     if args.start is not None:
         try:
             start = read_fit(Path(args.start), strict=True)
+            earlier = tuple(s for s in seen_seeds(Path(args.start)) if s not in args.seeds)
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
@@ -409,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
-                           started_from=Path(args.start).name if args.start else None)
+                           started_from=Path(args.start).name if args.start else None,
+                           earlier=earlier)
     except KeyboardInterrupt:
         print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
         return 130
@@ -422,6 +460,15 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f"wrote {args.out} (cost {cost:.4f})")
     return 0
+
+
+def seen_seeds(path: Path = FIT_PATH) -> tuple[int, ...]:
+    """Every sample a fit's file was fitted on: its ``[samples]`` seeds and the earlier fits'."""
+    if not path.exists():
+        return ()
+    with path.open("rb") as f:
+        samples = tomllib.load(f).get("samples", {})
+    return tuple(dict.fromkeys(int(v) for v in [*samples.get("seeds", ()), *samples.get("earlier", ())]))
 
 
 def read_fit(path: Path = FIT_PATH, strict: bool = False) -> dict[str, float]:

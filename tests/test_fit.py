@@ -15,7 +15,7 @@ from dyrac.harness.config import load_config
 
 def _setup(participants=2, trials=2):
     return fit.Setup(load_config(None, None), load_study_protocol(None).raw,
-                     tuple(range(1, participants + 1)), trials, 11)
+                     tuple(range(1, participants + 1)), trials, (11,))
 
 
 def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
@@ -157,3 +157,34 @@ def test_the_shipped_fit_is_within_its_bounds():
 
     values = fit.read_fit(FIT_PATH, strict=True)
     assert set(values) == set(fit.FREE)
+
+
+def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_path):
+    # every sample's participants are scored, as one population
+    people = []
+    real = fit.summarise
+
+    def summarise(rows):
+        people.extend({r["participant"] for r in rows})
+        return real(rows)
+
+    monkeypatch.setattr(fit, "summarise", summarise)
+    setup = fit.Setup(load_config(None, None), load_study_protocol(None).raw, (1, 2), 2, (11, 12))
+    fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()})
+    assert sorted(people) == [(11, 1), (11, 2), (12, 1), (12, 2)]
+    # the command line takes lists and ranges of at least two seeds
+    assert fit._seeds_arg("101-104") == (101, 102, 103, 104)
+    assert fit._seeds_arg("5,7,7,9") == (5, 7, 9)
+    for bad in ("1", "3,3", "4-2", "x"):
+        with pytest.raises(Exception):
+            fit._seeds_arg(bad)
+    # what a fit saw is recorded and read back, the earlier fits' samples with it
+    out = tmp_path / "fit.toml"
+    sim = {k: (1.0, 1.0) for k in fit.MEASURES}
+    fit.write_fit(out, {n: v[0] for n, v in fit.FREE.items()}, sim, 0.5, setup, 1, None, (1,))
+    assert fit.seen_seeds(out) == (11, 12, 1)
+
+
+def test_the_shipped_fit_names_the_samples_it_saw():
+    seen = fit.seen_seeds()
+    assert len(seen) >= 2 and 1 in seen  # seed 1, the study's default, is not called held out

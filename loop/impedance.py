@@ -63,7 +63,18 @@ LAWS = ("fixed",) + ADAPTIVE_LAWS
 
 _SCALAR = SimpleNamespace(exp=math.exp, sqrt=math.sqrt, abs=abs, minimum=min, maximum=max,
                           full=lambda like, value: value)
-_ARRAY = SimpleNamespace(exp=np.exp, sqrt=np.sqrt, abs=np.abs, minimum=np.minimum, maximum=np.maximum,
+def _exp_each(x: np.ndarray) -> np.ndarray:
+    """exp of every element by the C library, as :func:`math.exp` and compiled code compute it.
+
+    ``np.exp`` has vector implementations of its own (AVX-512 and others, chosen by the CPU)
+    that differ from the C library's in the last bit on some arguments: the numpy batch engine
+    would then leave the bus path and the compiled engine on one machine and not on another.
+    """
+    return np.asarray(_EXP_EACH(x), dtype=np.float64)
+
+
+_EXP_EACH = np.frompyfunc(math.exp, 1, 1)
+_ARRAY = SimpleNamespace(exp=_exp_each, sqrt=np.sqrt, abs=np.abs, minimum=np.minimum, maximum=np.maximum,
                          full=lambda like, value: np.full(np.shape(like), value))
 
 

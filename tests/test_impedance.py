@@ -76,13 +76,17 @@ def test_peak_hold_softens_at_once_and_stiffens_with_its_decay():
 
 
 def test_laws_compute_the_same_on_floats_and_arrays():
-    speeds = np.linspace(-12.0, 12.0, 97)
+    """Bit for bit, on any CPU: the numpy batch engine, the bus path and the compiled engine
+    share these formulas (numpy's own vector exp differs from the C library's in the last bit
+    on a few per cent of arguments on AVX-512 machines)."""
+    speeds = np.linspace(-12.0, 12.0, 20001)
     for law in (make_law("H"), make_law("L"), make_law("A"), make_law("A", law="peak_hold")):
         st = law.start(speeds)
         s_arr, k_arr, b_arr = law.update(st, speeds, 0.001)
-        for i, v in enumerate(speeds.tolist()):
-            s1, k1, b1 = law.update(law.start(v), v, 0.001)
-            assert (k1, b1) == pytest.approx((k_arr[i], b_arr[i]), rel=1e-15, abs=0)
+        k_arr, b_arr = np.broadcast_to(k_arr, speeds.shape), np.broadcast_to(b_arr, speeds.shape)
+        differ = [v for i, v in enumerate(speeds.tolist())
+                  if law.update(law.start(v), v, 0.001)[1:] != (k_arr[i], b_arr[i])]
+        assert not differ, f"{law.name}: {len(differ)} speeds differ, e.g. {differ[:3]}"
 
 
 def test_the_law_is_chosen_by_name_and_parameters_in_the_configuration():

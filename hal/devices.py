@@ -353,6 +353,8 @@ class BenchMaster:
         next_send = 0.0
         while True:
             now = time.monotonic()
+            if now >= deadline:
+                ep.poll(0.0)  # answers queued while this process was not running count too
             if all(n.rx_identity.updates > seen[name] for name, n in nodes.items()) or now >= deadline:
                 break
             if now >= next_send:
@@ -459,6 +461,7 @@ class BenchMaster:
             elif wait_silent:
                 node.silent = False
         quiet_since = dict.fromkeys(self.nodes, start)
+        drained = False  # the socket was emptied after the clock said a node's time was up
         while True:
             owing = [node for node, inputs in self._owed
                      if not node.silent and any(rx.received == before[i] for i, rx in inputs)]
@@ -466,6 +469,7 @@ class BenchMaster:
                 return self._all_fresh()
             now = time.monotonic()
             wait = 0.05  # s: look at the clock at least this often
+            expired = False
             for node in owing:
                 heard = node.answers_heard()
                 if heard != node._heard:
@@ -475,11 +479,21 @@ class BenchMaster:
                 if left > 0:
                     wait = min(wait, left)
                     continue
+                if not drained:
+                    # this process may itself have been stopped for that long (a loaded machine):
+                    # what the node sent meanwhile is queued, unread; take it before judging
+                    expired = True
+                    continue
                 node.silent = True
                 if not node._told_silent and ep.events is not None:
                     node._told_silent = True
                     ep.events.add("detected", ep.name, f"{node.name} silent: no answer to SYNC for "
                                   f"{node_timeout:g} s", cycle * self.period)
+            if expired:
+                drained = True
+                ep.poll(0.0)
+                continue
+            drained = False
             if not all(node.silent for node in owing):
                 ep.poll(wait)
 

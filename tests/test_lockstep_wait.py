@@ -102,6 +102,31 @@ def test_a_node_that_stops_answering_is_silent_after_the_node_timeout(link):
     assert len(silences()) == 1  # told once per silence
 
 
+def test_a_loop_that_was_stopped_itself_reads_the_answers_queued_meanwhile(link, monkeypatch):
+    """The loop's own process held up longer than the node timeout (a loaded machine) while
+    the answers arrived: they are read, no node is called silent, nothing is missing."""
+    import dyrac.hal.devices as devices
+
+    master, peer, _, tx = link
+    log = master.endpoint.events = SafetyLog(lambda: 0.0)
+    real, calls = time.monotonic, []
+
+    def clock() -> float:
+        calls.append(1)
+        if len(calls) == 2:  # the loop looks at the clock again after 10 s away, the answers in
+            peer.send(_answers(tx))
+        return real() + (10.0 if len(calls) >= 2 else 0.0)
+
+    master.begin()
+    master.sync(0)
+    monkeypatch.setattr(devices.time, "monotonic", clock)
+    r = master.read(0, node_timeout=5.0)
+    monkeypatch.undo()
+    assert len(calls) >= 2, "the clock was not asked again"
+    assert r.missing == () and not master.actuator.silent and not master.handle.silent
+    assert not [e for e in log.of_kind("detected") if "silent" in e.detail]
+
+
 def test_a_refused_frame_ends_the_wait_as_a_missing_input(link):
     master, peer, _, tx = link
     master.begin()

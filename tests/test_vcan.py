@@ -252,8 +252,10 @@ def test_killed_node_the_loop_halts_and_says_why(tmp_path, nodes):
             proc.wait()
     assert proc.returncode == 1
     s = json.loads(out)
-    # the killed node's inputs (the one that stopped first names the halt), not the handle's
-    assert s["stop_reason"] == "feedback stale: JOINT_STATE, STIFF_STATE missing for 3 cycles"
+    # the killed node's inputs name the halt, not the handle's: both, or STIFF_STATE alone when
+    # the kill fell between the two frames of one answer (JOINT_STATE's run is then a cycle shorter)
+    assert s["stop_reason"] in ("feedback stale: JOINT_STATE, STIFF_STATE missing for 3 cycles",
+                                "feedback stale: STIFF_STATE missing for 3 cycles"), s["stop_reason"]
     assert "stopped: feedback stale" in err
     assert 300 <= s["cycles"] < 60000
     assert any(e["detail"] == "actuator silent: no answer to SYNC for 2 s" for e in s["safety_events"])

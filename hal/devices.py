@@ -285,6 +285,11 @@ class DyracActuator(RemoteNode):
         return self._tx_env.message(wall_position, 1 if wall_enabled else 0)
 
 
+#: s: the most one look at the clock adds to a node's silence in a lockstep read (the reads
+#: poll every 50 ms; a larger jump is the machine, not the node, stopped)
+_QUIET_STEP_MAX = 0.25
+
+
 class BenchMaster:
     """The loop's node on the bus and the devices it drives.
 
@@ -401,7 +406,8 @@ class BenchMaster:
         reads never depends on how loaded the machine is. A node that is
         gone is told apart by a rule of its own (:meth:`_wait_for_answers`):
         it sent none of its cyclic inputs' frames for ``node_timeout`` s of
-        wall time. Every read gives every node that long again (a node may
+        wall time (a jump of the clock, the machine stopped, counts as
+        ``_QUIET_STEP_MAX`` at most). Every read gives every node that long again (a node may
         leave a SYNC or two unanswered: the first ones of a new loop, whose
         counter it adopts at the third frame), unless ``wait_silent`` is
         false (a run that is halting): then a node found
@@ -452,7 +458,7 @@ class BenchMaster:
         input is fresh.
         """
         ep = self.endpoint
-        start = time.monotonic()
+        last = time.monotonic()
         for node in self.nodes:
             heard = node.answers_heard()
             if heard != node._heard:
@@ -460,28 +466,34 @@ class BenchMaster:
                 node.silent = False
             elif wait_silent:
                 node.silent = False
-        quiet_since = dict.fromkeys(self.nodes, start)
-        drained = False  # the socket was emptied after the clock said a node's time was up
+        quiet = dict.fromkeys(self.nodes, 0.0)  # s of waiting since the node was last heard
+        drained = False  # the socket was emptied after a node's time was up
         while True:
             owing = [node for node, inputs in self._owed
                      if not node.silent and any(rx.received == before[i] for i, rx in inputs)]
             if not owing:
                 return self._all_fresh()
             now = time.monotonic()
+            # a jump of the clock larger than a poll is this machine stopped (every process on
+            # it, the node's too): it counts as one short step, so a stall is never a silence
+            step = min(now - last, _QUIET_STEP_MAX)
+            last = now
             wait = 0.05  # s: look at the clock at least this often
             expired = False
             for node in owing:
                 heard = node.answers_heard()
                 if heard != node._heard:
                     node._heard, node._told_silent = heard, False
-                    quiet_since[node] = now
-                left = quiet_since[node] + node_timeout - now
+                    quiet[node] = 0.0
+                else:
+                    quiet[node] += step
+                left = node_timeout - quiet[node]
                 if left > 0:
                     wait = min(wait, left)
                     continue
                 if not drained:
-                    # this process may itself have been stopped for that long (a loaded machine):
-                    # what the node sent meanwhile is queued, unread; take it before judging
+                    # what the node sent while this process was not running is queued, unread:
+                    # take it before judging
                     expired = True
                     continue
                 node.silent = True

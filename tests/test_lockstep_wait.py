@@ -127,6 +127,30 @@ def test_a_loop_that_was_stopped_itself_reads_the_answers_queued_meanwhile(link,
     assert not [e for e in log.of_kind("detected") if "silent" in e.detail]
 
 
+def test_a_stopped_machine_is_not_a_silent_node(link, monkeypatch):
+    """Every process held up for longer than the node timeout (the clock jumps 10 s; the nodes
+    answer only once they run again): the loop waits for the answers, no node is silent."""
+    import dyrac.hal.devices as devices
+
+    master, peer, _, tx = link
+    log = master.endpoint.events = SafetyLog(lambda: 0.0)
+    real, calls = time.monotonic, []
+
+    def clock() -> float:
+        calls.append(1)
+        return real() + (10.0 if len(calls) >= 2 else 0.0)
+
+    master.begin()
+    master.sync(0)
+    monkeypatch.setattr(devices.time, "monotonic", clock)
+    t = _later(HELD, lambda: peer.send(_answers(tx)))
+    r = master.read(0, node_timeout=2.0)
+    t.join()
+    monkeypatch.undo()
+    assert r.missing == () and not master.actuator.silent and not master.handle.silent
+    assert not [e for e in log.of_kind("detected") if "silent" in e.detail]
+
+
 def test_a_refused_frame_ends_the_wait_as_a_missing_input(link):
     master, peer, _, tx = link
     master.begin()

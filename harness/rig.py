@@ -30,7 +30,7 @@ from typing import Any, Callable, Iterable
 import can
 
 from dyrac.dbc import Protocol
-from dyrac.hal.bus import INPROC, BusConfig, open_bus
+from dyrac.hal.bus import INPROC, BusConfig, enlarge_receive_buffer, open_bus
 from dyrac.hal.devices import BenchMaster
 from dyrac.hal.endpoint import Endpoint
 from dyrac.hal.events import SafetyLog
@@ -288,6 +288,9 @@ class BusRig(Rig):
             self.close()
             raise
         self.bus = bus
+        # frames keep coming (the nodes' heartbeats) while the run is still being set up: the
+        # kernel must queue them all, not drop the newest and break their counters' sequence
+        enlarge_receive_buffer(bus)
         t0 = time.monotonic()
         holder: dict[str, BenchMaster] = {}
 

@@ -79,7 +79,8 @@ def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", seconds,
                        "--trace", str(trace), *wall)
     assert out.returncode == 0, out.stderr
-    assert s["cycles"] == round(float(seconds) * 1000) and s["missing_inputs"] == 0 and s["stop_reason"] is None
+    assert (s["cycles"] == round(float(seconds) * 1000) and s["missing_inputs"] == 0 and s["stop_reason"] is None), \
+        s["safety_events"]
     assert s["node_states"]["actuator"] == "actuator DISABLED (no faults)"  # disabled at the end
     ref = tmp_path / "py.csv"
     sim = forkserver.run(DYRAC + ["sim", "--mode", mode, "--operator", operator, "--duration", seconds,

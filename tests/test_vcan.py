@@ -84,7 +84,8 @@ def test_step_in_every_mode_across_processes(tmp_path, nodes, mode):
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", "1.5",
                        "--trace", str(trace))
     assert out.returncode == 0, out.stderr
-    assert s["cycles"] == 1500 and s["missing_inputs"] == 0 and s["stop_reason"] is None
+    assert (s["cycles"] == 1500 and s["missing_inputs"] == 0 and s["stop_reason"] is None), \
+        s["safety_events"]
     d = read_csv(trace)
     late = d["t"] > 1.2
     assert d["handle_pos"][late] == pytest.approx(0.3, abs=2e-3)
@@ -189,7 +190,8 @@ def test_error_frames_are_counted_and_do_not_disturb_the_loop(tmp_path, nodes):
     assert proc.returncode == 0, err
     s = json.loads(out)
     assert s["link"]["error_frames"] > 0
-    assert s["missing_inputs"] == 0 and s["stop_reason"] is None and s["cycles"] == 1500
+    assert (s["missing_inputs"] == 0 and s["stop_reason"] is None and s["cycles"] == 1500), \
+        s["safety_events"]
 
 
 def test_log_of_a_run_over_vcan(tmp_path, nodes):
@@ -336,3 +338,24 @@ def test_killed_loop_the_node_reports_its_safe_state_on_its_own(nodes):
     print(f"\nloop killed -> actuator FAULT on the bus after {got * 1e3:.1f} ms (SYNC supervision "
           f"{timeout * 1e3:g} ms{', guest kernel' if IN_GUEST else ''})")
     assert got >= timeout
+
+
+def test_a_loop_slow_to_start_loses_no_frame_of_the_nodes_heartbeats(nodes):
+    """The nodes beat (status frames, 100 Hz each, SYNC being absent) while the loop's bus is
+    open and not read for 8 s (a run being set up on a loaded machine): the kernel queues all
+    of them, so none is refused for a broken counter sequence (a full queue drops the newest;
+    a socket's default queue holds about 290 CAN FD frames here)."""
+    from dyrac.harness.config import load_config
+    from dyrac.harness.rig import BusRig
+
+    nodes("--node", "all", "--operator", "hold", "--sync-timeout", "0.05")
+    time.sleep(0.5)  # the nodes are beating
+    cfg = load_config(overrides={"bus.interface": "socketcan", "bus.channel": "vcan0"})
+    with BusRig(cfg, realtime=False) as rig:
+        time.sleep(8.0)  # about 1,600 heartbeats arrive unread (fewer on a loaded machine)
+        ep = rig.master.endpoint
+        ep.poll(0.0)
+        time.sleep(0.2)
+        ep.poll(0.0)  # and the ones after: their counters follow on
+        assert ep.stats.rx_frames >= 350  # more than a default queue holds
+        assert ep.refused() == 0, rig.events.as_list()

@@ -6,7 +6,7 @@ import argparse
 import math
 import sys
 
-from dyrac.hal.bus import open_bus
+from dyrac.hal.bus import enlarge_receive_buffer, open_bus
 from dyrac.hal.endpoint import Endpoint
 from dyrac.sim_ecu.node import SimNode
 from dyrac.sim_ecu.operators import PROFILES
@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
                                           make_operator_from(cfg))
         for n in nodes.values():
             n.endpoint.install_filters()
+            enlarge_receive_buffer(n.endpoint.bus)  # no frame dropped while the node starts
         with stop_on_signals() as stop:
             print(f"dyrac sim-ecu: {', '.join(nodes)} on {bc.interface} {bc.channel}", file=sys.stderr,
                   flush=True)

@@ -31,7 +31,8 @@ def test_sim_json_and_trace(tmp_path):
         assert key in s
     assert s["cycles"] == 1500 and s["mode"] == "H" and s["overruns"] == 0
     assert s["sim_time_s"] == pytest.approx(1.5)
-    assert s["realtime_factor"] > 1
+    # the factor is what was measured (its size is a benchmark's figure: load alone halves it)
+    assert s["realtime_factor"] == pytest.approx(s["sim_time_s"] / s["wall_time_s"], rel=0.01, abs=1e-3)
     header = trace.read_text().splitlines()[0].split(",")
     assert tuple(header) == COLUMNS
     d = read_csv(trace)
@@ -134,3 +135,11 @@ def test_a_seed_numpy_cannot_take_is_one_line_exit_2(cmd, seed, tmp_path):
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and "--seed" in p.stderr.strip().splitlines()[-1]
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_sim_ecu_that_ran_its_duration_ends_with_its_nodes_lines_only():
+    out = dyrac("sim-ecu", "--interface", "virtual", "--channel", "duration-end", "--duration", "0.1")
+    assert out.returncode == 0, out.stderr
+    lines = out.stderr.splitlines()
+    assert lines[0] == "dyrac sim-ecu: actuator, handle on virtual duration-end"
+    assert [line.split(" ended ")[0] for line in lines[1:]] == ["dyrac sim-ecu: actuator", "dyrac sim-ecu: handle"]

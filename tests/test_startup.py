@@ -181,3 +181,30 @@ def test_a_signal_at_any_point_of_start_up_is_one_line_and_the_status(tmp_path, 
         name = signal.Signals(sig).name
         assert len(lines) == 1 and re.fullmatch(rf"dyrac( [a-z-]+)?: interrupted \({name}\)", lines[0]), \
             f"{what}:\n{out.stderr}"
+
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_whose_interrupt_is_swallowed_on_its_way_still_ends_the_command(monkeypatch, capsys, sig):
+    """Code between the signal and main (C code that clears a failed import's error, as
+    xml.etree's accelerator does for pyexpat) may swallow the KeyboardInterrupt: the stop flag
+    it set still ends the command with the signal's status and its one line."""
+    import argparse
+    import os
+
+    from dyrac.cli import main as cli
+
+    def swallowing(args: argparse.Namespace) -> int:
+        try:
+            os.kill(os.getpid(), sig)
+            for _ in range(1000):  # the handler runs at the next bytecode boundary
+                pass
+        except KeyboardInterrupt:
+            pass
+        return 0
+
+    parser = argparse.ArgumentParser(prog="dyrac")
+    parser.set_defaults(run=swallowing, command="sim")
+    monkeypatch.setitem(cli._parsers, "", parser)
+    assert cli.main([]) == 128 + sig
+    assert capsys.readouterr().err.splitlines() == [f"dyrac sim: interrupted ({signal.Signals(sig).name})"]

@@ -141,14 +141,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         # SIGTERM as SIGINT from here on (status 143), start-up included; commands that stop
         # cleanly install their own inside
-        with stop_on_signals(raise_=True):
+        with stop_on_signals(raise_=True) as stop:
             args_list = list(sys.argv[1:] if argv is None else argv)
             only = _command_in(args_list)
             if only not in _parsers:
                 _parsers[only] = build_parser(only)
             args = _parsers[only].parse_args(args_list)
             command = f"dyrac {args.command}"
-            return int(args.run(args) or 0)
+            status = int(args.run(args) or 0)
+            if stop.is_set():
+                # the signal's KeyboardInterrupt was swallowed on its way (C code that clears a
+                # failed import's error, as xml.etree's accelerator does for pyexpat): the flag
+                # stayed, and says how the command ends
+                raise KeyboardInterrupt
+            return status
     except KeyboardInterrupt:
         import signal
 

@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     for name, n in nodes.items():
         print(f"dyrac sim-ecu: {name} ended {n.state.name} at cycle {n.cycle}, "
               f"{n.endpoint.refused()} frames refused", file=sys.stderr)
-    if stop.is_set():
+    if stop.reason is not None:  # a signal (the end of --duration sets the flag too, silently)
         print(f"dyrac sim-ecu: {stop.reason}", file=sys.stderr)
         return stop.status
     return 1 if errors else 0

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import os
-import secrets
 import xml.etree.ElementTree as ET
 from pathlib import Path
+
+from dyrac.hal import files
 
 from .suite import CheckResult
 
@@ -44,16 +44,4 @@ def junit(results: list[CheckResult], suite_name: str) -> bytes:
 
 def write_junit(path: str | Path, data: bytes) -> None:
     """Write the XML whole or not at all (a temporary file beside it, then a rename)."""
-    p = Path(path)
-    # created by open(): the mode every other output gets (mkstemp's 0600 would survive the rename)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            f.write(data)
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    files.write_atomic(path, data)

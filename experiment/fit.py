@@ -89,6 +89,9 @@ from typing import Any
 
 import numpy as np
 
+from dyrac.hal import files
+from dyrac.hal.files import OutputError
+
 from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
 from .study_protocol import StudyProtocol, load_study_protocol, seed_arg
 
@@ -355,7 +358,7 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
               earlier: tuple[int, ...] = ()) -> None:
     """Write the fitted values (atomically: a temporary file, then a rename)."""
     target = paper_targets()
-    lines = ["# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit).",
+    lines = [FIT_HEADER,
              "# Fitted to the paper's H and L results only; A and A* are predictions.",
              f"# Protocol: participants {setup.participants[0]}-{setup.participants[-1]} of "
              f"{len(setup.seeds)} samples (seeds {' '.join(map(str, setup.seeds))}), pooled; "
@@ -376,23 +379,38 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
     for key in MEASURES:
         (sm, si), (tm, ti) = sim[key], target[key]
         lines.append(f"{key[0]}_{key[1]} = [{sm:.6g}, {tm:.6g}, {si:.6g}, {ti:.6g}]")
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text("\n".join(lines) + "\n")
-        tmp.replace(path)
-    except OSError:
-        tmp.unlink(missing_ok=True)  # a full disk leaves the last whole file, and no scrap
-        raise
+    files.write_atomic(path, ("\n".join(lines) + "\n").encode())  # a full disk leaves the last whole file
 
 
 class _Terminated(Exception):
-    """SIGTERM arrived: end as Ctrl-C does."""
+    """SIGTERM (or SIGHUP) arrived: end as Ctrl-C does."""
 
 
-def main(argv: list[str] | None = None) -> int:
+#: the first line of every fit's file: what ``--out`` may overwrite without ``--force``
+FIT_HEADER = "# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit)."
+files.register("fit", "a fit's file (starting with its header line)",
+               lambda p, b: b.startswith(FIT_HEADER.encode()))
+
+
+def check_fit_out(out: Path, start: str | None, force: bool) -> None:
+    """``--out`` through the package's one door: never the start file, a shipped file other
+    than the shipped fit, or an existing file that is not a fit (unless ``force``)."""
+    from dyrac.dbc.protocol import DEFAULT_DBC
+    from dyrac.harness.config import DEFAULTS_PATH
+
+    from .study_protocol import STUDY_PROTOCOL_PATH
+
+    inputs = [("--start file", start), ("shipped configuration", DEFAULTS_PATH),
+              ("shipped DBC", DEFAULT_DBC), ("shipped protocol", STUDY_PROTOCOL_PATH),
+              ("shipped paper results", Path(__file__).with_name("paper_results.toml"))]
+    files.check_outputs([files.Output("--out", out, "fit")], inputs, force)
+
+
+def build_parser(protocol: StudyProtocol | None = None) -> argparse.ArgumentParser:
+    """The command line of ``python -m dyrac.experiment.fit``."""
     from .study import StudyOptions
 
-    protocol = load_study_protocol(None)
+    protocol = protocol or load_study_protocol(None)
     # the study's defaults (its protocol's participant count, its seed): its participants are the fit's
     n_study, seed_study = protocol.table("study")["participants"], StudyOptions().seed
     ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
@@ -408,11 +426,18 @@ def main(argv: list[str] | None = None) -> int:
                          f"(101,102) or a range (101-104) of seeds, at least two (default "
                          f"{DEFAULT_SEEDS[0]}-{DEFAULT_SEEDS[-1]}; the study's own sample, seed "
                          f"{seed_study}, is not among them: it is judged as held out)")
-    ap.add_argument("--out", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
+    ap.add_argument("--out", metavar="FILE", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
+    ap.add_argument("--force", action="store_true",
+                    help="overwrite an existing --out file that is not a fit's file")
     ap.add_argument("--start", metavar="FILE", default=None,
                     help="start from the [fitted] values of an earlier fit's file (default: the "
                          "literature values)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    protocol = load_study_protocol(None)
+    args = build_parser(protocol).parse_args(argv)
     if (args.participants < 2 or (args.trials is not None and (args.trials < 2 or args.trials % 2))
             or args.jobs < 1 or args.iterations < 0):
         print("error: need --participants >= 2, an even --trials >= 2, --jobs >= 1, --iterations >= 0",
@@ -424,9 +449,10 @@ def main(argv: list[str] | None = None) -> int:
     setup = Setup(load_config(None, None), protocol.raw,
                   tuple(range(1, args.participants + 1)), args.trials, args.seeds)
     out = Path(args.out)
-    if out.is_dir() or not out.parent.is_dir():
-        print(f"error: --out {args.out}: " + ("is a directory" if out.is_dir() else
-                                              f"no such directory: {out.parent}"), file=sys.stderr)
+    try:
+        check_fit_out(out, args.start, args.force)
+    except OutputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     start, earlier = None, ()
     if args.start is not None:
@@ -437,9 +463,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --start {args.start}: {exc}", file=sys.stderr)
             return 2
     def terminated(signum: int, frame: Any) -> None:
-        raise _Terminated()
+        raise _Terminated(signal.Signals(signum).name)
 
     signal.signal(signal.SIGTERM, terminated)
+    signal.signal(signal.SIGHUP, terminated)  # the terminal went away: as SIGTERM
     # Ctrl-C ends the fit even when started with SIGINT ignored (a background job of a script,
     # where Python would leave it ignored), as it ends every dyrac command (this layer cannot use
     # dyrac.cli.interrupts)
@@ -451,10 +478,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
         return 130
-    except _Terminated:
-        print(f"terminated (SIGTERM): {args.out} holds the best evaluation so far (if any)",
+    except _Terminated as exc:
+        name = str(exc) or "SIGTERM"
+        print(f"terminated ({name}): {args.out} holds the best evaluation so far (if any)",
               file=sys.stderr)
-        return 143
+        return 128 + int(signal.Signals[name])
     except OSError as exc:
         print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return 1

@@ -103,7 +103,7 @@ def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, tra
 
     handlers = {}
     if threading.current_thread() is threading.main_thread():
-        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     result = None
     try:
         result = rig.run(cfg, task.max_duration(), mode=mode, trace=trace,

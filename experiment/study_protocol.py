@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -206,6 +207,9 @@ def _check_pairs(name: str, targets: list[float], step: float, start: float = 0.
         prev = x
 
 
+_CONDITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,15}")
+
+
 def _validate(p: dict[str, Any]) -> None:
     s = p["study"]
     _int("study.participants", s["participants"], 1, 10000)
@@ -215,6 +219,10 @@ def _validate(p: dict[str, Any]) -> None:
     if not isinstance(conds, dict):
         raise ConfigError("conditions: must be a table")
     for name, v in conds.items():
+        if not _CONDITION_NAME.fullmatch(name):
+            # a condition's name becomes part of file names (traces, recordings): one plain word
+            raise ConfigError(f"conditions: {name!r} is not a condition name (1 to 16 letters, "
+                              "digits or '_', starting with a letter)")
         if not (isinstance(v, list) and len(v) == 2 and v[0] in TASKS and v[1] in MODES):
             raise ConfigError(f"conditions.{name}: must be [task, mode] with task in "
                               f"{', '.join(TASKS)} and mode in {', '.join(MODES)}, got {v!r}")

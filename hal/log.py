@@ -64,6 +64,7 @@ from typing import Any, Callable, Iterator, TextIO
 import can
 from can.io.generic import TextIOMessageWriter
 
+from . import files
 from .bus import BusConfig, BusError, enlarge_receive_buffer, open_bus
 
 #: extensions a frame log may have (``.mf4`` only with asammdf installed)
@@ -265,8 +266,33 @@ def _mf4_writer(path: Path) -> can.Listener:
 
 
 def open_writer(path: str | Path, channel: str) -> can.Listener:
-    """The writer for ``path``'s format (``channel``: the name a ``.log`` line gets)."""
-    p = Path(path)
+    """The writer for ``path``'s format (``channel``: the name a ``.log`` line gets).
+
+    The file is locked first (:func:`dyrac.hal.files.lock`, before the writer
+    truncates it) and stays locked until the writer's ``stop()``: a second
+    run writing the same log is refused instead of interleaving its frames.
+    """
+    fd = files.lock(path, "--log")
+    try:
+        writer = _writer_for(Path(path), channel)
+    except BaseException:
+        os.close(fd)
+        raise
+    stop = writer.stop
+    held = [fd]
+
+    def stop_then_unlock() -> None:
+        try:
+            stop()
+        finally:
+            while held:
+                os.close(held.pop())
+
+    writer.stop = stop_then_unlock  # type: ignore[method-assign]
+    return writer
+
+
+def _writer_for(p: Path, channel: str) -> can.Listener:
     suffix = log_suffix(p)
     if suffix == ".log":
         return CandumpWriter(p, channel=channel)
@@ -514,13 +540,13 @@ class FrameRecorder:
 
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
-    """SIGINT/SIGTERM held until the block ends, then handled as they would have been."""
+    """SIGINT/SIGTERM/SIGHUP held until the block ends, then handled as they would have been."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     pending: list[tuple[int, Any]] = []
     old = {}
-    for s in (signal.SIGINT, signal.SIGTERM):
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             old[s] = signal.signal(s, lambda signum, frame: pending.append((signum, frame)))
         except (ValueError, OSError):

@@ -38,9 +38,12 @@ DBC range).
 from __future__ import annotations
 
 import itertools
+import os
 from pathlib import Path
 
 import numpy as np
+
+from dyrac.hal import files
 
 from .listener import LoopListener
 from .row import COLUMNS, CycleRow
@@ -98,16 +101,9 @@ def schema_path(csv_path: str | Path) -> Path:
 def write_schema(csv_path: str | Path) -> Path:
     """Write the schema beside the trace ``csv_path``, whole (a temporary file, then a rename)."""
     import json
-    import os
 
     dest = schema_path(csv_path)
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps(table_schema(), indent=2) + "\n")
-        os.replace(tmp, dest)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    files.write_atomic(dest, (json.dumps(table_schema(), indent=2) + "\n").encode())
     return dest
 _INDEX = {c: i for i, c in enumerate(COLUMNS)}
 CHUNK = 1 << 14
@@ -218,16 +214,19 @@ class TraceWriter(LoopListener):
 
         self.path = Path(path)
         self.batch = batch
-        self.rows = 0  #: rows written or waiting
+        self.rows = 0  #: rows written (whole, in the file)
         self._fmt = _row_format(COLUMNS)
-        self.schema = write_schema(self.path)  #: the units and meanings of the columns, beside it
-        self._f = open(self.path, "wb", buffering=0)  # noqa: SIM115 (closed by close())
+        # one writer per trace: the lock is taken before anything is truncated, so a second run
+        # naming the same file is refused (files.OutputError) instead of interleaving its rows
+        self._fd = files.lock(self.path, "--trace")
         self._pending: list[tuple] = []
         self.error: BaseException | None = None
         try:
-            self._f.write((",".join(COLUMNS) + "\n").encode())
+            os.ftruncate(self._fd, 0)
+            self._size = files.write_whole(self._fd, (",".join(COLUMNS) + "\n").encode(), 0)
+            self.schema = write_schema(self.path)  #: the units and meanings of the columns, beside it
         except BaseException:
-            self._f.close()
+            os.close(self._fd)
             raise
         self._closed = False
         self._wake = threading.Event() if background else None
@@ -268,10 +267,11 @@ class TraceWriter(LoopListener):
                     time.sleep(0)  # let the loop's thread have the interpreter lock
             if self.error is None:
                 try:
-                    self._f.write("".join(parts).encode())
-                except OSError as exc:  # a full disk: kept, reported by close()
+                    self._size = files.write_whole(self._fd, "".join(parts).encode(), self._size)
+                except files.WriteError as exc:  # a full disk: whole rows kept, the run told
                     self.error = exc
-            self.rows += n
+                else:
+                    self.rows += n
 
     def _run(self) -> None:
         while not self._closed:
@@ -288,9 +288,17 @@ class TraceWriter(LoopListener):
             self._wake.set()
             self._thread.join()
         self._flush()
-        self._f.close()
+        os.close(self._fd)
         if self.error is not None:
-            raise OSError(f"{self.path}: writing the trace failed: {self.error}") from self.error
+            raise files.WriteError(self.error.errno, f"{self.path}: writing the trace failed "
+                                   f"({self.error.strerror}); it holds its first {self.rows} rows, "
+                                   "whole")
+
+    def failed(self) -> str | None:
+        """Why writing stopped (a full disk...), or None: the loop's stop check asks every cycle."""
+        if self.error is None:
+            return None
+        return f"writing the trace failed ({self.error.strerror})"
 
     def __enter__(self) -> "TraceWriter":
         return self

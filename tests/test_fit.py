@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -65,11 +66,14 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
     (["--participants", "1"], "--participants >= 2"),
     (["--start", "/nonexistent/fit.toml"], "no such file"),
     (["--start", "/"], "Is a directory"),
-    (["--out", "/nonexistent/dir/fit.toml"], "no such directory"),
-    (["--out", "/"], "is a directory"),
+    (["--out", "/nonexistent/dir/fit.toml"], "does not exist"),
+    (["--out", "/"], "is a folder"),
+    (["--out", "harness/defaults.toml"], "shipped configuration"),
+    (["--out", "README.md"], "is not a fit's file"),
 ])
 def test_the_fit_command_refuses_bad_input(argv, text):
-    r = subprocess.run([sys.executable, "-m", "dyrac.experiment.fit", *argv], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "dyrac.experiment.fit", *argv], capture_output=True, text=True,
+                       cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 2
     assert text in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
@@ -77,17 +81,16 @@ def test_the_fit_command_refuses_bad_input(argv, text):
 def test_a_failed_write_keeps_the_last_whole_file_and_no_scrap(tmp_path, monkeypatch):
     out = tmp_path / "fit.toml"
     out.write_text("[fitted]\nreach_time = 0.5\n")
-    real = type(out).replace
-
-    def full_disk(self, target):
-        raise OSError(28, "No space left on device")
-
-    monkeypatch.setattr(type(out), "replace", full_disk)
     setup = _setup()
     sim = fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()})
-    with pytest.raises(OSError):
-        fit.write_fit(out, {"reach_time": 0.4}, sim, 1.0, setup)
-    monkeypatch.setattr(type(out), "replace", real)
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(fit.files.os, "replace", full_disk)
+        with pytest.raises(OSError):
+            fit.write_fit(out, {"reach_time": 0.4}, sim, 1.0, setup)
     assert fit.read_fit(out) == {"reach_time": 0.5}
     assert [p.name for p in tmp_path.iterdir()] == ["fit.toml"]
 

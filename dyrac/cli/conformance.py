@@ -13,6 +13,7 @@ from dyrac.hal.bus import BusError, open_bus
 from ..harness.config import load_config
 from ..harness.parts import bus_config, protocol_from
 from .common import UsageError, add_bus, add_config, bus_options, load_bus_settings, print_json
+from .outputs import Output, add_force, check_outputs
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -45,6 +46,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--safe-stiffness", type=float, metavar="N.m/rad",
                    help="the actuator's stated safe stiffness (default: actuator.safe_stiffness)")
     p.add_argument("--junit", metavar="FILE.xml", help="write the results as JUnit XML")
+    add_force(p)
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     p.set_defaults(run=run)
 
@@ -54,20 +56,17 @@ def _positive(name: str, value: float | None) -> None:
         raise UsageError(f"--{name} must be a positive number, got {value:g}")
 
 
-def _check_output(path: str | None) -> None:
-    if path is None:
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise UsageError(f"--junit {path}: is a directory")
-    if not p.parent.is_dir():
-        raise UsageError(f"--junit {path}: no such directory {str(p.parent)!r}")
+def _check_output(args: argparse.Namespace) -> None:
+    """``--junit`` through the one door: never the configuration, a shipped file, or a file
+    that is not a JUnit report of this command (unless ``--force``)."""
+    check_outputs([Output("--junit", args.junit, "junit")], [("configuration", args.config)],
+                  args.force)
 
 
 def run(args: argparse.Namespace) -> int:
     for name in ("deadline", "watchdog_timeout", "safe_stiffness"):
         _positive(name.replace("_", "-"), getattr(args, name))
-    _check_output(args.junit)
+    _check_output(args)
     simulated = args.sim or args.mutants
     given = bus_options(args)
     if simulated and (given.interface or given.channel):

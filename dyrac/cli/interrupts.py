@@ -1,7 +1,8 @@
-"""Signals -> a stop flag -> the exit status: how every command ends on SIGINT/SIGTERM.
+"""Signals -> a stop flag -> the exit status: how every command ends on SIGINT/SIGTERM/SIGHUP.
 
-A command wraps its work in :func:`stop_on_signals`. The first SIGINT or
-SIGTERM sets the flag (``stop.is_set()``, polled by loops and readers) and,
+A command wraps its work in :func:`stop_on_signals`. The first SIGINT,
+SIGTERM or SIGHUP (the terminal or the ssh session went away: handled as
+SIGTERM, the run halts and its files stay whole) sets the flag (``stop.is_set()``, polled by loops and readers) and,
 with ``raise_=True``, raises :class:`KeyboardInterrupt` at once for code
 that cannot poll (the simulated study: finished blocks are on disk). The
 command finishes what it is writing, reports (``--json`` too, with its
@@ -20,7 +21,7 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 _last: list[int] = []  # the last signal any Stop saw (main's status for a KeyboardInterrupt)
 
@@ -49,7 +50,7 @@ class Stop:
 
     @property
     def status(self) -> int:
-        """130 (SIGINT), 143 (SIGTERM), or 0 when not stopped by a signal."""
+        """130 (SIGINT), 143 (SIGTERM), 129 (SIGHUP), or 0 when not stopped by a signal."""
         return 0 if self.signum is None else 128 + self.signum
 
     @property
@@ -70,7 +71,7 @@ def clear() -> None:
 
 @contextmanager
 def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
-    """Install SIGINT/SIGTERM handlers setting a :class:`Stop` for the ``with`` body.
+    """Install SIGINT/SIGTERM/SIGHUP handlers setting a :class:`Stop` for the ``with`` body.
 
     :param raise_: also raise :class:`KeyboardInterrupt` on the first signal.
     Outside the main thread (no handlers can be installed) the flag is only

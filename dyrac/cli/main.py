@@ -44,7 +44,20 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 USER_ERRORS = (("dyrac.cli.common", "UsageError"), ("dyrac.harness.config", "ConfigError"),
                ("dyrac.dbc.codec", "DbcError"), ("dyrac.dbc.codec", "EncodeError"),
                ("dyrac.hal.bus", "BusError"), ("dyrac.telemetry", "TelemetryError"),
-               ("dyrac.harness.rig", "IdentityError"))
+               ("dyrac.harness.rig", "IdentityError"), ("dyrac.hal.files", "OutputError"))
+
+
+#: a file could not be written while the command ran (a full disk, a quota, an I/O error)
+EXIT_WRITE_FAILED = 3
+
+
+def _write_failure(exc: OSError) -> bool:
+    import errno
+
+    files = sys.modules.get("dyrac.hal.files")
+    if files is not None and isinstance(exc, files.WriteError):
+        return True
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO)
 
 
 def command_module(name: str) -> ModuleType:
@@ -174,7 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if isinstance(exc, OSError):  # a file or device the run needs: one line, not a traceback
             where = f"{exc.filename}: " if exc.filename else ""
             print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-            return 2
+            return EXIT_WRITE_FAILED if _write_failure(exc) else 2
         raise
 
 

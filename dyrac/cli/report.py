@@ -23,6 +23,30 @@ def open_trace(path: str | None, background: bool = False) -> TraceWriter | None
         raise UsageError(f"--trace {path}: {exc.strerror or exc}") from None
 
 
+#: the exit status of a run stopped because a file could not be written (a full disk, an I/O
+#: error): not bad input (2) and not a halt of the bench's own (1)
+from .main import EXIT_WRITE_FAILED  # noqa: E402 (one figure for every command)
+
+
+def stop_check(stop: Any, trace: TraceWriter | None) -> Any:
+    """The loop's per-cycle stop check: a signal, or a trace that could not be written
+    (the run halts through its halt path at once, with the reason)."""
+    if trace is None:
+        return lambda: stop.reason or stop.is_set()
+    return lambda: stop.reason or trace.failed() or stop.is_set()
+
+
+def close_trace(trace: TraceWriter | None) -> OSError | None:
+    """Close the trace; the write error that stopped it, if any (reported after the summary)."""
+    if trace is None:
+        return None
+    try:
+        trace.close()
+    except OSError as exc:
+        return exc
+    return None
+
+
 def run_summary(result: RunResult, rows: TraceSummary | None, cfg: dict[str, Any]) -> dict[str, Any]:
     s = result.summary()
     s["operator"] = cfg["operator"]["profile"]
@@ -63,19 +87,26 @@ def describe(s: dict[str, Any]) -> str:
 
 
 def report_run(args: argparse.Namespace, result: RunResult, rows: TraceSummary,
-               cfg: dict[str, Any], interrupts: Any = None, extra: dict[str, Any] | None = None) -> int:
-    """Print the summary (text or ``--json``); exit status 1 if halted, 130/143 if interrupted.
+               cfg: dict[str, Any], interrupts: Any = None, extra: dict[str, Any] | None = None,
+               write_error: OSError | None = None) -> int:
+    """Print the summary (text or ``--json``); exit status 1 if halted, 130/143/129 if
+    interrupted, :data:`EXIT_WRITE_FAILED` if a file could not be written.
 
     ``extra``: more keys of the summary (``realtime``: the settings in effect,
     ``telemetry_process``: the hand-off's counts).
     """
     summary = run_summary(result, rows, cfg)
     summary.update(extra or {})
+    if write_error is not None:
+        summary["write_error"] = write_error.strerror or str(write_error)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(describe(summary))
+    if write_error is not None:
+        print(f"dyrac {args.command}: error: {write_error.strerror or write_error}", file=sys.stderr)
+        return EXIT_WRITE_FAILED
     if interrupts is not None and interrupts.signum is not None:
         print(f"dyrac {args.command}: {result.stop_reason or 'interrupted'}", file=sys.stderr)
         return interrupts.status

@@ -16,7 +16,7 @@ from .common import (UsageError, add_bus, add_run_options, check_duration, load_
                      need_rerun_if_asked)
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
-from .report import open_trace, report_run
+from .report import close_trace, open_trace, report_run, stop_check
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     offloaded = realtime and cfg["realtime"]["telemetry_process"] and not args.telemetry_thread
     rows = TraceSummary()
     result = None
+    write_error: OSError | None = None
     extra: dict = {}
     name = recording_name("run", f"mode {cfg['impedance']['mode']}",
                           f"{cfg['bus']['interface']} {cfg['bus']['channel']}", args.clock)
@@ -91,11 +92,10 @@ def run(args: argparse.Namespace) -> int:
                         for line in phase.warnings:
                             print(f"dyrac run: warning: {line}", file=sys.stderr)
                         result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                         stop=lambda: stop.reason or stop.is_set())
+                                         stop=stop_check(stop, trace))
                     extra["realtime"] = phase.in_effect
                 finally:
-                    if trace is not None:
-                        trace.close()
+                    write_error = close_trace(trace)
         finally:
             if tele is not None:
                 tele.finish(result)
@@ -106,4 +106,4 @@ def run(args: argparse.Namespace) -> int:
                     result.link["logged_frames"] = st.logged_frames
                 if st.error:
                     print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
-    return report_run(args, result, rows, cfg, stop, extra)
+    return report_run(args, result, rows, cfg, stop, extra, write_error=write_error)

@@ -14,7 +14,7 @@ from ..harness.rig import SimRig
 from .common import add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
-from .report import open_trace, report_run
+from .report import close_trace, open_trace, report_run, stop_check
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
     check_run_outputs(args, cfg)
     rows = TraceSummary()
     result = None
+    write_error: OSError | None = None
     with stop_on_signals() as stop:
         tele = run_telemetry(args, realtime=False, name=recording_name(
             "sim", f"mode {cfg['impedance']['mode']}", f"operator {cfg['operator']['profile']}",
@@ -50,11 +51,10 @@ def run(args: argparse.Namespace) -> int:
                 try:
                     listeners = [rows] + ([tele.listener] if tele is not None else [])
                     result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                     stop=lambda: stop.reason or stop.is_set())
+                                     stop=stop_check(stop, trace))
                 finally:
-                    if trace is not None:
-                        trace.close()
+                    write_error = close_trace(trace)
         finally:
             if tele is not None:
                 tele.finish(result)
-    return report_run(args, result, rows, cfg, stop)
+    return report_run(args, result, rows, cfg, stop, write_error=write_error)

@@ -9,6 +9,7 @@ from typing import Any
 
 from ..harness.config import ConfigError, load_config
 from .common import UsageError, add_config, print_json
+from .outputs import Output, add_force, check_outputs
 from dyrac.experiment.study_protocol import seed_arg
 
 DEFAULT_OUT = "out/sweep"
@@ -53,6 +54,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                         "'cluster' extra; workers need this package installed)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    add_force(p)
     p.set_defaults(run=run)
 
 
@@ -99,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--trials must be at least 2 (a counted precision pair)")
     if args.cluster is not None and not args.cluster.strip():
         raise UsageError("--cluster needs a scheduler address, e.g. tcp://10.0.0.5:8786")
+    check_outputs([Output("--out", args.out, "sweep", folder=True)],
+                  [("configuration", args.config), ("protocol", args.protocol)], args.force)
     protocol = load_study_protocol(args.protocol)
     cfg = load_config(args.config)
     points = _points(args)
@@ -120,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # finished units are on disk; run again to resume
 
-    old = signal.signal(signal.SIGTERM, on_term)
+    old = {s: signal.signal(s, on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:
         s = run_sweep(args.out, cfg, protocol, points, opts, progress=progress)
     except SweepMismatch as exc:
@@ -128,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError:
         raise
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
     marked = {r["marker"]: r for r in s.table if r["marker"]}
     front = [r for r in s.table if r["pareto"]]
     result = {"out": args.out, "points": s.points, "units_run": s.units_run,

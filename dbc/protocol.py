@@ -9,6 +9,7 @@ from typing import Any
 
 from .codec import DbcError, MessageCodec, compile_message
 from .identity import identity_of
+from .semantics import check_semantics
 
 DEFAULT_DBC = Path(__file__).with_name("dyrac.dbc")
 
@@ -118,7 +119,7 @@ class Protocol:
     ACTUATOR_IDENTITY: MessageCodec
     HANDLE_IDENTITY: MessageCodec
 
-    def __init__(self, db: Any, path: Path) -> None:
+    def __init__(self, db: Any, path: Path, budget: bool = True) -> None:
         self.path = path
         self.database = db
         self.messages: tuple[MessageCodec, ...] = tuple(compile_message(m, db) for m in db.messages)
@@ -160,26 +161,63 @@ class Protocol:
             if not m.is_fd and m.length > 8:
                 raise DbcError(f"{path.name}: message {m.name} has {m.length} bytes on classic CAN")
         self.timing = BusTiming(fd=fd, bitrate=bitrate, data_bitrate=data_bitrate)
+        check_semantics(self, budget)  # what it means: ids, units, bit rates, load, cycles, version
         self.identity = identity_of(self)  #: what a node built from this DBC announces
 
     def __repr__(self) -> str:
         return f"Protocol({self.path.name}, {len(self.messages)} messages)"
 
 
-def load_protocol(path: str | Path | None = None) -> Protocol:
+#: the largest DBC read (the shipped one is 10 kB)
+DBC_LIMIT = 4 << 20
+
+
+def _read_dbc(p: Path) -> str:
+    """The DBC's text (cp1252, cantools' default): a regular file of at most :data:`DBC_LIMIT`
+    bytes, opened without blocking (a FIFO never hangs the command, a device is never read)."""
+    import os
+    import stat
+
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise DbcError(f"{p}: no such DBC file") from None
+    except OSError as exc:
+        raise DbcError(f"{p}: cannot read the DBC file: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise DbcError(f"{p}: is not a regular file (a DBC is read whole; a folder, a pipe or a "
+                           "device is not)")
+        with os.fdopen(os.dup(fd), "rb") as f:
+            data = f.read(DBC_LIMIT + 1)
+    except OSError as exc:
+        raise DbcError(f"{p}: cannot read the DBC file: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(data) > DBC_LIMIT:
+        raise DbcError(f"{p}: more than {DBC_LIMIT:,} bytes; a DBC file is at most {DBC_LIMIT:,}")
+    try:
+        return data.decode("cp1252")
+    except UnicodeDecodeError as exc:
+        raise DbcError(f"{p}: does not parse as DBC: byte {exc.start} is not cp1252 text") from None
+
+
+def load_protocol(path: str | Path | None = None, budget: bool = True) -> Protocol:
     """Parse and compile a DBC file (the shipped one by default).
 
     Raises :class:`DbcError` with a one-line message naming the file and the
-    problem when it does not parse or lacks what the bench needs.
+    problem when it does not parse, lacks what the bench needs, or means
+    something the bench cannot run on (:func:`~dyrac.dbc.semantics.check_semantics`;
+    ``budget=False`` lets a bus load over the budget through, for ``dyrac busload``).
     """
     import cantools  # imported here: only set-up pays for it
 
     p = Path(path) if path is not None else DEFAULT_DBC
+    text = _read_dbc(p)
     try:
-        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
-    except FileNotFoundError:
-        raise DbcError(f"{p}: no such DBC file") from None
+        db = cantools.database.load_string(text, database_format="dbc", strict=True)
     except Exception as exc:  # cantools raises several types; all mean "does not parse"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DbcError(f"{p}: does not parse as DBC: {first}") from None
-    return Protocol(db, p)
+    return Protocol(db, p, budget)

@@ -2,4 +2,7 @@
 
 from dyrac import _mf4
 
-_mf4.install()  # python-can's asammdf chain only when an .mf4 file is opened
+try:
+    _mf4.install()  # python-can's asammdf chain only when an .mf4 file is opened
+except Exception:  # pragma: no cover (an import hook that cannot be set: .mf4 loads at import, slower)
+    pass

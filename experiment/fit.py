@@ -288,6 +288,7 @@ def fit(setup: Setup, iterations: int, jobs: int, log=sys.stderr, out: Path | No
     theta = _encode({n: (start or {}).get(n, FREE[n][0]) for n in names})
     ctx = multiprocessing.get_context("spawn")
     # workers leave Ctrl-C to this process (which ends them): no traceback from each of them
+    jobs = min(jobs, len(names))  # a Jacobian's columns are the work: never more workers
     pool = ctx.Pool(jobs, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_IGN)) \
         if jobs > 1 else None
     t_start = time.perf_counter()
@@ -438,10 +439,11 @@ def build_parser(protocol: StudyProtocol | None = None) -> argparse.ArgumentPars
 def main(argv: list[str] | None = None) -> int:
     protocol = load_study_protocol(None)
     args = build_parser(protocol).parse_args(argv)
-    if (args.participants < 2 or (args.trials is not None and (args.trials < 2 or args.trials % 2))
-            or args.jobs < 1 or args.iterations < 0):
-        print("error: need --participants >= 2, an even --trials >= 2, --jobs >= 1, --iterations >= 0",
-              file=sys.stderr)
+    if (not 2 <= args.participants <= 10_000
+            or (args.trials is not None and (not 2 <= args.trials <= 1000 or args.trials % 2))
+            or not 1 <= args.jobs <= 256 or not 0 <= args.iterations <= 1000):
+        print("error: need --participants 2 to 10000, an even --trials 2 to 1000, --jobs 1 to 256, "
+              "--iterations 0 to 1000", file=sys.stderr)
         return 2
     from dyrac.harness.config import load_config
 

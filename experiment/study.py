@@ -332,7 +332,7 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                     _work_batch(t, on_block)
             else:
                 ctx = multiprocessing.get_context("spawn")
-                with ctx.Pool(options.jobs) as pool:
+                with ctx.Pool(min(options.jobs, len(tasks))) as pool:  # never more workers than work
                     for out in pool.imap(_work_batch, tasks, chunksize=1):
                         take(out)
         elif options.jobs == 1:
@@ -353,7 +353,7 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                 per.setdefault(p, []).append((g, spec))
             jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
             ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(options.jobs) as pool:
+            with ctx.Pool(min(options.jobs, len(jobs))) as pool:  # never more workers than participants
                 results = pool.imap(_work_participant, jobs, chunksize=1)
                 for (p, blocks), outs in zip(per.items(), results):
                     for (g, spec), (records, sim, wall) in zip(blocks, outs):

@@ -45,6 +45,10 @@ class OutputError(ValueError):
     """An output path that would fail or destroy something (one line, exit status 2)."""
 
 
+class InputError(ValueError):
+    """An input file that is not a regular file of bounded size (one line, exit status 2)."""
+
+
 class WriteError(OSError):
     """A write that failed while a run was writing (a full disk, an I/O error): the run stops."""
 
@@ -244,6 +248,48 @@ def exclusive(path: str | Path, what: str = "") -> Iterator[int]:
         os.close(fd)
 
 
+#: the largest input file read whole (a configuration, a protocol, a fit, a DBC: a few kB each)
+INPUT_LIMIT = 4 << 20
+
+
+def read_input(path: str | Path, kind: str, limit: int = INPUT_LIMIT) -> bytes:
+    """The bytes of an input file the tool reads whole: a regular file of at most ``limit`` bytes.
+
+    Refused as one line (:class:`InputError`): a FIFO or a device (opened
+    without blocking, so a FIFO with no writer never hangs the command, and
+    ``/dev/zero`` is never read), a folder, a file over the limit.
+    """
+    import stat
+
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such {kind} file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a {kind} file") from None
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError(f"{p}: is a folder, not a {kind} file")
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(f"{p}: is not a regular file (a {kind} file is read whole; a pipe or a "
+                             "device is not)")
+        if st.st_size > limit:
+            raise InputError(f"{p}: {st.st_size:,} bytes; a {kind} file is at most {limit:,}")
+        with os.fdopen(os.dup(fd), "rb") as f:
+            data = f.read(limit + 1)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:
+        raise InputError(f"{p}: more than {limit:,} bytes; a {kind} file is at most {limit:,}")
+    return data
+
+
 def write_whole(fd: int, data: bytes, whole: int) -> int:
     """Append ``data`` (whole records) at offset ``whole`` of ``fd``; the new whole size.
 
@@ -319,6 +365,6 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["FOLDER_KINDS", "KINDS", "NAMES", "Output", "OutputError", "WriteError", "atomic_folder",
+__all__ = ["FOLDER_KINDS", "INPUT_LIMIT", "KINDS", "NAMES", "InputError", "Output", "OutputError", "WriteError", "atomic_folder",
            "atomic_path", "check_file", "check_outputs", "child", "exclusive", "lock", "register",
-           "write_atomic", "write_whole"]
+           "read_input", "write_atomic", "write_whole"]

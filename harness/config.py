@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from dyrac.hal.files import InputError, read_input
 from dyrac.loop.controller import FILTERS
 from dyrac.loop.impedance import ADAPTIVE_LAWS, MODES
 from dyrac.sim_ecu.operators import PROFILES
@@ -166,18 +167,19 @@ def read_toml(path: str | Path, kind: str = "configuration") -> dict[str, Any]:
     """A TOML file as a dict, or :class:`ConfigError` naming the file and what is wrong."""
     p = Path(path)
     try:
-        with p.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such {kind} file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{p}: is a folder, not a {kind} file") from None
+        data = read_input(p, kind)  # a regular file of bounded size: no FIFO, no /dev/zero
+    except InputError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        return tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
+    except ValueError as exc:  # a number past the interpreter's limits (an integer of 5000 digits)
+        raise ConfigError(f"{p}: not a usable TOML file: {str(exc).split(';')[0]}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply") from None
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -39,6 +39,10 @@ class RealtimeSettings:
     freeze_gc: bool = True
 
 
+#: the highest CPU number a CPU list may name (glibc's CPU_SETSIZE is 1024)
+MAX_CPU = 1023
+
+
 def parse_cpus(text: str) -> tuple[int, ...]:
     """``"1"``, ``"0,1"``, ``"0-3"``, ``"0,2-3"`` -> CPU numbers (ValueError on anything else)."""
     cpus: set[int] = set()
@@ -49,9 +53,13 @@ def parse_cpus(text: str) -> tuple[int, ...]:
         lo, sep, hi = part.partition("-")
         if not lo.isdigit() or (sep and not hi.isdigit()):
             raise ValueError(f"bad CPU list {text!r}")
+        if len(lo) > 5 or len(hi) > 5:
+            raise ValueError(f"CPU numbers are 0 to {MAX_CPU}, got {text!r}")
         a, b = int(lo), int(hi) if sep else int(lo)
         if b < a:
             raise ValueError(f"bad CPU list {text!r}")
+        if b > MAX_CPU:
+            raise ValueError(f"CPU numbers are 0 to {MAX_CPU} (the kernel's CPU set), got {b}")
         cpus.update(range(a, b + 1))
     return tuple(sorted(cpus))
 

@@ -8,7 +8,7 @@ import math
 from dyrac.dbc import load_protocol
 from dyrac.dbc.busload import bus_load
 
-from .common import UsageError, print_json
+from .common import BITRATE, DATA_BITRATE, Range, UsageError, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -16,9 +16,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        description="Worst-case load (maximum bit stuffing) of the bus at the "
                                    "messages' cycle times, from the DBC alone.")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the shipped dbc/dyrac.dbc)")
-    p.add_argument("--bitrate", type=int, metavar="BIT/S", help="override the nominal bit rate")
-    p.add_argument("--data-bitrate", type=int, metavar="BIT/S", help="override the CAN FD data bit rate")
-    p.add_argument("--limit", type=float, default=0.5, metavar="FRACTION",
+    p.add_argument("--bitrate", type=BITRATE, metavar="BIT/S", help="override the nominal bit rate")
+    p.add_argument("--data-bitrate", type=DATA_BITRATE, metavar="BIT/S", help="override the CAN FD data bit rate")
+    p.add_argument("--limit", type=Range("--limit", float, 0, 1, "a fraction of the bus", lo_open=True),
+                   default=0.5, metavar="FRACTION",
                    help="exit 1 when the load exceeds this (default 0.5)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(run=run)
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name.replace('_', '-')} must be positive")
     if not (args.limit > 0 and math.isfinite(args.limit)):
         raise UsageError(f"--limit must be a positive fraction, got {args.limit:g}")
-    protocol = load_protocol(args.dbc)
+    protocol = load_protocol(args.dbc, budget=False)  # a load over the budget is reported, not refused
     load = bus_load(protocol, args.bitrate, args.data_bitrate)
     if args.json:
         out = load.as_dict()

@@ -9,7 +9,7 @@ from dyrac.hal.bus import open_bus
 
 from ..harness.bringup import BringUpReport, bring_up
 from ..harness.parts import bus_config, protocol_from
-from .common import UsageError, add_bus, add_config, load_bus_settings, print_json
+from .common import Range, UsageError, add_bus, add_config, load_bus_settings, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -21,7 +21,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "per reason), 2 bad input.")
     add_bus(p)
     add_config(p)
-    p.add_argument("--listen", type=float, default=0.5, metavar="SECONDS",
+    p.add_argument("--listen", type=Range("--listen", float, 0, 600, "seconds to listen", lo_open=True),
+                   default=0.5, metavar="SECONDS",
                    help="how long to listen for status frames, and at most to wait for the "
                         "identities (default 0.5)")
     p.add_argument("--require-identity", action="store_true",

@@ -59,6 +59,64 @@ def need_rerun_if_asked(args: argparse.Namespace) -> None:
         need("rerun", "Rerun telemetry (--rrd, --viewer, --connect)")
 
 
+class OptionRangeError(Exception):
+    """A number outside its option's range (one line, exit status 2): not a ValueError, so
+    argparse lets it through with its own words instead of "invalid value"."""
+
+
+class Range:
+    """An argparse ``type``: a number within ``[lo, hi]``, the range saying what it is for.
+
+    ``Range("--search", int, 1, 100_000, "random points per law")`` refuses
+    ``--search 100000000`` as ``--search must be random points per law, 1 to
+    100000, got 100000000``. NaN and infinities are refused; integers of more
+    than 30 digits are refused before they are converted (no interpreter limit
+    is ever met). ``lo_open``: the lower bound itself is excluded (a period > 0).
+    ``zero``: 0 is also accepted (its meaning is in ``what``, e.g. "0: no limit").
+    """
+
+    def __init__(self, option: str, kind: type, lo: float, hi: float, what: str,
+                 lo_open: bool = False, zero: bool = False) -> None:
+        self.option, self.kind, self.lo, self.hi, self.what = option, kind, lo, hi, what
+        self.lo_open, self.zero = lo_open, zero
+        self.__name__ = kind.__name__  # argparse names the type in some messages
+
+    def describe(self) -> str:
+        span = (f"more than {self.lo:g} and at most {self.hi:g}" if self.lo_open
+                else f"from {self.lo:g} to {self.hi:g}")
+        return f"{self.what}, {span}" + (", or 0" if self.zero else "")
+
+    def __call__(self, text: str) -> float | int:
+        t = str(text).strip().replace("_", "")
+        try:
+            if len(t) > 30:
+                raise ValueError
+            value = self.kind(t)
+        except ValueError:
+            raise OptionRangeError(f"{self.option} must be {self.describe()}, got {_shown(text)}") from None
+        ok = value == value and value not in (float("inf"), float("-inf")) and (
+            (self.lo < value if self.lo_open else self.lo <= value) and value <= self.hi
+            or (self.zero and value == 0))
+        if not ok:
+            raise OptionRangeError(f"{self.option} must be {self.describe()}, got {_shown(text)}")
+        return value
+
+
+def _shown(text: str) -> str:
+    """A value as a refusal quotes it: whole when short, its start and length otherwise."""
+    text = str(text)
+    return text if len(text) <= 40 else f"{text[:20]}... ({len(text)} characters)"
+
+
+#: bench or wall time a command runs: up to 1e6 s (11.6 days)
+DURATION = Range("--duration", float, 0, 1e6, "a positive number of seconds", lo_open=True)
+#: python-can's bit rates: arbitration up to 1 Mbit/s (ISO 11898-1), CAN FD data up to 16 Mbit/s
+BITRATE = Range("--bitrate", int, 10_000, 1_000_000, "an arbitration bit rate in bit/s")
+DATA_BITRATE = Range("--data-bitrate", int, 10_000, 16_000_000, "a CAN FD data bit rate in bit/s")
+#: telemetry batches: at least 10 ms apart (a Rerun batch per cycle would cost the loop), at most 1 min
+TELEMETRY_INTERVAL = Range("--telemetry-interval", float, 0.01, 60, "seconds between telemetry batches")
+
+
 def add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML file over the shipped defaults")
 
@@ -101,9 +159,9 @@ def add_bus(p: argparse.ArgumentParser, required: bool = False) -> None:
                         "(CAN_INTERFACE, ~/.canrc)")
     g.add_argument("-c", "--channel", metavar="CHANNEL",
                    help="interface channel (vcan0, can0, PCAN_USBBUS1, ...); same defaults")
-    g.add_argument("-b", "--bitrate", type=_positive_int, metavar="BITRATE",
+    g.add_argument("-b", "--bitrate", type=BITRATE, metavar="BITRATE",
                    help="arbitration bit rate in bit/s (default: the DBC's)")
-    g.add_argument("--data-bitrate", type=_positive_int, metavar="DATA_BITRATE",
+    g.add_argument("--data-bitrate", type=DATA_BITRATE, metavar="DATA_BITRATE",
                    help="CAN FD data-phase bit rate in bit/s (default: the DBC's)")
     g.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
                    help="open the bus as CAN FD or classic (default: the configuration's, FD)")
@@ -135,16 +193,18 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     add_config(p)
     p.add_argument("--mode", choices=MODES, help="impedance mode: H high, L low, A adaptive "
                    "(default: the configuration's, A)")
-    p.add_argument("--duration", type=float, default=3.0, metavar="SECONDS",
+    p.add_argument("--duration", type=DURATION, default=3.0, metavar="SECONDS",
                    help="bench time to run (default 3)")
-    p.add_argument("--wall", type=float, metavar="RAD",
+    p.add_argument("--wall", type=Range("--wall", float, -10, 10, "a wall position in rad"), metavar="RAD",
                    help="render a wall at RAD (dynamic task; default: free air)")
     p.add_argument("--trace", metavar="FILE.csv", help="write one row per cycle")
     p.add_argument("--log", metavar="FILE", help=f"record every CAN frame ({FORMATS_HELP})")
     p.add_argument("--log-max-size", type=_size, default=0, metavar="BYTES",
                    help="rotate the frame log after this many bytes (e.g. 100M; files NAME_000.EXT, "
                         "NAME_001.EXT, ...; default: one file)")
-    p.add_argument("--log-max-duration", type=float, default=0.0, metavar="SECONDS",
+    p.add_argument("--log-max-duration", type=Range("--log-max-duration", float, 1, 1e6,
+                                                    "seconds of bench time per file", zero=True),
+                   default=0.0, metavar="SECONDS",
                    help="rotate the frame log after this much bench time per file")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. drop:JOINT_CMD@1.0-1.2 (repeatable; grammar in "
@@ -164,7 +224,16 @@ def _size(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a size in bytes (e.g. 100M), got {text!r}") from None
     if not value >= 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a size >= 0, got {text!r}")
-    return int(value * units[unit])
+    size = int(value * units[unit])
+    if size and not LOG_PART_MIN <= size <= LOG_PART_MAX:
+        # smaller parts would be a file per few frames (thousands a second at 1 kHz)
+        raise OptionRangeError(f"--log-max-size must be bytes per file, from 64K to 1024G, or 0 (one "
+                               f"file), got {text}")
+    return size
+
+
+#: the sizes a rotated log's part may have
+LOG_PART_MIN, LOG_PART_MAX = 64 << 10, 1 << 40
 
 
 def log_spec(args: argparse.Namespace) -> LogSpec | None:

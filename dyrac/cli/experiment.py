@@ -11,7 +11,7 @@ from dyrac.telemetry.sinks import rerun_off
 
 from ..harness.config import ConfigError, load_config
 from ..harness.parts import protocol_from
-from .common import UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
+from .common import Range, UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
 from dyrac.experiment.study_protocol import seed_arg
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
@@ -37,23 +37,26 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--protocol", metavar="FILE", help="TOML file over the shipped protocol")
     p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT,
                    help=f"study folder (default {DEFAULT_OUT}; created; resumed if it holds this study)")
-    p.add_argument("--participants", type=int, metavar="N",
+    p.add_argument("--participants", type=Range("--participants", int, 1, 10_000, "a number of participants"),
+                   metavar="N",
                    help="simulate participants 1..N (default: the protocol's, 24)")
     p.add_argument("--seed", type=seed_arg, default=1, metavar="S",
                    help="seed of the synthetic participants and their trials (default 1)")
     p.add_argument("--phases", metavar="LIST", default="all",
                    help="comma-separated phases to run: familiarization, training, reference, "
                         "task_switch (or I, II, III, IV; default all)")
-    p.add_argument("--trials-per-block", type=int, metavar="N",
+    p.add_argument("--trials-per-block", type=Range("--trials-per-block", int, 1, 1000, "trials per block"),
+                   metavar="N",
                    help="run only the first N trials of every block (quick studies; even N keeps "
                         "the counted precision pairs whole)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N",
+    p.add_argument("--jobs", type=Range("--jobs", int, 1, 256, "worker processes"), default=1, metavar="N",
                    help="simulate participants in N processes (default 1; results are the same)")
     p.add_argument("--bus", action="store_true",
                    help="simulate every block on the in-process CAN bus (frames, E2E, simulated "
                         "nodes) instead of the batch simulator; the trials are the same (the "
                         "Rerun options imply it)")
-    p.add_argument("--batch-width", type=int, default=64, metavar="N",
+    p.add_argument("--batch-width", type=Range("--batch-width", int, 1, 4096, "participants side by side"),
+                   default=64, metavar="N",
                    help="participants simulated side by side per process by the batch simulator "
                         "(default 64)")
     p.add_argument("--no-traces", action="store_true", help="do not write OUT/traces/")
@@ -64,7 +67,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--bench", action="store_true",
                    help="run on a CAN bus in real time, a person on the handle, a prompt before "
                         "each block")
-    g.add_argument("--participant", type=int, metavar="P",
+    g.add_argument("--participant", type=Range("--participant", int, 1, 10_000, "a participant's number"),
+                   metavar="P",
                    help="with --bench: the participant (1-based) whose plan to run")
     add_bus(p)
     t = p.add_argument_group("telemetry (Rerun task view per block; one process)")

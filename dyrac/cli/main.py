@@ -1,5 +1,9 @@
 """The ``dyrac`` command. One module per subcommand, each with ``add_subparser``.
 
+Whatever raises is one line: the user's errors exit 2, a file that cannot be
+written 3, anything unforeseen 70 (``internal error: ...``; ``DYRAC_TRACEBACK=1``
+prints where), a signal 128 + its number.
+
 Start-up imports only what the command given needs: ``dyrac --help`` and
 ``dyrac --version`` load no subcommand, ``dyrac sim ...`` loads ``sim``'s module
 alone (:data:`COMMANDS` holds the name, the module and the line ``--help``
@@ -44,11 +48,14 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 USER_ERRORS = (("dyrac.cli.common", "UsageError"), ("dyrac.harness.config", "ConfigError"),
                ("dyrac.dbc.codec", "DbcError"), ("dyrac.dbc.codec", "EncodeError"),
                ("dyrac.hal.bus", "BusError"), ("dyrac.telemetry", "TelemetryError"),
-               ("dyrac.harness.rig", "IdentityError"), ("dyrac.hal.files", "OutputError"))
+               ("dyrac.harness.rig", "IdentityError"), ("dyrac.hal.files", "OutputError"),
+               ("dyrac.hal.files", "InputError"), ("dyrac.cli.common", "OptionRangeError"))
 
 
 #: a file could not be written while the command ran (a full disk, a quota, an I/O error)
 EXIT_WRITE_FAILED = 3
+#: an error the tool did not foresee (sysexits' EX_SOFTWARE): one line, never a traceback
+EXIT_INTERNAL = 70
 
 
 def _write_failure(exc: OSError) -> bool:
@@ -157,6 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with stop_on_signals(raise_=True) as stop:
             args_list = list(sys.argv[1:] if argv is None else argv)
             only = _command_in(args_list)
+            command = f"dyrac {only}" if only else "dyrac"
             if only not in _parsers:
                 _parsers[only] = build_parser(only)
             args = _parsers[only].parse_args(args_list)
@@ -188,7 +196,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             where = f"{exc.filename}: " if exc.filename else ""
             print(f"{command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
             return EXIT_WRITE_FAILED if _write_failure(exc) else 2
-        raise
+        if isinstance(exc, MemoryError):
+            print(f"{command}: error: out of memory", file=sys.stderr)
+            return EXIT_INTERNAL
+        return _internal_error(command, exc)
+
+
+def _internal_error(command: str, exc: BaseException) -> int:
+    """Anything else (a defect of the tool, or a limit met deep in a library): one line naming
+    it and status 70 (sysexits' EX_SOFTWARE); DYRAC_TRACEBACK=1 prints the traceback too."""
+    import os
+
+    if os.environ.get("DYRAC_TRACEBACK"):
+        import traceback
+
+        traceback.print_exception(exc)
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    print(f"{command}: internal error: {type(exc).__name__}{': ' + text[:300] if text else ''} "
+          "(DYRAC_TRACEBACK=1 shows where)", file=sys.stderr)
+    return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from dyrac.telemetry.sinks import recording_name, sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
-from .common import (UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
+from .common import (DURATION, TELEMETRY_INTERVAL, UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
                      overrides, print_json)
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
@@ -29,10 +29,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_bus(p)
     p.add_argument("--log", metavar="FILE", help=f"read a frame log ({FORMATS_HELP}) instead of a bus")
     add_config(p)
-    p.add_argument("--duration", type=float, metavar="SECONDS",
+    p.add_argument("--duration", type=DURATION, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
     p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
-    add_telemetry_options(p, subject="bus")
+    add_telemetry_options(p, subject="bus", interval_type=TELEMETRY_INTERVAL)
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     add_force(p)
     p.set_defaults(run=run)

@@ -14,7 +14,7 @@ from dyrac.hal.bus import open_bus
 from dyrac.hal.log import FORMATS_HELP, read_log
 
 from ..harness.parts import bus_config, protocol_from
-from .common import UsageError, add_bus, add_config, load_bus_settings
+from .common import Range, UsageError, add_bus, add_config, load_bus_settings
 from .interrupts import stop_on_signals
 
 
@@ -38,7 +38,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="log file")
     add_bus(p)
     add_config(p)
-    p.add_argument("--speed", type=float, default=1.0,
+    p.add_argument("--speed", type=Range("--speed", float, 0.001, 1000, "times the log's own pace",
+                                             zero=True), default=1.0,
                    help="time scale: 2 plays twice as fast; 0 sends back to back (default 1)")
     p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
     p.set_defaults(run=run)

@@ -12,7 +12,7 @@ from dyrac.telemetry.sinks import recording_name, sinks_from
 
 from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
-from .common import (UsageError, add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
+from .common import (TELEMETRY_INTERVAL, Range, UsageError, add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
                      need_rerun_if_asked)
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
@@ -34,7 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="refuse to run when a node does not announce its protocol identity "
                         "(default: warn and run; a node announcing a different one is always refused)")
     g = p.add_argument_group("real time (also the [realtime] table of the configuration)")
-    g.add_argument("--rt-priority", type=int, metavar="N",
+    g.add_argument("--rt-priority", type=Range("--rt-priority", int, 0, 99, "a SCHED_FIFO priority"), metavar="N",
                    help="run the loop's thread SCHED_FIFO at priority N (1-99; needs CAP_SYS_NICE)")
     g.add_argument("--cpus", metavar="LIST", help="pin the loop's thread to these CPUs (e.g. 1 or 0-1)")
     g.add_argument("--lock-memory", action="store_true", help="mlockall the process (needs RLIMIT_MEMLOCK)")
@@ -43,7 +43,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--telemetry-thread", action="store_true",
                    help="real time: consume telemetry and the frame log in a thread of this process "
                         "(default: in another process, fed through shared memory)")
-    add_telemetry_options(p)
+    add_telemetry_options(p, interval_type=TELEMETRY_INTERVAL)
     p.set_defaults(run=run)
 
 

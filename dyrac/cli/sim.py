@@ -11,7 +11,7 @@ from dyrac.telemetry.sinks import recording_name
 
 from ..harness.config import load_config
 from ..harness.rig import SimRig
-from .common import add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
+from .common import TELEMETRY_INTERVAL, add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
 from .interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import close_trace, open_trace, report_run, stop_check
@@ -26,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--operator", choices=tuple(PROFILES), help="operator profile (default: step)")
     p.add_argument("-i", "--interface", choices=("inproc", "virtual"),
                    help="in-process bus: the project's inproc (default) or python-can's virtual")
-    add_telemetry_options(p)
+    add_telemetry_options(p, interval_type=TELEMETRY_INTERVAL)
     p.set_defaults(run=run)
 
 

@@ -13,7 +13,7 @@ from dyrac.sim_ecu.operators import PROFILES
 from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
 from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
-from .common import UsageError, add_bus, add_config, check_duration, load_bus_settings
+from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 from .interrupts import stop_on_signals
 
 
@@ -28,8 +28,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="which simulated node(s) to run (default all)")
     p.add_argument("--operator", choices=tuple(PROFILES),
                    help="operator moving the simulated handle (default: the configuration's, step)")
-    p.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this long")
-    p.add_argument("--sync-timeout", type=float, default=RunnerSettings.sync_timeout,
+    p.add_argument("--duration", type=DURATION, metavar="SECONDS", help="stop after this long")
+    p.add_argument("--sync-timeout", type=Range("--sync-timeout", float, 0.001, 10,
+                                                  "seconds an ENABLED node waits for SYNC"),
+                   default=RunnerSettings.sync_timeout,
                    metavar="SECONDS", help="ENABLED node without SYNC this long -> FAULT "
                    f"(default {RunnerSettings.sync_timeout:g})")
     p.set_defaults(run=run)

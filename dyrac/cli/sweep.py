@@ -8,7 +8,7 @@ import sys
 from typing import Any
 
 from ..harness.config import ConfigError, load_config
-from .common import UsageError, add_config, print_json
+from .common import Range, UsageError, add_config, print_json
 from .outputs import Output, add_force, check_outputs
 from dyrac.experiment.study_protocol import seed_arg
 
@@ -37,17 +37,19 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="values of one key (repeatable); keys: a, v_min, v_max, k_min, hold_decay, "
                         "stiffness_cutoff_hz")
-    p.add_argument("--search", type=int, metavar="N", help="N random points per law within the --range's")
+    p.add_argument("--search", type=Range("--search", int, 1, 100_000, "random points per law"), metavar="N", help="N random points per law within the --range's")
     p.add_argument("--range", action="append", default=[], metavar="KEY=LO:HI",
                    help="with --search: the range of one key (repeatable)")
-    p.add_argument("--participants", type=int, default=24, metavar="N",
+    p.add_argument("--participants", type=Range("--participants", int, 1, 10_000, "a number of participants"),
+                   default=24, metavar="N",
                    help="synthetic participants 1..N (default 24, the paper's)")
-    p.add_argument("--trials", type=int, default=10, metavar="N", help="trials per block (default 10)")
+    p.add_argument("--trials", type=Range("--trials", int, 2, 1000, "trials per block"), default=10, metavar="N", help="trials per block (default 10)")
     p.add_argument("--seed", type=seed_arg, default=1, metavar="S", help="participants' seed (default 1)")
-    p.add_argument("--jobs", type=int, default=2, metavar="N", help="local worker processes (default 2)")
-    p.add_argument("--batch-width", type=int, default=64, metavar="N",
+    p.add_argument("--jobs", type=Range("--jobs", int, 1, 256, "worker processes"), default=2, metavar="N", help="local worker processes (default 2)")
+    p.add_argument("--batch-width", type=Range("--batch-width", int, 1, 4096, "units side by side"),
+                   default=64, metavar="N",
                    help="units simulated side by side in a batch (default 64)")
-    p.add_argument("--chunk", type=int, default=32, metavar="N",
+    p.add_argument("--chunk", type=Range("--chunk", int, 1, 100_000, "units per task"), default=32, metavar="N",
                    help="units per task handed to a worker (default 32)")
     p.add_argument("--cluster", metavar="ADDRESS",
                    help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786 (needs the "

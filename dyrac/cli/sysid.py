@@ -12,7 +12,7 @@ from dyrac.loop.impedance import MODES
 from ..harness.config import load_config
 from ..harness.parts import protocol_from
 from ..harness.progress import ProgressLine
-from .common import UsageError, add_config, need, print_json
+from .common import Range, UsageError, add_config, need, print_json
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_path, check_outputs
 
@@ -32,15 +32,18 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="modes to identify: H, L and/or A (default: all three)")
     p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT,
                    help=f"folder for bode.png and bode.csv (default {DEFAULT_OUT}, created)")
-    p.add_argument("--amplitude", type=float, metavar="RAD",
+    p.add_argument("--amplitude", type=Range("--amplitude", float, 0, 1, "a chirp amplitude in rad", lo_open=True),
+                   metavar="RAD",
                    help="chirp amplitude for every mode (default per mode: H 0.02, L 0.005, A 0.05)")
-    p.add_argument("--f0", type=float, default=1.0, metavar="HZ", help="sweep start (default 1)")
-    p.add_argument("--f1", type=float, default=30.0, metavar="HZ", help="sweep end (default 30)")
-    p.add_argument("--sweep-time", type=float, default=30.0, metavar="SECONDS",
+    p.add_argument("--f0", type=Range("--f0", float, 0, 500, "a frequency in Hz", lo_open=True), default=1.0, metavar="HZ", help="sweep start (default 1)")
+    p.add_argument("--f1", type=Range("--f1", float, 0, 500, "a frequency in Hz", lo_open=True), default=30.0, metavar="HZ", help="sweep end (default 30)")
+    p.add_argument("--sweep-time", type=Range("--sweep-time", float, 0, 3600, "seconds of chirp", lo_open=True),
+                   default=30.0, metavar="SECONDS",
                    help="sweep duration in bench time (default 30)")
-    p.add_argument("--tail", type=float, default=10.0, metavar="SECONDS",
+    p.add_argument("--tail", type=Range("--tail", float, 0, 600, "seconds of ring-down"), default=10.0, metavar="SECONDS",
                    help="ring-down recorded after the sweep (default 10)")
-    p.add_argument("--resolution", type=float, default=0.05, metavar="HZ",
+    p.add_argument("--resolution", type=Range("--resolution", float, 0.001, 10, "a frequency step in Hz"),
+                   default=0.05, metavar="HZ",
                    help="frequency resolution of the estimate (default 0.05)")
     p.add_argument("--interface", choices=("inproc", "virtual"), default="inproc",
                    help="in-process bus carrying the frames (default inproc)")

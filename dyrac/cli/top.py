@@ -13,7 +13,7 @@ from typing import Callable, Iterable, TextIO
 
 import can
 
-from .common import UsageError, add_bus, add_config, check_duration, load_bus_settings
+from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 
 #: ANSI: cursor home, erase to the end of the line, erase below, hide / show the cursor
 _HOME, _EOL, _BELOW, _HIDE, _SHOW = "\x1b[H", "\x1b[K", "\x1b[J", "\x1b[?25l", "\x1b[?25h"
@@ -30,11 +30,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_bus(p)
     p.add_argument("--log", metavar="FILE", help="read a frame log instead of a bus")
     add_config(p)
-    p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS",
+    p.add_argument("--interval", type=Range("--interval", float, 0.05, 3600, "seconds between refreshes"),
+                   default=1.0, metavar="SECONDS",
                    help="refresh every this many seconds (wall time on a bus, capture time in a log; default 1)")
-    p.add_argument("--duration", type=float, metavar="SECONDS",
+    p.add_argument("--duration", type=DURATION, metavar="SECONDS",
                    help="stop after this long (wall time on a bus, capture time in a log)")
-    p.add_argument("--speed", type=float, default=0.0,
+    p.add_argument("--speed", type=Range("--speed", float, 0.001, 1000, "times the log's own pace",
+                                             zero=True), default=0.0,
                    help="a log's pace: 1 plays it as recorded, 0 reads it as fast as it can (default)")
     p.add_argument("--plain", action="store_true",
                    help="no redrawing: print the whole table every refresh (the default when stdout is "

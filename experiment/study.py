@@ -70,8 +70,16 @@ class StudySummary:
 
 def study_meta(cfg: dict[str, Any], protocol: StudyProtocol, options: StudyOptions,
                source: str) -> dict[str, Any]:
-    """What ``study.json`` records; a resumed study must match it (participants aside)."""
+    """What ``study.json`` records; a resumed study must match it (participants aside).
+
+    Keyed on content, not names: the protocol's and the configuration's contents, and the
+    protocol identity of the DBC the configuration names (its version and wire-layout hash), so a
+    DBC edited between two runs is refused on resume even under the same path.
+    """
+    from dyrac.harness.parts import protocol_from
+
     return {"version": 1, "source": source, "seed": options.seed, "phases": list(options.phases),
+            "dbc_identity": str(protocol_from(cfg).identity),
             "trials_per_block": options.trials_per_block, "traces": options.traces,
             "protocol": protocol.raw, "config": cfg,
             "population": {k: list(v) for k, v in POPULATION.items()},

@@ -522,7 +522,12 @@ class SweepSummary:
 
 def sweep_meta(points: list[Point], cfgs: dict[str, dict[str, Any]], protocol: StudyProtocol,
                opts: SweepOptions) -> dict[str, Any]:
+    from dyrac.harness.parts import protocol_from
+
+    base = cfgs[points[0].key] if points else None
     return {"version": 1, "points": [p.key for p in points], "participants": list(opts.participants),
+            # keyed on the DBC's content (its identity), not on its path
+            "dbc_identity": str(protocol_from(base).identity) if base is not None else None,
             "trials": opts.trials, "seed": opts.seed, "protocol": protocol.raw,
             "config": cfgs[points[0].key] if points else {},
             "population": {k: list(v) for k, v in POPULATION.items()}}

@@ -133,3 +133,70 @@ def test_an_integer_past_the_interpreters_limit_is_one_line(tmp_path, capsys):
     assert main(["sim", "--config", str(cfg)]) == 2
     err = capsys.readouterr().err
     assert "not a usable TOML file" in err and len(err.strip().splitlines()) == 1, err
+
+
+# -- keyed on content: a study, a sweep, a log ----------------------------------------------------
+def _other_dbc(tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the shipped DBC and a configuration naming it."""
+    dbc = tmp_path / "bench.dbc"
+    dbc.write_text(SHIPPED, encoding="cp1252")
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(f'[bus]\ndbc = "{dbc}"\n')
+    return dbc, cfg
+
+
+def _edit_in_place(dbc: Path) -> None:
+    """Same path, another wire layout (ENV_CFG every 50 ms instead of 100): another identity."""
+    text = dbc.read_text(encoding="cp1252").replace('"GenMsgCycleTime" BO_ 160 100;',
+                                                    '"GenMsgCycleTime" BO_ 160 50;')
+    dbc.write_text(text, encoding="cp1252")
+
+
+def test_a_study_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
+    dbc, cfg = _other_dbc(tmp_path)
+    argv = ["experiment", "--config", str(cfg), "--out", str(tmp_path / "s"), "--participants", "1",
+            "--phases", "reference", "--trials-per-block", "2", "--quiet"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    before = (tmp_path / "s" / "trials.csv").read_bytes()
+    _edit_in_place(dbc)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "another dbc_identity" in err and "#09fbbf98" in err and len(err.strip().splitlines()) == 1, err
+    assert (tmp_path / "s" / "trials.csv").read_bytes() == before
+
+
+def test_a_sweep_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
+    dbc, cfg = _other_dbc(tmp_path)
+    argv = ["sweep", "--config", str(cfg), "--out", str(tmp_path / "w"), "--participants", "1",
+            "--trials", "2", "--grid", "a=6", "--law", "exponential", "--jobs", "1", "--quiet"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    _edit_in_place(dbc)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "another dbc_identity" in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("command", ["top", "monitor"])
+def test_a_log_of_another_protocol_is_named_before_it_is_decoded(command, tmp_path, capsys):
+    dbc, cfg = _other_dbc(tmp_path)
+    _edit_in_place(dbc)
+    log = tmp_path / "other.log"
+    assert main(["sim", "--config", str(cfg), "--duration", "0.3", "--log", str(log)]) == 0
+    other = str(load_protocol(dbc).identity)
+    capsys.readouterr()
+    extra = ["--duration", "0.1"] if command == "top" else []
+    if command == "monitor":
+        pytest.importorskip("rerun")
+        extra += ["--rrd", str(tmp_path / "m.rrd")]
+    assert main([command, "--log", str(log), *extra]) == 0
+    err = capsys.readouterr().err
+    warned = [x for x in err.splitlines() if "announced protocol" in x]
+    assert len(warned) == 2 and all(other in x and "#09fbbf98" in x for x in warned), err
+    assert main([command, "--log", str(log), "--require-identity", *extra]) == 2
+    err = capsys.readouterr().err
+    assert "--require-identity refuses" in err and len(err.strip().splitlines()) == 1, err
+    # the same log read with its own DBC: no warning
+    assert main([command, "--config", str(cfg), "--log", str(log), "--require-identity", *extra]) == 0
+    assert "announced protocol" not in capsys.readouterr().err

@@ -279,3 +279,51 @@ def check_operator(name: str | None) -> None:
 def print_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+#: frames of a log read for its identity frames before it is decoded (they come at boot)
+IDENTITY_SCAN = 200_000
+
+
+def add_log_identity(p: argparse.ArgumentParser) -> None:
+    """``--require-identity`` of the commands that decode a frame log."""
+    p.add_argument("--require-identity", action="store_true",
+                   help="refuse a log whose identity frames name another protocol than the DBC's, "
+                        "or that holds none (default: a warning naming both)")
+
+
+def check_log_identity(path: str | Path, protocol: Any, command: str, require: bool) -> list[str]:
+    """A frame log against the DBC it is about to be decoded with: the identity frames among
+    its first :data:`IDENTITY_SCAN` frames, each compared with ``protocol.identity``.
+
+    A node that announced another protocol: a warning line naming both identities (returned),
+    or with ``require`` a :class:`UsageError`. No identity frame at all: refused with
+    ``require``, else nothing (logs recorded before DBC 1.1 have none).
+    """
+    from dyrac.dbc.identity import ProtocolIdentity
+    from dyrac.hal.log import read_log
+
+    want = protocol.identity
+    ids = {protocol.ACTUATOR_IDENTITY.frame_id: ("actuator", protocol.ACTUATOR_IDENTITY),
+           protocol.HANDLE_IDENTITY.frame_id: ("handle", protocol.HANDLE_IDENTITY)}
+    seen: dict[str, ProtocolIdentity] = {}
+    n = 0
+    for msg in read_log(path, warn=lambda text: None):  # damage is reported by the real read
+        n += 1
+        hit = ids.get(msg.arbitration_id)
+        if hit is not None and len(msg.data) == hit[1].length and hit[0] not in seen:
+            try:
+                major, minor, dbc_hash, _fw = hit[1].decode(bytes(msg.data))
+            except Exception:
+                continue
+            seen[hit[0]] = ProtocolIdentity(int(major), int(minor), int(dbc_hash))
+        if n >= IDENTITY_SCAN or len(seen) == len(ids):
+            break
+    lines = [f"{path}: the {node} announced protocol {got}, the DBC {protocol.path.name} is {want}; "
+             "its frames are decoded with the DBC's layout" for node, got in seen.items() if got != want]
+    if require and lines:
+        raise UsageError(lines[0].split("; ")[0] + "; --require-identity refuses to decode it")
+    if require and not seen:
+        raise UsageError(f"{path}: no identity frame in its first {min(n, IDENTITY_SCAN):,} frames; "
+                         "--require-identity refuses to decode it")
+    return lines

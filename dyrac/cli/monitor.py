@@ -13,7 +13,7 @@ from dyrac.telemetry.sinks import recording_name, sinks_from
 
 from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
-from .common import (DURATION, TELEMETRY_INTERVAL, UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
+from .common import (add_log_identity, check_log_identity, DURATION, TELEMETRY_INTERVAL, UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
                      overrides, print_json)
 from .interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
@@ -35,6 +35,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_telemetry_options(p, subject="bus", interval_type=TELEMETRY_INTERVAL)
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     add_force(p)
+    add_log_identity(p)
     p.set_defaults(run=run)
 
 
@@ -68,6 +69,9 @@ def run(args: argparse.Namespace) -> int:
                   [("log", args.log), ("configuration", args.config)], args.force)
     cfg = load_config(args.config, overrides(args)) if args.log else load_bus_settings(args)
     protocol = protocol_from(cfg)
+    if args.log:
+        for line in check_log_identity(args.log, protocol, "monitor", args.require_identity):
+            print(f"dyrac monitor: warning: {line}", file=sys.stderr)
     sinks = sinks_from(args)
 
     from dyrac.hal.bus import enlarge_receive_buffer

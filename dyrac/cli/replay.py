@@ -14,7 +14,7 @@ from dyrac.hal.bus import open_bus
 from dyrac.hal.log import FORMATS_HELP, read_log
 
 from ..harness.parts import bus_config, protocol_from
-from .common import Range, UsageError, add_bus, add_config, load_bus_settings
+from .common import add_log_identity, check_log_identity, Range, UsageError, add_bus, add_config, load_bus_settings
 from .interrupts import stop_on_signals
 
 
@@ -42,6 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                              zero=True), default=1.0,
                    help="time scale: 2 plays twice as fast; 0 sends back to back (default 1)")
     p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
+    add_log_identity(p)
     p.set_defaults(run=run)
 
 
@@ -50,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--speed must be a finite number >= 0, got {args.speed:g}")
     cfg = load_bus_settings(args)
     protocol = protocol_from(cfg)
+    for line in check_log_identity(args.file, protocol, "replay", args.require_identity):
+        print(f"dyrac replay: warning: {line}", file=sys.stderr)
     bc = bus_config(cfg, protocol if cfg["bus"]["fd"] else None)
     delta = cfg["bus"]["max_delta_counter"]
     checks = {c.frame_id: (c.name, E2EReceiver(c.length, c.data_id, delta)) for c in protocol.messages}

@@ -13,7 +13,7 @@ from typing import Callable, Iterable, TextIO
 
 import can
 
-from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
+from .common import add_log_identity, check_log_identity, DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 
 #: ANSI: cursor home, erase to the end of the line, erase below, hide / show the cursor
 _HOME, _EOL, _BELOW, _HIDE, _SHOW = "\x1b[H", "\x1b[K", "\x1b[J", "\x1b[?25l", "\x1b[?25h"
@@ -42,6 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="no redrawing: print the whole table every refresh (the default when stdout is "
                         "not a terminal)")
     p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
+    add_log_identity(p)
     p.set_defaults(run=run)
 
 
@@ -87,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
         check_duration(args.duration)
     cfg = load_config(args.config) if args.log else load_bus_settings(args)
     protocol = protocol_from(cfg)
+    if args.log:
+        for line in check_log_identity(args.log, protocol, "top", args.require_identity):
+            print(f"dyrac top: warning: {line}", file=sys.stderr)
     table = BusTable(protocol, max_delta=cfg["bus"]["max_delta_counter"])
     source = f"log {args.log}" if args.log else f"{cfg['bus']['interface']} {cfg['bus']['channel']}"
     title = f"dyrac top: {source}, DBC {protocol.path.name} {protocol.identity}"

@@ -187,13 +187,15 @@ def test_fd_channel_and_missing_channel_pass(tmp_path):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["run", "-i", "virtual", "-c", "x", "-b", "0"], "argument -b/--bitrate: must be positive"),
-    (["run", "-i", "virtual", "-c", "x", "--data-bitrate", "nan"], "must be a whole number of bit/s"),
+    (["run", "-i", "virtual", "-c", "x", "-b", "0"], "--bitrate must be an arbitration bit rate in bit/s, from 10000 to 1e+06"),
+    (["run", "-i", "virtual", "-c", "x", "-b", "2000000"], "--bitrate must be an arbitration bit rate"),
+    (["run", "-i", "virtual", "-c", "x", "--data-bitrate", "nan"], "--data-bitrate must be a CAN FD data bit rate"),
     (["run", "-i", "virtual", "-c", "x", "--bus-kwargs", "=3"], "--bus-kwargs takes KEY=VALUE"),
     (["run", "-i", "pcan", "-c", "x", "--bus-kwargs", "f_clock=12345"], "f_clock 12345 Hz is not one"),
     (["run", "-i", "pcan", "-c", "x", "--no-fd"], "drop --no-fd"),
     (["sim", "--log", "x.blf", "--log-max-size", "-5"], "must be a size >= 0"),
-    (["sim", "--log", "x.blf", "--log-max-duration", "nan"], "--log-max-duration must be a finite"),
+    (["sim", "--log", "x.blf", "--log-max-duration", "nan"], "--log-max-duration must be seconds of bench time"),
+    (["sim", "--log", "x.blf", "--log-max-size", "1K"], "--log-max-size must be bytes per file, from 64K"),
     (["sim", "--log-max-duration", "5"], "go with --log FILE"),
 ])
 def test_bad_bus_and_log_options_are_one_line(args, needle, tmp_path, monkeypatch, capsys):

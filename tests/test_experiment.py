@@ -441,8 +441,8 @@ def dyrac(*args, timeout=300):
 
 @pytest.mark.parametrize("args,needle", [
     (["--phases", "warmup"], "--phases: unknown phase 'warmup'"),
-    (["--trials-per-block", "0"], "--trials-per-block must be at least 1"),
-    (["--participants", "0"], "--participants must be at least 1"),
+    (["--trials-per-block", "0"], "--trials-per-block must be trials per block, from 1 to 1000, got 0"),
+    (["--participants", "0"], "--participants must be a number of participants, from 1 to 10000, got 0"),
     (["--participant", "3"], "--participant and the bus options (-i, -c, ...) go with --bench"),
     (["--bench"], "--bench needs --participant P"),
     (["--bench", "--participant", "1"], "no CAN interface: give -i/--interface"),

@@ -52,10 +52,16 @@ from dyrac.hal.faults import FaultSpecError, parse_fault
 from dyrac.harness.config import DEFAULTS_PATH, read_toml
 from dyrac.loop.trace import COLUMNS
 
-STATUSES = {0, 1, 2, 130, 143}
+STATUSES = {0, 1, 2, 3, 129, 130, 143}
 FUZZ = settings(max_examples=1500, deadline=None, database=None, derandomize=True,
                 suppress_health_check=list(HealthCheck))
 CASES = {"n": 0}
+#: cases per class of probe (printed at the end; docs/configuration.md gives the figures)
+CLASSES: dict[str, int] = {}
+
+
+def _count(kind: str) -> None:
+    CLASSES[kind] = CLASSES.get(kind, 0) + 1
 
 
 class Reached(BaseException):
@@ -98,8 +104,8 @@ def fast_and_contained():
     mp.undo()
     for p, m in shipped.items():  # nothing of the installed tree was written
         assert p.stat().st_mtime_ns == m, p
-    print(f"\nfuzz: {CASES['n']} cases, every one ended in 0/1/2/130/143, one-line errors, "
-          "no stray files")
+    print(f"\nfuzz: {CASES['n']} cases, every one ended in 0/1/2/3/129/130/143, one-line errors, "
+          "no stray files; by class: " + ", ".join(f"{k} {v}" for k, v in sorted(CLASSES.items())))
 
 
 # -- a case ------------------------------------------------------------------------------
@@ -301,6 +307,7 @@ def test_fuzz_command_lines() -> None:
     @settings(FUZZ, max_examples=2500)
     @given(randoms(command_line))
     def case(argv: list[str]) -> None:
+        _count("command lines")
         run_case(argv, {**FILES, "in.asc": ASC})
 
     case()
@@ -310,6 +317,7 @@ def test_fuzz_raw_arguments() -> None:
     @settings(FUZZ, max_examples=1000)
     @given(randoms(raw_arguments))
     def case(argv: list[str]) -> None:
+        _count("raw arguments")
         run_case(argv)
 
     case()
@@ -403,6 +411,7 @@ def test_fuzz_configuration_files() -> None:
     @settings(FUZZ, max_examples=1500)
     @given(randoms(lambda r: (gen(r), r.choice(sorted(extra)))))
     def case(item: tuple[bytes, str]) -> None:
+        _count("configuration files")
         data, cmd = item
         run_case([cmd, "--config", "c.toml", *extra[cmd]], {"c.toml": data, "in.asc": ASC})
 
@@ -417,6 +426,7 @@ def test_fuzz_protocol_files() -> None:
     @settings(FUZZ, max_examples=1000)
     @given(randoms(gen))
     def case(data: bytes) -> None:
+        _count("protocol files")
         run_case(["experiment", "--protocol", "p.toml", "--out", "out", "--quiet"], {"p.toml": data})
 
     case()
@@ -449,6 +459,7 @@ def test_fuzz_fault_grammar() -> None:
     @settings(FUZZ, max_examples=3000)
     @given(randoms(fault_spec))
     def case(spec: str) -> None:
+        _count("fault specs")
         CASES["n"] += 1
         try:
             rule = parse_fault(spec, protocol)
@@ -463,6 +474,7 @@ def test_fuzz_fault_grammar() -> None:
     @settings(FUZZ, max_examples=300)
     @given(randoms(fault_spec))
     def via_cli(spec: str) -> None:
+        _count("fault specs")
         run_case(["sim", "--fault", spec, "--duration", "0.001"])
 
     via_cli()
@@ -511,6 +523,7 @@ def test_fuzz_log_readers() -> None:
     @settings(FUZZ, max_examples=1200)
     @given(randoms(lambda r: (lambda e: (e, mangle(r, logs[e])))(r.choice(sorted(logs)))))
     def case(item: tuple[str, bytes]) -> None:
+        _count("frame logs")
         ext, data = item
         run_case(["monitor", "--log", f"f{ext}", "--json"], {f"f{ext}": data})
 
@@ -528,6 +541,94 @@ def test_fuzz_trials_tables() -> None:
     @settings(FUZZ, max_examples=1000)
     @given(randoms(lambda r: (b"\xef\xbb\xbf" if r.random() < 0.2 else b"") + mangle(r, good)))
     def case(data: bytes) -> None:
+        _count("trials tables")
         run_case(["analyze", "dir", "--no-plots"], {"dir/trials.csv": data})
+
+    case()
+
+
+# -- DBC files: structure-aware mutations of the shipped DBC --------------------------------------
+SHIPPED_DBC = Path(dyrac.dbc.__file__).with_name("dyrac.dbc").read_text(encoding="cp1252")
+DBC_NUMBERS = ["0", "1", "-1", "7", "8", "9", "64", "65", "255", "256", "384", "400", "2047", "2048",
+               "4480", "65535", "65536", "1000000", "1e-06", "0.0001", "100", "1E+300", "-0", "nan"]
+DBC_UNITS = ['""', '"rad"', '"N.m"', '"N.m/rad"', '"rad/s"', '"deg"', '"N.m.s/rad"', '"\u00b0"']
+
+
+def dbc_text(r) -> str:
+    """The shipped DBC with a few edits that keep its structure: a number of a BO_/SG_/BA_
+    line replaced, a unit swapped, a line dropped or doubled, two messages' ids or data ids
+    made equal, the version changed; now and then raw damage (a cut, a byte)."""
+    lines = SHIPPED_DBC.split("\n")
+    for _ in range(1 + r.randrange(3)):
+        k = r.randrange(9)
+        i = r.randrange(len(lines))
+        line = lines[i]
+        if k <= 2 and any(line.lstrip().startswith(t) for t in ("BO_", "SG_", "BA_")):
+            import re
+
+            nums = list(re.finditer(r"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?", line))
+            if nums:
+                m = r.choice(nums)
+                lines[i] = line[:m.start()] + r.choice(DBC_NUMBERS) + line[m.end():]
+        elif k == 3 and "SG_" in line and '"' in line:
+            a = line.index('"')
+            b = line.index('"', a + 1)
+            lines[i] = line[:a] + r.choice(DBC_UNITS) + line[b + 1:]
+        elif k == 4:
+            del lines[i]
+        elif k == 5:
+            lines.insert(i, line)
+        elif k == 6:
+            bos = [j for j, x in enumerate(lines) if x.startswith("BO_ ")]
+            a, b = r.sample(bos, 2)
+            ida = lines[a].split()[1]
+            lines[b] = " ".join([lines[b].split()[0], ida, *lines[b].split()[2:]])
+        elif k == 7:
+            lines[0] = f'VERSION "dyrac-bench {r.choice(DBC_NUMBERS)}.{r.choice(DBC_NUMBERS)}"'
+        else:
+            text = "\n".join(lines)
+            cut = r.randrange(len(text))
+            lines = (text[:cut] + (chr(r.randrange(32, 256)) if r.random() < 0.5 else "") +
+                     text[cut + 1:]).split("\n")
+    return "\n".join(lines)
+
+
+def test_fuzz_dbc_files() -> None:
+    @settings(FUZZ, max_examples=600)  # each case parses a DBC (about 50 ms): 600 keep it modest
+    @given(randoms(lambda r: (dbc_text(r), r.randrange(3))))
+    def case(item: tuple[str, int]) -> None:
+        text, how = item
+        _count("DBC files")
+        name = f"d{CASES['n']}.dbc"  # its own name: the parse cache never answers for another
+        data = text.encode("cp1252", "replace")
+        if how == 0:
+            run_case(["busload", "--dbc", name], {name: data})
+        else:
+            run_case(["sim", "--config", "c.toml", "--duration", "0.001"],
+                     {name: data, "c.toml": f'[bus]\ndbc = "{name}"\n'.encode()})
+
+    case()
+
+
+# -- numeric options: every range probed with what a careless or hostile user types -------------
+def test_fuzz_numeric_options() -> None:
+    import argparse
+
+    from dyrac.cli.common import Range
+    from dyrac.cli.main import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    ranged = sorted((c, a.option_strings[-1]) for c, sp in sub.choices.items() for a in sp._actions
+                    if isinstance(a.type, Range))
+    values = NASTY + ["1e-300", "100000000", "1" + "0" * 5000, "4096", "65", "0.01", "60", "1000000"]
+
+    @settings(FUZZ, max_examples=1000)
+    @given(randoms(lambda r: (r.choice(ranged), r.choice(values) if r.random() < 0.8 else number(r))))
+    def case(item: tuple[tuple[str, str], str]) -> None:
+        (cmd, opt), value = item
+        _count("numeric options")
+        code = run_case([cmd, f"{opt}={value}", "--help-not-an-option"])
+        assert code == 2
 
     case()

@@ -122,7 +122,8 @@ def test_run_realtime_with_settings_and_offloaded_outputs(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--rt-priority", "100"], "--rt-priority must be 0..99"),
+    (["--rt-priority", "100"], "--rt-priority must be a SCHED_FIFO priority, from 0 to 99"),
+    (["--cpus", "0-100000000"], "CPU numbers are 0 to 1023"),
     (["--cpus", "1-0"], "realtime.cpus"),
     (["--log", "x.unknown"], "unknown log format"),
     (["--rrd", "/nonexistent/x.rrd"], "does not exist"),

@@ -22,9 +22,13 @@ Frame lengths, 11-bit identifiers (the bench uses no extended ids):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
-from .codec import MessageCodec
-from .protocol import BusTiming, Protocol
+from .codec import BusTiming, MessageCodec
+
+# ``protocol`` arguments are :class:`dyrac.dbc.protocol.Protocol` (not imported: protocol's
+# semantic check imports this module)
+Protocol = Any
 
 
 def classic_frame_bits(n: int) -> int:

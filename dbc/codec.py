@@ -27,6 +27,15 @@ _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
             (32, False): "I", (32, True): "i"}
 
 
+
+@dataclass(frozen=True)
+class BusTiming:
+    """Bit timing of the bus, from the DBC's network attributes."""
+
+    fd: bool
+    bitrate: int  #: nominal (arbitration) bit rate, bit/s
+    data_bitrate: int  #: CAN FD data-phase bit rate, bit/s (= bitrate on classic CAN)
+
 class DbcError(ValueError):
     """The DBC does not describe what the bench needs (one-line message)."""
 

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .codec import DbcError, MessageCodec, compile_message
+from .codec import BusTiming, DbcError, MessageCodec, compile_message  # BusTiming: re-exported
 from .identity import identity_of
 from .semantics import check_semantics
 
@@ -86,15 +85,6 @@ _VALUE_TABLES = {
     "ACTUATOR_STATUS": (("State", NodeState),),
     "HANDLE_STATUS": (("State", NodeState),),
 }
-
-
-@dataclass(frozen=True)
-class BusTiming:
-    """Bit timing of the bus, from the DBC's network attributes."""
-
-    fd: bool
-    bitrate: int  #: nominal (arbitration) bit rate, bit/s
-    data_bitrate: int  #: CAN FD data-phase bit rate, bit/s (= bitrate on classic CAN)
 
 
 class Protocol:

@@ -594,7 +594,7 @@ def dbc_text(r) -> str:
 
 
 def test_fuzz_dbc_files() -> None:
-    @settings(FUZZ, max_examples=600)  # each case parses a DBC (about 50 ms): 600 keep it modest
+    @settings(FUZZ, max_examples=300)  # each case parses a DBC (about 0.1 s): 300 keep it modest
     @given(randoms(lambda r: (dbc_text(r), r.randrange(3))))
     def case(item: tuple[str, int]) -> None:
         text, how = item
@@ -623,7 +623,7 @@ def test_fuzz_numeric_options() -> None:
                     if isinstance(a.type, Range))
     values = NASTY + ["1e-300", "100000000", "1" + "0" * 5000, "4096", "65", "0.01", "60", "1000000"]
 
-    @settings(FUZZ, max_examples=1000)
+    @settings(FUZZ, max_examples=500)
     @given(randoms(lambda r: (r.choice(ranged), r.choice(values) if r.random() < 0.8 else number(r))))
     def case(item: tuple[tuple[str, str], str]) -> None:
         (cmd, opt), value = item

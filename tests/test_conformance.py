@@ -98,7 +98,7 @@ def test_cli_mutation_score(capsys):
     (["--node", "actuator", "--sim", "--deadline", "nan"], "--deadline must be a positive"),
     (["--node", "actuator", "--sim", "--watchdog-timeout", "-1"], "--watchdog-timeout must be"),
     (["--node", "actuator", "--sim", "--clock", "realtime"], "lockstep"),
-    (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "no such directory"),
+    (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "folder /nonexistent/dir does not exist"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, args, needle):
     assert main(["conformance", *args]) == 2
@@ -108,4 +108,4 @@ def test_bad_input_is_one_line_exit_2(capsys, args, needle):
 
 def test_junit_is_a_directory(tmp_path, capsys):
     assert main(["conformance", "--node", "actuator", "--sim", "--junit", str(tmp_path)]) == 2
-    assert "is a directory" in capsys.readouterr().err
+    assert "is a folder" in capsys.readouterr().err

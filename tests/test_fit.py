@@ -63,7 +63,8 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
 
 @pytest.mark.parametrize("argv, text", [
     (["--trials", "3"], "even --trials"),
-    (["--participants", "1"], "--participants >= 2"),
+    (["--participants", "1"], "--participants 2 to 10000"),
+    (["--jobs", "1000"], "--jobs 1 to 256"),
     (["--start", "/nonexistent/fit.toml"], "no such file"),
     (["--start", "/"], "Is a directory"),
     (["--out", "/nonexistent/dir/fit.toml"], "does not exist"),

@@ -30,7 +30,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_bus(p)
     p.add_argument("--log", metavar="FILE", help="read a frame log instead of a bus")
     add_config(p)
-    p.add_argument("--interval", type=Range("--interval", float, 0.05, 3600, "seconds between refreshes"),
+    p.add_argument("--interval", type=Range("--interval", float, 0.01, 3600, "seconds between refreshes"),
                    default=1.0, metavar="SECONDS",
                    help="refresh every this many seconds (wall time on a bus, capture time in a log; default 1)")
     p.add_argument("--duration", type=DURATION, metavar="SECONDS",

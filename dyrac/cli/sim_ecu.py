@@ -29,7 +29,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--operator", choices=tuple(PROFILES),
                    help="operator moving the simulated handle (default: the configuration's, step)")
     p.add_argument("--duration", type=DURATION, metavar="SECONDS", help="stop after this long")
-    p.add_argument("--sync-timeout", type=Range("--sync-timeout", float, 0.001, 10,
+    p.add_argument("--sync-timeout", type=Range("--sync-timeout", float, 0.001, 3600,
                                                   "seconds an ENABLED node waits for SYNC"),
                    default=RunnerSettings.sync_timeout,
                    metavar="SECONDS", help="ENABLED node without SYNC this long -> FAULT "

@@ -52,7 +52,10 @@ settling takes longer with L.
 
 Dynamic trials: ``reaction_time`` after the box appears a backward-forward
 strike: back by ``backswing`` in ``backswing_time``, a ``pause``, then
-forward, aiming ``overshoot`` beyond the target (people hammer through the
+forward (a negative pause starts the forward sub-movement before the
+backswing ended: the two minimum-jerk sub-movements overlap and superimpose,
+as in Flash and Henis 1991 and Morasso and Mussa-Ivaldi 1982, and the hand
+reverses without stopping; at most :data:`OVERLAP_MAX` of the backswing), aiming ``overshoot`` beyond the target (people hammer through the
 nail), with a peak intent speed of ``strike_speed``: the human limit. The
 elastic tool's resonance can turn that into a larger output speed (gain >
 1); a stiff tool cannot.
@@ -148,6 +151,9 @@ MAX_WAIT = 0.6  #: s: a participant waits at most this long for the cursor to lo
 #: s: the duration at which a sub-movement's endpoint s.d. is ``endpoint_cv`` of its distance
 #: (the literature's primary reach, below); faster ones scatter more, slower ones less
 SCATTER_DURATION = 0.45
+#: the largest overlap of a strike's forward sub-movement with its backswing, as a fraction of
+#: the backswing's duration (a pause of -OVERLAP_MAX * backswing_time)
+OVERLAP_MAX = 0.8
 
 #: name: (population mean, between-participant s.d., low clip, high clip): the literature
 #: values above, before the fit (:mod:`dyrac.experiment.fit`)
@@ -470,7 +476,11 @@ class SyntheticOperator:
         plan = self._plan
         back = plan["backswing"] * math.exp(rng.normal(0.0, j))
         tb = plan["backswing_time"] * math.exp(rng.normal(0.0, j))
-        pause = max(0.0, plan["pause"] + rng.normal(0.0, 0.01))
+        # a negative pause starts the forward sub-movement before the backswing ended: the two
+        # overlap and superimpose (Flash and Henis 1991), the hand reverses without a stop; a
+        # strategy that pauses (>= 0) is never pushed into an overlap by the noise
+        floor = 0.0 if plan["pause"] >= 0.0 else -OVERLAP_MAX * tb
+        pause = max(floor, plan["pause"] + rng.normal(0.0, 0.01))
         speed = p.strike_speed * plan["effort"] * math.exp(rng.normal(0.0, j))
         over = plan["overshoot"] * math.exp(rng.normal(0.0, j))
         x0 = self.intent_end

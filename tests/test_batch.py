@@ -284,3 +284,29 @@ def test_sweep_style_lanes_of_different_laws_bandwidths_and_ranges_agree_across_
         np.testing.assert_array_equal(r.trace.array(), ref.trace.array())
         vel.update(x.max_output_velocity for x in r.records if x.max_output_velocity is not None)
     assert len(vel) >= 6  # the variants do differ
+
+
+def test_an_overlapping_strike_reverses_without_a_stop_and_is_the_bus_paths_on_the_batch():
+    """A negative pause: the forward sub-movement starts inside the backswing, the intent's
+    velocity passes through zero without dwelling there; the compiled batch gives the bus path's
+    trials and trace for it."""
+    from dyrac.experiment.operators import SyntheticOperator
+
+    cfg, protocol = load_config(), load_study_protocol()
+    person = dataclasses.replace(Participant.draw(2, 3), pause=-0.1, backswing_time=0.3)
+    op = SyntheticOperator(person, "dynamic", 0.01, 0.001, lambda trial: np.random.default_rng(trial))
+    op._goal, op._kind = 0.3, "box"
+    op._strike(0.0)
+    (t_back, d_back, _), (t_fwd, _, _) = op._segs
+    assert t_fwd < t_back + d_back  # the forward swing begins before the backswing ended
+    ts = np.arange(0.0, t_fwd + 0.3, 0.001)
+    v = np.array([op.reference(t)[1] for t in ts])
+    moving = (ts > t_back + 0.02) & (ts < t_fwd + 0.1)
+    assert (np.abs(v[moving]) > 1e-3).sum() >= moving.sum() - 3  # no dwell at zero speed
+    jobs = [BlockJob(spec, person, 3, key=spec.key)
+            for spec in protocol.blocks(2, ("reference",), trials_per_block=2) if spec.task == "dynamic"]
+    bus = {job.key: run_block(cfg, protocol, job.spec, job.person, job.seed) for job in jobs}
+    for r in run_blocks(cfg, protocol, jobs, width=len(jobs), engine="compiled"):
+        ref = bus[r.job.key]
+        assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
+        _assert_same(r.trace.array(), ref.trace.array()[:r.trace.rows])

@@ -39,7 +39,8 @@ from dyrac.cli.main import main
 sys.path.insert(0, sys.argv[1])
 from tests.helpers import serve_nodes
 cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": "mem-run",
-                             "actuator.watchdog_timeout": 5.0, "handle.watchdog_timeout": 5.0})
+                             "actuator.watchdog_timeout": 5.0, "handle.watchdog_timeout": 5.0,
+                             "safety.relaxed_timing": True})
 stop = threading.Event()
 serve_nodes(cfg, stop)
 code = main(sys.argv[2:])

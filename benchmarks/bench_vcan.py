@@ -55,7 +55,7 @@ def main() -> int:
     ecu.stderr.readline()
     cfg = load_config(overrides={"bus.interface": "socketcan", "bus.channel": args.channel,
                                  "loop.stale_cycles": 10000, "actuator.watchdog_timeout": 5.0,
-                                 "handle.watchdog_timeout": 5.0})
+                                 "handle.watchdog_timeout": 5.0, "safety.relaxed_timing": True})
     protocol_from(cfg)
     rtt: list[float] = []
     observed = {}

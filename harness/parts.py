@@ -62,8 +62,7 @@ def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
 
     * Every configured value that ends up in a frame (:data:`CARRIED_BY`) lies
       within that signal's range in the DBC (torque limits: their magnitude).
-    * The halt and safe impedance is soft: stiffness at most the low-impedance
-      mode's (``impedance.k_low``) unless ``limits.allow_stiff_halt = true``.
+    * Every figure of the safety envelope (:func:`check_envelope`) holds.
     * The handle torque saturation is within the device's limit
       (``limits.handle_torque <= handle.torque_limit``).
     * Operator positions lie within HANDLE_STATE.Pos's range.
@@ -76,14 +75,8 @@ def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
         if not sig.minimum <= v <= sig.maximum:
             raise ConfigError(f"{key}: {v:g} is outside {message}.{name}'s range "
                               f"[{sig.minimum:g}, {sig.maximum:g}] {sig.unit} in {protocol.path.name}")
-    lim, imp = cfg["limits"], cfg["impedance"]
-    if not lim.get("allow_stiff_halt", False):
-        for key, value in (("limits.halt_stiffness", lim["halt_stiffness"]),
-                           ("actuator.safe_stiffness", cfg["actuator"]["safe_stiffness"])):
-            if value > imp["k_low"]:
-                raise ConfigError(f"{key}: {value:g} N m/rad is stiffer than the low-impedance "
-                                  f"mode ({imp['k_low']:g}); a halt must leave the tool soft "
-                                  "(set limits.allow_stiff_halt = true to mean it)")
+    lim = cfg["limits"]
+    check_envelope(cfg, protocol)
     if lim["handle_torque"] > cfg["handle"]["torque_limit"]:
         raise ConfigError(f"limits.handle_torque: {lim['handle_torque']:g} N m is more than the "
                           f"handle device's torque_limit ({cfg['handle']['torque_limit']:g} N m)")
@@ -98,6 +91,109 @@ def check_against_dbc(cfg: dict[str, Any], protocol: Protocol) -> None:
                                   f"range [{pos.minimum:g}, {pos.maximum:g}]")
     if protocol.SYNC.cycle_time_s is None:
         raise DbcError(f"{protocol.path.name}: SYNC needs a GenMsgCycleTime (the loop period)")
+
+
+#: configured values that may only be stricter than an envelope figure: key -> (figure, kind)
+#: kind "max": value <= figure; "min": value >= -figure; "abs": |value| <= figure
+ENVELOPE_BOUNDS: tuple[tuple[str, str, str], ...] = (
+    ("bus.max_delta_counter", "timing.max_delta_counter", "max"),
+    ("limits.halt_stiffness", "actuator.soft_stiffness", "max"),
+    ("actuator.safe_stiffness", "actuator.soft_stiffness", "max"),
+    ("actuator.stiffness_min", "actuator.soft_stiffness", "max"),
+    ("limits.halt_damping", "actuator.soft_damping", "max"),
+    ("actuator.safe_damping", "actuator.soft_damping", "max"),
+    ("impedance.k_high", "actuator.stiffness_max", "max"),
+    ("impedance.k_low", "actuator.stiffness_max", "max"),
+    ("impedance.k_max", "actuator.stiffness_max", "max"),
+    ("impedance.b_high", "actuator.damping_max", "max"),
+    ("impedance.b_low", "actuator.damping_max", "max"),
+    ("impedance.b_max", "actuator.damping_max", "max"),
+    ("limits.joint_min", "actuator.joint_limit", "min"),
+    ("limits.joint_max", "actuator.joint_limit", "max"),
+    ("limits.joint_slew_rate", "actuator.slew_rate", "max"),
+    ("limits.handle_torque", "handle.torque_limit", "max"),
+)
+#: timing figures a test on a bus without hardware may relax (safety.relaxed_timing), bounded
+#: by the envelope's [override] table: key -> (figure, override figure)
+RELAXABLE: tuple[tuple[str, str, str], ...] = (
+    ("loop.stale_cycles", "timing.stale_cycles", "override.stale_cycles"),
+    ("actuator.watchdog_timeout", "timing.watchdog_timeout", "override.watchdog_timeout"),
+    ("handle.watchdog_timeout", "timing.watchdog_timeout", "override.watchdog_timeout"),
+)
+#: interfaces that reach no hardware (a vcan channel of socketcan neither)
+_VIRTUAL_INTERFACES = ("inproc", "virtual")
+
+
+def hardware_free(cfg: dict[str, Any]) -> bool:
+    """Whether the configured bus can reach no hardware: inproc, virtual, or a vcan channel."""
+    b = cfg["bus"]
+    interface, channel = str(b.get("interface") or ""), str(b.get("channel") or "")
+    return interface in _VIRTUAL_INTERFACES or (interface == "socketcan" and channel.startswith("vcan"))
+
+
+def relaxed(cfg: dict[str, Any]) -> list[str]:
+    """The timing figures this configuration relaxes beyond the envelope (stated in the summary)."""
+    from dyrac.dbc.envelope import load_envelope
+
+    from .config import get
+
+    env = load_envelope()
+    out = []
+    for key, figure, _ in RELAXABLE:
+        limit = getattr(env, figure.replace(".", "_"))
+        if get(cfg, key) > limit:
+            out.append(f"{key} = {get(cfg, key):g} (envelope {figure} = {limit:g})")
+    return out
+
+
+def check_envelope(cfg: dict[str, Any], protocol: Protocol) -> None:
+    """Refuse, in one line naming the figure, any setting looser than the safety envelope.
+
+    * each of :data:`ENVELOPE_BOUNDS` is at most (or, for a lower limit, at least) its figure;
+    * the timing of :data:`RELAXABLE` is within the envelope, or, with
+      ``safety.relaxed_timing = true`` on a bus that reaches no hardware, within its
+      ``[override]`` figures;
+    * the DBC can carry every safe value: the handle's safe torque, the soft stiffness and
+      damping and the joint limit lie within their signals' ranges.
+    """
+    from dyrac.dbc.envelope import load_envelope
+
+    from .config import get
+
+    env = load_envelope()
+    for key, figure, kind in ENVELOPE_BOUNDS:
+        v = get(cfg, key)
+        limit = getattr(env, figure.replace(".", "_"))
+        if (kind == "max" and v > limit) or (kind == "min" and v < -limit):
+            bound = f"at least {-limit:g}" if kind == "min" else f"at most {limit:g}"
+            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}: must be {bound}")
+    relax = bool(cfg.get("safety", {}).get("relaxed_timing", False))
+    for key, figure, override in RELAXABLE:
+        v = get(cfg, key)
+        limit = getattr(env, figure.replace(".", "_"))
+        if v <= limit:
+            continue
+        if not relax:
+            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}: must be at most {limit:g}")
+        if not hardware_free(cfg):
+            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}; safety.relaxed_timing "
+                              f"applies only on a bus without hardware (inproc, virtual, vcan), not "
+                              f"{cfg['bus']['interface']} {cfg['bus']['channel']}")
+        top = getattr(env, override.replace(".", "_"))
+        if v > top:
+            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(override)}, even with "
+                              "safety.relaxed_timing")
+    for message, signal, value, what in (
+            ("HANDLE_CMD", "TorqueCmd", env.handle_safe_torque, "handle.safe_torque"),
+            ("STIFF_CMD", "KSet", env.actuator_soft_stiffness, "actuator.soft_stiffness"),
+            ("STIFF_CMD", "BSet", env.actuator_soft_damping, "actuator.soft_damping"),
+            ("JOINT_CMD", "PosSet", env.actuator_joint_limit, "actuator.joint_limit"),
+            ("JOINT_CMD", "PosSet", -env.actuator_joint_limit, "actuator.joint_limit")):
+        sig = _signal(protocol, message, signal)
+        if not sig.minimum <= value <= sig.maximum:
+            raise DbcError(f"{protocol.path.name}: {message}.{signal}'s range [{sig.minimum:g}, "
+                           f"{sig.maximum:g}] {sig.unit} cannot carry {value:g}, "
+                           f"{env.figure(what)}")
 
 
 def bus_config(cfg: dict[str, Any], protocol: Protocol | None = None) -> BusConfig:
@@ -139,6 +235,9 @@ def law_from(cfg: dict[str, Any], mode: str | None = None) -> Law:
 
 
 def loop_settings(cfg: dict[str, Any], realtime: bool) -> LoopSettings:
+    from dyrac.dbc.envelope import load_envelope
+
+    env = load_envelope()
     lp = cfg["loop"]
     return LoopSettings(
         # real time: a deadline after SYNC; lockstep: no deadline, a bound on a node's silence
@@ -147,7 +246,9 @@ def loop_settings(cfg: dict[str, Any], realtime: bool) -> LoopSettings:
         stale_cycles=lp["stale_cycles"], startup_timeout=lp["startup_timeout"],
         halt_stiffness=cfg["limits"]["halt_stiffness"], halt_damping=cfg["limits"]["halt_damping"],
         wall_enabled=cfg["environment"]["wall_enabled"],
-        wall_position=cfg["environment"]["wall_position"])
+        wall_position=cfg["environment"]["wall_position"],
+        position_limit=env.motion_position_limit, velocity_limit=env.motion_velocity_limit,
+        tracking_error=env.motion_tracking_error)
 
 
 def make_operator_from(cfg: dict[str, Any], name: str | None = None) -> Operator:

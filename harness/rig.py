@@ -44,7 +44,7 @@ from dyrac.sim_ecu.operators import Operator
 from .config import ConfigError
 from .parts import (actuator_node, bus_config, check_against_dbc, cycles_for, fault_plan,
                     handle_node, limiter_from, loop_settings, make_controller, make_operator_from,
-                    protocol_from)
+                    protocol_from, relaxed)
 
 _unique = itertools.count()
 
@@ -127,6 +127,8 @@ class Rig:
                           limiter=limiter_from(cfg, period), events=self.events)
         if observer is not None:
             observer(loop)
+        for text in relaxed(cfg):  # the one deliberate loosening, stated where the run is told
+            self.events.add("override", "loop", f"relaxed timing (safety.relaxed_timing): {text}", 0.0)
         result = loop.run(cycles_for(duration, period), stop=stop)
         self._finish(result)
         result.safety_events = self.events.as_list()

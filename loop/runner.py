@@ -76,6 +76,10 @@ class LoopSettings:
     halt_damping: float = 0.5  #: N m s/rad commanded when halting
     wall_enabled: bool = False
     wall_position: float = 0.3  #: rad
+    #: motion supervision (the safety envelope's [motion]): beyond any, the run halts
+    position_limit: float = 2.8  #: rad, handle and tool positions within +-this
+    velocity_limit: float = 30.0  #: rad/s, handle and tool velocities within +-this
+    tracking_error: float = 1.0  #: rad, |handle position - tool position| at most this
 
 
 @dataclass
@@ -128,7 +132,7 @@ class Phase(enum.Enum):
     DONE = "done"
 
 
-_STARTING, _HALTING = Phase.STARTING, Phase.HALTING  # module constants: no attribute lookups per cycle
+_STARTING, _ACTIVE, _HALTING = Phase.STARTING, Phase.ACTIVE, Phase.HALTING  # module constants: no attribute lookups per cycle
 
 
 def _stop_text(value: object) -> str | None:
@@ -169,6 +173,7 @@ class TeleopLoop:
         self.cycles = 0  #: cycles run so far (traced)
         self._halt_at: int | None = None
         self._safe = Commands(0.0, 0.0, settings.halt_stiffness, settings.halt_damping)
+        self._motion = (settings.position_limit, settings.velocity_limit, settings.tracking_error)
 
     # -- the one halt path ---------------------------------------------------------------
     def halt(self, k: int, reason: str | None, hold: float) -> None:
@@ -207,6 +212,21 @@ class TeleopLoop:
             return (f"feedback stale: {', '.join(m.stale_inputs())} missing for "
                     f"{m.missing_run} cycles")
         return None
+
+    def _motion_reason(self, meas: tuple) -> str:
+        """Which measurement left the envelope's motion figures (the halt reason)."""
+        hp, hv, _, _, tp, tv = meas[:6]
+        pl, vl, te = self._motion
+        for what, value, limit, unit, figure in (
+                ("handle position", hp, pl, "rad", "position_limit"),
+                ("tool position", tp, pl, "rad", "position_limit"),
+                ("handle velocity", hv, vl, "rad/s", "velocity_limit"),
+                ("tool velocity", tv, vl, "rad/s", "velocity_limit"),
+                ("tracking error", hp - tp, te, "rad", "tracking_error")):
+            if not abs(value) <= limit:
+                return (f"motion beyond the safety envelope: {what} {value:+.4f} {unit}, "
+                        f"limit {limit:g} {unit} (motion.{figure})")
+        return "motion beyond the safety envelope"
 
     def _not_enabled(self) -> str:
         return "; ".join(n.text() for n in self.master.nodes if n.status.state != NodeState.ENABLED)
@@ -315,6 +335,13 @@ class TeleopLoop:
                 self._supervise(k, mp)
             if self.phase is _STARTING:
                 self._starting(k, mp)
+            elif self.phase is _ACTIVE:
+                pl, vl, te = self._motion
+                e = hp - tp
+                # one chain of comparisons (1 kHz path); a NaN fails them too
+                if not (-pl <= hp <= pl and -pl <= tp <= pl and -vl <= hv <= vl and -vl <= tv <= vl
+                        and -te <= e <= te):
+                    self.halt(k, self._motion_reason(meas), mp)
             if self._stop is not None and self.phase is not _HALTING:
                 why = self._stop()
                 if why:

@@ -98,6 +98,12 @@ def test_cli_mutation_score(capsys):
     (["--node", "actuator", "--sim", "--deadline", "nan"], "--deadline must be a positive"),
     (["--node", "actuator", "--sim", "--watchdog-timeout", "-1"], "--watchdog-timeout must be"),
     (["--node", "actuator", "--sim", "--clock", "realtime"], "lockstep"),
+    (["--node", "actuator", "--sim", "--watchdog-timeout", "0.05"],
+     "--watchdog-timeout 0.05 is beyond the safety envelope's timing.watchdog_timeout = 0.01"),
+    (["--node", "handle", "--sim", "--watchdog-timeout", "1e300"], "timing.watchdog_timeout"),
+    (["--node", "actuator", "--sim", "--watchdog-timeout", "0.0015"], "less than two SYNC periods"),
+    (["--node", "actuator", "--sim", "--safe-stiffness", "150"],
+     "--safe-stiffness 150 is beyond the safety envelope's actuator.soft_stiffness = 10"),
     (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "folder /nonexistent/dir does not exist"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, args, needle):

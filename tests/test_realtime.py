@@ -102,7 +102,7 @@ def test_run_realtime_with_settings_and_offloaded_outputs(tmp_path, capsys):
     ch = channel("rt")
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
     conf = tmp_path / "c.toml"
-    conf.write_text("[loop]\nstale_cycles = 10000\n")  # node threads share this interpreter's lock
+    conf.write_text("[loop]\nstale_cycles = 10000\n[safety]\nrelaxed_timing = true\n")  # node threads share this interpreter's lock
     stop = threading.Event()
     _, th, _ = serve_nodes(cfg, stop)
     blf = tmp_path / "run.blf"

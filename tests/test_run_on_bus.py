@@ -45,7 +45,8 @@ def test_real_time_run_keeps_its_deadlines():
     # node threads share the GIL with the loop here, so inputs may come late; this test
     # is about the clock (deadlines, counts, statistics), not about staleness
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("rt"),
-                                 "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000})
+                                 "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000,
+                                 "safety.relaxed_timing": True})
     stop = threading.Event()
     nodes, th, errors = serve_nodes(cfg, stop)
     try:

@@ -112,7 +112,8 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
 
     monkeypatch.setattr(ep_mod.RxFrame, "accept", accept)
     cfg = load_config(overrides={"operator.profile": "reach", "loop.stale_cycles": 50,
-                                 "actuator.watchdog_timeout": 0.05, "handle.watchdog_timeout": 0.05})
+                                 "actuator.watchdog_timeout": 0.05, "handle.watchdog_timeout": 0.05,
+                                 "safety.relaxed_timing": True})
     with SimRig(cfg, faults=CORRUPTING, track_faults=True) as rig:
         result = rig.run(cfg, 2.0, mode="H")
         produced = [m for b in rig.buses if getattr(b, "produced", None) for m in b.produced]
@@ -257,3 +258,48 @@ def test_no_new_data_is_counted(protocol):
     rx = rig.master.actuator.rx_joint
     assert rx.e2e.counts[E2EStatus.NO_NEW_DATA] == 1
     assert result.stop_reason is None
+
+
+@pytest.mark.parametrize("toml,mode,needle", [
+    # the handle driven out of its range: the step reaches its velocity limit first
+    ("[operator.step]\namplitude = 3.0\n", "A", "handle velocity"),
+    # a step the soft tool cannot follow: the handle runs away from it
+    ("[operator.step]\namplitude = 2.0\nrise_time = 0.01\n", "L", "motion.velocity_limit"),
+    # slow enough to stay below every velocity limit: the tracking error grows beyond 1 rad
+    ("[operator.step]\namplitude = 2.0\nrise_time = 0.5\n[limits]\njoint_slew_rate = 1.0\n", "H",
+     "tracking error"),
+])
+def test_motion_beyond_the_envelope_halts_the_run(tmp_path, capsys, toml, mode, needle):
+    import json
+
+    from dyrac.cli.main import main
+
+    conf = tmp_path / "c.toml"
+    conf.write_text(toml)
+    code = main(["sim", "--mode", mode, "--operator", "step", "--duration", "3", "--config", str(conf),
+                 "--json"])
+    out, err = capsys.readouterr()
+    s = json.loads(out)
+    assert code == 1 and s["stop_reason"].startswith("motion beyond the safety envelope: ")
+    assert needle in s["stop_reason"] and "stopped: motion beyond the safety envelope" in err
+    halts = [e for e in s["safety_events"] if e["kind"] == "safe_state" and e["node"] == "loop"]
+    assert halts and "motion beyond the safety envelope" in halts[0]["detail"]
+    assert s["cycles"] < 3000  # halted, not completed
+
+
+def test_relaxed_timing_is_stated_in_the_summary(tmp_path, capsys):
+    import json
+
+    from dyrac.cli.main import main
+
+    conf = tmp_path / "c.toml"
+    conf.write_text("[loop]\nstale_cycles = 50\n[safety]\nrelaxed_timing = true\n")
+    assert main(["sim", "--duration", "0.1", "--config", str(conf), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    overrides = [e for e in s["safety_events"] if e["kind"] == "override"]
+    assert [e["detail"] for e in overrides] == [
+        "relaxed timing (safety.relaxed_timing): loop.stale_cycles = 50 (envelope timing.stale_cycles = 10)"]
+    conf.write_text("[loop]\nstale_cycles = 50\n")
+    assert main(["sim", "--duration", "0.1", "--config", str(conf)]) == 2
+    assert "loop.stale_cycles: 50 is beyond the safety envelope's timing.stale_cycles = 10" in \
+        capsys.readouterr().err

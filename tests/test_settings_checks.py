@@ -49,16 +49,69 @@ def test_every_carried_key_is_a_setting_and_in_range_by_default(protocol) -> Non
 
 def test_halt_and_safe_impedance_must_be_soft(protocol) -> None:
     for key in ("limits.halt_stiffness", "actuator.safe_stiffness"):
-        with pytest.raises(ConfigError, match=f"{key}: 100 N m/rad is stiffer than the low"):
+        with pytest.raises(ConfigError, match=rf"{key}: 100 is beyond the safety envelope's "
+                           r"actuator\.soft_stiffness = 10 \(dyrac\.envelope\.toml\)"):
             _checked({key: 100.0}, protocol)
-        _checked({key: 100.0, "limits.allow_stiff_halt": True}, protocol)  # said on purpose
-    _checked({"limits.halt_stiffness": 10.0}, protocol)  # as soft as mode L: fine
+        # no setting loosens it, whatever else the file says (the low-impedance mode included)
+        with pytest.raises(ConfigError, match="soft_stiffness"):
+            _checked({key: 100.0, "impedance.k_low": 100.0}, protocol)
+    _checked({"limits.halt_stiffness": 10.0}, protocol)  # as soft as the envelope: fine
+    _checked({"limits.halt_stiffness": 5.0, "actuator.safe_damping": 0.2}, protocol)  # stricter: fine
+
+
+@pytest.mark.parametrize("key,value,figure", [
+    ("limits.halt_damping", 0.8, "actuator.soft_damping = 0.5"),
+    ("actuator.safe_damping", 0.6, "actuator.soft_damping = 0.5"),
+    ("actuator.stiffness_min", 20.0, "actuator.soft_stiffness = 10"),
+    ("impedance.k_high", 140.0, "actuator.stiffness_max = 100"),
+    ("limits.joint_max", 3.0, "actuator.joint_limit = 2.5"),
+    ("limits.joint_min", -3.0, "actuator.joint_limit = 2.5"),
+    ("limits.joint_slew_rate", 100.0, "actuator.slew_rate = 30"),
+    ("bus.max_delta_counter", 20, "timing.max_delta_counter = 2"),
+    ("loop.stale_cycles", 10000, "timing.stale_cycles = 10"),
+    ("actuator.watchdog_timeout", 0.05, "timing.watchdog_timeout = 0.01"),
+    ("handle.watchdog_timeout", 1.0, "timing.watchdog_timeout = 0.01"),
+])
+def test_settings_beyond_the_envelope_are_refused(protocol, key, value, figure) -> None:
+    with pytest.raises(ConfigError, match=rf"^{key}: {value:g} is beyond the safety envelope's "
+                       + figure.replace(".", r"\.")):
+        _checked({key: value}, protocol)
+
+
+def test_relaxed_timing_only_without_hardware_and_bounded(protocol) -> None:
+    relax = {"loop.stale_cycles": 10000, "safety.relaxed_timing": True}
+    _checked(relax, protocol)  # inproc: no hardware to move
+    _checked({**relax, "bus.interface": "socketcan", "bus.channel": "vcan0"}, protocol)
+    with pytest.raises(ConfigError, match="applies only on a bus without hardware.*socketcan can0"):
+        _checked({**relax, "bus.interface": "socketcan", "bus.channel": "can0"}, protocol)
+    with pytest.raises(ConfigError, match=r"override\.watchdog_timeout = 5 .*even with"):
+        _checked({"actuator.watchdog_timeout": 9.0, "safety.relaxed_timing": True}, protocol)
+
+
+def test_a_dbc_that_cannot_carry_the_safe_torque_is_refused(tmp_path: Path) -> None:
+    from dyrac.dbc import DbcError
+
+    text = Path(load_protocol().path).read_text()
+    bad = text.replace('SG_ TorqueCmd : 24|16@1- (0.001,0) [-30|30]', 'SG_ TorqueCmd : 24|16@1- (0.001,0) [5|30]')
+    assert bad != text
+    p = tmp_path / "zero.dbc"
+    p.write_text(bad)
+    with pytest.raises(DbcError, match=r"HANDLE_CMD\.TorqueCmd's range \[5, 30\] N\.m cannot carry 0, "
+                       r"the safety envelope's handle\.safe_torque = 0"):
+        check_against_dbc(load_config(None, {"limits.handle_torque": 10.0}), load_protocol(p))
+    conf = tmp_path / "c.toml"
+    conf.write_text(f'[bus]\ndbc = "{p}"\n')
+    code, err = _run(["sim", "--duration", "0.01", "--config", str(conf)])
+    assert code == 2 and err.count("\n") == 1 and "cannot carry 0" in err
 
 
 def test_torque_saturation_within_the_device(protocol) -> None:
     with pytest.raises(ConfigError, match="more than the handle device's torque_limit"):
-        _checked({"limits.handle_torque": 20.0}, protocol)
-    _checked({"limits.handle_torque": 20.0, "handle.torque_limit": 25.0}, protocol)
+        _checked({"limits.handle_torque": 8.0, "handle.torque_limit": 5.0}, protocol)
+    _checked({"limits.handle_torque": 8.0, "handle.torque_limit": 25.0}, protocol)
+    # a device that could take more is still commanded within the envelope
+    with pytest.raises(ConfigError, match="handle.torque_limit = 10"):
+        _checked({"limits.handle_torque": 20.0, "handle.torque_limit": 25.0}, protocol)
 
 
 def _run(argv: list[str]) -> tuple[int, str]:
@@ -141,5 +194,5 @@ def test_experiment_refuses_before_touching_the_folder(tmp_path: Path) -> None:
     p.write_text("[limits]\nhalt_stiffness = 80.0\n")
     out = tmp_path / "study"
     code, err = _run(["experiment", "--config", str(p), "--out", str(out), "--participants", "1"])
-    assert code == 2 and "stiffer than the low-impedance mode" in err
+    assert code == 2 and "beyond the safety envelope's actuator.soft_stiffness" in err
     assert not out.exists()

@@ -154,6 +154,7 @@ def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
     # with the loop here, so inputs may come late; staleness is not the point.
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("tele-rt"),
                                  "loop.read_timeout_realtime": 0.0008, "loop.stale_cycles": 10000,
+                                 "safety.relaxed_timing": True,
                                  "operator.profile": "step"})
     stop = threading.Event()
     _, th, _ = serve_nodes(cfg, stop)

@@ -115,7 +115,8 @@ def test_a_few_seconds_of_real_time_over_vcan(tmp_path, nodes):
     cfg = tmp_path / "guest.toml"
     # inside a guest kernel latencies reach tens of ms: keep the run going and report them
     cfg.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.0008\n"
-                   "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n")
+                   "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
+                   "[safety]\nrelaxed_timing = true\n")
     nodes("--node", "all", "--operator", "step", "--sync-timeout", "10", "--config", str(cfg))
     out, s = dyrac_run(tmp_path, "--clock", "realtime", "--duration", "2", "--config", str(cfg))
     assert out.returncode == 0, out.stderr

@@ -41,10 +41,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                         "lockstep: how long a node may send none of them before it is silent "
                         "(default: the configuration's loop.read_timeout_realtime / _lockstep)")
     p.add_argument("--watchdog-timeout", type=float, metavar="SECONDS",
-                   help="the node's stated set-point timeout (default: the configuration's "
-                        "actuator/handle.watchdog_timeout)")
+                   help="the node's stated set-point timeout, judged as given: at least two SYNC "
+                        "periods and at most the safety envelope's timing.watchdog_timeout (10 ms) "
+                        "(default: the configuration's actuator/handle.watchdog_timeout)")
     p.add_argument("--safe-stiffness", type=float, metavar="N.m/rad",
-                   help="the actuator's stated safe stiffness (default: actuator.safe_stiffness)")
+                   help="the actuator's stated safe stiffness, judged as given: above 0 and at most "
+                        "the safety envelope's actuator.soft_stiffness (10 N m/rad) (default: "
+                        "actuator.safe_stiffness)")
     p.add_argument("--junit", metavar="FILE.xml", help="write the results as JUnit XML")
     add_force(p)
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
@@ -63,9 +66,26 @@ def _check_output(args: argparse.Namespace) -> None:
                   args.force)
 
 
+def _within_envelope(args: argparse.Namespace) -> None:
+    """A node's stated figures may only be stricter than the protocol's, and are bounded."""
+    from dyrac.dbc.envelope import load_envelope
+
+    env = load_envelope()
+    if args.watchdog_timeout is not None:
+        if args.watchdog_timeout > env.timing_watchdog_timeout:
+            raise UsageError(f"--watchdog-timeout {args.watchdog_timeout:g} is beyond "
+                             f"{env.figure('timing.watchdog_timeout')}: a node's watchdog may only be faster")
+        if args.watchdog_timeout < 0.002:
+            raise UsageError(f"--watchdog-timeout {args.watchdog_timeout:g} is less than two SYNC periods (0.002 s)")
+    if args.safe_stiffness is not None and args.safe_stiffness > env.actuator_soft_stiffness:
+        raise UsageError(f"--safe-stiffness {args.safe_stiffness:g} is beyond "
+                         f"{env.figure('actuator.soft_stiffness')}: a safe state may only be softer")
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("deadline", "watchdog_timeout", "safe_stiffness"):
         _positive(name.replace("_", "-"), getattr(args, name))
+    _within_envelope(args)
     _check_output(args)
     simulated = args.sim or args.mutants
     given = bus_options(args)

@@ -81,6 +81,9 @@ def describe(s: dict[str, Any]) -> str:
         lines.append(f"telemetry process: {t['consumed_rows']} rows, {t['logged_frames']} frames logged, "
                      f"{t['dropped_rows']} rows and {t['dropped_frames']} frames dropped")
     lines.append("nodes: " + "; ".join(s["node_states"].values()))
+    for e in s.get("safety_events", ()):
+        if e.get("kind") == "override":
+            lines.append(f"override: {e['detail']}")
     if s.get("stop_reason"):
         lines.append(f"stopped: {s['stop_reason']}")
     return "\n".join(lines)

@@ -57,6 +57,8 @@ def bench_codec(n: int) -> list[dict]:
         values = sample_values(codec)
         data = codec.encode(7, *values)
         named = {"CRC": data[0] | (data[1] << 8), "Counter": 7}
+        if codec.fresh:
+            named["SyncCycle"] = 0
         named.update(dict(zip(codec.signal_names, values)))
         frame_id = codec.frame_id
         enc = codec.encode

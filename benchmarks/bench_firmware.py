@@ -47,8 +47,8 @@ def cycle_frames(protocol, cycles: int, wall: bool) -> list[tuple[int, bytes]]:
         c = k & 0xFF
         q = 0.3 if wall else 0.3 * math.sin(2 * math.pi * 0.5 * k * 1e-3)
         frames.append((p.SYNC.frame_id, p.SYNC.encode(c, k)))
-        frames.append((p.JOINT_CMD.frame_id, p.JOINT_CMD.encode(c, q)))
-        frames.append((p.STIFF_CMD.frame_id, p.STIFF_CMD.encode(c, 100.0, 0.8)))
+        frames.append((p.JOINT_CMD.frame_id, p.JOINT_CMD.encode(c, q, cycle=k)))  # of SYNC(k)
+        frames.append((p.STIFF_CMD.frame_id, p.STIFF_CMD.encode(c, 100.0, 0.8, cycle=k)))
     return frames
 
 

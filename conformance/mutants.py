@@ -63,6 +63,15 @@ class _NoLength(E2EReceiver):
             self.length = saved
 
 
+class _NoFresh(E2EReceiver):
+    """Checks CRC, length and counter, but not the SYNC cycle a frame carries: a frame delayed by
+    a whole counter period is taken as fresh."""
+
+    def check(self, data):  # type: ignore[override]
+        self.expect = -1
+        return super().check(data)
+
+
 def _swap(rx: RxFrame, kind: type, **kw) -> None:
     rx.e2e = kind(rx.codec.length, rx.codec.data_id, rx.e2e.max_delta, **kw)
     rx._check = rx.e2e.check
@@ -254,6 +263,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "e2e: JOINT_CMD with a repeated counter", _e2e_mutant(A, _NoCounter)),
     Mutant("resync-after-two", "actuator", "a new counter sequence is taken at its second frame",
            "e2e: a new JOINT_CMD counter sequence", _e2e_mutant(A, E2EReceiver, resync_frames=2)),
+    Mutant("freshness-unchecked", "actuator", "set points of another SYNC cycle are taken (the counter alone)",
+           "watchdog: set points of another SYNC cycle", _e2e_mutant(A, _NoFresh)),
     Mutant("length-unchecked", "actuator", "a set point of the wrong length is taken",
            "e2e: JOINT_CMD with a wrong length", _e2e_mutant(A, _NoLength)),
     Mutant("states-late", "actuator", "state frames sent after the answer window", "sync:",
@@ -276,6 +287,8 @@ MUTANTS: tuple[Mutant, ...] = (
            _watchdog(H, 0)),
     Mutant("handle-crc-unchecked", "handle", "torque commands with any CRC are taken",
            "e2e: HANDLE_CMD with a bad CRC", _e2e_mutant(H, _NoCrc)),
+    Mutant("handle-freshness-unchecked", "handle", "torque commands of another SYNC cycle are taken",
+           "watchdog: set points of another SYNC cycle", _e2e_mutant(H, _NoFresh)),
     Mutant("handle-range-unchecked", "handle", "out-of-range torque applied", "range: HANDLE_CMD.TorqueCmd",
            _no_range(H)),
     Mutant("handle-fault-unlatched", "handle", "a valid torque command clears FAULT", "watchdog: FAULT latched",

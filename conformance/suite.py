@@ -56,6 +56,11 @@ TABLE_COMMANDS = (NodeCommand.CONFIGURE, NodeCommand.ENABLE, NodeCommand.DISABLE
                   NodeCommand.FAULT_RESET, NodeCommand.NONE, NodeCommand.IDENTIFY)
 
 
+#: how late the freshness check's set points are: a whole 8-bit counter period, so their
+#: counters run in sequence and only the SYNC cycle they carry tells them from fresh ones
+LATE_CYCLES = 256
+
+
 @dataclass(frozen=True)
 class SuiteSettings:
     watchdog_timeout: float = 0.010  #: s, the node's stated set-point timeout
@@ -329,7 +334,7 @@ class Suite:
 
         self.check("watchdog: stays ENABLED while fed every period", fed)
 
-        def timeout(invalid: bool) -> tuple[bool, str, str]:
+        def timeout(invalid: bool, late: bool = False) -> tuple[bool, str, str]:
             self.go_to(NodeState.ENABLED)
             self.hold_values()
             t.run(5)
@@ -343,6 +348,12 @@ class Suite:
                         for codec in t.setpoint_codecs():
                             tx = t.stream(codec)  # (the valid stream's counter stays put)
                             t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), bad_crc=True))
+                    elif late:  # the stream delayed by a whole counter period: counters in sequence,
+                        for codec in t.setpoint_codecs():  # each frame of the SYNC 256 periods before
+                            tx = t.stream(codec)
+                            t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec),
+                                                       cycle=t.k - LATE_CYCLES))
+                            tx.counter = (tx.counter + 1) & 0xFF
                     t.cycle()
                     if t.state == NodeState.FAULT:
                         hit = t.status_log[-1]
@@ -385,6 +396,8 @@ class Suite:
 
         self.check("watchdog: FAULT latched until FAULT_RESET", latched)
         self.check("watchdog: frames with a bad CRC do not feed it", lambda: timeout(True))
+        self.check(f"watchdog: set points of another SYNC cycle ({LATE_CYCLES} periods late, a whole "
+                   "counter period) do not feed it", lambda: timeout(False, late=True))
 
     def _hold_of(self, codec) -> tuple[float, ...]:
         t = self.t

@@ -178,13 +178,15 @@ class Tester:
             return [self.tx_joint.message(self.q), self.tx_stiff.message(self.k_set, self.b_set)]
         return [self.tx_torque.message(self.tau)]
 
-    @staticmethod
-    def raw_frame(codec: MessageCodec, counter: int, values: tuple[float, ...], *, bad_crc: bool = False,
-                  data_id: int | None = None, extra_bytes: int = 0) -> can.Message:
+    def raw_frame(self, codec: MessageCodec, counter: int, values: tuple[float, ...], *, bad_crc: bool = False,
+                  data_id: int | None = None, extra_bytes: int = 0, cycle: int | None = None) -> can.Message:
         """A frame of ``codec`` built by hand: raw values not clamped to the DBC range, and the
         E2E faults a wire can show (a CRC that does not match, another message's data id,
-        a wrong length with a matching CRC)."""
+        a wrong length with a matching CRC). A SYNC-bound frame carries ``cycle`` (default:
+        the cycle it goes out in, the next one run: fresh, so only its own defect is judged)."""
         raws = []
+        if codec.fresh:
+            raws.append((self.k if cycle is None else cycle) & 0xFFFF)
         for v, s in zip(values, codec.signals):
             raws.append(round((v - s.offset) / s.scale))
         body = struct.pack("<" + codec.struct_format[2:], counter & 0xFF, *raws) + bytes(extra_bytes)
@@ -219,6 +221,7 @@ class Tester:
         self._in_window = True
         before = [rx.received for rx in self.rx_states]
         self._t_sync = time.perf_counter()
+        ep.set_cycle(k)  # set points of this cycle carry it; only states carrying it are fresh
         ep.send((self.tx_sync.message(k & 0xFFFFFFFF),))
         want = len(self.rx_states)
         if self.pump is not None:

@@ -23,6 +23,8 @@ from typing import Any, Callable
 from .e2e import crc16
 
 HEADER_SIGNALS = ("CRC", "Counter")
+#: the freshness field of a SYNC-bound frame: the low 16 bits of the SYNC cycle, bits 24-39
+FRESH_SIGNAL = "SyncCycle"
 _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
             (32, False): "I", (32, True): "i"}
 
@@ -60,14 +62,16 @@ class MessageCodec:
 
     ``encode(counter, *values)`` returns the whole frame payload, CRC filled;
     ``decode(data)`` returns the payload signals (header excluded) as a tuple
-    in DBC order. ``signals`` describes them.
+    in DBC order. ``signals`` describes them. A SYNC-bound message (``fresh``)
+    carries the SYNC cycle it belongs to in bytes 3-4 (``SyncCycle``, part of
+    the header, never among the values): ``encode(counter, *values, cycle=k)``.
     """
 
     def __init__(self, *, name: str, frame_id: int, length: int, is_fd: bool, brs: bool,
                  data_id: int, cycle_time_s: float | None, min_interval_s: float | None,
                  senders: tuple[str, ...], receivers: tuple[str, ...],
                  signals: tuple[SignalInfo, ...], fmt: str,
-                 encode: Callable[..., bytes], decode: Callable[[Any], tuple]) -> None:
+                 encode: Callable[..., bytes], decode: Callable[[Any], tuple], fresh: bool = False) -> None:
         self.name = name
         self.frame_id = frame_id
         self.length = length
@@ -82,6 +86,7 @@ class MessageCodec:
         self.signals = signals
         self.signal_names = tuple(s.name for s in signals)
         self.struct_format = fmt
+        self.fresh = fresh  #: carries SyncCycle (bytes 3-4): the receiver checks its freshness
         self.encode = encode
         self.decode = decode
 
@@ -125,7 +130,10 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
     if bit > message.length * 8:
         raise DbcError(f"{where}: signals exceed the {message.length}-byte frame")
     fmt += "x" * (message.length - bit // 8)
-    payload = sigs[2:]
+    fresh = len(sigs) > 2 and sigs[2].name == FRESH_SIGNAL
+    if fresh and (sigs[2].start != 24 or sigs[2].length != 16 or sigs[2].is_signed):
+        raise DbcError(f"{where}: {FRESH_SIGNAL} must be an unsigned 16-bit signal at bits 24-39")
+    payload = sigs[3:] if fresh else sigs[2:]
 
     infos = []
     for s in payload:
@@ -150,7 +158,7 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
                           "did": data_id.to_bytes(2, "little"), "EncodeError": EncodeError,
                           "round": round}
     args = ", ".join(f"v{i}" for i in range(len(infos)))
-    lines = [f"def encode(counter{', ' if args else ''}{args}):"]
+    lines = [f"def encode(counter{', ' if args else ''}{args}{', cycle=0' if fresh else ''}):"]
     raws = []
     for i, info in enumerate(infos):
         identity = info.scale == 1 and info.offset == 0
@@ -164,6 +172,8 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
         else:
             lines.append(f"    r{i} = round((v{i} - {_number(info.offset)}) / {_number(info.scale)})")
         raws.append(f"r{i}")
+    if fresh:
+        raws.insert(0, "cycle & 0xFFFF")
     lines.append(f"    b = pack_body(counter{', ' if raws else ''}{', '.join(raws)})")
     lines.append("    c = crc16(b, did)")
     lines.append("    return bytes((c & 0xFF, c >> 8)) + b")
@@ -175,7 +185,7 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
             outs.append(f"r{i} * {_number(info.scale)}")
         else:
             outs.append(f"r{i} * {_number(info.scale)} + {_number(info.offset)}")
-    unpacked = ", ".join(["_crc", "_ctr"] + [f"r{i}" for i in range(len(infos))])
+    unpacked = ", ".join(["_crc", "_ctr"] + (["_cyc"] if fresh else []) + [f"r{i}" for i in range(len(infos))])
     lines.append("def decode(data):")
     lines.append(f"    {unpacked}, = unpack(data)" if infos else "    unpack(data)")
     lines.append(f"    return ({', '.join(outs)}{',' if len(outs) == 1 else ''})")
@@ -191,7 +201,7 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
         cycle_time_s=cycle_ms / 1000.0 if cycle_ms else None,
         min_interval_s=delay_ms / 1000.0 if delay_ms else None,
         senders=tuple(message.senders), receivers=tuple(sorted(message.receivers)),
-        signals=tuple(infos), fmt=fmt, encode=ns["encode"], decode=ns["decode"])
+        signals=tuple(infos), fmt=fmt, encode=ns["encode"], decode=ns["decode"], fresh=fresh)
 
 
 def quantize(info: SignalInfo, value: Any) -> Any:

@@ -14,7 +14,14 @@ Layout of every protected frame (offset 0, as the DBC defines it)::
   bus: a frame sent with the wrong id (masquerade, crossed wiring) fails the
   CRC at the receiver.
 * Counter: 8 bits, +1 per frame sent, wrapping 255 -> 0. At 1 kHz it wraps
-  every 256 ms, far longer than any timeout of the bench.
+  every 256 ms: a frame delayed by a whole number of counter periods carries
+  the counter a fresh one would. The counter alone cannot tell it.
+* Freshness (SYNC-bound frames, bytes 3-4): the low 16 bits of the SYNC cycle
+  the frame belongs to. The receiver sets ``expect`` to the cycle it awaits
+  (the loop: the SYNC just sent; a node: the last SYNC received) and refuses
+  any other (``STALE``) before the counter is looked at, so a delayed frame
+  never moves the sequence and is never applied, whatever the delay (a 16-bit
+  cycle repeats after 65.5 s, far beyond every watchdog).
 
 The sender side is :meth:`dyrac.dbc.codec.MessageCodec.encode` (it takes the
 counter and fills the CRC); the receiver side is :class:`E2EReceiver`. Both
@@ -44,6 +51,7 @@ class E2EStatus(enum.IntEnum):
     WRONG_SEQUENCE = 3  #: valid CRC, counter jumped beyond max_delta: not applied
     ERROR = 4  #: wrong length or CRC (corruption or wrong data id): not applied
     NO_NEW_DATA = 5  #: nothing received in the supervision window (reported by callers)
+    STALE = 6  #: valid CRC, but it carries another SYNC cycle than the one expected: not applied
 
 
 #: statuses whose frame may be applied: the lowest ones, so ``status <= MAX_APPLICABLE`` tests it
@@ -51,7 +59,7 @@ class E2EStatus(enum.IntEnum):
 APPLICABLE = frozenset((E2EStatus.OK, E2EStatus.OK_SOME_LOST))
 MAX_APPLICABLE = E2EStatus.OK_SOME_LOST
 #: statuses of frames received and refused (not applied)
-REFUSED = frozenset((E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.ERROR))
+REFUSED = frozenset((E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.ERROR, E2EStatus.STALE))
 assert APPLICABLE == {s for s in E2EStatus if s <= MAX_APPLICABLE}
 
 
@@ -71,7 +79,7 @@ class E2EReceiver:
 
     __slots__ = (
         "length", "data_id_le", "max_delta", "resync_frames",
-        "last_counter", "counts", "_candidate", "_candidate_run",
+        "last_counter", "counts", "_candidate", "_candidate_run", "expect",
     )
 
     def __init__(self, length: int, data_id: int, max_delta: int = 2, resync_frames: int = 3) -> None:
@@ -87,6 +95,8 @@ class E2EReceiver:
         self.counts = [0] * len(E2EStatus)
         self._candidate = -1
         self._candidate_run = 0
+        #: the SYNC cycle (low 16 bits) a frame must carry in bytes 3-4 to be fresh; -1: not checked
+        self.expect = -1
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
         # crc16() inlined: this runs for every frame every node receives
@@ -94,6 +104,8 @@ class E2EReceiver:
             data[0] | (data[1] << 8)
         ):
             status = E2EStatus.ERROR
+        elif self.expect >= 0 and (data[3] | (data[4] << 8)) != self.expect:
+            status = E2EStatus.STALE  # another cycle's frame: the sequence is not touched
         elif self.last_counter < 0:
             status = E2EStatus.OK
             self.last_counter = data[2]

@@ -18,8 +18,12 @@ Canonical text, one line each, ``\\n``-separated, UTF-8, no trailing newline::
     BUS <fd 0|1> <bitrate> <data_bitrate>
     BO <frame id> <name> <length> <fd 0|1> <brs 0|1> <E2EDataID> <cycle ms or ->
     SG <name> <start> <length> <LE|BE> <s|u> <scale> <offset> <minimum> <maximum>
+    ENV <table.key> <value>
 
-messages in frame-id order, each followed by its signals in start-bit order;
+messages in frame-id order, each followed by its signals in start-bit order
+(a SYNC-bound message's ``SyncCycle`` among them), then the figures of the
+safety envelope (``dyrac.envelope.toml``, :mod:`dyrac.dbc.envelope`) in file
+order, so a changed envelope is another protocol;
 numbers as Python's ``repr`` of a float (``0.001``, ``1e-06``, ``65535.0``),
 ints in decimal. Firmware builds embed the hash printed by
 ``python -m dyrac.dbc [FILE.dbc]``; it is never typed by hand.
@@ -63,6 +67,10 @@ def canonical_layout(protocol: Protocol) -> str:
             order = "LE" if s.byte_order == "little_endian" else "BE"
             lines.append(f"SG {s.name} {s.start} {s.length} {order} {'s' if s.is_signed else 'u'} "
                          f"{_num(s.scale)} {_num(s.offset)} {_num(s.minimum)} {_num(s.maximum)}")
+    from .envelope import load_envelope
+
+    for key, value in load_envelope().items():
+        lines.append(f"ENV {key} {value if isinstance(value, int) else _num(value)}")
     return "\n".join(lines)
 
 

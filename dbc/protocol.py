@@ -78,6 +78,9 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "HANDLE_IDENTITY": ("ProtocolMajor", "ProtocolMinor", "DbcHash", "FirmwareVersion"),
 }
 
+#: the SYNC-bound messages: each carries the SYNC cycle it belongs to (SyncCycle, bytes 3-4)
+FRESH = ("JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "STIFF_STATE", "HANDLE_STATE")
+
 #: message name -> (signal, enum) whose DBC value table must match the enum
 _VALUE_TABLES = {
     "NODE_CTRL": (("Target", NodeTarget), ("Command", NodeCommand)),
@@ -122,6 +125,9 @@ class Protocol:
             if codec.signal_names != signals:
                 raise DbcError(f"{path.name}: message {name} must carry signals {', '.join(signals)} "
                                f"(has {', '.join(codec.signal_names) or 'none'})")
+            if codec.fresh != (name in FRESH):
+                raise DbcError(f"{path.name}: message {name} must {'' if name in FRESH else 'not '}carry "
+                               "SyncCycle (bits 24-39, after the Counter): the SYNC cycle it belongs to")
             setattr(self, name, codec)
         for name, tables in _VALUE_TABLES.items():
             codec = by_name[name]

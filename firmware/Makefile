@@ -31,7 +31,8 @@ CORE_OBJ := $(patsubst $(ROOT)/firmware/core/%.c,$(BUILD)/obj/%.o,$(CORE_SRC)) \
             $(patsubst $(GEN)/%.c,$(BUILD)/obj/%.o,$(GEN_SRC))
 # every object waits for the staleness check of the generated code
 CORE_HDR := $(wildcard $(ROOT)/firmware/core/*.h) $(GEN)/dyrac.h $(GEN)/dyrac_frames.h $(GEN)/.checked
-GENERATORS := $(ROOT)/firmware/tools/gen_frames.py $(ROOT)/dbc/identity.py $(ROOT)/dbc/codec.py
+GENERATORS := $(ROOT)/firmware/tools/gen_frames.py $(ROOT)/dbc/identity.py $(ROOT)/dbc/codec.py \
+              $(ROOT)/dbc/envelope.py $(ROOT)/dbc/dyrac.envelope.toml
 
 .PHONY: all clean check-generated
 all: $(BUILD)/dyrac-actuator $(BUILD)/libdyracfw.so $(BUILD)/libdyrac_core.a $(GEN)/.checked

@@ -389,6 +389,7 @@ class BenchMaster:
         """Start cycle ``cycle``: send SYNC; every node samples on it."""
         self.cycle = cycle
         self._seen = [rx.updates for rx in self.cyclic_inputs]
+        self.endpoint.set_cycle(cycle)  # this cycle's states are fresh, its set points carry it
         self.endpoint.send((self._tx_sync.message(cycle & 0xFFFFFFFF),))
 
     def _all_fresh(self) -> bool:

@@ -53,7 +53,7 @@ class Frame(can.Message):
 class TxFrame:
     """Sender of one message: owns its rolling counter."""
 
-    __slots__ = ("codec", "_encode", "_id", "_fd", "_brs", "counter", "sent")
+    __slots__ = ("codec", "_encode", "_id", "_fd", "_brs", "counter", "sent", "cycle", "_fresh")
 
     def __init__(self, codec: MessageCodec) -> None:
         self.codec = codec
@@ -63,10 +63,15 @@ class TxFrame:
         self._brs = codec.brs
         self.counter = 0
         self.sent = 0
+        self.cycle = 0  #: the SYNC cycle a fresh frame belongs to (Endpoint.set_cycle)
+        self._fresh = codec.fresh
 
     def message(self, *values: float) -> can.Message:
         """Encode ``values`` (physical units, DBC order) into the next frame."""
-        data = self._encode(self.counter, *values)
+        if self._fresh:
+            data = self._encode(self.counter, *values, cycle=self.cycle)
+        else:
+            data = self._encode(self.counter, *values)
         self.counter = (self.counter + 1) & 0xFF
         self.sent += 1
         return Frame(self._id, data, self._fd, self._brs)
@@ -166,6 +171,8 @@ class Endpoint:
         self.events = events
         self._rx: dict[int, RxFrame] = {}
         self._tx: list[TxFrame] = []
+        self._fresh_rx: list[RxFrame] = []  #: SYNC-bound receivers (set_cycle)
+        self._fresh_tx: list[TxFrame] = []
         self.stats = LinkStats()
         # a bus of a kind that sends a batch in one go (not a wrapper: faults act per frame)
         self._send_batch: Callable[[list[can.Message] | tuple[can.Message, ...]], None] | None = \
@@ -178,12 +185,26 @@ class Endpoint:
             raise ValueError(f"{codec.name} is already received by this endpoint")
         rx = RxFrame(codec, self.max_delta, handler)
         self._rx[codec.frame_id] = rx
+        if codec.fresh:
+            self._fresh_rx.append(rx)
         return rx
 
     def transmitter(self, codec: MessageCodec) -> TxFrame:
         tx = TxFrame(codec)
         self._tx.append(tx)
+        if codec.fresh:
+            self._fresh_tx.append(tx)
         return tx
+
+    def set_cycle(self, cycle: int) -> None:
+        """The SYNC cycle now in progress: SYNC-bound frames sent carry it, and only those
+        received carrying it are fresh (the loop calls it as it sends SYNC, a node as it
+        receives one)."""
+        c = cycle & 0xFFFF
+        for rx in self._fresh_rx:
+            rx.e2e.expect = c
+        for tx in self._fresh_tx:
+            tx.cycle = c
 
     def install_filters(self) -> bool:
         """Ask the interface to pass only the ids this endpoint receives.

@@ -162,6 +162,7 @@ class SimNode:
     def _on_sync(self, rx: RxFrame) -> None:
         cycle = rx.values[0]
         self.cycle = cycle
+        self.endpoint.set_cycle(cycle)  # set points fresh from now on carry this cycle, as the states
         self.t = cycle * self.period
         if self.state == NodeState.ENABLED:
             gap = cycle - self._last_setpoint_cycle

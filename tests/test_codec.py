@@ -36,8 +36,12 @@ def test_encode_and_decode_match_cantools(codec, data):
     db = PROTOCOL.database
     counter = data.draw(st.integers(0, 255), label="counter")
     values = tuple(data.draw(st.one_of(physical(s), anywhere(s)), label=s.name) for s in codec.signals)
-    frame = codec.encode(counter, *values)
+    cycle = data.draw(st.integers(0, 2**32 - 1), label="cycle") if codec.fresh else None
+    frame = codec.encode(counter, *values, cycle=cycle) if codec.fresh else codec.encode(counter, *values)
     named = {"CRC": frame[0] | (frame[1] << 8), "Counter": counter}
+    if codec.fresh:  # the low 16 bits of the SYNC cycle, in bytes 3-4
+        named["SyncCycle"] = cycle & 0xFFFF
+        assert frame[3] | (frame[4] << 8) == cycle & 0xFFFF
     named.update(zip(codec.signal_names, values))
     expected = db.encode_message(codec.frame_id, named, strict=True)
     assert frame == expected

@@ -100,6 +100,7 @@ def test_read_gives_typed_measurements_and_counts_missing_inputs_in_hal(link):
     # next cycle: only the handle answers; the actuator's inputs are missing, counted by hal
     for k in (1, 2):
         master.sync(k)
+        peer.set_cycle(k)  # the peer answers this SYNC: its states carry cycle k
         peer.send([tx["HANDLE_STATE"].message(0.1, 2.0, -0.5)])
         r = master.read(k)
         assert r.missing == ("JOINT_STATE", "STIFF_STATE")
@@ -110,15 +111,33 @@ def test_read_gives_typed_measurements_and_counts_missing_inputs_in_hal(link):
     assert master.handle.rx_state.e2e.counts[E2EStatus.NO_NEW_DATA] == 0
     # a status frame that changes the node's state is reported once, then not again
     master.sync(3)
+    peer.set_cycle(3)
     peer.send([tx["HANDLE_STATE"].message(0.1, 2.0, -0.5), tx["JOINT_STATE"].message(0.2, 0.3, 4.0, 1.0),
                tx["STIFF_STATE"].message(50.0, 0.4), tx["ACTUATOR_STATUS"].message(int(NodeState.READY), 0)])
     r = master.read(3)
     assert [(c.node, c.status.state) for c in r.changes] == [("actuator", NodeState.READY)]
     assert master.missing_run == 0
     master.sync(4)
+    peer.set_cycle(4)
     peer.send([tx["HANDLE_STATE"].message(0.1, 2.0, -0.5), tx["JOINT_STATE"].message(0.2, 0.3, 4.0, 1.0),
                tx["STIFF_STATE"].message(50.0, 0.4), tx["ACTUATOR_STATUS"].message(int(NodeState.READY), 0)])
     assert master.read(4).changes == ()
+    # a state frame of another cycle is never fresh: one delayed by 256 ms (a whole counter
+    # period: the counter a fresh frame would carry) included, and it does not move the sequence
+    master.sync(5)
+    peer.set_cycle(5 - 256)
+    late = tx["HANDLE_STATE"].message(0.9, 0.0, 0.0)
+    r = master.read(5)
+    peer.send([late])
+    r = master.read(5)
+    assert r.missing == ("HANDLE_STATE", "JOINT_STATE", "STIFF_STATE")
+    assert master.handle.rx_state.last_status == E2EStatus.STALE
+    assert r.measurements.handle_pos == pytest.approx(0.1, abs=1e-4)
+    master.sync(6)
+    peer.set_cycle(6)
+    peer.send([tx["HANDLE_STATE"].message(0.2, 0.0, 0.0)])
+    assert master.read(6).measurements.handle_pos == pytest.approx(0.2, abs=1e-4)
+    assert master.handle.rx_state.last_status == E2EStatus.OK_SOME_LOST  # one frame lost: the stale one
 
 
 class Recorder(LoopListener):

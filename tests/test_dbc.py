@@ -76,8 +76,11 @@ def test_busload_command_json():
 @pytest.mark.parametrize("edit,message", [
     (lambda t: t.replace("BO_ 256 JOINT_CMD", "BO_ 256 JOINT_COMMAND"), "message JOINT_CMD is missing"),
     (lambda t: t.replace('BA_ "E2EDataID" BO_ 272 4368;', ""), "STIFF_CMD: needs an E2EDataID"),
-    (lambda t: t.replace("SG_ PosSet : 24|32@1-", "SG_ PosSet : 25|31@1-"), "byte-aligned"),
-    (lambda t: t.replace("BO_ 416 HANDLE_STATE: 12", "BO_ 416 HANDLE_STATE: 11"), "HANDLE_STATE"),
+    (lambda t: t.replace("SG_ PosSet : 40|32@1-", "SG_ PosSet : 41|31@1-"), "byte-aligned"),
+    (lambda t: t.replace("BO_ 416 HANDLE_STATE: 16", "BO_ 416 HANDLE_STATE: 13"), "HANDLE_STATE"),
+    # a SYNC-bound message without its cycle: freshness would rest on the 8-bit counter alone
+    (lambda t: t.replace(' SG_ SyncCycle : 24|16@1+ (1,0) [0|65535] "cycle" HANDLE\n', "")
+     .replace("SG_ TorqueCmd : 40|16@1-", "SG_ TorqueCmd : 24|16@1-"), "HANDLE_CMD must carry SyncCycle"),
     (lambda t: t.replace("SG_ Cycle : 24|32@1+", "SG_ Cycle 24|32@1+"), "does not parse"),
 ])
 def test_malformed_dbc_gives_one_line_error(tmp_path: Path, edit, message):
@@ -98,7 +101,7 @@ def test_protocol_identity_follows_the_wire_layout_only(tmp_path, protocol):
     from dyrac.dbc.identity import identity_of
 
     ident = protocol.identity
-    assert (ident.major, ident.minor) == (1, 1)
+    assert (ident.major, ident.minor) == (2, 0)
     text = DEFAULT_DBC.read_text()
     # a comment does not change what goes on the wire
     commented = tmp_path / "commented.dbc"
@@ -106,19 +109,37 @@ def test_protocol_identity_follows_the_wire_layout_only(tmp_path, protocol):
                                       'CM_ BO_ 256 "Joint motor set point (reworded)."'))
     assert identity_of(load_protocol(commented)) == ident
     # a scale, a range, an id or a data id does
-    for old, new in ((' SG_ ToolVel : 88|16@1- (0.002,0) [-65|65]', ' SG_ ToolVel : 88|16@1- (0.004,0) [-130|130]'),
+    for old, new in ((' SG_ ToolVel : 104|16@1- (0.002,0) [-65|65]', ' SG_ ToolVel : 104|16@1- (0.004,0) [-130|130]'),
                      ('BA_ "E2EDataID" BO_ 256 4352;', 'BA_ "E2EDataID" BO_ 256 4353;'),
-                     ('VERSION "dyrac-bench 1.1"', 'VERSION "dyrac-bench 1.2"')):
+                     ('VERSION "dyrac-bench 2.0"', 'VERSION "dyrac-bench 2.1"'),
+                     (' SG_ SyncCycle : 24|16@1+ (1,0) [0|65535] "cycle" ACTUATOR', ' SG_ SyncCycle : 24|16@1+ (1,0) [0|4095] "cycle" ACTUATOR')):
         assert old in text, old
         changed = tmp_path / "changed.dbc"
         changed.write_text(text.replace(old, new))
         assert identity_of(load_protocol(changed)) != ident, new
+    # the safety envelope is part of the protocol: another figure, another identity
+    from dataclasses import replace
+
+    import dyrac.dbc.identity as identity_mod
+    from dyrac.dbc.envelope import load_envelope
+
+    env = load_envelope()
+    assert "\nENV timing.watchdog_timeout 0.01\n" in identity_mod.canonical_layout(protocol)
+    looser = replace(env, timing_watchdog_timeout=0.02)
+    import dyrac.dbc.envelope as envelope_mod
+
+    original = envelope_mod.load_envelope
+    envelope_mod.load_envelope = lambda: looser
+    try:
+        assert identity_of(protocol) != ident
+    finally:
+        envelope_mod.load_envelope = original
 
 
 def test_identity_printed_by_python_m_dyrac_dbc(protocol):
     out = subprocess.run([sys.executable, "-m", "dyrac.dbc"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["1", "1", f"0x{protocol.identity.dbc_hash:08x}"]
+    assert out.stdout.split() == ["2", "0", f"0x{protocol.identity.dbc_hash:08x}"]
     bad = subprocess.run([sys.executable, "-m", "dyrac.dbc", "/nonexistent.dbc"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1

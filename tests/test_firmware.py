@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from dyrac.dbc import load_protocol
+from dyrac.dbc import Fault, NodeState, load_protocol
 from dyrac.dbc.codec import EncodeError
 from dyrac.dbc.e2e import E2EReceiver as PyReceiver, crc16
 from dyrac.hal.endpoint import Endpoint, Frame
@@ -362,7 +362,7 @@ _STEP = st.one_of(
     st.tuples(st.just("joint"), st.integers(-4_000_000, 4_000_000)),
     st.tuples(st.just("stiff"), st.tuples(st.integers(0, 65535), st.integers(0, 65535))),
     st.tuples(st.just("env"), st.tuples(st.integers(-1_000_000, 1_000_000), st.integers(0, 2))),
-    st.tuples(st.just("bad"), st.sampled_from(["crc", "repeat", "skip"])),
+    st.tuples(st.just("bad"), st.sampled_from(["crc", "repeat", "skip", "stale", "late"])),
 )
 
 
@@ -397,14 +397,24 @@ def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, step
                 frames.append((fid, bytes([data[0] ^ 0x40]) + data[1:]))
             elif arg == "repeat":
                 frames.append(last)
-            else:  # a counter jump beyond max_delta
+            elif arg == "skip":  # a counter jump beyond max_delta
                 codec = p.by_id[fid]
                 frames.append((fid, raw_frame(codec, (data[2] + 9) & 0xFF,
                                               struct.unpack(codec.struct_format, data)[2:])))
+            else:  # the next counter, but another SYNC cycle: 256 cycles back, or the one before
+                codec = p.by_id[fid]
+                if codec.fresh:
+                    raws = struct.unpack(codec.struct_format, data)[3:]
+                    back = 256 if arg == "stale" else 1
+                    name = codec.name
+                    frames.append((fid, raw_frame(codec, counters[name], ((cycle - 1 - back) & 0xFFFF, *raws))))
+                    counters[name] = (counters[name] + 1) & 0xFF
             continue
         name = {"ctrl": "NODE_CTRL", "joint": "JOINT_CMD", "stiff": "STIFF_CMD", "env": "ENV_CFG"}[kind]
         codec = getattr(p, name)
         raws = arg if isinstance(arg, tuple) else (arg,)
+        if codec.fresh:  # a set point belongs to the last SYNC sent
+            raws = ((cycle - 1) & 0xFFFF, *raws)
         last = (codec.frame_id, raw_frame(codec, counters[name], raws))
         counters[name] = (counters[name] + 1) & 0xFF
         frames.append(last)
@@ -436,3 +446,39 @@ def test_the_build_follows_the_dbc_and_refuses_stale_generated_code(tmp_path):
     out = subprocess.run(make, capture_output=True, text=True)
     assert out.returncode != 0
     assert "dyrac_frames.c is stale or edited by hand" in out.stderr
+
+
+@pytest.mark.parametrize("back", [1, 2, 256, 512, 4096])
+def test_c_node_never_applies_a_set_point_of_another_cycle(back):
+    """Set points delayed by whole counter periods (256 cycles) carry the counter a fresh one
+    would: the SYNC cycle they carry tells them apart, in the C node as in the Python node.
+    Fed only such frames, an enabled node reaches its safe state on its watchdog (10 ms)."""
+    p = PROTOCOL
+    bus = _ScriptBus()
+    py = PyNode(Endpoint(bus), p, p.SYNC.cycle_time_s)
+    c = fw.ActuatorNode()
+    c.boot()
+    ctr = dict.fromkeys(("SYNC", "NODE_CTRL", "JOINT_CMD", "STIFF_CMD"), 0)
+
+    def frame(name, *raws):
+        codec = getattr(p, name)
+        data = raw_frame(codec, ctr[name], raws)
+        ctr[name] = (ctr[name] + 1) & 0xFF
+        return codec.frame_id, data
+
+    frames = [frame("NODE_CTRL", 0, 1), frame("NODE_CTRL", 0, 2)]
+    for k in range(30):
+        frames.append(frame("SYNC", k))
+        carried = (k - back) & 0xFFFF if k >= 5 else k  # from cycle 5 on, every set point is late
+        frames += [frame("JOINT_CMD", carried, 100_000), frame("STIFF_CMD", carried, 5000, 2000)]
+    faulted_at = None
+    for i, (fid, data) in enumerate(frames):
+        bus.sent.clear()
+        bus.inbox.append(Frame(fid, data, True, True))
+        py.endpoint.poll(0.0)
+        assert c.frame(fid, data) == bus.sent, f"frame {i}"
+        if faulted_at is None and c.state == int(NodeState.FAULT):
+            faulted_at = (i - 2) // 3  # the SYNC cycle
+    assert c.faults == int(Fault.SETPOINT_TIMEOUT) == int(py.faults)
+    assert faulted_at == 5 + 10 - 1  # the last fresh set point came in cycle 4: 10 ms later
+    assert py.endpoint.e2e_counts()["JOINT_CMD"]["STALE"] > 0

@@ -72,7 +72,7 @@ CASES = [("H", "step", "1.0"), ("L", "reach", "1.0"), ("A", "strike", "1.5")]  #
 @pytest.mark.parametrize("mode,operator,seconds", CASES)
 def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator,  # noqa: F811 (a fixture)
                                                                seconds):
-    c_node("--sync-timeout", "5")
+    c_node("--relaxed-timing", "--sync-timeout", "5")
     nodes("--node", "handle", "--operator", operator, "--sync-timeout", "5")
     wall = ["--wall", "0.3"] if operator == "strike" else []
     trace = tmp_path / "c.csv"
@@ -117,7 +117,7 @@ def _recv_until(bus: can.BusABC, frame_id: int, timeout: float) -> can.Message |
 def test_boot_identify_heartbeat_sync_lost_and_a_clean_exit(vcan, c_node):
     p = PROTOCOL
     with can.Bus(interface="socketcan", channel=vcan, fd=True) as bus:
-        node = c_node("--sync-timeout", "0.05")
+        node = c_node("--relaxed-timing", "--sync-timeout", "0.05")
         boot = _recv_until(bus, p.ACTUATOR_IDENTITY.frame_id, 60.0)
         assert boot is not None and boot.is_fd and boot.bitrate_switch
         assert p.ACTUATOR_IDENTITY.decode(boot.data)[:3] == (p.identity.major, p.identity.minor,
@@ -166,7 +166,7 @@ def _conformance(tmp_path, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_conformance_passes_against_the_c_node(tmp_path, c_node):
-    c_node("--sync-timeout", "5")
+    c_node("--relaxed-timing", "--sync-timeout", "5")
     out = _conformance(tmp_path)
     print(out.stdout)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -174,7 +174,7 @@ def test_conformance_passes_against_the_c_node(tmp_path, c_node):
 
 
 def test_conformance_fails_a_c_node_with_a_slow_watchdog(tmp_path, c_node):
-    c_node("--sync-timeout", "5", "--watchdog-timeout", "0.05")
+    c_node("--relaxed-timing", "--sync-timeout", "5", "--watchdog-timeout", "0.05")
     out = _conformance(tmp_path)
     assert out.returncode == 1, out.stdout + out.stderr
     failed = [line for line in out.stdout.splitlines() if line.startswith("FAIL")]

@@ -152,7 +152,29 @@ def test_a_late_frame_is_missing_in_its_cycle_and_refused_when_it_comes():
     assert result.stop_reason is None
     assert result.missing_inputs == 1
     counts = rig.master.endpoint.e2e_counts()["JOINT_STATE"]
-    assert counts["OK_SOME_LOST"] == 1 and counts["WRONG_SEQUENCE"] == 1
+    assert counts["OK_SOME_LOST"] == 1 and counts["STALE"] == 1  # it carries cycle 1000
+
+
+@pytest.mark.parametrize("message", ["JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "HANDLE_STATE"])
+@pytest.mark.parametrize("ms", [256, 768])
+def test_frames_delayed_by_whole_counter_periods_are_never_fresh(message, ms):
+    """A frame delayed by a whole number of 256 ms counter periods carries the counter a fresh
+    one would; the SYNC cycle it carries does not match, so it is refused (STALE), the genuine
+    frames are still taken, and the run follows as without the fault."""
+    _, base, a = run([], seconds=1.6, mode="H")
+    rig, result, d = run([f"delay:{message}@0.3-1.2,ms={ms},every=2"], seconds=1.6, mode="H")
+    sender_is_loop = message.endswith("_CMD")
+    where = ((rig.actuator if message != "HANDLE_CMD" else rig.handle).endpoint if sender_is_loop
+             else rig.master.endpoint)
+    counts = where.e2e_counts()[message]
+    delayed = counts.get("STALE", 0)
+    assert delayed > 100  # every delayed frame that arrived in the run was refused as stale
+    assert "REPEATED" not in counts and "WRONG_SEQUENCE" not in counts  # the sequence never moved
+    # the genuine frames are applied: the tool follows the handle's step as without the fault
+    assert abs(d["tool_pos"][-1] - a["tool_pos"][-1]) < 0.01
+    torque = np.asarray(d["handle_torque_cmd"])
+    flips = np.sum(np.abs(np.diff(torque[300:1200])) > 5.0)
+    assert flips == 0  # no torque flipping between the limits next to the hand
 
 
 def test_three_late_cycles_are_stale_feedback():

@@ -141,7 +141,7 @@ def test_can_fd_frames_and_kernel_filters_from_the_dbc(vcan):
         ep = Endpoint(rx)
         master = BenchMaster(ep, PROTOCOL)
         assert ep.install_filters()
-        # a frame the master receives (HANDLE_STATE, 12 bytes, CAN FD with BRS) passes ...
+        # a frame the master receives (HANDLE_STATE, 16 bytes, CAN FD with BRS) passes ...
         state = PROTOCOL.HANDLE_STATE.encode(0, 0.1, 0.2, 0.3)
         tx.send(can.Message(arbitration_id=0x1A0, data=state, is_extended_id=False, is_fd=True,
                             bitrate_switch=True))
@@ -152,7 +152,7 @@ def test_can_fd_frames_and_kernel_filters_from_the_dbc(vcan):
         got = [rx.recv(1.0)]
         got.append(rx.recv(0.3))
         assert got[0] is not None and got[0].arbitration_id == 0x1A0
-        assert got[0].is_fd and got[0].bitrate_switch and len(got[0].data) == 12
+        assert got[0].is_fd and got[0].bitrate_switch and len(got[0].data) == 16
         assert got[1] is None
         assert master.handle.rx_state.accept(got[0]).name == "OK"
         assert master.handle.state.position == pytest.approx(0.1)

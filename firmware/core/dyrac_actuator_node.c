@@ -18,7 +18,8 @@ static void send(struct dyrac_actuator_node *n, const struct dyrac_frame_desc *m
                  const double *values)
 {
     uint8_t buf[64];
-    int len = msg->encode(buf, sizeof buf, *counter, values);
+    /* a SYNC-bound frame carries the cycle of the SYNC it answers (others ignore it) */
+    int len = msg->encode(buf, sizeof buf, *counter, (uint16_t)((uint64_t)n->cycle & 0xffffu), values);
     *counter = (uint8_t)(*counter + 1u);
     if (len < 0 || n->tx(n->tx_ctx, msg, buf, (uint8_t)len) != 0) {
         n->tx_errors++;
@@ -43,7 +44,12 @@ int dyrac_actuator_node_init(struct dyrac_actuator_node *n, const struct dyrac_a
     n->tx = tx;
     n->tx_ctx = tx_ctx;
     n->period = dyrac_sync_period();
-    if (!(cfg->watchdog_timeout >= 2.0 * n->period) || tx == NULL) {
+    /* every figure within the safety envelope (the watchdog up to its override bound) */
+    if (!(cfg->watchdog_timeout >= 2.0 * n->period)
+        || !(cfg->watchdog_timeout <= DYRAC_ENVELOPE_OVERRIDE_WATCHDOG_TIMEOUT)
+        || !(cfg->safe_stiffness >= 0.0 && cfg->safe_stiffness <= DYRAC_ENVELOPE_ACTUATOR_SOFT_STIFFNESS)
+        || !(cfg->safe_damping >= 0.0 && cfg->safe_damping <= DYRAC_ENVELOPE_ACTUATOR_SOFT_DAMPING)
+        || cfg->max_delta > DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER || tx == NULL) {
         return -1;
     }
     n->watchdog_cycles = dyrac_watchdog_cycles(cfg->watchdog_timeout, n->period);
@@ -231,6 +237,9 @@ static void on_sync(struct dyrac_actuator_node *n, const double *v)
     int64_t cycle = (int64_t)v[DYRAC_SYNC_CYCLE_INDEX];
 
     n->cycle = cycle;
+    /* set points fresh from now on carry this cycle */
+    n->rx[DYRAC_ACT_RX_JOINT].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);
+    n->rx[DYRAC_ACT_RX_STIFF].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);
     if (n->state == DYRAC_STATE_ENABLED && cycle - n->last_setpoint_cycle >= (int64_t)n->watchdog_cycles) {
         fault(n, DYRAC_FAULT_SETPOINT_TIMEOUT);
     }
@@ -285,7 +294,7 @@ uint32_t dyrac_actuator_node_refused(const struct dyrac_actuator_node *n)
     int i;
     for (i = 0; i < (int)DYRAC_ACT_N_RX; i++) {
         sum += n->rx[i].e2e.counts[DYRAC_E2E_ERROR] + n->rx[i].e2e.counts[DYRAC_E2E_REPEATED]
-               + n->rx[i].e2e.counts[DYRAC_E2E_WRONG_SEQUENCE];
+               + n->rx[i].e2e.counts[DYRAC_E2E_WRONG_SEQUENCE] + n->rx[i].e2e.counts[DYRAC_E2E_STALE];
     }
     return sum;
 }

@@ -90,7 +90,7 @@ void dyrac_actuator_node_on_frame(struct dyrac_actuator_node *n, uint32_t frame_
 void dyrac_actuator_node_sync_lost(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_send_status(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_send_identity(struct dyrac_actuator_node *n);
-/* Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE). */
+/* Frames received but not applied (E2E ERROR, REPEATED, WRONG_SEQUENCE, STALE). */
 uint32_t dyrac_actuator_node_refused(const struct dyrac_actuator_node *n);
 
 #endif

@@ -41,6 +41,7 @@ int dyrac_e2e_rx_init(struct dyrac_e2e_rx *rx, uint8_t length, uint16_t data_id,
     rx->last_counter = -1;
     rx->candidate = -1;
     rx->candidate_run = 0u;
+    rx->expect = -1;
     for (i = 0; i < (int)DYRAC_E2E_N_STATUS; i++) {
         rx->counts[i] = 0u;
     }
@@ -70,6 +71,9 @@ enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t 
         || dyrac_e2e_crc16(&data[2], len - 2u, rx->data_id)
                != (uint16_t)(data[0] | ((uint16_t)data[1] << 8))) {
         status = DYRAC_E2E_ERROR;
+    } else if (rx->expect >= 0
+               && (len < 5u || (int32_t)(data[3] | ((uint16_t)data[4] << 8)) != rx->expect)) {
+        status = DYRAC_E2E_STALE; /* another cycle's frame: the sequence is not touched */
     } else if (rx->last_counter < 0) {
         status = DYRAC_E2E_OK;
         rx->last_counter = data[2];

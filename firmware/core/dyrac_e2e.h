@@ -4,7 +4,11 @@
  * Frame layout: bytes 0-1 CRC (little-endian), byte 2 rolling counter,
  * bytes 3.. signals. CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no
  * reflection, no final XOR) over bytes 2..n-1, then the 16-bit data id,
- * low byte first. The data id never travels on the bus.
+ * low byte first. The data id never travels on the bus. A SYNC-bound frame
+ * (set points, states) carries in bytes 3-4 the low 16 bits of the SYNC
+ * cycle it belongs to; a receiver with an expected cycle (expect >= 0)
+ * refuses any other (STALE) before it looks at the counter, so a frame
+ * delayed by whole counter periods is never taken as fresh.
  *
  * Portable C99, no operating-system calls, no dynamic memory.
  */
@@ -22,7 +26,8 @@ enum dyrac_e2e_status {
     DYRAC_E2E_WRONG_SEQUENCE = 3, /* valid CRC, jump beyond max_delta: not applied */
     DYRAC_E2E_ERROR = 4,          /* wrong length or CRC: not applied */
     DYRAC_E2E_NO_NEW_DATA = 5,    /* nothing in the supervision window (callers) */
-    DYRAC_E2E_N_STATUS = 6
+    DYRAC_E2E_STALE = 6,          /* valid CRC, another SYNC cycle than expected: not applied */
+    DYRAC_E2E_N_STATUS = 7
 };
 
 /* Profile 5 CRC over body (frame bytes 2..end) then data_id (low byte first). */
@@ -37,6 +42,7 @@ struct dyrac_e2e_rx {
     int16_t last_counter;  /* -1: no valid frame yet */
     int16_t candidate;
     uint8_t candidate_run;
+    int32_t expect;        /* SYNC cycle (low 16 bits) a fresh frame carries; -1: not checked */
     uint32_t counts[DYRAC_E2E_N_STATUS];
 };
 

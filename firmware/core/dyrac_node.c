@@ -28,5 +28,10 @@ double dyrac_sync_period(void)
 int32_t dyrac_watchdog_cycles(double timeout, double period)
 {
     double n = ceil(timeout / period - 1e-9);
-    return n < 1.0 ? 1 : (int32_t)n;
+    /* bounded before the conversion: a double beyond int32_t's range converts with undefined
+       behaviour (NaN compares false and gives 1) */
+    if (!(n >= 1.0)) {
+        return 1;
+    }
+    return n >= 2147483647.0 ? INT32_MAX : (int32_t)n;
 }

@@ -26,10 +26,16 @@ int dyrac_ffi_frame_info(int i, uint32_t *frame_id, uint8_t *length, uint16_t *d
     return 0;
 }
 
-int dyrac_ffi_encode(uint32_t frame_id, uint8_t counter, const double *phys, uint8_t *out, size_t size)
+int dyrac_ffi_encode_cycle(uint32_t frame_id, uint8_t counter, uint16_t cycle, const double *phys,
+                           uint8_t *out, size_t size)
 {
     const struct dyrac_frame_desc *d = dyrac_frame_find(frame_id);
-    return d == NULL ? -1 : d->encode(out, size, counter, phys);
+    return d == NULL ? -1 : d->encode(out, size, counter, cycle, phys);
+}
+
+int dyrac_ffi_encode(uint32_t frame_id, uint8_t counter, const double *phys, uint8_t *out, size_t size)
+{
+    return dyrac_ffi_encode_cycle(frame_id, counter, 0u, phys, out, size);
 }
 
 int dyrac_ffi_decode(uint32_t frame_id, const uint8_t *data, size_t len, double *phys)

@@ -100,7 +100,9 @@ static void usage(FILE *out)
             "  --sync-timeout SECONDS    ENABLED node without SYNC this long -> FAULT (default 0.01)\n"
             "  --idle-heartbeat SECONDS  status period while no SYNC comes (default 0.01)\n"
             "  --watchdog-timeout SECONDS  no valid set point this long -> FAULT (default 0.01)\n"
-            "  --max-delta-counter N     E2E: largest accepted counter jump, 1..127 (default 2)\n"
+            "  --max-delta-counter N     E2E: largest accepted counter jump, 1..2 (default 2)\n"
+            "  --relaxed-timing          on a vcan only: --sync-timeout and --watchdog-timeout may\n"
+            "                            exceed the safety envelope's 0.01 s, up to 5 s (tests)\n"
             "  --duration SECONDS        stop after this long (default: until SIGINT/SIGTERM)\n"
             "  --identity                print the protocol identity (major minor 0xHASH) and exit\n"
             "  -h, --help                show this help and exit\n");
@@ -136,6 +138,8 @@ int main(int argc, char **argv)
     const char *channel = NULL;
     double sync_timeout = 0.010, idle_heartbeat = 0.010, duration = -1.0, watchdog = -1.0;
     long max_delta = 2;
+    int relaxed = 0;
+    double timing_max;
     struct dyrac_actuator_config cfg;
     struct dyrac_actuator_node node;
     struct link link;
@@ -145,7 +149,7 @@ int main(int argc, char **argv)
     int enable = 1, i, rc = 0;
     double t0, last_sync, last_beat = 0.0;
     int64_t last_cycle;
-    char msg[160];
+    char msg[320];
 
     for (i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -181,11 +185,17 @@ int main(int argc, char **argv)
                 watchdog = v;
             }
             i++;
+        } else if (strcmp(a, "--relaxed-timing") == 0) {
+            relaxed = 1;
         } else if (strcmp(a, "--max-delta-counter") == 0) {
             char *end = NULL;
+            errno = 0;
             max_delta = val ? strtol(val, &end, 10) : 0;
-            if (val == NULL || end == val || *end != '\0' || max_delta < 1 || max_delta > 127) {
-                snprintf(msg, sizeof msg, "--max-delta-counter must be in 1..127, got %s", val ? val : "nothing");
+            if (val == NULL || end == val || *end != '\0' || errno != 0 || max_delta < 1
+                || max_delta > (long)DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER) {
+                snprintf(msg, sizeof msg, "--max-delta-counter must be in 1..%d (the safety envelope's "
+                         "timing.max_delta_counter), got %s", (int)DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER,
+                         val ? val : "nothing");
                 return bad_input(msg);
             }
             i++;
@@ -202,6 +212,27 @@ int main(int argc, char **argv)
     }
     if (watchdog > 0.0 && watchdog < 2.0 * dyrac_sync_period()) {
         return bad_input("--watchdog-timeout must be at least two SYNC periods");
+    }
+    if (relaxed && strncmp(channel, "vcan", 4) != 0) {
+        snprintf(msg, sizeof msg, "--relaxed-timing applies only on a vcan (no hardware), not %s", channel);
+        return bad_input(msg);
+    }
+    /* the safety envelope bounds every time option: no option value reaches an integer conversion
+       unbounded (the watchdog in SYNC periods, the heartbeat grid) */
+    timing_max = relaxed ? DYRAC_ENVELOPE_OVERRIDE_WATCHDOG_TIMEOUT : DYRAC_ENVELOPE_TIMING_WATCHDOG_TIMEOUT;
+    if (watchdog > timing_max || sync_timeout > timing_max) {
+        snprintf(msg, sizeof msg, "%s %g is beyond the safety envelope's %s = %g s (dyrac.envelope.toml)%s",
+                 watchdog > timing_max ? "--watchdog-timeout" : "--sync-timeout",
+                 watchdog > timing_max ? watchdog : sync_timeout,
+                 relaxed ? "override.watchdog_timeout" : "timing.watchdog_timeout", timing_max,
+                 relaxed ? "" : "; --relaxed-timing on a vcan allows up to 5 s");
+        return bad_input(msg);
+    }
+    if (idle_heartbeat > 1.0) {
+        return bad_input("--idle-heartbeat must be at most 1 s");
+    }
+    if (duration > 1e7) {
+        return bad_input("--duration must be at most 1e7 s");
     }
 
     dyrac_actuator_config_default(&cfg);

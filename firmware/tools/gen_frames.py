@@ -28,6 +28,7 @@ from pathlib import Path
 from cantools.database.can.c_source import camel_to_snake_case
 
 from dyrac.dbc import load_protocol
+from dyrac.dbc.envelope import load_envelope
 
 DB = "dyrac"  # cantools' database name: the stem of dyrac.dbc
 
@@ -53,13 +54,19 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
           f"#define DYRAC_PROTOCOL_MAJOR {ident.major}u",
           f"#define DYRAC_PROTOCOL_MINOR {ident.minor}u",
           f"#define DYRAC_DBC_HASH 0x{ident.dbc_hash:08x}u", "",
+          "/* the safety envelope (dbc/dyrac.envelope.toml): options may only be stricter */",
+          *[f"#define DYRAC_ENVELOPE_{k.replace('.', '_').upper()} "
+            f"{v if isinstance(v, int) else _num(v)}" for k, v in load_envelope().items()], "",
           "#define DYRAC_FRAME_ENAN (-2) /* a physical value is NaN */",
           "#define DYRAC_FRAME_ESIZE (-3) /* buffer too small / wrong length */", "",
-          "typedef int (*dyrac_encode_fn)(uint8_t *dst, size_t size, uint8_t counter, const double *phys);",
+          "/* cycle: the SYNC cycle (low 16 bits) a SYNC-bound frame carries in bytes 3-4; others ignore it */",
+          "typedef int (*dyrac_encode_fn)(uint8_t *dst, size_t size, uint8_t counter, uint16_t cycle,",
+          "                               const double *phys);",
           "typedef int (*dyrac_decode_fn)(const uint8_t *src, size_t len, double *phys);", "",
           "struct dyrac_frame_desc {", "    const char *name;", "    uint32_t frame_id;",
           "    uint8_t length;", "    uint8_t is_fd;", "    uint8_t brs;", "    uint16_t data_id;",
-          "    uint8_t n_signals; /* payload signals, CRC and Counter excluded */",
+          "    uint8_t n_signals; /* payload signals, CRC, Counter and SyncCycle excluded */",
+          "    uint8_t fresh; /* carries SyncCycle (bytes 3-4) */",
           "    const double *minimum; /* per payload signal, physical */",
           "    const double *maximum;",
           "    const double *scale;",
@@ -79,17 +86,20 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
         h.append(f"#define DYRAC_{M}_IS_FD {int(codec.is_fd)}")
         h.append(f"#define DYRAC_{M}_BRS {int(codec.brs)}")
         h.append(f"#define DYRAC_{M}_N_SIGNALS {len(codec.signals)}")
+        h.append(f"#define DYRAC_{M}_FRESH {int(codec.fresh)}")
         for i, info in enumerate(codec.signals):
             s = camel_to_snake_case(info.name).upper()
             h.append(f"#define DYRAC_{M}_{s}_INDEX {i}")
             h.append(f"#define DYRAC_{M}_{s}_MIN {_num(info.minimum)}")
             h.append(f"#define DYRAC_{M}_{s}_MAX {_num(info.maximum)}")
             h.append(f"#define DYRAC_{M}_{s}_SCALE {_num(info.scale)}")
-        h.append(f"int dyrac_{m}_encode_frame(uint8_t *dst, size_t size, uint8_t counter, const double *phys);")
+        h.append(f"int dyrac_{m}_encode_frame(uint8_t *dst, size_t size, uint8_t counter, uint16_t cycle,")
+        h.append("                        const double *phys);")
         h.append(f"int dyrac_{m}_decode_frame(const uint8_t *src, size_t len, double *phys);")
         h.append("")
 
-        c.append(f"int dyrac_{m}_encode_frame(uint8_t *dst, size_t size, uint8_t counter, const double *phys)")
+        c.append(f"int dyrac_{m}_encode_frame(uint8_t *dst, size_t size, uint8_t counter, uint16_t cycle,")
+        c.append("                        const double *phys)")
         c.append("{")
         c.append(f"    struct {DB}_{m}_t msg;")
         c.append("    uint16_t crc;")
@@ -114,6 +124,10 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
             c.append(f"    msg.{field} = ({ctype}){expr};")
         c.append("    msg.crc = 0u;")
         c.append("    msg.counter = counter;")
+        if codec.fresh:
+            c.append("    msg.sync_cycle = cycle;")
+        else:
+            c.append("    (void)cycle;")
         c.append(f"    n = {DB}_{m}_pack(dst, &msg, size);")
         c.append("    if (n < 0) { return DYRAC_FRAME_ESIZE; }")
         c.append(f"    crc = dyrac_e2e_crc16(&dst[2], (size_t)n - 2u, DYRAC_{M}_DATA_ID);")
@@ -143,7 +157,7 @@ def generate(dbc: Path, identity_txt: Path, out: Path) -> None:
             ranges = "NULL, NULL, NULL"
         c.append("")
         table.append(f'    {{"{codec.name}", 0x{codec.frame_id:03X}u, {codec.length}u, {int(codec.is_fd)}u, '
-                     f'{int(codec.brs)}u, {codec.data_id}u, {len(codec.signals)}u, {ranges}, '
+                     f'{int(codec.brs)}u, {codec.data_id}u, {len(codec.signals)}u, {int(codec.fresh)}u, {ranges}, '
                      f'dyrac_{m}_encode_frame, dyrac_{m}_decode_frame}},')
     h += [f"#define DYRAC_FRAME_COUNT {len(table)}",
           "extern const struct dyrac_frame_desc dyrac_frame_table[DYRAC_FRAME_COUNT];",

@@ -3,7 +3,8 @@
 The run is cut into segments (10 s of bench time by default). Each segment
 builds a fresh in-process bench with a random mode, operator and fault
 (set-point blackout, lost or frozen feedback, bit flips, duplicates,
-masquerade, delays, reordering, a babbling node), records every frame to a
+masquerade, delays, delays of whole 256 ms counter periods, reordering, a
+babbling node), records every frame to a
 BLF log, runs, and then checks:
 
 * no crash, no traceback out of the loop;
@@ -11,6 +12,8 @@ BLF log, runs, and then checks:
 * a set-point blackout put the node in its safe state <= 10 ms after the last
   valid set point, and it stayed there;
 * lost feedback halted the loop <= 3 cycles after the first missing frame;
+* frames delayed by whole counter periods (every 1st to 3rd frame) halted the
+  run within three of them (the anomaly window) and a cycle;
 * not one frame a fault produced (corrupted, duplicated, frozen, masqueraded)
   was applied by its receiver.
 
@@ -50,7 +53,7 @@ ALL = SETPOINTS + STATES
 def random_fault(rng: random.Random, seg: float) -> tuple[str, str]:
     t0 = round(rng.uniform(1.0, seg - 2.0), 3)
     kind = rng.choice(["blackout", "stale", "flip", "dup", "freeze", "masquerade", "delay",
-                       "reorder", "babble", "none"])
+                       "delay256", "reorder", "babble", "none"])
     if kind == "blackout":
         return kind, f"drop:{rng.choice(SETPOINTS)}@{t0}-{t0 + rng.uniform(0.02, 0.5):.3f}"
     if kind == "stale":
@@ -66,6 +69,9 @@ def random_fault(rng: random.Random, seg: float) -> tuple[str, str]:
         return kind, f"masquerade:{a}@{t0}-{t0 + 0.002:.3f},as={b}"
     if kind == "delay":
         return kind, f"delay:{rng.choice(ALL)}@{t0}-{t0 + 0.001:.3f},ms=2"
+    if kind == "delay256":  # whole counter periods late: the counter a fresh frame would carry
+        return kind, (f"delay:{rng.choice(ALL)}@{t0}-{t0 + 0.5:.3f},ms={256 * rng.randint(1, 3)},"
+                      f"every={rng.randint(1, 4)}")
     if kind == "reorder":
         return kind, f"reorder:{rng.choice(ALL)}@{t0}-{t0 + 1.0:.3f},every={rng.randint(5, 30)}"
     if kind == "babble":
@@ -94,7 +100,8 @@ def main() -> int:
     endpoint_mod.RxFrame.accept = accept
     failures: list[str] = []
     kinds: Counter[str] = Counter()
-    figures: dict[str, list[float]] = {"blackout_to_safe_ms": [], "stale_detect_cycles": []}
+    figures: dict[str, list[float]] = {"blackout_to_safe_ms": [], "stale_detect_cycles": [],
+                                       "late_frame_to_halt_ms": []}
     frames_logged = produced_total = applied_bad = 0
     wall0 = time.perf_counter()
     bar = ProgressLine("soak", segments * args.segment)
@@ -156,6 +163,21 @@ def main() -> int:
                         figures["stale_detect_cycles"].append(cyc)
                         if cyc > 3:
                             failures.append(f"{where}: stale feedback detected after {cyc} cycles")
+            if kind == "delay256":
+                t0 = float(spec.split("@")[1].split("-")[0])
+                first_late = t0 + int(spec.split("ms=")[1].split(",")[0]) / 1000
+                every = int(spec.split("every=")[1])
+                halts = [e for e in result.safety_events if e["kind"] == "safe_state"
+                         and e["node"] == "loop"]
+                # three anomalies of one message within eight frames trip its receiver's window
+                if every <= 3 and first_late < args.segment - 0.1:
+                    if not halts:
+                        failures.append(f"{where}: frames of whole counter periods late, no halt")
+                    else:
+                        dt = halts[0]["t"] - first_late
+                        figures["late_frame_to_halt_ms"].append(dt * 1e3)
+                        if dt > (3 * every + 2) * 0.001 + 1e-9:
+                            failures.append(f"{where}: halted {dt * 1e3:.1f} ms after the first late frame")
             bar.update((i + 1) * args.segment, f"segment {i + 1}/{segments}, {len(failures)} failed checks")
     bar.finish(f"{segments} segments, {len(failures)} failed checks")
     endpoint_mod.RxFrame.accept = real_accept

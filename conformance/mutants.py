@@ -72,6 +72,13 @@ class _NoFresh(E2EReceiver):
         return super().check(data)
 
 
+class _NoWindow(E2EReceiver):
+    """Checks every frame, but its anomaly window never trips: anomalies are only counted."""
+
+    def _note(self, anomaly: bool) -> None:
+        pass
+
+
 def _swap(rx: RxFrame, kind: type, **kw) -> None:
     rx.e2e = kind(rx.codec.length, rx.codec.data_id, rx.e2e.max_delta, **kw)
     rx._check = rx.e2e.check
@@ -265,6 +272,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "e2e: a new JOINT_CMD counter sequence", _e2e_mutant(A, E2EReceiver, resync_frames=2)),
     Mutant("freshness-unchecked", "actuator", "set points of another SYNC cycle are taken (the counter alone)",
            "watchdog: set points of another SYNC cycle", _e2e_mutant(A, _NoFresh)),
+    Mutant("anomalies-counted", "actuator", "repeated E2E anomalies only counted, never acted on",
+           "e2e: repeated anomalies", _e2e_mutant(A, _NoWindow)),
     Mutant("length-unchecked", "actuator", "a set point of the wrong length is taken",
            "e2e: JOINT_CMD with a wrong length", _e2e_mutant(A, _NoLength)),
     Mutant("states-late", "actuator", "state frames sent after the answer window", "sync:",
@@ -289,6 +298,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "e2e: HANDLE_CMD with a bad CRC", _e2e_mutant(H, _NoCrc)),
     Mutant("handle-freshness-unchecked", "handle", "torque commands of another SYNC cycle are taken",
            "watchdog: set points of another SYNC cycle", _e2e_mutant(H, _NoFresh)),
+    Mutant("handle-anomalies-counted", "handle", "repeated E2E anomalies only counted, never acted on",
+           "e2e: repeated anomalies", _e2e_mutant(H, _NoWindow)),
     Mutant("handle-range-unchecked", "handle", "out-of-range torque applied", "range: HANDLE_CMD.TorqueCmd",
            _no_range(H)),
     Mutant("handle-fault-unlatched", "handle", "a valid torque command clears FAULT", "watchdog: FAULT latched",

@@ -37,6 +37,7 @@ from typing import Callable
 import numpy as np
 
 from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget
+from dyrac.dbc.e2e import MAX_ANOMALIES, WINDOW
 
 from .tester import NodeSilent, Tester
 
@@ -365,7 +366,9 @@ class Suite:
                     "no FAULT after the set points stopped"
             dt = (hit[0] - last) * self.period
             fig = f"FAULT {dt * 1e3:.1f} ms after the last valid set point (limit {limit * 1e3:.1f} ms)"
-            if not hit[3] & Fault.SETPOINT_TIMEOUT:
+            # refused frames may trip the node's anomaly window first (E2E_ERROR): safe as well
+            wanted = Fault.SETPOINT_TIMEOUT | (Fault.E2E_ERROR if invalid or late else Fault(0))
+            if not hit[3] & wanted:
                 return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
             return dt <= limit + 1e-9, fig, "the watchdog is too slow"
 
@@ -398,6 +401,35 @@ class Suite:
         self.check("watchdog: frames with a bad CRC do not feed it", lambda: timeout(True))
         self.check(f"watchdog: set points of another SYNC cycle ({LATE_CYCLES} periods late, a whole "
                    "counter period) do not feed it", lambda: timeout(False, late=True))
+
+        def anomalies() -> tuple[bool, str, str]:
+            """Valid set points every cycle, and with them one frame of the probed message with a
+            bad CRC: the watchdog is fed, yet the anomalies must put the node into its safe state."""
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            t.run(5)
+            first = t.k
+            codec = self._probe_codec()
+            hit = None
+            for _ in range(2 * WINDOW):
+                tx = t.stream(codec)
+                t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), bad_crc=True))
+                t.cycle()
+                if t.state == NodeState.FAULT:
+                    hit = t.status_log[-1]
+                    break
+            limit = MAX_ANOMALIES + self._slack()
+            if hit is None:
+                return False, f"still {getattr(t.state, 'name', t.state)} after {2 * WINDOW} anomalies", \
+                    "repeated E2E anomalies were only counted"
+            n = hit[0] - first + 1
+            fig = f"FAULT after {n} periods with an anomaly (limit {limit}: {MAX_ANOMALIES} in {WINDOW} frames)"
+            if not hit[3] & Fault.E2E_ERROR:
+                return False, fig, f"FAULT without E2E_ERROR ({hit[3]!r})"
+            return n <= limit, fig, "the reaction to repeated anomalies is too slow"
+
+        self.check(f"e2e: repeated anomalies ({MAX_ANOMALIES} in {WINDOW} frames) put the node in FAULT "
+                   "(E2E_ERROR) while it is fed", anomalies)
 
     def _hold_of(self, codec) -> tuple[float, ...]:
         t = self.t

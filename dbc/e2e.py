@@ -54,6 +54,16 @@ class E2EStatus(enum.IntEnum):
     STALE = 6  #: valid CRC, but it carries another SYNC cycle than the one expected: not applied
 
 
+#: the anomaly window (in AUTOSAR E2E's state machine's spirit): a receiver keeps the outcome of its
+#: last WINDOW frames; MAX_ANOMALIES anomalies among them trip it, and the receiver's owner reacts
+#: (the loop halts, an enabled node goes to FAULT with E2E_ERROR): at most MAX_ANOMALIES frames
+#: of a fault are seen before the reaction, and a single flipped bit or lost frame never trips it.
+WINDOW = 8
+MAX_ANOMALIES = 3
+#: a frame this many cycles late, or less, is only late (missing in its cycle: the watchdogs and
+#: the stale limit see to it); an older one, or one from a cycle not yet begun, is an anomaly
+LATE_CYCLES = 10
+
 #: statuses whose frame may be applied: the lowest ones, so ``status <= MAX_APPLICABLE`` tests it
 #: with one comparison (the receive path does)
 APPLICABLE = frozenset((E2EStatus.OK, E2EStatus.OK_SOME_LOST))
@@ -79,7 +89,7 @@ class E2EReceiver:
 
     __slots__ = (
         "length", "data_id_le", "max_delta", "resync_frames",
-        "last_counter", "counts", "_candidate", "_candidate_run", "expect",
+        "last_counter", "counts", "_candidate", "_candidate_run", "expect", "window", "tripped",
     )
 
     def __init__(self, length: int, data_id: int, max_delta: int = 2, resync_frames: int = 3) -> None:
@@ -97,6 +107,8 @@ class E2EReceiver:
         self._candidate_run = 0
         #: the SYNC cycle (low 16 bits) a frame must carry in bytes 3-4 to be fresh; -1: not checked
         self.expect = -1
+        self.window = 0  #: bit i set: the frame i frames ago was an anomaly (WINDOW bits)
+        self.tripped = False  #: MAX_ANOMALIES anomalies within the window (latched until clear_window)
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
         # crc16() inlined: this runs for every frame every node receives
@@ -106,6 +118,10 @@ class E2EReceiver:
             status = E2EStatus.ERROR
         elif self.expect >= 0 and (data[3] | (data[4] << 8)) != self.expect:
             status = E2EStatus.STALE  # another cycle's frame: the sequence is not touched
+            self.counts[status] += 1
+            age = (self.expect - (data[3] | (data[4] << 8))) & 0xFFFF
+            self._note(age > LATE_CYCLES)
+            return status
         elif self.last_counter < 0:
             status = E2EStatus.OK
             self.last_counter = data[2]
@@ -125,7 +141,25 @@ class E2EReceiver:
             else:
                 status = self._follow_candidate(counter)
         self.counts[status] += 1
+        # ERROR and WRONG_SEQUENCE are anomalies; a repeated frame (a duplicate) is not
+        self._note(status == E2EStatus.ERROR or status == E2EStatus.WRONG_SEQUENCE)
         return status
+
+    def _note(self, anomaly: bool) -> None:
+        w = ((self.window << 1) | anomaly) & _WINDOW_MASK
+        self.window = w
+        if w and w.bit_count() >= MAX_ANOMALIES:
+            self.tripped = True
+
+    @property
+    def anomalies(self) -> int:
+        """Anomalies among the last WINDOW frames."""
+        return self.window.bit_count()
+
+    def clear_window(self) -> None:
+        """Forget the anomalies (a node entering ENABLED, a new run): a fresh window."""
+        self.window = 0
+        self.tripped = False
 
     def _follow_candidate(self, counter: int) -> E2EStatus:
         if self._candidate_run and (counter - self._candidate) % COUNTER_MODULO == 1:
@@ -143,3 +177,7 @@ class E2EReceiver:
         """Forget the sequence (after a node restart): the next valid frame is OK."""
         self.last_counter = -1
         self._candidate_run = 0
+        self.clear_window()
+
+
+_WINDOW_MASK = (1 << WINDOW) - 1

@@ -384,6 +384,7 @@ class BenchMaster:
         for i in range(len(self._miss_runs)):
             self._miss_runs[i] = 0
         self.missing_run = 0
+        self.endpoint.clear_anomalies()
 
     def sync(self, cycle: int) -> None:
         """Start cycle ``cycle``: send SYNC; every node samples on it."""

@@ -19,7 +19,7 @@ from typing import Callable
 import can
 
 from dyrac.dbc import MessageCodec
-from dyrac.dbc.e2e import MAX_APPLICABLE, REFUSED, E2EReceiver, E2EStatus
+from dyrac.dbc.e2e import MAX_APPLICABLE, REFUSED, WINDOW, E2EReceiver, E2EStatus
 
 from .events import SafetyLog
 
@@ -178,6 +178,8 @@ class Endpoint:
         self._send_batch: Callable[[list[can.Message] | tuple[can.Message, ...]], None] | None = \
             bus.send_batch if type(bus) in _batching_buses() else None
         self.on_error_frame: Callable[[can.Message], None] | None = None
+        #: the first receiver whose anomaly window tripped (E2EReceiver.tripped), None while none
+        self.tripped: RxFrame | None = None
 
     def receiver(self, codec: MessageCodec,
                  handler: Callable[[RxFrame], None] | None = None) -> RxFrame:
@@ -195,6 +197,20 @@ class Endpoint:
         if codec.fresh:
             self._fresh_tx.append(tx)
         return tx
+
+    def clear_anomalies(self) -> None:
+        """A fresh anomaly window on every receiver (a new run, a node entering ENABLED)."""
+        for rx in self._rx.values():
+            rx.e2e.clear_window()
+        self.tripped = None
+
+    def anomaly_text(self) -> str:
+        """Why the endpoint tripped: ``JOINT_STATE: 3 E2E anomalies in its last 8 frames (STALE)``."""
+        rx = self.tripped
+        if rx is None:
+            return ""
+        return (f"E2E anomalies: {rx.codec.name} {rx.e2e.anomalies} in its last {WINDOW} frames "
+                f"(last {rx.last_status.name})")
 
     def set_cycle(self, cycle: int) -> None:
         """The SYNC cycle now in progress: SYNC-bound frames sent carry it, and only those
@@ -244,6 +260,12 @@ class Endpoint:
                     if rx is None or msg.is_extended_id or msg.is_remote_frame:
                         self.stats.unknown_ids += 1
                     elif rx.accept(msg) > MAX_APPLICABLE:  # refused
+                        if rx.e2e.tripped and self.tripped is None:
+                            self.tripped = rx
+                            if self.events is not None:
+                                self.events.add("detected", self.name, f"{rx.codec.name}: "
+                                                f"{rx.e2e.anomalies} E2E anomalies in its last "
+                                                f"{WINDOW} frames ({rx.last_status.name})")
                         if not rx.refusing:
                             rx.refusing = True
                             if self.events is not None:

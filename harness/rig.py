@@ -267,7 +267,7 @@ class BusRig(Rig):
 
     def __init__(self, cfg: dict[str, Any], realtime: bool = True, log: str | LogSpec | None = None,
                  faults: list[str] | tuple[str, ...] | None = None,
-                 protocol: Protocol | None = None) -> None:
+                 protocol: Protocol | None = None, force: bool = False) -> None:
         protocol = _protocol(cfg, protocol)
         self.faults = fault_plan(protocol, faults)
         foreign = [r.spec for r in self.faults.rules if r.node != "loop" or r.kind == "babble"]
@@ -293,6 +293,15 @@ class BusRig(Rig):
         # frames keep coming (the nodes' heartbeats) while the run is still being set up: the
         # kernel must queue them all, not drop the newest and break their counters' sequence
         enlarge_receive_buffer(bus)
+        if not force:  # a second master where a loop already runs would fight it for the nodes
+            from .live import LISTEN_S, describe, traffic_from
+
+            seen = traffic_from(bus, protocol, ("MASTER",))
+            if seen:
+                self.close()
+                raise ConfigError(f"{bc.interface} {bc.channel}: another master is running there "
+                                  f"({describe(seen)} frames in {LISTEN_S * 1e3:g} ms); a second loop "
+                                  "would fight it for the nodes: stop it, or --force")
         t0 = time.monotonic()
         holder: dict[str, BenchMaster] = {}
 

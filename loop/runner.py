@@ -208,6 +208,8 @@ class TeleopLoop:
             st = node.status
             if st.state == NodeState.FAULT:
                 return node.text()
+        if m.endpoint.tripped is not None:
+            return m.endpoint.anomaly_text()
         if m.missing_run >= self.settings.stale_cycles:
             return (f"feedback stale: {', '.join(m.stale_inputs())} missing for "
                     f"{m.missing_run} cycles")
@@ -331,7 +333,7 @@ class TeleopLoop:
                     self._limited_seen = limiter.limited
         phase = self.phase
         if phase is not _HALTING:
-            if changes or m.missing_run:
+            if changes or m.missing_run or m.endpoint.tripped is not None:
                 self._supervise(k, mp)
             if self.phase is _STARTING:
                 self._starting(k, mp)

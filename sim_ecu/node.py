@@ -128,6 +128,7 @@ class SimNode:
         self.state = state
         if state == NodeState.ENABLED:
             self._last_setpoint_cycle = self.cycle  # the watchdog starts now
+            self.endpoint.clear_anomalies()  # and a fresh anomaly window
         self.on_state_change(old, state)
         self.transitions.append((self.t, state, self.faults))
         if state == NodeState.FAULT and self.events is not None:
@@ -164,6 +165,8 @@ class SimNode:
         self.cycle = cycle
         self.endpoint.set_cycle(cycle)  # set points fresh from now on carry this cycle, as the states
         self.t = cycle * self.period
+        if self.state == NodeState.ENABLED and self.endpoint.tripped is not None:
+            self.fault(Fault.E2E_ERROR)  # repeated E2E anomalies (the endpoint logged which)
         if self.state == NodeState.ENABLED:
             gap = cycle - self._last_setpoint_cycle
             if gap == 2 and self.events is not None:  # the first period without a set point

@@ -21,7 +21,7 @@ from hypothesis import given, settings, strategies as st
 
 from dyrac.dbc import Fault, NodeState, load_protocol
 from dyrac.dbc.codec import EncodeError
-from dyrac.dbc.e2e import E2EReceiver as PyReceiver, crc16
+from dyrac.dbc.e2e import LATE_CYCLES, E2EReceiver as PyReceiver, crc16
 from dyrac.hal.endpoint import Endpoint, Frame
 from dyrac.harness.rig import SimRig
 from dyrac.sim_ecu.actuator import ActuatorNode as PyNode
@@ -479,6 +479,11 @@ def test_c_node_never_applies_a_set_point_of_another_cycle(back):
         assert c.frame(fid, data) == bus.sent, f"frame {i}"
         if faulted_at is None and c.state == int(NodeState.FAULT):
             faulted_at = (i - 2) // 3  # the SYNC cycle
-    assert c.faults == int(Fault.SETPOINT_TIMEOUT) == int(py.faults)
-    assert faulted_at == 5 + 10 - 1  # the last fresh set point came in cycle 4: 10 ms later
+    assert c.faults == int(py.faults)
     assert py.endpoint.e2e_counts()["JOINT_CMD"]["STALE"] > 0
+    if back <= LATE_CYCLES:  # only late: missing, and the watchdog sees to it
+        assert c.faults == int(Fault.SETPOINT_TIMEOUT)
+        assert faulted_at == 5 + 10 - 1  # the last fresh set point came in cycle 4: 10 ms later
+    else:  # another cycle's frames: anomalies; three of one message (cycles 5, 6, 7) trip its
+        assert c.faults == int(Fault.E2E_ERROR)  # window: FAULT at the next SYNC
+        assert faulted_at == 8

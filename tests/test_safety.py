@@ -132,7 +132,8 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
         applied = [s for s in statuses if s <= E2EStatus.OK_SOME_LOST]
         assert applied == []  # not one frame a fault made was applied
         assert {"ERROR", "REPEATED"} <= {s.name for s in statuses}
-    assert result.stop_reason is None
+    # repeated anomalies on one message (a bit flipped in every fifth JOINT_STATE) halt the run
+    assert result.stop_reason.startswith("E2E anomalies: ") or "E2E_ERROR" in result.stop_reason
     counts = rig.actuator.endpoint.e2e_counts()
     assert counts["JOINT_CMD"]["ERROR"] > 0  # masquerade: wrong data id
     assert events(result, "detected")
@@ -157,24 +158,35 @@ def test_a_late_frame_is_missing_in_its_cycle_and_refused_when_it_comes():
 
 @pytest.mark.parametrize("message", ["JOINT_CMD", "STIFF_CMD", "HANDLE_CMD", "JOINT_STATE", "HANDLE_STATE"])
 @pytest.mark.parametrize("ms", [256, 768])
-def test_frames_delayed_by_whole_counter_periods_are_never_fresh(message, ms):
+def test_frames_delayed_by_whole_counter_periods_are_never_fresh_and_halt_the_run(message, ms):
     """A frame delayed by a whole number of 256 ms counter periods carries the counter a fresh
-    one would; the SYNC cycle it carries does not match, so it is refused (STALE), the genuine
-    frames are still taken, and the run follows as without the fault."""
-    _, base, a = run([], seconds=1.6, mode="H")
+    one would; the SYNC cycle it carries does not match, so it is refused (STALE) and never
+    applied, and three such frames of one message within eight put the receiver's owner into its
+    safe state: the loop halts, an enabled node goes to FAULT (E2E_ERROR) and the loop halts on it."""
     rig, result, d = run([f"delay:{message}@0.3-1.2,ms={ms},every=2"], seconds=1.6, mode="H")
     sender_is_loop = message.endswith("_CMD")
-    where = ((rig.actuator if message != "HANDLE_CMD" else rig.handle).endpoint if sender_is_loop
-             else rig.master.endpoint)
+    node = rig.handle if message == "HANDLE_CMD" else rig.actuator
+    where = node.endpoint if sender_is_loop else rig.master.endpoint
     counts = where.e2e_counts()[message]
-    delayed = counts.get("STALE", 0)
-    assert delayed > 100  # every delayed frame that arrived in the run was refused as stale
+    assert counts.get("STALE", 0) >= 3  # the late frames that arrived were refused as stale
     assert "REPEATED" not in counts and "WRONG_SEQUENCE" not in counts  # the sequence never moved
-    # the genuine frames are applied: the tool follows the handle's step as without the fault
-    assert abs(d["tool_pos"][-1] - a["tool_pos"][-1]) < 0.01
+    first_late = 0.3 + ms / 1000  # the first delayed frame arrives then
+    halts = events(result, "safe_state", "loop")
+    assert halts and halts[0]["t"] <= first_late + 0.008  # 3 anomalies in 6 frames, +1 cycle
+    if sender_is_loop:
+        assert result.stop_reason == f"{node.target.name.lower()} FAULT (E2E_ERROR)"
+    else:
+        assert result.stop_reason == f"E2E anomalies: {message} 3 in its last 8 frames (last STALE)"
+    # until then the genuine frames were applied: no torque flipping between the limits
     torque = np.asarray(d["handle_torque_cmd"])
-    flips = np.sum(np.abs(np.diff(torque[300:1200])) > 5.0)
-    assert flips == 0  # no torque flipping between the limits next to the hand
+    assert np.sum(np.abs(np.diff(torque[300:round(first_late * 1000)])) > 5.0) == 0
+
+
+def test_a_frame_a_few_cycles_late_is_no_anomaly():
+    # late by 5 ms, every second frame for 0.2 s: missing in its cycle, never an anomaly
+    rig, result, d = run(["delay:JOINT_STATE@1.0-1.2,ms=5,every=2"], seconds=1.5, mode="H")
+    assert result.stop_reason is None
+    assert rig.master.endpoint.e2e_counts()["JOINT_STATE"]["STALE"] > 50
 
 
 def test_three_late_cycles_are_stale_feedback():
@@ -183,13 +195,18 @@ def test_three_late_cycles_are_stale_feedback():
 
 
 def test_babbling_node_and_bad_frames_are_counted_not_fatal():
-    rig, result, d = run(["babble:0x050@1.0-1.2,rate=30", "babble:JOINT_CMD@1.3-1.35,rate=5"],
-                           seconds=2.0, mode="H")
-    # an unknown id is filtered or counted; wrong-length garbage under a known id is refused
-    counts = rig.actuator.endpoint.e2e_counts()
-    assert counts["JOINT_CMD"]["ERROR"] == 50 * 5
+    rig, result, d = run(["babble:0x050@1.0-1.2,rate=30"], seconds=2.0, mode="H")
+    # an unknown id is filtered or counted: not fatal
     assert result.stop_reason is None
     assert d["handle_pos"][-1] == pytest.approx(0.3, abs=2e-3)
+    # wrong-length garbage under a known id is refused, and repeated it is an anomaly: the
+    # actuator goes to its safe state at the next SYNC, the loop halts on it
+    rig, result, d = run(["babble:JOINT_CMD@1.3-1.35,rate=5"], seconds=2.0, mode="H")
+    counts = rig.actuator.endpoint.e2e_counts()
+    assert counts["JOINT_CMD"]["ERROR"] >= 3
+    assert result.stop_reason == "actuator FAULT (E2E_ERROR)"
+    safe = events(result, "safe_state", "actuator")
+    assert safe and 1.3 <= safe[0]["t"] <= 1.302
 
 
 def test_bad_fault_specs(protocol):

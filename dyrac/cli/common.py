@@ -210,7 +210,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="inject a fault, e.g. drop:JOINT_CMD@1.0-1.2 (repeatable; grammar in "
                         "docs/bench/safety.md and hal/faults.py)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    p.add_argument("--force", action="store_true",
+    p.add_argument("--force", action="store_true",  # (dyrac run: also where another master is heard)
                    help="overwrite existing files that are not previous outputs of the same kind")
 
 

@@ -41,6 +41,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=Range("--speed", float, 0.001, 1000, "times the log's own pace",
                                              zero=True), default=1.0,
                    help="time scale: 2 plays twice as fast; 0 sends back to back (default 1)")
+    p.add_argument("--force", action="store_true",
+                   help="replay even where live nodes or a master are heard (their frames within "
+                        "30 ms): the log's set points would drive them")
     p.add_argument("--classic", dest="fd", action="store_false", default=None, help=argparse.SUPPRESS)
     add_log_identity(p)
     p.set_defaults(run=run)
@@ -71,6 +74,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.file}: holds CAN FD frames; the bus is opened classic (--no-fd)")
     with stop_on_signals() as stop:
         bus = open_bus(bc)
+        if not args.force:  # live nodes would take the log's set points (or a loop would fight it)
+            from ..harness.live import LISTEN_S, describe, traffic_from
+
+            seen = traffic_from(bus, protocol, None)
+            if seen:
+                bus.shutdown()
+                raise UsageError(f"{bc.interface} {bc.channel} is live ({describe(seen)} frames in "
+                                 f"{LISTEN_S * 1e3:g} ms): replaying onto live nodes drives them; "
+                                 "stop them, or --force")
         sent = skipped = 0
         print(f"dyrac replay: {args.file} onto {bc.interface} {bc.channel}", file=sys.stderr, flush=True)
         try:

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         tele = None if offloaded else run_telemetry(args, realtime=realtime, name=name)
         try:
             with BusRig(cfg, realtime=realtime, log=None if offloaded else log_spec(args),
-                        faults=args.fault) as rig:
+                        faults=args.fault, force=args.force) as rig:
                 # the consumer process starts before the real-time settings: it must not inherit them
                 off = start_offload(cfg, sinks.rrd, sinks.connect, sinks.viewer, log_spec(args),
                                     args.telemetry_interval, name=name) if offloaded else None

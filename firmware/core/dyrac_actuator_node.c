@@ -140,9 +140,13 @@ static void on_state_change(struct dyrac_actuator_node *n)
 
 static void enter(struct dyrac_actuator_node *n, enum dyrac_node_state state)
 {
+    int i;
     n->state = state;
     if (state == DYRAC_STATE_ENABLED) {
         n->last_setpoint_cycle = n->cycle;
+        for (i = 0; i < (int)DYRAC_ACT_N_RX; i++) { /* a fresh anomaly window */
+            dyrac_e2e_rx_clear_window(&n->rx[i].e2e);
+        }
     }
     on_state_change(n);
     dyrac_actuator_node_send_status(n);
@@ -240,6 +244,15 @@ static void on_sync(struct dyrac_actuator_node *n, const double *v)
     /* set points fresh from now on carry this cycle */
     n->rx[DYRAC_ACT_RX_JOINT].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);
     n->rx[DYRAC_ACT_RX_STIFF].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);
+    if (n->state == DYRAC_STATE_ENABLED) { /* repeated E2E anomalies: the safe state */
+        int i;
+        for (i = 0; i < (int)DYRAC_ACT_N_RX; i++) {
+            if (n->rx[i].e2e.tripped) {
+                fault(n, DYRAC_FAULT_E2E_ERROR);
+                break;
+            }
+        }
+    }
     if (n->state == DYRAC_STATE_ENABLED && cycle - n->last_setpoint_cycle >= (int64_t)n->watchdog_cycles) {
         fault(n, DYRAC_FAULT_SETPOINT_TIMEOUT);
     }

@@ -42,6 +42,8 @@ int dyrac_e2e_rx_init(struct dyrac_e2e_rx *rx, uint8_t length, uint16_t data_id,
     rx->candidate = -1;
     rx->candidate_run = 0u;
     rx->expect = -1;
+    rx->window = 0u;
+    rx->tripped = 0u;
     for (i = 0; i < (int)DYRAC_E2E_N_STATUS; i++) {
         rx->counts[i] = 0u;
     }
@@ -64,6 +66,25 @@ static enum dyrac_e2e_status follow_candidate(struct dyrac_e2e_rx *rx, uint8_t c
     return DYRAC_E2E_WRONG_SEQUENCE;
 }
 
+static void note(struct dyrac_e2e_rx *rx, int anomaly)
+{
+    unsigned w = ((unsigned)rx->window << 1 | (anomaly ? 1u : 0u)) & ((1u << DYRAC_E2E_WINDOW) - 1u);
+    unsigned n = 0u, b;
+    rx->window = (uint8_t)w;
+    for (b = w; b != 0u; b &= b - 1u) {
+        n++;
+    }
+    if (n >= DYRAC_E2E_MAX_ANOMALIES) {
+        rx->tripped = 1u;
+    }
+}
+
+void dyrac_e2e_rx_clear_window(struct dyrac_e2e_rx *rx)
+{
+    rx->window = 0u;
+    rx->tripped = 0u;
+}
+
 enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t *data, size_t len)
 {
     enum dyrac_e2e_status status;
@@ -74,6 +95,15 @@ enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t 
     } else if (rx->expect >= 0
                && (len < 5u || (int32_t)(data[3] | ((uint16_t)data[4] << 8)) != rx->expect)) {
         status = DYRAC_E2E_STALE; /* another cycle's frame: the sequence is not touched */
+        rx->counts[status]++;
+        if (len < 5u) {
+            note(rx, 1);
+        } else {
+            uint16_t carried = (uint16_t)(data[3] | ((uint16_t)data[4] << 8));
+            uint16_t age = (uint16_t)((uint16_t)rx->expect - carried);
+            note(rx, age > DYRAC_E2E_LATE_CYCLES);
+        }
+        return status;
     } else if (rx->last_counter < 0) {
         status = DYRAC_E2E_OK;
         rx->last_counter = data[2];
@@ -95,6 +125,7 @@ enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t 
         }
     }
     rx->counts[status]++;
+    note(rx, status == DYRAC_E2E_ERROR || status == DYRAC_E2E_WRONG_SEQUENCE);
     return status;
 }
 
@@ -102,4 +133,5 @@ void dyrac_e2e_rx_reset(struct dyrac_e2e_rx *rx)
 {
     rx->last_counter = -1;
     rx->candidate_run = 0u;
+    dyrac_e2e_rx_clear_window(rx);
 }

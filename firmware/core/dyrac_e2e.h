@@ -30,6 +30,14 @@ enum dyrac_e2e_status {
     DYRAC_E2E_N_STATUS = 7
 };
 
+/* The anomaly window (dbc/e2e.py): the outcomes of the last DYRAC_E2E_WINDOW frames;
+ * DYRAC_E2E_MAX_ANOMALIES anomalies among them trip the receiver (latched until cleared).
+ * Anomalies: ERROR, WRONG_SEQUENCE, and STALE more than DYRAC_E2E_LATE_CYCLES cycles old
+ * (or from a cycle not begun); a REPEATED frame is none. */
+#define DYRAC_E2E_WINDOW 8u
+#define DYRAC_E2E_MAX_ANOMALIES 3u
+#define DYRAC_E2E_LATE_CYCLES 10u
+
 /* Profile 5 CRC over body (frame bytes 2..end) then data_id (low byte first). */
 uint16_t dyrac_e2e_crc16(const uint8_t *body, size_t len, uint16_t data_id);
 
@@ -43,6 +51,8 @@ struct dyrac_e2e_rx {
     int16_t candidate;
     uint8_t candidate_run;
     int32_t expect;        /* SYNC cycle (low 16 bits) a fresh frame carries; -1: not checked */
+    uint8_t window;        /* bit i: the frame i frames ago was an anomaly */
+    uint8_t tripped;       /* DYRAC_E2E_MAX_ANOMALIES within the window */
     uint32_t counts[DYRAC_E2E_N_STATUS];
 };
 
@@ -57,6 +67,9 @@ int dyrac_e2e_rx_init(struct dyrac_e2e_rx *rx, uint8_t length, uint16_t data_id,
  * that follow one another (a restarted sender), never on one frame.
  */
 enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t *data, size_t len);
+
+/* A fresh anomaly window. */
+void dyrac_e2e_rx_clear_window(struct dyrac_e2e_rx *rx);
 
 /* Forget the sequence: the next valid frame is OK. */
 void dyrac_e2e_rx_reset(struct dyrac_e2e_rx *rx);

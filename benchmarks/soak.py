@@ -173,9 +173,10 @@ def main() -> int:
                 if every <= 3 and first_late < args.segment - 0.1:
                     if not halts:
                         failures.append(f"{where}: frames of whole counter periods late, no halt")
-                    else:
+                    else:  # (every frame late: the blackout it makes halted the run before)
                         dt = halts[0]["t"] - first_late
-                        figures["late_frame_to_halt_ms"].append(dt * 1e3)
+                        if dt >= 0:
+                            figures["late_frame_to_halt_ms"].append(dt * 1e3)
                         if dt > (3 * every + 2) * 0.001 + 1e-9:
                             failures.append(f"{where}: halted {dt * 1e3:.1f} ms after the first late frame")
             bar.update((i + 1) * args.segment, f"segment {i + 1}/{segments}, {len(failures)} failed checks")

@@ -71,7 +71,8 @@ class MessageCodec:
                  data_id: int, cycle_time_s: float | None, min_interval_s: float | None,
                  senders: tuple[str, ...], receivers: tuple[str, ...],
                  signals: tuple[SignalInfo, ...], fmt: str,
-                 encode: Callable[..., bytes], decode: Callable[[Any], tuple], fresh: bool = False) -> None:
+                 encode: Callable[..., bytes], decode: Callable[[Any], tuple], fresh: bool = False,
+                 encode_at: Callable[..., bytes] | None = None) -> None:
         self.name = name
         self.frame_id = frame_id
         self.length = length
@@ -88,6 +89,8 @@ class MessageCodec:
         self.struct_format = fmt
         self.fresh = fresh  #: carries SyncCycle (bytes 3-4): the receiver checks its freshness
         self.encode = encode
+        #: a fresh message's ``encode_at(counter, cycle, *values)`` (positional: the 1 kHz path)
+        self.encode_at = encode_at
         self.decode = decode
 
     def __repr__(self) -> str:
@@ -158,7 +161,12 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
                           "did": data_id.to_bytes(2, "little"), "EncodeError": EncodeError,
                           "round": round}
     args = ", ".join(f"v{i}" for i in range(len(infos)))
-    lines = [f"def encode(counter{', ' if args else ''}{args}{', cycle=0' if fresh else ''}):"]
+    if fresh:  # encode_at(counter, cycle, ...) for the 1 kHz path; encode(..., cycle=k) for the rest
+        lines = [f"def encode(counter{', ' if args else ''}{args}, cycle=0):",
+                 f"    return encode_at(counter, cycle{', ' if args else ''}{args})",
+                 f"def encode_at(counter, cycle{', ' if args else ''}{args}):"]
+    else:
+        lines = [f"def encode(counter{', ' if args else ''}{args}):"]
     raws = []
     for i, info in enumerate(infos):
         identity = info.scale == 1 and info.offset == 0
@@ -201,7 +209,8 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
         cycle_time_s=cycle_ms / 1000.0 if cycle_ms else None,
         min_interval_s=delay_ms / 1000.0 if delay_ms else None,
         senders=tuple(message.senders), receivers=tuple(sorted(message.receivers)),
-        signals=tuple(infos), fmt=fmt, encode=ns["encode"], decode=ns["decode"], fresh=fresh)
+        signals=tuple(infos), fmt=fmt, encode=ns["encode"], decode=ns["decode"], fresh=fresh,
+        encode_at=ns.get("encode_at"))
 
 
 def quantize(info: SignalInfo, value: Any) -> Any:

@@ -89,7 +89,7 @@ class E2EReceiver:
 
     __slots__ = (
         "length", "data_id_le", "max_delta", "resync_frames",
-        "last_counter", "counts", "_candidate", "_candidate_run", "expect", "window", "tripped",
+        "last_counter", "counts", "_candidate", "_candidate_run", "expect", "window", "tripped", "late_cycles",
     )
 
     def __init__(self, length: int, data_id: int, max_delta: int = 2, resync_frames: int = 3) -> None:
@@ -109,6 +109,8 @@ class E2EReceiver:
         self.expect = -1
         self.window = 0  #: bit i set: the frame i frames ago was an anomaly (WINDOW bits)
         self.tripped = False  #: MAX_ANOMALIES anomalies within the window (latched until clear_window)
+        #: cycles a frame may be late and only missing (its owner's stale limit or watchdog, if longer)
+        self.late_cycles = LATE_CYCLES
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
         # crc16() inlined: this runs for every frame every node receives
@@ -120,7 +122,7 @@ class E2EReceiver:
             status = E2EStatus.STALE  # another cycle's frame: the sequence is not touched
             self.counts[status] += 1
             age = (self.expect - (data[3] | (data[4] << 8))) & 0xFFFF
-            self._note(age > LATE_CYCLES)
+            self._note(age > self.late_cycles)
             return status
         elif self.last_counter < 0:
             status = E2EStatus.OK
@@ -141,8 +143,10 @@ class E2EReceiver:
             else:
                 status = self._follow_candidate(counter)
         self.counts[status] += 1
-        # ERROR and WRONG_SEQUENCE are anomalies; a repeated frame (a duplicate) is not
-        self._note(status == E2EStatus.ERROR or status == E2EStatus.WRONG_SEQUENCE)
+        if status > 2:  # ERROR, WRONG_SEQUENCE: anomalies (a REPEATED duplicate is none)
+            self._note(True)
+        elif self.window:  # a good frame shifts the anomalies out (nothing to do while none)
+            self.window = (self.window << 1) & _WINDOW_MASK
         return status
 
     def _note(self, anomaly: bool) -> None:

@@ -19,7 +19,7 @@ from typing import Callable
 import can
 
 from dyrac.dbc import MessageCodec
-from dyrac.dbc.e2e import MAX_APPLICABLE, REFUSED, WINDOW, E2EReceiver, E2EStatus
+from dyrac.dbc.e2e import LATE_CYCLES, MAX_APPLICABLE, REFUSED, WINDOW, E2EReceiver, E2EStatus
 
 from .events import SafetyLog
 
@@ -57,7 +57,8 @@ class TxFrame:
 
     def __init__(self, codec: MessageCodec) -> None:
         self.codec = codec
-        self._encode = codec.encode  # bound once: the 1 kHz path calls it per frame
+        # bound once: the 1 kHz path calls it per frame (a fresh message's takes the cycle too)
+        self._encode = codec.encode_at if codec.fresh else codec.encode
         self._id = codec.frame_id
         self._fd = codec.is_fd
         self._brs = codec.brs
@@ -69,7 +70,7 @@ class TxFrame:
     def message(self, *values: float) -> can.Message:
         """Encode ``values`` (physical units, DBC order) into the next frame."""
         if self._fresh:
-            data = self._encode(self.counter, *values, cycle=self.cycle)
+            data = self._encode(self.counter, self.cycle, *values)
         else:
             data = self._encode(self.counter, *values)
         self.counter = (self.counter + 1) & 0xFF
@@ -203,6 +204,13 @@ class Endpoint:
         for rx in self._rx.values():
             rx.e2e.clear_window()
         self.tripped = None
+
+    def set_late_cycles(self, cycles: int) -> None:
+        """How many cycles late a frame is only missing, not an anomaly (at least LATE_CYCLES:
+        the owner's stale limit or watchdog, when longer)."""
+        n = max(LATE_CYCLES, min(int(cycles), 0xFFFF))
+        for rx in self._fresh_rx:
+            rx.e2e.late_cycles = n
 
     def anomaly_text(self) -> str:
         """Why the endpoint tripped: ``JOINT_STATE: 3 E2E anomalies in its last 8 frames (STALE)``."""

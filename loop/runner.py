@@ -78,8 +78,8 @@ class LoopSettings:
     wall_position: float = 0.3  #: rad
     #: motion supervision (the safety envelope's [motion]): beyond any, the run halts
     position_limit: float = 2.8  #: rad, handle and tool positions within +-this
-    velocity_limit: float = 30.0  #: rad/s, handle and tool velocities within +-this
-    tracking_error: float = 1.0  #: rad, |handle position - tool position| at most this
+    velocity_limit: float = 60.0  #: rad/s, handle and tool velocities within +-this
+    tracking_error: float = 2.0  #: rad, |handle position - tool position| at most this
 
 
 @dataclass
@@ -250,6 +250,7 @@ class TeleopLoop:
         self._on_node = overridden(self.listeners, "on_node_state")
         self._on_halt = overridden(self.listeners, "on_halt")
         m.begin()
+        m.endpoint.set_late_cycles(s.stale_cycles)  # late within the stale limit: only missing
         m.set_environment(s.wall_position, s.wall_enabled)
         m.request(NodeTarget.ALL, NodeCommand.CONFIGURE)
         m.request(NodeTarget.ALL, NodeCommand.ENABLE)

@@ -129,6 +129,7 @@ class SimNode:
         if state == NodeState.ENABLED:
             self._last_setpoint_cycle = self.cycle  # the watchdog starts now
             self.endpoint.clear_anomalies()  # and a fresh anomaly window
+            self.endpoint.set_late_cycles(self.watchdog_cycles)  # late within it: only missing
         self.on_state_change(old, state)
         self.transitions.append((self.t, state, self.faults))
         if state == NodeState.FAULT and self.events is not None:

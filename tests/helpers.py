@@ -41,6 +41,7 @@ class Driver:
         self.ep.send([self.ctrl_tx.message(int(target), int(command))])
 
     def sync(self) -> None:
+        self.ep.set_cycle(self.cycle)  # the set points sent after it carry its cycle
         self.ep.send([self.sync_tx.message(self.cycle)])
         self.cycle += 1
 

@@ -73,7 +73,7 @@ def test_bus_kwargs_beat_the_options_table(tmp_path):
 
 
 def test_classic_bus_with_an_fd_dbc_is_refused():
-    with pytest.raises(ConfigError, match="frames are CAN FD .*JOINT_STATE: 16 bytes"):
+    with pytest.raises(ConfigError, match="frames are CAN FD .*JOINT_STATE: 20 bytes"):
         dbc_bus("pcan", fd=False)
 
 

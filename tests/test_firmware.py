@@ -56,7 +56,15 @@ def test_the_build_embeds_the_identity_python_computes():
     (("--channel", "lo", "--duration", "nan"), "--duration needs a positive number"),
     (("--channel", "lo", "--idle-heartbeat", "inf"), "--idle-heartbeat needs a positive number"),
     (("--channel", "lo", "--watchdog-timeout", "0.001"), "at least two SYNC periods"),
-    (("--channel", "lo", "--max-delta-counter", "128"), "--max-delta-counter must be in 1..127"),
+    (("--channel", "lo", "--max-delta-counter", "128"), "--max-delta-counter must be in 1..2 (the safety envelope's"),
+    (("--channel", "lo", "--max-delta-counter", "3"), "timing.max_delta_counter), got 3"),
+    (("--channel", "lo", "--max-delta-counter", "99999999999999999999"), "--max-delta-counter must be in 1..2"),
+    # every time option bounded by the envelope: no value reaches an integer conversion unbounded
+    (("--channel", "lo", "--watchdog-timeout", "1e300"), "beyond the safety envelope's timing.watchdog_timeout"),
+    (("--channel", "lo", "--sync-timeout", "0.05"), "--sync-timeout 0.05 is beyond the safety envelope's"),
+    (("--channel", "lo", "--relaxed-timing", "--watchdog-timeout", "6"), "applies only on a vcan"),
+    (("--channel", "lo", "--idle-heartbeat", "1e300"), "--idle-heartbeat must be at most 1 s"),
+    (("--channel", "lo", "--duration", "1e300"), "--duration must be at most 1e7 s"),
     (("--bogus",), "unknown argument --bogus"),
 ])
 def test_the_linux_node_rejects_bad_input_in_one_line_exit_2(args, needle):
@@ -258,7 +266,8 @@ class _Tap:
 
 NODE_CASES = [("H", "step", ()), ("L", "reach", ()), ("A", "strike", ()),
               ("A", "step", ("drop:JOINT_CMD@0.8-0.9",)),          # watchdog -> FAULT, the loop halts
-              ("H", "step", ("flip:STIFF_CMD@0.6-0.7,every=3",)),  # corrupted set points refused
+              ("H", "step", ("flip:STIFF_CMD@0.6-0.7,every=4",)),  # corrupted set points refused
+              ("H", "step", ("flip:STIFF_CMD@0.6-0.7,every=2",)),  # repeated: FAULT (E2E_ERROR)
               ("A", "reach", ("dup:JOINT_CMD@0.6-0.7", "freeze:SYNC@0.9-0.95"))]
 
 
@@ -291,7 +300,8 @@ def _replay(mode, operator, faults):
 @pytest.mark.parametrize("mode,operator,faults", NODE_CASES)
 def test_c_node_sends_the_python_nodes_frames_byte_for_byte(mode, operator, faults):
     result, py_groups, c_groups, node, py_node, boot, py_boot = _replay(mode, operator, faults)
-    assert sum(map(len, py_groups)) > 1500  # 1.2 s: two state frames per cycle and the status
+    # 1.2 s: two state frames per cycle and the status (a run halted at 0.6 s: half of them)
+    assert sum(map(len, py_groups)) > (1000 if "E2E_ERROR" in (result.stop_reason or "") else 1500)
     assert boot == py_boot  # the identity frame, at boot
     for i, (p, c) in enumerate(zip(py_groups, c_groups)):
         assert c == p, f"after received frame {i}"

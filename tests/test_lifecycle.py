@@ -121,3 +121,5 @@ def test_corrupted_setpoints_are_not_applied(rig):
     pump()
     assert act.endpoint.refused() == 40
     assert drv.joint.values[0] < 0.11
+    # one corrupted frame per cycle: the third within eight frames trips the anomaly window
+    assert act.state == NodeState.FAULT and act.faults == Fault.E2E_ERROR

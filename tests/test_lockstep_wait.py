@@ -52,6 +52,7 @@ def test_a_late_answer_is_read_not_missed(link):
     master, peer, _, tx = link
     master.begin()
     master.sync(0)
+    peer.set_cycle(0)  # the peer answers this SYNC
     t = _later(HELD, lambda: peer.send(_answers(tx)))
     r = master.read(0, node_timeout=60.0)
     t.join()
@@ -59,6 +60,7 @@ def test_a_late_answer_is_read_not_missed(link):
     assert r.measurements.k == pytest.approx(50.0, abs=0.01)
     # what a deadline does with the same answer (real time keeps one on purpose)
     master.sync(1)
+    peer.set_cycle(1)  # the peer answers this SYNC
     t = _later(HELD, lambda: peer.send(_answers(tx)))
     r = master.read(1, timeout=0.05)
     t.join()
@@ -74,6 +76,7 @@ def test_a_node_that_stops_answering_is_silent_after_the_node_timeout(link):
 
     master.begin()
     master.sync(0)
+    peer.set_cycle(0)  # the peer answers this SYNC
     peer.send(_answers(tx, actuator=False))  # the handle answers, the actuator is gone
     t0 = time.monotonic()
     r = master.read(0, node_timeout=0.3)
@@ -83,6 +86,7 @@ def test_a_node_that_stops_answering_is_silent_after_the_node_timeout(link):
     assert silences() == ["actuator silent: no answer to SYNC for 0.3 s"]
     # a halting run does not wait for it again (60 s would be waited otherwise)
     master.sync(1)
+    peer.set_cycle(1)  # the peer answers this SYNC
     peer.send(_answers(tx, actuator=False))
     t0 = time.monotonic()
     r = master.read(1, node_timeout=60.0, wait_silent=False)
@@ -90,12 +94,14 @@ def test_a_node_that_stops_answering_is_silent_after_the_node_timeout(link):
     # a running one gives it the node timeout again (a node may leave a SYNC unanswered: the
     # first ones of a new loop), and its answer ends the silence
     master.sync(2)
+    peer.set_cycle(2)  # the peer answers this SYNC
     peer.send(_answers(tx, actuator=False))
     t = _later(HELD, lambda: peer.send(_answers(tx, handle=False)))
     r = master.read(2, node_timeout=60.0)
     t.join()
     assert r.missing == ()
     master.sync(3)
+    peer.set_cycle(3)  # the peer answers this SYNC
     peer.send(_answers(tx))
     assert master.read(3, node_timeout=60.0, wait_silent=False).missing == ()
     assert not master.actuator.silent
@@ -155,6 +161,7 @@ def test_a_refused_frame_ends_the_wait_as_a_missing_input(link):
     master, peer, _, tx = link
     master.begin()
     master.sync(0)
+    peer.set_cycle(0)  # the peer answers this SYNC
     answers = _answers(tx)
     answers[1].data[6] ^= 0xFF  # JOINT_STATE corrupted on the wire: its CRC fails
     peer.send(answers)

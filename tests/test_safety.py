@@ -300,12 +300,12 @@ def test_no_new_data_is_counted(protocol):
 
 
 @pytest.mark.parametrize("toml,mode,needle", [
-    # the handle driven out of its range: the step reaches its velocity limit first
-    ("[operator.step]\namplitude = 3.0\n", "A", "handle velocity"),
-    # a step the soft tool cannot follow: the handle runs away from it
+    # the handle driven out of its range
+    ("[operator.step]\namplitude = 3.0\nrise_time = 0.3\n", "A", "motion.position_limit"),
+    # a step faster than any hand: the handle beyond its velocity limit
     ("[operator.step]\namplitude = 2.0\nrise_time = 0.01\n", "L", "motion.velocity_limit"),
-    # slow enough to stay below every velocity limit: the tracking error grows beyond 1 rad
-    ("[operator.step]\namplitude = 2.0\nrise_time = 0.5\n[limits]\njoint_slew_rate = 1.0\n", "H",
+    # slow enough to stay below every velocity limit: the tracking error grows beyond 2 rad
+    ("[operator.step]\namplitude = 2.4\nrise_time = 0.2\n[limits]\njoint_slew_rate = 0.5\n", "H",
      "tracking error"),
 ])
 def test_motion_beyond_the_envelope_halts_the_run(tmp_path, capsys, toml, mode, needle):

@@ -92,7 +92,7 @@ def test_a_dbc_that_cannot_carry_the_safe_torque_is_refused(tmp_path: Path) -> N
     from dyrac.dbc import DbcError
 
     text = Path(load_protocol().path).read_text()
-    bad = text.replace('SG_ TorqueCmd : 24|16@1- (0.001,0) [-30|30]', 'SG_ TorqueCmd : 24|16@1- (0.001,0) [5|30]')
+    bad = text.replace('SG_ TorqueCmd : 40|16@1- (0.001,0) [-30|30]', 'SG_ TorqueCmd : 40|16@1- (0.001,0) [5|30]')
     assert bad != text
     p = tmp_path / "zero.dbc"
     p.write_text(bad)
@@ -146,8 +146,8 @@ def test_nan_and_inf_options(tmp_path: Path) -> None:
     ("delay:JOINT_CMD,ms=nan", "must be a finite number"),
     ("delay:JOINT_CMD,ms=1e9", "ms must be > 0 and <= 10000"),
     ("babble:0x050,rate=1000000000", "rate must be 1..100"),
-    ("flip:JOINT_CMD,bit=56", "bit must be 0..55"),
-    ("flip:JOINT_CMD,bit=-1", "bit must be 0..55"),
+    ("flip:JOINT_CMD,bit=96", "bit must be 0..95"),
+    ("flip:JOINT_CMD,bit=-1", "bit must be 0..95"),
     ("drop:0x123", "id 0x123 is not a message"),
     ("masquerade:JOINT_CMD,as=0x555", "id 0x555 is not a message"),
     ("masquerade:JOINT_CMD,as=JOINT_CMD", "never acts"),

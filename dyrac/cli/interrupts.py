@@ -24,6 +24,7 @@ from typing import Iterator
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 _last: list[int] = []  # the last signal any Stop saw (main's status for a KeyboardInterrupt)
+_active: list["Stop"] = []  # the Stops whose handlers are installed, outermost first
 
 
 class Stop:
@@ -77,6 +78,10 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
     Outside the main thread (no handlers can be installed) the flag is only
     set by hand. The previous handlers are put back on the way out.
     """
+    if any(s.signum is not None for s in _active):
+        # a signal came under an enclosing handler and its KeyboardInterrupt was swallowed on the
+        # way (a C extension's import turns it into an ImportError that a library catches): stop
+        raise KeyboardInterrupt
     stop = Stop()
 
     def on_signal(signum: int, frame: object) -> None:
@@ -88,11 +93,14 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
     old = {}
     if threading.current_thread() is threading.main_thread():
         old = {s: signal.signal(s, on_signal) for s in SIGNALS}
+        _active.append(stop)
     try:
         yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if old:
+            _active.remove(stop)
 
 
 __all__ = ["SIGNALS", "Stop", "clear", "interrupted_status", "stop_on_signals"]

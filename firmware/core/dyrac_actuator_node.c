@@ -147,6 +147,12 @@ static void enter(struct dyrac_actuator_node *n, enum dyrac_node_state state)
         for (i = 0; i < (int)DYRAC_ACT_N_RX; i++) { /* a fresh anomaly window */
             dyrac_e2e_rx_clear_window(&n->rx[i].e2e);
         }
+        /* set points late within the watchdog are only missing (as Endpoint.set_late_cycles) */
+        for (i = DYRAC_ACT_RX_JOINT; i <= DYRAC_ACT_RX_STIFF; i++) {
+            int32_t late = n->watchdog_cycles > 65535 ? 65535 : n->watchdog_cycles;
+            n->rx[i].e2e.late_cycles = (uint16_t)(late > (int32_t)DYRAC_E2E_LATE_CYCLES ? late
+                                                  : (int32_t)DYRAC_E2E_LATE_CYCLES);
+        }
     }
     on_state_change(n);
     dyrac_actuator_node_send_status(n);

@@ -44,6 +44,7 @@ int dyrac_e2e_rx_init(struct dyrac_e2e_rx *rx, uint8_t length, uint16_t data_id,
     rx->expect = -1;
     rx->window = 0u;
     rx->tripped = 0u;
+    rx->late_cycles = (uint16_t)DYRAC_E2E_LATE_CYCLES;
     for (i = 0; i < (int)DYRAC_E2E_N_STATUS; i++) {
         rx->counts[i] = 0u;
     }
@@ -101,7 +102,7 @@ enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t 
         } else {
             uint16_t carried = (uint16_t)(data[3] | ((uint16_t)data[4] << 8));
             uint16_t age = (uint16_t)((uint16_t)rx->expect - carried);
-            note(rx, age > DYRAC_E2E_LATE_CYCLES);
+            note(rx, age > rx->late_cycles);
         }
         return status;
     } else if (rx->last_counter < 0) {

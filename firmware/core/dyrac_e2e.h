@@ -53,6 +53,7 @@ struct dyrac_e2e_rx {
     int32_t expect;        /* SYNC cycle (low 16 bits) a fresh frame carries; -1: not checked */
     uint8_t window;        /* bit i: the frame i frames ago was an anomaly */
     uint8_t tripped;       /* DYRAC_E2E_MAX_ANOMALIES within the window */
+    uint16_t late_cycles;  /* a frame this late is only missing (default DYRAC_E2E_LATE_CYCLES) */
     uint32_t counts[DYRAC_E2E_N_STATUS];
 };
 

@@ -121,11 +121,11 @@ RELAXABLE: tuple[tuple[str, str, str], ...] = (
     ("handle.watchdog_timeout", "timing.watchdog_timeout", "override.watchdog_timeout"),
 )
 #: interfaces that reach no hardware (a vcan channel of socketcan neither)
-_VIRTUAL_INTERFACES = ("inproc", "virtual")
+_VIRTUAL_INTERFACES = ("inproc", "virtual", "unixcan")
 
 
 def hardware_free(cfg: dict[str, Any]) -> bool:
-    """Whether the configured bus can reach no hardware: inproc, virtual, or a vcan channel."""
+    """Whether the configured bus can reach no hardware: inproc, virtual, unixcan, or a vcan channel."""
     b = cfg["bus"]
     interface, channel = str(b.get("interface") or ""), str(b.get("channel") or "")
     return interface in _VIRTUAL_INTERFACES or (interface == "socketcan" and channel.startswith("vcan"))

@@ -303,7 +303,8 @@ def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_pa
     protocol = load_protocol()
     conf = tmp_path / "slow.toml"  # a loaded machine may answer late: keep the run going
     conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
-                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n")
+                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
+                    "[safety]\nrelaxed_timing = true\n")
     env = os.environ.copy()
     node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rt", "--sync-timeout", "10",
                                      "--config", str(conf)], stderr=subprocess.PIPE, text=True, env=env)

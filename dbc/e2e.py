@@ -119,11 +119,18 @@ class E2EReceiver:
         ):
             status = E2EStatus.ERROR
         elif self.expect >= 0 and (data[3] | (data[4] << 8)) != self.expect:
-            status = E2EStatus.STALE  # another cycle's frame: the sequence is not touched
-            self.counts[status] += 1
-            age = (self.expect - (data[3] | (data[4] << 8))) & 0xFFFF
-            self._note(age > self.late_cycles)
-            return status
+            # another cycle's frame: never applied. Only late (within late_cycles), the sequence
+            # follows its counter, so the next fresh frame is in step; older, it is an anomaly
+            # and the sequence is not touched (a frame whole counter periods late moves nothing)
+            late = ((self.expect - (data[3] | (data[4] << 8))) & 0xFFFF) <= self.late_cycles
+            if late and self.last_counter >= 0:
+                delta = (data[2] - self.last_counter) % COUNTER_MODULO
+                if 0 < delta <= self.max_delta:
+                    self.last_counter = data[2]
+                    self._candidate_run = 0
+            self.counts[E2EStatus.STALE] += 1
+            self._note(not late)
+            return E2EStatus.STALE
         elif self.last_counter < 0:
             status = E2EStatus.OK
             self.last_counter = data[2]

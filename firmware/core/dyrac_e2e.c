@@ -102,7 +102,16 @@ enum dyrac_e2e_status dyrac_e2e_rx_check(struct dyrac_e2e_rx *rx, const uint8_t 
         } else {
             uint16_t carried = (uint16_t)(data[3] | ((uint16_t)data[4] << 8));
             uint16_t age = (uint16_t)((uint16_t)rx->expect - carried);
-            note(rx, age > rx->late_cycles);
+            int late = age <= rx->late_cycles;
+            /* only late: the sequence follows its counter (as dbc/e2e.py); older: untouched */
+            if (late && rx->last_counter >= 0) {
+                int delta = (int)(uint8_t)((int)data[2] - (int)rx->last_counter);
+                if (delta >= 1 && delta <= (int)rx->max_delta) {
+                    rx->last_counter = data[2];
+                    rx->candidate_run = 0u;
+                }
+            }
+            note(rx, !late);
         }
         return status;
     } else if (rx->last_counter < 0) {

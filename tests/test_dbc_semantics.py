@@ -16,6 +16,9 @@ from dyrac.cli.main import main
 from dyrac.dbc import DbcError, load_protocol
 from dyrac.dbc.protocol import DEFAULT_DBC
 
+#: the shipped DBC's identity hash ("#" and 8 hex digits), as the messages print it
+SHIPPED_HASH = str(load_protocol().identity).split()[-1]
+
 SHIPPED = DEFAULT_DBC.read_text(encoding="cp1252")
 
 #: (edit: (pattern, replacement), what the refusal says)
@@ -23,9 +26,9 @@ EDITS = {
     "two messages on one id": ((r"BO_ 400 STIFF_STATE", "BO_ 384 STIFF_STATE"), "share the frame id 0x180"),
     "two messages with one E2E data id": ((r'"E2EDataID" BO_ 400 4496', '"E2EDataID" BO_ 400 4480'),
                                           "share the E2E data id 4480"),
-    "a stiffness set point in rad": ((r'KSet : 24\|16@1\+ \(0.01,0\) \[0\|150\] "N.m/rad"',
-                                      'KSet : 24|16@1+ (0.01,0) [0|150] "rad"'), "STIFF_CMD.KSet must be in 'N.m/rad'"),
-    "a stiffness scale of 1 N m/rad": ((r"KSet : 24\|16@1\+ \(0.01,0\)", "KSet : 24|16@1+ (1,0)"),
+    "a stiffness set point in rad": ((r'KSet : 40\|16@1\+ \(0.01,0\) \[0\|150\] "N.m/rad"',
+                                      'KSet : 40|16@1+ (0.01,0) [0|150] "rad"'), "STIFF_CMD.KSet must be in 'N.m/rad'"),
+    "a stiffness scale of 1 N m/rad": ((r"KSet : 40\|16@1\+ \(0.01,0\)", "KSet : 40|16@1+ (1,0)"),
                                        "gives 150 steps"),
     "a scaled state enumeration": ((r"SG_ State : 24\|8@1\+ \(1,0\) \[0\|4\] \"\" MASTER",
                                     'SG_ State : 24|8@1+ (2,0) [0|4] "" MASTER'), "scale 1, offset 0"),
@@ -38,11 +41,11 @@ EDITS = {
                                     "JOINT_CMD is exchanged every cycle"),
     "a heartbeat every 2 s": ((r'"GenMsgCycleTime" BO_ 1794 10;', '"GenMsgCycleTime" BO_ 1794 2000;'),
                               "ACTUATOR_STATUS is a heartbeat"),
-    "a version the identity frame cannot carry": ((r'VERSION "dyrac-bench 1.1"', 'VERSION "dyrac-bench 300.1"'),
+    "a version the identity frame cannot carry": ((r'VERSION "dyrac-bench 2.0"', 'VERSION "dyrac-bench 300.1"'),
                                                   "ProtocolMajor carries at most 255, not 300"),
-    "a version of 5000 digits": ((r'VERSION "dyrac-bench 1.1"', 'VERSION "dyrac-bench 1' + "0" * 5000 + '.1"'),
+    "a version of 5000 digits": ((r'VERSION "dyrac-bench 2.0"', 'VERSION "dyrac-bench 1' + "0" * 5000 + '.1"'),
                                  "no MAJOR.MINOR of at most 6 digits"),
-    "no version": ((r'VERSION "dyrac-bench 1.1"', 'VERSION ""'), "no MAJOR.MINOR"),
+    "no version": ((r'VERSION "dyrac-bench 2.0"', 'VERSION ""'), "no MAJOR.MINOR"),
 }
 
 
@@ -162,7 +165,7 @@ def test_a_study_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
     _edit_in_place(dbc)
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "another dbc_identity" in err and "#09fbbf98" in err and len(err.strip().splitlines()) == 1, err
+    assert "another dbc_identity" in err and SHIPPED_HASH in err and len(err.strip().splitlines()) == 1, err
     assert (tmp_path / "s" / "trials.csv").read_bytes() == before
 
 
@@ -193,7 +196,7 @@ def test_a_log_of_another_protocol_is_named_before_it_is_decoded(command, tmp_pa
     assert main([command, "--log", str(log), *extra]) == 0
     err = capsys.readouterr().err
     warned = [x for x in err.splitlines() if "announced protocol" in x]
-    assert len(warned) == 2 and all(other in x and "#09fbbf98" in x for x in warned), err
+    assert len(warned) == 2 and all(other in x and SHIPPED_HASH in x for x in warned), err
     assert main([command, "--log", str(log), "--require-identity", *extra]) == 2
     err = capsys.readouterr().err
     assert "--require-identity refuses" in err and len(err.strip().splitlines()) == 1, err

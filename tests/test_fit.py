@@ -164,15 +164,19 @@ def test_the_shipped_fit_is_within_its_bounds():
 
 
 def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_path):
-    # every sample's participants are scored, as one population
+    # every sample's participants are simulated in one batch and scored as one population (the
+    # batch itself is stood in for: what it computes is the batch tests' business, and a study
+    # of four participants would take minutes here)
+    from dyrac.experiment import batch
+
     people = []
-    real = fit.summarise
 
-    def summarise(rows):
-        people.extend({r["participant"] for r in rows})
-        return real(rows)
+    def run_chains(cfg, protocol, chains, width, record_trace=True):
+        people.extend(c[0].key for c in chains)
+        assert width == len(chains) and not record_trace
+        return []
 
-    monkeypatch.setattr(fit, "summarise", summarise)
+    monkeypatch.setattr(batch, "run_chains", run_chains)
     setup = fit.Setup(load_config(None, None), load_study_protocol(None).raw, (1, 2), 2, (11, 12))
     fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()})
     assert sorted(people) == [(11, 1), (11, 2), (12, 1), (12, 2)]

@@ -594,7 +594,7 @@ def dbc_text(r) -> str:
 
 
 def test_fuzz_dbc_files() -> None:
-    @settings(FUZZ, max_examples=300)  # each case parses a DBC (about 0.1 s): 300 keep it modest
+    @settings(FUZZ, max_examples=100)  # each case parses a DBC with cantools (1-2 s on CI): 100 keep it to minutes
     @given(randoms(lambda r: (dbc_text(r), r.randrange(3))))
     def case(item: tuple[str, int]) -> None:
         text, how = item

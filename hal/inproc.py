@@ -91,13 +91,7 @@ class InProcessBus(can.BusABC):
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         # Exact 11-bit id filters act at delivery, like a controller's acceptance
         # filter or the kernel's on socketcan; anything else is left to BusABC.
-        accept: set[int] = set()
-        for f in filters or ():
-            if f.get("extended") or f["can_mask"] != 0x7FF:
-                self._accept = None
-                return
-            accept.add(f["can_id"] & 0x7FF)
-        self._accept = frozenset(accept) if filters else None
+        self._accept = exact_ids(filters)
 
     def _deliver(self, msg: can.Message) -> None:
         accept = self._accept
@@ -168,3 +162,14 @@ def open_channels() -> dict[str, int]:
     """Channels with attached buses and how many (tests check for leaks)."""
     with _channels_lock:
         return {name: len(peers) for name, peers in _channels.items() if peers}
+
+
+def exact_ids(filters: can.typechecking.CanFilters | None) -> frozenset[int] | None:
+    """The ids of ``filters`` when every one is an exact 11-bit id filter, else None (no filter,
+    or one only python-can's software filtering can apply)."""
+    accept: set[int] = set()
+    for f in filters or ():
+        if f.get("extended") or f["can_mask"] != 0x7FF:
+            return None
+        accept.add(f["can_id"] & 0x7FF)
+    return frozenset(accept) if filters else None

@@ -444,13 +444,9 @@ class UnixCanBus(can.BusABC):
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         # exact 11-bit id filters act before queueing (as the kernel's on socketcan);
         # anything else is left to BusABC's software filtering
-        accept: set[int] = set()
-        for f in filters or ():
-            if f.get("extended") or f["can_mask"] != 0x7FF:
-                self._accept = None
-                return
-            accept.add(f["can_id"] & 0x7FF)
-        self._accept = frozenset(accept) if filters else None
+        from .inproc import exact_ids
+
+        self._accept = exact_ids(filters)
 
     def pending(self) -> int:
         """Frames taken off the sockets and waiting in this bus's queue."""

@@ -63,6 +63,7 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
+from dyrac.hal.files import atomic_path
 from dyrac.loop.trace import Trace
 
 from .task import TrialRecord
@@ -188,14 +189,11 @@ def _csv_text(rows: Iterable[Iterable[Any]]) -> str:
 
 def _write_table(path: Path, columns: tuple[str, ...], rows: Iterable[dict[str, str]]) -> None:
     """A whole CSV table, atomically (temporary file, synced, renamed)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, columns, extrasaction="ignore", lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        with tmp.open("x", newline="") as f:
+            w = csv.DictWriter(f, columns, extrasaction="ignore", lineterminator="\n")
+            w.writeheader()
+            w.writerows(rows)
     _fsync_dir(path.parent)
 
 
@@ -265,7 +263,8 @@ class StudyDir:
         self.root.mkdir(parents=True, exist_ok=True)
         self.lock()
         # temporary files of a run that was killed (ours to remove: we hold the lock)
-        for tmp in [*self.root.glob("*.tmp"), *self.traces.glob("P*/*.tmp.npz")]:
+        for tmp in [*self.root.glob("*.tmp"), *self.root.glob(".*.tmp.*"), *self.traces.glob("P*/*.tmp.npz"),
+                    *self.traces.glob("P*/.*.tmp.npz")]:
             tmp.unlink(missing_ok=True)
         if self.meta_path.exists():
             try:
@@ -414,11 +413,8 @@ def save_trace(path: Path, trace: Trace, records: list[TrialRecord], period: flo
     data["t_start"] = np.array([r.t_start for r in records])
     data["t_end"] = np.array([r.t_end for r in records])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **data)
-    with tmp.open("rb") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:  # a signal waits until the file is whole (or gone)
+        np.savez_compressed(tmp, **data)
     _fsync_dir(path.parent)
     _hook("trace")
 

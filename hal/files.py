@@ -24,6 +24,12 @@ under an exclusive lock (:func:`exclusive`) so that a second writer is
 refused instead of interleaving its rows, and a folder being written is
 locked the same way.
 
+A signal does not cut such a file in half: while the main thread is inside
+:func:`atomic_path` / :func:`atomic_folder`, a signal handler that would
+raise :class:`KeyboardInterrupt` calls :func:`raise_interrupt`, which holds
+the interrupt until the file is whole (renamed into place) or removed, and
+raises it then. The stop flag the handler sets is seen at once.
+
 Kinds are registered by the layer that writes them (:func:`register`): the
 trace by ``dyrac.loop.trace``, a fit by ``dyrac.experiment.fit``...
 """
@@ -35,6 +41,7 @@ import os
 import secrets
 import shutil
 import tempfile
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -313,6 +320,46 @@ def write_whole(fd: int, data: bytes, whole: int) -> int:
     return whole + done
 
 
+_held = {"depth": 0, "pending": False}  # the main thread's whole-file writes; an interrupt held
+
+
+def raise_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` now, or as soon as the file being written is whole.
+
+    For signal handlers: inside a whole-file write of the main thread the
+    interrupt is held (and raised when the outermost write ends); elsewhere
+    it is raised at once.
+    """
+    if _held["depth"] and threading.current_thread() is threading.main_thread():
+        _held["pending"] = True
+        return
+    raise KeyboardInterrupt
+
+
+def interrupt_handler(signum: int, frame: object) -> None:
+    """A SIGINT handler as Python's default, except that it does not cut a file in half."""
+    raise_interrupt()
+
+
+@contextmanager
+def _whole() -> Iterator[None]:
+    """The body writes a file that must land whole: a signal's interrupt waits for its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _held["depth"] += 1
+    failed = True
+    try:
+        yield
+        failed = False
+    finally:
+        _held["depth"] -= 1
+        if not _held["depth"] and _held["pending"]:
+            _held["pending"] = False
+            if not failed:  # an error on its way out stays that error (the stop flag is set)
+                raise KeyboardInterrupt
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix) renamed to ``path`` on success.
@@ -325,14 +372,15 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     # (0666 less the umask; a file made by mkstemp would keep 0600 through the rename)
     tmp = (final.parent if str(final.parent) else Path(".")) / \
         f".{final.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp{final.suffix}"
-    try:
-        yield tmp
-        with tmp.open("rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with _whole():
+        try:
+            yield tmp
+            with tmp.open("rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, final)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
 
 
 def write_atomic(path: str | Path, data: bytes) -> None:
@@ -352,19 +400,20 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
     final = Path(folder)
     final.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final))
-    try:
-        yield tmp
-        for src in sorted(tmp.rglob("*")):
-            if src.is_file():
-                dst = final / src.relative_to(tmp)
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                with src.open("rb") as f:
-                    os.fsync(f.fileno())
-                os.replace(src, dst)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with _whole():
+        try:
+            yield tmp
+            for src in sorted(tmp.rglob("*")):
+                if src.is_file():
+                    dst = final / src.relative_to(tmp)
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    with src.open("rb") as f:
+                        os.fsync(f.fileno())
+                    os.replace(src, dst)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 __all__ = ["FOLDER_KINDS", "INPUT_LIMIT", "KINDS", "NAMES", "InputError", "Output", "OutputError", "WriteError", "atomic_folder",
-           "atomic_path", "check_file", "check_outputs", "child", "exclusive", "lock", "register",
-           "read_input", "write_atomic", "write_whole"]
+           "atomic_path", "check_file", "check_outputs", "child", "exclusive", "interrupt_handler", "lock",
+           "raise_interrupt", "register", "read_input", "write_atomic", "write_whole"]

@@ -12,6 +12,8 @@ it), 0 when no signal came.
 
 A second signal while the first is being handled raises
 :class:`KeyboardInterrupt` (a user pressing Ctrl-C twice means it).
+Either waits while a file is being written whole
+(:func:`dyrac.hal.files.raise_interrupt`): a signal never leaves a scrap.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import signal
 import threading
 from contextlib import contextmanager
 from typing import Iterator
+
+from dyrac.hal.files import raise_interrupt
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -88,7 +92,7 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
         again = stop.is_set()
         stop.set(signum)
         if raise_ or again:
-            raise KeyboardInterrupt
+            raise_interrupt()  # at once, or when the file being written is whole
 
     old = {}
     if threading.current_thread() is threading.main_thread():

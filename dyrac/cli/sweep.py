@@ -7,6 +7,7 @@ import signal
 import sys
 from typing import Any
 
+from ..hal.files import raise_interrupt
 from ..harness.config import ConfigError, load_config
 from .common import Range, UsageError, add_config, print_json
 from .outputs import Output, add_force, check_outputs
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.flush()
 
     def on_term(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt  # finished units are on disk; run again to resume
+        raise_interrupt()  # finished units are on disk; run again to resume
 
     old = {s: signal.signal(s, on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
     try:

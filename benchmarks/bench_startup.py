@@ -63,7 +63,7 @@ def main() -> int:
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
     times: dict[str, list[float]] = {label: [] for label, _, _ in COMMANDS}
-    for label, argv, _ in COMMANDS:  # warm the file cache once
+    for _label, argv, _ in COMMANDS:  # warm the file cache once
         once(argv)
     for _ in range(args.repeat):
         for label, argv, _ in COMMANDS:

@@ -115,7 +115,7 @@ def report(seeds: list[int], samples: list[an.Analysis], fit_seeds: tuple[int, .
     n = len(samples)
     for m in an.MEASURES:
         for stat in ("median", m.best_name):
-            for first, second, hp, hd in an.PAIRS:
+            for first, second, _hp, _hd in an.PAIRS:
                 rs = [a.pair(m.name, stat, first, second) for a in samples]
                 d = np.array([r.median_diff for r in rs]) * m.scale
                 pp = PAPER.pair(m.name, stat, first, second)

@@ -103,8 +103,8 @@ def run_grid(trials: int) -> list[dict]:
                 row["impact_after_peak_ms"] = float(np.median(off)) if off else float("nan")
                 hv = [r.max_handle_velocity for r in run.records if r.max_handle_velocity is not None]
                 row["hand"] = float(np.median(hv)) if hv else float("nan")
-        h, l, a = row["H"], row["L"], row["A"]
-        row["where"] = ("above both" if a > max(h, l) else "between" if a > min(h, l)
+        h, lo, a = row["H"], row["L"], row["A"]
+        row["where"] = ("above both" if a > max(h, lo) else "between" if a > min(h, lo)
                         else "below both")
         out.append(row)
     return out

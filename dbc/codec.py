@@ -71,7 +71,7 @@ class MessageCodec:
                  data_id: int, cycle_time_s: float | None, min_interval_s: float | None,
                  senders: tuple[str, ...], receivers: tuple[str, ...],
                  signals: tuple[SignalInfo, ...], fmt: str,
-                 encode: Callable[..., bytes], decode: Callable[[Any], tuple], fresh: bool = False,
+                 encode: Callable[..., bytes], decode: Callable[[Any], tuple[Any, ...]], fresh: bool = False,
                  encode_at: Callable[..., bytes] | None = None) -> None:
         self.name = name
         self.frame_id = frame_id

@@ -55,7 +55,7 @@ class Fault(enum.IntFlag):
 
     def describe(self) -> str:
         """The bits by name, ``|``-separated, or ``no faults``: the one way faults are written."""
-        return "|".join(f.name for f in Fault if f & self) or "no faults"
+        return "|".join(str(f.name) for f in Fault if f & self) or "no faults"
 
 
 _FD_LENGTHS = frozenset(range(9)) | {12, 16, 20, 24, 32, 48, 64}
@@ -158,6 +158,8 @@ class Protocol:
                 raise DbcError(f"{path.name}: message {m.name} has {m.length} bytes on classic CAN")
         self.timing = BusTiming(fd=fd, bitrate=bitrate, data_bitrate=data_bitrate)
         check_semantics(self, budget)  # what it means: ids, units, bit rates, load, cycles, version
+        #: the loop's period, s: SYNC's cycle time (check_semantics refuses a DBC without one)
+        self.period: float = float(self.SYNC.cycle_time_s or 0.0)
         self.identity = identity_of(self)  #: what a node built from this DBC announces
 
     def __repr__(self) -> str:

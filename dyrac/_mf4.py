@@ -27,7 +27,7 @@ import importlib.machinery
 import sys
 import threading
 import types
-from typing import Any, Sequence
+from typing import Any, Sequence, cast
 
 _MODULE = "can.io.mf4"
 _lock = threading.Lock()
@@ -71,7 +71,7 @@ class _DeferredLoader(importlib.abc.Loader):
 
 
 def _load_first(cls: type, loader: _DeferredLoader) -> None:
-    init = cls.__init__
+    init = cast(Any, cls).__init__  # the class's own or inherited initialiser
 
     @functools.wraps(init)
     def __init__(self: Any, *args: Any, **kwargs: Any) -> None:

@@ -684,8 +684,8 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
             lines += [f"## {m.label}: per-participant {what}", "",
                       f"Median difference ({m.unit}) and 95 % CI; a {better} difference means "
                       f"the first setting performed better. The paper's own in the last columns.", "",
-                      f"Hyp.: the verdict under the paper's rule; directional: under the "
-                      f"directional rule; sign: whether the difference has the paper's sign.", "",
+                      "Hyp.: the verdict under the paper's rule; directional: under the "
+                      "directional rule; sign: whether the difference has the paper's sign.", "",
                       f"| Impedance setting pair | Median diff. ({m.unit}) | 95 % CI ({m.unit}) "
                       "| p | n | Hyp. | directional | paper diff. | paper CI | paper p | paper verdict "
                       "| sign |",

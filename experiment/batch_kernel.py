@@ -155,9 +155,25 @@ F_ = {n: i for i, n in enumerate(FIELDS)}
 G_ = {n: i for i, n in enumerate(GLOBALS)}
 Q_ = {n: i for i, n in enumerate(SIGNALS)}
 NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
-globals().update({f"F_{n}": i for n, i in F_.items()})
-globals().update({f"G_{n}": i for n, i in G_.items()})
-globals().update({f"Q_{n}": i for n, i in Q_.items()})
+# the columns by name, as the compiled code reads them (numba takes module-level ints as constants);
+# written out so that a reader and a type checker see every name, and held to the lists above
+(F_K, F_QY, F_QYD, F_SY, F_SYD, F_DY, F_DYD, F_X, F_V, F_WPOS, F_WEN, F_HX, F_HV, F_HTAU, F_REFX,
+ F_REFV, F_KOP, F_BOP, F_CTAU, F_CQ, F_CK, F_CB, F_HOLD, F_HVF, F_MVF, F_MPP, F_LAWS, F_LAST,
+ F_LKIND, F_LK, F_LB, F_LKMIN, F_LKMAX, F_LDMIN, F_LDMAX, F_LRATE, F_LVMIN, F_LINER, F_LBMAX,
+ F_LDECAY, F_KLO, F_KHI, F_BHI, F_SC0, F_SC1, F_SC2, F_SC3, F_SC4, F_SC5, F_SF0, F_SF1, F_SF2,
+ F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC, F_TASK, F_TST, F_STARTED, F_TSINCE,
+ F_TNEXT, F_LEADIN, F_TTARGET, F_STARTOFF, F_STARTTOL, F_DWELL, F_PMON, F_PMDONE, F_PTJ, F_PTG,
+ F_PH0, F_PTHR, F_PBAND, F_PHOLD, F_PONS, F_PTIN, F_PITIN, F_PITAE, F_PPT, F_PPW, F_DMON, F_DMDONE,
+ F_DTG, F_DVO, F_DVH, F_OBASE, F_NSEG, F_SEEN, F_SEENV, F_OALPHA, F_DLEN, F_DCNT, F_DHEAD, F_GOAL,
+ F_KIND, F_PLANAT, F_DECIDEAT, F_WAITS, F_FREENEXT) = range(NF)
+(G_PERIOD, G_ENABLE, G_FIRST, G_SAFEK, G_SAFEB, G_HJ, G_HTLIM, G_KP, G_KI, G_C1, G_C2, G_LOWPASS,
+ G_ALPHA, G_JMIN, G_JMAX, G_MAXSTEP, G_HT, G_M, G_KW, G_BW, G_MKMIN, G_MKMAX, G_MBMAX, G_SUB,
+ G_MARGIN, G_HC, G_HF, G_JC0, G_JC1, G_JC2, G_JC3, G_JC4, G_JC5, G_JF0, G_JF1, G_JF2, G_JF3, G_JF4,
+ G_JF5, G_ZT, G_STILL, G_MAXWAIT) = range(NG)
+(Q_HPOS, Q_HVEL, Q_HTAUS, Q_MOTOR, Q_TOOL, Q_TOOLV, Q_SPRING, Q_KS, Q_BS, Q_POSSET, Q_KSET, Q_BSET,
+ Q_TAUCMD) = range(NQ)
+if any(globals()[f"{p}_{n}"] != i for p, d in (("F", F_), ("G", G_), ("Q", Q_)) for n, i in d.items()):
+    raise RuntimeError("a column constant of the batch kernel is out of step with its list")
 
 NCOL = 17  #: the trace's columns (:data:`dyrac.loop.row.COLUMNS`)
 #: task codes (``TASK``), the script's states (``TST``), the cursor's goal kinds (``KIND``)

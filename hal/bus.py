@@ -36,7 +36,7 @@ import os
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import can
 
@@ -193,11 +193,14 @@ def _broken_config_file() -> str | None:
 def _configured_interface(context: str | None) -> str | None:
     """The interface python-can's environment or files name, for a message (None: none)."""
     try:
-        for source in (lambda: can.util.load_environment_config(context),
-                       lambda: can.util.load_environment_config(),
-                       lambda: can.util.load_file_config(section=context or "default"),
-                       lambda: can.util.load_file_config()):
-            value = source().get("interface") or source().get("bustype")
+        sources: tuple[Callable[[], dict[str, Any]], ...] = (
+            lambda: dict(can.util.load_environment_config(context)),
+            lambda: dict(can.util.load_environment_config()),
+            lambda: dict(can.util.load_file_config(section=context or "default")),
+            lambda: dict(can.util.load_file_config()))
+        for source in sources:
+            found: dict[str, Any] = source()
+            value = found.get("interface") or found.get("bustype")
             if value:
                 return str(value)
     except Exception:  # already known to be broken: the caller says so
@@ -236,8 +239,9 @@ def resolve_interface(interface: str | None, channel: str | None,
 
 
 def _explicit_timing(options: dict[str, Any]) -> can.BitTimingFd | None:
-    if isinstance(options.get("timing"), can.BitTimingFd):
-        return options["timing"]
+    timing = options.get("timing")
+    if isinstance(timing, can.BitTimingFd):
+        return timing
     if not any(k in options for k in _NOM_KEYS + _DATA_KEYS):
         return None
     f_clock = options.get("f_clock") or (options.get("f_clock_mhz") or 0) * 1_000_000
@@ -246,7 +250,11 @@ def _explicit_timing(options: dict[str, Any]) -> can.BitTimingFd | None:
         raise BusError(f"explicit CAN FD bit timing needs f_clock and {', '.join(_NOM_KEYS + _DATA_KEYS)}"
                        f" (missing: {', '.join((['f_clock'] if not f_clock else []) + missing)})")
     try:
-        return can.BitTimingFd(f_clock=int(f_clock), **{k: int(options[k]) for k in _NOM_KEYS + _DATA_KEYS})
+        nom_brp, nom_tseg1, nom_tseg2, nom_sjw, data_brp, data_tseg1, data_tseg2, data_sjw = (
+            int(options[k]) for k in _NOM_KEYS + _DATA_KEYS)
+        return can.BitTimingFd(f_clock=int(f_clock), nom_brp=nom_brp, nom_tseg1=nom_tseg1,
+                               nom_tseg2=nom_tseg2, nom_sjw=nom_sjw, data_brp=data_brp,
+                               data_tseg1=data_tseg1, data_tseg2=data_tseg2, data_sjw=data_sjw)
     except ValueError as exc:
         raise BusError(f"explicit CAN FD bit timing: {exc}") from None
 

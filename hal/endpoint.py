@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable, cast
 
 import can
 
@@ -22,6 +22,9 @@ from dyrac.dbc import MessageCodec
 from dyrac.dbc.e2e import LATE_CYCLES, MAX_APPLICABLE, REFUSED, WINDOW, E2EReceiver, E2EStatus
 
 from .events import SafetyLog
+
+if TYPE_CHECKING:
+    from .unixcan import UnixCanBus
 
 
 class Frame(can.Message):
@@ -58,7 +61,8 @@ class TxFrame:
     def __init__(self, codec: MessageCodec) -> None:
         self.codec = codec
         # bound once: the 1 kHz path calls it per frame (a fresh message's takes the cycle too)
-        self._encode = codec.encode_at if codec.fresh else codec.encode
+        encode_at = codec.encode_at  # a fresh message's codec always has it
+        self._encode: Callable[..., bytes] = encode_at if codec.fresh and encode_at else codec.encode
         self._id = codec.frame_id
         self._fd = codec.is_fd
         self._brs = codec.brs
@@ -90,7 +94,7 @@ class RxFrame:
         self._decode = codec.decode  # bound once, as _check below (1 kHz path)
         self.e2e = E2EReceiver(codec.length, codec.data_id, max_delta)
         self._check = self.e2e.check
-        self.values: tuple = tuple(0 for _ in codec.signals)  # zeros until the first valid frame
+        self.values: tuple[Any, ...] = tuple(0 for _ in codec.signals)  # zeros until the first valid frame
         self.updates = 0
         self.last_status = E2EStatus.NO_NEW_DATA
         self.handler = handler
@@ -177,7 +181,7 @@ class Endpoint:
         self.stats = LinkStats()
         # a bus of a kind that sends a batch in one go (not a wrapper: faults act per frame)
         self._send_batch: Callable[[list[can.Message] | tuple[can.Message, ...]], None] | None = \
-            bus.send_batch if type(bus) in _batching_buses() else None
+            cast("UnixCanBus", bus).send_batch if type(bus) in _batching_buses() else None
         self.on_error_frame: Callable[[can.Message], None] | None = None
         #: the first receiver whose anomaly window tripped (E2EReceiver.tripped), None while none
         self.tripped: RxFrame | None = None

@@ -221,7 +221,7 @@ class FaultyBus(can.BusABC):
         self._held: can.Message | None = None
         self._order = itertools.count()
         self._flip_bit = itertools.count()
-        super().__init__(channel=getattr(inner, "channel", None))
+        super().__init__(channel=getattr(inner, "channel", ""))
 
     @property
     def protocol(self) -> can.CanProtocol:
@@ -328,7 +328,7 @@ class Babbler:
         """Called once per cycle: babble if in the window."""
         r = self.rule
         t = self.clock()
-        if not r.t0 <= t < r.t1:
+        if not r.t0 <= t < r.t1 or r.frame_id is None:  # a babble rule always names its id
             return
         if not r._active:
             r._active = True

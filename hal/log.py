@@ -545,7 +545,7 @@ def _signals_deferred() -> Iterator[None]:
         yield
         return
     pending: list[tuple[int, Any]] = []
-    old = {}
+    old: dict[int, Any] = {}
     for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             old[s] = signal.signal(s, lambda signum, frame: pending.append((signum, frame)))
@@ -554,13 +554,13 @@ def _signals_deferred() -> Iterator[None]:
     try:
         yield
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
         for signum, frame in pending:
-            h = old.get(signum)
-            if callable(h):
-                h(signum, frame)
-            elif h == signal.SIG_DFL:
+            handler = old.get(signum)
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
                 signal.raise_signal(signum)
 
 

@@ -315,7 +315,7 @@ class UnixCanBus(can.BusABC):
         packet = encode_frames(messages, stamp, self._fd)
         if len(packet) > _MAX_PACKET:
             raise can.CanOperationError(f"batch of {len(messages)} frames is too large for one packet")
-        if self._joined.poll(0):
+        if self._joined is not None and self._joined.poll(0):
             self._take_new_members()
         for s in self._out:
             try:

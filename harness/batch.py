@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator, cast
 
 import numpy as np
 
@@ -114,7 +114,7 @@ class LaneControl:
 
     slot: int
     bench: "BatchBench"
-    pending: deque = field(default_factory=deque)
+    pending: deque[tuple[Any, ...]] = field(default_factory=deque)
 
     def set_environment(self, wall_position: float, wall_enabled: bool) -> None:
         """As :meth:`dyrac.hal.devices.BenchMaster.set_environment`: acts from the SYNC after next."""
@@ -166,7 +166,9 @@ class BatchBench:
         self.cmd = (z.copy(), z.copy(), z.copy(), z.copy())  # quantised: tau, q, k, b (as received)
         self.k_op, self.b_op = z.copy(), z.copy()
         self.ref_x, self.ref_v = z.copy(), z.copy()  # the intent at the start of the next step
-        self.state = ControllerState(z.copy(), z.copy(), z.copy(), z.copy())
+        # the loop's own state record with one array per field where the scalar loop has a float:
+        # the controller is numpy-broadcast, so the batch runs it on these (hence not typed as floats)
+        self.state: Any = ControllerState._make(z.copy() for _ in range(4))
         self.limiter = BatchLimiter(self.limits, period, n)
         self.lanes: list[Lane | None] = [None] * n
         self.controls: list[LaneControl] = [LaneControl(i, self) for i in range(n)]
@@ -284,7 +286,7 @@ class BatchBench:
         if self._fresh:
             self._first_cycle(meas)
         self.state, cmd = self.controller.update(self.state, meas, 0.0, period)
-        tau_s, q_s, k_s, b_s, finite = self.limiter.apply(*cmd)
+        tau_s, q_s, k_s, b_s, finite = self.limiter.apply(*cast(tuple[np.ndarray, ...], cmd))
         if not finite.all():  # those lanes end below; their slots go on with zeros
             tau_s, q_s, k_s, b_s = (np.where(finite, c, 0.0) for c in (tau_s, q_s, k_s, b_s))
         self.cmd = (quantize(self.q_torque_cmd, tau_s), quantize(self.q_pos_set, q_s),
@@ -300,6 +302,7 @@ class BatchBench:
         make_row = CycleRow._make  # the row type the loop's listeners get
         for i in np.nonzero(self.active)[0].tolist():
             lane = lanes[i]
+            assert lane is not None  # an active slot holds its lane
             row = rows[i]
             if lane.trace is not None:
                 lane.trace.append(row)
@@ -323,15 +326,20 @@ class BatchBench:
         self.lanes[slot] = None  # the slot idles on (its law kept) until the next lane
         return LaneResult(lane, cycles, cycles * self.period, stopped, failed)
 
-    def _first_cycle(self, m: Measurements) -> None:
-        """Lanes in their cycle 0: the controller's initial state and the limiter's start."""
+    def _first_cycle(self, m: Any) -> None:
+        """Lanes in their cycle 0: the controller's initial state and the limiter's start.
+
+        :param m: the cycle's :class:`Measurements`, one array per field (as :attr:`state`).
+        """
         s = self.state
         law = self.laws
         for i in self._fresh:
             s.handle_vel_f[i] = m.handle_vel[i]
             s.motor_vel_f[i] = 0.0
             s.motor_pos_prev[i] = m.motor_pos[i]
-            s.law[i] = law.laws[i].start(float(m.handle_vel[i]))
+            lane_law = law.laws[i]
+            assert lane_law is not None  # a lane's law is set before its first cycle
+            s.law[i] = lane_law.start(float(m.handle_vel[i]))
             self.limiter.reset(i, float(m.motor_pos[i]))
         self._fresh = []
 
@@ -370,7 +378,7 @@ class BenchSetup:
 
 def bench_setup(cfg: dict[str, Any], p: Protocol) -> BenchSetup:
     """The :class:`BenchSetup` of ``cfg`` with the compiled DBC ``p``."""
-    period = p.SYNC.cycle_time_s
+    period = p.period
     a, h = cfg["actuator"], cfg["handle"]
     params = actuator_params(cfg)
     js, ss, hs = p.JOINT_STATE.signals, p.STIFF_STATE.signals, p.HANDLE_STATE.signals
@@ -395,7 +403,7 @@ class LaneLaws(Law):
     def __init__(self, n: int) -> None:
         self.laws: list[Law | None] = [None] * n
         self._groups: list[tuple[Law, np.ndarray]] | None = []
-        self._same: dict[tuple, Law] = {}
+        self._same: dict[tuple[Any, ...], Law] = {}
 
     def set(self, slot: int, law: Law) -> None:
         # lanes whose laws have the same name and parameters share one law object (one group)
@@ -465,7 +473,7 @@ def cached_protocol(cfg: dict[str, Any]) -> Protocol:
 def lane_for(cfg: dict[str, Any], operator: Operator, duration: float, mode: str | None = None,
              **kw: Any) -> Lane:
     """A lane that runs like ``SimRig(cfg, operator).run(cfg, duration, mode)`` (no task)."""
-    period = protocol_from(cfg).SYNC.cycle_time_s
+    period = protocol_from(cfg).period
     env = cfg["environment"]
     limits = limiter_from(cfg, period).limits
     return Lane(law_from(cfg, mode), operator, max(1, round(duration / period)), limits=limits,

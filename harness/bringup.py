@@ -31,7 +31,7 @@ import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 
@@ -234,7 +234,8 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
     facts, reasons, warnings = interface_state(bus, bc, protocol)
     status_ids = {protocol.ACTUATOR_STATUS.frame_id: "actuator", protocol.HANDLE_STATUS.frame_id: "handle"}
     stamps: dict[str, list[float]] = {name: [] for name in status_ids.values()}
-    ep = Endpoint(_Stamping(bus, status_ids, stamps), max_delta, "check")
+    # the endpoint uses a bus's recv, send and set_filters only: the stamping wrapper has them
+    ep = Endpoint(cast(can.BusABC, _Stamping(bus, status_ids, stamps)), max_delta, "check")
     master = BenchMaster(ep, protocol)
     others = {"SYNC": ep.receiver(protocol.SYNC), "MASTER_STATUS": ep.receiver(protocol.MASTER_STATUS)}
     nodes: dict[str, RemoteNode] = {"actuator": master.actuator, "handle": master.handle}
@@ -269,7 +270,7 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
         if r.present:
             st = node.status
             r.state = st.state.name
-            r.faults = [f.name for f in Fault if f in st.faults]
+            r.faults = [str(f.name) for f in Fault if f in st.faults]
             ts = stamps[name]
             if len(ts) >= 3:
                 import numpy as np

@@ -296,7 +296,7 @@ def actuator_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
     params = actuator_params(cfg)
     node_cfg = ActuatorNodeConfig(model=params, watchdog_timeout=a["watchdog_timeout"],
                                   safe_stiffness=a["safe_stiffness"], safe_damping=a["safe_damping"])
-    return (node_class or ActuatorNode)(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return (node_class or ActuatorNode)(endpoint, protocol, protocol.period, node_cfg, events)
 
 
 def handle_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
@@ -308,7 +308,7 @@ def handle_node(endpoint: Endpoint, protocol: Protocol, cfg: dict[str, Any],
     h = cfg["handle"]
     node_cfg = HandleNodeConfig(model=HandleParams(inertia=h["inertia"], torque_limit=h["torque_limit"]),
                                 watchdog_timeout=h["watchdog_timeout"], operator=operator)
-    return (node_class or HandleNode)(endpoint, protocol, protocol.SYNC.cycle_time_s, node_cfg, events)
+    return (node_class or HandleNode)(endpoint, protocol, protocol.period, node_cfg, events)
 
 
 def cycles_for(duration: float, period: float) -> int:

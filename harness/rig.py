@@ -173,7 +173,7 @@ class SimRig(Rig):
         if bc.interface not in (INPROC, "virtual"):
             raise ConfigError(f"bus.interface: the in-process bench runs on inproc or virtual, "
                               f"not {bc.interface!r} (use dyrac run with dyrac sim-ecu)")
-        period = protocol.SYNC.cycle_time_s
+        period = protocol.period
         bc = BusConfig(interface=bc.interface, channel=f"{bc.channel}-{next(_unique)}", fd=bc.fd)
         holder: dict[str, BenchMaster] = {}
 
@@ -352,7 +352,7 @@ class BusRig(Rig):
         bus = getattr(self, "bus", None)
         if bus is not None:
             bus.shutdown()
-            self.bus = None
+            del self.bus
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None

@@ -54,7 +54,8 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 
 def _clamp_array(x: np.ndarray, lo: Any, hi: Any) -> np.ndarray:
     # as _clamp: lo if x < lo else (hi if x > hi else x), elementwise (equal for finite x)
-    return np.minimum(np.maximum(x, lo), hi)
+    out: np.ndarray = np.minimum(np.maximum(x, lo), hi)
+    return out
 
 
 def limit_commands(clamp: Any, tau: Any, q: Any, k: Any, b: Any, last_joint: Any, max_step: float,

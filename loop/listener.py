@@ -49,7 +49,7 @@ class LoopListener:
         """The run is over (a :class:`~dyrac.loop.runner.RunResult`): every node was told to disable."""
 
 
-def overridden(listeners: Any, hook: str) -> tuple:
+def overridden(listeners: Any, hook: str) -> tuple[Any, ...]:
     """The bound ``hook`` methods of the listeners that override it."""
     base = getattr(LoopListener, hook)
     return tuple(getattr(x, hook) for x in listeners

@@ -46,14 +46,14 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 from dyrac.dbc import NodeCommand, NodeState, NodeTarget
 from dyrac.hal.devices import BenchMaster, Commands
 from dyrac.hal.events import SafetyLog
 
 from .clock import LockstepClock, RealTimeClock, TimingStats
-from .controller import TeleopController
+from .controller import ControllerState, TeleopController
 from .limits import CommandLimiter
 from .listener import LoopListener, overridden
 from .row import CycleRow
@@ -215,7 +215,7 @@ class TeleopLoop:
                     f"{m.missing_run} cycles")
         return None
 
-    def _motion_reason(self, meas: tuple) -> str:
+    def _motion_reason(self, meas: tuple[Any, ...]) -> str:
         """Which measurement left the envelope's motion figures (the halt reason)."""
         hp, hv, _, _, tp, tv = meas[:6]
         pl, vl, te = self._motion
@@ -242,7 +242,7 @@ class TeleopLoop:
         self.cycles = 0
         self._halt_at = None
         self._stop = stop
-        self._cstate = None
+        self._cstate: ControllerState | None = None
         self._limited_seen = 0
         self._missing = 0
         self._startup_cycles = max(1, round(s.startup_timeout / self.period))
@@ -360,7 +360,9 @@ class TeleopLoop:
                                   abs(cstate.handle_vel_f), len(missing)))
             for fn in self._on_cycle:
                 fn(row)
-        if phase is _HALTING and k + 1 - self._halt_at >= HALT_CYCLES and m.pending_requests == 0:
+        halt_at = self._halt_at
+        if phase is _HALTING and halt_at is not None and k + 1 - halt_at >= HALT_CYCLES \
+                and m.pending_requests == 0:
             self.phase = Phase.DONE
 
     def _shutdown(self, k: int) -> None:

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import itertools
 import os
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +81,7 @@ assert tuple(COLUMN_INFO) == COLUMNS
 TABLE_SCHEMA_URL = "https://specs.frictionlessdata.io/schemas/table-schema.json"
 
 
-def table_schema() -> dict:
+def table_schema() -> dict[str, Any]:
     """The trace CSV's columns as a Frictionless Table Schema, each field with its ``unit``.
 
     ``unit`` is the SI unit as the README writes it (``N m s/rad``; ``1`` for counts).
@@ -174,10 +175,10 @@ class Trace(LoopListener):
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:
     """Read a trace CSV back into columns."""
     data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}
+    return {name: np.asarray(data[name]) for name in data.dtype.names or ()}
 
 
-def columns_of(rows: list) -> CycleRow:
+def columns_of(rows: list[CycleRow]) -> CycleRow:
     """Rows as columns: a :class:`CycleRow` whose fields are float64 arrays (one per column)."""
     n = len(rows)
     # fromiter over the flattened values: several times faster than np.array(rows)
@@ -219,8 +220,8 @@ class TraceWriter(LoopListener):
         # one writer per trace: the lock is taken before anything is truncated, so a second run
         # naming the same file is refused (files.OutputError) instead of interleaving its rows
         self._fd = files.lock(self.path, "--trace")
-        self._pending: list[tuple] = []
-        self.error: BaseException | None = None
+        self._pending: list[CycleRow] = []
+        self.error: OSError | None = None
         try:
             os.ftruncate(self._fd, 0)
             self._size = files.write_whole(self._fd, (",".join(COLUMNS) + "\n").encode(), 0)
@@ -229,7 +230,7 @@ class TraceWriter(LoopListener):
             os.close(self._fd)
             raise
         self._closed = False
-        self._wake = threading.Event() if background else None
+        self._wake = threading.Event()  # the background writer waits on it
         self._lock = threading.Lock()
         self._thread = None
         if background:
@@ -240,7 +241,7 @@ class TraceWriter(LoopListener):
         pending = self._pending
         pending.append(row)
         if len(pending) >= self.batch:
-            if self._wake is not None:
+            if self._thread is not None:
                 self._wake.set()
             else:
                 self._flush()
@@ -319,7 +320,7 @@ class TraceSummary(LoopListener):
         self.last: CycleRow | None = None
         self.peaks = {"tracking_error_rad": 0.0, "handle_torque_cmd_nm": 0.0,
                       "tool_vel_rad_s": 0.0, "handle_vel_rad_s": 0.0}
-        self._pending: list[tuple] = []
+        self._pending: list[CycleRow] = []
 
     def on_cycle(self, row: CycleRow) -> None:
         pending = self._pending

@@ -66,15 +66,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.linalg import expm
 
 
-def trapezoid_step(x0: float, v0: float, m: float, k: float, b: float,
-                   f0: float, f1: float, h: float) -> tuple[float, float]:
-    """One trapezoidal step of m x'' = -k x - b x' + f(t), f given at both ends."""
+def trapezoid_step(x0: Any, v0: Any, m: float, k: Any, b: Any,
+                   f0: Any, f1: Any, h: Any) -> tuple[Any, Any]:
+    """One trapezoidal step of m x'' = -k x - b x' + f(t), f given at both ends: floats or
+    arrays alike."""
     v1 = (m * v0 - h * k * x0 - 0.5 * h * (b + 0.5 * h * k) * v0 + 0.5 * h * (f0 + f1)) / (
         m + 0.5 * h * b + 0.25 * h * h * k)
     return x0 + 0.5 * h * (v0 + v1), v1
@@ -95,7 +96,7 @@ def butterworth_coefficients(cutoff_hz: float, h: float) -> tuple[float, ...]:
             float(e[0, 2]), float(e[1, 2]))
 
 
-def butterworth_step(p: tuple[float, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
+def butterworth_step(p: tuple[Any, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
     """One step of the filter with coefficients ``p``: floats or arrays alike."""
     a, b, c, d, g0, g1 = p
     return a * y + b * yd + g0 * u, c * y + d * yd + g1 * u
@@ -123,7 +124,7 @@ class Butterworth2:
 
     def step(self, u: float) -> float:
         self.y, self.yd = butterworth_step(self._p, self.y, self.yd, u)
-        return self.y
+        return cast(float, self.y)  # the scalar form of a function written for arrays too
 
 
 class TravelMotor(Butterworth2):
@@ -138,10 +139,10 @@ class TravelMotor(Butterworth2):
 
     def step(self, u: float) -> float:
         self.y, self.yd = travel_step(self._p, self.y, self.yd, u)
-        return self.y
+        return cast(float, self.y)
 
 
-def travel_step(p: tuple[float, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
+def travel_step(p: tuple[Any, ...], y: Any, yd: Any, u: Any) -> tuple[Any, Any]:
     """One step of a :class:`TravelMotor` with coefficients ``p``: floats or arrays alike."""
     if isinstance(y, np.ndarray) or isinstance(u, np.ndarray):
         y1, yd1 = butterworth_step(p, y, yd, u)
@@ -481,7 +482,8 @@ class ActuatorBatch:
     @property
     def spring_torque(self) -> np.ndarray:
         k, b = self.impedance
-        return k * (self.qy - self.x) + b * (self.qyd - self.v)
+        torque: np.ndarray = k * (self.qy - self.x) + b * (self.qyd - self.v)
+        return torque
 
     def step(self, position_set: np.ndarray, k_set: np.ndarray, b_set: np.ndarray) -> None:
         """Advance every lane one cycle with its set points held."""
@@ -510,8 +512,9 @@ class ActuatorBatch:
         arrays = (self.qy, self.qyd, self.sy, self.syd, self.dy, self.dyd, self.x, self.v)
         for i in close.tolist():
             kp = self._kc_lane[i][1]
+            qy, qyd, sy, syd, dy, dyd, x, v = (float(a[i]) for a in arrays)
             out = actuator_substeps(jp, kp, kp, h, sub, m, kw, bw, True, float(self.wall_position[i]),
-                                    *self._range, *(float(a[i]) for a in arrays), float(position_set[i]),
+                                    *self._range, qy, qyd, sy, syd, dy, dyd, x, v, float(position_set[i]),
                                     float(k_set[i]), float(b_set[i]))
             for a, val in zip(arrays, out):
                 a[i] = val
@@ -524,7 +527,8 @@ class ActuatorBatch:
                 return a
         else:
             def g(a: np.ndarray) -> np.ndarray:
-                return a[sel]
+                picked: np.ndarray = a[sel]
+                return picked
         m, kw, bw = self.p.inertia, self.p.wall_stiffness, self.p.wall_damping
         h = self._h[which]
         jp = self._jc[which]

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 
 def min_jerk_segment(s: float, d: float, duration: float) -> tuple[float, float]:
@@ -126,7 +126,7 @@ PROFILES: dict[str, Callable[..., Operator]] = {
 }
 
 
-def make_operator(name: str, params: dict | None = None) -> Operator:
+def make_operator(name: str, params: dict[str, Any] | None = None) -> Operator:
     """Build the operator profile ``name`` with keyword ``params``."""
     try:
         factory = PROFILES[name]

@@ -255,7 +255,7 @@ def tab_named(bp: dict[str, Any], name: str) -> dict[str, Any]:
     out = copy.deepcopy(bp)
     names = {k.lstrip("/"): (v.get("ContainerBlueprint") or v.get("ViewBlueprint") or {}).get("display_name")
              for k, v in bp.items() if isinstance(v, dict)}
-    for key, value in out.items():
+    for value in out.values():
         entry = value.get("ContainerBlueprint") if isinstance(value, dict) else None
         if entry and entry.get("container_kind") == "Tabs":
             for tab in entry.get("contents", []):

@@ -26,7 +26,6 @@ exit status (8 bytes, signed: ``-N`` for signal N, as :attr:`Popen.returncode`).
 
 from __future__ import annotations
 
-import array
 import json
 import os
 import selectors

@@ -3,6 +3,7 @@ command refuses bad input in one line, and it lowers the cost it reports."""
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -184,7 +185,7 @@ def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_p
     assert fit._seeds_arg("101-104") == (101, 102, 103, 104)
     assert fit._seeds_arg("5,7,7,9") == (5, 7, 9)
     for bad in ("1", "3,3", "4-2", "x"):
-        with pytest.raises(Exception):
+        with pytest.raises(argparse.ArgumentTypeError):
             fit._seeds_arg(bad)
     # what a fit saw is recorded and read back, the earlier fits' samples with it
     out = tmp_path / "fit.toml"

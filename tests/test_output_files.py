@@ -8,7 +8,6 @@ temporary file, gets the mode a plain ``open()`` gives (0666 less the umask).
 from __future__ import annotations
 
 import json
-import os
 import stat
 import subprocess
 import sys

@@ -7,7 +7,6 @@ answer, so what it judges is behaviour, as for the rest of the vcan tier.
 from __future__ import annotations
 
 import json
-import subprocess
 import xml.etree.ElementTree as ET
 
 import pytest

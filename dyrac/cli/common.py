@@ -7,6 +7,7 @@ import json
 import re
 import sys
 from typing import Any
+from pathlib import Path
 
 import can
 

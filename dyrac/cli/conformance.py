@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
 from dyrac.conformance.report import junit, text, write_junit

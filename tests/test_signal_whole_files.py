@@ -53,7 +53,7 @@ def test_an_error_during_the_write_stays_that_error(tmp_path: Path) -> None:
             with atomic_path(tmp_path / "x.txt") as tmp:
                 tmp.write_text("x")
                 os.kill(os.getpid(), signal.SIGINT)
-                1 / 0
+                raise ZeroDivisionError("an error of the writer's own")
     assert stop.is_set()
     assert not (tmp_path / "x.txt").exists()
 

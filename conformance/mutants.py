@@ -257,6 +257,210 @@ class TorqueInFault(HandleNode):
         super().advance()
 
 
+class DampedSafeState(ActuatorNode):
+    """In FAULT the joint holds and the stiffness goes soft, but the damping stays as commanded."""
+
+    def advance(self) -> None:
+        if self.state != NodeState.ENABLED and self._rx_stiff.updates:
+            _, b = self._rx_stiff.values
+            self.model.step(self._hold, self.config.safe_stiffness, b)
+            return
+        super().advance()
+
+
+class _JointFeeds(ActuatorNode):
+    """The watchdog is fed by JOINT_CMD alone (STIFF_CMD may stop without a FAULT)."""
+
+    def _on_setpoint(self, rx):
+        super()._on_setpoint(rx)
+        if rx is self._rx_joint and self.state == NodeState.ENABLED and self.in_range(rx):
+            self.setpoint_received(self.cycle)
+
+
+class _EitherFeeds(ActuatorNode):
+    """The watchdog is fed by the newer of the two set points (either message alone keeps it quiet)."""
+
+    def _on_setpoint(self, rx):
+        super()._on_setpoint(rx)
+        if self.state == NodeState.ENABLED and self.in_range(rx):
+            self.setpoint_received(max(self._joint_cycle, self._stiff_cycle))
+
+
+def _armed_late(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """The watchdog starts with the first set point after ENABLE, not at the ENABLE."""
+
+        def _enter(self, state):
+            super()._enter(state)
+            if state == NodeState.ENABLED:
+                self._last_setpoint_cycle = 1 << 62
+
+    return M
+
+
+def _as_if(base: type, when: NodeState, acts: NodeState) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Steps its physics in state ``when`` as it would in ``acts`` (the status is unchanged)."""
+
+        def advance(self) -> None:
+            state = self.state
+            if state != when:
+                return super().advance()
+            self.state = acts
+            try:
+                super().advance()
+            finally:
+                self.state = state
+
+    return M
+
+
+def _never_applies(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Takes set points (the watchdog is fed) but never applies them."""
+
+        def advance(self) -> None:
+            state = self.state
+            self.state = NodeState.READY
+            try:
+                super().advance()
+            finally:
+                self.state = state
+
+    return M
+
+
+def _old_setpoints_at_enable(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """At the ENABLE, the last set point received before it counts as new and is applied."""
+
+        def on_state_change(self, old, new):
+            super().on_state_change(old, new)
+            if new == NodeState.ENABLED:
+                for name in ("_seen_joint", "_seen_stiff", "_seen_cmd"):
+                    if hasattr(self, name) and getattr(self, name) > 0:
+                        setattr(self, name, getattr(self, name) - 1)
+
+    return M
+
+
+def _states_of_last_cycle(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """State frames carry the cycle before the SYNC they answer."""
+
+        def sample(self):
+            fresh = [tx for tx in self.endpoint.transmitters() if tx.codec.fresh]
+            for tx in fresh:
+                tx.cycle = (tx.cycle - 1) & 0xFFFF
+            try:
+                return super().sample()
+            finally:
+                for tx in fresh:
+                    tx.cycle = (tx.cycle + 1) & 0xFFFF
+
+    return M
+
+
+def _status_counter_slips(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Every seventh status frame repeats the previous one's counter."""
+
+        def _status_message(self):
+            tx = self._tx_status
+            if tx.sent % 7 == 3:
+                tx.counter = (tx.counter - 1) & 0xFF
+            return super()._status_message()
+
+    return M
+
+
+def _ctrl_no_crc(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """NODE_CTRL taken with any CRC."""
+
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            _swap(self._rx_ctrl, _NoCrc)
+
+    return M
+
+
+def _targets(base: type, how: str) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Reads the Target wrongly: ``other`` obeys the other node's requests, ``all`` ignores
+        requests for ALL, ``unknown`` takes a Target outside the table as its own."""
+
+        def _on_ctrl(self, rx):
+            target, command = rx.values
+            other = NodeTarget.HANDLE if self.target == NodeTarget.ACTUATOR else NodeTarget.ACTUATOR
+            if how == "all" and target == NodeTarget.ALL:
+                return
+            if (how == "other" and target == other) or (
+                    how == "unknown" and target not in (NodeTarget.ALL, NodeTarget.ACTUATOR, NodeTarget.HANDLE)):
+                rx.values = (int(self.target), command)
+            super()._on_ctrl(rx)
+
+    return M
+
+
+#: the node-state table's cells, as the suite names them, and the wrong outcome a mutant gives each
+_ALLOWED = {
+    (NodeState.DISABLED, NodeCommand.CONFIGURE): NodeState.READY,
+    (NodeState.READY, NodeCommand.ENABLE): NodeState.ENABLED,
+    (NodeState.READY, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.ENABLED, NodeCommand.DISABLE): NodeState.DISABLED,
+    (NodeState.FAULT, NodeCommand.FAULT_RESET): NodeState.DISABLED,
+}
+_STATES = (NodeState.DISABLED, NodeState.READY, NodeState.ENABLED, NodeState.FAULT)
+_COMMANDS = (NodeCommand.CONFIGURE, NodeCommand.ENABLE, NodeCommand.DISABLE, NodeCommand.FAULT_RESET,
+             NodeCommand.NONE, NodeCommand.IDENTIFY)
+
+
+def _cell(base: type, state: NodeState, command: NodeCommand) -> type:
+    allowed = (state, command) in _ALLOWED
+    wrong = NodeState.READY if state == NodeState.DISABLED else NodeState.DISABLED
+
+    class M(base):  # type: ignore[misc, valid-type]
+        """One cell of the node-state table wrong: an allowed transition refused, or a refused
+        request obeyed (to READY from DISABLED, to DISABLED from any other state)."""
+
+        def _on_ctrl(self, rx):
+            target, cmd = rx.values
+            if target in (NodeTarget.ALL, self.target) and self.state == state and cmd == command:
+                if allowed:
+                    self.rejected_requests += 1
+                else:
+                    if command == NodeCommand.IDENTIFY:
+                        self.send_identity()
+                    self._enter(wrong)
+                return
+            super()._on_ctrl(rx)
+
+    return M
+
+
+def _cells(base: type, prefix: str, skip: tuple[tuple[NodeState, NodeCommand], ...] = ()) -> list[Mutant]:
+    node = "actuator" if base is ActuatorNode else "handle"
+    out = []
+    for state in _STATES:
+        for command in _COMMANDS:
+            if (state, command) in skip:
+                continue
+            allowed = (state, command) in _ALLOWED
+            what = (f"{state.name} --{command.name}--> refused" if allowed else
+                    f"{state.name} --{command.name}--> "
+                    f"{'READY' if state == NodeState.DISABLED else 'DISABLED'} obeyed")
+            out.append(Mutant(f"{prefix}cell-{state.name}-{command.name}".lower().replace("_", "-"), node,
+                              what, f"lifecycle: {state.name} --{command.name}-->", _cell(base, state, command)))
+    return out
+
+
+def _both(name: str, what: str, meant: str, make) -> list[Mutant]:
+    """The same defect in the actuator (``name``) and in the handle (``handle-name``)."""
+    return [Mutant(name, "actuator", what, meant, make(ActuatorNode)),
+            Mutant("handle-" + name, "handle", what, meant, make(HandleNode))]
+
+
 A, H = ActuatorNode, HandleNode
 MUTANTS: tuple[Mutant, ...] = (
     Mutant("watchdog-off", "actuator", "no set-point watchdog", "watchdog: FAULT within", _watchdog(A, 0)),
@@ -304,6 +508,52 @@ MUTANTS: tuple[Mutant, ...] = (
            _no_range(H)),
     Mutant("handle-fault-unlatched", "handle", "a valid torque command clears FAULT", "watchdog: FAULT latched",
            HandleUnlatched),
+    Mutant("damped-safe-state", "actuator", "FAULT keeps the commanded damping",
+           "safe state: FAULT goes to the safe damping", DampedSafeState),
+    Mutant("watchdog-joint-only", "actuator", "the watchdog fed by JOINT_CMD alone",
+           "watchdog: JOINT_CMD without STIFF_CMD", _JointFeeds),
+    Mutant("watchdog-either", "actuator", "the watchdog fed by either set point",
+           "watchdog: STIFF_CMD without JOINT_CMD", _EitherFeeds),
+    Mutant("handle-watchdog-slow", "handle", "watchdog at three times the timeout", "watchdog: FAULT within",
+           _watchdog(H, 3)),
+    Mutant("handle-wrong-identity", "handle", "identity of another DBC", "identity:", _wrong_identity(H)),
+    Mutant("handle-quiet-changes", "handle", "no status frame on a state change", "status: sent at once",
+           _quiet_changes(H)),
+    Mutant("handle-slow-status", "handle", "status every 20 ms", "status: HANDLE_STATUS every", _slow_status(H)),
+    Mutant("handle-states-late", "handle", "state frames sent after the answer window", "sync:", _late_states(H)),
+    Mutant("handle-counter-unchecked", "handle", "torque commands with any counter are taken",
+           "e2e: HANDLE_CMD with a repeated counter", _e2e_mutant(H, _NoCounter)),
+    Mutant("handle-length-unchecked", "handle", "a torque command of the wrong length is taken",
+           "e2e: HANDLE_CMD with a wrong length", _e2e_mutant(H, _NoLength)),
+    Mutant("handle-resync-after-two", "handle", "a new counter sequence is taken at its second frame",
+           "e2e: a new HANDLE_CMD counter sequence", _e2e_mutant(H, E2EReceiver, resync_frames=2)),
+    *_both("watchdog-hasty", "watchdog at a tenth of the timeout (one period)",
+           "watchdog: stays ENABLED while fed", lambda b: _watchdog(b, 0.1)),
+    *_both("watchdog-armed-late", "the watchdog starts at the first set point, not at the ENABLE",
+           "watchdog: runs from the ENABLE", _armed_late),
+    *_both("applies-when-ready", "set points applied while READY",
+           "safe state: set points are not applied while READY",
+           lambda b: _as_if(b, NodeState.READY, NodeState.ENABLED)),
+    *_both("old-setpoint-at-enable", "the last set point of READY applied at the ENABLE",
+           "safe state: set points received before the ENABLE", _old_setpoints_at_enable),
+    *_both("setpoints-ignored", "valid set points never applied (the watchdog is fed)",
+           "e2e: control", _never_applies),
+    *_both("states-last-cycle", "state frames carry the cycle before their SYNC's", "sync:",
+           _states_of_last_cycle),
+    *_both("status-counter-slips", "every seventh status frame repeats its counter",
+           "e2e: the node's own frames", _status_counter_slips),
+    *_both("ctrl-crc-unchecked", "NODE_CTRL with any CRC obeyed", "e2e: NODE_CTRL with a bad CRC",
+           _ctrl_no_crc),
+    Mutant("obeys-other-target", "actuator", "obeys requests for the handle",
+           "lifecycle: a request for HANDLE is ignored", _targets(A, "other")),
+    Mutant("handle-obeys-other-target", "handle", "obeys requests for the actuator",
+           "lifecycle: a request for ACTUATOR is ignored", _targets(H, "other")),
+    *_both("ignores-all", "ignores requests for ALL", "lifecycle: a request for ALL",
+           lambda b: _targets(b, "all")),
+    *_both("unknown-target-obeyed", "a Target outside the table taken as its own",
+           "lifecycle: a Target", lambda b: _targets(b, "unknown")),
+    *_cells(A, "", skip=((NodeState.DISABLED, NodeCommand.ENABLE), (NodeState.FAULT, NodeCommand.FAULT_RESET))),
+    *_cells(H, "handle-"),
 )
 
 BY_NAME = {m.name: m for m in MUTANTS}

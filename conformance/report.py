@@ -10,13 +10,29 @@ from dyrac.hal import files
 from .suite import CheckResult
 
 
+def ids(r: CheckResult) -> str:
+    """`` [NODE-WD-1, NODE-ST-5]``: the requirement ids a check verifies, as the text shows them."""
+    return f" [{', '.join(r.reqs)}]" if r.reqs else ""
+
+
+def broken(r: CheckResult) -> str:
+    """``breaks NODE-WD-1: ``, the words before a failed check's reason."""
+    return f"breaks {', '.join(r.reqs)}: " if r.reqs else ""
+
+
+def as_json(r: CheckResult) -> dict:
+    """One check as ``--json`` prints it."""
+    return {"name": r.name, "requirements": list(r.reqs), "passed": r.passed, "figure": r.figure,
+            "detail": r.detail}
+
+
 def text(results: list[CheckResult], title: str) -> str:
     """One line per check: verdict, name, measured figure; failures say why."""
     lines = [title]
     for r in results:
-        lines.append(f"{'PASS' if r.passed else 'FAIL'}  {r.name}: {r.figure}")
+        lines.append(f"{'PASS' if r.passed else 'FAIL'}  {r.name}{ids(r)}: {r.figure}")
         if not r.passed and r.detail:
-            lines.append(f"      -> {r.detail}")
+            lines.append(f"      -> {broken(r)}{r.detail}")
     failed = sum(not r.passed for r in results)
     lines.append(f"{len(results) - failed}/{len(results)} checks passed" +
                  (f", {failed} failed" if failed else ""))
@@ -24,7 +40,8 @@ def text(results: list[CheckResult], title: str) -> str:
 
 
 def junit(results: list[CheckResult], suite_name: str) -> bytes:
-    """A JUnit XML document: one testsuite, one testcase per check (classname = its group)."""
+    """A JUnit XML document: one testsuite, one testcase per check (classname = its group), the
+    requirement ids it verifies as ``<property name="requirement">``, and in a failure's message."""
     failed = sum(not r.passed for r in results)
     root = ET.Element("testsuites", name="dyrac conformance", tests=str(len(results)),
                       failures=str(failed))
@@ -34,9 +51,13 @@ def junit(results: list[CheckResult], suite_name: str) -> bytes:
     for r in results:
         tc = ET.SubElement(ts, "testcase", classname=f"{suite_name}.{r.group}", name=r.name,
                            time=f"{r.seconds:.3f}")
+        if r.reqs:
+            props = ET.SubElement(tc, "properties")
+            for req in r.reqs:
+                ET.SubElement(props, "property", name="requirement", value=req)
         ET.SubElement(tc, "system-out").text = r.figure
         if not r.passed:
-            f = ET.SubElement(tc, "failure", message=r.detail or "failed", type="NonConformance")
+            f = ET.SubElement(tc, "failure", message=broken(r) + (r.detail or "failed"), type="NonConformance")
             f.text = f"{r.detail}\nmeasured: {r.figure}"
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)

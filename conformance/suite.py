@@ -69,6 +69,8 @@ class SuiteSettings:
     step: float = 0.2  #: rad, joint set-point step of the actuator's checks
     torque: float = 0.5  #: N m, handle torque of the handle's checks
     stiff: float = 100.0  #: N m/rad, the stiffness the safe-state check starts from
+    damp: float = 0.8  #: N m s/rad, the damping the safe-state check starts from
+    safe_damping: float = 0.5  #: N m s/rad, the actuator's safe damping (the envelope's)
 
 
 @dataclass
@@ -78,6 +80,7 @@ class CheckResult:
     figure: str  #: the measured figure(s), with the tolerance
     detail: str = ""  #: why it failed
     seconds: float = 0.0  #: wall time the check took
+    reqs: tuple[str, ...] = ()  #: the requirement ids it verifies (dbc/dyrac.requirements.toml)
 
     @property
     def group(self) -> str:
@@ -107,17 +110,19 @@ class Suite:
         """SYNC periods a reply may take beyond its own (1 lockstep, 2 real time)."""
         return 2 if self.t.realtime else 1
 
-    def add(self, name: str, passed: bool, figure: str, detail: str = "", t0: float = 0.0) -> None:
+    def add(self, name: str, passed: bool, figure: str, detail: str = "", t0: float = 0.0,
+            reqs: tuple[str, ...] = ()) -> None:
         self.results.append(CheckResult(name, bool(passed), figure, "" if passed else detail,
-                                        time.perf_counter() - t0 if t0 else 0.0))
+                                        time.perf_counter() - t0 if t0 else 0.0, tuple(reqs)))
 
-    def check(self, name: str, fn: Callable[[], tuple[bool, str, str]]) -> None:
+    def check(self, name: str, fn: Callable[[], tuple[bool, str, str]], reqs: tuple[str, ...]) -> None:
+        """Run one check; ``reqs`` are the requirement ids it verifies."""
         t0 = time.perf_counter()
         try:
             passed, figure, detail = fn()
         except SetupFailed as exc:
             passed, figure, detail = False, "-", f"set-up failed: {exc}"
-        self.add(name, passed, figure, detail, t0)
+        self.add(name, passed, figure, detail, t0, reqs)
 
     def request(self, command: NodeCommand, target: NodeTarget | None = None) -> int:
         """Send one request now (waiting for the NODE_CTRL spacing); returns its cycle."""
@@ -222,7 +227,7 @@ class Suite:
                 return False, fig, f"IDENTIFY changed the state to {t.state}"
             return True, fig, ""
 
-        self.check("identity: announced on IDENTIFY and equal to the DBC's", run)
+        self.check("identity: announced on IDENTIFY and equal to the DBC's", run, ("NODE-ID-1",))
 
     def status_cycle(self) -> None:
         t = self.t
@@ -246,7 +251,7 @@ class Suite:
             ok = abs(mean - nominal) <= 0.1 * nominal and worst <= 1.5 * nominal + self.period + 1e-9
             return ok, fig, "status interval off its cycle time"
 
-        self.check(f"status: {t.status_codec.name} every {nominal * 1e3:g} ms", run)
+        self.check(f"status: {t.status_codec.name} every {nominal * 1e3:g} ms", run, ("NODE-ST-1",))
 
     def lifecycle(self) -> None:
         t = self.t
@@ -278,7 +283,8 @@ class Suite:
                         return False, fig, f"faults not cleared by FAULT_RESET: {t.faults!r}"
                     return True, fig, ""
 
-                self.check(name, run)
+                self.check(name, run, ("NODE-LC-1", "NODE-LC-4") if state == NodeState.FAULT
+                           else ("NODE-LC-1",))
 
         def other() -> tuple[bool, str, str]:
             self.go_to(NodeState.DISABLED)
@@ -288,7 +294,7 @@ class Suite:
             ok = seen <= {NodeState.DISABLED}
             return ok, f"now {getattr(t.state, 'name', t.state)}", "obeyed a request for another node"
 
-        self.check(f"lifecycle: a request for {t.other.name} is ignored", other)
+        self.check(f"lifecycle: a request for {t.other.name} is ignored", other, ("NODE-LC-2",))
 
         def to_all() -> tuple[bool, str, str]:
             self.go_to(NodeState.DISABLED)
@@ -296,7 +302,29 @@ class Suite:
             n = self.wait_state(NodeState.READY, observe)
             return n is not None, f"now {getattr(t.state, 'name', t.state)}", "ignored a request for ALL"
 
-        self.check("lifecycle: a request for ALL is obeyed", to_all)
+        self.check("lifecycle: a request for ALL is obeyed", to_all, ("NODE-LC-2",))
+
+        def unknown() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            t.run(5)
+            k = t.k
+            n0 = len(t.identity_log)
+            own = int(t.target)
+            for values in ((1, int(NodeCommand.CONFIGURE)), (4, int(NodeCommand.CONFIGURE)),
+                           (255, int(NodeCommand.IDENTIFY)), (own, 6), (own, 255)):
+                tx = t.tx_ctrl
+                t.extra.append(t.raw_frame(t.protocol.NODE_CTRL, tx.counter, values))
+                tx.counter = (tx.counter + 1) & 0xFF
+                t.run(6)
+            seen = {s for c, _, s, _ in t.status_log if c >= k}
+            answers = len(t.identity_log) - n0
+            fig = f"now {getattr(t.state, 'name', t.state)}, {answers} identity frames"
+            if not seen <= {NodeState.DISABLED}:
+                return False, fig, "obeyed a request outside the value tables"
+            return answers == 0, fig, "answered a request outside the value tables"
+
+        self.check("lifecycle: a Target (1, 4, 255) or a Command (6, 255) outside the value tables is ignored",
+                   unknown, ("NODE-LC-3",))
 
     def status_on_change(self) -> None:
         t = self.t
@@ -318,7 +346,7 @@ class Suite:
             fig = f"worst {worst} periods after the request (<= {self._slack()})"
             return worst <= self._slack(), fig, "the status frame waited for the heartbeat"
 
-        self.check("status: sent at once on every state change", run)
+        self.check("status: sent at once on every state change", run, ("NODE-ST-3",))
 
     def watchdog(self) -> None:
         t = self.t
@@ -333,7 +361,7 @@ class Suite:
             return t.state == NodeState.ENABLED, f"{n} periods fed, now {getattr(t.state, 'name', t.state)}", \
                 "faulted although valid set points came every period"
 
-        self.check("watchdog: stays ENABLED while fed every period", fed)
+        self.check("watchdog: stays ENABLED while fed every period", fed, ("NODE-WD-2",))
 
         def timeout(invalid: bool, late: bool = False) -> tuple[bool, str, str]:
             self.go_to(NodeState.ENABLED)
@@ -373,7 +401,7 @@ class Suite:
             return dt <= limit + 1e-9, fig, "the watchdog is too slow"
 
         self.check(f"watchdog: FAULT within {s.watchdog_timeout * 1e3:g} ms without set points",
-                   lambda: timeout(False))
+                   lambda: timeout(False), ("NODE-WD-1", "NODE-ST-5", "NODE-SYNC-2"))
 
         def latched() -> tuple[bool, str, str]:
             if t.state != NodeState.FAULT:
@@ -397,10 +425,70 @@ class Suite:
                 return False, fig + ", FAULT_RESET: no DISABLED without faults", "FAULT_RESET did not clear it"
             return True, fig + f"; FAULT_RESET -> DISABLED in {m} periods", ""
 
-        self.check("watchdog: FAULT latched until FAULT_RESET", latched)
-        self.check("watchdog: frames with a bad CRC do not feed it", lambda: timeout(True))
+        self.check("watchdog: FAULT latched until FAULT_RESET", latched, ("NODE-LC-4",))
+        self.check("watchdog: frames with a bad CRC do not feed it", lambda: timeout(True), ("NODE-WD-4",))
         self.check(f"watchdog: set points of another SYNC cycle ({LATE_CYCLES} periods late, a whole "
-                   "counter period) do not feed it", lambda: timeout(False, late=True))
+                   "counter period) do not feed it", lambda: timeout(False, late=True),
+                   ("NODE-FRESH-1", "NODE-WD-4"))
+
+        def from_enable() -> tuple[bool, str, str]:
+            """Enabled, and then no set point at all: the watchdog runs from the ENABLE."""
+            self.go_to(NodeState.READY)
+            self.hold_values()
+            t.feeding = False
+            try:
+                k = self.request(NodeCommand.ENABLE)
+                cycles = round(3 * s.watchdog_timeout / self.period) + 10
+                n = t.wait_for(lambda: t.state == NodeState.FAULT, cycles)
+            finally:
+                t.feeding = True
+            if n is None:
+                return False, f"no FAULT within {cycles * self.period * 1e3:g} ms of the ENABLE", \
+                    "the watchdog waits for a first set point"
+            hit = t.status_log[-1]
+            dt = (hit[0] - k) * self.period
+            fig = f"FAULT {dt * 1e3:.1f} ms after the ENABLE (limit {limit * 1e3:.1f} ms)"
+            if not hit[3] & Fault.SETPOINT_TIMEOUT:
+                return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
+            return dt <= limit + 1e-9, fig, "the watchdog started late"
+
+        self.check(f"watchdog: runs from the ENABLE (FAULT within {s.watchdog_timeout * 1e3:g} ms when no set "
+                   "point ever comes)", from_enable, ("NODE-WD-3",))
+
+        def one_message(codec) -> tuple[bool, str, str]:
+            """Only one of the actuator's two set-point messages keeps coming, valid and fresh."""
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            t.run(5)
+            last = t.k - 1
+            t.feeding = False
+            cycles = round(3 * s.watchdog_timeout / self.period) + 10
+            hit = None
+            try:
+                for _ in range(cycles):
+                    tx = t.stream(codec)
+                    t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec)))
+                    tx.counter = (tx.counter + 1) & 0xFF
+                    t.cycle()
+                    if t.state == NodeState.FAULT:
+                        hit = t.status_log[-1]
+                        break
+            finally:
+                t.feeding = True
+            if hit is None:
+                return False, f"still {getattr(t.state, 'name', t.state)} after {cycles} periods of {codec.name} " \
+                    "alone", f"{codec.name} alone fed the watchdog"
+            dt = (hit[0] - last) * self.period
+            fig = f"FAULT {dt * 1e3:.1f} ms after the last pair of set points (limit {limit * 1e3:.1f} ms)"
+            if not hit[3] & Fault.SETPOINT_TIMEOUT:
+                return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
+            return dt <= limit + 1e-9, fig, f"{codec.name} alone kept the watchdog from firing in time"
+
+        if t.node == "actuator":
+            for codec in t.setpoint_codecs():
+                other_codec = next(c for c in t.setpoint_codecs() if c is not codec)
+                self.check(f"watchdog: {codec.name} without {other_codec.name} does not feed it",
+                           lambda codec=codec: one_message(codec), ("ACT-WD-1",))
 
         def anomalies() -> tuple[bool, str, str]:
             """Valid set points every cycle, and with them one frame of the probed message with a
@@ -429,7 +517,7 @@ class Suite:
             return n <= limit, fig, "the reaction to repeated anomalies is too slow"
 
         self.check(f"e2e: repeated anomalies ({MAX_ANOMALIES} in {WINDOW} frames) put the node in FAULT "
-                   "(E2E_ERROR) while it is fed", anomalies)
+                   "(E2E_ERROR) while it is fed", anomalies, ("NODE-E2E-6", "NODE-ST-5"))
 
     def _hold_of(self, codec) -> tuple[float, ...]:
         t = self.t
@@ -501,7 +589,7 @@ class Suite:
             fig = f"valid {codec.name}: shows after {onset} periods, deviation {dev:.4g}"
             return onset >= 0 and dev > 5 * NOISE[t.node], fig, "a valid set point had no visible effect"
 
-        self.check(f"e2e: control, a valid {codec.name} is applied", control)
+        self.check(f"e2e: control, a valid {codec.name} is applied", control, ("NODE-SYNC-1",))
 
         def case(make: Callable[[int, int], object]) -> tuple[bool, str, str]:
             if ctl.get("onset", -1) < 0:
@@ -535,8 +623,12 @@ class Suite:
             "a skipped counter": lambda last, i: t.raw_frame(codec, last + 10 * (i + 1), probe()),
             "a stale counter": lambda last, i: t.raw_frame(codec, last - 5 * (i + 1), probe()),
         }
+        case_reqs = {"a bad CRC": ("NODE-E2E-2",), f"{other.name}'s data id": ("NODE-E2E-2",),
+                     "a wrong length": ("NODE-E2E-3",)}
         for what, make in cases.items():
-            self.check(f"e2e: {codec.name} with {what} is never applied", lambda make=make: case(make))
+            reqs = case_reqs.get(what, ("NODE-E2E-4",))
+            self.check(f"e2e: {codec.name} with {what} is never applied", lambda make=make: case(make),
+                       reqs)
 
         def resync() -> tuple[bool, str, str]:
             if ctl.get("onset", -1) < 0:
@@ -563,7 +655,8 @@ class Suite:
             return want <= onset <= want + 1, fig, "took a new counter sequence early" \
                 if onset < want else "took a new counter sequence late"
 
-        self.check(f"e2e: a new {codec.name} counter sequence is taken at its third frame", resync)
+        self.check(f"e2e: a new {codec.name} counter sequence is taken at its third frame", resync,
+                   ("NODE-E2E-5",))
 
         def ctrl_bad_crc() -> tuple[bool, str, str]:
             self.go_to(NodeState.DISABLED)
@@ -577,7 +670,7 @@ class Suite:
             return seen <= {NodeState.DISABLED}, f"now {getattr(t.state, 'name', t.state)}", \
                 "obeyed a NODE_CTRL with a bad CRC"
 
-        self.check("e2e: NODE_CTRL with a bad CRC is not obeyed", ctrl_bad_crc)
+        self.check("e2e: NODE_CTRL with a bad CRC is not obeyed", ctrl_bad_crc, ("NODE-E2E-7", "NODE-E2E-2"))
 
     def _pause(self, codec) -> None:
         """Send the other set-point messages valid, this one not (for one cycle)."""
@@ -629,7 +722,7 @@ class Suite:
                       f"(applied above {lim:.3g}), node {st} ({bits})"
                 return dev <= lim, fig, "an out-of-range set point was applied"
 
-            self.check(f"range: {codec.name}.{name} above the DBC maximum is never applied", run)
+            self.check(f"range: {codec.name}.{name} above the DBC maximum is never applied", run, ("NODE-SP-2",))
 
     def safe_state(self) -> None:
         t = self.t
@@ -651,15 +744,44 @@ class Suite:
             return dev <= NOISE[t.node] * 5, f"deviation {dev:.3g} over 30 periods of set points", \
                 "set points applied while READY"
 
-        self.check("safe state: set points are not applied while READY", not_enabled)
+        self.check("safe state: set points are not applied while READY", not_enabled, ("NODE-SP-1",))
+
+        def at_enable() -> tuple[bool, str, str]:
+            """Set points sent in READY, then ENABLE with none after it: nothing old is applied."""
+            self._baseline()
+            self.go_to(NodeState.READY)
+            base = t.observable()
+            start = len(t.history)
+            (probe,) = self._probe_values()
+            if t.node == "actuator":
+                t.q = probe
+            else:
+                t.tau = probe
+            t.run(10)
+            t.feeding = False
+            try:
+                self.request(NodeCommand.ENABLE)
+                t.run(4)
+            finally:
+                self.hold_values()
+                t.feeding = True
+            dev = float(self._deviation(start, base).max())
+            fig = f"deviation {dev:.3g} in the {len(t.history) - start} periods around the ENABLE"
+            return dev <= NOISE[t.node] * 5, fig, "a set point received in READY was applied after the ENABLE"
+
+        self.check("safe state: set points received before the ENABLE are not applied after it", at_enable,
+                   ("NODE-SP-1",))
 
         if t.node == "actuator":
+            kept: dict = {}
+
             def actuator() -> tuple[bool, str, str]:
                 self.go_to(NodeState.ENABLED)
                 self.hold_values()
-                t.k_set = s.stiff
-                t.run(round(0.5 / self.period))  # stiff now
+                t.k_set, t.b_set = s.stiff, s.damp
+                t.run(round(0.5 / self.period))  # stiff and damped now
                 k_before = t.observable()[1]
+                b_before = float(t.rx_states[1].values[1])
                 if t.state != NodeState.ENABLED or k_before < 0.5 * s.stiff:
                     raise SetupFailed(f"the node did not stiffen to {s.stiff:g} N m/rad before the fault "
                                       f"(K {k_before:.1f}, {getattr(t.state, 'name', t.state)})")
@@ -673,7 +795,11 @@ class Suite:
                 t.feeding = True
                 t.q = hold + s.step  # set points elsewhere, stiff: all must be ignored
                 start = len(t.history)
-                t.run(round(0.5 / self.period))
+                damping = []
+                for _ in range(round(0.5 / self.period)):
+                    t.cycle()
+                    damping.append(float(t.rx_states[1].values[1]))
+                kept["b_before"], kept["damping"] = b_before, damping
                 h = np.array(t.history[start:])
                 drift = float(np.abs(h[:, 0] - hold).max())
                 soft_at = np.nonzero(h[:, 1] <= s.safe_stiffness * 1.05 + 0.01)[0]
@@ -687,7 +813,23 @@ class Suite:
                     return False, fig, "the joint did not hold in FAULT"
                 return soft_ok, fig, "the safe state is not soft"
 
-            self.check("safe state: FAULT holds the joint and goes soft", actuator)
+            self.check("safe state: FAULT holds the joint and goes soft", actuator, ("ACT-SAFE-1", "ACT-SAFE-2"))
+
+            def damped() -> tuple[bool, str, str]:
+                if "damping" not in kept:
+                    raise SetupFailed("the safe-state run above did not reach FAULT")
+                b = np.array(kept["damping"])
+                tol = 0.05 * s.safe_damping
+                near = np.abs(b - s.safe_damping) <= tol + 1e-4
+                # the first cycle from which it stays within the tolerance
+                bad = np.nonzero(~near)[0]
+                at = 0 if not len(bad) else (int(bad[-1]) + 1 if bad[-1] + 1 < len(b) else None)
+                fig = (f"B {kept['b_before']:.3f} -> {b[-1]:.3f} N m s/rad in "
+                       f"{'-' if at is None else f'{at * self.period * 1e3:.0f} ms'} "
+                       f"({s.safe_damping:g} +-5 % within 500 ms)")
+                return at is not None, fig, "the safe state keeps another damping"
+
+            self.check("safe state: FAULT goes to the safe damping", damped, ("ACT-SAFE-3",))
         else:
             def handle() -> tuple[bool, str, str]:
                 self.go_to(NodeState.ENABLED)
@@ -708,7 +850,7 @@ class Suite:
                 return worst < 1e-3, f"applied torque at most {worst:.4f} N m in FAULT (< 0.001) while " \
                     f"{s.torque:g} N m was commanded", "torque applied in FAULT"
 
-            self.check("safe state: FAULT applies zero torque", handle)
+            self.check("safe state: FAULT applies zero torque", handle, ("HDL-SAFE-1",))
 
     def sync_answers(self) -> None:
         t = self.t
@@ -732,13 +874,14 @@ class Suite:
             ok = len(lat) > 0 and missed == 0
         names = "/".join(c.name for c in t.state_codecs)
         self.add(f"sync: {names} sent on every SYNC within {where}", ok, fig,
-                 f"{missed} SYNCs without their state frames (longest run {runs})")
+                 f"{missed} SYNCs without their state frames (longest run {runs})",
+                 reqs=("NODE-SYNC-1", "NODE-FRESH-2"))
 
     def own_frames(self) -> None:
         bad = self.t.e2e_refused()
         self.add("e2e: the node's own frames pass E2E (CRC, length, counter)", not bad,
                  "no frame refused" if not bad else ", ".join(f"{k}: {v}" for k, v in bad.items()),
-                 "the node sends frames a receiver refuses")
+                 "the node sends frames a receiver refuses", reqs=("NODE-E2E-1",))
 
     def leave(self, cycles: int = 40) -> None:
         """Leave the node DISABLED (best effort: the suite's last act, also after an interrupt)."""

@@ -84,7 +84,7 @@ class SimNode:
         self._status_every = max(1, round((status.cycle_time_s or 0.01) / period))
         self._last_setpoint_cycle = -1
         endpoint.receiver(protocol.SYNC, self._on_sync)
-        endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
+        self._rx_ctrl = endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
         self._tx_identity = endpoint.transmitter(identity) if identity is not None else None
         self.send_identity()  # at boot
 

@@ -6,7 +6,7 @@ import argparse
 import math
 
 from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
-from dyrac.conformance.report import junit, text, write_junit
+from dyrac.conformance.report import as_json, junit, text, write_junit
 from dyrac.hal.bus import BusError, open_bus
 
 from ..harness.config import load_config
@@ -160,8 +160,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json({"node": args.node, "where": where, "clock": clock, "deadline_s": deadline,
                     "passed": all(r.passed for r in results),
-                    "checks": [{"name": r.name, "passed": r.passed, "figure": r.figure, "detail": r.detail}
-                               for r in results]})
+                    "checks": [as_json(r) for r in results]})
     else:
         print(text(results, title))
     return 0 if all(r.passed for r in results) else 1

@@ -3,6 +3,7 @@
 * ``docs/protocol/requirements.md`` from ``dbc/dyrac.requirements.toml``;
 * ``docs/protocol/traceability.md`` from a run of the suite against the simulated nodes and
   every mutant (about 20 s);
+* ``docs/protocol/frames.md`` from ``dbc/dyrac.dbc`` (and the envelope: the protocol identity).
 
 Without ``--check`` it writes the pages that changed; with it, it writes nothing and exits 1
 naming the pages that are stale (the tests do the same).
@@ -14,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from dyrac.dbc.reference import frames_page
 from dyrac.dbc.spec import requirements_page
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +39,8 @@ def pages(runs: Callable[[], tuple[dict[str, list], list[dict[str, Any]]]] = sui
 
     results, rows = runs()
     return {DOCS / "requirements.md": requirements_page(),
-            DOCS / "traceability.md": traceability_page(results, rows)}
+            DOCS / "traceability.md": traceability_page(results, rows),
+            DOCS / "frames.md": frames_page()}
 
 
 def main(argv: list[str] | None = None) -> int:

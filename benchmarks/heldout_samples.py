@@ -38,7 +38,8 @@ import numpy as np
 import results_page  # benchmarks/results_page.py: --record
 
 from dyrac.experiment import analysis as an
-from dyrac.experiment.fit import _seeds_arg, seen_seeds
+from dyrac.cli.fit import seeds_arg
+from dyrac.experiment.fit import seen_seeds
 from dyrac.experiment.operators import FIT_PATH
 from dyrac.experiment.paper import PAPER
 from dyrac.experiment.store import read_trials, study_conditions
@@ -144,7 +145,7 @@ def report(seeds: list[int], samples: list[an.Analysis], fit_seeds: tuple[int, .
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     results_page.add_record_option(ap)
-    ap.add_argument("--seeds", type=_seeds_arg, default=(2, 3, 4, 5, 6, 7),
+    ap.add_argument("--seeds", type=seeds_arg, default=(2, 3, 4, 5, 6, 7),
                     help="the held-out samples (default 2-7)")
     ap.add_argument("--jobs", type=int, default=2, help="processes per study (default 2)")
     ap.add_argument("--trials", type=int, default=None,

@@ -1,8 +1,8 @@
 """Fit the synthetic participants' free parameters to the paper's H and L results only.
 
-``python -m dyrac.experiment.fit [--participants N] [--trials N] [--iterations N]
-[--jobs N] [--seeds LIST] [--out FILE]`` writes ``experiment/participant_fit.toml``
-(or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
+``dyrac fit [--participants N] [--trials N] [--iterations N] [--jobs N]
+[--seeds LIST] [--out FILE]`` (:mod:`dyrac.cli.fit`) writes
+``experiment/participant_fit.toml`` (or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
 population means of the free parameters and one spread factor. The adaptive
 conditions' results (PA, DA) are never looked at here: A and A* are
 predictions of the fitted model. Their training blocks are simulated, as
@@ -76,7 +76,6 @@ it). The Jacobian's evaluations run side by side in ``--jobs`` processes.
 
 from __future__ import annotations
 
-import argparse
 import math
 import multiprocessing
 import signal
@@ -90,10 +89,9 @@ from typing import Any
 import numpy as np
 
 from dyrac.hal import files
-from dyrac.hal.files import OutputError
 
 from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
-from .study_protocol import StudyProtocol, load_study_protocol, seed_arg
+from .study_protocol import StudyProtocol
 
 #: the free parameters: name -> (start, low, high, the figure it moves most, or None); the bounds
 #: lie within the population's clip range (BASE_POPULATION), so every value written is in effect
@@ -124,27 +122,6 @@ IQR_WEIGHT = math.log(1.1) / math.log(2.0)
 #: the samples of the shipped fit: four of 24 participants (96 in all); the study's sample
 #: (seed 1) and every other seed are samples the fit never saw
 DEFAULT_SEEDS = (101, 102, 103, 104)
-
-
-def _seeds_arg(text: str) -> tuple[int, ...]:
-    """``101,102`` or ``101-104`` (or a mix): at least two distinct seeds."""
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            if "-" in part.strip()[1:]:
-                a, b = part.split("-", 1)
-                lo, hi = seed_arg(a.strip()), seed_arg(b.strip())
-                if hi < lo:
-                    raise ValueError
-                out += range(lo, hi + 1)
-            else:
-                out.append(seed_arg(part.strip()))
-    except (ValueError, argparse.ArgumentTypeError):
-        raise argparse.ArgumentTypeError(f"{text!r}: seeds as a list (101,102) or a range (101-104)") from None
-    if len(set(out)) < 2:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: at least two samples (one sample of 24 scatters too much to fit on)")
-    return tuple(dict.fromkeys(out))
 
 
 def paper_targets() -> dict[tuple[str, str], tuple[float, float]]:
@@ -383,14 +360,12 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
     files.write_atomic(path, ("\n".join(lines) + "\n").encode())  # a full disk leaves the last whole file
 
 
-class _Terminated(Exception):
-    """SIGTERM (or SIGHUP) arrived: end as Ctrl-C does."""
-
-
 #: the first line of every fit's file: what ``--out`` may overwrite without ``--force``
-FIT_HEADER = "# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit)."
+FIT_HEADER = "# Fitted free parameters of the synthetic participants (dyrac fit)."
+#: the header of the fits written before the command was ``dyrac fit`` (still a fit's file)
+_OLD_HEADER = "# Fitted free parameters of the synthetic participants (python -m dyrac.experiment.fit)."
 files.register("fit", "a fit's file (starting with its header line)",
-               lambda p, b: b.startswith(FIT_HEADER.encode()))
+               lambda p, b: b.startswith((FIT_HEADER.encode(), _OLD_HEADER.encode())))
 
 
 def check_fit_out(out: Path, start: str | None, force: bool) -> None:
@@ -405,91 +380,6 @@ def check_fit_out(out: Path, start: str | None, force: bool) -> None:
               ("shipped DBC", DEFAULT_DBC), ("shipped protocol", STUDY_PROTOCOL_PATH),
               ("shipped paper results", Path(__file__).with_name("paper_results.toml"))]
     files.check_outputs([files.Output("--out", out, "fit")], inputs, force)
-
-
-def build_parser(protocol: StudyProtocol | None = None) -> argparse.ArgumentParser:
-    """The command line of ``python -m dyrac.experiment.fit``."""
-    from .study import StudyOptions
-
-    protocol = protocol or load_study_protocol(None)
-    # the study's defaults (its protocol's participant count, its seed): its participants are the fit's
-    n_study, seed_study = protocol.table("study")["participants"], StudyOptions().seed
-    ap = argparse.ArgumentParser(prog="python -m dyrac.experiment.fit", description=__doc__.split("\n")[0])
-    ap.add_argument("--participants", type=int, default=n_study,
-                    help=f"synthetic participants per evaluation, numbered from 1 (default "
-                         f"{n_study}: the study's)")
-    ap.add_argument("--trials", type=int, default=None,
-                    help="trials per block (default: the protocol's; an even number)")
-    ap.add_argument("--iterations", type=int, default=10, help="Jacobians (default 10)")
-    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--seeds", type=_seeds_arg, default=DEFAULT_SEEDS,
-                    help=f"the samples the fit sees, pooled into one population: a list "
-                         f"(101,102) or a range (101-104) of seeds, at least two (default "
-                         f"{DEFAULT_SEEDS[0]}-{DEFAULT_SEEDS[-1]}; the study's own sample, seed "
-                         f"{seed_study}, is not among them: it is judged as held out)")
-    ap.add_argument("--out", metavar="FILE", default=str(FIT_PATH), help=f"output file (default {FIT_PATH})")
-    ap.add_argument("--force", action="store_true",
-                    help="overwrite an existing --out file that is not a fit's file")
-    ap.add_argument("--start", metavar="FILE", default=None,
-                    help="start from the [fitted] values of an earlier fit's file (default: the "
-                         "literature values)")
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    protocol = load_study_protocol(None)
-    args = build_parser(protocol).parse_args(argv)
-    if (not 2 <= args.participants <= 10_000
-            or (args.trials is not None and (not 2 <= args.trials <= 1000 or args.trials % 2))
-            or not 1 <= args.jobs <= 256 or not 0 <= args.iterations <= 1000):
-        print("error: need --participants 2 to 10000, an even --trials 2 to 1000, --jobs 1 to 256, "
-              "--iterations 0 to 1000", file=sys.stderr)
-        return 2
-    from dyrac.harness.config import load_config
-
-    # the fit starts from the literature values, not from an earlier fit
-    setup = Setup(load_config(None, None), protocol.raw,
-                  tuple(range(1, args.participants + 1)), args.trials, args.seeds)
-    out = Path(args.out)
-    try:
-        check_fit_out(out, args.start, args.force)
-    except OutputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    start, earlier = None, ()
-    if args.start is not None:
-        try:
-            start = read_fit(Path(args.start), strict=True)
-            earlier = tuple(s for s in seen_seeds(Path(args.start)) if s not in args.seeds)
-        except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
-            print(f"error: --start {args.start}: {exc}", file=sys.stderr)
-            return 2
-    def terminated(signum: int, frame: Any) -> None:
-        raise _Terminated(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGTERM, terminated)
-    signal.signal(signal.SIGHUP, terminated)  # the terminal went away: as SIGTERM
-    # Ctrl-C ends the fit even when started with SIGINT ignored (a background job of a script,
-    # where Python would leave it ignored), as it ends every dyrac command (this layer cannot use
-    # dyrac.cli.interrupts)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        x, sim, cost = fit(setup, args.iterations, args.jobs, out=out, start=start,
-                           started_from=Path(args.start).name if args.start else None,
-                           earlier=earlier)
-    except KeyboardInterrupt:
-        print(f"interrupted: {args.out} holds the best evaluation so far (if any)", file=sys.stderr)
-        return 130
-    except _Terminated as exc:
-        name = str(exc) or "SIGTERM"
-        print(f"terminated ({name}): {args.out} holds the best evaluation so far (if any)",
-              file=sys.stderr)
-        return 128 + int(signal.Signals[name])
-    except OSError as exc:
-        print(f"error: cannot write --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
-        return 1
-    print(f"wrote {args.out} (cost {cost:.4f})")
-    return 0
 
 
 def seen_seeds(path: Path = FIT_PATH) -> tuple[int, ...]:
@@ -518,6 +408,3 @@ def read_fit(path: Path = FIT_PATH, strict: bool = False) -> dict[str, float]:
                 raise ValueError(f"{k} = {v:g} is outside [{FREE[k][1]:g}, {FREE[k][2]:g}]")
     return values
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -25,7 +25,6 @@ before it; the trial already written is not written again).
 from __future__ import annotations
 
 import queue
-import signal
 import sys
 import threading
 import time
@@ -33,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
+from dyrac.hal.interrupts import Stop, stop_on_signals
 from dyrac.harness.rig import BusRig
 from dyrac.loop.runner import RunResult
 from dyrac.loop.trace import CycleRow, Trace
@@ -87,7 +87,7 @@ class _TrialWriter:
             raise RuntimeError(f"writing trials.csv failed: {self.error}") from self.error
 
 
-def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, trace: Trace, stop: threading.Event,
+def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, trace: Trace, stop: Stop,
                session: Any, participant: int) -> RunResult | None:
     """One block on the link; Ctrl-C / SIGTERM set ``stop`` (the loop halts into its safe state)."""
     if session is not None:
@@ -97,20 +97,15 @@ def _run_block(rig: BusRig, cfg: dict[str, Any], task: BlockTask, mode: str, tra
     task.set_wall = rig.master.set_environment
     extra = [task] + ([session.listener] if session is not None else [])
 
-    def on_signal(signum: int, frame: object) -> None:
-        stop.signum = signum  # type: ignore[attr-defined]  # the session reports which
-        stop.set()
-
-    handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     result = None
     try:
-        result = rig.run(cfg, task.max_duration(), mode=mode, trace=trace,
-                         stop=lambda: task.done() or stop.is_set(), listeners=extra)
+        # the block's own handlers: a signal sets the flag and the loop halts into its safe state
+        with stop_on_signals() as flag:
+            result = rig.run(cfg, task.max_duration(), mode=mode, trace=trace,
+                             stop=lambda: task.done() or flag.is_set() or stop.is_set(), listeners=extra)
+        if flag.is_set():
+            stop.set(flag.signum)  # the session reports which signal
     finally:
-        for s, h in handlers.items():
-            signal.signal(s, h)
         if session is not None:
             session.finish(result)
     return result
@@ -163,7 +158,7 @@ def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyP
              observers: list[Callable[[CycleRow], None]] | None,
              telemetry: Callable[[int, BlockSpec], Any] | None, done: set,
              summary: SessionSummary, out_stream: TextIO) -> None:
-    stop = threading.Event()
+    stop = Stop()
     for spec in protocol.blocks(participant, options.phases, options.trials_per_block):
         if (participant, spec.phase, spec.block) in done:
             summary.blocks_skipped += 1
@@ -203,7 +198,7 @@ def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyP
             raise RuntimeError(f"{spec.key}: the task failed: {task.error}") from task.error
         if stop.is_set():
             summary.interrupted = True
-            summary.signal = getattr(stop, "signum", None)
+            summary.signal = stop.signum
             print(f"  interrupted in {spec.key}: {writer.written} trials kept; run again to go on",
                   file=out_stream, flush=True)
             break

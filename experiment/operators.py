@@ -108,7 +108,7 @@ participant, phase, block, trial)``. Sources:
 
 How the values were set. Each comes from the ranges above. Twelve population
 means and one spread factor are then **fitted to the paper's H and L results
-only** (``python -m dyrac.experiment.fit``; the procedure is in that module,
+only** (``dyrac fit``; the procedure is in that module,
 the values in ``participant_fit.toml`` beside this file, read at import):
 ``reach_time``, ``homing_time``, ``correction_time``, ``undershoot``,
 ``arm_stiffness``, ``arm_damping_ratio``,
@@ -184,7 +184,7 @@ BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "homing_time": (0.25, 0.05, 0.10, 0.60),  # s, the homing phase (drawn last: the others' draws stay)
 }
 
-#: the fitted free parameters (written by ``python -m dyrac.experiment.fit``)
+#: the fitted free parameters (written by ``dyrac fit``)
 FIT_PATH = Path(__file__).with_name("participant_fit.toml")
 
 

@@ -36,7 +36,6 @@ brings the handle there before each block).
 
 from __future__ import annotations
 
-import argparse
 import copy
 import math
 import re
@@ -303,15 +302,3 @@ def load_study_protocol(path: str | Path | None = None) -> StudyProtocol:
         _merge(raw, read_toml(path, "protocol"), "")
     _validate(raw)
     return StudyProtocol(copy.deepcopy(raw))
-
-
-def seed_arg(text: str) -> int:
-    """A ``--seed`` on a command line (argparse type): a whole number >= 0, what numpy's
-    generators take."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return value

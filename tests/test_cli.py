@@ -124,8 +124,7 @@ def test_console_script_is_installed():
 
 
 @pytest.mark.parametrize("cmd", [DYRAC + ["experiment", "--out", "OUT"], DYRAC + ["sweep", "--out", "OUT"],
-                                 DYRAC + ["analyze", "OUT"], [sys.executable, "-m", "dyrac.experiment.fit",
-                                                              "--out", "OUT/fit.toml"]])
+                                 DYRAC + ["analyze", "OUT"], DYRAC + ["fit", "--out", "OUT/fit.toml"]])
 @pytest.mark.parametrize("seed", ["-1", "1.5", "nan"])
 def test_a_seed_numpy_cannot_take_is_one_line_exit_2(cmd, seed, tmp_path):
     """Every command that draws from a seed refuses one numpy's generators would reject (a

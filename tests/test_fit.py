@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from dyrac.cli.fit import seeds_arg
 from dyrac.experiment import fit
 from dyrac.experiment.study_protocol import load_study_protocol
 from dyrac.harness.config import load_config
@@ -63,9 +64,9 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
 
 
 @pytest.mark.parametrize("argv, text", [
-    (["--trials", "3"], "even --trials"),
-    (["--participants", "1"], "--participants 2 to 10000"),
-    (["--jobs", "1000"], "--jobs 1 to 256"),
+    (["--trials", "3"], "--trials must be even"),
+    (["--participants", "1"], "--participants must be a number of participants, from 2 to 10000"),
+    (["--jobs", "1000"], "--jobs must be worker processes, from 1 to 256"),
     (["--start", "/nonexistent/fit.toml"], "no such file"),
     (["--start", "/"], "Is a directory"),
     (["--out", "/nonexistent/dir/fit.toml"], "does not exist"),
@@ -74,7 +75,7 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
     (["--out", "README.md"], "is not a fit's file"),
 ])
 def test_the_fit_command_refuses_bad_input(argv, text):
-    r = subprocess.run([sys.executable, "-m", "dyrac.experiment.fit", *argv], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "dyrac", "fit", *argv], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 2
     assert text in r.stderr and len(r.stderr.strip().splitlines()) == 1
@@ -115,7 +116,8 @@ def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
         fit.read_fit(bad, strict=True)
 
 
-@pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")])
+@pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "dyrac fit: interrupted (SIGINT): "),
+                                                ("SIGTERM", 143, "dyrac fit: interrupted (SIGTERM): ")])
 def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_path, sig, status, word):
     """SIGINT (Ctrl-C) or SIGTERM to the fit during its Jacobian: the best evaluation so far stays in a whole file, no scrap, one line, no worker left.
     The fit starts with SIGINT ignored, as a background job of a script does (Python would leave
@@ -125,7 +127,7 @@ def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_
     import time
 
     out = tmp_path / "fit.toml"
-    p = subprocess.Popen([sys.executable, "-m", "dyrac.experiment.fit", "--out", str(out), "--participants",
+    p = subprocess.Popen([sys.executable, "-m", "dyrac", "fit", "--out", str(out), "--participants",
                           "6", "--trials", "4", "--iterations", "50"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, start_new_session=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
@@ -182,11 +184,11 @@ def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_p
     fit.evaluate(setup, {n: v[0] for n, v in fit.FREE.items()})
     assert sorted(people) == [(11, 1), (11, 2), (12, 1), (12, 2)]
     # the command line takes lists and ranges of at least two seeds
-    assert fit._seeds_arg("101-104") == (101, 102, 103, 104)
-    assert fit._seeds_arg("5,7,7,9") == (5, 7, 9)
+    assert seeds_arg("101-104") == (101, 102, 103, 104)
+    assert seeds_arg("5,7,7,9") == (5, 7, 9)
     for bad in ("1", "3,3", "4-2", "x"):
         with pytest.raises(argparse.ArgumentTypeError):
-            fit._seeds_arg(bad)
+            seeds_arg(bad)
     # what a fit saw is recorded and read back, the earlier fits' samples with it
     out = tmp_path / "fit.toml"
     sim = {k: (1.0, 1.0) for k in fit.MEASURES}

@@ -1,4 +1,4 @@
-"""Signal -> stop flag -> exit status (dyrac/cli/interrupts.py)."""
+"""Signal -> stop flag -> exit status (hal/interrupts.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from dyrac.cli.interrupts import interrupted_status, stop_on_signals
+from dyrac.hal.interrupts import interrupted_status, stop_on_signals
 
 
 @pytest.mark.parametrize("sig,status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

@@ -56,11 +56,9 @@ INPUTS_OF = {("monitor", "--log"), ("top", "--log"), ("replay", "file"), ("analy
 
 
 def _parsers() -> dict[str, argparse.ArgumentParser]:
-    from dyrac.experiment.fit import build_parser as fit_parser
-
     p = build_parser()
     sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
-    return {**sub.choices, "fit": fit_parser()}
+    return dict(sub.choices)
 
 
 def _names_a_path(a: argparse.Action) -> bool:
@@ -119,12 +117,7 @@ def tree(tmp_path_factory):
 
 
 def _run(command: str, argv: list[str], capsys) -> tuple[int, str]:
-    if command == "fit":
-        from dyrac.experiment.fit import main as fit_main
-
-        code = fit_main(argv)
-    else:
-        code = main([command, *argv])
+    code = main([command, *argv])
     err = capsys.readouterr().err
     return code, err
 

@@ -19,6 +19,7 @@ from dyrac.cli.main import build_parser, main
 OWN_BOUNDS = {
     "_size": "tests/test_option_ranges.py::test_log_part_sizes",
     "seed_arg": "a whole number >= 0 (numpy's seeds); tests/test_experiment.py",
+    "seeds_arg": "a list or range of seed_arg, at least two; tests/test_fit.py",
     "_bus_kwarg": "python-can's KEY=VALUE casting; tests/test_bus_options.py",
 }
 #: a node's stated figures, judged against the protocol's envelope by the conformance command

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dyrac.cli.interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 from dyrac.experiment import store
 from dyrac.experiment.task import TrialRecord
 from dyrac.hal.files import atomic_folder, atomic_path

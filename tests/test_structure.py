@@ -101,6 +101,26 @@ def test_layers_import_only_downwards():
     assert not bad, "\n".join(bad)
 
 
+#: the modules that install signal handlers: every command's stop flag, and a frame log's close
+#: (each handler held until the log is whole); elsewhere a process may only ignore SIGINT (a
+#: worker or consumer process, whose parent decides when it ends)
+SIGNAL_HANDLERS = {"dyrac.hal.interrupts", "dyrac.hal.log"}
+
+
+def test_signal_handlers_are_installed_in_one_place():
+    bad = []
+    for name, path in _modules().items():
+        if name in SIGNAL_HANDLERS:
+            continue
+        lines = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(lines), str(path))):
+            if (isinstance(node, ast.Attribute) and node.attr == "signal"
+                    and isinstance(node.value, ast.Name) and node.value.id == "signal"
+                    and "SIG_IGN" not in lines[node.lineno - 1]):
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    assert not bad, "signal handlers outside dyrac.hal.interrupts (use stop_on_signals):\n" + "\n".join(bad)
+
+
 def test_no_import_circles_between_modules():
     modules = _modules()
     graph: dict[str, set[str]] = {m: set() for m in modules}

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .common import UsageError, need, print_json
-from dyrac.experiment.study_protocol import seed_arg
-from .interrupts import stop_on_signals
+from .common import UsageError, need, print_json, seed_arg
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_folder, check_outputs
 
 

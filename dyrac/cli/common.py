@@ -103,6 +103,18 @@ class Range:
         return value
 
 
+def seed_arg(text: str) -> int:
+    """A ``--seed`` on a command line (argparse type): a whole number >= 0, what numpy's
+    generators take."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
 def _shown(text: str) -> str:
     """A value as a refusal quotes it: whole when short, its start and length otherwise."""
     text = str(text)

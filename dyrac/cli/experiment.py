@@ -11,9 +11,8 @@ from dyrac.telemetry.sinks import rerun_off
 
 from ..harness.config import ConfigError, load_config
 from ..harness.parts import protocol_from
-from .common import Range, UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json
-from dyrac.experiment.study_protocol import seed_arg
-from .interrupts import stop_on_signals
+from .common import Range, UsageError, add_bus, add_config, load_bus_settings, need_rerun_if_asked, print_json, seed_arg
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 
 DEFAULT_OUT = "out/experiment"

@@ -17,7 +17,7 @@ import importlib
 import sys
 from typing import TYPE_CHECKING, Sequence
 
-from .interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
+from dyrac.hal.interrupts import clear as clear_interrupt, interrupted_status, stop_on_signals
 
 if TYPE_CHECKING:
     import argparse
@@ -40,6 +40,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("sweep", "sweep", "sweep impedance laws and the stiffness motor's bandwidth over the synthetic "
      "participants and both tasks"),
     ("analyze", "analyze", "the paper's analysis of a study (tables, hypotheses, plots)"),
+    ("fit", "fit", "fit the synthetic participants' free parameters to the paper's H and L results"),
     ("completion", "completion", "print the shell completion script of dyrac (bash, zsh, tcsh)"),
 )
 

@@ -15,7 +15,7 @@ from ..harness.parts import bus_config, protocol_from
 from ..harness.config import load_config
 from .common import (add_log_identity, check_log_identity, DURATION, TELEMETRY_INTERVAL, UsageError, add_bus, add_config, check_duration, load_bus_settings, need,
                      overrides, print_json)
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import Output, add_force, check_outputs
 
 

@@ -15,7 +15,7 @@ from dyrac.hal.log import FORMATS_HELP, read_log
 
 from ..harness.parts import bus_config, protocol_from
 from .common import add_log_identity, check_log_identity, Range, UsageError, add_bus, add_config, load_bus_settings
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

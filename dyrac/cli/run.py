@@ -14,7 +14,7 @@ from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
 from .common import (TELEMETRY_INTERVAL, Range, UsageError, add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
                      need_rerun_if_asked)
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import close_trace, open_trace, report_run, stop_check
 

@@ -12,7 +12,7 @@ from dyrac.telemetry.sinks import recording_name
 from ..harness.config import load_config
 from ..harness.rig import SimRig
 from .common import TELEMETRY_INTERVAL, add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import close_trace, open_trace, report_run, stop_check
 

@@ -14,7 +14,7 @@ from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
 from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
 from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

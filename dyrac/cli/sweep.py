@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from typing import Any
 
-from ..hal.files import raise_interrupt
-from ..harness.config import ConfigError, load_config
-from .common import Range, UsageError, add_config, print_json
+from ..hal.interrupts import stop_on_signals
+from ..harness.config import load_config
+from .common import Range, UsageError, add_config, print_json, seed_arg
 from .outputs import Output, add_force, check_outputs
-from dyrac.experiment.study_protocol import seed_arg
 
 DEFAULT_OUT = "out/sweep"
 #: the first sweep when no --grid or --search is given
@@ -124,19 +122,12 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write(line + "\n")
         sys.stderr.flush()
 
-    def on_term(signum: int, frame: object) -> None:
-        raise_interrupt()  # finished units are on disk; run again to resume
-
-    old = {s: signal.signal(s, on_term) for s in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        s = run_sweep(args.out, cfg, protocol, points, opts, progress=progress)
-    except SweepMismatch as exc:
-        raise UsageError(str(exc)) from None
-    except ConfigError:
-        raise
-    finally:
-        for signum, handler in old.items():
-            signal.signal(signum, handler)
+    # a signal ends the sweep at once (finished units are on disk; run again to resume)
+    with stop_on_signals(raise_=True):
+        try:
+            s = run_sweep(args.out, cfg, protocol, points, opts, progress=progress)
+        except SweepMismatch as exc:
+            raise UsageError(str(exc)) from None
     marked = {r["marker"]: r for r in s.table if r["marker"]}
     front = [r for r in s.table if r["pareto"]]
     result = {"out": args.out, "points": s.points, "units_run": s.units_run,

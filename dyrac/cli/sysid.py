@@ -13,7 +13,7 @@ from ..harness.config import load_config
 from ..harness.parts import protocol_from
 from ..harness.progress import ProgressLine
 from .common import Range, UsageError, add_config, need, print_json
-from .interrupts import stop_on_signals
+from dyrac.hal.interrupts import stop_on_signals
 from .outputs import Output, add_force, atomic_path, check_outputs
 
 DEFAULT_OUT = "out/sysid"

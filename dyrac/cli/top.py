@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..harness.config import load_config
     from ..harness.parts import bus_config, protocol_from
-    from .interrupts import stop_on_signals
+    from dyrac.hal.interrupts import stop_on_signals
 
     if args.log and (args.interface or args.channel):
         raise UsageError("give either a live bus (-i/-c, or python-can's configuration) or --log FILE, not both")

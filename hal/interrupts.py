@@ -1,5 +1,9 @@
 """Signals -> a stop flag -> the exit status: how every command ends on SIGINT/SIGTERM/SIGHUP.
 
+The one place handlers for these signals are installed (``tests/test_structure.py``
+holds every other module to it): it sits in the lowest layer that needs it, so the
+command line and the runs below it (a lab session, a fit) share it.
+
 A command wraps its work in :func:`stop_on_signals`. The first SIGINT,
 SIGTERM or SIGHUP (the terminal or the ssh session went away: handled as
 SIGTERM, the run halts and its files stay whole) sets the flag (``stop.is_set()``, polled by loops and readers) and,
@@ -23,7 +27,7 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
-from dyrac.hal.files import raise_interrupt
+from .files import raise_interrupt
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 

@@ -27,13 +27,21 @@ order, so a changed envelope is another protocol;
 numbers as Python's ``repr`` of a float (``0.001``, ``1e-06``, ``65535.0``),
 ints in decimal. Firmware builds embed the hash printed by
 ``python -m dyrac.dbc [FILE.dbc]``; it is never typed by hand.
+
+The shipped DBC's identity is also recorded beside it (``dyrac.identity``,
+written by ``python -m dyrac.dbc --record``, checked by the tests) with the
+SHA-256 of the DBC and envelope bytes it was taken from, so that
+``dyrac --version`` prints it without parsing the DBC; when either file's
+bytes differ from the record, the identity is computed.
 """
 
 from __future__ import annotations
 
+import hashlib
 import re
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 # ``protocol`` arguments are :class:`dyrac.dbc.protocol.Protocol` (not imported: protocol imports this)
@@ -83,3 +91,35 @@ def version_of(protocol: Protocol) -> tuple[int, int]:
 def identity_of(protocol: Protocol) -> ProtocolIdentity:
     major, minor = version_of(protocol)
     return ProtocolIdentity(major, minor, zlib.crc32(canonical_layout(protocol).encode()))
+
+
+#: the shipped DBC's identity with the digests of the files it was taken from
+SHIPPED_RECORD = Path(__file__).with_name("dyrac.identity")
+
+
+def _digests() -> tuple[str, str]:
+    from .envelope import ENVELOPE_PATH
+
+    dbc = Path(__file__).with_name("dyrac.dbc")
+    return (hashlib.sha256(dbc.read_bytes()).hexdigest(), hashlib.sha256(ENVELOPE_PATH.read_bytes()).hexdigest())
+
+
+def record_text(identity: ProtocolIdentity) -> str:
+    """The record of the shipped files' ``identity`` (the content of :data:`SHIPPED_RECORD`)."""
+    dbc, env = _digests()
+    return (f"dbc-sha256 {dbc}\nenvelope-sha256 {env}\n"
+            f"identity {identity.major} {identity.minor} 0x{identity.dbc_hash:08x}\n")
+
+
+def shipped_identity() -> ProtocolIdentity | None:
+    """The shipped DBC's identity from its record, or None when the record is not of these bytes."""
+    try:
+        lines = SHIPPED_RECORD.read_text().splitlines()
+        dbc, env = _digests()
+        fields = dict(line.split(" ", 1) for line in lines)
+        if fields.get("dbc-sha256") != dbc or fields.get("envelope-sha256") != env:
+            return None
+        major, minor, h = fields["identity"].split()
+        return ProtocolIdentity(int(major), int(minor), int(h, 16))
+    except (OSError, ValueError, KeyError):
+        return None

@@ -41,11 +41,12 @@ import os
 import secrets
 import shutil
 import tempfile
-import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
+
+from .interrupts import holding_interrupts as _whole
 
 
 class OutputError(ValueError):
@@ -320,46 +321,6 @@ def write_whole(fd: int, data: bytes, whole: int) -> int:
     return whole + done
 
 
-_held = {"depth": 0, "pending": False}  # the main thread's whole-file writes; an interrupt held
-
-
-def raise_interrupt() -> None:
-    """Raise :class:`KeyboardInterrupt` now, or as soon as the file being written is whole.
-
-    For signal handlers: inside a whole-file write of the main thread the
-    interrupt is held (and raised when the outermost write ends); elsewhere
-    it is raised at once.
-    """
-    if _held["depth"] and threading.current_thread() is threading.main_thread():
-        _held["pending"] = True
-        return
-    raise KeyboardInterrupt
-
-
-def interrupt_handler(signum: int, frame: object) -> None:
-    """A SIGINT handler as Python's default, except that it does not cut a file in half."""
-    raise_interrupt()
-
-
-@contextmanager
-def _whole() -> Iterator[None]:
-    """The body writes a file that must land whole: a signal's interrupt waits for its end."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    _held["depth"] += 1
-    failed = True
-    try:
-        yield
-        failed = False
-    finally:
-        _held["depth"] -= 1
-        if not _held["depth"] and _held["pending"]:
-            _held["pending"] = False
-            if not failed:  # an error on its way out stays that error (the stop flag is set)
-                raise KeyboardInterrupt
-
-
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix) renamed to ``path`` on success.
@@ -415,5 +376,5 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
 
 
 __all__ = ["FOLDER_KINDS", "INPUT_LIMIT", "KINDS", "NAMES", "InputError", "Output", "OutputError", "WriteError", "atomic_folder",
-           "atomic_path", "check_file", "check_outputs", "child", "exclusive", "interrupt_handler", "lock",
-           "raise_interrupt", "register", "read_input", "write_atomic", "write_whole"]
+           "atomic_path", "check_file", "check_outputs", "child", "exclusive", "lock",
+           "register", "read_input", "write_atomic", "write_whole"]

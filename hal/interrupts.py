@@ -17,7 +17,14 @@ it), 0 when no signal came.
 A second signal while the first is being handled raises
 :class:`KeyboardInterrupt` (a user pressing Ctrl-C twice means it).
 Either waits while a file is being written whole
-(:func:`dyrac.hal.files.raise_interrupt`): a signal never leaves a scrap.
+(:func:`raise_interrupt`): a signal never leaves a scrap.
+
+Held interrupts: a handler that would raise :class:`KeyboardInterrupt` calls
+:func:`raise_interrupt` instead; while the main thread is inside
+:func:`holding_interrupts` (every whole-file write of :mod:`dyrac.hal.files`)
+the interrupt is held and raised when the outermost such block ends;
+elsewhere it is raised at once. Cheap to import: every command loads it at
+start.
 """
 
 from __future__ import annotations
@@ -27,9 +34,47 @@ import threading
 from contextlib import contextmanager
 from typing import Iterator
 
-from .files import raise_interrupt
-
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+_held = {"depth": 0, "pending": False}  # the main thread's whole-file writes; an interrupt held
+
+
+def raise_interrupt() -> None:
+    """Raise :class:`KeyboardInterrupt` now, or as soon as the file being written is whole.
+
+    For signal handlers: inside a whole-file write of the main thread the
+    interrupt is held (and raised when the outermost write ends); elsewhere
+    it is raised at once.
+    """
+    if _held["depth"] and threading.current_thread() is threading.main_thread():
+        _held["pending"] = True
+        return
+    raise KeyboardInterrupt
+
+
+def interrupt_handler(signum: int, frame: object) -> None:
+    """A SIGINT handler as Python's default, except that it does not cut a file in half."""
+    raise_interrupt()
+
+
+@contextmanager
+def holding_interrupts() -> Iterator[None]:
+    """The body writes a file that must land whole: a signal's interrupt waits for its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _held["depth"] += 1
+    failed = True
+    try:
+        yield
+        failed = False
+    finally:
+        _held["depth"] -= 1
+        if not _held["depth"] and _held["pending"]:
+            _held["pending"] = False
+            if not failed:  # an error on its way out stays that error (the stop flag is set)
+                raise KeyboardInterrupt
+
 
 _last: list[int] = []  # the last signal any Stop saw (main's status for a KeyboardInterrupt)
 _active: list["Stop"] = []  # the Stops whose handlers are installed, outermost first
@@ -111,4 +156,5 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
             _active.remove(stop)
 
 
-__all__ = ["SIGNALS", "Stop", "clear", "interrupted_status", "stop_on_signals"]
+__all__ = ["SIGNALS", "Stop", "clear", "holding_interrupts", "interrupt_handler", "interrupted_status",
+           "raise_interrupt", "stop_on_signals"]

@@ -143,3 +143,26 @@ def test_identity_printed_by_python_m_dyrac_dbc(protocol):
     bad = subprocess.run([sys.executable, "-m", "dyrac.dbc", "/nonexistent.dbc"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_the_shipped_identity_record_is_current(protocol):
+    from dyrac.dbc.identity import SHIPPED_RECORD, record_text, shipped_identity
+
+    assert SHIPPED_RECORD.read_text() == record_text(protocol.identity), \
+        "the DBC or the envelope changed: run python -m dyrac.dbc --record"
+    assert shipped_identity() == protocol.identity
+
+
+def test_a_record_of_other_bytes_is_not_believed(tmp_path, monkeypatch, protocol):
+    from dyrac.dbc import identity as identity_mod
+
+    fake = tmp_path / "dyrac.identity"
+    text = identity_mod.record_text(protocol.identity)
+    fake.write_text(text.replace(text.split()[1], "0" * 64))  # a DBC other than the shipped bytes
+    monkeypatch.setattr(identity_mod, "SHIPPED_RECORD", fake)
+    assert identity_mod.shipped_identity() is None
+    fake.write_text("garbage")
+    assert identity_mod.shipped_identity() is None
+    from dyrac.cli.main import version_text
+
+    assert f"0x{protocol.identity.dbc_hash:08x}" in version_text()  # computed instead

@@ -51,8 +51,8 @@ def test_help_and_version_load_no_subcommand(tmp_path):
     status, loaded = _loaded(tmp_path, "--help")
     assert status == 0 and loaded == []
     status, loaded = _loaded(tmp_path, "--version")
-    # the shipped DBC is parsed (cantools, and python-can under it) for the protocol identity
-    assert status == 0 and set(loaded) <= {"can", "cantools"}
+    # the shipped DBC's identity is read from its record (dbc/dyrac.identity), not parsed
+    assert status == 0 and loaded == []
 
 
 def test_a_subcommand_loads_its_own_module_only(tmp_path):

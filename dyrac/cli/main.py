@@ -89,18 +89,21 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def version_text() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
-    from dyrac.dbc import DbcError, load_protocol
+    from dyrac.dbc.identity import shipped_identity
 
     try:
         v = version("dyrac-bench")
     except PackageNotFoundError:
         v = "unknown (not installed)"
-    try:
-        p = load_protocol()
-        ident = p.identity
-        dbc = (f"{p.path.name} {ident.major}.{ident.minor}, protocol identity 0x{ident.dbc_hash:08x}")
-    except (DbcError, OSError) as exc:
-        dbc = f"shipped DBC unreadable: {exc}"
+    ident = shipped_identity()  # recorded beside the DBC: no parse (cantools) when the bytes match
+    if ident is None:
+        from dyrac.dbc import DbcError, load_protocol
+
+        try:
+            ident = load_protocol().identity
+        except (DbcError, OSError) as exc:
+            return f"dyrac-bench {v} (shipped DBC unreadable: {exc})"
+    dbc = f"dyrac.dbc {ident.major}.{ident.minor}, protocol identity 0x{ident.dbc_hash:08x}"
     return f"dyrac-bench {v} ({dbc})"
 
 

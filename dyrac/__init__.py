@@ -1,5 +1,7 @@
 """dyrac-bench: the CAN-bus interface and firmware-in-the-loop harness of the Dyrac teleoperation bench."""
 
+__version__ = "0.1.0"  #: the distribution's version (pyproject.toml takes it from here)
+
 from dyrac import _mf4
 
 try:

@@ -87,14 +87,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def version_text() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
+    from dyrac import __version__ as v
     from dyrac.dbc.identity import shipped_identity
 
-    try:
-        v = version("dyrac-bench")
-    except PackageNotFoundError:
-        v = "unknown (not installed)"
     ident = shipped_identity()  # recorded beside the DBC: no parse (cantools) when the bytes match
     if ident is None:
         from dyrac.dbc import DbcError, load_protocol

@@ -101,6 +101,7 @@ def test_quantile_ci_covers_95_percent_at_the_studys_cell_sizes(dist):
         assert abs(hits / reps - 0.95) <= 0.02, (dist, n, q, hits / reps)
 
 
+@pytest.mark.slow
 def test_expected_outcome_gives_the_expected_verdicts():
     a = analyze(make_rows())
     v = a.verdicts()
@@ -119,6 +120,7 @@ def test_expected_outcome_gives_the_expected_verdicts():
     assert len(a.pairs) == len(PAIRS) * 8
 
 
+@pytest.mark.slow
 def test_the_papers_rule_is_blind_to_direction_and_the_directional_rule_is_not():
     # L better than H in precision: significant, but the wrong way round for B1; the paper's
     # rule (p only, its lines 962-963) supports B1, the directional rule does not
@@ -183,6 +185,7 @@ def test_the_papers_own_verdicts_follow_its_rule():
     assert n == 40 and len(EXPECT_DIFFERENCE) == 6
 
 
+@pytest.mark.slow
 def test_bootstrap_ci_is_seeded():
     rows = make_rows(seed=3)
     a1, a2 = analyze(rows, seed=7), analyze(rows, seed=7)
@@ -219,6 +222,7 @@ def write_trials(path, rows):
                         for k, v in r.items()})
 
 
+@pytest.mark.slow
 def test_report_files_and_readback(tmp_path):
     rows = make_rows(n_participants=8)
     write_trials(tmp_path / "trials.csv", rows)
@@ -242,6 +246,7 @@ def test_report_files_and_readback(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
 
 
+@pytest.mark.slow
 def test_analyze_cli(tmp_path):
     write_trials(tmp_path / "trials.csv", make_rows(n_participants=6))
     r = subprocess.run(DYRAC + ["analyze", str(tmp_path), "--json", "--no-plots"],

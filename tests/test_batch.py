@@ -64,6 +64,7 @@ def bus_traces():
 
 
 @pytest.mark.parametrize("scalar_near", [0, 8])
+@pytest.mark.slow
 def test_batch_traces_equal_the_bus_path(bus_traces, scalar_near, monkeypatch):
     # lanes at the wall step as arrays (0) or one by one through the single model's function (8)
     monkeypatch.setattr(ActuatorBatch, "SCALAR_NEAR", scalar_near)
@@ -77,6 +78,7 @@ def test_batch_traces_equal_the_bus_path(bus_traces, scalar_near, monkeypatch):
         _assert_same(lane.trace.array(), bus_traces[lane.tag])
 
 
+@pytest.mark.slow
 def test_lanes_refill_and_width_does_not_matter(bus_traces):
     # three slots for six runs: slots are reused, results are the same
     cases = list(bus_traces)
@@ -105,6 +107,7 @@ def block_jobs():
 
 
 @pytest.mark.parametrize("engine", ["compiled", "numpy"])
+@pytest.mark.slow
 def test_batch_blocks_give_the_bus_path_trials(block_jobs, engine):
     """Synthetic participants, tasks and measures in the batch: the same trials as on the bus."""
     cfg, protocol, jobs, bus = block_jobs
@@ -118,6 +121,7 @@ def test_batch_blocks_give_the_bus_path_trials(block_jobs, engine):
         _assert_same(r.trace.array(), ref.trace.array()[:n])
 
 
+@pytest.mark.slow
 def test_compiled_engine_buffers_grow_and_give_the_same_trials(block_jobs, monkeypatch):
     """Trace buffers of 100 rows (moved out 100 times a block), room for one sub-movement and a
     two-sample delay line at first (grown as the participants need more): nothing changes."""
@@ -135,6 +139,7 @@ def test_compiled_engine_buffers_grow_and_give_the_same_trials(block_jobs, monke
         _assert_same(r.trace.array(), ref.trace.array()[:r.trace.rows])
 
 
+@pytest.mark.slow
 def test_compiled_and_numpy_engines_agree_on_every_task_and_learner():
     """Familiarization (free motion), training and the task switch, learners carried from block
     to block: the two batch engines give the same records and traces, bit for bit."""
@@ -172,6 +177,7 @@ def test_unknown_batch_engine_is_refused():
 
 
 @pytest.mark.parametrize("engine", ["compiled", "numpy"])
+@pytest.mark.slow
 def test_learning_participants_in_chains_give_the_bus_path_trials(engine):
     """A participant who learns from block to block: a chain of blocks in the batch, in order."""
     import copy
@@ -201,6 +207,7 @@ def test_learning_participants_in_chains_give_the_bus_path_trials(engine):
         assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
 
 
+@pytest.mark.slow
 def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
     import subprocess
     import sys
@@ -222,6 +229,7 @@ def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
     assert r.returncode == 2 and "--batch-width" in r.stderr
 
 
+@pytest.mark.slow
 def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
     """numba missing (an import that fails): the same trials on the numpy engine."""
     import subprocess
@@ -261,6 +269,7 @@ def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypat
     assert stamp.read_text() == digest
 
 
+@pytest.mark.slow
 def test_sweep_style_lanes_of_different_laws_bandwidths_and_ranges_agree_across_engines():
     """Lanes of one batch with their own law (paper's, peak-hold), stiffness-motor bandwidth and
     k_min, as a sweep runs them: the compiled engine gives the numpy engine's trials and traces."""
@@ -286,6 +295,7 @@ def test_sweep_style_lanes_of_different_laws_bandwidths_and_ranges_agree_across_
     assert len(vel) >= 6  # the variants do differ
 
 
+@pytest.mark.slow
 def test_an_overlapping_strike_reverses_without_a_stop_and_is_the_bus_paths_on_the_batch():
     """A negative pause: the forward sub-movement starts inside the backswing, the intent's
     velocity passes through zero without dwelling there; the compiled batch gives the bus path's

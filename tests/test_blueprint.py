@@ -61,6 +61,7 @@ def check_layout(bp: rrb.Blueprint) -> list:
 
 
 @pytest.mark.parametrize("realtime", [False, True])
+@pytest.mark.slow
 def test_run_layout_one_unit_per_plot_and_every_view_named(realtime):
     vs = check_layout(run_blueprint(realtime=realtime))
     names = {v.name for v in vs}

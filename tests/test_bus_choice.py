@@ -77,6 +77,7 @@ def _refused_line(err: str) -> str:
 
 
 @pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.slow
 def test_each_command_takes_python_cans_environment(command, tmp_path, monkeypatch, capsys, opened,
                                                      no_can_config_files):
     monkeypatch.setenv("CAN_INTERFACE", "virtual")

@@ -149,6 +149,7 @@ def test_no_timing_solution_is_one_line():
         fd_timing(bc)
 
 
+@pytest.mark.slow
 def test_refusal_comes_before_the_run_through_the_cli():
     out = subprocess.run([sys.executable, "-m", "dyrac", "run", "-i", "gs_usb", "-c", "0",
                           "--duration", "1"], capture_output=True, text=True, timeout=60)

@@ -46,6 +46,7 @@ def served():
         th.join()
 
 
+@pytest.mark.slow
 def test_check_reports_ready_nodes_cycle_and_identity(served, capsys):
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": channel("chk")})
     served(cfg)
@@ -62,6 +63,7 @@ def test_check_reports_ready_nodes_cycle_and_identity(served, capsys):
         assert 8 < n["cycle_ms"] < 30  # idle heartbeat of the served nodes, 10 ms plus polling
 
 
+@pytest.mark.slow
 def test_check_not_ready_reasons_one_per_line(served, tmp_path, protocol, capsys):
     ch = channel("chk")
     node_cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch,
@@ -128,6 +130,7 @@ def test_run_warns_about_a_silent_node_unless_identity_is_required(served):
             rig.verify_identity(require=True, timeout=0.05)
 
 
+@pytest.mark.slow
 def test_run_cli_exit_2_on_identity_mismatch(served, tmp_path, protocol, capsys):
     ch = channel("run")
     served(load_config(None, {"bus.interface": "virtual", "bus.channel": ch,

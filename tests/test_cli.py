@@ -21,6 +21,7 @@ def dyrac(*args, timeout=120):
     return subprocess.run(DYRAC + list(args), capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_sim_json_and_trace(tmp_path):
     trace = tmp_path / "t.csv"
     out = dyrac("sim", "--mode", "H", "--operator", "step", "--duration", "1.5",
@@ -42,6 +43,7 @@ def test_sim_json_and_trace(tmp_path):
     assert s["final"]["handle_pos"] == pytest.approx(d["handle_pos"][-1], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_sim_default_prints_a_readable_summary():
     out = dyrac("sim", "--duration", "1")
     assert out.returncode == 0, out.stderr
@@ -58,6 +60,7 @@ def test_sim_default_prints_a_readable_summary():
     (["busload", "--dbc", "/nonexistent.dbc"], "no such DBC file"),
     (["sim-ecu", "--interface", "virtual"], "interface virtual needs a channel"),
 ])
+@pytest.mark.slow
 def test_bad_input_is_one_line_exit_2(args, needle, no_can_config_files):
     out = dyrac(*args)
     assert out.returncode == 2
@@ -67,6 +70,7 @@ def test_bad_input_is_one_line_exit_2(args, needle, no_can_config_files):
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_bad_config_and_bad_dbc(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[controller]\ncm_kp = -3\n")
@@ -81,6 +85,7 @@ def test_bad_config_and_bad_dbc(tmp_path):
     assert out.stderr.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_sim_ecu_ends_cleanly_on_sigterm():
     proc = subprocess.Popen(DYRAC + ["sim-ecu", "--interface", "virtual", "--channel", "cli-sigterm"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -99,6 +104,7 @@ def test_sim_ecu_ends_cleanly_on_sigterm():
     assert "interrupted (SIGTERM)" in rest
 
 
+@pytest.mark.slow
 def test_sim_ecu_duration():
     t0 = time.monotonic()
     out = dyrac("sim-ecu", "--interface", "virtual", "--channel", "cli-dur", "--node", "handle",
@@ -108,6 +114,7 @@ def test_sim_ecu_duration():
     assert "handle ended" in out.stderr and "actuator" not in out.stderr.split("\n", 1)[1]
 
 
+@pytest.mark.slow
 def test_busload_text():
     out = dyrac("busload")
     assert out.returncode == 0
@@ -126,6 +133,7 @@ def test_console_script_is_installed():
 @pytest.mark.parametrize("cmd", [DYRAC + ["experiment", "--out", "OUT"], DYRAC + ["sweep", "--out", "OUT"],
                                  DYRAC + ["analyze", "OUT"], DYRAC + ["fit", "--out", "OUT/fit.toml"]])
 @pytest.mark.parametrize("seed", ["-1", "1.5", "nan"])
+@pytest.mark.slow
 def test_a_seed_numpy_cannot_take_is_one_line_exit_2(cmd, seed, tmp_path):
     """Every command that draws from a seed refuses one numpy's generators would reject (a
     negative seed raised a traceback after the set-up)."""
@@ -136,6 +144,7 @@ def test_a_seed_numpy_cannot_take_is_one_line_exit_2(cmd, seed, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+@pytest.mark.slow
 def test_sim_ecu_that_ran_its_duration_ends_with_its_nodes_lines_only():
     out = dyrac("sim-ecu", "--interface", "virtual", "--channel", "duration-end", "--duration", "0.1")
     assert out.returncode == 0, out.stderr

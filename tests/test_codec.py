@@ -32,6 +32,7 @@ def anywhere(signal):
 @pytest.mark.parametrize("codec", PROTOCOL.messages, ids=lambda c: c.name)
 @settings(max_examples=300, deadline=None)
 @given(data=st.data())
+@pytest.mark.slow
 def test_encode_and_decode_match_cantools(codec, data):
     db = PROTOCOL.database
     counter = data.draw(st.integers(0, 255), label="counter")

@@ -35,6 +35,7 @@ def test_the_simulated_nodes_pass_every_check(cfg, kind):
 
 
 @pytest.mark.parametrize("mutant", MUTANTS, ids=[m.name for m in MUTANTS])
+@pytest.mark.slow
 def test_every_mutant_fails_the_check_meant_for_it(cfg, mutant):
     results = run_against_sim(mutant.node, cfg, mutant)
     failed = [r.name for r in results if not r.passed]
@@ -51,6 +52,7 @@ def test_the_judge_knows_no_simulated_node():
                 assert node.module not in ("sim", "mutants"), name
 
 
+@pytest.mark.slow
 def test_a_node_served_by_its_own_thread_passes_without_a_pump():
     """No pump: the tester waits for the answers as it would for another process."""
     cfg = load_config(None, {"bus.channel": channel("conf")})
@@ -67,6 +69,7 @@ def test_a_node_served_by_its_own_thread_passes_without_a_pump():
     assert all(r.passed for r in results), [r.name for r in results if not r.passed]
 
 
+@pytest.mark.slow
 def test_cli_exit_status_text_and_junit(tmp_path, capsys):
     xml = tmp_path / "c.xml"
     assert main(["conformance", "--node", "handle", "--sim", "--junit", str(xml)]) == 0
@@ -83,6 +86,7 @@ def test_cli_exit_status_text_and_junit(tmp_path, capsys):
     assert len(failures) == 1 and "ENABLED" in failures[0].get("message")
 
 
+@pytest.mark.slow
 def test_cli_mutation_score(capsys):
     assert main(["conformance", "--node", "handle", "--mutants"]) == 0
     out = capsys.readouterr().out

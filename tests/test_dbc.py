@@ -39,6 +39,7 @@ def test_loop_messages_run_at_1khz_and_states_have_value_tables(protocol):
         assert state.choices == {0: "BOOT", 1: "DISABLED", 2: "READY", 3: "ENABLED", 4: "FAULT"}
 
 
+@pytest.mark.slow
 def test_cantools_dump_is_clean():
     out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DEFAULT_DBC)],
                          capture_output=True, text=True, check=True)
@@ -64,6 +65,7 @@ def test_worst_case_load_is_within_half_the_bus(protocol):
     assert bus_load(protocol, data_bitrate=protocol.timing.bitrate).total > 0.9
 
 
+@pytest.mark.slow
 def test_busload_command_json():
     out = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "busload", "--json"],
                          capture_output=True, text=True)
@@ -136,6 +138,7 @@ def test_protocol_identity_follows_the_wire_layout_only(tmp_path, protocol):
         envelope_mod.load_envelope = original
 
 
+@pytest.mark.slow
 def test_identity_printed_by_python_m_dyrac_dbc(protocol):
     out = subprocess.run([sys.executable, "-m", "dyrac.dbc"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

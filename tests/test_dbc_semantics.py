@@ -106,6 +106,7 @@ def _fifo(tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("where", ["config", "protocol", "dbc"])
 @pytest.mark.parametrize("what", ["/dev/zero", "fifo", "big"])
+@pytest.mark.slow
 def test_input_files_are_regular_and_bounded(where, what, tmp_path):
     if what == "fifo":
         path = str(_fifo(tmp_path))
@@ -155,6 +156,7 @@ def _edit_in_place(dbc: Path) -> None:
     dbc.write_text(text, encoding="cp1252")
 
 
+@pytest.mark.slow
 def test_a_study_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
     dbc, cfg = _other_dbc(tmp_path)
     argv = ["experiment", "--config", str(cfg), "--out", str(tmp_path / "s"), "--participants", "1",
@@ -169,6 +171,7 @@ def test_a_study_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
     assert (tmp_path / "s" / "trials.csv").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_a_sweep_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
     dbc, cfg = _other_dbc(tmp_path)
     argv = ["sweep", "--config", str(cfg), "--out", str(tmp_path / "w"), "--participants", "1",
@@ -182,6 +185,7 @@ def test_a_sweep_resumed_after_its_dbc_was_edited_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["top", "monitor"])
+@pytest.mark.slow
 def test_a_log_of_another_protocol_is_named_before_it_is_decoded(command, tmp_path, capsys):
     dbc, cfg = _other_dbc(tmp_path)
     _edit_in_place(dbc)

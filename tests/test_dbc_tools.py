@@ -35,6 +35,7 @@ def test_canmatrix_loads_every_frame_as_fd_with_its_length():
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.slow
 def test_cantools_c_source_compiles_without_warnings(tmp_path):
     cc = shutil.which("gcc") or shutil.which("cc")
     gen = subprocess.run([sys.executable, "-m", "cantools", "generate_c_source", str(DEFAULT_DBC),

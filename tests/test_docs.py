@@ -28,6 +28,7 @@ def _params(vcan: bool) -> list:
 
 
 @pytest.mark.parametrize("block", _params(vcan=False))
+@pytest.mark.slow
 def test_console_example(block, tmp_path):
     if block.not_run is not None:
         assert block.not_run, f"{block.id}: say why the block is not run"
@@ -164,6 +165,7 @@ def test_slugs_as_github_makes_them():
     assert _slug("Bring-up: `dyrac check`") == "bring-up-dyrac-check"
 
 
+@pytest.mark.slow
 def test_the_site_builds_with_warnings_as_errors(tmp_path):
     """scripts/docs's build: a broken link, anchor, toctree or directive fails it."""
     r = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
@@ -312,6 +314,7 @@ def test_the_reference_has_every_command_and_option(parser):
                     assert opt in text, f"dyrac {name} {opt} is not in the reference"
 
 
+@pytest.mark.slow
 def test_the_build_fails_on_a_broken_anchor(tmp_path):
     """The build's warnings-as-errors is what catches broken links: shown on a two-page site."""
     src = tmp_path / "src"

@@ -24,6 +24,7 @@ def run(mode: str, interface: str, operator: str = "step", seconds: float = 3.0,
 
 @pytest.mark.parametrize("interface", BUSES)
 @pytest.mark.parametrize("mode", ["H", "L", "A"])
+@pytest.mark.slow
 def test_step_tool_follows_and_feedback_resists(mode, interface):
     result, d = run(mode, interface)
     assert result.stop_reason is None
@@ -51,6 +52,7 @@ def test_step_tool_follows_and_feedback_resists(mode, interface):
 
 
 @pytest.mark.parametrize("mode", ["H", "A"])
+@pytest.mark.slow
 def test_adaptive_softens_during_fast_motion(mode):
     _, d = run(mode, "inproc")
     rise = (d["t"] >= 0.5) & (d["t"] <= 0.6)
@@ -61,6 +63,7 @@ def test_adaptive_softens_during_fast_motion(mode):
         assert d["k_set"][rise].min() == 100.0
 
 
+@pytest.mark.slow
 def test_wall_blocks_the_tool_and_the_handle_feels_it():
     result, d = run("H", "inproc", **{"environment.wall_enabled": True,
                                       "environment.wall_position": 0.1})
@@ -76,6 +79,7 @@ def test_wall_blocks_the_tool_and_the_handle_feels_it():
 
 
 @pytest.mark.parametrize("operator", ["hold", "chirp", "reach", "strike"])
+@pytest.mark.slow
 def test_other_operators_run_cleanly(operator):
     result, d = run("A", "inproc", operator=operator, seconds=2.0)
     assert result.stop_reason is None and result.missing_inputs == 0
@@ -87,6 +91,7 @@ def test_other_operators_run_cleanly(operator):
         assert d["handle_vel"].min() < -0.5 and d["handle_vel"].max() > 5.0
 
 
+@pytest.mark.slow
 def test_lockstep_is_deterministic():
     a = run("A", "inproc", operator="reach", seconds=1.5)[1]
     b = run("A", "inproc", operator="reach", seconds=1.5)[1]
@@ -94,6 +99,7 @@ def test_lockstep_is_deterministic():
         assert np.array_equal(a[col], b[col]), col
 
 
+@pytest.mark.slow
 def test_inproc_and_python_can_virtual_give_the_same_trace():
     a = run("A", "inproc", operator="strike", seconds=1.5)[1]
     b = run("A", "virtual", operator="strike", seconds=1.5)[1]

@@ -184,6 +184,7 @@ def test_task_errors_end_the_block_and_are_kept(protocol):
 
 
 # -- simulated blocks and studies ------------------------------------------------------------
+@pytest.mark.slow
 def test_simulated_blocks_are_deterministic_and_seeded(protocol):
     cfg = load_config()
     spec = protocol.blocks(2, ("reference",), trials_per_block=2)[3]  # DR
@@ -270,6 +271,7 @@ def test_a_hurried_reach_scatters_more(protocol):
     assert 1.6 < spread[0.25] / spread[0.5] < 2.4  # twice the speed, twice the scatter
 
 
+@pytest.mark.slow
 def test_study_resumes_after_an_interruption_with_the_same_results(tmp_path, protocol):
     cfg = load_config()
     opts = StudyOptions(participants=(1,), seed=3, phases=("task_switch",), trials_per_block=2)
@@ -298,6 +300,7 @@ def test_study_resumes_after_an_interruption_with_the_same_results(tmp_path, pro
                                                                trials_per_block=2), progress=False)
 
 
+@pytest.mark.slow
 def test_trials_csv_and_traces(tmp_path, protocol):
     cfg = load_config()
     out = tmp_path / "s"
@@ -334,6 +337,7 @@ def test_trials_csv_and_traces(tmp_path, protocol):
     assert (out / "participants.csv").read_text().startswith("number,")
 
 
+@pytest.mark.slow
 def test_parallel_study_writes_the_same_files(tmp_path, protocol):
     cfg = load_config()
     opts = dict(participants=(1, 2), seed=2, phases=("reference",), trials_per_block=1, traces=False)
@@ -342,6 +346,7 @@ def test_parallel_study_writes_the_same_files(tmp_path, protocol):
     assert (tmp_path / "one" / "trials.csv").read_text() == (tmp_path / "two" / "trials.csv").read_text()
 
 
+@pytest.mark.slow
 def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
     """The study's 24 synthetic participants, training and reference phases, every trial (the
     reference phase's results are the whole study's): B1 and B2 at p < 0.05, from the simulation.
@@ -374,6 +379,7 @@ def serve(cfg, operator, stop):
     return th, errors
 
 
+@pytest.mark.slow
 def test_lab_session_prompts_before_blocks_resumes_and_skips(tmp_path, protocol):
     """A session on python-can's virtual bus, simulated nodes in threads, the loop in lockstep
     and a synthetic participant in place of the person; Ctrl-C mid-block, then a new session."""
@@ -448,6 +454,7 @@ def dyrac(*args, timeout=300):
     (["--bench", "--participant", "1"], "no CAN interface: give -i/--interface"),
     (["--jobs", "2", "--viewer"], "the Rerun options need --jobs 1"),
 ])
+@pytest.mark.slow
 def test_experiment_cli_errors_are_one_line(args, needle, tmp_path, no_can_config_files):
     out = dyrac("experiment", "--out", str(tmp_path / "x"), *args)
     assert out.returncode == 2, out.stderr
@@ -456,6 +463,7 @@ def test_experiment_cli_errors_are_one_line(args, needle, tmp_path, no_can_confi
     assert len(out.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_experiment_cli_runs_and_resumes(tmp_path):
     out = tmp_path / "study"
     args = ["experiment", "--out", str(out), "--participants", "1", "--phases", "IV",
@@ -472,6 +480,7 @@ def test_experiment_cli_runs_and_resumes(tmp_path):
     assert r3.returncode == 2 and "another trials_per_block" in r3.stderr
 
 
+@pytest.mark.slow
 def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path):
     import signal
     import time
@@ -505,6 +514,7 @@ def test_experiment_cli_interrupted_then_resumed_gives_the_same_trials(tmp_path)
     assert (out / "trials.csv").read_text() == (tmp_path / "whole" / "trials.csv").read_text()
 
 
+@pytest.mark.slow
 def test_each_trial_is_shown_in_the_rerun_task_view(tmp_path):
     from dyrac.telemetry.readback import Recording
 

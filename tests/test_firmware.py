@@ -39,6 +39,7 @@ def built():
     fw.build()
 
 
+@pytest.mark.slow
 def test_the_build_embeds_the_identity_python_computes():
     ident = PROTOCOL.identity
     assert fw.identity() == (ident.major, ident.minor, ident.dbc_hash)
@@ -97,6 +98,7 @@ def _frame_values(codec):
 
 
 @pytest.mark.parametrize("name", list(MESSAGES))
+@pytest.mark.slow
 def test_c_encoding_with_e2e_is_bytewise_the_python_codec(name):
     codec = MESSAGES[name]
 
@@ -147,6 +149,7 @@ _OPS = st.lists(st.tuples(st.sampled_from(["next", "same", "skip", "jump", "crc"
 
 @settings(max_examples=300, deadline=None)
 @given(_OPS, st.integers(1, 5), st.integers(1, 4))
+@pytest.mark.slow
 def test_c_e2e_receiver_gives_the_python_statuses(ops, max_delta, resync):
     codec = PROTOCOL.JOINT_CMD
     other = PROTOCOL.STIFF_CMD
@@ -298,6 +301,7 @@ def _replay(mode, operator, faults):
 
 
 @pytest.mark.parametrize("mode,operator,faults", NODE_CASES)
+@pytest.mark.slow
 def test_c_node_sends_the_python_nodes_frames_byte_for_byte(mode, operator, faults):
     result, py_groups, c_groups, node, py_node, boot, py_boot = _replay(mode, operator, faults)
     # 1.2 s: two state frames per cycle and the status (a run halted at 0.6 s: half of them)
@@ -328,6 +332,7 @@ def test_c_node_identify_and_sync_lost():
     assert p.ACTUATOR_STATUS.decode(node.take()[-1][1]) == (4, 4)
 
 
+@pytest.mark.slow
 def test_the_node_comparison_can_fail():
     # a C node with a slower watchdog does not send what the Python node sent
     result, py_groups, _, _, _, _, _ = _replay("A", "step", ("drop:JOINT_CMD@0.8-0.9",))
@@ -381,6 +386,7 @@ _ENABLE = [("ctrl", (0, 1)), ("ctrl", (2, 2)), ("sync", 1), ("joint", 100_000), 
 
 @settings(max_examples=60, deadline=None)
 @given(st.booleans(), st.lists(_STEP, min_size=1, max_size=100))
+@pytest.mark.slow
 def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, steps):
     steps = (_ENABLE if enable_first else []) + steps
     p = PROTOCOL
@@ -438,6 +444,7 @@ def test_c_node_answers_any_frame_sequence_as_the_python_node(enable_first, step
 
 # -- the build: generated from the DBC, never stale -------------------------------------------
 
+@pytest.mark.slow
 def test_the_build_follows_the_dbc_and_refuses_stale_generated_code(tmp_path):
     dbc = tmp_path / "other.dbc"
     dbc.write_text(PROTOCOL.path.read_text().replace('BA_ "GenMsgCycleTime" BO_ 160 100;',

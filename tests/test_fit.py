@@ -21,6 +21,7 @@ def _setup(participants=2, trials=2):
                      tuple(range(1, participants + 1)), trials, (11,))
 
 
+@pytest.mark.slow
 def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
     from dyrac.experiment import batch
 
@@ -51,6 +52,7 @@ def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
     assert all(v[0] > 0 for v in a.values())
 
 
+@pytest.mark.slow
 def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
     out = tmp_path / "fit.toml"
     setup = _setup()
@@ -74,6 +76,7 @@ def test_the_fit_writes_its_best_point_and_never_a_worse_one(tmp_path):
     (["--out", "harness/defaults.toml"], "shipped configuration"),
     (["--out", "README.md"], "is not a fit's file"),
 ])
+@pytest.mark.slow
 def test_the_fit_command_refuses_bad_input(argv, text):
     r = subprocess.run([sys.executable, "-m", "dyrac", "fit", *argv], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parents[1])
@@ -118,6 +121,7 @@ def test_a_start_file_must_name_free_parameters_within_their_bounds(tmp_path):
 
 @pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "dyrac fit: interrupted (SIGINT): "),
                                                 ("SIGTERM", 143, "dyrac fit: interrupted (SIGTERM): ")])
+@pytest.mark.slow
 def test_the_fit_stopped_mid_run_keeps_a_whole_file_and_says_so_in_one_line(tmp_path, sig, status, word):
     """SIGINT (Ctrl-C) or SIGTERM to the fit during its Jacobian: the best evaluation so far stays in a whole file, no scrap, one line, no worker left.
     The fit starts with SIGINT ignored, as a background job of a script does (Python would leave

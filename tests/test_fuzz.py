@@ -303,6 +303,7 @@ def randoms(fn):
     return st.randoms(use_true_random=False).map(fn)
 
 
+@pytest.mark.slow
 def test_fuzz_command_lines() -> None:
     @settings(FUZZ, max_examples=2500)
     @given(randoms(command_line))
@@ -313,6 +314,7 @@ def test_fuzz_command_lines() -> None:
     case()
 
 
+@pytest.mark.slow
 def test_fuzz_raw_arguments() -> None:
     @settings(FUZZ, max_examples=1000)
     @given(randoms(raw_arguments))
@@ -403,6 +405,7 @@ def config_file(defaults: list[tuple[str, object]]):
     return gen
 
 
+@pytest.mark.slow
 def test_fuzz_configuration_files() -> None:
     gen = config_file(_flat(read_toml(DEFAULTS_PATH)))
     extra = {"sim": ["--duration", "0.001"], "sysid": [], "monitor": ["--log", "in.asc"],
@@ -418,6 +421,7 @@ def test_fuzz_configuration_files() -> None:
     case()
 
 
+@pytest.mark.slow
 def test_fuzz_protocol_files() -> None:
     from dyrac.experiment.study_protocol import STUDY_PROTOCOL_PATH
 
@@ -453,6 +457,7 @@ def fault_spec(r) -> str:
     return spec
 
 
+@pytest.mark.slow
 def test_fuzz_fault_grammar() -> None:
     protocol = load_protocol()
 
@@ -517,6 +522,7 @@ def mangle(r, data: bytes) -> bytes:
     return bytes(b)
 
 
+@pytest.mark.slow
 def test_fuzz_log_readers() -> None:
     logs = _logs()
 
@@ -530,6 +536,7 @@ def test_fuzz_log_readers() -> None:
     case()
 
 
+@pytest.mark.slow
 def test_fuzz_trials_tables() -> None:
     from dyrac.experiment.store import TRIAL_COLUMNS
 
@@ -593,6 +600,7 @@ def dbc_text(r) -> str:
     return "\n".join(lines)
 
 
+@pytest.mark.slow
 def test_fuzz_dbc_files() -> None:
     @settings(FUZZ, max_examples=100)  # each case parses a DBC with cantools (1-2 s on CI): 100 keep it to minutes
     @given(randoms(lambda r: (dbc_text(r), r.randrange(3))))
@@ -611,6 +619,7 @@ def test_fuzz_dbc_files() -> None:
 
 
 # -- numeric options: every range probed with what a careless or hostile user types -------------
+@pytest.mark.slow
 def test_fuzz_numeric_options() -> None:
     import argparse
 

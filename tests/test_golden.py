@@ -20,6 +20,7 @@ def test_golden_columns_are_the_trace_columns():
 
 @pytest.mark.parametrize("operator", OPERATORS)
 @pytest.mark.parametrize("mode", MODES)
+@pytest.mark.slow
 def test_trace_equals_golden_bit_for_bit(mode, operator):
     want = GOLDEN[f"{mode}_{operator}"]
     got = run_case(mode, operator)

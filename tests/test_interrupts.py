@@ -53,6 +53,7 @@ def _stop(proc: subprocess.Popen, sig: int, after: float) -> tuple[str, str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_replay_ends_with_the_signal_status(tmp_path: Path, sig: int) -> None:
     log = tmp_path / "slow.asc"
     lines = ["date Tue Dec 15 20:30:49.120 2026", "base hex  timestamps absolute",
@@ -69,6 +70,7 @@ def test_replay_ends_with_the_signal_status(tmp_path: Path, sig: int) -> None:
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_sim_ecu_sigint(tmp_path: Path) -> None:
     proc = subprocess.Popen(DYRAC + ["sim-ecu", "--interface", "virtual", "--channel", f"ecu-{os.getpid()}"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -77,6 +79,7 @@ def test_sim_ecu_sigint(tmp_path: Path) -> None:
     assert proc.returncode == 130 and "interrupted (SIGINT)" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_sysid_interrupted_writes_nothing_half(tmp_path: Path) -> None:
     out = tmp_path / "sysid"
     out.mkdir()
@@ -92,6 +95,7 @@ def test_sysid_interrupted_writes_nothing_half(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["bode.csv"]
 
 
+@pytest.mark.slow
 def test_experiment_sigint_json(tmp_path: Path) -> None:
     protocol = tmp_path / "tiny.toml"
     protocol.write_text('[task_switch]\norders = [["PA", "DA", "PA", "DA", "PA", "DA"]]\n')
@@ -115,6 +119,7 @@ def test_experiment_sigint_json(tmp_path: Path) -> None:
     assert again.returncode == 0 and json.loads(again.stdout)["blocks_skipped"] == s["blocks_run"]
 
 
+@pytest.mark.slow
 def test_experiment_interrupted_just_after_a_block_reached_the_disk_counts_it(tmp_path: Path) -> None:
     """SIGINT between a block's row reaching blocks.csv and the run counting it (the store's test
     hook sends it there): the summary says what is on disk, and the resumed run skips just that."""

@@ -48,6 +48,7 @@ def _later(seconds, fn):
     return t
 
 
+@pytest.mark.slow
 def test_a_late_answer_is_read_not_missed(link):
     master, peer, _, tx = link
     master.begin()
@@ -67,6 +68,7 @@ def test_a_late_answer_is_read_not_missed(link):
     assert r.missing == ("HANDLE_STATE", "JOINT_STATE", "STIFF_STATE")
 
 
+@pytest.mark.slow
 def test_a_node_that_stops_answering_is_silent_after_the_node_timeout(link):
     master, peer, _, tx = link
     log = master.endpoint.events = SafetyLog(lambda: 0.0)
@@ -133,6 +135,7 @@ def test_a_loop_that_was_stopped_itself_reads_the_answers_queued_meanwhile(link,
     assert not [e for e in log.of_kind("detected") if "silent" in e.detail]
 
 
+@pytest.mark.slow
 def test_a_stopped_machine_is_not_a_silent_node(link, monkeypatch):
     """Every process held up for longer than the node timeout (the clock jumps 10 s; the nodes
     answer only once they run again): the loop waits for the answers, no node is silent."""
@@ -157,6 +160,7 @@ def test_a_stopped_machine_is_not_a_silent_node(link, monkeypatch):
     assert not [e for e in log.of_kind("detected") if "silent" in e.detail]
 
 
+@pytest.mark.slow
 def test_a_refused_frame_ends_the_wait_as_a_missing_input(link):
     master, peer, _, tx = link
     master.begin()
@@ -188,6 +192,7 @@ class _Held:
         node.endpoint.send = held_send
 
 
+@pytest.mark.slow
 def test_held_back_answers_leave_the_lockstep_trace_as_it_is_in_one_process():
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("held"),
                                  "operator.profile": "strike", "impedance.mode": "A"})

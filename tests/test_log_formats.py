@@ -49,6 +49,7 @@ WRITABLE = [s for s in FORMATS if s != ".mf4" or mf4_available()]
 
 
 @pytest.mark.parametrize("suffix", WRITABLE)
+@pytest.mark.slow
 def test_every_format_round_trips_every_fd_flag(tmp_path, suffix):
     path = tmp_path / f"frames{suffix}"
     sent = varied_frames()
@@ -83,6 +84,7 @@ def test_formats_that_lose_frames_are_refused_in_one_line(tmp_path, suffix):
     assert "\n" not in text and ".log (candump), .blf, .asc" in text
 
 
+@pytest.mark.slow
 def test_sim_refuses_trc_before_the_run_and_writes_nothing(tmp_path):
     path = tmp_path / "run.trc"
     out = subprocess.run([sys.executable, "-m", "dyrac", "sim", "--duration", "0.2", "--log", str(path)],
@@ -211,6 +213,7 @@ def test_corrupt_log_line_is_one_warning(tmp_path, caplog):
     assert [r.getMessage() for r in caplog.records if "read 10 frames" in r.getMessage()]
 
 
+@pytest.mark.slow
 def test_monitor_says_a_log_is_cut(tmp_path):
     path = tmp_path / "run.blf"
     cfg = load_config()
@@ -226,6 +229,7 @@ def test_monitor_says_a_log_is_cut(tmp_path):
 
 
 # -- rotation and interrupts ---------------------------------------------------------------------
+@pytest.mark.slow
 def test_rotation_by_duration_and_size_keeps_every_frame(tmp_path):
     cfg = load_config()
     from dyrac.hal.log import LogSpec
@@ -258,6 +262,7 @@ def test_recorder_close_is_idempotent_and_survives_a_dead_bus(tmp_path):
     assert list(read_log(tmp_path / "x.blf")) == []
 
 
+@pytest.mark.slow
 def test_sim_log_interrupted_reads_back_whole(tmp_path):
     path = tmp_path / "run.blf"
     proc = subprocess.Popen([sys.executable, "-m", "dyrac", "sim", "--duration", "60", "--log", str(path)],

@@ -20,6 +20,7 @@ from .helpers import channel
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+@pytest.mark.slow
 def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
     path = tmp_path / f"run{suffix}"
     cfg = load_config(overrides={"operator.profile": "step"})
@@ -55,6 +56,7 @@ def test_sim_log_holds_every_frame_and_decodes(tmp_path, suffix):
         assert {f.channel for f in frames} == {"dyrac"}
 
 
+@pytest.mark.slow
 def test_log_through_the_cli_and_replay_onto_a_bus(tmp_path):
     log = tmp_path / "run.asc"
     out = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "sim", "--duration", "0.3",
@@ -88,6 +90,7 @@ def test_log_through_the_cli_and_replay_onto_a_bus(tmp_path):
         [(m.arbitration_id, bytes(m.data)) for m in recorded]
 
 
+@pytest.mark.slow
 def test_bad_log_names(tmp_path):
     out = subprocess.run([sys.executable, "-m", "dyrac.cli.main", "sim", "--log",
                           str(tmp_path / "x.mp3")], capture_output=True, text=True)

@@ -87,6 +87,7 @@ def wall_reference(x0: float, v0: float, k: float, b: float, q: float, xw: float
 
 
 @pytest.mark.parametrize("k,b", [(10.0, 0.01), (100.0, 0.8)], ids=["L", "H"])
+@pytest.mark.slow
 def test_wall_contact_is_stable_and_accurate(k, b):
     # tool flying at 10 rad/s into the wall 5 mrad ahead, motor held beyond the wall
     xw, q, v0 = 0.3, 0.35, 10.0
@@ -112,6 +113,7 @@ def test_wall_contact_is_stable_and_accurate(k, b):
     assert np.max(np.abs(xs - ref)) < 0.02 * (xs.max() - xs.min() + 1e-9) + 2e-4
 
 
+@pytest.mark.slow
 def test_wall_contact_coarse_step_would_be_worse():
     """Sub-stepping matters: one trapezoid step per ms in contact is visibly off."""
     xw, q, v0, k, b = 0.3, 0.35, 10.0, 100.0, 0.8

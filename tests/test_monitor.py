@@ -72,6 +72,7 @@ def check_against_trace(rec: Recording, trace: Trace, cycles: int) -> None:
         assert np.allclose(v[:cycles], np.clip(d[column], -30, 150), rtol=0, atol=scale / 2 + 1e-12)
 
 
+@pytest.mark.slow
 def test_live_monitor_beside_a_running_bench(tmp_path):
     seconds = 1.0
     cfg, rig, channel = rig_on_virtual(seconds)
@@ -137,6 +138,7 @@ def write_log(path, seconds: float = 0.6):
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc"])
+@pytest.mark.slow
 def test_monitor_reads_a_log_file_through_the_cli(tmp_path, capsys, suffix):
     log = tmp_path / f"run{suffix}"
     trace, result, frames = write_log(log)
@@ -190,6 +192,7 @@ def test_health_counts_crc_counter_unknown_and_error_frames(tmp_path):
     assert list(errors[-1]) == [1, 2, 1, 2, 1, 1]
 
 
+@pytest.mark.slow
 def test_monitor_process_ends_on_duration_and_on_signals(tmp_path):
     ch = f"mon-{os.getpid()}"
     out = subprocess.run(DYRAC + ["monitor", "--interface", "virtual", "--channel", ch,
@@ -277,6 +280,7 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
     assert np.allclose(run_v, d["tool_pos"], rtol=0, atol=1e-12)  # the CSV holds 10 digits
 
 
+@pytest.mark.slow
 def test_monitor_shows_enumerations_statuses_and_identities_as_labels(tmp_path):
     log, rrd = tmp_path / "run.blf", tmp_path / "bus.rrd"
     cfg = load_config(overrides={"operator.profile": "step"})

@@ -184,6 +184,7 @@ def test_a_condition_name_cannot_leave_the_study_folder(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("option,name", [("--trace", "t.csv"), ("--log", "f.log")])
+@pytest.mark.slow
 def test_a_second_writer_is_refused(option, name, tmp_path):
     """Two runs on one trace or frame log: the second is refused at once; the first's rows
     stay whole and its own."""
@@ -215,6 +216,7 @@ def test_a_second_writer_is_refused(option, name, tmp_path):
         assert stamps == sorted(stamps) and len(stamps) > 100  # one writer's frames, in order
 
 
+@pytest.mark.slow
 def test_sighup_halts_like_sigterm(tmp_path):
     """SIGHUP (the terminal went away): the halt path, the summary, whole files, status 129."""
     trace, log = tmp_path / "t.csv", tmp_path / "f.log.gz"
@@ -262,6 +264,7 @@ def _full_disk_cases():
 
 
 @pytest.mark.parametrize("how", _full_disk_cases())
+@pytest.mark.slow
 def test_a_full_disk_halts_the_run_with_its_own_status(how, tmp_path):
     import json
     import resource

@@ -115,6 +115,7 @@ def test_log_part_sizes(capsys):
         assert took == ok, size
 
 
+@pytest.mark.slow
 def test_worker_pools_never_exceed_the_work(tmp_path, monkeypatch):
     """--jobs 4 for one participant starts one worker, not four."""
     import multiprocessing

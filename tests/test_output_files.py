@@ -26,6 +26,7 @@ def _dyrac(*args, cwd=None):
     return out
 
 
+@pytest.mark.slow
 def test_trace_units_sit_beside_it_and_pandas_reads_both(tmp_path):
     pd = pytest.importorskip("pandas")
     csv = tmp_path / "run.csv"
@@ -60,6 +61,7 @@ def _plain_mode(folder: Path) -> int:
     return mode
 
 
+@pytest.mark.slow
 def test_every_output_has_the_mode_of_a_plain_file(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -112,6 +114,7 @@ def _clipped(fig) -> list[str]:
     return out
 
 
+@pytest.mark.slow
 def test_pareto_plot_keeps_every_label_inside_the_figure():
     pytest.importorskip("matplotlib")
     from dyrac.experiment.sweep import pareto_figure

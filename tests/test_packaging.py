@@ -31,6 +31,7 @@ def test_version_names_the_dbc_and_its_identity():
                                   f"0x{ident.dbc_hash:08x})")
 
 
+@pytest.mark.slow
 def test_python_m_dyrac_is_the_dyrac_command():
     a = subprocess.run([sys.executable, "-m", "dyrac", "sim", "--duration", "0.2", "--json"],
                        capture_output=True, text=True, timeout=120)
@@ -58,6 +59,7 @@ def test_spdx_licence_and_its_file():
 WITHOUT = "import sys; sys.modules[{mod!r}] = None; from dyrac.cli.main import main; sys.exit(main(sys.argv[1:]))"
 
 
+@pytest.mark.slow
 def test_without_rerun_only_telemetry_is_disabled(tmp_path):
     code = WITHOUT.format(mod="rerun")
     ok = run_py(code, "sim", "--duration", "0.1")
@@ -70,6 +72,7 @@ def test_without_rerun_only_telemetry_is_disabled(tmp_path):
     assert not (tmp_path / "x.rrd").exists()
 
 
+@pytest.mark.slow
 def test_without_matplotlib_only_the_figures_are_disabled(tmp_path):
     code = WITHOUT.format(mod="matplotlib")
     out = run_py(code, "sysid", "--mode", "L", "--out", str(tmp_path))
@@ -79,6 +82,7 @@ def test_without_matplotlib_only_the_figures_are_disabled(tmp_path):
     assert ok.returncode == 0, ok.stderr
 
 
+@pytest.mark.slow
 def test_without_asammdf_mf4_is_refused_and_the_rest_works(tmp_path):
     code = WITHOUT.format(mod="asammdf")
     out = run_py(code, "sim", "--duration", "0.1", "--log", str(tmp_path / "x.mf4"))

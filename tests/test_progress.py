@@ -6,6 +6,8 @@ import io
 import subprocess
 import sys
 
+import pytest
+
 from dyrac.experiment.study import Progress
 from dyrac.harness.progress import ProgressLine
 
@@ -47,6 +49,7 @@ def test_a_terminal_gets_one_line_redrawn():
     assert text.count("\r") == 11 and text.startswith("\r")
 
 
+@pytest.mark.slow
 def test_sysid_progress_without_a_terminal(tmp_path):
     out = subprocess.run([sys.executable, "-m", "dyrac", "sysid", "--mode", "L", "H", "--sweep-time", "2",
                           "--tail", "0.5", "--out", str(tmp_path), "--json"],

@@ -79,6 +79,7 @@ def _run_offloaded(tmp_path, targets: OffloadTargets, slots: int, seconds: float
     return res, trace, stats
 
 
+@pytest.mark.slow
 def test_telemetry_and_log_in_another_process_hold_every_cycle_and_frame(tmp_path):
     rrd, blf = tmp_path / "r.rrd", tmp_path / "r.blf"
     res, trace, st = _run_offloaded(tmp_path, OffloadTargets(rrd=str(rrd), log=str(blf)), 65536)
@@ -90,6 +91,7 @@ def test_telemetry_and_log_in_another_process_hold_every_cycle_and_frame(tmp_pat
     assert len(t) == res.cycles and np.array_equal(v, trace.as_dict()["handle_pos"])
 
 
+@pytest.mark.slow
 def test_a_consumer_that_falls_behind_costs_drops_never_a_wait(tmp_path):
     # a 64-slot ring and a consumer that sleeps 50 ms per batch: the loop does not wait for it
     res, trace, st = _run_offloaded(tmp_path, OffloadTargets(rrd=str(tmp_path / "s.rrd"), slow=0.05,
@@ -98,6 +100,7 @@ def test_a_consumer_that_falls_behind_costs_drops_never_a_wait(tmp_path):
     assert st.dropped_rows > 0 and st.consumed_rows + st.dropped_rows == res.cycles
 
 
+@pytest.mark.slow
 def test_run_realtime_with_settings_and_offloaded_outputs(tmp_path, capsys):
     ch = channel("rt")
     cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})

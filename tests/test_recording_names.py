@@ -9,6 +9,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from dyrac.telemetry.readback import Recording
 
 WHEN = re.compile(r", (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) UTC$")
@@ -27,6 +29,7 @@ def started_now(name: str) -> bool:
     return abs(t - time.time()) < 120
 
 
+@pytest.mark.slow
 def test_sim_recording_is_named_for_command_mode_operator_and_start(tmp_path):
     rrd = tmp_path / "strike.rrd"
     out = dyrac("sim", "--mode", "L", "--operator", "strike", "--wall", "0.3", "--duration", "0.3",
@@ -38,6 +41,7 @@ def test_sim_recording_is_named_for_command_mode_operator_and_start(tmp_path):
     assert started_now(rec.name), rec.name
 
 
+@pytest.mark.slow
 def test_monitor_recording_names_its_source(tmp_path):
     log = tmp_path / "run.blf"
     assert dyrac("sim", "--duration", "0.2", "--log", str(log)).returncode == 0
@@ -64,6 +68,7 @@ def test_experiment_block_recording_names_participant_block_and_condition(tmp_pa
                                f"{spec.block}, condition {spec.condition} (mode {spec.mode}), "), rec.name
 
 
+@pytest.mark.slow
 def test_rerun_off_runs_quietly_and_writes_nothing(tmp_path):
     rrd = tmp_path / "x.rrd"
     env = dict(os.environ, RERUN="off")

@@ -52,6 +52,7 @@ def _check(shots, keep: Path, expected: set[str]) -> None:
     assert not empty, f"views that show nothing: {empty}; pictures in {keep}"
 
 
+@pytest.mark.slow
 def test_every_view_of_a_faulted_run_shows_data(tmp_path):
     from dyrac.telemetry.blueprint import run_blueprint
 
@@ -60,6 +61,7 @@ def test_every_view_of_a_faulted_run_shows_data(tmp_path):
     _check(view_report(rrd), tmp_path / "views", {v.name for v in views(run_blueprint(realtime=False))})
 
 
+@pytest.mark.slow
 def test_every_view_of_the_monitor_shows_data(tmp_path):
     from dyrac.dbc import load_protocol
     from dyrac.telemetry.blueprint import monitor_blueprint
@@ -72,6 +74,7 @@ def test_every_view_of_the_monitor_shows_data(tmp_path):
     _check(view_report(rrd), tmp_path / "views", {v.name for v in views(layout)})
 
 
+@pytest.mark.slow
 def test_a_view_without_its_data_is_caught(tmp_path, monkeypatch):
     # the same run with the node states left out of the recording: their view is an empty panel
     from dyrac.harness.config import load_config

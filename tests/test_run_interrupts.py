@@ -80,6 +80,7 @@ def check_trace(path: Path, cycles: int) -> None:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_sim_interrupted_keeps_trace_log_and_recording_whole(tmp_path, sig):
     trace, log, rrd = tmp_path / "t.csv", tmp_path / "f.blf", tmp_path / "r.rrd"
     code, summary, err = interrupt(
@@ -106,6 +107,7 @@ def test_sim_interrupted_keeps_trace_log_and_recording_whole(tmp_path, sig):
 
 
 @pytest.mark.parametrize("ext", [".asc", ".log", ".log.gz", ".asc.gz"])
+@pytest.mark.slow
 def test_sim_interrupted_frame_log_reads_back_in_every_text_format(tmp_path, ext):
     trace, log = tmp_path / "t.csv", tmp_path / f"f{ext}"
     code, summary, _ = interrupt(DYRAC + ["sim", "--duration", "600", "--trace", str(trace),
@@ -115,6 +117,7 @@ def test_sim_interrupted_frame_log_reads_back_in_every_text_format(tmp_path, ext
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_run_interrupted_halts_safely_and_says_so(tmp_path, sig):
     trace = tmp_path / "t.csv"
     root = str(Path(__file__).resolve().parents[1])
@@ -128,6 +131,7 @@ def test_run_interrupted_halts_safely_and_says_so(tmp_path, sig):
     assert summary["node_states"]["actuator"] == "actuator DISABLED (no faults)"
 
 
+@pytest.mark.slow
 def test_bad_trace_path_fails_before_the_run(tmp_path):
     for bad in (tmp_path / "missing" / "t.csv", tmp_path):
         r = subprocess.run(DYRAC + ["sim", "--duration", "600", "--trace", str(bad)],
@@ -137,6 +141,7 @@ def test_bad_trace_path_fails_before_the_run(tmp_path):
         assert r.stdout == ""
 
 
+@pytest.mark.slow
 def test_trace_streams_during_the_run(tmp_path):
     """Rows are on disk while the run goes on (and only whole ones)."""
     trace = tmp_path / "t.csv"

@@ -20,6 +20,7 @@ from .helpers import channel, serve_nodes
 
 
 @pytest.mark.parametrize("mode", ["H", "A"])
+@pytest.mark.slow
 def test_lockstep_run_against_node_threads(mode):
     cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("run"),
                                  "operator.profile": "step"})
@@ -41,6 +42,7 @@ def test_lockstep_run_against_node_threads(mode):
     assert nodes["actuator"].state == nodes["handle"].state == NodeState.DISABLED
 
 
+@pytest.mark.slow
 def test_real_time_run_keeps_its_deadlines():
     # node threads share the GIL with the loop here, so inputs may come late; this test
     # is about the clock (deadlines, counts, statistics), not about staleness
@@ -69,6 +71,7 @@ def test_real_time_run_keeps_its_deadlines():
     assert np.isfinite(t.lateness_p99)
 
 
+@pytest.mark.slow
 def test_a_second_loop_against_the_same_running_nodes():
     """A new loop process starts its counters afresh: the nodes take its requests anyway.
 

@@ -36,6 +36,7 @@ def events(result, kind, node=None):
 
 
 @pytest.mark.parametrize("what", [["JOINT_CMD"], ["STIFF_CMD"], ["JOINT_CMD", "STIFF_CMD"]])
+@pytest.mark.slow
 def test_setpoint_blackout_safe_state_within_10ms_and_latched(what):
     rig, result, d = run([f"drop:{w}@1.0-1.3" for w in what])
     act = rig.actuator
@@ -51,6 +52,7 @@ def test_setpoint_blackout_safe_state_within_10ms_and_latched(what):
     assert safe and safe[0]["t"] - 0.999 <= 0.010 + 1e-9
 
 
+@pytest.mark.slow
 def test_latched_until_fault_reset_and_reenable():
     cfg = load_config(overrides={"operator.profile": "hold"})
     with SimRig(cfg, faults=["drop:HANDLE_CMD@0.5-0.6"]) as rig:
@@ -74,6 +76,7 @@ def test_latched_until_fault_reset_and_reenable():
 
 
 @pytest.mark.parametrize("what", ["JOINT_STATE", "HANDLE_STATE", "STIFF_STATE"])
+@pytest.mark.slow
 def test_stale_feedback_detected_within_3_cycles(what):
     rig, result, d = run([f"drop:{what}@1.0-1.5"])
     assert result.stop_reason.startswith("feedback stale") and what in result.stop_reason
@@ -99,6 +102,7 @@ CORRUPTING = ["flip:*@1.75-1.95,every=9,node=loop", "flip:JOINT_STATE@0.6-1.6,ev
               "reorder:STIFF_STATE@0.6-1.6,every=11"]
 
 
+@pytest.mark.slow
 def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
     from dyrac.hal import endpoint as ep_mod
 
@@ -139,6 +143,7 @@ def test_no_corrupted_replayed_or_masqueraded_frame_is_applied(monkeypatch):
     assert events(result, "detected")
 
 
+@pytest.mark.slow
 def test_duplicates_change_nothing():
     _, base, a = run([], seconds=1.5, operator="reach")
     _, dup, b = run(["dup:*@0.2-1.4,node=loop", "dup:*@0.2-1.4,node=actuator",
@@ -182,6 +187,7 @@ def test_frames_delayed_by_whole_counter_periods_are_never_fresh_and_halt_the_ru
     assert np.sum(np.abs(np.diff(torque[300:round(first_late * 1000)])) > 5.0) == 0
 
 
+@pytest.mark.slow
 def test_a_frame_a_few_cycles_late_is_no_anomaly():
     # late by 5 ms, every second frame for 0.2 s: missing in its cycle, never an anomaly
     rig, result, d = run(["delay:JOINT_STATE@1.0-1.2,ms=5,every=2"], seconds=1.5, mode="H")
@@ -194,6 +200,7 @@ def test_three_late_cycles_are_stale_feedback():
     assert result.stop_reason == "feedback stale: JOINT_STATE missing for 3 cycles"
 
 
+@pytest.mark.slow
 def test_babbling_node_and_bad_frames_are_counted_not_fatal():
     rig, result, d = run(["babble:0x050@1.0-1.2,rate=30"], seconds=2.0, mode="H")
     # an unknown id is filtered or counted: not fatal
@@ -229,6 +236,7 @@ anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
 
 @settings(max_examples=10_000, deadline=None)
 @given(tau=anything, q=anything, k=anything, b=anything, last=st.floats(-2.5, 2.5))
+@pytest.mark.slow
 def test_limited_commands_never_leave_their_limits(tau, q, k, b, last):
     lim = CommandLimiter(LIMITS, PERIOD, initial_joint=last)
     out = lim.apply(Commands(tau, q, k, b))
@@ -246,6 +254,7 @@ def test_limited_commands_never_leave_their_limits(tau, q, k, b, last):
 
 @settings(max_examples=2_000, deadline=None)
 @given(seq=st.lists(st.tuples(anything, anything, anything, anything), min_size=1, max_size=40))
+@pytest.mark.slow
 def test_limits_hold_over_sequences(seq):
     lim = CommandLimiter(LIMITS, PERIOD)
     prev = lim.last_joint

@@ -55,12 +55,14 @@ def test_help_and_version_load_no_subcommand(tmp_path):
     assert status == 0 and loaded == []
 
 
+@pytest.mark.slow
 def test_a_subcommand_loads_its_own_module_only(tmp_path):
     status, loaded = _loaded(tmp_path, "busload", modules=tuple(
         f"dyrac.cli.{module}" for _, module, _ in COMMANDS))
     assert status == 0 and loaded == ["dyrac.cli.busload"]
 
 
+@pytest.mark.slow
 def test_the_loop_alone_loads_no_simulated_node(tmp_path):
     """`dyrac run` drives nodes elsewhere: the simulation's physics (scipy) is not imported."""
     _, loaded = _loaded(tmp_path, "run", "--interface", "virtual", "--channel", "alone", "--clock",
@@ -68,12 +70,14 @@ def test_the_loop_alone_loads_no_simulated_node(tmp_path):
     assert loaded == []
 
 
+@pytest.mark.slow
 def test_sim_does_not_load_the_mf4_chain(tmp_path):
     status, loaded = _loaded(tmp_path, "sim", "--duration", "0.1", "--log", str(tmp_path / "r.blf"))
     assert status == 0
     assert not set(loaded) & set(MF4_CHAIN + ("matplotlib", "rerun", "distributed"))
 
 
+@pytest.mark.slow
 def test_an_mf4_log_loads_it_when_written_and_read(tmp_path):
     pytest.importorskip("asammdf")
     log = tmp_path / "r.mf4"
@@ -85,6 +89,7 @@ def test_an_mf4_log_loads_it_when_written_and_read(tmp_path):
     assert status == 0 and "asammdf" in loaded
 
 
+@pytest.mark.slow
 def test_mf4_in_process_after_import_dyrac(tmp_path):
     """python-can's own Logger and LogReader keep their .mf4 support once dyrac deferred it."""
     pytest.importorskip("asammdf")
@@ -168,6 +173,7 @@ def startup_imports(tmp_path_factory) -> dict[str, list[str]]:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 @pytest.mark.parametrize("command", list(STARTUPS))
+@pytest.mark.slow
 def test_a_signal_at_any_point_of_start_up_is_one_line_and_the_status(tmp_path, startup_imports,
                                                                       command, sig):
     imports = startup_imports[command]

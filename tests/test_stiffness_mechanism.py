@@ -110,6 +110,7 @@ OPERATOR_CASES = [("hold", {}, 1.0, None), ("step", {}, 1.5, None),
 
 @pytest.mark.parametrize("mode", ["H", "L", "A"])
 @pytest.mark.parametrize("name,params,seconds,wall", OPERATOR_CASES, ids=[c[0] for c in OPERATOR_CASES])
+@pytest.mark.slow
 def test_actual_impedance_stays_physical(mode, name, params, seconds, wall):
     assert set(PROFILES) == {c[0] for c in OPERATOR_CASES}  # every operator profile is here
     _, kb = run_rig(mode, PROFILES[name](**params), seconds, wall)
@@ -131,6 +132,7 @@ def strongest_strike():
 
 
 @pytest.mark.parametrize("mode", ["H", "L", "A"])
+@pytest.mark.slow
 def test_no_signal_sits_at_its_range_limit_in_the_strongest_strike(tmp_path, mode):
     log = tmp_path / "strike.log"
     trace, _ = run_rig(mode, strongest_strike(), 1.5, wall=0.3, log=str(log))

@@ -82,6 +82,7 @@ def reference(tmp_path_factory) -> tuple[Path, Path]:
 _reference_time = [0.0]
 
 
+@pytest.mark.slow
 def test_named_write_points(reference, tmp_path: Path) -> None:
     """A kill right after each write of a block, and in the middle of a trial row."""
     ref, protocol = reference
@@ -103,6 +104,7 @@ def test_named_write_points(reference, tmp_path: Path) -> None:
     print(f"\nstore: {kills} kills at named write points survived, 0 rows lost")
 
 
+@pytest.mark.slow
 def test_random_kills(reference, tmp_path: Path) -> None:
     """SIGKILL and SIGTERM at random moments, resumed until done; then the same files."""
     ref, protocol = reference
@@ -129,6 +131,7 @@ def test_random_kills(reference, tmp_path: Path) -> None:
     print(f"\nstore: {kills} random kills (SIGKILL/SIGTERM) survived, 0 rows lost")
 
 
+@pytest.mark.slow
 def test_second_run_refused(reference, tmp_path: Path) -> None:
     ref, protocol = reference
     out = tmp_path / "study"

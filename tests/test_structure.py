@@ -70,6 +70,7 @@ def _imports(name: str, path: Path) -> list[tuple[str, int]]:
     return found
 
 
+@pytest.mark.slow
 def test_no_module_imports_an_old_top_level_name():
     bad = []
     for name, path in _modules().items():
@@ -84,6 +85,7 @@ def test_no_module_imports_an_old_top_level_name():
     assert not bad, "\n".join(bad)
 
 
+@pytest.mark.slow
 def test_layers_import_only_downwards():
     modules = _modules()
     bad = []
@@ -121,6 +123,7 @@ def test_signal_handlers_are_installed_in_one_place():
     assert not bad, "signal handlers outside dyrac.hal.interrupts (use stop_on_signals):\n" + "\n".join(bad)
 
 
+@pytest.mark.slow
 def test_no_import_circles_between_modules():
     modules = _modules()
     graph: dict[str, set[str]] = {m: set() for m in modules}
@@ -164,6 +167,7 @@ def wheel(tmp_path_factory) -> Path:
     return whl
 
 
+@pytest.mark.slow
 def test_the_wheel_installs_only_dyrac(wheel, tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names}

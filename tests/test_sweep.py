@@ -55,6 +55,7 @@ def test_a_point_outside_the_configuration_ranges_is_refused(protocol, tmp_path)
         run_sweep(tmp_path, load_config(), protocol, grid_points({"v_min": [7.0]}), SweepOptions(**OPTS))
 
 
+@pytest.mark.slow
 def test_sweep_table_plot_markers_and_resume(reference, protocol):
     out, s = reference
     table = {r["point"]: r for r in _rows(out / "points.csv")}
@@ -72,6 +73,7 @@ def test_sweep_table_plot_markers_and_resume(reference, protocol):
     assert _rows(out / "points.csv") == list(table.values())
 
 
+@pytest.mark.slow
 def test_an_interrupted_sweep_resumes_to_the_same_result(reference, protocol, tmp_path):
     out, _ = reference
     # a sweep cut short: the first five units and half a line
@@ -97,6 +99,7 @@ def test_another_sweep_in_the_same_folder_is_refused(reference, protocol):
         held.close()
 
 
+@pytest.mark.slow
 def test_a_law_from_the_sweep_runs_unchanged_on_the_bench(reference):
     out, _ = reference
     row = next(r for r in _rows(out / "points.csv") if r["law"] == "peak_hold")
@@ -111,6 +114,7 @@ def test_a_law_from_the_sweep_runs_unchanged_on_the_bench(reference):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_gives_the_single_process_result(reference, protocol, tmp_path):
     distributed = pytest.importorskip("distributed")
     out, _ = reference
@@ -136,6 +140,7 @@ def test_a_dask_cluster_gives_the_single_process_result(reference, protocol, tmp
     (["--grid", "k_min=200"], "k_min: must be less than"),
     (["--cluster", "tcp://127.0.0.1:9"], "cannot reach the scheduler|needs Dask"),
 ])
+@pytest.mark.slow
 def test_cli_refuses_bad_input_in_one_line(tmp_path, argv, msg):
     r = subprocess.run(DYRAC + ["sweep", "--out", str(tmp_path / "s"), "--participants", "1", "--trials", "2",
                                 "--quiet", *argv], capture_output=True, text=True, timeout=120)
@@ -146,6 +151,7 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, argv, msg):
     assert re.search(msg, err), err
 
 
+@pytest.mark.slow
 def test_cli_refuses_a_file_as_the_folder(tmp_path):
     f = tmp_path / "f"
     f.write_text("x")

@@ -20,6 +20,7 @@ FAST_L = Excitation(amplitude=0.005, f0=2.0, f1=8.0, sweep_time=6.0, tail=4.0, r
 FAST_H = Excitation(amplitude=0.02, f0=5.0, f1=30.0, sweep_time=8.0, tail=1.0, resolution=0.1)
 
 
+@pytest.mark.slow
 def test_low_impedance_resonance_is_at_4_5_hz():
     r = identify("L", FAST_L)
     assert not r.clipped and r.cycles == round(FAST_L.duration * 1000)
@@ -37,6 +38,7 @@ def test_low_impedance_resonance_is_at_4_5_hz():
     assert np.all(r.impedance.coherence[band] > 0.95)
 
 
+@pytest.mark.slow
 def test_high_impedance_resonance_matches_the_model():
     r = identify("H", FAST_H)
     assert not r.clipped
@@ -75,6 +77,7 @@ def test_welch_estimate_recovers_a_known_resonance():
     assert peak(h.f, h.magnitude, (1, 30)) == pytest.approx(f0, rel=0.005)
 
 
+@pytest.mark.slow
 def test_cli_writes_bode_png_and_csv_and_prints_json(tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["sysid", "--mode", "L", "A", "--f0", "2", "--f1", "12", "--sweep-time", "6",

@@ -39,6 +39,7 @@ def sim_with_telemetry(tmp_path, interval, seconds=1.5, operator="step", **over)
 
 
 @pytest.mark.parametrize("interval", [None, 0.02])
+@pytest.mark.slow
 def test_recording_holds_every_trace_column_row_for_row(tmp_path, interval):
     rec, trace, result, tele = sim_with_telemetry(tmp_path, interval)
     assert result.stop_reason is None and result.cycles == 1500
@@ -55,6 +56,7 @@ def test_recording_holds_every_trace_column_row_for_row(tmp_path, interval):
     assert rec.static_value(paths.trace_path("tool_pos"), "SeriesLines:names") == ["tool_pos"]
 
 
+@pytest.mark.slow
 def test_events_states_timing_and_bus_health(tmp_path):
     rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.0)
     t, texts = rec.texts(paths.EVENTS)
@@ -99,6 +101,7 @@ def test_events_states_timing_and_bus_health(tmp_path):
         assert labels == [["OK"]], name
 
 
+@pytest.mark.slow
 def test_task_view_cursor_ring_and_lines(tmp_path):
     rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.2)
     d = trace.as_dict()
@@ -122,6 +125,7 @@ def test_task_view_cursor_ring_and_lines(tmp_path):
     assert rec.static[paths.TASK_SCREEN]
 
 
+@pytest.mark.slow
 def test_dynamic_task_shows_the_box_at_the_wall(tmp_path):
     rec, trace, result, _ = sim_with_telemetry(tmp_path, None, seconds=1.5, operator="strike",
                                                **{"environment.wall_enabled": True,
@@ -148,6 +152,7 @@ def test_cli_sim_rrd_matches_its_trace_csv(tmp_path):
     assert mode == [["L (low impedance)"]]
 
 
+@pytest.mark.slow
 def test_real_time_run_records_period_and_lateness_per_cycle(tmp_path):
     # `dyrac run`'s path: the loop on the real-time clock against node threads on the
     # virtual bus, the consumer thread sending while it runs. Node threads share the GIL
@@ -213,6 +218,7 @@ def test_viewer_without_a_display_says_so(capsys, monkeypatch):
     assert err.startswith("dyrac sim: error: --viewer: no display") and err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_cli_run_rrd_against_node_threads(tmp_path):
     # `dyrac run --rrd` as a user runs it, the simulated nodes serving in threads on the
     # same virtual channel (the vcan tier does the same across processes)
@@ -276,6 +282,7 @@ def test_a_faulted_run_shows_its_faults_over_time(tmp_path):
     assert texts[-1].startswith("run stopped after")
 
 
+@pytest.mark.slow
 def test_the_real_time_consumer_process_writes_the_same_recording(tmp_path):
     from dyrac.telemetry.offload import Offload, OffloadTargets
 

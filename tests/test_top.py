@@ -45,6 +45,7 @@ def _rows(table: str) -> dict[str, list[str]]:
     return {line.split()[0]: line.split() for line in last.splitlines()[4:-1]}
 
 
+@pytest.mark.slow
 def test_plain_table_of_a_log(faulted_log):
     out = subprocess.run(DYRAC + ["top", "--log", str(faulted_log), "--interval", "0.25"],
                          capture_output=True, text=True, timeout=120)
@@ -75,6 +76,7 @@ def test_plain_table_of_a_log(faulted_log):
     assert last.splitlines()[-1].startswith("errors: crc errors 25, counter errors 0, lost frames 25")
 
 
+@pytest.mark.slow
 def test_on_a_terminal_the_table_is_redrawn_in_place(faulted_log):
     pid, fd = pty.fork()
     if pid == 0:  # the child: dyrac top on a pseudo-terminal
@@ -99,6 +101,7 @@ def test_on_a_terminal_the_table_is_redrawn_in_place(faulted_log):
     assert "dyrac top: log" in text
 
 
+@pytest.mark.slow
 def test_a_live_bus_is_decoded_as_it_goes(capsys):
     ch = channel("top")
     sync = PROTOCOL.SYNC
@@ -145,6 +148,7 @@ def test_bad_input_is_one_line(args, needle, capsys, tmp_path, monkeypatch):
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="no bash")
+@pytest.mark.slow
 def test_bash_completion_knows_every_command_and_option():
     script = subprocess.run(DYRAC + ["completion", "bash"], capture_output=True, text=True, timeout=60)
     assert script.returncode == 0, script.stderr
@@ -157,6 +161,7 @@ def test_bash_completion_knows_every_command_and_option():
     assert out.returncode == 0 and out.stdout.split() == ["top"], (out.stdout, out.stderr)
 
 
+@pytest.mark.slow
 def test_top_needs_no_rerun(faulted_log):
     code = ("import sys; from dyrac.cli.main import main; "
             f"assert main(['top', '--log', {str(faulted_log)!r}]) == 0; "

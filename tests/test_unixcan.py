@@ -83,6 +83,7 @@ def test_every_field_of_classic_and_fd_frames_arrives_exactly(buses):
     assert b.recv(0) is None and a.recv(0) is None  # nothing more; the sender hears nothing
 
 
+@pytest.mark.slow
 def test_every_other_member_receives_in_send_order_and_the_sender_does_not(buses):
     a, b, c = buses(), buses(), buses()
     for i in range(50):
@@ -114,6 +115,7 @@ def test_own_frames_on_request(buses):
     assert not own.is_rx and other.is_rx
 
 
+@pytest.mark.slow
 def test_a_batch_arrives_as_the_same_frames_sent_one_by_one(buses):
     stamp = [5.0]
     a, b, c = buses(clock=lambda: stamp[0]), buses(), buses()
@@ -144,6 +146,7 @@ def test_refused_frames_raise_and_a_refused_batch_sends_nothing(buses):
         fd.send(FRAMES[2])
 
 
+@pytest.mark.slow
 def test_the_endpoint_counts_a_refused_batch_frame_by_frame(buses):
     a, b = buses(fd=False), buses(fd=False)
     ep = Endpoint(a)
@@ -251,6 +254,7 @@ ECHO = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_frames_cross_processes_both_ways(buses):
     a = buses("x")
     frames = [FRAMES[0], FRAMES[2], FRAMES[6]]
@@ -268,6 +272,7 @@ def test_frames_cross_processes_both_ways(buses):
         assert proc.wait(20) == 0
 
 
+@pytest.mark.slow
 def test_lockstep_across_processes_equals_lockstep_in_process(tmp_path, root):
     """dyrac sim-ecu processes and dyrac run on unixcan: the trace of the in-process bench."""
     env = os.environ.copy()
@@ -296,6 +301,7 @@ def test_lockstep_across_processes_equals_lockstep_in_process(tmp_path, root):
     assert over.read_text() == inproc.read_text()
 
 
+@pytest.mark.slow
 def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_path, root):
     """Real time on unixcan: the telemetry process logs every frame from a bus of its own."""
     from dyrac.dbc import load_protocol

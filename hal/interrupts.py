@@ -52,11 +52,6 @@ def raise_interrupt() -> None:
     raise KeyboardInterrupt
 
 
-def interrupt_handler(signum: int, frame: object) -> None:
-    """A SIGINT handler as Python's default, except that it does not cut a file in half."""
-    raise_interrupt()
-
-
 @contextmanager
 def holding_interrupts() -> Iterator[None]:
     """The body writes a file that must land whole: a signal's interrupt waits for its end."""
@@ -156,5 +151,5 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
             _active.remove(stop)
 
 
-__all__ = ["SIGNALS", "Stop", "clear", "holding_interrupts", "interrupt_handler", "interrupted_status",
-           "raise_interrupt", "stop_on_signals"]
+__all__ = ["SIGNALS", "Stop", "clear", "holding_interrupts", "interrupted_status", "raise_interrupt",
+           "stop_on_signals"]

@@ -248,6 +248,7 @@ def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
     assert out["with"][0] == out["without"][0]
 
 
+@pytest.mark.slow
 def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypatch, tmp_path):
     """Numba checks a cached function against its own file only: the kernel's digest of every file
     it compiles in decides, and a mismatch flushes every cached function of the kernel."""

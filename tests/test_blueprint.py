@@ -72,6 +72,7 @@ def test_run_layout_one_unit_per_plot_and_every_view_named(realtime):
     assert timing <= names if realtime else (not timing & names and "Clock" in names)
 
 
+@pytest.mark.slow
 def test_monitor_layout_one_unit_per_plot_and_labels_apart():
     views_ = [message_view(c) for c in PROTOCOL.messages]
     vs = check_layout(monitor_blueprint(views_))

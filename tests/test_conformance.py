@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("kind", ["actuator", "handle"])
+@pytest.mark.slow
 def test_the_simulated_nodes_pass_every_check(cfg, kind):
     results = run_against_sim(kind, cfg)
     failed = [f"{r.name}: {r.figure} ({r.detail})" for r in results if not r.passed]

@@ -84,6 +84,7 @@ def test_the_fit_command_refuses_bad_input(argv, text):
     assert text in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_a_failed_write_keeps_the_last_whole_file_and_no_scrap(tmp_path, monkeypatch):
     out = tmp_path / "fit.toml"
     out.write_text("[fitted]\nreach_time = 0.5\n")

@@ -381,6 +381,7 @@ def test_without_the_wrapper_python_cans_float_times_miss_candumps():
 
 
 @pytest.mark.skipif(not mf4_available(), reason="asammdf is not installed")
+@pytest.mark.slow
 def test_mf4_starts_at_its_first_frame(tmp_path):
     import asammdf
 

@@ -150,6 +150,7 @@ def test_monitor_reads_a_log_file_through_the_cli(tmp_path, capsys, suffix):
     check_against_trace(Recording(rrd), trace, result.cycles)
 
 
+@pytest.mark.slow
 def test_health_counts_crc_counter_unknown_and_error_frames(tmp_path):
     path = tmp_path / "bad.rrd"
     rec = open_recording(Sinks(rrd=path), app_id="dyrac-monitor")

@@ -54,6 +54,7 @@ def test_monitor_recording_names_its_source(tmp_path):
     assert started_now(rec.name)
 
 
+@pytest.mark.slow
 def test_experiment_block_recording_names_participant_block_and_condition(tmp_path):
     from dyrac.cli.experiment import _telemetry_factory
     from dyrac.experiment.study_protocol import load_study_protocol

@@ -24,12 +24,14 @@ def runs():
     return suite_runs()
 
 
+@pytest.mark.slow
 def test_every_must_has_a_check_and_every_check_a_mutant(runs):
     results, rows = runs
     assert all(r.passed for res in results.values() for r in res)
     assert gaps(results, rows, root=ROOT) == []
 
 
+@pytest.mark.slow
 def test_the_generated_pages_are_fresh(runs):
     results, rows = runs
     assert (DOCS / "requirements.md").read_text() == requirements_page(), \
@@ -38,6 +40,7 @@ def test_the_generated_pages_are_fresh(runs):
         "docs/protocol/traceability.md is stale: python -m dyrac.conformance.pages"
 
 
+@pytest.mark.slow
 def test_gaps_names_what_is_missing(runs):
     """The rule can fail: a check without ids, a MUST without a check, a check no mutant fails."""
     results, rows = runs
@@ -71,6 +74,7 @@ def test_requirement_ids_are_stable_and_answer_the_open_questions():
     assert "10 ms" in ids["NODE-WD-1"].text and "c + 10" in ids["NODE-WD-1"].text
 
 
+@pytest.mark.slow
 def test_check_ids_in_text_json_and_junit(tmp_path, capsys):
     xml = tmp_path / "c.xml"
     assert main(["conformance", "--node", "actuator", "--sim", "--mutant", "damped-safe-state",

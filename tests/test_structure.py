@@ -109,6 +109,7 @@ def test_layers_import_only_downwards():
 SIGNAL_HANDLERS = {"dyrac.hal.interrupts", "dyrac.hal.log"}
 
 
+@pytest.mark.slow
 def test_signal_handlers_are_installed_in_one_place():
     bad = []
     for name, path in _modules().items():

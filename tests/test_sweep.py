@@ -86,6 +86,7 @@ def test_an_interrupted_sweep_resumes_to_the_same_result(reference, protocol, tm
     assert _rows(tmp_path / "points.csv") == _rows(out / "points.csv")
 
 
+@pytest.mark.slow
 def test_another_sweep_in_the_same_folder_is_refused(reference, protocol):
     out, _ = reference
     with pytest.raises(SweepMismatch, match="another points"):

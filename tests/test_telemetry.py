@@ -139,6 +139,7 @@ def test_dynamic_task_shows_the_box_at_the_wall(tmp_path):
     assert line[0].startswith("hit: peak tool velocity")
 
 
+@pytest.mark.slow
 def test_cli_sim_rrd_matches_its_trace_csv(tmp_path):
     rrd, csv = tmp_path / "sim.rrd", tmp_path / "sim.csv"
     assert main(["sim", "--duration", "0.8", "--mode", "L", "--rrd", str(rrd), "--trace", str(csv)]) == 0

@@ -20,13 +20,16 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .e2e import crc16
+from binascii import crc_hqx
+
+from .e2e import CRC_INIT
 
 HEADER_SIGNALS = ("CRC", "Counter")
 #: the freshness field of a SYNC-bound frame: the low 16 bits of the SYNC cycle, bits 24-39
 FRESH_SIGNAL = "SyncCycle"
 _FORMATS = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
             (32, False): "I", (32, True): "i"}
+_CRC = struct.Struct("<H")  #: the CRC field, low byte first
 
 
 
@@ -157,9 +160,9 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
     # it, then both joined: one struct for the body, one for the CRC.
     body_fmt = "<" + fmt[2:]  # fmt is "<H" + rest; the CRC is always the first "H"
     body = struct.Struct(body_fmt)
-    ns: dict[str, Any] = {"pack_body": body.pack, "unpack": full.unpack, "crc16": crc16,
-                          "did": data_id.to_bytes(2, "little"), "EncodeError": EncodeError,
-                          "round": round}
+    ns: dict[str, Any] = {"pack_body": body.pack, "unpack": full.unpack, "crc_hqx": crc_hqx,
+                          "pack_crc": _CRC.pack, "did": data_id.to_bytes(2, "little"),
+                          "EncodeError": EncodeError, "round": round}
     args = ", ".join(f"v{i}" for i in range(len(infos)))
     if fresh:  # encode_at(counter, cycle, ...) for the 1 kHz path; encode(..., cycle=k) for the rest
         lines = [f"def encode(counter{', ' if args else ''}{args}, cycle=0):",
@@ -183,8 +186,8 @@ def compile_message(message: Any, db: Any) -> MessageCodec:
     if fresh:
         raws.insert(0, "cycle & 0xFFFF")
     lines.append(f"    b = pack_body(counter{', ' if raws else ''}{', '.join(raws)})")
-    lines.append("    c = crc16(b, did)")
-    lines.append("    return bytes((c & 0xFF, c >> 8)) + b")
+    # crc16(b, did) inlined (the same two crc_hqx calls), the CRC low byte first
+    lines.append(f"    return pack_crc(crc_hqx(did, crc_hqx(b, {CRC_INIT:#x}))) + b")
     outs = []
     for i, info in enumerate(infos):
         if info.scale == 1 and info.offset == 0:

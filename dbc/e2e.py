@@ -54,6 +54,12 @@ class E2EStatus(enum.IntEnum):
     STALE = 6  #: valid CRC, but it carries another SYNC cycle than the one expected: not applied
 
 
+#: the statuses as module constants: the receive path reads them per frame (an Enum class
+#: attribute costs a lookup through the class each time)
+_OK, _OK_SOME_LOST, _REPEATED, _ERROR, _STALE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.REPEATED,
+                                                 E2EStatus.ERROR, E2EStatus.STALE)
+
+
 #: the anomaly window (in AUTOSAR E2E's state machine's spirit): a receiver keeps the outcome of its
 #: last WINDOW frames; MAX_ANOMALIES anomalies among them trip it, and the receiver's owner reacts
 #: (the loop halts, an enabled node goes to FAULT with E2E_ERROR): at most MAX_ANOMALIES frames
@@ -117,7 +123,7 @@ class E2EReceiver:
         if len(data) != self.length or crc_hqx(self.data_id_le, crc_hqx(data[2:], CRC_INIT)) != (
             data[0] | (data[1] << 8)
         ):
-            status = E2EStatus.ERROR
+            status = _ERROR
         elif self.expect >= 0 and (data[3] | (data[4] << 8)) != self.expect:
             # another cycle's frame: never applied. Only late (within late_cycles), the sequence
             # follows its counter, so the next fresh frame is in step; older, it is an anomaly
@@ -128,23 +134,23 @@ class E2EReceiver:
                 if 0 < delta <= self.max_delta:
                     self.last_counter = data[2]
                     self._candidate_run = 0
-            self.counts[E2EStatus.STALE] += 1
+            self.counts[_STALE] += 1
             self._note(not late)
-            return E2EStatus.STALE
+            return _STALE
         elif self.last_counter < 0:
-            status = E2EStatus.OK
+            status = _OK
             self.last_counter = data[2]
         else:
             counter = data[2]
             delta = (counter - self.last_counter) % COUNTER_MODULO
             if delta == 1:
-                status = E2EStatus.OK
+                status = _OK
                 self.last_counter = counter
                 self._candidate_run = 0
             elif delta == 0:
-                status = E2EStatus.REPEATED
+                status = _REPEATED
             elif delta <= self.max_delta:
-                status = E2EStatus.OK_SOME_LOST
+                status = _OK_SOME_LOST
                 self.last_counter = counter
                 self._candidate_run = 0
             else:

@@ -60,6 +60,9 @@ _MAGIC = 0xDC
 #: per frame: timestamp (s, float64), arbitration id, flags, DLC, data length
 _HEADER = struct.Struct("<dIBBB")
 _EXT, _RTR, _ERR, _FD, _BRS, _ESI = 1, 2, 4, 8, 16, 32
+_MAGIC_BYTE = bytes((_MAGIC,))
+#: the six flags of a frame as booleans, per value of its flags byte (its two spare bits ignored)
+_FLAG_BITS = tuple(tuple(bool(f & bit) for bit in (_EXT, _RTR, _ERR, _FD, _BRS, _ESI)) for f in range(64))
 _SEND_FLAGS = socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL
 _MAX_PACKET = 1 << 16
 #: send buffer asked for per connection (the kernel caps it at net.core.wmem_max)
@@ -100,12 +103,14 @@ def encode_frames(messages: Any, stamp: float, fd: bool) -> bytes:
     :raises can.CanOperationError: a frame this bus cannot carry (CAN FD on a
         classic bus, more data than its kind allows, an id out of range).
     """
-    parts = [bytes((_MAGIC,))]
+    parts: list[Any] = [_MAGIC_BYTE]
+    add = parts.append
     pack = _HEADER.pack
     for msg in messages:
         data = msg.data
         n = len(data) if data is not None else 0
-        if msg.is_fd:
+        is_fd = msg.is_fd
+        if is_fd:
             if not fd:
                 raise can.CanOperationError("CAN FD frame on a bus opened without fd=True")
             if n > 64:
@@ -113,25 +118,38 @@ def encode_frames(messages: Any, stamp: float, fd: bool) -> bytes:
         elif n > 8:
             raise can.CanOperationError(f"classic CAN frame with {n} data bytes (at most 8)")
         aid = msg.arbitration_id
+        ext = msg.is_extended_id
+        err = msg.is_error_frame
         # an error frame's id is its error class (up to 29 bits, as SocketCAN reports it)
-        if aid < 0 or aid > (0x1FFFFFFF if msg.is_extended_id or msg.is_error_frame else 0x7FF):
+        if aid < 0 or aid > (0x1FFFFFFF if ext or err else 0x7FF):
             raise can.CanOperationError(f"arbitration id 0x{aid:X} out of range")
-        flags = (bool(msg.is_extended_id) | bool(msg.is_remote_frame) << 1 | bool(msg.is_error_frame) << 2
-                 | bool(msg.is_fd) << 3 | bool(msg.bitrate_switch) << 4 | bool(msg.error_state_indicator) << 5)
-        dlc = msg.dlc if msg.dlc is not None else n
-        parts.append(pack(stamp, aid, flags, min(max(dlc, 0), 255), n))
+        flags = ((_EXT if ext else 0) | (_RTR if msg.is_remote_frame else 0) | (_ERR if err else 0)
+                 | (_FD if is_fd else 0) | (_BRS if msg.bitrate_switch else 0)
+                 | (_ESI if msg.error_state_indicator else 0))
+        dlc = msg.dlc
+        if dlc is None:
+            dlc = n
+        add(pack(stamp, aid, flags, 0 if dlc < 0 else (255 if dlc > 255 else dlc), n))
         if n:
-            parts.append(bytes(data))
+            # bytes and bytearray join as they are; anything else python-can accepts as data, copied
+            add(data if type(data) is bytearray or type(data) is bytes else bytes(data))
     return b"".join(parts)
 
 
-def decode_frames(packet: bytes, channel: str, is_rx: bool = True) -> list[can.Message]:
-    """The frames of one packet (``ValueError`` for a packet that is not one)."""
+def decode_frames(packet: bytes, channel: str, is_rx: bool = True,
+                  accept: frozenset[int] | None = None) -> list[can.Message]:
+    """The frames of one packet (``ValueError`` for a packet that is not one).
+
+    ``accept``: only standard-id frames with these ids are returned (the others are
+    checked, then left out: an exact id filter acting where the frames are taken).
+    """
     if not packet or packet[0] != _MAGIC:
         raise ValueError("not a unixcan packet")
     out: list[can.Message] = []
     size = _HEADER.size
     unpack = _HEADER.unpack_from
+    flag_bits = _FLAG_BITS
+    new_frame = object.__new__
     off, end = 1, len(packet)
     while off < end:
         if off + size > end:
@@ -140,17 +158,16 @@ def decode_frames(packet: bytes, channel: str, is_rx: bool = True) -> list[can.M
         off += size
         if off + n > end:
             raise ValueError("truncated unixcan packet")
-        m = _Frame()
+        if accept is not None and (flags & _EXT or aid not in accept):
+            off += n
+            continue
+        m = new_frame(_Frame)  # no __init__ to run: every field is set here
         m.timestamp = ts
         m.arbitration_id = aid
-        m.is_extended_id = bool(flags & _EXT)
-        m.is_remote_frame = bool(flags & _RTR)
-        m.is_error_frame = bool(flags & _ERR)
+        (m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch,
+         m.error_state_indicator) = flag_bits[flags & 63]
         m.channel = channel
-        m.is_fd = bool(flags & _FD)
         m.is_rx = is_rx
-        m.bitrate_switch = bool(flags & _BRS)
-        m.error_state_indicator = bool(flags & _ESI)
         m.data = bytearray(packet[off:off + n])
         m.dlc = dlc
         off += n
@@ -328,22 +345,17 @@ class UnixCanBus(can.BusABC):
         if self._own:
             self._queue(packet, False)
 
-    def _decode(self, packet: bytes, is_rx: bool = True) -> list[can.Message]:
+    def _decode(self, packet: bytes, is_rx: bool = True,
+                accept: frozenset[int] | None = None) -> list[can.Message]:
         try:
-            return decode_frames(packet, self._channel_name, is_rx)
+            return decode_frames(packet, self._channel_name, is_rx, accept)
         except ValueError:
             self.rx_errors += 1
             return []
 
-    def _queue(self, packet: bytes | None, is_rx: bool = True,
-               frames: list[can.Message] | None = None) -> None:
-        if frames is None:
-            frames = self._decode(packet, is_rx)  # type: ignore[arg-type]
-        accept = self._accept
-        if accept is None:
-            self._rx.extend(frames)
-        else:
-            self._rx.extend(m for m in frames if m.arbitration_id in accept and not m.is_extended_id)
+    def _queue(self, packet: bytes, is_rx: bool = True) -> None:
+        # the filters act as the packet is decoded: no frame is built to be dropped
+        self._rx.extend(self._decode(packet, is_rx, self._accept))
 
     def _pump(self, timeout: float) -> bool:
         """Take the packets waiting (after waiting up to ``timeout`` s for one; -1: no limit).
@@ -403,9 +415,10 @@ class UnixCanBus(can.BusABC):
         elif packets:
             # frames from several senders: queued in the order they were sent (their stamps;
             # a sender's own frames keep their order, the sort is stable)
-            frames = [m for packet in packets for m in self._decode(packet)]
+            accept = self._accept  # the filters act as each packet is decoded
+            frames = [m for packet in packets for m in self._decode(packet, True, accept)]
             frames.sort(key=_stamp)
-            self._queue(None, frames=frames)
+            self._rx.extend(frames)
         return True
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -419,21 +432,22 @@ class UnixCanBus(can.BusABC):
         if rx:
             return rx.popleft()
         pump = self._pump
-        while pump(0):  # what is waiting, until a frame passes the filters or nothing is left
-            if rx:
-                return rx.popleft()
         if timeout == 0:
+            while pump(0):  # what is waiting, until a frame passes the filters or nothing is left
+                if rx:
+                    return rx.popleft()
             return None
+        # a wait returns at once for what is waiting already: no look without waiting first
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not rx:
+        while True:
             if deadline is None:
                 pump(-1)
-                continue
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            pump(remaining)
-        return rx.popleft()
+            else:
+                remaining = deadline - time.monotonic()
+                if not pump(remaining if remaining > 0 else 0) and remaining <= 0:
+                    return None
+            if rx:
+                return rx.popleft()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`; directly when no software filtering is left to do."""

@@ -107,6 +107,10 @@ class HealthSampler:
         self.layout = HealthLayout(tuple(r.codec.name for r in self._rx), tuple(names),
                                    tuple(r.codec.cycle_time_s for r in self._rx))
         self.every = max(1, round(window / period))
+        #: a packed sample in one call (the offloaded hand-off, 1 kHz path): the format of
+        #: :meth:`HealthSample.pack`, compiled once
+        self._packer = struct.Struct(f"<IdII{len(self._tx_groups)}I{len(self._rx) * len(E2EStatus)}I")
+        self._e2e = tuple(r.e2e for r in self._rx)
 
     def due(self, cycle: int) -> bool:
         return cycle % self.every == self.every - 1
@@ -116,6 +120,16 @@ class HealthSampler:
         return HealthSample(cycle, time.perf_counter(), tuple(tuple(r.e2e.counts) for r in self._rx),
                             tuple(sum(t.sent for t in group) for group in self._tx_groups),
                             stats.error_frames, stats.unknown_ids)
+
+    def take_packed(self, cycle: int) -> bytes:
+        """``take(cycle).pack()`` in one step: the same bytes, no sample object in between."""
+        stats = self._ep.stats
+        flat: list[int] = []
+        for e2e in self._e2e:
+            flat += e2e.counts
+        return self._packer.pack(cycle & 0xFFFFFFFF, time.perf_counter(), stats.error_frames,
+                                 stats.unknown_ids, *[sum(t.sent for t in group) for group in self._tx_groups],
+                                 *flat)
 
 
 @dataclass

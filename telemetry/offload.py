@@ -229,7 +229,7 @@ class Offload(LoopListener):
         ring = self.ring
         ring.row(row, late)
         if self._sampler.due(k):  # every 50 ms of bench time: the counters, and new safety events
-            ring.blob(B_HEALTH, self._sampler.take(k).pack())
+            ring.blob(B_HEALTH, self._sampler.take_packed(k))
             self._safety()
         tap = self.tap
         if tap is not None:

@@ -80,7 +80,9 @@ def test_compiled_once_no_text_in_the_hot_path(protocol):
     c = protocol.JOINT_STATE
     assert c.encode.__code__.co_filename == "<codec JOINT_STATE>"
     names = set(c.encode.__code__.co_names) | set(c.decode.__code__.co_names)
-    assert names <= {"pack_body", "crc16", "did", "EncodeError", "round", "unpack", "bytes", "encode_at"}
+    assert names <= {"pack_body", "crc_hqx", "pack_crc", "did", "EncodeError", "round", "unpack",
+                     "encode_at"}
     # the 1 kHz path of a SYNC-bound message: encode_at, generated too
     assert c.encode_at.__code__.co_filename == "<codec JOINT_STATE>"
-    assert set(c.encode_at.__code__.co_names) <= {"pack_body", "crc16", "did", "EncodeError", "round", "bytes"}
+    assert set(c.encode_at.__code__.co_names) <= {"pack_body", "crc_hqx", "pack_crc", "did", "EncodeError",
+                                                  "round"}

@@ -331,3 +331,23 @@ def test_frames_per_second_count_frames_not_missing_inputs(tmp_path):
     t, fps = rec.scalar_batches(paths.BUS_RX_FPS)
     joint = fps[:, names.index("JOINT_STATE")]
     assert np.allclose(joint, 1000.0), joint
+
+
+def test_a_packed_health_sample_is_the_sample_packed(monkeypatch):
+    """The hand-off packs a sample in one step: the same bytes as a sample object packed."""
+    from dyrac.telemetry import health
+    from dyrac.telemetry.health import HealthSample, HealthSampler
+
+    cfg = load_config()
+    with SimRig(cfg) as rig:
+        rig.run(cfg, 0.3)
+        ep = rig.master.endpoint
+        ep.stats.error_frames, ep.stats.unknown_ids = 3, 5
+        sampler = HealthSampler(ep, rig.master.period)
+        monkeypatch.setattr(health.time, "perf_counter", lambda: 12.5)
+        packed = sampler.take_packed(2**32 + 49)
+        assert packed == sampler.take(2**32 + 49).pack()
+        back = HealthSample.unpack(packed, sampler.layout)
+        assert back.rx == tuple(tuple(rx.e2e.counts) for rx in ep.receivers())
+        assert any(sum(c) for c in back.rx) and back.tx[0] > 0
+        assert (back.cycle, back.wall, back.error_frames, back.unknown_ids) == (49, 12.5, 3, 5)

@@ -65,6 +65,7 @@ import can
 from can.io.generic import TextIOMessageWriter
 
 from . import files
+from .files import WriteError
 from .bus import BusConfig, BusError, enlarge_receive_buffer, open_bus
 
 #: extensions a frame log may have (``.mf4`` only with asammdf installed)
@@ -439,6 +440,8 @@ class FrameRecorder:
             self.bus.shutdown()
             raise BusError(f"{self.path}: cannot write log: {exc}") from None
         self.frames = 0
+        #: the write that failed (the first); from then on no frame is written
+        self.error: OSError | None = None
         self._notifier: can.Notifier | None = None
         if threaded:
             self._notifier = can.Notifier(self.bus, [_Tagger(self)], timeout=0.05)
@@ -450,13 +453,29 @@ class FrameRecorder:
         return list(w.files) if isinstance(w, RotatingWriter) else [self.path]
 
     def _write(self, msg: can.Message) -> None:
+        self._deliver(self.writer, msg)  # type: ignore[arg-type]
+
+    def _deliver(self, writer: can.Listener, msg: can.Message) -> None:
+        """Tag ``msg`` and hand it to ``writer``; after a failed write, frames are dropped."""
+        if self.error is not None:
+            return
         ids = self.local_ids
         if ids is not None:
             msg.is_rx = msg.arbitration_id not in ids
         if self.label is not None:
             msg.channel = self.label
-        self.writer.on_message_received(msg)  # type: ignore[union-attr]
+        try:
+            writer.on_message_received(msg)
+        except OSError as exc:  # a full disk, a file size limit, an I/O error: the run is told
+            self.error = exc
+            return
         self.frames += 1
+
+    def failed(self) -> str | None:
+        """Why writing the log stopped (a full disk...), or None: the loop's stop check asks."""
+        if self.error is None:
+            return None
+        return f"writing the frame log failed ({self.error.strerror or self.error})"
 
     def drain(self, wait: float = 0.0) -> int:
         """Write every frame waiting on the listener (non-threaded use).
@@ -533,9 +552,34 @@ class FrameRecorder:
                     self.writer = None
         finally:
             try:
-                writer.stop()
+                try:
+                    writer.stop()
+                except OSError as exc:  # the last buffered frames could not be written either
+                    if self.error is None:
+                        self.error = exc
             finally:
                 self.bus.shutdown()
+        if self.error is not None:
+            raise self._write_error(writer)
+
+    def _write_error(self, writer: can.Listener) -> WriteError:
+        """The failed write as the run reports it; a text log is cut back to its last whole line."""
+        exc = self.error
+        assert exc is not None
+        last = writer.files[-1] if isinstance(writer, RotatingWriter) else self.path
+        what = "it ends where the write failed"
+        if log_suffix(last) in (".log", ".asc"):
+            try:
+                data = last.read_bytes()
+                keep = data.rfind(b"\n") + 1
+                with last.open("r+b") as f:
+                    f.truncate(keep)
+                lines = data.count(b"\n", 0, keep)
+                what = f"it ends at its last whole line ({lines} lines)"
+            except OSError:
+                pass
+        return WriteError(exc.errno or 0, f"{last}: writing the frame log failed "
+                                f"({exc.strerror or exc}); {what}")
 
 
 @contextlib.contextmanager
@@ -572,13 +616,7 @@ class _Tagger(can.Listener):
         self.writer = rec.writer
 
     def on_message_received(self, msg: can.Message) -> None:
-        rec = self.rec
-        if rec.local_ids is not None:
-            msg.is_rx = msg.arbitration_id not in rec.local_ids
-        if rec.label is not None:
-            msg.channel = rec.label
-        self.writer.on_message_received(msg)  # type: ignore[union-attr]
-        rec.frames += 1
+        self.rec._deliver(self.writer, msg)  # type: ignore[arg-type]
 
 
 def read_log(path: str | Path, warn: Callable[[str], None] | None = None) -> Iterator[can.Message]:

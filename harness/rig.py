@@ -35,6 +35,7 @@ from dyrac.hal.devices import BenchMaster
 from dyrac.hal.endpoint import Endpoint
 from dyrac.hal.events import SafetyLog
 from dyrac.hal.faults import Babbler, FaultPlan, FaultyBus
+from dyrac.hal.files import WriteError
 from dyrac.hal.log import FrameRecorder, LogSpec
 from dyrac.loop.clock import LockstepClock, RealTimeClock
 from dyrac.loop.listener import LoopListener
@@ -85,6 +86,8 @@ class Rig:
     events: SafetyLog
     faults: FaultPlan
     recorder: FrameRecorder | None = None
+    #: the frame log's failed write (a full disk...), known once the rig is closed
+    log_error: OSError | None = None
     realtime = False
 
     def _clock(self, cfg: dict[str, Any]) -> LockstepClock | RealTimeClock:
@@ -129,11 +132,29 @@ class Rig:
             observer(loop)
         for text in relaxed(cfg):  # the one deliberate loosening, stated where the run is told
             self.events.add("override", "loop", f"relaxed timing (safety.relaxed_timing): {text}", 0.0)
-        result = loop.run(cycles_for(duration, period), stop=stop)
+        result = loop.run(cycles_for(duration, period), stop=self._log_stop(stop))
         self._finish(result)
         result.safety_events = self.events.as_list()
         result.faults = self.faults.summary()
         return result
+
+    def _log_stop(self, stop: Callable[[], object] | None) -> Callable[[], object] | None:
+        """``stop``, and a frame log that could not be written (the run halts at once)."""
+        rec = self.recorder
+        if rec is None:
+            return stop
+        if stop is None:
+            return rec.failed
+        return lambda: rec.failed() or stop()
+
+    def _close_recorder(self) -> None:
+        """Close the frame log; a write that failed is kept in :attr:`log_error` for the report."""
+        rec, self.recorder = self.recorder, None
+        if rec is not None:
+            try:
+                rec.close()
+            except WriteError as exc:
+                self.log_error = exc
 
     def close(self) -> None:
         raise NotImplementedError
@@ -247,9 +268,7 @@ class SimRig(Rig):
         super()._finish(result)
 
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
+        self._close_recorder()
         for b in self.buses:
             b.shutdown()
         self.buses = []
@@ -353,9 +372,7 @@ class BusRig(Rig):
         if bus is not None:
             bus.shutdown()
             del self.bus
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
+        self._close_recorder()
 
 
 def _sent_by_loop(protocol: Any) -> frozenset[int]:

@@ -305,3 +305,75 @@ def test_a_full_disk_halts_the_run_with_its_own_status(how, tmp_path):
         if disk is not None:
             subprocess.run(["umount", str(disk)], check=False)
             disk.rmdir()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["f.log", "f.asc", "f.blf", "r.log"])
+def test_a_frame_log_that_cannot_be_written_halts_the_run(name, tmp_path):
+    """A frame log's failed write (here a file size limit: EFBIG) halts the run as a trace's
+    does: its halt path, the summary, exit status 3, one line; a text log ends at a whole line."""
+    import json
+    import resource
+
+    import can
+
+    def preexec():  # every file of the child at most 96 KiB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (96 * 1024, 96 * 1024))
+
+    rotate = ["--log-max-size", "200k"] if name.startswith("r.") else []
+    r = subprocess.run([sys.executable, "-m", "dyrac", "sim", "--duration", "30", "--json",
+                        "--log", str(tmp_path / name), *rotate],
+                       capture_output=True, text=True, timeout=600, preexec_fn=preexec)
+    assert r.returncode == 3, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "writing the frame log failed" in err[0], r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["stop_reason"].startswith("writing the frame log failed")
+    assert summary["cycles"] < 30000 / 4, summary["cycles"]
+    assert all(s.startswith(("actuator DISABLED", "handle DISABLED"))
+               for s in summary["node_states"].values()), summary["node_states"]
+    written = tmp_path / ("r_000.log" if rotate else name)
+    if written.suffix in (".log", ".asc"):
+        data = written.read_bytes()
+        lines = data.count(b"\n")
+        assert data.endswith(b"\n") and f"({lines} lines)" in err[0]
+        frames = list(can.LogReader(str(written)))
+        assert len(frames) > 100
+
+
+def test_a_recorder_whose_writes_fail_says_so_and_drops_the_rest(tmp_path, monkeypatch):
+    """The notifier thread's writes too: the first failure is kept, later frames are dropped,
+    and closing raises it as a WriteError naming the file."""
+    import errno
+    import time
+
+    import can
+
+    from dyrac.hal import log as log_mod
+    from dyrac.hal.bus import BusConfig
+    from dyrac.hal.files import WriteError
+
+    calls = []
+
+    def full(self, msg):
+        calls.append(msg)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(log_mod.CandumpWriter, "on_message_received", full)
+    path = tmp_path / "x.log"
+    rec = log_mod.FrameRecorder(path, BusConfig(interface="virtual", channel="door"), threaded=True)
+    sender = can.Bus(interface="virtual", channel="door")
+    try:
+        assert rec.failed() is None
+        for i in range(5):
+            sender.send(can.Message(arbitration_id=i, data=b"\x01", is_extended_id=False))
+        deadline = time.monotonic() + 60
+        while rec.failed() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rec.failed() == "writing the frame log failed (No space left on device)"
+        rec.settle(quiet=0.05)
+        assert len(calls) == 1 and rec.frames == 0
+    finally:
+        sender.shutdown()
+        with pytest.raises(WriteError, match=r"x\.log: writing the frame log failed \(No space left"):
+            rec.close()

@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
                     extra["realtime"] = phase.in_effect
                 finally:
                     write_error = close_trace(trace)
+            write_error = write_error or rig.log_error  # the frame log's, once it is closed
         finally:
             if tele is not None:
                 tele.finish(result)

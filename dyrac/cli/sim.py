@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
                                      stop=stop_check(stop, trace))
                 finally:
                     write_error = close_trace(trace)
+            write_error = write_error or rig.log_error  # the frame log's, once it is closed
         finally:
             if tele is not None:
                 tele.finish(result)

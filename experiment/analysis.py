@@ -643,13 +643,13 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
     vd = a.verdicts("directional")
     for h, text in HYPOTHESES.items():
         cols = []
-        for m, s in _stat_columns():
-            mine = v.get(h, {}).get(f"{m}/{s}", "")
+        for mname, s in _stat_columns():
+            mine = v.get(h, {}).get(f"{mname}/{s}", "")
             pp = None
             for first, second, hp, hd in PAIRS:
-                if h == (hp if _measure(m).task == "precision" else hd):
-                    pp = paper.pair(m, s, first, second)
-            dmine = vd.get(h, {}).get(f"{m}/{s}", "")
+                if h == (hp if _measure(mname).task == "precision" else hd):
+                    pp = paper.pair(mname, s, first, second)
+            dmine = vd.get(h, {}).get(f"{mname}/{s}", "")
             if dmine != mine:
                 mine = f"{mine} [directional: {dmine}]"
             cols.append(f"{mine} (paper: {pp['verdict']})" if pp and mine else mine)
@@ -691,22 +691,22 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
                       "| sign |",
                       "|---|---|---|---|---|---|---|---|---|---|---|---|"]
             src = ""
-            for r in a.pairs:
-                if r.measure != m.name or r.statistic != stat:
+            for pr in a.pairs:
+                if pr.measure != m.name or pr.statistic != stat:
                     continue
-                ci = f"[{_fmt_v(r.ci[0] * m.scale)}, {_fmt_v(r.ci[1] * m.scale)}]"
-                mark = {"supported": "supported", "contradicted": "contradicted"}.get(r.verdict, "n/a")
-                pp = paper.pair(m.name, stat, r.first, r.second)
+                ci = f"[{_fmt_v(pr.ci[0] * m.scale)}, {_fmt_v(pr.ci[1] * m.scale)}]"
+                mark = {"supported": "supported", "contradicted": "contradicted"}.get(pr.verdict, "n/a")
+                pp = paper.pair(m.name, stat, pr.first, pr.second)
                 if pp:
-                    opp = opposite_sign(r)
+                    opp = opposite_sign(pr)
                     pcols = (f"{pp['median_diff']:g} | [{pp['ci'][0]:g}, {pp['ci'][1]:g}] | "
                              f"{_fmt_paper_p(pp)} | {pp['verdict']} | "
                              f"{'opposite' if opp else ('n/a' if opp is None else 'same')}")
                     src = pp["source"].split(",")[0]
                 else:
                     pcols = " | | | | "
-                lines.append(f"| {r.first} - {r.second} | {_fmt_v(r.median_diff * m.scale)} | {ci} | "
-                             f"{_fmt_p(r.p)} | {r.n} | {r.hypothesis} {mark} | {r.directional} | {pcols} |")
+                lines.append(f"| {pr.first} - {pr.second} | {_fmt_v(pr.median_diff * m.scale)} | {ci} | "
+                             f"{_fmt_p(pr.p)} | {pr.n} | {pr.hypothesis} {mark} | {pr.directional} | {pcols} |")
             lines += ["", f"Paper: {src}." if src else "", ""]
     lines += ["## Per-participant statistics", "",
               "Medians per setting (participant rows); units as in the tables above.", ""]

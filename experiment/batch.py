@@ -109,7 +109,7 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
         it = iter(jobs)
         return _compiled(cfg, protocol, lambda: next(it, None), None, width, record_trace, on_done)
     dbc = cached_protocol(cfg)
-    period = dbc.SYNC.cycle_time_s
+    period = dbc.period
     bench = BatchBench(cfg, width, dbc)
     out: list[BlockRun] = []
 
@@ -157,7 +157,7 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
 
         return _compiled(cfg, protocol, next_job, after, width, record_trace, on_done)
     dbc = cached_protocol(cfg)
-    period = dbc.SYNC.cycle_time_s
+    period = dbc.period
     bench = BatchBench(cfg, width, dbc)
     where: dict[int, tuple[int, int]] = {}
     out: list[BlockRun] = []

@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import math
 import types
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import numba
 import numpy as np
@@ -71,7 +71,7 @@ from dyrac.sim_ecu import model
 from dyrac.sim_ecu.operators import min_jerk_segment
 
 
-def compiled(fn: Callable, **names: Any) -> Any:
+def compiled(fn: Callable[..., Any], **names: Any) -> Any:
     """``fn`` compiled with numba (no fast-math), the global ``names`` it calls rebound."""
     g = dict(fn.__globals__)
     g.update(names)
@@ -494,15 +494,16 @@ def _refresh_cache() -> None:
             sys.modules[min_jerk_segment.__module__], sys.modules[__name__]]
     h = hashlib.sha256()
     for m in mods:
-        h.update(Path(m.__file__).read_bytes())
+        h.update(Path(str(m.__file__)).read_bytes())
     digest = h.hexdigest()
     try:
-        stamp = Path(advance._cache._cache_path) / "batch_kernel.sources"
+        stamp = Path(cast(Any, advance)._cache._cache_path) / "batch_kernel.sources"  # numba's cache folder
         if stamp.exists() and stamp.read_text() == digest:
             return
         for obj in list(globals().values()):
             cache = getattr(obj, "_cache", None)
-            if isinstance(obj, numba.core.registry.CPUDispatcher) and hasattr(cache, "flush"):
+            if isinstance(obj, numba.core.registry.CPUDispatcher) and cache is not None \
+                    and hasattr(cache, "flush"):
                 cache.flush()
         stamp.parent.mkdir(parents=True, exist_ok=True)
         stamp.write_text(digest)

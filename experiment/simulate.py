@@ -54,7 +54,7 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
     """
     phase_index = PHASES.index(spec.phase)
     dbc = dbc if dbc is not None else protocol_from(cfg)
-    period = dbc.SYNC.cycle_time_s
+    period = dbc.period
     op = SyntheticOperator(person, spec.task, cfg["handle"]["inertia"], period,
                            lambda trial: trial_rng(seed, person.number, phase_index, spec.block, trial),
                            learner)

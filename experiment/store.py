@@ -414,7 +414,7 @@ def save_trace(path: Path, trace: Trace, records: list[TrialRecord], period: flo
     data["t_end"] = np.array([r.t_end for r in records])
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:  # a signal waits until the file is whole (or gone)
-        np.savez_compressed(tmp, **data)
+        np.savez_compressed(tmp, allow_pickle=False, **data)
     _fsync_dir(path.parent)
     _hook("trace")
 

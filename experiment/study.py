@@ -172,10 +172,10 @@ def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None
 
     cfg, raw, chains, width = args
     protocol = StudyProtocol(raw)
-    period = _compiled_dbc(cfg).SYNC.cycle_time_s
+    period = _compiled_dbc(cfg).period
     t0 = time.perf_counter()
     paths = {}
-    jobs = []
+    jobs: list[list[Any]] = []
     for chain in chains:
         jobs.append([])
         for index, spec, person, seed, trace_path, learner in chain:
@@ -323,18 +323,19 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                 # in this process: each block written as soon as every block before it in
                 # the plan is (one participant's blocks end in plan order)
                 pending: dict[int, tuple[list, float, float]] = {}
-                state = {"next": 0, "t": time.perf_counter()}
+                nxt = [0]  # the next block of the plan to write
+                last = [time.perf_counter()]
 
                 def on_block(i: int, records: list, sim: float) -> None:
                     now = time.perf_counter()
-                    pending[i] = (records, sim, now - state["t"])
-                    state["t"] = now
-                    while state["next"] in pending:
-                        j = state["next"]
+                    pending[i] = (records, sim, now - last[0])
+                    last[0] = now
+                    while nxt[0] in pending:
+                        j = nxt[0]
                         rec, sim_j, wall_j = pending.pop(j)
                         p, g, spec = todo[j]
                         record(p, g, spec, rec, sim_j, wall_j)
-                        state["next"] += 1
+                        nxt[0] += 1
 
                 for t in tasks:
                     _work_batch(t, on_block)
@@ -356,14 +357,14 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
             # one participant per worker task (its blocks depend on each other); written in plan
             # order, so the files come out as with one process; on any error or an interruption
             # the workers are terminated at once (finished participants are on disk)
-            per: dict[int, list[tuple[int, BlockSpec]]] = {}
+            blocks_of: dict[int, list[tuple[int, BlockSpec]]] = {}
             for p, g, spec in todo:
-                per.setdefault(p, []).append((g, spec))
-            jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in per.items()]
+                blocks_of.setdefault(p, []).append((g, spec))
+            jobs = [(learners[p], [args_of(p, spec) for _, spec in blocks]) for p, blocks in blocks_of.items()]
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(min(options.jobs, len(jobs))) as pool:  # never more workers than participants
                 results = pool.imap(_work_participant, jobs, chunksize=1)
-                for (p, blocks), outs in zip(per.items(), results):
+                for (p, blocks), outs in zip(blocks_of.items(), results):
                     for (g, spec), (records, sim, wall) in zip(blocks, outs):
                         record(p, g, spec, records, sim, wall)
     except KeyboardInterrupt:

@@ -25,7 +25,7 @@ import dataclasses
 import itertools
 import math
 import time
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Self
 
 import can
 
@@ -85,6 +85,7 @@ class Rig:
     master: BenchMaster
     events: SafetyLog
     faults: FaultPlan
+    protocol: Protocol
     recorder: FrameRecorder | None = None
     #: the frame log's failed write (a full disk...), known once the rig is closed
     log_error: OSError | None = None
@@ -159,7 +160,7 @@ class Rig:
     def close(self) -> None:
         raise NotImplementedError
 
-    def __enter__(self) -> "Rig":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -121,11 +121,12 @@ class SysidResult:
             "clipped": self.clipped,
             "cycles": self.cycles,
         }
-        if self.model is not None:
-            out["analytic_resonance_hz"] = round(self.analytic_resonance_hz, 4)
-            out["analytic_tool_resonance_hz"] = round(self.analytic_tool_resonance_hz, 4)
+        a_res, a_tool = self.analytic_resonance_hz, self.analytic_tool_resonance_hz
+        if self.model is not None and a_res is not None and a_tool is not None:  # set together
+            out["analytic_resonance_hz"] = round(a_res, 4)
+            out["analytic_tool_resonance_hz"] = round(a_tool, 4)
             out["natural_hz"] = round(self.model.natural_hz, 4)
-            out["error_pct"] = round(100.0 * (self.resonance_hz / self.analytic_resonance_hz - 1.0), 3)
+            out["error_pct"] = round(100.0 * (self.resonance_hz / a_res - 1.0), 3)
         return out
 
 

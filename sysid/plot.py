@@ -60,15 +60,16 @@ def write_png(results: list[SysidResult], path: str | Path) -> None:
         ax_p.semilogx(z.f[sel], phase_m, color=c, lw=1.2)
         ax_t.loglog(tx.f[sel], tx.magnitude[sel], color=c, lw=1.4,
                     label=f"{r.mode}: measured, peak {r.tool_resonance_hz:.2f} Hz")
-        if r.model is not None:
-            ax_m.loglog(r.analytic_f, np.abs(r.analytic_impedance), color=c, ls="--", lw=1.2,
+        fa, za, ta = r.analytic_f, r.analytic_impedance, r.analytic_tool
+        if r.model is not None and fa is not None and za is not None and ta is not None:  # set together
+            ax_m.loglog(fa, np.abs(za), color=c, ls="--", lw=1.2,
                         label=f"{r.mode}: analytic, peak {r.analytic_resonance_hz:.2f} Hz")
-            phase = np.degrees(np.unwrap(np.angle(r.analytic_impedance)))
+            phase = np.degrees(np.unwrap(np.angle(za)))
             # same branch as the measured phase at the first common frequency
-            shift = 360.0 * np.round((np.interp(z.f[sel][0], r.analytic_f, phase)
+            shift = 360.0 * np.round((np.interp(z.f[sel][0], fa, phase)
                                       - phase_m[0]) / 360.0)
-            ax_p.semilogx(r.analytic_f, phase - shift, color=c, ls="--", lw=1.0)
-            ax_t.loglog(r.analytic_f, np.abs(r.analytic_tool), color=c, ls="--", lw=1.2,
+            ax_p.semilogx(fa, phase - shift, color=c, ls="--", lw=1.0)
+            ax_t.loglog(fa, np.abs(ta), color=c, ls="--", lw=1.2,
                         label=f"{r.mode}: analytic, peak {r.analytic_tool_resonance_hz:.2f} Hz")
         for ax in (ax_m, ax_t):
             ax.axvline(r.resonance_hz if ax is ax_m else r.tool_resonance_hz, color=c, lw=0.6,

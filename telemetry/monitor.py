@@ -134,7 +134,7 @@ class BusMonitor:
 
     # -- static --------------------------------------------------------------------------
     def _static(self) -> None:
-        rec = self.rec
+        rec = self._stream
         colors = np.array(list(E2E_COLORS.values()), dtype=np.uint32)
         for t in self._tracks.values():
             sig = t.codec.signals
@@ -242,16 +242,23 @@ class BusMonitor:
                                      duration=np.round(bench * 1e9).astype(np.int64).view("timedelta64[ns]")))
         return out
 
+    @property
+    def _stream(self) -> rr.RecordingStream:
+        """The recording: what logs is reached only with one (:meth:`flush` without one drops)."""
+        assert self.rec is not None
+        return self.rec
+
     def flush(self) -> int:
         """Send the pending rows and a health sample; returns the frames sent."""
         if self.rec is None:
             self._outages()
             for track in self._tracks.values():
-                track.cap.clear(), track.bench.clear(), track.status.clear(), track.values.clear()
+                for column in (track.cap, track.bench, track.status, track.values):
+                    column.clear()
                 track.batch_frames = 0
             self._events.clear()
             return 0
-        rec = self.rec
+        rec = self._stream
         sent = 0
         self._outages()
         for track in self._tracks.values():
@@ -280,7 +287,8 @@ class BusMonitor:
                         rec.send_columns(paths.signal_path(name, track.codec.signals[i].name), indexes=index,
                                          columns=rr.Scalars.columns(scalars=values[:, i]))
             sent += n
-            track.cap.clear(), track.bench.clear(), track.status.clear(), track.values.clear()
+            for column in (track.cap, track.bench, track.status, track.values):
+                column.clear()
         self._health()
         for cap, bench, node, text, level in self._events:
             seen = self._states_seen.setdefault(node, [])
@@ -332,19 +340,19 @@ class BusMonitor:
             new = [text for _, text in rows if text not in seen]
             if new:
                 seen.extend(dict.fromkeys(new))
-                self.rec.log(entity, rr.StateConfiguration(
+                self._stream.log(entity, rr.StateConfiguration(
                     values=list(seen), colors=np.array([state_color(x) for x in seen], dtype=np.uint32)),
                     static=True)
         idx = np.array([i for i, _ in rows])
-        self.rec.send_columns(entity, indexes=self._index(cap[idx], bench[idx] if has_bench else None),
+        self._stream.send_columns(entity, indexes=self._index(cap[idx], bench[idx] if has_bench else None),
                               columns=rr.StateChange.columns(state=[text for _, text in rows]))
 
     def _time(self, cap: float, bench: float) -> None:
-        self.rec.set_time(paths.CAPTURE_TIMELINE, duration=np.timedelta64(int(round(cap * 1e9)), "ns"))
+        self._stream.set_time(paths.CAPTURE_TIMELINE, duration=np.timedelta64(int(round(cap * 1e9)), "ns"))
         if not math.isnan(bench):
-            self.rec.set_time(paths.TIMELINE, duration=np.timedelta64(int(round(bench * 1e9)), "ns"))
+            self._stream.set_time(paths.TIMELINE, duration=np.timedelta64(int(round(bench * 1e9)), "ns"))
         else:
-            self.rec.disable_timeline(paths.TIMELINE)
+            self._stream.disable_timeline(paths.TIMELINE)
 
     def errors(self) -> dict[str, int]:
         """The cumulative error counts, as in :data:`dyrac.telemetry.paths.ERROR_SERIES`."""
@@ -367,12 +375,12 @@ class BusMonitor:
         bench = self.cycle * self.period if self.cycle is not None else math.nan
         index = self._index(np.array([self._last_cap]), None if math.isnan(bench) else np.array([bench]))
         errors = [float(v) for v in self.errors().values()]
-        self.rec.send_columns(paths.BUS_ERRORS, indexes=index,
+        self._stream.send_columns(paths.BUS_ERRORS, indexes=index,
                               columns=rr.Scalars.columns(scalars=errors).partition([len(errors)]))
         if span >= MIN_RATE_SPAN:
             by_name = {t.codec.name: t for t in self._tracks.values()}
             fps = [by_name[n].batch_frames / span for n in self._names]
-            self.rec.send_columns(paths.BUS_RX_FPS, indexes=index,
+            self._stream.send_columns(paths.BUS_RX_FPS, indexes=index,
                                   columns=rr.Scalars.columns(scalars=fps).partition([len(fps)]))
             for t in self._tracks.values():
                 t.batch_frames = 0

@@ -48,7 +48,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -56,6 +56,9 @@ from dyrac.hal.bus import BusConfig
 from dyrac.hal.log import LogSpec
 from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 HEADER = 64
 SLOT = 152
@@ -509,7 +512,7 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
         conn.close()
 
 
-def start_offload(cfg: dict[str, Any], rrd: str | None, connect: str | None, viewer: bool,
+def start_offload(cfg: dict[str, Any], rrd: str | Path | None, connect: str | None, viewer: bool,
                   log: "str | LogSpec | None", interval: float | None = None,
                   name: str | None = None) -> Offload | None:
     """The run's consumer process for these outputs (None when there is nothing to consume).

@@ -246,12 +246,12 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
                         "stop_reason": reason})
         return stop.status or 130
     status = 128 + s.signal if s.signal else (130 if s.interrupted else 0)
-    reason = f"interrupted ({signal.Signals(s.signal).name})" if s.signal else (
+    stopped = f"interrupted ({signal.Signals(s.signal).name})" if s.signal else (
         "interrupted" if s.interrupted else None)
     if args.json:
         print_json({"out": args.out, "participant": args.participant, "blocks_run": s.blocks_run,
                     "blocks_skipped": s.blocks_skipped, "trials": s.trials,
-                    "interrupted": s.interrupted, "stop_reason": reason, "quit": s.quit})
+                    "interrupted": s.interrupted, "stop_reason": stopped, "quit": s.quit})
     else:
         print(f"participant {args.participant}: {s.blocks_run} blocks, {s.trials} trials this session"
               f"{', interrupted' if s.interrupted else ''}; trials in {args.out}/trials.csv")

@@ -86,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     participants = args.participants or int(protocol.table("study")["participants"])
     out = Path(args.out)
     fit.check_fit_out(out, args.start, args.force)
-    start, earlier = None, ()
+    start: dict[str, float] | None = None
+    earlier: tuple[int, ...] = ()
     if args.start is not None:
         try:
             start = fit.read_fit(Path(args.start), strict=True)

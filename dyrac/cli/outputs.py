@@ -58,7 +58,7 @@ def shipped_inputs() -> list[tuple[str, Path]]:
 
     out = []
     for pkg in (dyrac.dbc, dyrac.harness, dyrac.experiment):
-        folder = Path(pkg.__file__).parent
+        folder = Path(str(pkg.__file__)).parent
         out += [(_SHIPPED.get(p.name, f"shipped file {p.name}"), p) for p in sorted(folder.iterdir())
                 if p.suffix in (".dbc", ".toml")]
     return out

@@ -122,15 +122,15 @@ def run(args: argparse.Namespace) -> int:
         write_csv(results, tmp)
     with atomic_path(png) as tmp:
         write_png(results, tmp)
-    summary = {"modes": {r.mode: r.summary() for r in results},
-               "files": {"png": str(png), "csv": str(csv)}}
-    if "A" in summary["modes"]:
-        summary["modes"]["A"]["paper_resonance_hz"] = PAPER_A_RESONANCE_HZ
+    by_mode = {r.mode: r.summary() for r in results}
+    summary = {"modes": by_mode, "files": {"png": str(png), "csv": str(csv)}}
+    if "A" in by_mode:
+        by_mode["A"]["paper_resonance_hz"] = PAPER_A_RESONANCE_HZ
     if args.json:
         print_json(summary)
         return 0
     for r in results:
-        s = summary["modes"][r.mode]
+        s = by_mode[r.mode]
         line = f"mode {r.mode}: resonance {s['resonance_hz']:.3f} Hz (perceived impedance peak)"
         if r.model is not None:
             line += (f", analytic {s['analytic_resonance_hz']:.3f} Hz ({s['error_pct']:+.2f} %), "

@@ -356,23 +356,28 @@ def atomic_folder(folder: str | Path) -> Iterator[Path]:
     """A temporary folder whose files are renamed into ``folder`` (created) on success.
 
     Each file lands whole (one rename each); a file not written this time is
-    left as it was.
+    left as it was. ``folder`` is locked (:func:`lock`) meanwhile: a second
+    writer of it is refused at once.
     """
     final = Path(folder)
     final.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final))
-    with _whole():
-        try:
-            yield tmp
-            for src in sorted(tmp.rglob("*")):
-                if src.is_file():
-                    dst = final / src.relative_to(tmp)
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    with src.open("rb") as f:
-                        os.fsync(f.fileno())
-                    os.replace(src, dst)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+    held = lock(final)  # a second run writing the same folder is refused, not mixed in
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=final))
+        with _whole():
+            try:
+                yield tmp
+                for src in sorted(tmp.rglob("*")):
+                    if src.is_file():
+                        dst = final / src.relative_to(tmp)
+                        dst.parent.mkdir(parents=True, exist_ok=True)
+                        with src.open("rb") as f:
+                            os.fsync(f.fileno())
+                        os.replace(src, dst)
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+    finally:
+        os.close(held)
 
 
 __all__ = ["FOLDER_KINDS", "INPUT_LIMIT", "KINDS", "NAMES", "InputError", "Output", "OutputError", "WriteError", "atomic_folder",

@@ -104,3 +104,20 @@ def test_atomic_folder(tmp_path: Path) -> None:
     assert (out / "tables.md").read_text() == "whole"
     assert (out / "plots" / "a.png").read_text() == "png"
     assert sorted(x.name for x in out.iterdir()) == ["plots", "tables.md"]
+
+
+def test_atomic_folder_refuses_a_second_writer(tmp_path: Path) -> None:
+    from dyrac.hal.files import OutputError, exclusive
+
+    out = tmp_path / "analysis"
+    out.mkdir()
+    (out / "tables.md").write_text("the first run's")
+    with exclusive(out):  # another run writing the folder
+        with pytest.raises(OutputError, match="another run is writing"):
+            with atomic_folder(out) as tmp:
+                (tmp / "tables.md").write_text("the second run's")
+    assert (out / "tables.md").read_text() == "the first run's"
+    assert sorted(x.name for x in out.iterdir()) == ["tables.md"]
+    with atomic_folder(out) as tmp:  # let go: the next writer goes in
+        (tmp / "tables.md").write_text("next")
+    assert (out / "tables.md").read_text() == "next"

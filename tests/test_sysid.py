@@ -109,3 +109,17 @@ def test_cli_usage_errors(tmp_path, capsys):
         assert main(argv + ["--mode", "L"]) == 2
         err = capsys.readouterr().err
         assert err.startswith("dyrac sysid: error: ") and text in err and err.count("\n") == 1, err
+
+
+@pytest.mark.slow
+def test_cli_refuses_a_folder_another_run_is_writing(tmp_path, capsys):
+    from dyrac.hal.files import exclusive
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with exclusive(out):
+        status = main(["sysid", "--mode", "L", "--f0", "2", "--f1", "12", "--sweep-time", "2",
+                       "--tail", "1", "--resolution", "0.5", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert status == 2 and "another run is writing" in err, err
+    assert list(out.iterdir()) == []

@@ -60,7 +60,7 @@ def shipped_inputs() -> list[tuple[str, Path]]:
     for pkg in (dyrac.dbc, dyrac.harness, dyrac.experiment):
         folder = Path(str(pkg.__file__)).parent
         out += [(_SHIPPED.get(p.name, f"shipped file {p.name}"), p) for p in sorted(folder.iterdir())
-                if p.suffix in (".dbc", ".toml")]
+                if p.suffix in (".dbc", ".toml", ".identity")]
     return out
 
 

@@ -13,8 +13,10 @@ from ..harness.config import load_config
 from ..harness.parts import protocol_from
 from ..harness.progress import ProgressLine
 from .common import Range, UsageError, add_config, need, print_json
+from dyrac.hal.files import OutputError
 from dyrac.hal.interrupts import stop_on_signals
-from .outputs import Output, add_force, atomic_path, check_outputs
+
+from .outputs import Output, add_force, atomic_path, check_outputs, exclusive
 
 DEFAULT_OUT = "out/sysid"
 PAPER_A_RESONANCE_HZ = 6.5
@@ -55,9 +57,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     need("matplotlib", "dyrac sysid (its Bode figure)")
-    from dyrac.sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
-    from dyrac.sysid.plot import write_csv, write_png
-
     for name in ("f0", "f1", "sweep_time", "resolution"):
         v = getattr(args, name)
         if not (v > 0 and v < float("inf")):
@@ -77,8 +76,29 @@ def run(args: argparse.Namespace) -> int:
     png, csv = out / "bode.png", out / "bode.csv"
     inputs = [("configuration", args.config)]
     check_outputs([Output("--out", out, "sysid", folder=True)], inputs, args.force)
-    if out.is_dir():  # the files in it (a new folder is created after the run)
+    if out.is_dir():  # the files in it
         check_outputs([Output("--out", png, "png"), Output("--out", csv, "bode")], inputs, args.force)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out: cannot create {out}: {exc.strerror}") from None
+    try:
+        with exclusive(out, "--out"):  # a second sysid writing here is refused before it runs
+            return _identify_into(args, out, modes)
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        if created and not any(out.iterdir()):  # refused, interrupted or failed: no empty folder
+            out.rmdir()
+
+
+def _identify_into(args: argparse.Namespace, out: Path, modes: list[str]) -> int:
+    """Run the sweeps and write ``bode.png`` / ``bode.csv`` into ``out`` (locked by the caller)."""
+    from dyrac.sysid.experiment import DEFAULT_AMPLITUDE, Excitation, SysidError, identify
+    from dyrac.sysid.plot import write_csv, write_png
+
+    png, csv = out / "bode.png", out / "bode.csv"
     cfg = load_config(args.config)
     protocol_from(cfg)  # the settings against the DBC
     base = Excitation(amplitude=1.0, f0=args.f0, f1=args.f1, sweep_time=args.sweep_time,
@@ -114,10 +134,6 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             print_json({"modes": {}, "files": {}, "stop_reason": stop.reason, "interrupted": True})
         return stop.status
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"--out: cannot create {out}: {exc.strerror}") from None
     with atomic_path(csv) as tmp:
         write_csv(results, tmp)
     with atomic_path(png) as tmp:

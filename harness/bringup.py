@@ -20,7 +20,11 @@ What the interface tells, where it tells it:
   receives them by default).
 
 Readiness: every reason the bench is not ready is one line in ``reasons``;
-``warnings`` are what the engineer should know but does not stop a run.
+``warnings`` are what the engineer should know but does not stop a run. A node
+whose frames fail E2E (a wrong data id or a bad CRC: ERROR; a counter out of
+step: REPEATED, WRONG_SEQUENCE) is told from an absent node or one older than
+the identity frame, and the line names the requirement it breaks
+(``docs/protocol/requirements.md``): it is never ready.
 """
 
 from __future__ import annotations
@@ -56,7 +60,9 @@ class NodeReport:
     cycle_ms: float | None = None  #: measured mean status interval
     cycle_max_ms: float | None = None
     dbc_cycle_ms: float | None = None
-    refused_frames: int = 0  #: frames of the node that failed E2E here
+    refused_frames: int = 0  #: status frames of the node that failed E2E here
+    refused_identity: int = 0  #: identity frames of the node that failed E2E here
+    e2e: dict[str, int] = field(default_factory=dict)  #: "<MESSAGE> <status>": frames refused, per status
     identity: str | None = None
     firmware_version: int | None = None
     identity_matches: bool | None = None
@@ -204,6 +210,21 @@ def interface_state(bus: can.BusABC, bc: BusConfig, protocol: Protocol) -> tuple
     return facts, reasons, warnings
 
 
+_REFUSED = (E2EStatus.ERROR, E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.STALE)
+_MEANS = {"ERROR": "a wrong data id, a bad CRC or a wrong length", "REPEATED": "a repeated counter",
+          "WRONG_SEQUENCE": "a counter out of sequence", "STALE": "another SYNC cycle"}
+
+
+def _what_failed(e2e: dict[str, int], message: str) -> str:
+    """``12 ERROR: a wrong data id, a bad CRC or a wrong length`` for one message's refused frames."""
+    parts = []
+    for key, n in e2e.items():
+        msg, status = key.rsplit(" ", 1)
+        if msg == message:
+            parts.append(f"{n} {status}: {_MEANS.get(status, status)}")
+    return "; ".join(parts)
+
+
 class _Stamping:
     """The bus as the endpoint sees it, noting when each node's status frame arrived."""
 
@@ -260,12 +281,19 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
             reasons.append(f"bus: {what} frames from another master (a loop is already running?)")
     report_nodes: dict[str, NodeReport] = {}
     node_codec = {"actuator": protocol.ACTUATOR_STATUS, "handle": protocol.HANDLE_STATUS}
+    ident_codec = {"actuator": protocol.ACTUATOR_IDENTITY, "handle": protocol.HANDLE_IDENTITY}
+    all_counts = ep.e2e_counts()
+    refused_e2e: dict[str, str] = {}  #: node -> what failed, for its identity line
     for name, node in nodes.items():
         r = NodeReport(dbc_cycle_ms=(node_codec[name].cycle_time_s or 0) * 1e3 or None)
         r.status_frames = node.status_updates
-        counts = ep.e2e_counts().get(node_codec[name].name, {})
-        r.refused_frames = sum(counts.get(s.name, 0) for s in (E2EStatus.ERROR, E2EStatus.REPEATED,
-                                                                E2EStatus.WRONG_SEQUENCE))
+        for codec in (node_codec[name], ident_codec[name]):
+            counts = all_counts.get(codec.name, {})
+            for s in _REFUSED:
+                if counts.get(s.name, 0):
+                    r.e2e[f"{codec.name} {s.name}"] = counts[s.name]
+        r.refused_frames = sum(v for k, v in r.e2e.items() if k.startswith(node_codec[name].name + " "))
+        r.refused_identity = sum(v for k, v in r.e2e.items() if k.startswith(ident_codec[name].name + " "))
         r.present = r.status_frames > 0
         if r.present:
             st = node.status
@@ -284,25 +312,37 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
                 reasons.append(f"{name}: already ENABLED (another master is driving it?)")
             if r.cycle_ms is not None and r.dbc_cycle_ms and \
                     abs(r.cycle_ms - r.dbc_cycle_ms) > CYCLE_TOLERANCE * r.dbc_cycle_ms:
-                reasons.append(f"{name}: status every {r.cycle_ms:.1f} ms, the DBC says {r.dbc_cycle_ms:g} ms")
+                reasons.append(f"{name}: status every {r.cycle_ms:.1f} ms, the DBC says {r.dbc_cycle_ms:g} ms "
+                               "(NODE-ST-1, NODE-ST-4)")
             elif r.cycle_ms is None:
                 warnings.append(f"{name}: too few status frames to measure their cycle")
         elif r.refused_frames:
-            reasons.append(f"{name}: {r.refused_frames} status frames failed E2E (another DBC? "
-                           "wrong data id?), none valid")
+            reasons.append(f"{name}: present, but all its {r.refused_frames} {node_codec[name].name} frames "
+                           f"failed E2E ({_what_failed(r.e2e, node_codec[name].name)}): breaks NODE-E2E-1")
         else:
             reasons.append(f"{name}: absent (no {node_codec[name].name} in {listen:g} s)")
         if r.present and r.refused_frames:
-            warnings.append(f"{name}: {r.refused_frames} status frames failed E2E")
+            reasons.append(f"{name}: {r.refused_frames} of its {node_codec[name].name} frames failed E2E "
+                           f"({_what_failed(r.e2e, node_codec[name].name)}): breaks NODE-E2E-1")
+        if r.refused_identity:
+            refused_e2e[name] = (f"{r.refused_identity} {ident_codec[name].name} frames failed E2E "
+                                 f"({_what_failed(r.e2e, ident_codec[name].name)}): breaks NODE-E2E-1")
         ident = identities.get(name)
         if ident is not None:
             r.identity = str(ident.protocol)
             r.firmware_version = ident.firmware_version
             r.identity_matches = ident.protocol == protocol.identity
         report_nodes[name] = r
+    # a node whose identity frames failed E2E answered: it is not silent, nor older than the frame
+    for name, what in refused_e2e.items():
+        if identities.get(name) is None:
+            reasons.append(f"{name}: answered IDENTIFY, but {what}; not an absent or older node")
+        else:
+            reasons.append(f"{name}: {what}")
     bad, silent = identity_findings(protocol, {k: v for k, v in identities.items()
-                                               if report_nodes[k].present or v is not None})
-    reasons += bad
+                                               if (report_nodes[k].present or v is not None)
+                                               and not (v is None and k in refused_e2e)})
+    reasons += [line + " (NODE-ID-1)" for line in bad]
     if require_identity:
         reasons += silent
     else:

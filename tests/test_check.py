@@ -155,3 +155,51 @@ def test_ip_link_json_is_read():
     assert got["bitrate"] == 1000000 and got["data_bitrate"] == 5000000 and got["ctrlmode"] == ["FD"]
     assert got["xstats"]["restarts"] == 2
     assert parse_ip_link([]) == {} and parse_ip_link({"x": 1}) == {}
+
+
+def _recrc(node, codec, data_id: int | None = None, counter_stuck: bool = False) -> None:
+    """The node's ``codec`` frames from now on with their CRC over another data id, or with a
+    counter that never moves (and a CRC that matches it)."""
+    from dyrac.dbc.e2e import crc16
+    from dyrac.hal.endpoint import Frame
+
+    ep = node.endpoint
+    send = ep.send
+    did = (codec.data_id if data_id is None else data_id).to_bytes(2, "little")
+
+    def patched(messages):
+        out = []
+        for m in messages:
+            if m.arbitration_id == codec.frame_id:
+                d = bytearray(m.data)
+                if counter_stuck:
+                    d[2] = 7
+                crc = crc16(bytes(d[2:]), did)
+                d[0], d[1] = crc & 0xFF, crc >> 8
+                m = Frame(m.arbitration_id, bytes(d), m.is_fd, m.bitrate_switch)
+            out.append(m)
+        return send(out)
+
+    ep.send = patched
+
+
+def test_check_tells_frames_failing_e2e_from_an_absent_or_old_node(served, capsys):
+    """An identity frame under another data id is not 'absent or older firmware'; status frames that
+    fail E2E (a wrong data id, a counter that never moves) are named, with the requirement."""
+    ch = channel("chk")
+    cfg = load_config(None, {"bus.interface": "virtual", "bus.channel": ch})
+    nodes = served(cfg)
+    p = protocol_from(cfg)
+    _recrc(nodes["actuator"], p.ACTUATOR_IDENTITY, data_id=p.HANDLE_IDENTITY.data_id)
+    _recrc(nodes["handle"], p.HANDLE_STATUS, counter_stuck=True)
+    assert main(["check", "--interface", "virtual", "--channel", ch, "--listen", "0.3"]) == 1
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if line.startswith("not ready:")]
+    ident = [line for line in lines if "ACTUATOR_IDENTITY" in line]
+    assert len(ident) == 1 and "answered IDENTIFY" in ident[0] and "ERROR: a wrong data id" in ident[0] \
+        and "breaks NODE-E2E-1" in ident[0] and "not an absent or older node" in ident[0], lines
+    assert not any("actuator did not announce" in line for line in out.splitlines()), out
+    status = [line for line in lines if "HANDLE_STATUS frames failed E2E" in line]
+    assert len(status) == 1 and "REPEATED: a repeated counter" in status[0] and "NODE-E2E-1" in status[0], lines
+    assert "actuator: DISABLED (no faults)" in out and "identity frames fail E2E" in out
+    assert out.splitlines()[-1].startswith("not ready (")

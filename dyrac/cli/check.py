@@ -81,7 +81,8 @@ def render(r: BringUpReport) -> str:
         cyc = f"status every {n.cycle_ms:.2f} ms (max {n.cycle_max_ms:.2f}, DBC {n.dbc_cycle_ms:g})" \
             if n.cycle_ms is not None else "status cycle not measured"
         ident = (f"identity {n.identity} firmware {n.firmware_version} "
-                 f"{'= DBC' if n.identity_matches else '!= DBC'}") if n.identity else "identity not announced"
+                 f"{'= DBC' if n.identity_matches else '!= DBC'}") if n.identity else \
+            "identity frames fail E2E" if n.refused_identity else "identity not announced"
         lines.append(f"{name}: {n.state} ({'|'.join(n.faults) or 'no faults'}), {cyc}, {ident}")
     for w in r.warnings:
         lines.append(f"warning: {w}")

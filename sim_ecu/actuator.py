@@ -28,7 +28,7 @@ from dyrac.hal.endpoint import Endpoint, RxFrame
 from dyrac.hal.events import SafetyLog
 
 from .model import ActuatorModel, ActuatorParams
-from .node import SimNode
+from .node import SimNode, out_of_range
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,8 @@ class ActuatorNode(SimNode):
             self.setpoint_received(min(self._joint_cycle, self._stiff_cycle))
 
     def _on_env(self, rx: RxFrame) -> None:
+        if out_of_range(rx):  # ACT-ENV-1: ignored, the previous environment stays, no fault
+            return
         wall_pos, enabled = rx.values
         self.model.wall_position = wall_pos
         self.model.wall_enabled = bool(enabled)

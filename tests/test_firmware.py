@@ -376,7 +376,7 @@ _STEP = st.one_of(
     st.tuples(st.just("ctrl"), st.tuples(st.sampled_from([0, 2, 3, 1]), st.integers(0, 7))),
     st.tuples(st.just("joint"), st.integers(-4_000_000, 4_000_000)),
     st.tuples(st.just("stiff"), st.tuples(st.integers(0, 65535), st.integers(0, 65535))),
-    st.tuples(st.just("env"), st.tuples(st.integers(-1_000_000, 1_000_000), st.integers(0, 2))),
+    st.tuples(st.just("env"), st.tuples(st.integers(-4_000_000, 4_000_000), st.integers(0, 2))),
     st.tuples(st.just("bad"), st.sampled_from(["crc", "repeat", "skip", "stale", "late"])),
 )
 

@@ -94,3 +94,29 @@ def test_check_ids_in_text_json_and_junit(tmp_path, capsys):
     bad = [c for c in doc["checks"] if not c["passed"]]
     assert [c["requirements"] for c in bad] == [["ACT-WD-1"]]
     assert all(c["requirements"] for c in doc["checks"])
+
+
+def test_an_env_cfg_out_of_range_is_ignored(cfg):
+    """ACT-ENV-1: a valid ENV_CFG is rendered; one whose values leave their DBC range is ignored."""
+    import struct
+
+    from dyrac.conformance.sim import SimTarget
+    from dyrac.dbc.e2e import crc16
+    from dyrac.hal.endpoint import Endpoint, Frame
+
+    with SimTarget("actuator", cfg) as target:
+        p = target.protocol
+        ep = Endpoint(target.tester_bus)
+        tx = ep.transmitter(p.ENV_CFG)
+        ep.send([tx.message(0.3, 1)])
+        target.pump()
+        model = target.node.model
+        assert (model.wall_position, model.wall_enabled) == (pytest.approx(0.3), True)
+        for raw_pos, enable in ((5_000_000, 1), (100_000, 2)):  # 5 rad; WallEnable 2
+            body = struct.pack("<BiB", tx.counter, raw_pos, enable)
+            tx.counter += 1
+            crc = crc16(body, p.ENV_CFG.data_id_le)
+            ep.send([Frame(p.ENV_CFG.frame_id, bytes((crc & 0xFF, crc >> 8)) + body, True, True)])
+            target.pump()
+            assert (model.wall_position, model.wall_enabled) == (pytest.approx(0.3), True)
+            assert target.node.state.name == "DISABLED"

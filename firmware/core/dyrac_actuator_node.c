@@ -214,8 +214,12 @@ static void on_setpoint(struct dyrac_actuator_node *n, int which)
     }
 }
 
-static void on_env(struct dyrac_actuator_node *n, const double *v)
+static void on_env(struct dyrac_actuator_node *n, const struct dyrac_rx_slot *s)
 {
+    const double *v = s->values;
+    if (out_of_range(s)) { /* ACT-ENV-1: ignored, the previous environment stays, no fault */
+        return;
+    }
     n->model.wall_position = v[DYRAC_ENV_CFG_WALL_POS_INDEX];
     n->model.wall_enabled = v[DYRAC_ENV_CFG_WALL_ENABLE_INDEX] != 0.0;
 }
@@ -293,7 +297,7 @@ void dyrac_actuator_node_on_frame(struct dyrac_actuator_node *n, uint32_t frame_
         switch (i) {
         case DYRAC_ACT_RX_SYNC: on_sync(n, s->values); break;
         case DYRAC_ACT_RX_CTRL: on_ctrl(n, s->values); break;
-        case DYRAC_ACT_RX_ENV: on_env(n, s->values); break;
+        case DYRAC_ACT_RX_ENV: on_env(n, s); break;
         default:
             if (n->state == DYRAC_STATE_ENABLED && out_of_range(s)) {
                 fault(n, DYRAC_FAULT_SETPOINT_LIMIT); /* never applied: the safe state holds */

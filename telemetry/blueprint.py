@@ -155,7 +155,7 @@ def run_blueprint(columns: tuple[str, ...] = COLUMNS, realtime: bool = False) ->
     bus = rrb.Vertical(rrb.StateTimelineView(name=E2E_VIEW, origin=f"/{paths.E2E}"),
                        _plot(ERRORS_VIEW, paths.BUS_ERRORS), row_shares=[3, 2], name="Bus health")
     rates = rrb.Vertical(_plot(RX_VIEW, paths.BUS_RX_FPS), _plot(TX_VIEW, paths.BUS_TX_FPS), name="Frame rates")
-    tabs = [timing, bus, rates]
+    tabs: list[rrb.Container | rrb.View] = [timing, bus, rates]
     tabs += [_series(title, cols) for title, cols in other_plots(columns)]
     tabs.append(rrb.TextDocumentView(name="Guide", origin=f"/{paths.GUIDE}"))
     right = rrb.Tabs(*tabs, name="Loop and bus", active_tab=0 if realtime else 1)  # by index

@@ -43,6 +43,7 @@ import rerun as rr
 from dyrac.dbc import NodeState
 from dyrac.hal.devices import NodeStatus
 from dyrac.loop.listener import LoopListener
+from dyrac.loop.clock import RealTimeClock
 from dyrac.loop.impedance import MODE_TEXT
 from dyrac.loop.runner import RunResult, TeleopLoop
 from dyrac.loop.trace import CycleRow, columns_of
@@ -146,6 +147,18 @@ class LoopTelemetry(LoopListener):
         with self._lock:
             return self._pump()
 
+    @property
+    def _out(self) -> RunWriter:
+        """The run's writer (made by :meth:`start`, before anything is sent)."""
+        assert self.writer is not None
+        return self.writer
+
+    @property
+    def _loop(self) -> TeleopLoop:
+        """The loop being watched (given to :meth:`start`)."""
+        assert self.loop is not None
+        return self.loop
+
     def _pump(self) -> int:
         c0 = time.thread_time()
         try:
@@ -154,7 +167,7 @@ class LoopTelemetry(LoopListener):
             self.cpu_s += time.thread_time() - c0
 
     def _send(self) -> int:
-        writer = self.writer
+        writer = self._out
         # samples first: each sample's row was appended before it, so it is in the rows taken
         samples: list[HealthSample] = []
         while self._samples:  # deque.popleft is atomic: the loop may append meanwhile
@@ -168,7 +181,7 @@ class LoopTelemetry(LoopListener):
             cols = columns_of(taken)  # one array per column, by name
             writer.rows(cols, pause=_yield)
             self.rows_sent += n
-            if self.loop.clock.realtime:
+            if self._loop.clock.realtime:
                 self._timing()
             for fn in self.on_batch:
                 fn(cols)
@@ -182,11 +195,13 @@ class LoopTelemetry(LoopListener):
 
     def _timing(self) -> None:
         traced = self.rows_sent  # cycles of this run sent
-        wake = self.loop.clock.wake_times(self._wake_sent)[: traced - self._wake_sent]
+        clock = self._loop.clock
+        assert isinstance(clock, RealTimeClock)  # asked for in real time only
+        wake = clock.wake_times(self._wake_sent)[: traced - self._wake_sent]
         if not len(wake):
             return
         k = np.arange(self._wake_sent, self._wake_sent + len(wake))
-        self.writer.timing(k, wake - k * self._period)
+        self._out.timing(k, wake - k * self._period)
         self._wake_sent += len(wake)
 
     def _events(self) -> None:
@@ -195,15 +210,15 @@ class LoopTelemetry(LoopListener):
         while events:  # deque.popleft is atomic: the loop may append meanwhile
             taken.append(events.popleft())
         for cycle, node, status in taken:
-            self.writer.node_state(cycle * self._period, node, status.text(compact=True),
+            self._out.node_state(cycle * self._period, node, status.text(compact=True),
                                    status.state == NodeState.FAULT)
         log = self._events_log
         if log is not None:
             new = log.events[self._safety_seen:]  # appended only: a slice is a consistent copy
             self._safety_seen += len(new)
             for ev in sorted(new, key=lambda e: e.t):
-                self.writer.safety(ev.t, ev.kind, ev.node, ev.detail)
-        self.writer.task(self.task.drain())
+                self._out.safety(ev.t, ev.kind, ev.node, ev.detail)
+        self._out.task(self.task.drain())
 
     # -- the end -----------------------------------------------------------------------
     def finish(self, result: RunResult | None = None) -> None:
@@ -218,8 +233,8 @@ class LoopTelemetry(LoopListener):
             self._pump()
             if result is not None:
                 if result.stop_reason and not self._stop_logged:
-                    self.writer.halt(result.cycles, result.stop_reason)
-                self.writer.end(result.cycles, result.sim_time_s, result.stop_reason)
+                    self._out.halt(result.cycles, result.stop_reason)
+                self._out.end(result.cycles, result.sim_time_s, result.stop_reason)
         if self.error is not None:
             raise RuntimeError(f"telemetry consumer failed: {self.error}") from self.error
 

@@ -122,7 +122,8 @@ def message_view(codec: MessageCodec) -> MessageView:
         view.status = (0, 1)
         taken |= {0, 1}
     if all(n in names for n in _IDENTITY) and codec.name.endswith("_IDENTITY"):
-        view.identity = tuple(names.index(n) for n in _IDENTITY)  # type: ignore[assignment]
+        major, minor, dbc_hash, firmware = (names.index(n) for n in _IDENTITY)
+        view.identity = (major, minor, dbc_hash, firmware)
         taken |= set(view.identity)
     for i, s in enumerate(codec.signals):
         if i in taken:

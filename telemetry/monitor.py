@@ -43,7 +43,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import can
 import numpy as np
@@ -91,7 +91,7 @@ class _Track:
         self.cap: list[float] = []
         self.bench: list[float] = []
         self.status: list[int] = []
-        self.values: list[tuple] = []
+        self.values: list[tuple[Any, ...] | None] = []  # None: a frame refused by its E2E check
         self.stats = MessageStats()
         self.last_time: float | None = None
         self.last_bench: float | None = None
@@ -290,14 +290,14 @@ class BusMonitor:
             for column in (track.cap, track.bench, track.status, track.values):
                 column.clear()
         self._health()
-        for cap, bench, node, text, level in self._events:
+        for ev_cap, ev_bench, node, text, level in self._events:
             seen = self._states_seen.setdefault(node, [])
             if text not in seen:  # each status in its state's colour
                 seen.append(text)
                 rec.log(paths.state_path(node), rr.StateConfiguration(
                     values=list(seen), colors=np.array([state_color(x) for x in seen], dtype=np.uint32)),
                     static=True)
-            self._time(cap, bench)
+            self._time(ev_cap, ev_bench)
             rec.log(paths.EVENTS, rr.TextLog(f"{node} {text}", level=level))
             rec.log(paths.state_path(node), rr.StateChange(state=[text]))
         self._events.clear()

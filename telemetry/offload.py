@@ -137,7 +137,7 @@ class RingWriter:
 class OffloadTargets:
     """What the consumer process writes."""
 
-    rrd: str | None = None
+    rrd: str | Path | None = None
     connect: str | None = None
     viewer: bool = False
     log: str | None = None
@@ -187,9 +187,10 @@ class Offload(LoopListener):
         self.targets = targets
         self.tap = tap
         self.shm = shared_memory.SharedMemory(create=True, size=HEADER + slots * SLOT)
-        self.shm.buf[:HEADER] = bytes(HEADER)
-        _U64.pack_into(self.shm.buf, 24, slots)
-        self.ring = RingWriter(self.shm.buf, slots)
+        buf = _buffer(self.shm)
+        buf[:HEADER] = bytes(HEADER)
+        _U64.pack_into(buf, 24, slots)
+        self.ring = RingWriter(buf, slots)
         ctx = mp.get_context("spawn")  # a fresh interpreter: no copy of the loop's threads or locks
         self._parent, child = ctx.Pipe(duplex=False)
         self.proc = ctx.Process(target=_consume, args=(self.shm.name, slots, targets, child),
@@ -281,7 +282,7 @@ class Offload(LoopListener):
             while msg is not None:
                 r.frame(msg)
                 msg = self.tap.recv(0.0)
-        _U64.pack_into(self.shm.buf, 16, 1)
+        _U64.pack_into(_buffer(self.shm), 16, 1)
         stats = OffloadStats(rows=r.rows, frames=r.frames, blobs=r.blobs, dropped_rows=r.dropped_rows,
                              dropped_frames=r.dropped_frames, dropped_blobs=r.dropped_blobs)
         deadline = time.monotonic() + timeout
@@ -441,13 +442,20 @@ class _Consumer:
                 close_recording(self.rec)
 
 
+def _buffer(shm: shared_memory.SharedMemory) -> memoryview:
+    """The shared memory's bytes (``buf`` is None only once it is closed)."""
+    buf = shm.buf
+    assert buf is not None
+    return buf
+
+
 def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> None:
     """The consumer process: drain the ring into Rerun and the frame log until it is closed."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when it ends
     shm = shared_memory.SharedMemory(name=name)
-    buf = shm.buf
+    buf = _buffer(shm)
     c = _Consumer(targets)
     n_rows = n_frames = 0
     error = ""

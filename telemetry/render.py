@@ -150,8 +150,11 @@ class Viewer:
             if time.monotonic() > deadline:
                 raise RenderError(f"{rrd}: not loaded within {timeout:g} s")
             time.sleep(0.1)
-        self.store = state.active_recording or (result.store_ids[0] if result.store_ids else None)
-        rec = next(r for r in state.recordings if r.store_id == self.store)
+        store = state.active_recording or (result.store_ids[0] if result.store_ids else None)
+        if store is None:
+            raise RenderError(f"{rrd}: the viewer holds no recording of it")
+        self.store = store
+        rec = next(r for r in state.recordings if r.store_id == store)
         # the layout's own timeline (the time panel's), else bench time, else any with data
         chosen = self.blueprint().get("/time_panel", {}).get("TimePanelBlueprint", {}).get("timeline")
         timeline = next((t for t in rec.timelines if t.name == chosen and t.end is not None), None) or \
@@ -159,10 +162,15 @@ class Viewer:
             next(t for t in rec.timelines if t.end is not None)
         import numpy as np
 
-        end = timeline.end if timeline.time_type == "sequence" else np.timedelta64(int(timeline.end), "ns") \
-            if timeline.time_type == "duration" else np.datetime64(int(timeline.end), "ns")
-        self.client.set_time(timeline.name, **{_time_kind(timeline.time_type): end}, play_state="paused")
-        return self.store
+        last = int(timeline.end or 0)  # a timeline with data (chosen above)
+        kind = _time_kind(timeline.time_type)
+        if kind == "sequence":
+            self.client.set_time(timeline.name, sequence=last, play_state="paused")
+        elif kind == "duration":
+            self.client.set_time(timeline.name, duration=np.timedelta64(last, "ns"), play_state="paused")
+        else:
+            self.client.set_time(timeline.name, timestamp=np.datetime64(last, "ns"), play_state="paused")
+        return store
 
     def blueprint(self) -> dict[str, Any]:
         return self.client.get_blueprint(store_id=self.store).blueprint

@@ -97,6 +97,7 @@ class RunTelemetry:
     def _sim_batch(self, cols: Any) -> None:
         """Per batch: the last tool position; before the first hit, the peak tool velocity."""
         sim = self._sim
+        assert sim is not None  # set before this hook is added
         sim["rows"] = sim.get("rows", 0) + len(cols.t)
         sim["tool_pos"] = float(cols.tool_pos[-1])
         if sim["kind"] == "dynamic" and not sim.get("hit"):

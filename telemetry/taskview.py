@@ -117,7 +117,7 @@ def draw_static(rec: rr.RecordingStream) -> None:
                                           half_sizes=[(0.5 * w, 0.5 * h)], colors=[SCREEN_COLOR],
                                           radii=[0.003], draw_order=0.0), static=True)
     rec.log(paths.TASK_CURSOR, rr.Points2D.from_fields(radii=[CURSOR_RADIUS], colors=[CURSOR_COLOR],
-                                                        draw_order=[40.0]), static=True)
+                                                        draw_order=40.0), static=True)
 
 
 def _time(rec: rr.RecordingStream, t: float) -> None:

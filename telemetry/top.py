@@ -118,7 +118,7 @@ class BusTable:
                 text = row.view.labels(row.values)[row.codec.signals[row.view.status[0]].name]
                 ident = next((r for r in self._rows.values() if r.view.identity is not None
                               and r.codec.name.removesuffix("_IDENTITY").lower() == node and r.values is not None), None)
-                if ident is not None:
+                if ident is not None and ident.values is not None:
                     text += f", identity {ident.view.labels(ident.values)['identity']}"
                 out.append(f"{node} {text}")
         return out

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 import rerun as rr
 
-from dyrac.loop.trace import COLUMNS, CycleRow
+from dyrac.loop.trace import COLUMNS
 
 from . import paths
 from .blueprint import NOT_PLOTTED, run_guide
@@ -98,8 +98,9 @@ class RunWriter:
         self.rec.set_time(paths.TIMELINE, duration=np.timedelta64(int(round(t * 1e9)), "ns"))
 
     # -- per cycle, in batches ----------------------------------------------------------------
-    def rows(self, cols: CycleRow, pause: Any = None) -> int:
-        """The trace columns (one array each) of consecutive cycles, and the cursor.
+    def rows(self, cols: Any, pause: Any = None) -> int:
+        """The trace columns (a :class:`~dyrac.loop.row.CycleRow` of one array each) of consecutive cycles, and
+        the cursor.
 
         :param pause: called between two columns (the in-process consumer gives the
             loop's thread the interpreter lock there).

@@ -102,13 +102,16 @@ class RxFrame:
         self.refusing = False  #: the last frame was refused (for edge-triggered events)
 
     def accept(self, msg: can.Message) -> E2EStatus:
-        data = msg.data
+        return self.accept_data(msg.data, msg.timestamp)
+
+    def accept_data(self, data: bytes | bytearray, timestamp: float) -> E2EStatus:
+        """:meth:`accept` of a frame's payload and time stamp (s), without its message."""
         status = self._check(data)
         self.last_status = status
         if status <= MAX_APPLICABLE:  # OK or OK_SOME_LOST (dbc.e2e.APPLICABLE), one comparison
             self.values = self._decode(data)
             self.updates += 1
-            self.timestamp = msg.timestamp
+            self.timestamp = timestamp
             if self.handler is not None:
                 self.handler(self)
         return status
@@ -180,8 +183,12 @@ class Endpoint:
         self._fresh_tx: list[TxFrame] = []
         self.stats = LinkStats()
         # a bus of a kind that sends a batch in one go (not a wrapper: faults act per frame)
+        own = type(bus) in _batching_buses()
         self._send_batch: Callable[[list[can.Message] | tuple[can.Message, ...]], None] | None = \
-            cast("UnixCanBus", bus).send_batch if type(bus) in _batching_buses() else None
+            cast("UnixCanBus", bus).send_batch if own else None
+        #: the same bus's frames as records (no can.Message per frame: the 1 kHz path)
+        self._records: UnixCanBus | None = cast("UnixCanBus", bus) if own else None
+        self._plain = sys.modules[__package__ + ".unixcan"].PLAIN if own else 0
         self.on_error_frame: Callable[[can.Message], None] | None = None
         #: the first receiver whose anomaly window tripped (E2EReceiver.tripped), None while none
         self.tripped: RxFrame | None = None
@@ -256,6 +263,9 @@ class Endpoint:
 
         Returns the number of frames taken off the bus.
         """
+        direct = self._records
+        if direct is not None and direct.records_exact:
+            return self._poll_records(direct, timeout)
         recv = self.bus.recv  # bound once per poll: called per frame
         rx_map = self._rx
         n = 0
@@ -272,20 +282,64 @@ class Endpoint:
                     if rx is None or msg.is_extended_id or msg.is_remote_frame:
                         self.stats.unknown_ids += 1
                     elif rx.accept(msg) > MAX_APPLICABLE:  # refused
-                        if rx.e2e.tripped and self.tripped is None:
-                            self.tripped = rx
-                            if self.events is not None:
-                                self.events.add("detected", self.name, f"{rx.codec.name}: "
-                                                f"{rx.e2e.anomalies} E2E anomalies in its last "
-                                                f"{WINDOW} frames ({rx.last_status.name})")
-                        if not rx.refusing:
-                            rx.refusing = True
-                            if self.events is not None:
-                                self.events.add("detected", self.name,
-                                                f"{rx.codec.name} {rx.last_status.name}")
+                        self._refused(rx)
                     elif rx.refusing:
                         rx.refusing = False
                 msg = recv(0.0)
+        except can.CanError as exc:
+            self.stats.rx_errors += 1
+            self.stats.last_rx_error = str(exc)
+        self.stats.rx_frames += n
+        return n
+
+    def _dispatch(self, msg: can.Message) -> None:
+        """One frame of :meth:`_poll_records` that is not a plain data frame of a receiver."""
+        if msg.is_error_frame:
+            self.stats.error_frames += 1
+            if self.on_error_frame is not None:
+                self.on_error_frame(msg)
+            return
+        rx = self._rx.get(msg.arbitration_id)
+        if rx is None or msg.is_extended_id or msg.is_remote_frame:
+            self.stats.unknown_ids += 1
+        elif rx.accept(msg) > MAX_APPLICABLE:
+            self._refused(rx)
+        elif rx.refusing:
+            rx.refusing = False
+
+    def _refused(self, rx: RxFrame) -> None:
+        """A frame ``rx`` refused: the anomaly window tripped? the first of a run of refusals?"""
+        if rx.e2e.tripped and self.tripped is None:
+            self.tripped = rx
+            if self.events is not None:
+                self.events.add("detected", self.name, f"{rx.codec.name}: "
+                                f"{rx.e2e.anomalies} E2E anomalies in its last "
+                                f"{WINDOW} frames ({rx.last_status.name})")
+        if not rx.refusing:
+            rx.refusing = True
+            if self.events is not None:
+                self.events.add("detected", self.name, f"{rx.codec.name} {rx.last_status.name}")
+
+    def _poll_records(self, bus: "UnixCanBus", timeout: float) -> int:
+        """:meth:`poll` on a ``unixcan`` bus: its records, no :class:`can.Message` for a plain
+        frame (extended, remote and error frames take the general path, as messages)."""
+        plain = self._plain
+        take = bus.take_record  # bound once per poll: called per frame
+        rx_map = self._rx
+        n = 0
+        try:
+            rec = take(timeout)
+            while rec is not None:
+                n += 1
+                ts, aid, flags, _dlc, data, _is_rx = rec
+                rx = rx_map.get(aid)
+                if flags & plain or rx is None:
+                    self._dispatch(bus.as_message(rec))
+                elif rx.accept_data(data, ts) > MAX_APPLICABLE:
+                    self._refused(rx)
+                elif rx.refusing:
+                    rx.refusing = False
+                rec = take(0.0)
         except can.CanError as exc:
             self.stats.rx_errors += 1
             self.stats.last_rx_error = str(exc)

@@ -136,20 +136,23 @@ def encode_frames(messages: Any, stamp: float, fd: bool) -> bytes:
     return b"".join(parts)
 
 
-def decode_frames(packet: bytes, channel: str, is_rx: bool = True,
-                  accept: frozenset[int] | None = None) -> list[can.Message]:
-    """The frames of one packet (``ValueError`` for a packet that is not one).
+#: a frame as it is queued: stamp (s), arbitration id, flags (``_EXT`` ...), DLC, data, is_rx
+Record = tuple[float, int, int, int, bytes, bool]
+#: a record's flags that a plain data frame with a standard id has none of
+PLAIN = _EXT | _RTR | _ERR
+
+
+def records(packet: bytes, is_rx: bool = True, accept: frozenset[int] | None = None) -> list[Record]:
+    """The frames of one packet as records (``ValueError`` for a packet that is not one).
 
     ``accept``: only standard-id frames with these ids are returned (the others are
     checked, then left out: an exact id filter acting where the frames are taken).
     """
     if not packet or packet[0] != _MAGIC:
         raise ValueError("not a unixcan packet")
-    out: list[can.Message] = []
+    out: list[Record] = []
     size = _HEADER.size
     unpack = _HEADER.unpack_from
-    flag_bits = _FLAG_BITS
-    new_frame = object.__new__
     off, end = 1, len(packet)
     while off < end:
         if off + size > end:
@@ -158,25 +161,39 @@ def decode_frames(packet: bytes, channel: str, is_rx: bool = True,
         off += size
         if off + n > end:
             raise ValueError("truncated unixcan packet")
-        if accept is not None and (flags & _EXT or aid not in accept):
-            off += n
-            continue
-        m = new_frame(_Frame)  # no __init__ to run: every field is set here
-        m.timestamp = ts
-        m.arbitration_id = aid
-        (m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch,
-         m.error_state_indicator) = flag_bits[flags & 63]
-        m.channel = channel
-        m.is_rx = is_rx
-        m.data = bytearray(packet[off:off + n])
-        m.dlc = dlc
+        if accept is None or (aid in accept and not flags & _EXT):
+            out.append((ts, aid, flags, dlc, packet[off:off + n], is_rx))
         off += n
-        out.append(m)
     return out
 
 
-def _stamp(m: can.Message) -> float:
-    return m.timestamp
+def message(record: Record, channel: str) -> can.Message:
+    """A record as the :class:`can.Message` python-can's users get."""
+    ts, aid, flags, dlc, data, is_rx = record
+    m = _new_frame(_Frame)  # no __init__ to run: every field is set here
+    m.timestamp = ts
+    m.arbitration_id = aid
+    (m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch,
+     m.error_state_indicator) = _FLAG_BITS[flags & 63]
+    m.channel = channel
+    m.is_rx = is_rx
+    m.data = bytearray(data)
+    m.dlc = dlc
+    return m
+
+
+def decode_frames(packet: bytes, channel: str, is_rx: bool = True,
+                  accept: frozenset[int] | None = None) -> list[can.Message]:
+    """The frames of one packet (``ValueError`` for a packet that is not one); ``accept`` as
+    :func:`records`."""
+    return [message(r, channel) for r in records(packet, is_rx, accept)]
+
+
+_new_frame = object.__new__
+
+
+def _stamp(r: Record) -> float:
+    return r[0]
 
 
 class UnixCanBus(can.BusABC):
@@ -202,7 +219,7 @@ class UnixCanBus(can.BusABC):
         self._fd = fd
         self._own = receive_own_messages
         self._clock = clock or time.time
-        self._rx: deque[can.Message] = deque()
+        self._rx: deque[Record] = deque()
         self._accept: frozenset[int] | None = None
         self._conns: dict[int, socket.socket] = {}
         self._out: tuple[socket.socket, ...] = ()
@@ -346,9 +363,9 @@ class UnixCanBus(can.BusABC):
             self._queue(packet, False)
 
     def _decode(self, packet: bytes, is_rx: bool = True,
-                accept: frozenset[int] | None = None) -> list[can.Message]:
+                accept: frozenset[int] | None = None) -> list[Record]:
         try:
-            return decode_frames(packet, self._channel_name, is_rx, accept)
+            return records(packet, is_rx, accept)
         except ValueError:
             self.rx_errors += 1
             return []
@@ -422,10 +439,31 @@ class UnixCanBus(can.BusABC):
         return True
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        msg = self._take(timeout)
-        return msg, msg is not None and self._accept is not None
+        r = self._take(timeout)
+        if r is None:
+            return None, False
+        return message(r, self._channel_name), self._accept is not None
 
-    def _take(self, timeout: float | None) -> can.Message | None:
+    def take_record(self, timeout: float | None = None) -> Record | None:
+        """As :meth:`recv`, the frame as a :data:`Record` (no :class:`can.Message` built).
+
+        For a receiver in this process that dispatches frames itself
+        (:class:`~dyrac.hal.endpoint.Endpoint`); only while :attr:`records_exact` holds
+        (no filters, or exact id filters only: nothing is left to python-can's
+        software filtering, which sees messages).
+        """
+        return self._take(timeout)
+
+    def as_message(self, record: Record) -> can.Message:
+        """A record of this bus as the :class:`can.Message` :meth:`recv` gives."""
+        return message(record, self._channel_name)
+
+    @property
+    def records_exact(self) -> bool:
+        """:meth:`take_record` gives what :meth:`recv` would (its filters act before queueing)."""
+        return self._filters is None or self._accept is not None
+
+    def _take(self, timeout: float | None) -> Record | None:
         if not self._open:
             raise can.CanOperationError("bus is shut down")
         rx = self._rx
@@ -452,7 +490,8 @@ class UnixCanBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """As :meth:`can.BusABC.recv`; directly when no software filtering is left to do."""
         if self._filters is None or self._accept is not None:
-            return self._take(timeout)
+            r = self._take(timeout)
+            return None if r is None else message(r, self._channel_name)
         return super().recv(timeout)
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:

@@ -33,13 +33,9 @@ therefore leave at most one cut line at the end of ``trials.csv`` or
 ``blocks.csv``: :meth:`StudyDir.open` cuts it off (never merging it with the
 next row) before anything is appended.
 
-Test hook (tests only): ``DYRAC_STORE_KILL=POINT:N:SIGNAL`` sends SIGNAL
-(``KILL`` or ``TERM``) to the process itself the Nth time it reaches the
-write point POINT: ``trials`` (after a block's trial rows are synced),
-``trials_cut`` (instead of writing them: half of the rows' bytes, then the
-signal), ``trace`` (after a block's trace is renamed into place), ``block``
-(after its ``blocks.csv`` row is synced). Used by tests/test_store_crash.py
-to stop a study between the writes of related files.
+The crash tests stop a run between these writes (and in the middle of a
+trial row) by wrapping them from outside the package (``tests/store_kill.py``):
+the store itself has no test hook.
 
 Disk: a trace file holds 9 float32 columns per cycle (36 kB per second of
 bench time before compression, about 16 kB after). Familiarization blocks
@@ -56,7 +52,6 @@ import io
 import json
 import math
 import os
-import signal
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -90,34 +85,6 @@ class TrialsError(ValueError):
     """A trials table that cannot be analyzed (message: ``FILE:LINE: what``)."""
 
 
-_hits: dict[str, int] = {}
-
-
-def _write_point(name: str) -> bool:
-    """The test hook (see the module docstring): True if ``name`` is armed and due now."""
-    spec = os.environ.get("DYRAC_STORE_KILL")
-    if not spec:
-        return False
-    point, n, _ = spec.split(":")
-    if point != name:
-        return False
-    _hits[name] = _hits.get(name, 0) + 1
-    return _hits[name] == int(n)
-
-
-def _fire() -> None:
-    spec = os.environ["DYRAC_STORE_KILL"]
-    sig = getattr(signal, "SIG" + spec.rsplit(":", 1)[1])
-    os.kill(os.getpid(), sig)
-    if sig == signal.SIGTERM:
-        return  # the handler runs at once (raises); nothing else to do here
-
-
-def _hook(name: str) -> None:
-    if _write_point(name):
-        _fire()
-
-
 def _fsync_dir(d: Path) -> None:
     try:
         fd = os.open(d, os.O_RDONLY)
@@ -131,15 +98,11 @@ def _fsync_dir(d: Path) -> None:
         os.close(fd)
 
 
-def _append_lines(path: Path, text: str, cut_point: str | None = None) -> None:
+def _append_lines(path: Path, text: str) -> None:
     """Append whole lines with one write, synced (a kill leaves all or a cut last line)."""
     data = text.encode()
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
     try:
-        if cut_point is not None and _write_point(cut_point):
-            os.write(fd, data[: max(1, len(data) // 2)])
-            os.fsync(fd)
-            _fire()
         view = memoryview(data)
         while view:
             n = os.write(fd, view)
@@ -374,16 +337,13 @@ class StudyDir:
         rows = [trial_row(participant, group, rec) for rec in records]
         if not rows:
             return
-        _append_lines(self.trials_path, _csv_text([r[c] for c in TRIAL_COLUMNS] for r in rows),
-                      cut_point="trials_cut")
-        _hook("trials")
+        _append_lines(self.trials_path, _csv_text([r[c] for c in TRIAL_COLUMNS] for r in rows))
 
     def block_done(self, participant: int, group: int, phase: str, block: int, condition: str,
                    trials: int, sim_time: float, wall_time: float, source: str) -> None:
         """A block's row; call it only once the block's trials and trace are on disk."""
         _append_lines(self.blocks_path, _csv_text([[participant, group, phase, block, condition, trials,
                                                     f"{sim_time:.3f}", f"{wall_time:.3f}", source]]))
-        _hook("block")
 
     def write_participants(self, rows: list[dict[str, Any]]) -> None:
         path = self.root / "participants.csv"
@@ -416,7 +376,6 @@ def save_trace(path: Path, trace: Trace, records: list[TrialRecord], period: flo
     with atomic_path(path) as tmp:  # a signal waits until the file is whole (or gone)
         np.savez_compressed(tmp, allow_pickle=False, **data)
     _fsync_dir(path.parent)
-    _hook("trace")
 
 
 def load_trace(path: str | Path) -> dict[str, np.ndarray]:

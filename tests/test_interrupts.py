@@ -121,15 +121,15 @@ def test_experiment_sigint_json(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_experiment_interrupted_just_after_a_block_reached_the_disk_counts_it(tmp_path: Path) -> None:
-    """SIGINT between a block's row reaching blocks.csv and the run counting it (the store's test
-    hook sends it there): the summary says what is on disk, and the resumed run skips just that."""
+    """SIGINT between a block's row reaching blocks.csv and the run counting it (tests/store_kill.py
+    sends it there): the summary says what is on disk, and the resumed run skips just that."""
     protocol = tmp_path / "tiny.toml"
     protocol.write_text('[task_switch]\norders = [["PA", "DA", "PA", "DA", "PA", "DA"]]\n')
     out = tmp_path / "study"
     argv = DYRAC + ["experiment", "--protocol", str(protocol), "--out", str(out), "--participants", "1",
                     "--phases", "task_switch", "--trials-per-block", "2", "--quiet", "--json"]
-    env = dict(os.environ, DYRAC_STORE_KILL="block:1:INT")
-    first = subprocess.run(argv, capture_output=True, text=True, timeout=120, env=env)
+    killer = [sys.executable, str(Path(__file__).with_name("store_kill.py")), "block:1:INT"]
+    first = subprocess.run(killer + argv[len(DYRAC):], capture_output=True, text=True, timeout=120)
     assert first.returncode == 130, first.stderr
     s = json.loads(first.stdout)
     blocks = (out / "blocks.csv").read_text().splitlines()[1:]

@@ -2,7 +2,7 @@
 
 A tiny study (2 participants, 8 task-switch blocks of one trial) runs as a
 real ``dyrac experiment`` process. It is killed over and over (at random
-moments, and through the store's test hook at each write point: between a
+moments, and through tests/store_kill.py at each write point: between a
 block's trials, its trace and its blocks.csv row, and in the middle of a
 trial row), resumed each time, and the final files must equal those of an
 uninterrupted run row for row (blocks.csv's wall_time_s aside: it is a
@@ -13,7 +13,6 @@ wall-clock measurement). The counts are printed (docs/configuration.md,
 from __future__ import annotations
 
 import csv
-import os
 import random
 import signal
 import subprocess
@@ -31,8 +30,12 @@ orders = [["PA", "DA", "PA", "DA"], ["PA", "DA", "PA", "DA"], ["PA", "DA", "PA",
 RUNNER = "import sys; from dyrac.cli.main import main; sys.exit(main(sys.argv[1:]))"
 
 
-def _cmd(out: Path, protocol: Path) -> list[str]:
-    return [sys.executable, "-c", RUNNER, "experiment", "--protocol", str(protocol), "--out", str(out),
+KILLER = str(Path(__file__).with_name("store_kill.py"))
+
+
+def _cmd(out: Path, protocol: Path, kill: str | None = None) -> list[str]:
+    runner = [sys.executable, KILLER, kill] if kill else [sys.executable, "-c", RUNNER]
+    return [*runner, "experiment", "--protocol", str(protocol), "--out", str(out),
             "--participants", "2", "--phases", "task_switch", "--trials-per-block", "1",
             "--seed", "5", "--quiet"]
 
@@ -90,8 +93,8 @@ def test_named_write_points(reference, tmp_path: Path) -> None:
     for point in ("trials", "trials_cut", "trace", "block"):
         for sig in ("KILL", "TERM"):
             out = tmp_path / f"{point}_{sig}"
-            env = {**os.environ, "DYRAC_STORE_KILL": f"{point}:3:{sig}"}
-            r = subprocess.run(_cmd(out, protocol), capture_output=True, text=True, env=env, timeout=120)
+            r = subprocess.run(_cmd(out, protocol, f"{point}:3:{sig}"), capture_output=True, text=True,
+                               timeout=120)
             want = -signal.SIGKILL if sig == "KILL" else 143
             assert r.returncode == want, (point, sig, r.returncode, r.stderr)
             assert "Traceback" not in r.stderr

@@ -1,0 +1,85 @@
+"""``dyrac`` with a signal sent at one of the study store's writes: the crash tests' launcher.
+
+    python tests/store_kill.py POINT:N:SIGNAL COMMAND [ARGS...]
+
+runs ``dyrac COMMAND ARGS...`` in this process with the store's writes
+wrapped, so that the Nth time the run reaches write point POINT the process
+sends itself SIGNAL (``KILL``, ``TERM`` or ``INT``). The points: ``trials``
+(after a block's trial rows are synced), ``trials_cut`` (instead of writing
+them: half of the rows' bytes, synced, then the signal), ``trace`` (after a
+block's trace is renamed into place), ``block`` (after its ``blocks.csv`` row
+is synced). Nothing of this is in the package: the wrappers replace the
+store's functions here only (tests/test_store_crash.py, tests/test_interrupts.py).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+POINTS = ("trials", "trials_cut", "trace", "block")
+
+
+def arm(spec: str) -> None:
+    """Wrap the store's writes for ``POINT:N:SIGNAL``."""
+    from dyrac.experiment import lab_session, store, study
+
+    point, n, name = spec.split(":")
+    if point not in POINTS:
+        raise SystemExit(f"store_kill: unknown write point {point!r} (one of {', '.join(POINTS)})")
+    sig = getattr(signal, "SIG" + name)
+    hits = [0]
+
+    def due() -> bool:
+        hits[0] += 1
+        return hits[0] == int(n)
+
+    def fire() -> None:
+        os.kill(os.getpid(), sig)
+
+    def after(fn: Callable[..., Any]) -> Callable[..., Any]:
+        def wrapped(*args: Any, **kwargs: Any) -> Any:
+            out = fn(*args, **kwargs)
+            if due():
+                fire()
+            return out
+        return wrapped
+
+    if point == "trials":
+        store.StudyDir.append_trials = after(store.StudyDir.append_trials)
+    elif point == "block":
+        store.StudyDir.block_done = after(store.StudyDir.block_done)
+    elif point == "trace":
+        wrapped = after(store.save_trace)
+        for module in (store, study, lab_session):  # every module that holds the name
+            module.save_trace = wrapped
+    else:
+        append_lines = store._append_lines
+
+        def cut(path: Path, text: str) -> None:
+            if path.name == "trials.csv" and due():
+                data = text.encode()
+                fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+                try:
+                    os.write(fd, data[: max(1, len(data) // 2)])
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+                fire()
+            append_lines(path, text)
+
+        store._append_lines = cut
+
+
+def main(argv: list[str]) -> int:
+    arm(argv[0])
+    from dyrac.cli.main import main as dyrac
+
+    return dyrac(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

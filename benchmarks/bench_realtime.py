@@ -167,7 +167,7 @@ def start_nodes(channel: str, cpus: set[int], priority: int) -> list[subprocess.
     procs = []
     for node, extra in (("actuator", ()), ("handle", ("--operator", "chirp"))):
         p = subprocess.Popen(DYRAC + ["sim-ecu", "-i", "unixcan", "-c", channel, "--node", node, *extra,
-                                      "--sync-timeout", "60"],
+                                      "--relaxed-timing", "--sync-timeout", "5"],
                              stderr=subprocess.PIPE, text=True, preexec_fn=place)
         line = p.stderr.readline()
         if "dyrac sim-ecu:" not in line:

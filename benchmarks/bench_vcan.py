@@ -50,7 +50,7 @@ def main() -> int:
         return 2
     guest = os.environ.get("DYRAC_VCAN_GUEST") == "1"
     ecu = subprocess.Popen([sys.executable, "-m", "dyrac.cli.main", "sim-ecu", "--interface",
-                            "socketcan", "--channel", args.channel, "--sync-timeout", "5"],
+                            "socketcan", "--channel", args.channel, "--relaxed-timing", "--sync-timeout", "5"],
                            stderr=subprocess.PIPE, text=True)
     ecu.stderr.readline()
     cfg = load_config(overrides={"bus.interface": "socketcan", "bus.channel": args.channel,
@@ -120,7 +120,7 @@ def kill_latency(channel: str) -> float | None:
         {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (sync_id, status_id)])
     nodes = [subprocess.Popen(dyrac + ["sim-ecu", "--interface", "socketcan", "--channel", channel,
                                        *extra], stderr=subprocess.PIPE, text=True)
-             for extra in (["--node", "actuator"], ["--node", "handle", "--sync-timeout", "5"])]
+             for extra in (["--node", "actuator"], ["--node", "handle", "--relaxed-timing", "--sync-timeout", "5"])]
     for n in nodes:
         n.stderr.readline()
     loop = subprocess.Popen(dyrac + ["run", "--interface", "socketcan", "--channel", channel,

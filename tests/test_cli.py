@@ -151,3 +151,33 @@ def test_sim_ecu_that_ran_its_duration_ends_with_its_nodes_lines_only():
     lines = out.stderr.splitlines()
     assert lines[0] == "dyrac sim-ecu: actuator, handle on virtual duration-end"
     assert [line.split(" ended ")[0] for line in lines[1:]] == ["dyrac sim-ecu: actuator", "dyrac sim-ecu: handle"]
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["--sync-timeout", "0.05"], "--sync-timeout 0.05 is beyond the safety envelope's "
+                                 "timing.watchdog_timeout = 0.01"),
+    (["--relaxed-timing", "--sync-timeout", "6"], "is beyond the safety envelope's "
+                                                  "override.watchdog_timeout = 5"),
+    (["--relaxed-timing", "--sync-timeout", "1", "--interface", "socketcan", "--channel", "can0"],
+     "--relaxed-timing applies only on a bus without hardware"),
+])
+def test_sim_ecu_sync_timeout_stays_within_the_envelope(argv, text, capsys):
+    """SYNC supervision is a safety figure: no option loosens it beyond the envelope (the C
+    node's rule); --relaxed-timing, on a bus without hardware only, up to the override."""
+    from dyrac.cli.main import main
+
+    base = ["sim-ecu", "--duration", "0.1"]
+    if "--interface" not in argv:
+        base += ["--interface", "virtual", "--channel", "sync-envelope"]
+    assert main(base + argv) == 2
+    err = capsys.readouterr().err
+    assert text in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_sim_ecu_relaxed_timing_on_a_virtual_bus_runs(capsys):
+    from dyrac.cli.main import main
+
+    assert main(["sim-ecu", "--interface", "virtual", "--channel", "sync-relaxed", "--duration", "0.1",
+                 "--relaxed-timing", "--sync-timeout", "5"]) == 0
+    assert main(["sim-ecu", "--interface", "virtual", "--channel", "sync-default", "--duration", "0.1",
+                 "--sync-timeout", "0.01"]) == 0

@@ -73,7 +73,7 @@ CASES = [("H", "step", "1.0"), ("L", "reach", "1.0"), ("A", "strike", "1.5")]  #
 def test_run_against_the_c_actuator_matches_the_python_actuator(tmp_path, c_node, nodes, mode, operator,  # noqa: F811 (a fixture)
                                                                seconds):
     c_node("--relaxed-timing", "--sync-timeout", "5")
-    nodes("--node", "handle", "--operator", operator, "--sync-timeout", "5")
+    nodes("--node", "handle", "--operator", operator, "--relaxed-timing", "--sync-timeout", "5")
     wall = ["--wall", "0.3"] if operator == "strike" else []
     trace = tmp_path / "c.csv"
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", seconds,

@@ -78,8 +78,8 @@ def dyrac_run(tmp_path: Path, *args: str, timeout: float = 600) -> tuple[subproc
 
 @pytest.mark.parametrize("mode", ["H", "L", "A"])
 def test_step_in_every_mode_across_processes(tmp_path, nodes, mode):
-    nodes("--node", "actuator", "--sync-timeout", "5")
-    nodes("--node", "handle", "--operator", "step", "--sync-timeout", "5")
+    nodes("--node", "actuator", "--relaxed-timing", "--sync-timeout", "5")
+    nodes("--node", "handle", "--operator", "step", "--relaxed-timing", "--sync-timeout", "5")
     trace = tmp_path / "t.csv"
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", mode, "--duration", "1.5",
                        "--trace", str(trace))
@@ -96,8 +96,8 @@ def test_step_in_every_mode_across_processes(tmp_path, nodes, mode):
 
 
 def test_lockstep_over_vcan_equals_lockstep_in_process(tmp_path, nodes):
-    nodes("--node", "actuator", "--sync-timeout", "5")
-    nodes("--node", "handle", "--operator", "strike", "--sync-timeout", "5")
+    nodes("--node", "actuator", "--relaxed-timing", "--sync-timeout", "5")
+    nodes("--node", "handle", "--operator", "strike", "--relaxed-timing", "--sync-timeout", "5")
     over_vcan = tmp_path / "vcan.csv"
     out, _ = dyrac_run(tmp_path, "--clock", "lockstep", "--mode", "A", "--duration", "1.2",
                        "--trace", str(over_vcan))
@@ -117,7 +117,7 @@ def test_a_few_seconds_of_real_time_over_vcan(tmp_path, nodes):
     cfg.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.0008\n"
                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
                    "[safety]\nrelaxed_timing = true\n")
-    nodes("--node", "all", "--operator", "step", "--sync-timeout", "10", "--config", str(cfg))
+    nodes("--node", "all", "--operator", "step", "--relaxed-timing", "--sync-timeout", "5", "--config", str(cfg))
     out, s = dyrac_run(tmp_path, "--clock", "realtime", "--duration", "2", "--config", str(cfg))
     assert out.returncode == 0, out.stderr
     t = s["timing"]
@@ -162,7 +162,7 @@ def test_can_fd_frames_and_kernel_filters_from_the_dbc(vcan):
 
 
 def test_error_frames_are_counted_and_do_not_disturb_the_loop(tmp_path, nodes):
-    nodes("--node", "all", "--operator", "step", "--sync-timeout", "5")
+    nodes("--node", "all", "--operator", "step", "--relaxed-timing", "--sync-timeout", "5")
     bus = can.Bus(interface="socketcan", channel="vcan0", fd=True)  # open before the loop starts
     proc = forkserver.Popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
                                      "--clock", "lockstep", "--duration", "1.5", "--json"],
@@ -196,7 +196,7 @@ def test_error_frames_are_counted_and_do_not_disturb_the_loop(tmp_path, nodes):
 
 
 def test_log_of_a_run_over_vcan(tmp_path, nodes):
-    nodes("--node", "all", "--operator", "step", "--sync-timeout", "5")
+    nodes("--node", "all", "--operator", "step", "--relaxed-timing", "--sync-timeout", "5")
     log = tmp_path / "run.blf"
     out, s = dyrac_run(tmp_path, "--clock", "lockstep", "--duration", "0.5", "--log", str(log))
     assert out.returncode == 0, out.stderr
@@ -231,8 +231,8 @@ def listen_status(bus: can.BusABC, frame_id: int, until: float,
 
 
 def test_killed_node_the_loop_halts_and_says_why(tmp_path, nodes):
-    act = nodes("--node", "actuator", "--sync-timeout", "5")
-    nodes("--node", "handle", "--operator", "hold", "--sync-timeout", "5")
+    act = nodes("--node", "actuator", "--relaxed-timing", "--sync-timeout", "5")
+    nodes("--node", "handle", "--operator", "hold", "--relaxed-timing", "--sync-timeout", "5")
     # a node silent for 2 s is gone (a live one answers within milliseconds, even in a guest)
     cfg = tmp_path / "silent.toml"
     cfg.write_text("[loop]\nread_timeout_lockstep = 2.0\n")
@@ -278,8 +278,8 @@ def kill_loop_once(nodes_start, sync_timeout: float, popen=forkserver.Popen) -> 
     """
     listener = can.Bus(interface="socketcan", channel="vcan0", fd=True, can_filters=[
         {"can_id": i, "can_mask": 0x7FF, "extended": False} for i in (0x080, 0x702)])
-    ecu = nodes_start("--node", "actuator", "--sync-timeout", str(sync_timeout))
-    hdl = nodes_start("--node", "handle", "--operator", "step", "--sync-timeout", "5")
+    ecu = nodes_start("--node", "actuator", "--relaxed-timing", "--sync-timeout", str(sync_timeout))
+    hdl = nodes_start("--node", "handle", "--operator", "step", "--relaxed-timing", "--sync-timeout", "5")
     proc = popen(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0",
                           "--clock", "lockstep", "--duration", "60"],
                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -349,7 +349,7 @@ def test_a_loop_slow_to_start_loses_no_frame_of_the_nodes_heartbeats(nodes):
     from dyrac.harness.config import load_config
     from dyrac.harness.rig import BusRig
 
-    nodes("--node", "all", "--operator", "hold", "--sync-timeout", "0.05")
+    nodes("--node", "all", "--operator", "hold", "--relaxed-timing", "--sync-timeout", "0.05")
     time.sleep(0.5)  # the nodes are beating
     cfg = load_config(overrides={"bus.interface": "socketcan", "bus.channel": "vcan0"})
     with BusRig(cfg, realtime=False) as rig:

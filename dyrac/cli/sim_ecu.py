@@ -12,7 +12,8 @@ from dyrac.sim_ecu.node import SimNode
 from dyrac.sim_ecu.operators import PROFILES
 from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
-from ..harness.parts import actuator_node, bus_config, handle_node, make_operator_from, protocol_from
+from ..harness.parts import (actuator_node, bus_config, handle_node, hardware_free, make_operator_from,
+                             protocol_from)
 from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 from dyrac.hal.interrupts import stop_on_signals
 
@@ -33,8 +34,39 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                                   "seconds an ENABLED node waits for SYNC"),
                    default=RunnerSettings.sync_timeout,
                    metavar="SECONDS", help="ENABLED node without SYNC this long -> FAULT "
-                   f"(default {RunnerSettings.sync_timeout:g})")
+                   f"(default {RunnerSettings.sync_timeout:g}; at most the safety envelope's "
+                   "timing.watchdog_timeout, 0.01 s, unless --relaxed-timing)")
+    p.add_argument("--relaxed-timing", action="store_true",
+                   help="on a bus without hardware (inproc, virtual, unixcan, a vcan) only: allow "
+                   "--sync-timeout and the configured watchdogs up to the envelope's "
+                   "override.watchdog_timeout (5 s), for tests on a loaded machine "
+                   "(safety.relaxed_timing = true)")
     p.set_defaults(run=run)
+
+
+def check_sync_timeout(value: float, cfg: dict) -> None:
+    """``--sync-timeout`` within the safety envelope (one line, exit 2, otherwise).
+
+    At most ``timing.watchdog_timeout``; with ``safety.relaxed_timing`` on a bus
+    that reaches no hardware, at most ``override.watchdog_timeout`` (as the C
+    node's ``--relaxed-timing``).
+    """
+    from dyrac.dbc.envelope import load_envelope
+
+    env = load_envelope()
+    limit, top = env.timing_watchdog_timeout, env.override_watchdog_timeout
+    if value <= limit:
+        return
+    if not cfg.get("safety", {}).get("relaxed_timing", False):
+        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('timing.watchdog_timeout')}; "
+                         f"--relaxed-timing on a bus without hardware allows up to {top:g} s")
+    if not hardware_free(cfg):
+        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('timing.watchdog_timeout')}; "
+                         "--relaxed-timing applies only on a bus without hardware (inproc, virtual, "
+                         f"unixcan, vcan), not {cfg['bus']['interface']} {cfg['bus']['channel']}")
+    if value > top:
+        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('override.watchdog_timeout')}, "
+                         "even with --relaxed-timing")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--sync-timeout must be a positive number of seconds, got {args.sync_timeout:g}")
     if args.operator and args.node == "actuator":
         raise UsageError("--operator moves the handle; it does not apply to --node actuator")
-    cfg = load_bus_settings(args)
+    cfg = load_bus_settings(args, {"safety.relaxed_timing": True} if args.relaxed_timing else None)
+    check_sync_timeout(args.sync_timeout, cfg)
     protocol = protocol_from(cfg)
     bc = bus_config(cfg, protocol)
     delta = cfg["bus"]["max_delta_counter"]

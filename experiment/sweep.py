@@ -59,10 +59,12 @@ from typing import Any, Callable, Iterable, TextIO
 
 import numpy as np
 
+from dyrac.hal.files import atomic_path
 from dyrac.harness.config import ConfigError, check_config
 
 from .batch import BlockJob, run_blocks
 from .operators import POPULATION, Participant
+from .store import _append_lines, _csv_text, _drop_cut_line, _fsync_dir
 from .study_protocol import StudyProtocol
 
 #: sweep keys: where each lives in the configuration and which laws it applies to
@@ -307,6 +309,7 @@ class SweepDir:
             tmp = self.meta_path.with_suffix(".tmp")
             tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
             os.replace(tmp, self.meta_path)
+        _drop_cut_line(self.units_path)  # a kill in the middle of a write: its cut last line
         self._reconcile()
 
     def close(self) -> None:
@@ -316,42 +319,37 @@ class SweepDir:
 
     def _reconcile(self) -> None:
         rows = self.rows()
-        tmp = self.units_path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, UNIT_COLUMNS)
-            w.writeheader()
-            for r in rows:
-                w.writerow({c: _fmt(r[c]) for c in UNIT_COLUMNS})
-        os.replace(tmp, self.units_path)
+        with atomic_path(self.units_path) as tmp:
+            tmp.write_text(_csv_text([UNIT_COLUMNS, *([_fmt(r[c]) for c in UNIT_COLUMNS] for r in rows)]))
+        _fsync_dir(self.root)
 
     def rows(self) -> list[dict[str, Any]]:
-        """Every finished unit (a line cut short is left out)."""
+        """Every finished unit; a row that cannot be read is refused (:class:`SweepMismatch`, naming
+        its line), never dropped: a kill leaves at most a cut last line, which :meth:`open` removes."""
         if not self.units_path.exists():
             return []
         out = []
         with self.units_path.open(newline="") as f:
-            for r in csv.DictReader(f):
+            for line, r in enumerate(csv.DictReader(f), start=2):
                 try:
                     row = {"point": r["point"], "participant": int(r["participant"]), "task": r["task"],
                            "trials": int(r["trials"]), "sim_time_s": float(r["sim_time_s"])}
                     for m in MEASURES:
                         row[m] = float(r[m]) if r[m] else None
-                except (KeyError, TypeError, ValueError):
-                    continue
-                if row["task"] in TASKS:
-                    out.append(row)
+                    if row["task"] not in TASKS:
+                        raise ValueError(f"unknown task {row['task']!r}")
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise SweepMismatch(f"{self.units_path}:{line}: not a unit's row ({exc}); move the "
+                                        "file away to run the sweep again") from None
+                out.append(row)
         return out
 
     def done(self) -> set[tuple[str, int, str]]:
         return {(r["point"], r["participant"], r["task"]) for r in self.rows()}
 
     def append(self, rows: list[dict[str, Any]]) -> None:
-        with self.units_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, UNIT_COLUMNS)
-            for r in rows:
-                w.writerow({c: _fmt(r.get(c)) for c in UNIT_COLUMNS})
-            f.flush()
-            os.fsync(f.fileno())
+        """A batch of units' rows in one synced write of whole lines (as the study's trials)."""
+        _append_lines(self.units_path, _csv_text([_fmt(r.get(c)) for c in UNIT_COLUMNS] for r in rows))
 
 
 # -- the table and the plot ---------------------------------------------------------------------

@@ -8,7 +8,8 @@ sends itself SIGNAL (``KILL``, ``TERM`` or ``INT``). The points: ``trials``
 (after a block's trial rows are synced), ``trials_cut`` (instead of writing
 them: half of the rows' bytes, synced, then the signal), ``trace`` (after a
 block's trace is renamed into place), ``block`` (after its ``blocks.csv`` row
-is synced). Nothing of this is in the package: the wrappers replace the
+is synced); for a sweep, ``units`` (after a batch of units' rows is synced) and
+``units_cut`` (half of those rows' bytes, then the signal). Nothing of this is in the package: the wrappers replace the
 store's functions here only (tests/test_store_crash.py, tests/test_interrupts.py).
 """
 
@@ -20,12 +21,12 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-POINTS = ("trials", "trials_cut", "trace", "block")
+POINTS = ("trials", "trials_cut", "trace", "block", "units", "units_cut")
 
 
 def arm(spec: str) -> None:
     """Wrap the store's writes for ``POINT:N:SIGNAL``."""
-    from dyrac.experiment import lab_session, store, study
+    from dyrac.experiment import lab_session, store, study, sweep
 
     point, n, name = spec.split(":")
     if point not in POINTS:
@@ -50,6 +51,8 @@ def arm(spec: str) -> None:
 
     if point == "trials":
         store.StudyDir.append_trials = after(store.StudyDir.append_trials)
+    elif point == "units":
+        sweep.SweepDir.append = after(sweep.SweepDir.append)
     elif point == "block":
         store.StudyDir.block_done = after(store.StudyDir.block_done)
     elif point == "trace":
@@ -58,9 +61,10 @@ def arm(spec: str) -> None:
             module.save_trace = wrapped
     else:
         append_lines = store._append_lines
+        table = "trials.csv" if point == "trials_cut" else "units.csv"
 
         def cut(path: Path, text: str) -> None:
-            if path.name == "trials.csv" and due():
+            if path.name == table and due():
                 data = text.encode()
                 fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
                 try:
@@ -72,6 +76,7 @@ def arm(spec: str) -> None:
             append_lines(path, text)
 
         store._append_lines = cut
+        sweep._append_lines = cut
 
 
 def main(argv: list[str]) -> int:

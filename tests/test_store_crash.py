@@ -182,3 +182,38 @@ def test_a_cut_line_is_dropped_never_merged(tmp_path: Path) -> None:
     rows = _rows(tmp_path / "trials.csv")
     assert [r["trial"] for r in rows] == ["1", "2", "3"]
     assert all(None not in r and r["note"] == "" and r["t_end"] for r in rows)
+
+
+SWEEP = ["sweep", "--participants", "2", "--trials", "2", "--seed", "2", "--jobs", "1", "--batch-width", "4",
+         "--chunk", "2", "--grid", "hold_decay=0.3", "--quiet"]
+
+
+def _units(out: Path) -> list[dict[str, str]]:
+    return sorted(_rows(out / "units.csv"), key=lambda r: (r["point"], r["participant"], r["task"]))
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_at_its_writes_resumes_to_the_same_units(tmp_path: Path) -> None:
+    """The sweep's results go through the study store's writes: a kill right after a batch of
+    units is synced, or in the middle of its rows, and the resumed sweep holds the units of an
+    uninterrupted one."""
+    ref = tmp_path / "ref"
+    r = subprocess.run([sys.executable, "-c", RUNNER, *SWEEP, "--out", str(ref)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    kills = 0
+    for point in ("units", "units_cut"):
+        for sig in ("KILL", "TERM"):
+            out = tmp_path / f"{point}_{sig}"
+            r = subprocess.run([sys.executable, KILLER, f"{point}:2:{sig}", *SWEEP, "--out", str(out)],
+                               capture_output=True, text=True, timeout=300)
+            assert r.returncode == (-signal.SIGKILL if sig == "KILL" else 143), (point, sig, r.stderr)
+            assert "Traceback" not in r.stderr
+            kills += 1
+            if point == "units_cut":
+                assert not (out / "units.csv").read_bytes().endswith(b"\n")  # really cut
+            r = subprocess.run([sys.executable, "-c", RUNNER, *SWEEP, "--out", str(out)],
+                               capture_output=True, text=True, timeout=300)
+            assert r.returncode == 0, r.stderr
+            assert _units(out) == _units(ref), (point, sig)
+    print(f"\nsweep: {kills} kills at named write points survived, 0 units lost")

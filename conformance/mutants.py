@@ -257,6 +257,15 @@ class TorqueInFault(HandleNode):
         super().advance()
 
 
+class HoldsLastSetpoint(ActuatorNode):
+    """Leaving ENABLED, the joint holds the last position set point, not where the motor is."""
+
+    def on_state_change(self, old, new):
+        super().on_state_change(old, new)
+        if old == NodeState.ENABLED and self._rx_joint.updates and self.in_range(self._rx_joint):
+            self._hold = self._rx_joint.values[0]
+
+
 class DampedSafeState(ActuatorNode):
     """In FAULT the joint holds and the stiffness goes soft, but the damping stays as commanded."""
 
@@ -508,6 +517,8 @@ MUTANTS: tuple[Mutant, ...] = (
            _no_range(H)),
     Mutant("handle-fault-unlatched", "handle", "a valid torque command clears FAULT", "watchdog: FAULT latched",
            HandleUnlatched),
+    Mutant("holds-last-setpoint", "actuator", "FAULT holds the joint at its last set point, not where it is",
+           "safe state: FAULT holds the joint", HoldsLastSetpoint),
     Mutant("damped-safe-state", "actuator", "FAULT keeps the commanded damping",
            "safe state: FAULT goes to the safe damping", DampedSafeState),
     Mutant("watchdog-joint-only", "actuator", "the watchdog fed by JOINT_CMD alone",

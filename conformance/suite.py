@@ -785,9 +785,22 @@ class Suite:
                 if t.state != NodeState.ENABLED or k_before < 0.5 * s.stiff:
                     raise SetupFailed(f"the node did not stiffen to {s.stiff:g} N m/rad before the fault "
                                       f"(K {k_before:.1f}, {getattr(t.state, 'name', t.state)})")
+                # the set points stop; three periods before the watchdog fires a JOINT_CMD alone (it
+                # does not feed the watchdog, ACT-WD-1) steps the joint, so it is on its way when the
+                # FAULT comes: holding the joint is holding where it is, not where it was sent
                 t.feeding = False
-                n = t.wait_for(lambda: t.state == NodeState.FAULT,
-                               round(3 * s.watchdog_timeout / self.period) + 10)
+                n = None
+                joint = t.protocol.JOINT_CMD
+                q_step = t.q + s.step
+                for i in range(round(3 * s.watchdog_timeout / self.period) + 10):
+                    if i == round(s.watchdog_timeout / self.period) - 2:
+                        tx = t.stream(joint)
+                        t.extra.append(t.raw_frame(joint, tx.counter, (q_step,)))
+                        tx.counter = (tx.counter + 1) & 0xFF
+                    t.cycle()
+                    if t.state == NodeState.FAULT:
+                        n = i
+                        break
                 if n is None:
                     t.feeding = True
                     raise SetupFailed("no FAULT by the watchdog")
@@ -805,7 +818,8 @@ class Suite:
                 soft_at = np.nonzero(h[:, 1] <= s.safe_stiffness * 1.05 + 0.01)[0]
                 t_soft = soft_at[0] * self.period if len(soft_at) else None
                 soft_ok = t_soft is not None and bool((h[soft_at[0]:, 1] <= s.safe_stiffness * 1.05 + 0.01).all())
-                fig = (f"joint moved {drift * 1e3:.2f} mrad (< 10); K {k_before:.1f} -> {h[-1, 1]:.1f} N m/rad "
+                fig = (f"joint moved {drift * 1e3:.2f} mrad (< 10) from where it was at the FAULT, "
+                       f"{abs(q_step - hold) * 1e3:.0f} mrad short of its last set point; K {k_before:.1f} -> {h[-1, 1]:.1f} N m/rad "
                        f"in {'-' if t_soft is None else f'{t_soft * 1e3:.0f} ms'} (<= {s.safe_stiffness:g} "
                        f"+5 % within 500 ms)")
                 self.hold_values()

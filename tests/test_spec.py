@@ -92,7 +92,7 @@ def test_check_ids_in_text_json_and_junit(tmp_path, capsys):
     assert main(["conformance", "--node", "actuator", "--sim", "--mutant", "watchdog-joint-only", "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
     bad = [c for c in doc["checks"] if not c["passed"]]
-    assert [c["requirements"] for c in bad] == [["ACT-WD-1"]]
+    assert [c["requirements"] for c in bad if c["name"].startswith("watchdog:")] == [["ACT-WD-1"]]
     assert all(c["requirements"] for c in doc["checks"])
 
 

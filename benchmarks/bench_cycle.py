@@ -151,6 +151,17 @@ def one_round(tree: Path | None, cycles: int) -> dict[str, list[float]]:
     return result
 
 
+def describe(tree: Path) -> str:
+    """A checkout as its commit (``+`` when its tracked files differ from it)."""
+    def git(*a: str) -> str:
+        r = subprocess.run(["git", "-C", str(tree), *a], capture_output=True, text=True, check=False)
+        return r.stdout.strip() if r.returncode == 0 else ""
+    head = git("rev-parse", "--short", "HEAD")
+    if not head:
+        return str(tree)
+    return head + ("+" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def median_of(rounds: list[dict[str, list[float]]]) -> dict[str, list[float]]:
     return {p: [statistics.median(r[p][i] for r in rounds) for i in range(3)] for p in PHASES}
 
@@ -182,7 +193,7 @@ def main() -> int:
         return 0
     print(f"loop's own CPU per cycle on unixcan, nodes answered in the same process (not counted); "
           f"{args.cycles} cycles per round, median of {args.rounds} rounds per tree"
-          + (", alternated" if before is not None else ""))
+          + (f", alternated; before = {describe(before)}, after = {describe(HERE)}" if before is not None else ""))
     if before is None:
         print("  phase       p50     p99    mean (us)")
         for p in PHASES:

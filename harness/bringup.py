@@ -47,8 +47,20 @@ from dyrac.hal.endpoint import Endpoint
 
 from .rig import identity_findings
 
-CYCLE_TOLERANCE = 0.20  #: measured status cycle within +-20 % of the DBC's
+CYCLE_TOLERANCE = 0.20  #: measured status cycle (median interval) within +-20 % of the DBC's
 BAD_CAN_STATES = {"ERROR-PASSIVE", "BUS-OFF", "STOPPED"}
+
+
+def status_cycle(stamps: list[float]) -> tuple[float, float, float]:
+    """(cycle, mean, max) in ms of the intervals between ``stamps`` (s, at least three).
+
+    The cycle is the median interval: a stall of the machine (a late beat, a beat
+    dropped) moves the mean and the max, not the period the node is set to send at.
+    """
+    import numpy as np
+
+    iv = np.diff(np.asarray(stamps, dtype=float)) * 1e3
+    return float(np.median(iv)), float(iv.mean()), float(iv.max())
 
 
 @dataclass
@@ -57,7 +69,8 @@ class NodeReport:
     state: str | None = None
     faults: list[str] = field(default_factory=list)
     status_frames: int = 0
-    cycle_ms: float | None = None  #: measured mean status interval
+    cycle_ms: float | None = None  #: measured status cycle: the median interval
+    cycle_mean_ms: float | None = None
     cycle_max_ms: float | None = None
     dbc_cycle_ms: float | None = None
     refused_frames: int = 0  #: status frames of the node that failed E2E here
@@ -301,10 +314,7 @@ def bring_up(bus: can.BusABC, bc: BusConfig, protocol: Protocol, max_delta: int 
             r.faults = [str(f.name) for f in Fault if f in st.faults]
             ts = stamps[name]
             if len(ts) >= 3:
-                import numpy as np
-
-                iv = np.diff(ts)
-                r.cycle_ms, r.cycle_max_ms = float(iv.mean() * 1e3), float(iv.max() * 1e3)
+                r.cycle_ms, r.cycle_mean_ms, r.cycle_max_ms = status_cycle(ts)
             if st.state == NodeState.FAULT:
                 reasons.append(f"{name}: in FAULT ({'|'.join(r.faults) or 'no fault bits'}); "
                                "clear the cause, the loop's start-up does not reset it")

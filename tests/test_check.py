@@ -203,3 +203,17 @@ def test_check_tells_frames_failing_e2e_from_an_absent_or_old_node(served, capsy
     assert len(status) == 1 and "REPEATED: a repeated counter" in status[0] and "NODE-E2E-1" in status[0], lines
     assert "actuator: DISABLED (no faults)" in out and "identity frames fail E2E" in out
     assert out.splitlines()[-1].startswith("not ready (")
+
+
+def test_the_status_cycle_is_the_median_interval():
+    """A machine's stall (here 50 ms, four beats lost) moves the mean and the max, not the cycle;
+    a node sending every 20 ms is off however steady it is."""
+    from dyrac.harness.bringup import CYCLE_TOLERANCE, status_cycle
+
+    beats = [k * 0.010 for k in range(100)]
+    stalled = beats[:50] + beats[54:]
+    cycle, mean, worst = status_cycle(stalled)
+    assert cycle == pytest.approx(10.0) and worst == pytest.approx(50.0) and mean == pytest.approx(990 / 95)
+    assert abs(cycle - 10.0) <= CYCLE_TOLERANCE * 10.0
+    cycle, _, _ = status_cycle([k * 0.020 for k in range(50)])
+    assert abs(cycle - 10.0) > CYCLE_TOLERANCE * 10.0

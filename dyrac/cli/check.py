@@ -78,8 +78,11 @@ def render(r: BringUpReport) -> str:
         if not n.present:
             lines.append(f"{name}: absent")
             continue
-        cyc = f"status every {n.cycle_ms:.2f} ms (max {n.cycle_max_ms:.2f}, DBC {n.dbc_cycle_ms:g})" \
-            if n.cycle_ms is not None else "status cycle not measured"
+        if n.cycle_ms is None:
+            cyc = "status cycle not measured"
+        else:  # the cycle is the median interval; the mean and the max show the machine's stalls
+            cyc = (f"status every {n.cycle_ms:.2f} ms (mean {n.cycle_mean_ms:.2f}, max {n.cycle_max_ms:.2f}, "
+                   f"DBC {n.dbc_cycle_ms:g})")
         ident = (f"identity {n.identity} firmware {n.firmware_version} "
                  f"{'= DBC' if n.identity_matches else '!= DBC'}") if n.identity else \
             "identity frames fail E2E" if n.refused_identity else "identity not announced"

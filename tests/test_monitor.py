@@ -241,11 +241,12 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # a guest kernel is not real time: a generous SYNC timeout, as the vcan tier uses
     ecu = forkserver.Popen(DYRAC + ["sim-ecu", "--interface", "socketcan", "--channel", vcan,
-                                    "--sync-timeout", "5"],
+                                    "--relaxed-timing", "--sync-timeout", "5"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert "listening" in mon.stderr.readline()
-        assert "dyrac sim-ecu:" in ecu.stderr.readline()
+        line = ecu.stderr.readline()
+        assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line
         run = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", vcan,
                                       "--clock", "lockstep", "--duration", "1.0", "--mode", "H",
                                       "--trace", str(csv), "--rrd", str(run_rrd)],

@@ -277,12 +277,13 @@ def test_lockstep_across_processes_equals_lockstep_in_process(tmp_path, root):
     """dyrac sim-ecu processes and dyrac run on unixcan: the trace of the in-process bench."""
     env = os.environ.copy()
     procs = [subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "bench", "--node", node,
-                                       *extra, "--sync-timeout", "10"],
+                                       *extra, "--relaxed-timing", "--sync-timeout", "5"],
                               stderr=subprocess.PIPE, text=True, env=env)
              for node, extra in (("actuator", ()), ("handle", ("--operator", "strike")))]
     try:
         for p in procs:
-            assert "dyrac sim-ecu:" in p.stderr.readline()
+            line = p.stderr.readline()
+            assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line + p.stderr.read()
         over = tmp_path / "unixcan.csv"
         run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "bench", "--clock", "lockstep",
                                       "--mode", "A", "--duration", "0.8", "--trace", str(over),
@@ -312,10 +313,11 @@ def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_pa
                     "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
                     "[safety]\nrelaxed_timing = true\n")
     env = os.environ.copy()
-    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rt", "--sync-timeout", "10",
+    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rt", "--relaxed-timing", "--sync-timeout", "5",
                                      "--config", str(conf)], stderr=subprocess.PIPE, text=True, env=env)
     try:
-        assert "dyrac sim-ecu:" in node.stderr.readline()
+        line = node.stderr.readline()
+        assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line + node.stderr.read()
         log = tmp_path / "run.asc"
         run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "rt", "--duration", "0.3", "--config",
                                       str(conf), "--log", str(log), "--json"],

@@ -40,7 +40,7 @@ class SimEcu:
                                               channel, *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self.proc.stderr.readline()
-        if "dyrac sim-ecu:" not in line:
+        if not line.startswith("dyrac sim-ecu: ") or ": error:" in line:  # its start line, not a refusal
             self.proc.kill()
             raise AssertionError(f"sim-ecu did not start: {line}{self.proc.stderr.read()}")
 

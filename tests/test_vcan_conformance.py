@@ -33,7 +33,7 @@ def sim_ecu(vcan):
 
 @pytest.mark.parametrize("node", ["actuator", "handle"])
 def test_conformance_of_a_sim_ecu_process(tmp_path, sim_ecu, node):
-    sim_ecu("--node", node, "--sync-timeout", "5")
+    sim_ecu("--node", node, "--relaxed-timing", "--sync-timeout", "5")
     xml = tmp_path / "junit.xml"
     out = forkserver.run(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
                                   "vcan0", "--clock", "lockstep", "--junit", str(xml)],
@@ -61,7 +61,7 @@ def test_check_over_vcan(sim_ecu):
 def test_run_refuses_a_sim_ecu_built_from_another_dbc(tmp_path, sim_ecu, protocol):
     cfg = tmp_path / "other.toml"
     cfg.write_text(f'[bus]\ndbc = "{other_dbc(tmp_path, protocol)}"\n')
-    sim_ecu("--node", "all", "--sync-timeout", "5", "--config", str(cfg))
+    sim_ecu("--node", "all", "--relaxed-timing", "--sync-timeout", "5", "--config", str(cfg))
     out = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",
                                   "lockstep", "--duration", "0.2"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 2

@@ -26,8 +26,8 @@ DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 
 @pytest.fixture
 def two_nodes(vcan):
-    started = [SimEcu("--node", "actuator", "--sync-timeout", "5"),
-               SimEcu("--node", "handle", "--operator", "hold", "--sync-timeout", "5")]
+    started = [SimEcu("--node", "actuator", "--relaxed-timing", "--sync-timeout", "5"),
+               SimEcu("--node", "handle", "--operator", "hold", "--relaxed-timing", "--sync-timeout", "5")]
     yield started
     for n in started:
         n.stop()

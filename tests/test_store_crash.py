@@ -74,15 +74,10 @@ def reference(tmp_path_factory) -> tuple[Path, Path]:
     protocol = d / "tiny.toml"
     protocol.write_text(TINY)
     out = d / "study"
-    t0 = time.perf_counter()
     r = subprocess.run(_cmd(out, protocol), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    _reference_time[0] = time.perf_counter() - t0
     assert len(_rows(out / "trials.csv")) == 8
     return out, protocol
-
-
-_reference_time = [0.0]
 
 
 @pytest.mark.slow
@@ -108,18 +103,30 @@ def test_named_write_points(reference, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def _blocks_on_disk(out: Path) -> int:
+    try:
+        return max(0, len((out / "blocks.csv").read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
 def test_random_kills(reference, tmp_path: Path) -> None:
     """SIGKILL and SIGTERM at random moments, resumed until done; then the same files."""
     ref, protocol = reference
     rng = random.Random(10)
     out = tmp_path / "study"
     kills = 0
-    span = max(1.0, _reference_time[0] / 3)  # start-up and about a third of the blocks
     while True:
         p = subprocess.Popen(_cmd(out, protocol), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
         if kills < 12:
-            time.sleep(rng.uniform(0.05, span))
+            # a random moment of the run, found by its progress rather than by the clock (a
+            # loaded machine starts slower, a quiet one finishes sooner): mostly while the next
+            # block runs, sometimes one block further, then a random moment more
+            target = _blocks_on_disk(out) + rng.choice((0, 0, 1))
+            while p.poll() is None and _blocks_on_disk(out) < target:
+                time.sleep(0.002)
+            time.sleep(rng.uniform(0.0, 0.05))
             p.send_signal(rng.choice((signal.SIGKILL, signal.SIGTERM)))
         _, err = p.communicate(timeout=120)
         assert "Traceback" not in err

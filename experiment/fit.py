@@ -347,6 +347,9 @@ def write_fit(path: Path, x: dict[str, float], sim: dict, cost: float, setup: Se
              "[fitted]"]
     for k, v in x.items():
         lines.append(f"{k} = {v:.6g}")
+    ident, digest = setup_key(setup)
+    lines += ["", "# what the fit ran on: --start refuses a fit of another DBC, configuration or protocol",
+              "[setup]", f'dbc_identity = "{ident}"', f'setup_sha256 = "{digest}"']
     lines += ["", "# the samples the fit saw (a study on any other seed is held out)", "[samples]",
               f"seeds = [{', '.join(map(str, setup.seeds))}]",
               "# seeds the earlier fits of this chain saw (--start), so not held out either",
@@ -380,6 +383,36 @@ def check_fit_out(out: Path, start: str | None, force: bool) -> None:
               ("shipped DBC", DEFAULT_DBC), ("shipped protocol", STUDY_PROTOCOL_PATH),
               ("shipped paper results", Path(__file__).with_name("paper_results.toml"))]
     files.check_outputs([files.Output("--out", out, "fit")], inputs, force)
+
+
+def setup_key(setup: Setup) -> tuple[str, str]:
+    """What a fit is keyed on: the DBC's protocol identity, and a SHA-256 of the configuration's
+    and the study protocol's content (canonical JSON), so a fit started from another one
+    (``--start``) continues the same problem or is refused."""
+    import hashlib
+    import json
+
+    from dyrac.harness.parts import protocol_from
+
+    text = json.dumps({"config": setup.cfg, "protocol": setup.protocol_raw}, sort_keys=True, default=str)
+    return str(protocol_from(setup.cfg).identity), hashlib.sha256(text.encode()).hexdigest()
+
+
+def check_start(path: Path, setup: Setup) -> str | None:
+    """Refuse (``ValueError``) a ``--start`` fit made on another DBC, configuration or protocol;
+    a warning (returned) for a fit too old to say what it ran on."""
+    with path.open("rb") as f:
+        recorded = tomllib.load(f).get("setup")
+    if recorded is None:
+        return f"{path.name} does not say which DBC and configuration it was fitted on (an older fit)"
+    ident, digest = setup_key(setup)
+    if recorded.get("dbc_identity") != ident:
+        raise ValueError(f"fitted with the protocol identity {recorded.get('dbc_identity')}, this fit "
+                         f"runs on {ident}: start from the literature values or from a fit of this DBC")
+    if recorded.get("setup_sha256") != digest:
+        raise ValueError("fitted with another configuration or study protocol: start from the "
+                         "literature values or from a fit of this setup")
+    return None
 
 
 def seen_seeds(path: Path = FIT_PATH) -> tuple[int, ...]:

@@ -204,3 +204,34 @@ def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_p
 def test_the_shipped_fit_names_the_samples_it_saw():
     seen = fit.seen_seeds()
     assert len(seen) >= 2 and 1 in seen  # seed 1, the study's default, is not called held out
+
+
+def test_a_start_fit_of_another_dbc_or_setup_is_refused(tmp_path, capsys):
+    """A fit is keyed on the DBC's protocol identity and the configuration's and protocol's
+    content: --start continues the same problem, or is refused in one line."""
+    cfg = load_config(None, None)
+    raw = load_study_protocol(None).raw
+    setup = fit.Setup(cfg, raw, (1, 2), 2, (11, 12))
+    out = tmp_path / "fit.toml"
+    sim = {k: (1.0, 1.0) for k in fit.MEASURES}
+    fit.write_fit(out, {n: v[0] for n, v in fit.FREE.items()}, sim, 0.5, setup)
+    assert fit.check_start(out, setup) is None
+    text = out.read_text()
+    ident, _ = fit.setup_key(setup)
+    other_dbc = tmp_path / "other.toml"
+    other_dbc.write_text(text.replace(f'dbc_identity = "{ident}"', 'dbc_identity = "2.0 #00000000"'))
+    with pytest.raises(ValueError, match="protocol identity 2.0 #00000000"):
+        fit.check_start(other_dbc, setup)
+    changed = fit.Setup({**cfg, "impedance": {**cfg["impedance"], "k_max": cfg["impedance"]["k_max"] / 2}},
+                        raw, (1, 2), 2, (11, 12))
+    with pytest.raises(ValueError, match="another configuration or study protocol"):
+        fit.check_start(out, changed)
+    old = tmp_path / "old.toml"
+    old.write_text(text.split("[setup]")[0] + "[samples]" + text.split("[samples]")[1])
+    assert "does not say which DBC" in fit.check_start(old, setup)
+    # the command: one line, exit 2, before any evaluation
+    from dyrac.cli.main import main
+
+    assert main(["fit", "--start", str(other_dbc), "--out", str(tmp_path / "new.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "protocol identity 2.0 #00000000" in err and len(err.strip().splitlines()) == 1, err

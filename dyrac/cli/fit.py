@@ -88,17 +88,20 @@ def run(args: argparse.Namespace) -> int:
     fit.check_fit_out(out, args.start, args.force)
     start: dict[str, float] | None = None
     earlier: tuple[int, ...] = ()
+    # the fit starts from the literature values, not from an earlier fit
+    setup = fit.Setup(load_config(None, None), protocol.raw, tuple(range(1, participants + 1)),
+                      args.trials, args.seeds)
     if args.start is not None:
         try:
             start = fit.read_fit(Path(args.start), strict=True)
+            warning = fit.check_start(Path(args.start), setup)
             earlier = tuple(s for s in fit.seen_seeds(Path(args.start)) if s not in args.seeds)
         except FileNotFoundError:
             raise UsageError(f"--start {args.start}: no such file") from None
         except (OSError, ValueError, tomllib.TOMLDecodeError) as exc:
             raise UsageError(f"--start {args.start}: {getattr(exc, 'strerror', None) or exc}") from None
-    # the fit starts from the literature values, not from an earlier fit
-    setup = fit.Setup(load_config(None, None), protocol.raw, tuple(range(1, participants + 1)),
-                      args.trials, args.seeds)
+        if warning:
+            print(f"dyrac fit: warning: --start {args.start}: {warning}", file=sys.stderr)
     with stop_on_signals(raise_=True) as stop:
         try:
             x, sim, cost = fit.fit(setup, args.iterations, args.jobs, out=out, start=start,

@@ -61,6 +61,9 @@ if TYPE_CHECKING:
     from pathlib import Path
 
 HEADER = 64
+#: header words (u64 each): head 0, tail 8, closed 16, slots 24; the consumer's frame log failed
+#: to write at 32 (its errno at 40): the loop polls it every cycle and halts the run
+_LOG_FAILED, _LOG_ERRNO = 32, 40
 SLOT = 152
 KIND_ROW, KIND_FRAME, KIND_BLOB = 1, 2, 3
 #: what a blob holds: the run's start (JSON), a health sample (packed), a node's new status, the
@@ -164,6 +167,9 @@ class OffloadStats:
     consumed_frames: int = 0
     logged_frames: int = 0
     error: str = ""
+    #: the frame log's failed write in the consumer (the file, why, what it holds), or ""
+    log_error: str = ""
+    log_errno: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -224,6 +230,16 @@ class Offload(LoopListener):
             "period": self._period, "realtime": bool(loop.clock.realtime), "mode": mode,
             "mode_text": MODE_TEXT.get(mode, mode), "every": self._sampler.every,
             "layout": self._sampler.layout.as_dict()}).encode())
+
+    def failed(self) -> str | None:
+        """Why the consumer's frame log stopped being written (a full disk...), or None: the
+        loop's stop check asks every cycle (one read of shared memory)."""
+        buf = self.ring.buf
+        if buf is None or not _U64.unpack_from(buf, _LOG_FAILED)[0]:
+            return None
+        import os
+
+        return f"writing the frame log failed ({os.strerror(_U64.unpack_from(buf, _LOG_ERRNO)[0])})"
 
     def on_cycle(self, row: tuple[float, ...]) -> None:
         k = int(row[1])
@@ -307,6 +323,8 @@ class Offload(LoopListener):
         stats.consumed_frames = result.get("frames", 0)
         stats.logged_frames = result.get("logged", 0)
         stats.error = stats.error or result.get("error", "")
+        stats.log_error = result.get("log_error", "")
+        stats.log_errno = int(result.get("log_errno", 0))
         self._parent.close()
         self.ring.buf = None  # type: ignore[assignment]
         self.shm.close()
@@ -331,6 +349,7 @@ class _Consumer:
         self.log_writer: can.Listener | None = None
         self.recorder: Any = None
         self.logged = 0
+        self.log_error: OSError | None = None  #: the log writer's failed write (no frame written after)
         self.task = None
 
     def open(self) -> None:
@@ -356,15 +375,25 @@ class _Consumer:
                 if (t.log_max_bytes or t.log_max_seconds) else open_writer(t.log, t.log_label)
 
     def frame(self, ts: float, fid: int, flags: int, data: bytes) -> None:
-        if self.log_writer is None:
+        if self.log_writer is None or self.log_error is not None:
             return
         ids = self.targets.local_ids
-        self.log_writer.on_message_received(can.Message(
-            timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & F_EXT),
-            is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
-            is_error_frame=bool(flags & F_ERR), data=data, channel=self.targets.log_label,
-            is_rx=ids is None or fid not in ids))
+        try:
+            self.log_writer.on_message_received(can.Message(
+                timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & F_EXT),
+                is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
+                is_error_frame=bool(flags & F_ERR), data=data, channel=self.targets.log_label,
+                is_rx=ids is None or fid not in ids))
+        except OSError as exc:  # a full disk...: the loop is told through the ring's header
+            self.log_error = exc
+            return
         self.logged += 1
+
+    def log_failed(self) -> OSError | None:
+        """The frame log's first failed write, from either way of writing it."""
+        if self.recorder is not None and self.recorder.error is not None:
+            return self.recorder.error
+        return self.log_error
 
     def part(self, what: int, part: int, parts: int, chunk: bytes) -> None:
         if part == 0:
@@ -428,18 +457,32 @@ class _Consumer:
             elif what == B_END:
                 w.end(v[0], v[1], v[2])
 
-    def close(self) -> None:
+    def close(self) -> str:
+        """Close the outputs; the frame log's write error as the run reports it, or ""."""
+        from dyrac.hal.files import WriteError
+
+        text = ""
         try:
             if self.log_writer is not None:
-                self.log_writer.stop()
+                try:
+                    self.log_writer.stop()
+                except OSError as exc:
+                    self.log_error = self.log_error or exc
+                if self.log_error is not None:
+                    e = self.log_error
+                    text = f"{self.targets.log}: writing the frame log failed ({e.strerror or e})"
             if self.recorder is not None:
-                self.recorder.close()
+                try:
+                    self.recorder.close()
+                except WriteError as exc:
+                    text = str(exc.strerror)
                 self.logged = self.recorder.frames
         finally:
             if self.rec is not None:
                 from .recording import close_recording
 
                 close_recording(self.rec)
+        return text
 
 
 def _buffer(shm: shared_memory.SharedMemory) -> memoryview:
@@ -458,7 +501,8 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
     buf = _buffer(shm)
     c = _Consumer(targets)
     n_rows = n_frames = 0
-    error = ""
+    error = log_error = ""
+    flagged = False
     try:
         c.open()
         conn.send({"ready": True})
@@ -493,6 +537,10 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
                 tail += 1
             _U64.pack_into(buf, 8, tail)
             c.drain_socket()
+            if not flagged and (failed := c.log_failed()) is not None:  # the loop halts on it
+                _U64.pack_into(buf, _LOG_ERRNO, failed.errno or 5)  # EIO when it has none
+                _U64.pack_into(buf, _LOG_FAILED, 1)
+                flagged = True
             now = time.monotonic()
             if (c.rows or c.later or c.samples) and (now - last_send >= targets.interval or closed):
                 c.send()
@@ -511,12 +559,14 @@ def _consume(name: str, capacity: int, targets: OffloadTargets, conn: Any) -> No
         error = error or f"{type(exc).__name__}: {exc}"
     finally:
         try:
-            c.close()
+            log_error = c.close()
         except Exception as exc:
             error = error or f"{type(exc).__name__}: {exc}"
+        failed = c.log_failed()
         del buf
         shm.close()
-        conn.send({"done": True, "rows": n_rows, "frames": n_frames, "logged": c.logged, "error": error})
+        conn.send({"done": True, "rows": n_rows, "frames": n_frames, "logged": c.logged, "error": error,
+                   "log_error": log_error, "log_errno": (failed.errno or 5) if failed is not None else 0})
         conn.close()
 
 

@@ -337,3 +337,43 @@ def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_pa
     assert {m.is_rx for m in frames if m.arbitration_id in sent} == {False}
     assert {m.is_rx for m in frames if m.arbitration_id not in sent} == {True}
     assert any(m.is_fd for m in frames)
+
+
+@pytest.mark.slow
+def test_a_real_time_runs_frame_log_that_cannot_be_written_halts_the_run(tmp_path, root):
+    """The telemetry process's frame log on a full disk (a 64 KiB tmpfs): the loop halts the run
+    through its halt path, the summary says why, exit status 3, one line. (A file size limit
+    cannot stand in here: it also refuses the shared memory of the hand-off.)"""
+    disk = tmp_path / "small"
+    disk.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (tests/test_one_door.py covers a failed write in-process)")
+    conf = tmp_path / "slow.toml"
+    conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
+                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
+                    "[safety]\nrelaxed_timing = true\n")
+    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rtfull", "--relaxed-timing",
+                                     "--sync-timeout", "5", "--config", str(conf)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = node.stderr.readline()
+        assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line + node.stderr.read()
+        log = disk / "run.log"
+        run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "rtfull", "--duration", "30", "--config",
+                                      str(conf), "--log", str(log), "--json"],
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 3, run.stderr
+        summary = json.loads(run.stdout)
+        assert summary["stop_reason"].startswith("writing the frame log failed"), summary["stop_reason"]
+        assert summary["cycles"] < 30000 / 2
+        assert all(s.startswith(("actuator DISABLED", "handle DISABLED"))
+                   for s in summary["node_states"].values()), summary["node_states"]
+        err = [x for x in run.stderr.strip().splitlines() if "warning" not in x]
+        assert len(err) == 1 and "run.log: writing the frame log failed" in err[0], run.stderr
+        data = log.read_bytes()
+        assert data.endswith(b"\n") and len(list(can.LogReader(str(log)))) > 100
+    finally:
+        node.terminate()
+        node.wait(20)
+        subprocess.run(["umount", str(disk)], check=False)

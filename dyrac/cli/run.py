@@ -14,6 +14,7 @@ from ..harness.realtime import RealtimePhase, settings_from
 from ..harness.rig import BusRig
 from .common import (TELEMETRY_INTERVAL, Range, UsageError, add_bus, add_run_options, check_duration, load_bus_settings, log_spec,
                      need_rerun_if_asked)
+from dyrac.hal.files import WriteError
 from dyrac.hal.interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import close_trace, open_trace, report_run, stop_check
@@ -91,8 +92,10 @@ def run(args: argparse.Namespace) -> int:
                     with RealtimePhase(rt) as phase:
                         for line in phase.warnings:
                             print(f"dyrac run: warning: {line}", file=sys.stderr)
+                        check = stop_check(stop, trace)
                         result = rig.run(cfg, duration, trace=trace, listeners=listeners,
-                                         stop=stop_check(stop, trace))
+                                         stop=check if off is None else
+                                         (lambda: off.failed() or check()))  # its frame log too
                     extra["realtime"] = phase.in_effect
                 finally:
                     write_error = close_trace(trace)
@@ -107,4 +110,6 @@ def run(args: argparse.Namespace) -> int:
                     result.link["logged_frames"] = st.logged_frames
                 if st.error:
                     print(f"dyrac run: warning: telemetry process: {st.error}", file=sys.stderr)
+                if st.log_error and write_error is None:  # the run halted on it (exit 3)
+                    write_error = WriteError(st.log_errno, st.log_error)
     return report_run(args, result, rows, cfg, stop, extra, write_error=write_error)

@@ -131,7 +131,19 @@ def open_recording(sinks: Sinks, blueprint: Any = None, app_id: str = APP_ID,
     return rec
 
 
-def close_recording(rec: rr.RecordingStream) -> None:
-    """Flush everything and close the sinks (an .rrd gets its footer)."""
-    rec.flush()
-    rec.disconnect()
+def close_recording(rec: rr.RecordingStream, path: str | Path | None = None) -> None:
+    """Flush everything and close the sinks (an .rrd gets its footer).
+
+    The SDK's file writer stops when its file cannot be written (a full disk, an I/O error)
+    and the flush says so with a :class:`RuntimeError`: that is
+    :class:`dyrac.hal.files.WriteError` here (exit status 3 in the commands), naming ``path``.
+    """
+    try:
+        rec.flush()
+    except RuntimeError as exc:
+        from dyrac.hal.files import WriteError
+
+        raise WriteError(5, f"{path or 'the recording'}: writing the Rerun recording failed "
+                            f"({exc}: a full disk or an I/O error); it ends where the write failed") from None
+    finally:
+        rec.disconnect()

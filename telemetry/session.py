@@ -134,7 +134,7 @@ class RunTelemetry:
             self.consumer.finish(result)
         finally:
             self._closed = True
-            close_recording(self.rec)
+            close_recording(self.rec, self.sinks.rrd)
 
     def close(self) -> None:
         """Close without a result (the run failed before it returned)."""

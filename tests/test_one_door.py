@@ -377,3 +377,27 @@ def test_a_recorder_whose_writes_fail_says_so_and_drops_the_rest(tmp_path, monke
         sender.shutdown()
         with pytest.raises(WriteError, match=r"x\.log: writing the frame log failed \(No space left"):
             rec.close()
+
+
+@pytest.mark.slow
+def test_a_rerun_recording_that_cannot_be_written_is_exit_3_with_the_summary(tmp_path):
+    """The SDK's file writer stops on a full disk (a 64 KiB tmpfs) and says so at the flush: the
+    run's summary, then one line of the tool's naming the file, exit status 3 (not 70)."""
+    import json
+
+    disk = _small_disk()
+    if disk is None:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        r = subprocess.run([sys.executable, "-m", "dyrac", "sim", "--duration", "5", "--json",
+                            "--rrd", str(disk / "run.rrd")], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 3, r.stderr
+        ours = [x for x in r.stderr.splitlines() if x.startswith("dyrac sim:")]
+        assert len(ours) == 1 and "run.rrd: writing the Rerun recording failed" in ours[0], r.stderr
+        summary = json.loads(r.stdout)
+        assert "writing the Rerun recording failed" in summary["write_error"]
+        assert all(s.startswith(("actuator DISABLED", "handle DISABLED"))
+                   for s in summary["node_states"].values())
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
+        disk.rmdir()

@@ -102,7 +102,10 @@ def run(args: argparse.Namespace) -> int:
             write_error = write_error or rig.log_error  # the frame log's, once it is closed
         finally:
             if tele is not None:
-                tele.finish(result)
+                try:
+                    tele.finish(result)
+                except WriteError as exc:  # the recording's file (a full disk): exit 3 with the summary
+                    write_error = write_error or exc
             if off is not None:
                 st = off.finish()
                 extra["telemetry_process"] = st.as_dict()

@@ -12,6 +12,7 @@ from dyrac.telemetry.sinks import recording_name
 from ..harness.config import load_config
 from ..harness.rig import SimRig
 from .common import TELEMETRY_INTERVAL, add_run_options, check_duration, log_spec, need_rerun_if_asked, overrides
+from dyrac.hal.files import WriteError
 from dyrac.hal.interrupts import stop_on_signals
 from .outputs import check_run_outputs
 from .report import close_trace, open_trace, report_run, stop_check
@@ -57,5 +58,8 @@ def run(args: argparse.Namespace) -> int:
             write_error = write_error or rig.log_error  # the frame log's, once it is closed
         finally:
             if tele is not None:
-                tele.finish(result)
+                try:
+                    tele.finish(result)
+                except WriteError as exc:  # the recording's file (a full disk): exit 3 with the summary
+                    write_error = write_error or exc
     return report_run(args, result, rows, cfg, stop, write_error=write_error)

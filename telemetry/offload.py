@@ -167,7 +167,7 @@ class OffloadStats:
     consumed_frames: int = 0
     logged_frames: int = 0
     error: str = ""
-    #: the frame log's failed write in the consumer (the file, why, what it holds), or ""
+    #: the frame log's or the recording's failed write in the consumer (the file, why), or ""
     log_error: str = ""
     log_errno: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -458,7 +458,8 @@ class _Consumer:
                 w.end(v[0], v[1], v[2])
 
     def close(self) -> str:
-        """Close the outputs; the frame log's write error as the run reports it, or ""."""
+        """Close the outputs; the frame log's (else the recording's) write error as the run
+        reports it, or ""."""
         from dyrac.hal.files import WriteError
 
         text = ""
@@ -481,7 +482,10 @@ class _Consumer:
             if self.rec is not None:
                 from .recording import close_recording
 
-                close_recording(self.rec)
+                try:
+                    close_recording(self.rec, self.targets.rrd)
+                except WriteError as exc:  # the recording's file: reported as the log's is
+                    text = text or str(exc.strerror)
         return text
 
 

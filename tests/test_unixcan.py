@@ -302,22 +302,32 @@ def test_lockstep_across_processes_equals_lockstep_in_process(tmp_path, root):
     assert over.read_text() == inproc.read_text()
 
 
+def _relaxed_nodes(tmp_path: Path, channel: str) -> tuple[Path, subprocess.Popen]:
+    """A configuration for real time on a loaded machine (answers may come late: the run goes
+    on), and both simulated nodes serving ``channel`` under it, started."""
+    conf = tmp_path / "slow.toml"
+    conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
+                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
+                    "[safety]\nrelaxed_timing = true\n")
+    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", channel, "--relaxed-timing",
+                                     "--sync-timeout", "5", "--config", str(conf)],
+                            stderr=subprocess.PIPE, text=True)
+    line = node.stderr.readline()
+    if not line.startswith("dyrac sim-ecu: ") or ": error:" in line:
+        node.kill()
+        raise AssertionError(line + node.stderr.read())
+    return conf, node
+
+
 @pytest.mark.slow
 def test_a_real_time_runs_frame_log_is_written_from_the_consumers_own_bus(tmp_path, root):
     """Real time on unixcan: the telemetry process logs every frame from a bus of its own."""
     from dyrac.dbc import load_protocol
 
     protocol = load_protocol()
-    conf = tmp_path / "slow.toml"  # a loaded machine may answer late: keep the run going
-    conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
-                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
-                    "[safety]\nrelaxed_timing = true\n")
+    conf, node = _relaxed_nodes(tmp_path, "rt")
     env = os.environ.copy()
-    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rt", "--relaxed-timing", "--sync-timeout", "5",
-                                     "--config", str(conf)], stderr=subprocess.PIPE, text=True, env=env)
     try:
-        line = node.stderr.readline()
-        assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line + node.stderr.read()
         log = tmp_path / "run.asc"
         run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "rt", "--duration", "0.3", "--config",
                                       str(conf), "--log", str(log), "--json"],
@@ -349,16 +359,8 @@ def test_a_real_time_runs_frame_log_that_cannot_be_written_halts_the_run(tmp_pat
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)],
                       capture_output=True).returncode != 0:
         pytest.skip("cannot mount a tmpfs here (tests/test_one_door.py covers a failed write in-process)")
-    conf = tmp_path / "slow.toml"
-    conf.write_text("[loop]\nstale_cycles = 10000\nread_timeout_realtime = 0.002\n"
-                    "[actuator]\nwatchdog_timeout = 5.0\n[handle]\nwatchdog_timeout = 5.0\n"
-                    "[safety]\nrelaxed_timing = true\n")
-    node = subprocess.Popen(DYRAC + ["sim-ecu", "-i", INTERFACE, "-c", "rtfull", "--relaxed-timing",
-                                     "--sync-timeout", "5", "--config", str(conf)],
-                            stderr=subprocess.PIPE, text=True)
+    conf, node = _relaxed_nodes(tmp_path, "rtfull")
     try:
-        line = node.stderr.readline()
-        assert line.startswith("dyrac sim-ecu: ") and ": error:" not in line, line + node.stderr.read()
         log = disk / "run.log"
         run = subprocess.run(DYRAC + ["run", "-i", INTERFACE, "-c", "rtfull", "--duration", "30", "--config",
                                       str(conf), "--log", str(log), "--json"],

@@ -8,6 +8,7 @@ from typing import Any
 
 from .codec import BusTiming, DbcError, MessageCodec, compile_message  # BusTiming: re-exported
 from .identity import identity_of
+from .inputs import INPUT_LIMIT, InputError, read_input
 from .semantics import check_semantics
 
 DEFAULT_DBC = Path(__file__).with_name("dyrac.dbc")
@@ -167,34 +168,16 @@ class Protocol:
 
 
 #: the largest DBC read (the shipped one is 10 kB)
-DBC_LIMIT = 4 << 20
+DBC_LIMIT = INPUT_LIMIT
 
 
 def _read_dbc(p: Path) -> str:
-    """The DBC's text (cp1252, cantools' default): a regular file of at most :data:`DBC_LIMIT`
-    bytes, opened without blocking (a FIFO never hangs the command, a device is never read)."""
-    import os
-    import stat
-
+    """The DBC's text (cp1252, cantools' default), read by the rule every input is read by
+    (:func:`~dyrac.dbc.inputs.read_input`)."""
     try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise DbcError(f"{p}: no such DBC file") from None
-    except OSError as exc:
-        raise DbcError(f"{p}: cannot read the DBC file: {exc.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise DbcError(f"{p}: is not a regular file (a DBC is read whole; a folder, a pipe or a "
-                           "device is not)")
-        with os.fdopen(os.dup(fd), "rb") as f:
-            data = f.read(DBC_LIMIT + 1)
-    except OSError as exc:
-        raise DbcError(f"{p}: cannot read the DBC file: {exc.strerror}") from None
-    finally:
-        os.close(fd)
-    if len(data) > DBC_LIMIT:
-        raise DbcError(f"{p}: more than {DBC_LIMIT:,} bytes; a DBC file is at most {DBC_LIMIT:,}")
+        data = read_input(p, "DBC", DBC_LIMIT)
+    except InputError as exc:
+        raise DbcError(str(exc)) from None
     try:
         return data.decode("cp1252")
     except UnicodeDecodeError as exc:

@@ -46,15 +46,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
+from dyrac.dbc.inputs import INPUT_LIMIT, InputError, read_input
+
 from .interrupts import holding_interrupts as _whole
 
 
 class OutputError(ValueError):
     """An output path that would fail or destroy something (one line, exit status 2)."""
-
-
-class InputError(ValueError):
-    """An input file that is not a regular file of bounded size (one line, exit status 2)."""
 
 
 class WriteError(OSError):
@@ -254,48 +252,6 @@ def exclusive(path: str | Path, what: str = "") -> Iterator[int]:
         yield fd
     finally:
         os.close(fd)
-
-
-#: the largest input file read whole (a configuration, a protocol, a fit, a DBC: a few kB each)
-INPUT_LIMIT = 4 << 20
-
-
-def read_input(path: str | Path, kind: str, limit: int = INPUT_LIMIT) -> bytes:
-    """The bytes of an input file the tool reads whole: a regular file of at most ``limit`` bytes.
-
-    Refused as one line (:class:`InputError`): a FIFO or a device (opened
-    without blocking, so a FIFO with no writer never hangs the command, and
-    ``/dev/zero`` is never read), a folder, a file over the limit.
-    """
-    import stat
-
-    p = Path(path)
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such {kind} file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a {kind} file") from None
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise InputError(f"{p}: is a folder, not a {kind} file")
-        if not stat.S_ISREG(st.st_mode):
-            raise InputError(f"{p}: is not a regular file (a {kind} file is read whole; a pipe or a "
-                             "device is not)")
-        if st.st_size > limit:
-            raise InputError(f"{p}: {st.st_size:,} bytes; a {kind} file is at most {limit:,}")
-        with os.fdopen(os.dup(fd), "rb") as f:
-            data = f.read(limit + 1)
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read the {kind} file: {exc.strerror}") from None
-    finally:
-        os.close(fd)
-    if len(data) > limit:
-        raise InputError(f"{p}: more than {limit:,} bytes; a {kind} file is at most {limit:,}")
-    return data
 
 
 def write_whole(fd: int, data: bytes, whole: int) -> int:

@@ -146,6 +146,35 @@ def relaxed(cfg: dict[str, Any]) -> list[str]:
     return out
 
 
+def check_relaxable(name: str, v: float, figure: str, override: str, cfg: dict[str, Any],
+                    switch: str = "safety.relaxed_timing", error: type[Exception] = ConfigError,
+                    sep: str = ": ", hint: bool = False) -> None:
+    """One relaxable timing figure within the envelope (one line naming the figure, otherwise).
+
+    ``v`` at most the envelope's ``figure``; with the relax ``switch`` on (the
+    configuration's ``safety.relaxed_timing``) and on a bus that reaches no
+    hardware, at most its ``override`` figure. ``name`` and ``switch`` are how
+    the user set them (a configuration key, or a command-line option); ``hint``
+    names the switch in the first refusal.
+    """
+    from dyrac.dbc.envelope import load_envelope
+
+    env = load_envelope()
+    limit = getattr(env, figure.replace(".", "_"))
+    if v <= limit:
+        return
+    top = getattr(env, override.replace(".", "_"))
+    if not cfg.get("safety", {}).get("relaxed_timing", False):
+        more = f" ({switch} on a bus without hardware allows up to {top:g})" if hint else ""
+        raise error(f"{name}{sep}{v:g} is beyond {env.figure(figure)}: must be at most {limit:g}{more}")
+    if not hardware_free(cfg):
+        raise error(f"{name}{sep}{v:g} is beyond {env.figure(figure)}; {switch} applies only on a bus "
+                    f"without hardware (inproc, virtual, unixcan, vcan), not "
+                    f"{cfg['bus']['interface']} {cfg['bus']['channel']}")
+    if v > top:
+        raise error(f"{name}{sep}{v:g} is beyond {env.figure(override)}, even with {switch}")
+
+
 def check_envelope(cfg: dict[str, Any], protocol: Protocol) -> None:
     """Refuse, in one line naming the figure, any setting looser than the safety envelope.
 
@@ -167,22 +196,8 @@ def check_envelope(cfg: dict[str, Any], protocol: Protocol) -> None:
         if (kind == "max" and v > limit) or (kind == "min" and v < -limit):
             bound = f"at least {-limit:g}" if kind == "min" else f"at most {limit:g}"
             raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}: must be {bound}")
-    relax = bool(cfg.get("safety", {}).get("relaxed_timing", False))
     for key, figure, override in RELAXABLE:
-        v = get(cfg, key)
-        limit = getattr(env, figure.replace(".", "_"))
-        if v <= limit:
-            continue
-        if not relax:
-            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}: must be at most {limit:g}")
-        if not hardware_free(cfg):
-            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(figure)}; safety.relaxed_timing "
-                              f"applies only on a bus without hardware (inproc, virtual, vcan), not "
-                              f"{cfg['bus']['interface']} {cfg['bus']['channel']}")
-        top = getattr(env, override.replace(".", "_"))
-        if v > top:
-            raise ConfigError(f"{key}: {v:g} is beyond {env.figure(override)}, even with "
-                              "safety.relaxed_timing")
+        check_relaxable(key, get(cfg, key), figure, override, cfg)
     for message, signal, value, what in (
             ("HANDLE_CMD", "TorqueCmd", env.handle_safe_torque, "handle.safe_torque"),
             ("STIFF_CMD", "KSet", env.actuator_soft_stiffness, "actuator.soft_stiffness"),

@@ -12,7 +12,7 @@ from dyrac.sim_ecu.node import SimNode
 from dyrac.sim_ecu.operators import PROFILES
 from dyrac.sim_ecu.runner import RunnerSettings, run_nodes
 
-from ..harness.parts import (actuator_node, bus_config, handle_node, hardware_free, make_operator_from,
+from ..harness.parts import (actuator_node, bus_config, handle_node, make_operator_from,
                              protocol_from)
 from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 from dyrac.hal.interrupts import stop_on_signals
@@ -51,22 +51,10 @@ def check_sync_timeout(value: float, cfg: dict) -> None:
     that reaches no hardware, at most ``override.watchdog_timeout`` (as the C
     node's ``--relaxed-timing``).
     """
-    from dyrac.dbc.envelope import load_envelope
+    from dyrac.harness.parts import check_relaxable
 
-    env = load_envelope()
-    limit, top = env.timing_watchdog_timeout, env.override_watchdog_timeout
-    if value <= limit:
-        return
-    if not cfg.get("safety", {}).get("relaxed_timing", False):
-        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('timing.watchdog_timeout')}; "
-                         f"--relaxed-timing on a bus without hardware allows up to {top:g} s")
-    if not hardware_free(cfg):
-        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('timing.watchdog_timeout')}; "
-                         "--relaxed-timing applies only on a bus without hardware (inproc, virtual, "
-                         f"unixcan, vcan), not {cfg['bus']['interface']} {cfg['bus']['channel']}")
-    if value > top:
-        raise UsageError(f"--sync-timeout {value:g} is beyond {env.figure('override.watchdog_timeout')}, "
-                         "even with --relaxed-timing")
+    check_relaxable("--sync-timeout", value, "timing.watchdog_timeout", "override.watchdog_timeout",
+                    cfg, switch="--relaxed-timing", error=UsageError, sep=" ", hint=True)
 
 
 def run(args: argparse.Namespace) -> int:

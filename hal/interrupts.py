@@ -32,7 +32,7 @@ from __future__ import annotations
 import signal
 import threading
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -69,6 +69,39 @@ def holding_interrupts() -> Iterator[None]:
             _held["pending"] = False
             if not failed:  # an error on its way out stays that error (the stop flag is set)
                 raise KeyboardInterrupt
+
+
+@contextmanager
+def deferring_signals() -> Iterator[None]:
+    """SIGINT/SIGTERM/SIGHUP held until the block ends, then handled as they would have been.
+
+    For a write that must not be cut whatever handler is installed (a frame
+    log's drain, also when the package is used as a library and Python's
+    default handlers are in place): the handlers are swapped for the block,
+    and each held signal goes to the handler that was there, or, where that
+    was the default action, is raised again.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[tuple[int, Any]] = []
+    old: dict[int, Any] = {}
+    for s in SIGNALS:
+        try:
+            old[s] = signal.signal(s, lambda signum, frame: pending.append((signum, frame)))
+        except (ValueError, OSError):
+            pass
+    try:
+        yield
+    finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
+        for signum, frame in pending:
+            handler = old.get(signum)
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 _last: list[int] = []  # the last signal any Stop saw (main's status for a KeyboardInterrupt)

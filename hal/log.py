@@ -45,13 +45,11 @@ many frames were read, and the frames before the damage.
 
 from __future__ import annotations
 
-import contextlib
 import gzip
 import importlib.util
 import logging
 import math
 import os
-import signal
 import socket
 import struct
 import threading
@@ -66,6 +64,7 @@ from can.io.generic import TextIOMessageWriter
 
 from . import files
 from .files import WriteError
+from .interrupts import deferring_signals
 from .bus import BusConfig, BusError, enlarge_receive_buffer, open_bus
 
 #: extensions a frame log may have (``.mf4`` only with asammdf installed)
@@ -490,7 +489,7 @@ class FrameRecorder:
         n = 0
         recv = self.bus.recv
         write = self._write
-        with _signals_deferred():
+        with deferring_signals():
             msg = recv(wait)
             while msg is not None:
                 write(msg)
@@ -580,32 +579,6 @@ class FrameRecorder:
                 pass
         return WriteError(exc.errno or 0, f"{last}: writing the frame log failed "
                                 f"({exc.strerror or exc}); {what}")
-
-
-@contextlib.contextmanager
-def _signals_deferred() -> Iterator[None]:
-    """SIGINT/SIGTERM/SIGHUP held until the block ends, then handled as they would have been."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending: list[tuple[int, Any]] = []
-    old: dict[int, Any] = {}
-    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        try:
-            old[s] = signal.signal(s, lambda signum, frame: pending.append((signum, frame)))
-        except (ValueError, OSError):
-            pass
-    try:
-        yield
-    finally:
-        for signum, handler in old.items():
-            signal.signal(signum, handler)
-        for signum, frame in pending:
-            handler = old.get(signum)
-            if callable(handler):
-                handler(signum, frame)
-            elif handler == signal.SIG_DFL:
-                signal.raise_signal(signum)
 
 
 class _Tagger(can.Listener):

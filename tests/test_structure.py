@@ -103,10 +103,10 @@ def test_layers_import_only_downwards():
     assert not bad, "\n".join(bad)
 
 
-#: the modules that install signal handlers: every command's stop flag, and a frame log's close
-#: (each handler held until the log is whole); elsewhere a process may only ignore SIGINT (a
+#: the module that installs signal handlers: every command's stop flag, and the signals a frame
+#: log's drain holds until its lines are whole; elsewhere a process may only ignore SIGINT (a
 #: worker or consumer process, whose parent decides when it ends)
-SIGNAL_HANDLERS = {"dyrac.hal.interrupts", "dyrac.hal.log"}
+SIGNAL_HANDLERS = {"dyrac.hal.interrupts"}
 
 
 @pytest.mark.slow

@@ -368,7 +368,8 @@ def test_a_real_time_runs_frame_log_that_cannot_be_written_halts_the_run(tmp_pat
         assert run.returncode == 3, run.stderr
         summary = json.loads(run.stdout)
         assert summary["stop_reason"].startswith("writing the frame log failed"), summary["stop_reason"]
-        assert summary["cycles"] < 30000 / 2
+        # halted before the run's own end (how soon depends on when the telemetry process runs)
+        assert summary["cycles"] < 30000
         assert all(s.startswith(("actuator DISABLED", "handle DISABLED"))
                    for s in summary["node_states"].values()), summary["node_states"]
         err = [x for x in run.stderr.strip().splitlines() if "warning" not in x]

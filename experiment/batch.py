@@ -1,4 +1,4 @@
-"""Blocks of the study on the batch simulator (:mod:`dyrac.harness.batch`).
+"""Blocks of the study on the batch engines (compiled, and the numpy reference :mod:`dyrac.harness.batch`).
 
 :func:`run_blocks` runs many blocks at once, each a lane of a
 :class:`~dyrac.harness.batch.BatchBench`, with exactly what
@@ -14,13 +14,18 @@ The lane ends with the cycle in which the block's script ended; the bus
 path sends twenty more halt cycles, which are traced there but belong to no
 trial.
 
-Two engines run the lanes, with the same results (``tests/test_batch.py``):
+Two engines run the lanes, with the same results (``tests/test_batch.py``),
+each for one reason:
 
-* ``compiled`` (the default): :mod:`dyrac.experiment.batch_kernel`, every
-  lane's cycles in compiled code, the task and participant objects called
-  only in the cycles where they decide something;
-* ``numpy``: :class:`~dyrac.harness.batch.BatchBench`, the objects' hooks
-  every cycle (used where numba is not installed).
+* ``compiled`` (what studies, sweeps and fits run on):
+  :mod:`dyrac.experiment.batch_kernel`, every lane's cycles in compiled code,
+  the task and participant objects called only in the cycles where they
+  decide something; a study's lanes are its learning participants, and only
+  compiled lanes make so few of them fast;
+* ``numpy`` (the compiled engine's reference):
+  :class:`~dyrac.harness.batch.BatchBench`, the objects' hooks every cycle;
+  the tests hold the compiled engine to it, bit for bit, where the bus path
+  would take too long. No command runs on it.
 """
 
 from __future__ import annotations
@@ -39,16 +44,7 @@ from .task import BlockTask, TrialRecord
 
 #: lanes per batch: wide enough that the per-cycle array work is small per lane
 DEFAULT_WIDTH = 64
-ENGINES = ("compiled", "numpy")
-
-
-def default_engine() -> str:
-    """``compiled`` where numba can be imported, else ``numpy``."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return "numpy"
-    return "compiled"
+ENGINES = ("compiled", "numpy")  #: the first is the default: what the study runs on
 
 
 @dataclass
@@ -211,7 +207,7 @@ def _block_run(job: BlockJob, task: BlockTask, halted: str | None, sim_time_s: f
 
 
 def _engine(engine: str | None) -> str:
-    engine = engine or default_engine()
+    engine = engine or ENGINES[0]
     if engine not in ENGINES:
         raise ValueError(f"unknown batch engine {engine!r} (choose from {', '.join(ENGINES)})")
     return engine

@@ -174,7 +174,7 @@ class CompiledBatch:
             return
         if not isinstance(law, ExponentialLaw) or type(law) not in (ExponentialLaw, PeakHoldLaw):
             raise ValueError(f"the compiled batch does not know the law {law.name!r}: "
-                             "use the numpy engine")
+                             "run the study on the bus path (dyrac experiment --bus)")
         p = law.p
         f[F["LKIND"]] = 2.0 if isinstance(law, PeakHoldLaw) else 1.0
         f[F["LKMIN"]], f[F["LKMAX"]], f[F["LDMIN"]], f[F["LDMAX"]] = p.k_min, p.k_max, p.d_min, p.d_max

@@ -46,9 +46,10 @@ beyond the safety envelope (:data:`EV_HALT`, judged by
 :func:`dyrac.loop.supervision.motion_within`, compiled) and its cycle cap
 (:data:`EV_CAP`).
 
-Why compiled and not numpy: a study's parallelism is its participants (each
-learns from trial to trial), about 24 lanes, and at that width the numpy
-batch's per-cycle cost is its few hundred array operations, each a fixed
+Why it exists: simulated studies, sweeps and fits run on it. A study's
+parallelism is its participants (each learns from trial to trial), about 24
+lanes, and at that width the numpy engine's per-cycle cost (the reference,
+:mod:`dyrac.harness.batch`) is its few hundred array operations, each a fixed
 microsecond or so. Compiled, a lane's cycle costs a fraction of a
 microsecond and its arithmetic is the bus path's own: numba compiles
 without fast-math, so the operations are the same IEEE operations in the

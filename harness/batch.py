@@ -1,4 +1,4 @@
-"""The batch simulator: many trials of the in-process bench at once, vectorised with numpy.
+"""The numpy batch engine: many runs of the in-process bench at once, as arrays; the reference.
 
 :class:`BatchBench` runs ``width`` lanes side by side in lockstep; each lane
 is one run of the bench (a block of the study, a sweep's trial) and takes
@@ -53,13 +53,16 @@ ends with the cycle in which it halted, or in which its ``stop`` turned
 true. It is for simulated studies and sweeps; the bus path stays what the
 bench and every fault test of frames use.
 
-Why numpy and not a compiler: the numbers are the bus path's only if the
-arithmetic is the same, and numpy's elementwise float64 operations are the
-same IEEE operations Python's floats do, on the same functions (no second
-implementation to keep in step, no fused multiply-adds, no compile step or
-extra dependency). The per-cycle cost is a few dozen array operations
-shared by every lane, so wide batches make it small per trial; what stays
-per lane is the Python of the hooks (tasks and participants).
+Why it exists: it is the compiled engine's reference
+(:mod:`dyrac.experiment.batch_kernel`, which runs studies, sweeps and fits).
+It runs any lane (a scripted operator, or a study block with its own task
+and participant objects) through the bus path's own Python functions and
+objects, its hooks called every cycle, without frames, a few times faster
+than the bus path; numpy's elementwise float64 operations are the IEEE
+operations Python's floats do. ``tests/test_batch.py`` holds it to the bus
+path and the compiled engine to it, bit for bit, over more blocks, tasks
+and learners than the bus path could run in the tests' time. No command
+runs on it.
 """
 
 from __future__ import annotations

@@ -231,25 +231,6 @@ def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
 
 
 @pytest.mark.slow
-def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
-    """numba missing (an import that fails): the same trials on the numpy engine."""
-    import subprocess
-    import sys
-
-    out = {}
-    for name, pre in (("with", ""), ("without", "import sys; sys.modules['numba'] = None; ")):
-        d = tmp_path / name
-        code = (pre + "from dyrac.cli.main import main; sys.exit(main(['experiment', '--out', "
-                f"{str(d)!r}, '--participants', '1', '--phases', 'reference', '--trials-per-block', '2', "
-                "'--no-traces', '--quiet', '--json']))")
-        r = subprocess.run([sys.executable, "-c", "import sys; " + code], capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
-        out[name] = ((d / "trials.csv").read_text(), r.stdout)
-    assert '"batch_engine": "numpy"' in out["without"][1] and '"batch_engine": "compiled"' in out["with"][1]
-    assert out["with"][0] == out["without"][0]
-
-
-@pytest.mark.slow
 def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypatch, tmp_path):
     """Numba checks a cached function against its own file only: the kernel's digest of every file
     it compiles in decides, and a mismatch flushes every cached function of the kernel."""

@@ -172,10 +172,10 @@ def run(args: argparse.Namespace) -> int:
                                           telemetry=_telemetry_factory(args, realtime=False))
         except StudyMismatch as exc:
             raise UsageError(str(exc)) from None
-    from dyrac.experiment.batch import default_engine
+    from dyrac.experiment.batch import ENGINES
 
     result = {"out": args.out, "engine": options.engine,
-              "batch_engine": default_engine() if options.engine == "batch" else None,
+              "batch_engine": ENGINES[0] if options.engine == "batch" else None,
               "participants": n, "seed": args.seed, "phases": list(phases),
               "blocks_run": summary.blocks_run, "blocks_skipped": summary.blocks_skipped,
               "trials": summary.trials, "sim_time_s": round(summary.sim_time_s, 3),

@@ -25,8 +25,14 @@ set-point watchdog counts SYNC periods: in ``ENABLED``, no valid set point
 for ``watchdog_timeout`` seconds -> ``FAULT`` with ``SETPOINT_TIMEOUT``, on the
 first SYNC at least that long after the period in which the last valid set
 point arrived (so the safe state comes no later than the timeout after it).
-A node whose SYNC stops cannot count periods; the stand-alone runner then
-calls :meth:`sync_lost` from its own clock (``SYNC_LOST``).
+
+A node whose SYNC stops cannot count periods: what is left is its own clock,
+which whoever serves the node passes to :meth:`tick` (the stand-alone runner
+its monotonic wall clock, the conformance harness a simulated one). From it
+come SYNC supervision (an ENABLED node without SYNC for ``sync_timeout`` goes
+to FAULT with ``SYNC_LOST``, NODE-SYNC-3) and the idle heartbeat (the status
+frame every ``idle_heartbeat`` from the moment the SYNC timeout expires, on a
+fixed grid, NODE-ST-4).
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ _TRANSITIONS = {
 
 
 FIRMWARE_VERSION = 1  #: the simulated nodes' own version number (identity frame)
+SYNC_TIMEOUT = 0.010  #: s of its own clock without SYNC before a node counts SYNC as lost (NODE-SYNC-3)
 
 
 def out_of_range(rx: RxFrame) -> bool:
@@ -83,6 +90,13 @@ class SimNode:
         self._tx_status = endpoint.transmitter(status)
         self._status_every = max(1, round((status.cycle_time_s or 0.01) / period))
         self._last_setpoint_cycle = -1
+        # the own clock (:meth:`tick`): SYNC supervision and the idle heartbeat
+        self.sync_timeout = SYNC_TIMEOUT  #: s without SYNC -> SYNC lost
+        self.idle_heartbeat = status.cycle_time_s or 0.01  #: s between status frames without SYNC
+        self.syncs = 0  #: valid SYNC frames received
+        self._clock_syncs = 0
+        self._last_sync: float | None = None  #: own clock at the last SYNC (or at power-on)
+        self._next_beat: float | None = None
         endpoint.receiver(protocol.SYNC, self._on_sync)
         self._rx_ctrl = endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
         self._tx_identity = endpoint.transmitter(identity) if identity is not None else None
@@ -144,7 +158,7 @@ class SimNode:
             self._enter(NodeState.FAULT)
 
     def sync_lost(self) -> None:
-        """Called by the stand-alone runner when SYNC stopped while enabled."""
+        """SYNC stopped (the own clock, :meth:`tick`): ENABLED -> FAULT with SYNC_LOST."""
         if self.state == NodeState.ENABLED:
             self.fault(Fault.SYNC_LOST)
             self.on_sync_lost()
@@ -154,8 +168,34 @@ class SimNode:
         self._last_setpoint_cycle = self.cycle if cycle is None else cycle
 
     def send_status(self) -> None:
-        """Send the status frame now (the stand-alone runner's idle heartbeat)."""
+        """Send the status frame now (the idle heartbeat)."""
         self.endpoint.send((self._status_message(),))
+
+    # -- the own clock -------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        """The node's own clock reads ``now`` (s, monotonic), after the frames up to now were taken.
+
+        Without SYNC for ``sync_timeout`` (counted from the last SYNC, or from the first tick
+        when none came yet): :meth:`sync_lost`, and the status frame at once and then every
+        ``idle_heartbeat``, on the grid that starts when the timeout expired (a late beat does
+        not move the next ones; beats a stalled clock missed are skipped, not sent in a burst).
+        A SYNC ends it; the next loss starts a new grid.
+        """
+        if self._last_sync is None:
+            self._last_sync = now  # powered on: the clock starts
+        if self.syncs != self._clock_syncs:
+            self._clock_syncs = self.syncs
+            self._last_sync, self._next_beat = now, None
+            return
+        if now - self._last_sync < self.sync_timeout - 1e-9:
+            return
+        self.sync_lost()
+        if self._next_beat is None:
+            self._next_beat = self._last_sync + self.sync_timeout
+        if now >= self._next_beat - 1e-9:
+            self.send_status()
+            hb = self.idle_heartbeat
+            self._next_beat += hb * (math.floor((now - self._next_beat) / hb + 1e-9) + 1)
 
     def _status_message(self) -> can.Message:
         return self._tx_status.message(int(self.state), int(self.faults))
@@ -164,6 +204,7 @@ class SimNode:
     def _on_sync(self, rx: RxFrame) -> None:
         cycle = rx.values[0]
         self.cycle = cycle
+        self.syncs += 1
         self.endpoint.set_cycle(cycle)  # set points fresh from now on carry this cycle, as the states
         self.t = cycle * self.period
         if self.state == NodeState.ENABLED and self.endpoint.tripped is not None:

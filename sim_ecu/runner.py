@@ -6,7 +6,9 @@ as they come. Physics still steps on SYNC, so a lockstep loop on the other
 side of a vcan bus drives these nodes exactly as it drives the in-process
 ones.
 
-What only a process needs, because nobody else keeps its time:
+What only a process needs, because nobody else keeps its time: the node's own
+clock, here the monotonic wall clock, passed to :meth:`SimNode.tick` after every
+poll. From it come
 
 * SYNC supervision: an ENABLED node whose SYNC stops for ``sync_timeout``
   seconds of wall time goes to FAULT (``SYNC_LOST``) and says so at once;
@@ -46,23 +48,12 @@ class NodeThread(threading.Thread):
     def run(self) -> None:
         node, s = self.node, self.settings
         ep = node.endpoint
-        last_cycle = node.cycle
-        last_sync = time.monotonic()
-        last_beat = 0.0
+        node.sync_timeout, node.idle_heartbeat = s.sync_timeout, s.idle_heartbeat
         try:
+            node.tick(time.monotonic())
             while not self.stop_event.is_set():
                 ep.poll(s.poll)
-                now = time.monotonic()
-                if node.cycle != last_cycle:
-                    last_cycle, last_sync = node.cycle, now
-                    continue
-                idle = now - last_sync
-                if idle > s.sync_timeout:
-                    node.sync_lost()
-                    if now - last_beat >= s.idle_heartbeat:
-                        node.send_status()
-                        # on a fixed schedule (a late beat does not push the next ones back)
-                        last_beat = max(last_beat + s.idle_heartbeat, now - s.idle_heartbeat)
+                node.tick(time.monotonic())
         except BaseException as exc:  # reported by the runner, never silently lost
             self.error = exc
 

@@ -7,9 +7,10 @@
  * SIGINT/SIGTERM for a clean exit. The node itself (firmware/core) is what a
  * port to a microcontroller keeps; this file is what it replaces.
  *
- * As the Python node process (dyrac sim-ecu, sim_ecu/runner.py):
+ * As the Python node process (dyrac sim-ecu, sim_ecu/runner.py, SimNode.tick):
  *   - an ENABLED node without SYNC for --sync-timeout s goes to FAULT (SYNC_LOST);
- *   - while no SYNC comes, the status frame goes out every --idle-heartbeat s.
+ *   - while no SYNC comes, the status frame goes out every --idle-heartbeat s, the first
+ *     when the SYNC timeout expires, on a fixed grid from there.
  * Prints one line on stderr when ready and one when it ends. Exit 0 on a
  * signal or the end of --duration, 1 on a bus error, 2 on bad input.
  */
@@ -147,7 +148,7 @@ int main(int argc, char **argv)
     struct sigaction sa;
     unsigned int ifindex;
     int enable = 1, i, rc = 0;
-    double t0, last_sync, last_beat = 0.0;
+    double t0, last_sync, next_beat = -1.0;
     int64_t last_cycle;
     char msg[320];
 
@@ -338,16 +339,17 @@ int main(int argc, char **argv)
         if (node.cycle != last_cycle) {
             last_cycle = node.cycle;
             last_sync = now;
-        } else if (now - last_sync > sync_timeout) {
+            next_beat = -1.0;
+        } else if (now - last_sync >= sync_timeout) {
             dyrac_actuator_node_sync_lost(&node);
-            if (now - last_beat >= idle_heartbeat) {
-                /* on a fixed grid, so that wake-up latency does not stretch the period;
-                   after a stall longer than a period, start the grid afresh (no burst) */
+            if (next_beat < 0.0) {
+                next_beat = last_sync + sync_timeout; /* the grid starts when the timeout expires */
+            }
+            if (now >= next_beat) {
+                /* the next slot of that grid: a late beat does not move the next ones, and
+                   the slots a stall missed are skipped, not sent in a burst (NODE-ST-4) */
                 dyrac_actuator_node_send_status(&node);
-                last_beat += idle_heartbeat;
-                if (now - last_beat >= idle_heartbeat) {
-                    last_beat = now;
-                }
+                next_beat += idle_heartbeat * (floor((now - next_beat) / idle_heartbeat) + 1.0);
             }
         }
         if (duration > 0.0 && now - t0 >= duration) {

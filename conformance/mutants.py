@@ -469,6 +469,103 @@ def _both(name: str, what: str, meant: str, make) -> list[Mutant]:
     return [Mutant(name, "actuator", what, meant, make(ActuatorNode)),
             Mutant("handle-" + name, "handle", what, meant, make(HandleNode))]
 
+# -- without SYNC, and at boot ----------------------------------------------------------
+def _identity_after_status(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """At boot, the status frame first, the identity frame after it."""
+
+        def __init__(self, *a, **k) -> None:
+            send = base.send_identity
+            self.send_identity = lambda: None  # type: ignore[method-assign]
+            super().__init__(*a, **k)
+            del self.send_identity
+            self.send_status()
+            send(self)
+
+    return M
+
+
+def _boot_stays_boot(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Stays in BOOT until its first request (it does not leave BOOT by itself)."""
+
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            self.state = NodeState.BOOT
+
+        def _on_ctrl(self, rx):
+            if self.state == NodeState.BOOT:
+                self.state = NodeState.DISABLED
+            super()._on_ctrl(rx)
+
+    return M
+
+
+def _boot_tracks(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Applies set points in its first 20 SYNC periods, as if ENABLED (the status says DISABLED)."""
+
+        def advance(self) -> None:
+            if self.syncs > 20 or self.state != NodeState.DISABLED:
+                return super().advance()
+            self.state = NodeState.ENABLED
+            try:
+                super().advance()
+            finally:
+                self.state = NodeState.DISABLED
+
+    return M
+
+
+def _heartbeat_missing(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """No status frame while no SYNC comes (SYNC supervision still works)."""
+
+        def send_status(self) -> None:
+            pass
+
+    return M
+
+
+def _heartbeat_drifts(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """The next heartbeat is timed from when the last one went out, not on a fixed grid."""
+
+        _beat: float | None = None
+
+        def tick(self, now: float) -> None:
+            if self._last_sync is None:
+                self._last_sync = now
+            if self.syncs != self._clock_syncs:
+                self._clock_syncs, self._last_sync, self._beat = self.syncs, now, None
+                return
+            if now - self._last_sync < self.sync_timeout - 1e-9:
+                return
+            self.sync_lost()
+            if self._beat is None or now - self._beat > self.idle_heartbeat:
+                self.send_status()
+                self._beat = now
+
+    return M
+
+
+def _sync_supervision(base: type, factor: float) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """SYNC supervision at ``factor`` times the SYNC timeout (0: none); the heartbeat as ever."""
+
+        _now = 0.0
+
+        def tick(self, now: float) -> None:
+            self._now = now
+            super().tick(now)
+
+        def sync_lost(self) -> None:
+            if factor and self._now - self._last_sync >= factor * self.sync_timeout - 1e-9:
+                super().sync_lost()
+
+    return M
+
+
 
 A, H = ActuatorNode, HandleNode
 MUTANTS: tuple[Mutant, ...] = (
@@ -563,6 +660,19 @@ MUTANTS: tuple[Mutant, ...] = (
            lambda b: _targets(b, "all")),
     *_both("unknown-target-obeyed", "a Target outside the table taken as its own",
            "lifecycle: a Target", lambda b: _targets(b, "unknown")),
+    *_both("identity-after-status", "at boot the identity frame after the first status frame",
+           "boot: the identity frame", _identity_after_status),
+    *_both("boot-stays-boot", "stays in BOOT until a request", "boot: DISABLED by itself", _boot_stays_boot),
+    *_both("boot-tracks", "set points applied in the first 20 periods after boot", "boot: DISABLED by itself",
+           _boot_tracks),
+    *_both("heartbeat-missing", "no status frame while no SYNC comes", "status: idle heartbeat",
+           _heartbeat_missing),
+    *_both("heartbeat-drifts", "the idle heartbeat timed from the last beat, not on a fixed grid",
+           "status: idle heartbeat", _heartbeat_drifts),
+    *_both("sync-supervision-off", "no SYNC supervision (an ENABLED node stays ENABLED without SYNC)",
+           "sync supervision:", lambda b: _sync_supervision(b, 0)),
+    *_both("sync-timeout-long", "SYNC supervision at three times the SYNC timeout", "sync supervision:",
+           lambda b: _sync_supervision(b, 3)),
     *_cells(A, "", skip=((NodeState.DISABLED, NodeCommand.ENABLE), (NodeState.FAULT, NodeCommand.FAULT_RESET))),
     *_cells(H, "handle-"),
 )

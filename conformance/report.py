@@ -22,31 +22,39 @@ def broken(r: CheckResult) -> str:
 
 def as_json(r: CheckResult) -> dict:
     """One check as ``--json`` prints it."""
-    return {"name": r.name, "requirements": list(r.reqs), "passed": r.passed, "figure": r.figure,
-            "detail": r.detail}
+    return {"name": r.name, "requirements": list(r.reqs), "passed": r.passed, "skipped": r.skipped,
+            "figure": r.figure, "detail": r.detail}
 
 
 def text(results: list[CheckResult], title: str) -> str:
     """One line per check: verdict, name, measured figure; failures say why."""
     lines = [title]
     for r in results:
-        lines.append(f"{'PASS' if r.passed else 'FAIL'}  {r.name}{ids(r)}: {r.figure}")
-        if not r.passed and r.detail:
+        lines.append(f"{r.verdict}  {r.name}{ids(r)}: {r.figure}")
+        if not r.passed and not r.skipped and r.detail:
             lines.append(f"      -> {broken(r)}{r.detail}")
-    failed = sum(not r.passed for r in results)
-    lines.append(f"{len(results) - failed}/{len(results)} checks passed" +
-                 (f", {failed} failed" if failed else ""))
+    failed = sum(not r.passed and not r.skipped for r in results)
+    skipped = sum(r.skipped for r in results)
+    ran = len(results) - skipped
+    lines.append(f"{ran - failed}/{ran} checks passed" + (f", {failed} failed" if failed else "") +
+                 (f", {skipped} not run (SKIP)" if skipped else ""))
     return "\n".join(lines)
+
+
+def conforms(results: list[CheckResult]) -> bool:
+    """Every check that ran passed (a check not run is neither; the text says which)."""
+    return all(r.passed or r.skipped for r in results)
 
 
 def junit(results: list[CheckResult], suite_name: str) -> bytes:
     """A JUnit XML document: one testsuite, one testcase per check (classname = its group), the
     requirement ids it verifies as ``<property name="requirement">``, and in a failure's message."""
-    failed = sum(not r.passed for r in results)
+    failed = sum(not r.passed and not r.skipped for r in results)
+    skipped = sum(r.skipped for r in results)
     root = ET.Element("testsuites", name="dyrac conformance", tests=str(len(results)),
-                      failures=str(failed))
+                      failures=str(failed), skipped=str(skipped))
     ts = ET.SubElement(root, "testsuite", name=suite_name, tests=str(len(results)),
-                       failures=str(failed), errors="0", skipped="0",
+                       failures=str(failed), errors="0", skipped=str(skipped),
                        time=f"{sum(r.seconds for r in results):.3f}")
     for r in results:
         tc = ET.SubElement(ts, "testcase", classname=f"{suite_name}.{r.group}", name=r.name,
@@ -56,7 +64,9 @@ def junit(results: list[CheckResult], suite_name: str) -> bytes:
             for req in r.reqs:
                 ET.SubElement(props, "property", name="requirement", value=req)
         ET.SubElement(tc, "system-out").text = r.figure
-        if not r.passed:
+        if r.skipped:
+            ET.SubElement(tc, "skipped", message=r.figure)
+        elif not r.passed:
             f = ET.SubElement(tc, "failure", message=broken(r) + (r.detail or "failed"), type="NonConformance")
             f.text = f"{r.detail}\nmeasured: {r.figure}"
     ET.indent(root)

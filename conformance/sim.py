@@ -5,6 +5,12 @@ another on the same channel. The tester's ``pump`` lets the node take what
 was sent (as ``SimRig`` services its nodes right after SYNC). This is the
 only place the conformance package builds simulated nodes; the suite that
 judges them sees only the bus.
+
+The harness also owns the node's own clock (:meth:`SimNode.tick`, what SYNC
+supervision and the idle heartbeat count): one SYNC period passes on it per
+tester cycle, and :meth:`SimTarget.advance` lets time pass with no SYNC at all.
+Built with ``powered=False``, the node does not exist until
+:meth:`SimTarget.power_on`, so the tester hears its boot from the first frame.
 """
 
 from __future__ import annotations
@@ -28,27 +34,51 @@ _unique = itertools.count()
 class SimTarget:
     """One simulated node (``kind`` "actuator" or "handle"), or a mutant of it, on a private bus."""
 
-    def __init__(self, kind: str, cfg: dict[str, Any], mutant: Mutant | None = None) -> None:
+    def __init__(self, kind: str, cfg: dict[str, Any], mutant: Mutant | None = None,
+                 powered: bool = True) -> None:
         if mutant is not None and mutant.node != kind:
             raise ValueError(f"mutant {mutant.name} is a {mutant.node}, not a {kind}")
+        self.kind, self.cfg, self.mutant = kind, cfg, mutant
         self.protocol = protocol_from(cfg)
-        bc = BusConfig(interface="inproc", channel=f"conformance-{next(_unique)}")
+        self._bc = BusConfig(interface="inproc", channel=f"conformance-{next(_unique)}")
         self.buses: list[can.BusABC] = []
-        self.tester_bus = open_bus(bc)  # first: it hears the node's boot
+        self.tester_bus = open_bus(self._bc)  # first: it hears the node's boot
         self.buses.append(self.tester_bus)
-        node_bus = open_bus(bc)
+        self.clock = 0.0  #: s, the node's own clock
+        self.node: Any = None
+        if powered:
+            self.power_on()
+
+    def power_on(self) -> None:
+        """Build (boot) the node: it announces itself on the bus at once."""
+        if self.node is not None:
+            return
+        node_bus = open_bus(self._bc)
         self.buses.append(node_bus)
-        ep = Endpoint(node_bus, cfg["bus"]["max_delta_counter"], kind)
-        if kind == "actuator":
-            self.node = actuator_node(ep, self.protocol, cfg,
-                                      node_class=mutant.cls if mutant else ActuatorNode)
+        ep = Endpoint(node_bus, self.cfg["bus"]["max_delta_counter"], self.kind)
+        m = self.mutant
+        if self.kind == "actuator":
+            self.node = actuator_node(ep, self.protocol, self.cfg,
+                                      node_class=m.cls if m else ActuatorNode)
         else:
-            self.node = handle_node(ep, self.protocol, cfg, make_operator_from(cfg, "hold"),
-                                    node_class=mutant.cls if mutant else HandleNode)
+            self.node = handle_node(ep, self.protocol, self.cfg, make_operator_from(self.cfg, "hold"),
+                                    node_class=m.cls if m else HandleNode)
         ep.install_filters()
+        self.node.tick(self.clock)
 
     def pump(self) -> None:
-        self.node.endpoint.poll(0.0)
+        """Let the node take what was sent, at the present reading of its clock."""
+        if self.node is not None:
+            self.node.endpoint.poll(0.0)
+            self.node.tick(self.clock)
+
+    def advance(self, seconds: float) -> None:
+        """Let ``seconds`` pass on the node's own clock (no frame sent)."""
+        self.clock += seconds
+        self.pump()
+
+    def now(self) -> float:
+        return self.clock
 
     def close(self) -> None:
         for b in self.buses:
@@ -68,9 +98,9 @@ def run_against_sim(kind: str, cfg: dict[str, Any], mutant: Mutant | None = None
     from .suite import SuiteSettings, run_suite
     from .tester import Tester, TesterSettings
 
-    with SimTarget(kind, cfg, mutant) as target:
+    with SimTarget(kind, cfg, mutant, powered=False) as target:
         tester = Tester(target.protocol, target.tester_bus, kind,
-                        TesterSettings(max_delta=cfg["bus"]["max_delta_counter"]), pump=target.pump)
+                        TesterSettings(max_delta=cfg["bus"]["max_delta_counter"]), harness=target)
         return run_suite(tester, suite_settings or SuiteSettings())
 
 
@@ -81,7 +111,7 @@ def mutation_table(cfg: dict[str, Any], mutants: tuple[Mutant, ...] | None = Non
     rows = []
     for m in mutants or MUTANTS:
         results = run_against_sim(m.node, cfg, m)
-        failed = [r.name for r in results if not r.passed]
+        failed = [r.name for r in results if not r.passed and not r.skipped]
         rows.append({"mutant": m.name, "node": m.node, "defect": m.what, "meant": m.meant,
                      "killed": any(n.startswith(m.meant) for n in failed), "failed": failed})
     return rows

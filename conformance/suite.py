@@ -25,7 +25,18 @@ Tolerances (stated, and printed with each figure):
   (the loop halts on three);
 * the actuator's safe state: the joint moves less than 0.01 rad from where it
   was, and ``K`` comes down to the safe stiffness (+5 %) within 0.5 s; the
-  handle's: applied torque below 0.001 N m from the first cycle after FAULT.
+  handle's: applied torque below 0.001 N m from the first cycle after FAULT;
+* without SYNC (times on the node's own clock from the last SYNC, each upper
+  bound widened by the slack, :attr:`Tester.allowance`: 0 with a simulated
+  clock, 2 periods in real time, 50 ms in lockstep over a bus, or as stated;
+  the lower ones by at most a period, as load only delays):
+  SYNC supervision's FAULT (``SYNC_LOST``) and the first idle heartbeat from
+  the SYNC timeout to one period after it; the heartbeats' mean interval within
+  +-2 % of the status cycle time (plus twice the allowance over the run), none
+  longer than 1.5 times it plus one period;
+* the boot (when the suite watches it): the identity frame exactly once before
+  the first status frame; DISABLED within 100 periods of the first SYNC with
+  no request; set points sent from the first SYNC moving nothing (as READY's).
 """
 
 from __future__ import annotations
@@ -71,6 +82,7 @@ class SuiteSettings:
     stiff: float = 100.0  #: N m/rad, the stiffness the safe-state check starts from
     damp: float = 0.8  #: N m s/rad, the damping the safe-state check starts from
     safe_damping: float = 0.5  #: N m s/rad, the actuator's safe damping (the envelope's)
+    sync_timeout: float = 0.010  #: s, the node's stated SYNC timeout (NODE-SYNC-3, NODE-ST-4)
 
 
 @dataclass
@@ -81,6 +93,11 @@ class CheckResult:
     detail: str = ""  #: why it failed
     seconds: float = 0.0  #: wall time the check took
     reqs: tuple[str, ...] = ()  #: the requirement ids it verifies (dbc/dyrac.requirements.toml)
+    skipped: bool = False  #: not run (``figure`` says why and how to run it); never passed
+
+    @property
+    def verdict(self) -> str:
+        return "SKIP" if self.skipped else "PASS" if self.passed else "FAIL"
 
     @property
     def group(self) -> str:
@@ -114,6 +131,10 @@ class Suite:
             reqs: tuple[str, ...] = ()) -> None:
         self.results.append(CheckResult(name, bool(passed), figure, "" if passed else detail,
                                         time.perf_counter() - t0 if t0 else 0.0, tuple(reqs)))
+
+    def skip(self, name: str, why: str, reqs: tuple[str, ...]) -> None:
+        """A check not run here: reported as such (``why``), neither passed nor failed."""
+        self.results.append(CheckResult(name, False, f"skipped: {why}", "", 0.0, tuple(reqs), skipped=True))
 
     def check(self, name: str, fn: Callable[[], tuple[bool, str, str]], reqs: tuple[str, ...]) -> None:
         """Run one check; ``reqs`` are the requirement ids it verifies."""
@@ -866,6 +887,144 @@ class Suite:
 
             self.check("safe state: FAULT applies zero torque", handle, ("HDL-SAFE-1",))
 
+    # -- without SYNC, and at boot -------------------------------------------------------
+    BEATS = 40  #: idle heartbeats the schedule is judged over
+    BOOT_CYCLES = 100  #: SYNC periods a booting node may take to reach DISABLED by itself
+
+    def idle_heartbeat(self) -> None:
+        t, s = self.t, self.settings
+        nominal = t.status_codec.cycle_time_s or 0.01
+        timeout = s.sync_timeout
+
+        def run() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            t.run(3)
+            t0 = t.last_sync_at
+            n0 = len(t.status_log)
+            window = timeout + (self.BEATS + 0.5) * nominal
+            t.idle(window)
+            beats = [(w - t0, st) for _, w, st, _ in t.status_log[n0:]]
+            t.run(3)  # SYNC again
+            a, T = t.allowance, self.period
+            if len(beats) < 3:
+                return False, f"{len(beats)} status frames in {window * 1e3:.0f} ms without SYNC", \
+                    "no idle heartbeat without SYNC"
+            times = np.array([b for b, _ in beats])
+            iv = np.diff(times)
+            first, mean, worst = float(times[0]), float(iv.mean()), float(iv.max())
+            lo, hi = timeout - min(a, T), timeout + T + a  # load only delays
+            tol = 0.02 * nominal + 2 * a / len(iv)
+            lim = 1.5 * nominal + T + 2 * a
+            fig = (f"{len(beats)} beats in {window * 1e3:.0f} ms without SYNC: the first {first * 1e3:.2f} ms after "
+                   f"the last SYNC ({lo * 1e3:g}..{hi * 1e3:g}), mean interval {mean * 1e3:.3f} ms "
+                   f"({nominal * 1e3:g} +-{tol * 1e3:.2f}), max {worst * 1e3:.2f} ms (<= {lim * 1e3:g})"
+                   + (f"; slack {a * 1e3:g} ms" if a else ""))
+            states = {st for _, st in beats}
+            if states != {NodeState.DISABLED}:
+                return False, fig, "the heartbeat does not tell the node's state (DISABLED): " + \
+                    ", ".join(sorted(getattr(x, "name", str(x)) for x in states))
+            if not lo - 1e-9 <= first <= hi + 1e-9:
+                return False, fig, "the first heartbeat is not at the SYNC timeout"
+            if abs(mean - nominal) > tol + 1e-9:
+                return False, fig, "the heartbeat drifts off its schedule"
+            return worst <= lim + 1e-9, fig, "heartbeats missing"
+
+        self.check(f"status: idle heartbeat every {nominal * 1e3:g} ms from the SYNC timeout "
+                   f"({timeout * 1e3:g} ms) while no SYNC comes", run, ("NODE-ST-4",))
+
+    def sync_supervision(self) -> None:
+        t, s = self.t, self.settings
+        nominal = t.status_codec.cycle_time_s or 0.01
+        timeout = s.sync_timeout
+
+        def run() -> tuple[bool, str, str]:
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            t.run(5)
+            t0 = t.last_sync_at
+            n0 = len(t.status_log)
+            window = timeout + 3 * nominal
+            t.idle(window)
+            log = t.status_log[n0:]
+            t.run(3)  # SYNC again
+            a, T = t.allowance, self.period
+            lo, hi = timeout - min(a, T), timeout + T + a  # load only delays
+            hit = next(((w - t0, f) for _, w, st, f in log if st == NodeState.FAULT), None)
+            if hit is None:
+                return False, f"still {getattr(t.state, 'name', t.state)} {window * 1e3:.0f} ms after the last SYNC", \
+                    "no FAULT when SYNC stopped"
+            fig = (f"FAULT ({hit[1].describe()}) {hit[0] * 1e3:.2f} ms after the last SYNC ({lo * 1e3:g}..{hi * 1e3:g})"
+                   + (f"; slack {a * 1e3:g} ms" if a else ""))
+            if not hit[1] & Fault.SYNC_LOST:
+                return False, fig, "FAULT without SYNC_LOST"
+            if hit[0] < lo - 1e-9:
+                return False, fig, "FAULT before the SYNC timeout"
+            return hit[0] <= hi + 1e-9, fig, "SYNC supervision too slow"
+
+        self.check(f"sync supervision: FAULT (SYNC_LOST) {timeout * 1e3:g} ms after SYNC stops, status at once",
+                   run, ("NODE-SYNC-3", "NODE-ST-5"))
+
+    BOOT_IDENTITY = "boot: the identity frame once, before the first status frame"
+    BOOT_STATE = "boot: DISABLED by itself, no set point applied before"
+
+    def boot(self) -> None:
+        """Watch the node boot (``power_on``): its first frames, then SYNC and set points that
+        would move it, and no request."""
+        t = self.t
+        if t.power_on is None:
+            why = ("the boot was not watched (the node was running before the suite): run with "
+                   "--watch-boot SECONDS and power the node on when told, or --sim")
+            self.skip(self.BOOT_IDENTITY, why, ("NODE-ID-2",))
+            self.skip(self.BOOT_STATE, why, ("NODE-LC-5",))
+            return
+        t0 = time.perf_counter()
+        t.power_on()
+        heard = t.await_boot()
+        if not heard and not t.harness:
+            raise NodeSilent(f"nothing from the {t.node} within {t.settings.boot_wait:g} s of the prompt "
+                             "to power it on")
+        # SYNC from now on, with set points that would move the node; no request
+        (probe,) = self._probe_values()
+        if t.node == "actuator":
+            t.q = probe
+        else:
+            t.tau = probe
+        start = len(t.history)
+        n = t.wait_for(lambda: t.state == NodeState.DISABLED, self.BOOT_CYCLES)
+        t.run(20)  # and set points while DISABLED
+        h = np.array(t.history[start:])[:, 0]
+        dev = float(np.abs(h - h[0]).max()) if len(h) else 0.0
+        self.hold_values()
+        t.run(3)
+        order = [what for what, _, _ in t.heard]
+        first_status = order.index("status") if "status" in order else None
+        ids = order.count("identity")
+
+        def identity() -> tuple[bool, str, str]:
+            where = "-" if first_status is None else f"{order[:first_status].count('identity')} before the first status"
+            fig = f"{ids} identity frame(s) at boot ({where}); first frame heard: {order[0] if order else '-'}"
+            if ids == 0:
+                return False, fig, "no identity frame at boot"
+            if first_status is not None and order.index("identity") > first_status:
+                return False, fig, "the identity frame came after the first status frame"
+            return ids == 1, fig, "the identity frame was sent more than once at boot"
+
+        def state() -> tuple[bool, str, str]:
+            seen = [st for _, _, st, _ in t.status_log]
+            names = sorted({getattr(x, "name", str(x)) for x in seen})
+            fig = (f"{'DISABLED after ' + str(n) + ' periods' if n is not None else 'not DISABLED'} of SYNC with no "
+                   f"request (<= {self.BOOT_CYCLES}); states {', '.join(names) or '-'}; deviation {dev:.3g} "
+                   f"under set points (applied above {NOISE[t.node] * 5:.3g})")
+            if n is None:
+                return False, fig, "did not reach DISABLED by itself"
+            if set(seen) - {NodeState.BOOT, NodeState.DISABLED}:
+                return False, fig, "left BOOT for another state than DISABLED"
+            return dev <= NOISE[t.node] * 5, fig, "a set point was applied at boot"
+
+        self.check(self.BOOT_IDENTITY, identity, ("NODE-ID-2",))
+        self.results[-1].seconds = time.perf_counter() - t0
+        self.check(self.BOOT_STATE, state, ("NODE-LC-5",))
+
     def sync_answers(self) -> None:
         t = self.t
         lat = t.latency
@@ -907,12 +1066,15 @@ class Suite:
     def run_all(self) -> list[CheckResult]:
         """Run every check; returns the results (also kept in ``results``)."""
         try:
+            self.boot()
             self.warm_up()
             self.identity()
             self.status_cycle()
+            self.idle_heartbeat()
             self.status_on_change()
             self.lifecycle()
             self.watchdog()
+            self.sync_supervision()
             self.e2e()
             self.ranges()
             self.safe_state()

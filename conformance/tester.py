@@ -21,6 +21,18 @@ Time is the SYNC tick. One :meth:`Tester.cycle`:
 
 Every figure the suite reports in cycles is bench time (cycles x period);
 latencies of answers are wall time (microseconds).
+
+Time without SYNC (:meth:`Tester.idle`): what SYNC supervision and the idle
+heartbeat count is the node's own clock. Over a bus that is wall time: the
+tester sends nothing and listens. With a *harness* (a simulated node in this
+process) the tester owns that clock: one SYNC period passes on it per cycle,
+and an idle period advances it in uneven steps of at most one period (as a
+node's clock is read when its loop comes round), with no frame sent. Either
+way the suite sees frames only, stamped by :meth:`Tester.now`.
+
+Boot: ``power_on`` (a harness's, or a prompt to the person at the bench) is
+called before the first cycle when the suite watches the boot; without one the
+boot checks are reported as not run.
 """
 
 from __future__ import annotations
@@ -29,7 +41,7 @@ import math
 import struct
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import can
 
@@ -53,6 +65,11 @@ class TesterSettings:
     deadline: float = 0.2
     max_delta: int = 2  #: E2E: the largest counter jump the node accepts (bus.max_delta_counter)
     silent_cycles: int = 25  #: cycles without any answer -> the node is gone, the suite stops
+    #: s the node's timing without SYNC may be off in wall time (the node's and this tester's
+    #: wake-ups, the bus): None = 0 with a harness (its clock is the node's), 2 periods in real
+    #: time, 50 ms in lockstep over a bus; a kernel that is not real time needs seconds
+    allowance: float | None = None
+    boot_wait: float = 0.0  #: s to wait for the node's first frame after ``power_on`` (a bus)
 
 
 class Tester:
@@ -61,12 +78,18 @@ class Tester:
     :param pump: called after every batch the tester sends; nodes living in
         the same process are serviced there (lockstep, no threads). None
         for a node elsewhere (a process, a device).
+    :param harness: a node in this process whose own clock the tester owns: it has
+        ``pump()``, ``advance(seconds)`` (its clock, no frame), ``now()`` and ``power_on()``
+        (its pump is then the tester's).
+    :param power_on: called to start the node when the suite watches its boot (over a bus:
+        tell the person at the bench, or start it); None (and no harness) = boot not watched.
     """
 
     __test__ = False  # not a pytest class
 
     def __init__(self, protocol: Protocol, bus: can.BusABC, node: str, settings: TesterSettings,
-                 pump: Callable[[], None] | None = None) -> None:
+                 pump: Callable[[], None] | None = None, harness: Any = None,
+                 power_on: Callable[[], None] | None = None) -> None:
         if node not in NODES:
             raise ValueError(f"node must be one of {NODES}")
         p = protocol
@@ -74,7 +97,9 @@ class Tester:
         self.node = node
         self.settings = settings
         self.realtime = settings.clock == "realtime"
-        self.pump = pump
+        self.harness = harness
+        self.pump = harness.pump if harness is not None else pump
+        self.power_on = harness.power_on if harness is not None else power_on
         self.period = p.SYNC.cycle_time_s or 0.001
         self.target = NodeTarget.ACTUATOR if node == "actuator" else NodeTarget.HANDLE
         self.other = NodeTarget.HANDLE if node == "actuator" else NodeTarget.ACTUATOR
@@ -116,6 +141,9 @@ class Tester:
         self.latency: list[float | None] = []  #: per cycle: s from SYNC to the last state frame, None = missed
         self.late_frames = 0  #: state frames that came outside any answer window
         self.history: list[tuple[float, ...]] = []  #: per cycle, the observable (see :meth:`observable`)
+        self.heard: list[tuple[str, float, int]] = []  #: ("status" / "identity", :meth:`now`, cycle)
+        self.last_sync_at = 0.0  #: :meth:`now` when the last SYNC went out
+        self.idle_time = 0.0  #: s let pass without SYNC (:meth:`idle`)
         self._in_window = False
         self._fresh: set[int] = set()
         self._t_sync = 0.0
@@ -140,10 +168,65 @@ class Tester:
             st: NodeState | int = NodeState(state)
         except ValueError:
             st = int(state)
-        self.status_log.append((self.k, time.perf_counter(), st, Fault(int(faults))))
+        now = self.now()
+        self.status_log.append((self.k, now, st, Fault(int(faults))))
+        self.heard.append(("status", now, self.k))
 
     def _on_identity(self, rx: RxFrame) -> None:
         self.identity_log.append((self.k, rx.values))
+        self.heard.append(("identity", self.now(), self.k))
+
+    # -- time ------------------------------------------------------------------------
+    def now(self) -> float:
+        """s: the harness's clock (the node's own), else this process's monotonic clock."""
+        return self.harness.now() if self.harness is not None else time.perf_counter()
+
+    @property
+    def allowance(self) -> float:
+        """s the time of a frame between SYNCs may be off here (see ``TesterSettings.allowance``)."""
+        a = self.settings.allowance
+        if a is not None:
+            return a
+        if self.harness is not None:
+            return 0.0
+        return 2 * self.period if self.realtime else 0.05
+
+    #: s, the steps an idle harness clock advances by, in turn (uneven, none longer than 1 ms)
+    IDLE_STEPS = (0.0007, 0.0004, 0.0010, 0.0006, 0.0009, 0.0003, 0.0008, 0.0005)
+
+    def idle(self, seconds: float) -> None:
+        """Let ``seconds`` pass on the node's clock without SYNC or any other frame; what the
+        node sends meanwhile is recorded as ever (stamped by :meth:`now`)."""
+        ep = self.ep
+        start = self.now()
+        end = start + seconds
+        if self.harness is not None:
+            i = 0
+            while (left := end - self.harness.now()) > 1e-12:
+                self.harness.advance(min(self.IDLE_STEPS[i % len(self.IDLE_STEPS)], left))
+                ep.poll(0.0)
+                i += 1
+        else:
+            while (left := end - time.perf_counter()) > 0:
+                ep.poll(min(left, 0.01))
+        took = self.now() - start
+        self.idle_time += took
+        if self.realtime:
+            self._t0 += took  # the SYNC schedule goes on from here, no burst to catch up
+
+    def await_boot(self) -> bool:
+        """After ``power_on``: wait (over a bus up to ``boot_wait`` s) until the node's first status
+        or identity frame came; True if one did."""
+        ep = self.ep
+        n = len(self.heard)
+        if self.harness is not None:
+            self.harness.pump()
+            ep.poll(0.0)
+            return len(self.heard) > n
+        end = time.perf_counter() + self.settings.boot_wait
+        while len(self.heard) == n and (left := end - time.perf_counter()) > 0:
+            ep.poll(min(left, 0.05))
+        return len(self.heard) > n
 
     # -- what the node says ----------------------------------------------------------
     @property
@@ -210,6 +293,8 @@ class Tester:
             self.start()
         k = self.k
         ep = self.ep
+        if self.harness is not None:
+            self.harness.advance(self.period)  # one SYNC period on the node's clock
         if self.realtime:
             deadline = self._t0 + k * self.period
             remaining = deadline - time.perf_counter()
@@ -221,6 +306,7 @@ class Tester:
         self._in_window = True
         before = [rx.received for rx in self.rx_states]
         self._t_sync = time.perf_counter()
+        self.last_sync_at = self.now()
         ep.set_cycle(k)  # set points of this cycle carry it; only states carrying it are fresh
         ep.send((self.tx_sync.message(k & 0xFFFFFFFF),))
         want = len(self.rx_states)

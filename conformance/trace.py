@@ -61,8 +61,11 @@ def gaps(results_by_kind: dict[str, list[CheckResult]], rows: list[dict[str, Any
                 if root is not None and not (root / t).is_file():
                     out.append(f"{req.id} names {t}, which does not exist")
             continue
+        if req.outside:
+            out.append(f"{req.id} (MUST of a node) is said to be outside the suite: every MUST of a "
+                       "node needs a check")
         for kind in KINDS:
-            if req.applies_to(kind) and not req.outside and kind in checks and not any(
+            if req.applies_to(kind) and kind in checks and not any(
                     req.id in reqs for reqs in checks[kind].values()):
                 out.append(f"{req.id} (MUST, {kind}) has no check")
     return out
@@ -90,9 +93,8 @@ def traceability_page(results_by_kind: dict[str, list[CheckResult]], rows: list[
         "running the suite: against the simulated actuator and handle "
         f"({n_checks.get('actuator', 0)} and {n_checks.get('handle', 0)} checks, all passing) and against every",
         f"mutant ({n_mut['actuator']} of the actuator, {n_mut['handle']} of the handle). A test",
-        "(`tests/test_spec.py`) fails when a MUST of a node has no check (unless the suite cannot",
-        "observe it, said below), a check names no requirement or is failed by no mutant, or this",
-        "page is not what the suite gives now.",
+        "(`tests/test_spec.py`) fails when a MUST of a node has no check, a check names no",
+        "requirement or is failed by no mutant, or this page is not what the suite gives now.",
         "",
         "| requirement | checks | mutants that fail them |",
         "|---|---|---|",
@@ -114,8 +116,6 @@ def traceability_page(results_by_kind: dict[str, list[CheckResult]], rows: list[
         others = len(muts) - len(meant)
         if cells:
             check_txt = "<br>".join(f"{_esc(name)} ({', '.join(kinds)})" for name, kinds in cells.items())
-        elif req.outside:
-            check_txt = "not observable by the suite (see the requirement)"
         else:
             check_txt = "none"
         mut_txt = ", ".join(f"`{m}`" for m in meant) or "-"

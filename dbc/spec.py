@@ -28,7 +28,7 @@ class Requirement:
     node: str  #: every, actuator, handle, master
     section: str  #: a section key
     text: str  #: markdown
-    outside: str = ""  #: a node MUST the black-box suite cannot observe: why, and what holds it
+    outside: str = ""  #: never for a MUST of a node: every one has a check (trace.gaps names it)
     tests: tuple[str, ...] = ()  #: a master MUST: the test files that hold it
 
     def applies_to(self, kind: str) -> bool:
@@ -98,8 +98,17 @@ def requirements_page(spec: Spec | None = None) -> str:
         "",
         "Figures: T is the SYNC period, 1 ms (SYNC's `GenMsgCycleTime`); W is the set-point",
         "watchdog, 10 ms = 10 T (the envelope's `timing.watchdog_timeout`). A node states stricter",
-        "figures if it has them (`dyrac conformance --watchdog-timeout`, `--safe-stiffness`), never",
-        "looser ones.",
+        "figures if it has them (`dyrac conformance --watchdog-timeout`, `--safe-stiffness`,",
+        "`--sync-timeout`), never looser ones.",
+        "",
+        "Every MUST of a node is verified by a `dyrac conformance` check. Those of the boot",
+        "(NODE-LC-5, NODE-ID-2) need the suite to see the node start: with `--sim` it builds the",
+        "simulated node itself; over a bus, `--watch-boot SECONDS` makes it listen first and tell you",
+        "when to power the node on (or start its process), then wait up to SECONDS for its first",
+        "frame. Without it the suite meets a node already running, and reports the boot checks as",
+        "not run (`SKIP`, never passed). SYNC supervision and the idle heartbeat (NODE-SYNC-3,",
+        "NODE-ST-4) are judged by letting time pass without SYNC: wall time over a bus, the",
+        "simulated node's own clock with `--sim`.",
         "",
         f"{len(spec.requirements)} requirements: {n['MUST']} MUST, {n['SHOULD']} SHOULD, {n['MAY']} MAY.",
         "",

@@ -10,12 +10,13 @@ from pathlib import Path
 import pytest
 
 from dyrac.cli.main import main
-from dyrac.conformance import Tester, TesterSettings, run_suite
+from dyrac.conformance import Suite, SuiteSettings, Tester, TesterSettings, run_suite
 from dyrac.conformance.mutants import MUTANTS
 from dyrac.conformance.sim import run_against_sim
 from dyrac.hal.bus import BusConfig, open_bus
 from dyrac.harness.config import load_config
 from dyrac.harness.parts import protocol_from
+from dyrac.sim_ecu.runner import RunnerSettings
 
 from .helpers import channel, serve_nodes
 
@@ -55,19 +56,69 @@ def test_the_judge_knows_no_simulated_node():
 
 @pytest.mark.slow
 def test_a_node_served_by_its_own_thread_passes_without_a_pump():
-    """No pump: the tester waits for the answers as it would for another process."""
+    """No pump: the tester waits for the answers as it would for another process, and lets time
+    without SYNC pass on the wall clock (the nodes' own clock here; their SYNC timeout is relaxed,
+    so that a loaded machine's pauses between two SYNCs are not taken for a lost SYNC, and stated)."""
     cfg = load_config(None, {"bus.channel": channel("conf")})
     stop = threading.Event()
-    nodes, th, errors = serve_nodes(cfg, stop)
+    nodes, th, errors = serve_nodes(cfg, stop, settings=RunnerSettings(sync_timeout=2.0))
     bus = open_bus(BusConfig(interface="virtual", channel=cfg["bus"]["channel"]))
     try:
-        results = run_suite(Tester(protocol_from(cfg), bus, "handle", TesterSettings(clock="lockstep")))
+        results = run_suite(Tester(protocol_from(cfg), bus, "handle", TesterSettings(clock="lockstep")),
+                            SuiteSettings(sync_timeout=2.0))
     finally:
         stop.set()
         th.join()
         bus.shutdown()
     assert not errors
-    assert all(r.passed for r in results), [r.name for r in results if not r.passed]
+    assert all(r.passed for r in results if not r.skipped), [r.name for r in results if not r.passed]
+    # the boot was not watched (the node ran before the suite): said, not passed
+    assert [r.name for r in results if r.skipped] == [Suite.BOOT_IDENTITY, Suite.BOOT_STATE]
+    assert all(r.figure.startswith("skipped: ") and "--watch-boot" in r.figure for r in results if r.skipped)
+    beat = next(r for r in results if r.name.startswith("status: idle heartbeat"))
+    assert "2000 ms" in beat.name and beat.passed, beat.figure
+
+
+def test_the_boot_of_a_node_started_when_told_is_watched_over_a_bus():
+    """Over a bus the suite watches the boot when it can say when to start the node: its frames
+    from the first on, in wall time (here a node served by its own thread, started on the cue)."""
+    cfg = load_config(None, {"bus.channel": channel("boot")})
+    stop = threading.Event()
+    bus = open_bus(BusConfig(interface="virtual", channel=cfg["bus"]["channel"]))
+    started: list = []
+    try:
+        tester = Tester(protocol_from(cfg), bus, "actuator", TesterSettings(clock="lockstep", boot_wait=30),
+                        power_on=lambda: started.append(serve_nodes(cfg, stop, settings=RunnerSettings(
+                            sync_timeout=2.0))))
+        suite = Suite(tester)
+        suite.boot()
+    finally:
+        stop.set()
+        for _, th, _ in started:
+            th.join()
+        bus.shutdown()
+    assert started and not started[0][2]
+    assert [(r.name, r.passed, r.skipped) for r in suite.results] == [
+        (Suite.BOOT_IDENTITY, True, False), (Suite.BOOT_STATE, True, False)], suite.results
+    assert "first frame heard: identity" in suite.results[0].figure
+
+
+def test_a_check_not_run_is_said_in_text_json_and_junit():
+    from dyrac.conformance.report import as_json, conforms, junit, text
+    from dyrac.conformance.suite import CheckResult
+
+    res = [CheckResult("status: x", True, "fine", reqs=("NODE-ST-1",)),
+           CheckResult("boot: y", False, "skipped: the boot was not watched", reqs=("NODE-ID-2",), skipped=True)]
+    out = text(res, "title")
+    assert "SKIP  boot: y [NODE-ID-2]: skipped: the boot was not watched" in out
+    assert out.endswith("1/1 checks passed, 1 not run (SKIP)")
+    assert conforms(res) and not conforms([*res, CheckResult("e2e: z", False, "-", "bad", reqs=("NODE-E2E-1",))])
+    assert as_json(res[1])["skipped"] is True and as_json(res[1])["passed"] is False
+    root = ET.fromstring(junit(res, "conformance.actuator"))
+    suite = root.find("testsuite")
+    assert suite.get("skipped") == "1" and suite.get("failures") == "0"
+    case = [c for c in suite.findall("testcase") if c.get("name") == "boot: y"][0]
+    assert case.find("skipped").get("message").startswith("skipped: ") and case.find("failure") is None
 
 
 @pytest.mark.slow
@@ -110,6 +161,9 @@ def test_cli_mutation_score(capsys):
     (["--node", "actuator", "--sim", "--safe-stiffness", "150"],
      "--safe-stiffness 150 is beyond the safety envelope's actuator.soft_stiffness = 10"),
     (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "folder /nonexistent/dir does not exist"),
+    (["--node", "actuator", "--sim", "--watch-boot", "5"], "watches its boot itself"),
+    (["--node", "actuator", "--sim", "--timing-slack", "1"], "takes no --timing-slack"),
+    (["--node", "actuator", "--sim", "--sync-timeout", "0.5"], "--sync-timeout 0.5 is beyond the safety envelope's"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, args, needle):
     assert main(["conformance", *args]) == 2

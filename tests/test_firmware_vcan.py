@@ -24,7 +24,7 @@ from dyrac.loop.trace import read_csv
 from . import forkserver
 from . import firmware as fw
 from .test_firmware import TOLERANCE
-from .test_vcan import DYRAC, PROTOCOL, dyrac_run, nodes  # noqa: F401  (nodes is a fixture)
+from .test_vcan import DYRAC, PROTOCOL, dyrac_run, nodes, run_watching_boot  # noqa: F401  (nodes is a fixture)
 
 pytestmark = pytest.mark.vcan
 
@@ -154,31 +154,46 @@ def test_sigterm_ends_the_node_cleanly(vcan, c_node):
     assert rc == 0 and "actuator ended DISABLED at cycle -1, 0 frames refused" in err, err
 
 
-def _conformance(tmp_path, *args: str) -> subprocess.CompletedProcess:
+#: the C node as the conformance tests start it, and what the suite is told of it: a SYNC timeout
+#: relaxed to 5 s (so that a guest kernel's pauses between two lockstep SYNCs are not a lost SYNC)
+RELAXED = ("--relaxed-timing", "--sync-timeout", "5")
+#: a guest kernel is not real time: the node's timing without SYNC is judged with 2 s of slack
+SLACK = ("--timing-slack", "2")
+
+
+def _conformance(tmp_path, *args: str, start=None) -> subprocess.CompletedProcess:
+    """``dyrac conformance`` against the C node; with ``start``, the suite watches the boot: it is
+    told to listen first, and the node is started when it says so."""
     # lockstep: every answer is awaited, however long a guest kernel stalls a process
     junit = tmp_path / "c.xml"
-    out = forkserver.run(DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan",
-                                  "--channel", "vcan0", "--clock", "lockstep",
-                                  "--junit", str(junit), *args], capture_output=True, text=True,
-                         timeout=300)
+    cmd = DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan", "--channel", "vcan0",
+                   "--clock", "lockstep", "--junit", str(junit), *RELAXED, *SLACK, *args]
+    if start is None:
+        out = forkserver.run(cmd, capture_output=True, text=True, timeout=300)
+    else:
+        out = run_watching_boot([*cmd, "--watch-boot", "120"], start)
     out.junit = junit.read_text() if junit.exists() else ""
     return out
 
 
 def test_conformance_passes_against_the_c_node(tmp_path, c_node):
-    c_node("--relaxed-timing", "--sync-timeout", "5")
-    out = _conformance(tmp_path)
+    out = _conformance(tmp_path, start=lambda: c_node(*RELAXED))
     print(out.stdout)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert 'failures="0"' in out.junit and "checks passed" in out.stdout
+    assert 'failures="0"' in out.junit and 'skipped="0"' in out.junit and "checks passed" in out.stdout
+    for name in ("boot: the identity frame once", "boot: DISABLED by itself", "status: idle heartbeat",
+                 "sync supervision: FAULT (SYNC_LOST) 5000 ms"):
+        assert f"PASS  {name}" in out.stdout, name
 
 
 def test_conformance_fails_a_c_node_with_a_slow_watchdog(tmp_path, c_node):
-    c_node("--relaxed-timing", "--sync-timeout", "5", "--watchdog-timeout", "0.05")
+    c_node(*RELAXED, "--watchdog-timeout", "0.05")
     out = _conformance(tmp_path)
     assert out.returncode == 1, out.stdout + out.stderr
     failed = [line for line in out.stdout.splitlines() if line.startswith("FAIL")]
     assert any(line.startswith("FAIL  watchdog: FAULT within") for line in failed), failed
+    # the node ran before the suite: the boot checks are not run, and said so
+    assert sum(line.startswith("SKIP  boot: ") for line in out.stdout.splitlines()) == 2, out.stdout
 
 
 def test_check_reports_the_c_nodes_identity(tmp_path, c_node, nodes):  # noqa: F811 (a fixture)

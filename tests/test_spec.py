@@ -60,6 +60,12 @@ def test_gaps_names_what_is_missing(runs):
     assert "actuator check 'safe state: FAULT goes to the safe damping' is failed by no mutant" in out
     orphan = Spec(spec.sections, spec.requirements + (replace(wd1, id="ACT-WD-99"),))
     assert "ACT-WD-99 (MUST, actuator) has no check" in gaps(results, rows, orphan)
+    # a MUST of a node cannot be put outside the suite: it still needs its check
+    lc5 = spec.by_id["NODE-LC-5"]
+    aside = Spec(spec.sections, tuple(replace(r, outside="the suite cannot boot it") if r is lc5 else r
+                                      for r in spec.requirements))
+    assert gaps(results, rows, aside) == ["NODE-LC-5 (MUST of a node) is said to be outside the suite: "
+                                          "every MUST of a node needs a check"]
 
 
 def test_requirement_ids_are_stable_and_answer_the_open_questions():

@@ -55,6 +55,21 @@ class SimEcu:
         return self.proc.stderr.read()
 
 
+def run_watching_boot(cmd: list[str], start, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``dyrac conformance ... --watch-boot`` as at a bench: it listens first, and ``start()`` starts
+    the node when the suite says so (its prompt, the first line on stderr)."""
+    proc = forkserver.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    prompt = proc.stderr.readline()
+    if "power on (or start) the" in prompt:
+        start()
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, prompt + stderr)
+
+
 @pytest.fixture
 def nodes(vcan, request):
     started: list[SimEcu] = []

@@ -13,7 +13,7 @@ import pytest
 
 from . import forkserver
 from .test_check import other_dbc
-from .test_vcan import DYRAC, SimEcu
+from .test_vcan import DYRAC, SimEcu, run_watching_boot
 
 pytestmark = pytest.mark.vcan
 
@@ -33,15 +33,20 @@ def sim_ecu(vcan):
 
 @pytest.mark.parametrize("node", ["actuator", "handle"])
 def test_conformance_of_a_sim_ecu_process(tmp_path, sim_ecu, node):
-    sim_ecu("--node", node, "--relaxed-timing", "--sync-timeout", "5")
+    # the SYNC timeout relaxed to 5 s on both sides (a guest kernel's pauses are no lost SYNC), and
+    # the timing without SYNC judged with 2 s of slack (not real time); the suite listens first and
+    # the process is started when it says so: the boot checks run too
+    relaxed = ("--relaxed-timing", "--sync-timeout", "5")
     xml = tmp_path / "junit.xml"
-    out = forkserver.run(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
-                                  "vcan0", "--clock", "lockstep", "--junit", str(xml)],
-                         capture_output=True, text=True, timeout=300)
+    out = run_watching_boot(DYRAC + ["conformance", "--node", node, "--interface", "socketcan", "--channel",
+                                     "vcan0", "--clock", "lockstep", "--junit", str(xml), *relaxed,
+                                     "--timing-slack", "2", "--watch-boot", "120"],
+                            lambda: sim_ecu("--node", node, *relaxed))
     assert out.returncode == 0, out.stdout + out.stderr
     suite = ET.parse(xml).getroot().find("testsuite")
-    assert suite.get("failures") == "0" and len(suite.findall("testcase")) > 40
-    print("\n" + "\n".join(line for line in out.stdout.splitlines() if line.startswith(("PASS  sync", "PASS  watchdog: FAULT within"))))
+    assert suite.get("failures") == "0" and suite.get("skipped") == "0" and len(suite.findall("testcase")) > 40
+    print("\n" + "\n".join(line for line in out.stdout.splitlines() if line.startswith(
+        ("PASS  sync", "PASS  watchdog: FAULT within", "PASS  boot", "PASS  status: idle"))))
 
 
 def test_check_over_vcan(sim_ecu):

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 from dyrac.conformance import NodeSilent, Suite, SuiteSettings, Tester, TesterSettings
-from dyrac.conformance.report import as_json, junit, text, write_junit
+from dyrac.conformance.report import as_json, conforms, junit, text, write_junit
 from dyrac.hal.bus import BusError, open_bus
 
 from ..harness.config import load_config
 from ..harness.parts import bus_config, protocol_from
-from .common import UsageError, add_bus, add_config, bus_options, load_bus_settings, print_json
+from .common import Range, UsageError, add_bus, add_config, bus_options, load_bus_settings, print_json
 from .outputs import Output, add_force, check_outputs
 
 
@@ -19,7 +20,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("conformance", help="test one node (firmware or simulated) against the protocol",
                        description="Drive one node over the bus as the loop would and as faults would, "
                                    "and judge what it sends back: lifecycle table, status cycle, "
-                                   "answers to SYNC, watchdog, E2E, set-point ranges, safe state, "
+                                   "answers to SYNC, watchdog, SYNC supervision and the idle heartbeat (time "
+                                   "without SYNC), E2E, set-point ranges, safe state, boot, "
                                    "identity. Exit 0 when every check passes, 1 otherwise. "
                                    "The node must be free to move (no hand on the handle).")
     p.add_argument("--node", required=True, choices=("actuator", "handle"), help="the node under test")
@@ -47,6 +49,26 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="the actuator's stated safe stiffness, judged as given: above 0 and at most "
                         "the safety envelope's actuator.soft_stiffness (10 N m/rad) (default: "
                         "actuator.safe_stiffness)")
+    p.add_argument("--sync-timeout", type=Range("--sync-timeout", float, 0.001, 3600,
+                                                  "the node's stated SYNC timeout in seconds"), metavar="SECONDS",
+                   help="the node's stated SYNC timeout (SYNC supervision, the idle heartbeat's start), "
+                        "judged as given: at most the safety envelope's timing.watchdog_timeout (10 ms; "
+                        "the default), up to override.watchdog_timeout (5 s) with --relaxed-timing")
+    p.add_argument("--relaxed-timing", action="store_true",
+                   help="on a bus without hardware (virtual, unixcan, a vcan) only: a node started with "
+                        "its own --relaxed-timing may state a --sync-timeout up to 5 s")
+    p.add_argument("--timing-slack", type=Range("--timing-slack", float, 0, 60,
+                                                  "seconds the node's timing without SYNC may be off"),
+                   metavar="SECONDS",
+                   help="over a bus: how far, in wall time, SYNC supervision and the idle heartbeat may "
+                        "be off on this machine (default: 2 SYNC periods in real time, 0.05 s in "
+                        "lockstep); a kernel that is not real time (a guest's) needs seconds. With --sim "
+                        "there is none: the suite owns the node's clock")
+    p.add_argument("--watch-boot", type=Range("--watch-boot", float, 0.1, 3600,
+                                                "seconds to wait for the node's first frame"), metavar="SECONDS",
+                   help="over a bus: listen first, then say when to power on (or start) the node, and "
+                        "wait up to SECONDS for its first frame, so that the boot checks run (without it "
+                        "they are reported as not run; --sim always watches the boot)")
     p.add_argument("--junit", metavar="FILE.xml", help="write the results as JUnit XML")
     add_force(p)
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
@@ -93,15 +115,24 @@ def run(args: argparse.Namespace) -> int:
                          "process; it takes no --interface or --channel")
     if args.mutant and not args.sim:
         raise UsageError("--mutant needs --sim")
+    if simulated and args.watch_boot is not None:
+        raise UsageError("--sim builds the node and watches its boot itself; --watch-boot is for a bus")
+    if simulated and args.timing_slack is not None:
+        raise UsageError("--sim owns the node's own clock: it takes no --timing-slack")
+    relaxed = {"safety.relaxed_timing": True} if args.relaxed_timing else None
     if simulated:
-        cfg = load_config(args.config)
+        cfg = load_config(args.config, relaxed)
     else:  # the bus as every bus command chooses it: -i/-c, --config's [bus], python-can's configuration
         try:
-            cfg = load_bus_settings(args)
+            cfg = load_bus_settings(args, relaxed)
         except BusError as exc:
             if str(exc).startswith("no CAN interface"):
                 raise UsageError(f"{exc}; or test the simulated node with --sim") from None
             raise
+    if args.sync_timeout is not None:
+        from .sim_ecu import check_sync_timeout
+
+        check_sync_timeout(args.sync_timeout, cfg)
     from dyrac.conformance.mutants import BY_NAME, MUTANTS
 
     if args.mutants:
@@ -120,21 +151,29 @@ def run(args: argparse.Namespace) -> int:
     node_cfg = cfg[args.node]
     settings = SuiteSettings(
         watchdog_timeout=args.watchdog_timeout or node_cfg["watchdog_timeout"],
-        safe_stiffness=args.safe_stiffness or cfg["actuator"]["safe_stiffness"])
-    tset = TesterSettings(clock=clock, deadline=deadline, max_delta=cfg["bus"]["max_delta_counter"])
+        safe_stiffness=args.safe_stiffness or cfg["actuator"]["safe_stiffness"],
+        sync_timeout=args.sync_timeout or SuiteSettings.sync_timeout)
+    tset = TesterSettings(clock=clock, deadline=deadline, max_delta=cfg["bus"]["max_delta_counter"],
+                          boot_wait=args.watch_boot or 0.0, allowance=args.timing_slack)
     protocol = protocol_from(cfg)
     target = bus = None
     if args.sim:
         from dyrac.conformance.sim import SimTarget
 
-        target = SimTarget(args.node, cfg, mutant)
-        tester = Tester(target.protocol, target.tester_bus, args.node, tset, pump=target.pump)
+        target = SimTarget(args.node, cfg, mutant, powered=False)
+        tester = Tester(target.protocol, target.tester_bus, args.node, tset, harness=target)
         where = f"simulated {args.node}" + (f" (mutant {mutant.name})" if mutant else "") + " in this process"
     else:
         bc = bus_config(cfg, protocol)
         bus = open_bus(bc)
-        tester = Tester(protocol, bus, args.node, tset)
         where = f"{args.node} on {bc.interface} {bc.channel}"
+        power_on = None
+        if args.watch_boot is not None:
+            def power_on() -> None:
+                print(f"dyrac conformance: listening on {bc.interface} {bc.channel}: power on (or start) the "
+                      f"{args.node} now; waiting up to {args.watch_boot:g} s for its first frame",
+                      file=sys.stderr, flush=True)
+        tester = Tester(protocol, bus, args.node, tset, power_on=power_on)
     suite = Suite(tester, settings)
     try:  # SIGINT/SIGTERM raise KeyboardInterrupt here (dyrac.cli.main): the node is still left DISABLED
         results = suite.run_all()
@@ -159,11 +198,11 @@ def run(args: argparse.Namespace) -> int:
         write_junit(args.junit, junit(results, f"conformance.{args.node}"))
     if args.json:
         print_json({"node": args.node, "where": where, "clock": clock, "deadline_s": deadline,
-                    "passed": all(r.passed for r in results),
+                    "passed": conforms(results),
                     "checks": [as_json(r) for r in results]})
     else:
         print(text(results, title))
-    return 0 if all(r.passed for r in results) else 1
+    return 0 if conforms(results) else 1
 
 
 def _mutants(args: argparse.Namespace, cfg: dict, mutants: tuple) -> int:

@@ -1,4 +1,4 @@
-"""Blocks of the study on the batch simulator (:mod:`dyrac.harness.batch`).
+"""Blocks of the study on the batch engines (compiled, and the numpy reference :mod:`dyrac.harness.batch`).
 
 :func:`run_blocks` runs many blocks at once, each a lane of a
 :class:`~dyrac.harness.batch.BatchBench`, with exactly what
@@ -14,13 +14,18 @@ The lane ends with the cycle in which the block's script ended; the bus
 path sends twenty more halt cycles, which are traced there but belong to no
 trial.
 
-Two engines run the lanes, with the same results (``tests/test_batch.py``):
+Two engines run the lanes, with the same results (``tests/test_batch.py``),
+each for one reason:
 
-* ``compiled`` (the default): :mod:`dyrac.experiment.batch_kernel`, every
-  lane's cycles in compiled code, the task and participant objects called
-  only in the cycles where they decide something;
-* ``numpy``: :class:`~dyrac.harness.batch.BatchBench`, the objects' hooks
-  every cycle (used where numba is not installed).
+* ``compiled`` (what studies, sweeps and fits run on):
+  :mod:`dyrac.experiment.batch_kernel`, every lane's cycles in compiled code,
+  the task and participant objects called only in the cycles where they
+  decide something; a study's lanes are its learning participants, and only
+  compiled lanes make so few of them fast;
+* ``numpy`` (the compiled engine's reference):
+  :class:`~dyrac.harness.batch.BatchBench`, the objects' hooks every cycle;
+  the tests hold the compiled engine to it, bit for bit, where the bus path
+  would take too long. No command runs on it.
 """
 
 from __future__ import annotations
@@ -39,16 +44,7 @@ from .task import BlockTask, TrialRecord
 
 #: lanes per batch: wide enough that the per-cycle array work is small per lane
 DEFAULT_WIDTH = 64
-ENGINES = ("compiled", "numpy")
-
-
-def default_engine() -> str:
-    """``compiled`` where numba can be imported, else ``numpy``."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return "numpy"
-    return "compiled"
+ENGINES = ("compiled", "numpy")  #: the first is the default: what the study runs on
 
 
 @dataclass
@@ -67,9 +63,12 @@ class BlockJob:
 @dataclass
 class BlockRun:
     job: BlockJob
-    records: list[TrialRecord]
+    records: list[TrialRecord]  #: the trials that ended (before the halt, for a halted block)
     sim_time_s: float
     trace: Trace | None
+    #: why the block's run halted (the bus path's stop reason: motion beyond the safety
+    #: envelope, a non-finite command); None for a block whose script ended
+    halted: str | None = None
 
 
 def _lane(cfg: dict[str, Any], protocol: StudyProtocol, job: BlockJob, period: float,
@@ -102,8 +101,10 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
                engine: str | None = None) -> list[BlockRun]:
     """Run every block of ``jobs``, ``width`` at a time; results in the order they end.
 
-    Raises :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose
-    script did not end (as :func:`~dyrac.experiment.simulate.run_block`).
+    A block whose run halted comes back with :attr:`BlockRun.halted` set, its trials
+    those that ended before the halt. Raises
+    :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose script failed or did
+    not end in its time (as :func:`~dyrac.experiment.simulate.run_block`).
     """
     if _engine(engine) == "compiled":
         it = iter(jobs)
@@ -134,7 +135,10 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
                on_done: Callable[[BlockRun], None] | None = None,
                engine: str | None = None) -> list[BlockRun]:
     """Run chains of blocks: the blocks of a chain one after the other (a participant's, who
-    learns from block to block), the chains side by side, up to ``width`` at once."""
+    learns from block to block), the chains side by side, up to ``width`` at once.
+
+    A chain ends with a block that halted (:attr:`BlockRun.halted`): its later blocks are
+    not run (they would build on a block that did not run as planned)."""
     from collections import deque
 
     width = max(1, min(width, len(chains)))
@@ -151,9 +155,10 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
                     return job
             return None
 
-        def after(job: BlockJob) -> None:
-            c, pos = job_chain.pop(id(job))
-            ready.append((c, pos + 1))
+        def after(run: BlockRun) -> None:
+            c, pos = job_chain.pop(id(run.job))
+            if run.halted is None:
+                ready.append((c, pos + 1))
 
         return _compiled(cfg, protocol, next_job, after, width, record_trace, on_done)
     dbc = cached_protocol(cfg)
@@ -180,49 +185,48 @@ def run_chains(cfg: dict[str, Any], protocol: StudyProtocol, chains: list[list[B
         out.append(run)
         if on_done is not None:
             on_done(run)
-        ready.append((c, pos + 1))
+        if run.halted is None:
+            ready.append((c, pos + 1))
 
     bench.run(next_lane, on_result=done)
     return out
 
 
 def _finished(job: BlockJob, task: BlockTask, res: LaneResult) -> BlockRun:
-    return _block_run(job, task, res.failed, res.sim_time_s, res.lane.trace)
+    return _block_run(job, task, res.halted, res.sim_time_s, res.lane.trace)
 
 
-def _block_run(job: BlockJob, task: BlockTask, failed: str | None, sim_time_s: float,
+def _block_run(job: BlockJob, task: BlockTask, halted: str | None, sim_time_s: float,
                trace: Trace | None) -> BlockRun:
     key = job.spec.key
     if task.error is not None:
         raise BlockFailed(f"{key}: {type(task.error).__name__}: {task.error}") from task.error
-    if failed:
-        raise BlockFailed(f"{key}: the loop stopped: {failed}")
-    if not task.done():
+    if halted is None and not task.done():
         raise BlockFailed(f"{key}: the block did not finish in {sim_time_s:g} s")
-    return BlockRun(job, task.records, sim_time_s, trace)
+    return BlockRun(job, task.records, sim_time_s, trace, halted)
 
 
 def _engine(engine: str | None) -> str:
-    engine = engine or default_engine()
+    engine = engine or ENGINES[0]
     if engine not in ENGINES:
         raise ValueError(f"unknown batch engine {engine!r} (choose from {', '.join(ENGINES)})")
     return engine
 
 
 def _compiled(cfg: dict[str, Any], protocol: StudyProtocol, next_job: Callable[[], BlockJob | None],
-              after: Callable[[BlockJob], None] | None, width: int, record_trace: bool,
+              after: Callable[[BlockRun], None] | None, width: int, record_trace: bool,
               on_done: Callable[[BlockRun], None] | None) -> list[BlockRun]:
     from .batch_compiled import CompiledBatch
 
     out: list[BlockRun] = []
 
-    def done(job: BlockJob, task: BlockTask, failed: str | None, sim: float, trace: Trace | None) -> None:
-        run = _block_run(job, task, failed, sim, trace)
+    def done(job: BlockJob, task: BlockTask, halted: str | None, sim: float, trace: Trace | None) -> None:
+        run = _block_run(job, task, halted, sim, trace)
         out.append(run)
         if on_done is not None:
             on_done(run)
         if after is not None:
-            after(job)
+            after(run)
 
     CompiledBatch(cfg, protocol, width, record_trace).run(next_job, done)
     return out

@@ -21,11 +21,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dyrac.dbc.codec import quantize
+from dyrac.dbc.codec import quantize, quantize_scalar
 from dyrac.harness.batch import bench_setup, cached_protocol
 from dyrac.harness.parts import law_from, limiter_from
 from dyrac.loop.impedance import ExponentialLaw, FixedLaw, Law, PeakHoldLaw
 from dyrac.loop.row import CycleRow
+from dyrac.loop.supervision import motion_reason, motion_within
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
 
@@ -82,6 +83,9 @@ class CompiledBatch:
                 "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
                 "HF": period / a.contact_substeps, "ZT": ZERO_TOLERANCE}
         vals.update(STILL=STILL_SPEED, MAXWAIT=MAX_WAIT)
+        self.motion = su.motion  # the envelope's figures, as the loop reads them
+        vals.update(PLIM=su.motion[0], VLIM=su.motion[1], TERR=su.motion[2], HALTK=su.halt_k,
+                    HALTB=su.halt_b)
         vals.update({f"JC{j}": c for j, c in enumerate(jc)})
         vals.update({f"JF{j}": c for j, c in enumerate(jf)})
         for name, v in vals.items():
@@ -170,7 +174,7 @@ class CompiledBatch:
             return
         if not isinstance(law, ExponentialLaw) or type(law) not in (ExponentialLaw, PeakHoldLaw):
             raise ValueError(f"the compiled batch does not know the law {law.name!r}: "
-                             "use the numpy engine")
+                             "run the study on the bus path (dyrac experiment --bus)")
         p = law.p
         f[F["LKIND"]] = 2.0 if isinstance(law, PeakHoldLaw) else 1.0
         f[F["LKMIN"]], f[F["LKMAX"]], f[F["LDMIN"]], f[F["LDMAX"]] = p.k_min, p.k_max, p.d_min, p.d_max
@@ -263,8 +267,9 @@ class CompiledBatch:
 
     # -- running --------------------------------------------------------------------------
     def run(self, next_job: Callable[[], Any], done: Done) -> None:
-        """Run blocks until ``next_job`` has none left; ``done(job, task, failed, bench time,
-        trace)`` for each as it ends (``next_job`` is asked again after each)."""
+        """Run blocks until ``next_job`` has none left; ``done(job, task, halted, bench time,
+        trace)`` for each as it ends (``next_job`` is asked again after each; ``halted``: the
+        halt reason, or None)."""
         for slot in range(self.width):
             job = next_job()
             if job is None:
@@ -290,14 +295,20 @@ class CompiledBatch:
         if ev & K.EV_FAIL:
             self._end(i, done, f"controller output not finite at t = {row[0]:.3f} s")
             return True
+        if ev & K.EV_HALT:
+            self._end(i, done, motion_reason(row[2], row[3], row[8], row[9], *self.motion))
+            return True
         cycles = self.F[i, F["CYCLES"]]
         if ev & K.EV_HOOK:
             task = self.tasks[i]
             assert task is not None
             self._push(i)
             task.on_cycle(CycleRow._make(row))
-            if task.done() or row[1] + 1 >= cycles:
+            if row[1] + 1 >= cycles:
                 self._end(i, done, None)
+                return True
+            if task.done():
+                self._end(i, done, self._after_stop(i))
                 return True
             self._pull(i)
             return False
@@ -306,6 +317,22 @@ class CompiledBatch:
             return True
         return False
 
+    def _after_stop(self, i: int) -> str | None:
+        """As :meth:`dyrac.harness.batch.BatchBench._after_stop`: the loop supervises the cycle
+        after the script's end before it sees the stop; that cycle's samples, judged."""
+        f = self.F[i]
+        if f[F["K"]] < self.setup.enable_sync:
+            return None
+        def sample(signal: int, field: str) -> float:
+            lo, hi, scale, offset = self.Q[signal].tolist()
+            return quantize_scalar(lo, hi, scale, offset, float(f[F[field]]))
+
+        hp, hv = sample(K.Q_HPOS, "HX"), sample(K.Q_HVEL, "HV")
+        tp, tv = sample(K.Q_TOOL, "X"), sample(K.Q_TOOLV, "V")
+        if motion_within(hp, hv, tp, tv, *self.motion):
+            return None
+        return motion_reason(hp, hv, tp, tv, *self.motion)
+
     def _flush(self, i: int) -> None:
         n = int(self.F[i, F["TROWS"]])
         chunks = self.chunks[i]
@@ -313,7 +340,7 @@ class CompiledBatch:
             chunks.append(self.TR[i, :n].copy())
         self.F[i, F["TROWS"]] = 0.0
 
-    def _end(self, i: int, done: Done, failed: str | None) -> None:
+    def _end(self, i: int, done: Done, halted: str | None) -> None:
         self._flush(i)
         self.active[i] = False
         job, task, chunks = self.jobs[i], self.tasks[i], self.chunks[i]
@@ -322,5 +349,5 @@ class CompiledBatch:
         if self.F[i, F["TREC"]] and chunks is not None:
             trace = Trace.from_array(np.concatenate(chunks) if chunks else np.empty((0, K.NCOL)))
         assert task is not None
-        done(job, task, failed, float(self.F[i, F["K"]]) * self.period, trace)
+        done(job, task, halted, float(self.F[i, F["K"]]) * self.period, trace)
 

@@ -41,12 +41,15 @@ objects' ``on_cycle`` for the row, with the kernel's state copied into them
 and back (:mod:`dyrac.experiment.batch`). The checks are conservative: a
 flag where nothing happens costs time, never a result. Random draws,
 learning and records stay in Python. A lane also returns for a full trace
-buffer (:data:`EV_FLUSH`), a non-finite command (:data:`EV_FAIL`) and its
-cycle cap (:data:`EV_CAP`).
+buffer (:data:`EV_FLUSH`), a non-finite command (:data:`EV_FAIL`), motion
+beyond the safety envelope (:data:`EV_HALT`, judged by
+:func:`dyrac.loop.supervision.motion_within`, compiled) and its cycle cap
+(:data:`EV_CAP`).
 
-Why compiled and not numpy: a study's parallelism is its participants (each
-learns from trial to trial), about 24 lanes, and at that width the numpy
-batch's per-cycle cost is its few hundred array operations, each a fixed
+Why it exists: simulated studies, sweeps and fits run on it. A study's
+parallelism is its participants (each learns from trial to trial), about 24
+lanes, and at that width the numpy engine's per-cycle cost (the reference,
+:mod:`dyrac.harness.batch`) is its few hundred array operations, each a fixed
 microsecond or so. Compiled, a lane's cycle costs a fraction of a
 microsecond and its arithmetic is the bus path's own: numba compiles
 without fast-math, so the operations are the same IEEE operations in the
@@ -67,6 +70,7 @@ from dyrac.dbc.codec import quantize_scalar
 from dyrac.loop.controller import teleop_step
 from dyrac.loop.impedance import exponential_shape, peak_hold_speed
 from dyrac.loop.limits import _clamp, limit_commands
+from dyrac.loop.supervision import motion_within
 from dyrac.sim_ecu import model
 from dyrac.sim_ecu.operators import min_jerk_segment
 
@@ -96,6 +100,7 @@ _held = compiled(peak_hold_speed)
 _limit = compiled(limit_commands)
 _mjs = compiled(min_jerk_segment)
 _clamp_c = compiled(_clamp)
+_motion = compiled(motion_within)
 
 
 @numba.njit(cache=True)
@@ -147,6 +152,7 @@ GLOBALS = _names("""
     PERIOD ENABLE FIRST SAFEK SAFEB HJ HTLIM KP KI C1 C2 LOWPASS ALPHA
     JMIN JMAX MAXSTEP HT M KW BW MKMIN MKMAX MBMAX SUB MARGIN HC HF
     JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5 ZT STILL MAXWAIT
+    PLIM VLIM TERR HALTK HALTB
 """)
 #: the signals values cross the bus in (``Q[name] = (minimum, maximum, scale, offset)``)
 SIGNALS = _names("HPOS HVEL HTAUS MOTOR TOOL TOOLV SPRING KS BS POSSET KSET BSET TAUCMD")
@@ -169,7 +175,7 @@ NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
 (G_PERIOD, G_ENABLE, G_FIRST, G_SAFEK, G_SAFEB, G_HJ, G_HTLIM, G_KP, G_KI, G_C1, G_C2, G_LOWPASS,
  G_ALPHA, G_JMIN, G_JMAX, G_MAXSTEP, G_HT, G_M, G_KW, G_BW, G_MKMIN, G_MKMAX, G_MBMAX, G_SUB,
  G_MARGIN, G_HC, G_HF, G_JC0, G_JC1, G_JC2, G_JC3, G_JC4, G_JC5, G_JF0, G_JF1, G_JF2, G_JF3, G_JF4,
- G_JF5, G_ZT, G_STILL, G_MAXWAIT) = range(NG)
+ G_JF5, G_ZT, G_STILL, G_MAXWAIT, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
 (Q_HPOS, Q_HVEL, Q_HTAUS, Q_MOTOR, Q_TOOL, Q_TOOLV, Q_SPRING, Q_KS, Q_BS, Q_POSSET, Q_KSET, Q_BSET,
  Q_TAUCMD) = range(NQ)
 if any(globals()[f"{p}_{n}"] != i for p, d in (("F", F_), ("G", G_), ("Q", Q_)) for n, i in d.items()):
@@ -186,6 +192,7 @@ EV_HOOK = 1  #: the script or the participant decides something in this cycle: P
 EV_CAP = 2  #: the lane reached its cycle cap
 EV_FAIL = 4  #: a command was not finite
 EV_FLUSH = 8  #: the lane's trace buffer is full
+EV_HALT = 16  #: the cycle's measurements left the safety envelope's motion figures: the lane halts
 
 
 @numba.njit(cache=True)
@@ -308,6 +315,11 @@ def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C
             F[i, F_CQ] = _quantize(Q[Q_POSSET, 0], Q[Q_POSSET, 1], Q[Q_POSSET, 2], Q[Q_POSSET, 3], q_s)
             F[i, F_CK] = _quantize(Q[Q_KSET, 0], Q[Q_KSET, 1], Q[Q_KSET, 2], Q[Q_KSET, 3], k_s)
             F[i, F_CB] = _quantize(Q[Q_BSET, 0], Q[Q_BSET, 1], Q[Q_BSET, 2], Q[Q_BSET, 3], b_s)
+            # supervision, the loop's rule on the same measurements, from the SYNC the nodes enable on
+            halt = finite and k >= G[G_ENABLE] and not _motion(hp, hv, tp, tv, G[G_PLIM], G[G_VLIM],
+                                                               G[G_TERR])
+            if halt:  # the halting cycle's row holds the halt commands, as the loop's does
+                tau_s, q_s, k_s, b_s = 0.0, mp, G[G_HALTK], G[G_HALTB]
 
             # 4. the row, the trace, the script
             row = ROW[i]
@@ -324,6 +336,10 @@ def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C
             F[i, F_K] = k + 1.0
             if not finite:
                 EV[i] |= EV_FAIL
+                flagged = True
+                continue
+            if halt:
+                EV[i] |= EV_HALT
                 flagged = True
                 continue
             if _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):
@@ -491,7 +507,8 @@ def _refresh_cache() -> None:
 
     mods = [model, sys.modules[quantize_scalar.__module__], sys.modules[teleop_step.__module__],
             sys.modules[exponential_shape.__module__], sys.modules[limit_commands.__module__],
-            sys.modules[min_jerk_segment.__module__], sys.modules[__name__]]
+            sys.modules[min_jerk_segment.__module__], sys.modules[motion_within.__module__],
+            sys.modules[__name__]]
     h = hashlib.sha256()
     for m in mods:
         h.update(Path(str(m.__file__)).read_bytes())

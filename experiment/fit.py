@@ -170,6 +170,12 @@ def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
                                     learner=learner)
                            for spec in protocol.blocks(p, ("training", "reference"), setup.trials)])
     runs = run_chains(setup.cfg, protocol, chains, width=len(chains), record_trace=False)
+    for run in runs:  # a halted block leaves a participant without the blocks it scores
+        if run.halted is not None:
+            from .simulate import BlockFailed
+
+            raise BlockFailed(f"{run.job.spec.key} (participant {run.job.key}): the loop stopped: "
+                              f"{run.halted}")
     # scored: the H and L blocks of the reference phase only (the A blocks are practice here)
     rows = [dict(asdict(r), participant=run.job.key) for run in runs
             if run.job.spec.phase == "reference" and run.job.spec.condition in HL_CONDITIONS

@@ -12,7 +12,9 @@ Shadmehr 2011, PLoS Comput Biol 7:e1002012, and Dhawale, Smith and Olveczky
 
 * the participant has a **strategy** per condition, a vector of what a person
   can choose about a movement (strike: backswing size and duration, pause at
-  the reversal, forward effort, aim through the target; precision: the
+  the reversal, negative for a forward swing that starts before the backswing
+  ended, so that the hand reverses without a stop (overlapping sub-movements,
+  Flash and Henis 1991), forward effort, aim through the target; precision: the
   primary reach's duration and how close the cursor must look before a
   correction is skipped);
 * each trial it executes the strategy plus **exploration** (a deliberate
@@ -65,9 +67,11 @@ EXPECTATION_RATE = 0.3
 NO_SCORE = {"precision": -2.0, "dynamic": 0.0}
 
 #: strategy dimensions, per task: name -> (kind, low, high). "log": the strategy holds log(value)
-#: and exploration scales it; "lin": it holds the value (s) and exploration adds explore * scale
+#: and exploration scales it; "lin": it holds the value (s) and exploration adds explore * scale.
+#: The pause reaches below 0: the learner may overlap the forward swing with the backswing (the
+#: operator bounds the overlap at OVERLAP_MAX of the backswing's duration)
 STRIKE = {"backswing": ("log", 0.08, 0.7), "backswing_time": ("log", 0.07, 0.5),
-          "pause": ("lin", 0.0, 0.15), "effort": ("log", 0.4, 1.0), "overshoot": ("log", 0.03, 0.9)}
+          "pause": ("lin", -0.15, 0.15), "effort": ("log", 0.4, 1.0), "overshoot": ("log", 0.03, 0.9)}
 REACH = {"reach_time": ("log", 0.18, 1.0), "tolerance": ("log", 0.005, 0.028)}
 DIMS = {"dynamic": STRIKE, "precision": REACH}
 PAUSE_SCALE = 0.05  #: s: one unit of exploration of the pause

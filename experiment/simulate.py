@@ -29,14 +29,19 @@ from .task import BlockTask, Listener, TrialRecord
 
 @dataclass
 class BlockOutcome:
-    records: list[TrialRecord]
+    records: list[TrialRecord]  #: the trials that ended (before the halt, for a halted block)
     result: RunResult
     trace: Trace | None
     period: float  #: s, the loop's cycle period (the DBC's SYNC cycle time)
 
+    @property
+    def halted(self) -> str | None:
+        """Why the loop halted the block's run (its stop reason), or None: the script ended."""
+        return self.result.stop_reason
+
 
 class BlockFailed(RuntimeError):
-    """A block's run stopped before its script ended (a halt, a fault, a bug)."""
+    """A block's script failed (a bug) or did not end in the block's time."""
 
 
 def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
@@ -44,6 +49,9 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
               record_trace: bool = True, telemetry: LoopListener | None = None,
               dbc: Protocol | None = None, learner: Learner | None = None) -> BlockOutcome:
     """Run ``spec`` with ``person`` in lockstep; the block's trial records and its trace.
+
+    A run the loop halted (motion beyond the safety envelope, a fault) comes back with
+    :attr:`BlockOutcome.halted`, its records those of the trials that ended before it.
 
     :param listeners: also told every task event (a task view, a console).
     :param telemetry: a listener of the loop beside the task (the Rerun consumer).
@@ -68,8 +76,6 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
                            stop=task.done)
     if task.error is not None:
         raise BlockFailed(f"{spec.key}: {type(task.error).__name__}: {task.error}") from task.error
-    if result.stop_reason:
-        raise BlockFailed(f"{spec.key}: the loop stopped: {result.stop_reason}")
-    if not task.done():
+    if result.stop_reason is None and not task.done():
         raise BlockFailed(f"{spec.key}: the block did not finish in {duration:g} s")
     return BlockOutcome(task.records, result, trace, period)

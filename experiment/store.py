@@ -6,7 +6,10 @@ Layout of ``DIR`` (``dyrac experiment --out DIR``)::
                             protocol and bench configuration); a resumed run must match
     DIR/trials.csv          one row per trial (:data:`TRIAL_COLUMNS`), appended and
                             flushed as trials end
-    DIR/blocks.csv          one row per finished block: the run's state
+    DIR/blocks.csv          one row per finished block: the run's state; ``halted`` holds
+                            the loop's halt reason for a block whose run halted (its
+                            trials are not in trials.csv, its participant's later
+                            blocks are not run)
     DIR/participants.csv    the synthetic participants' parameters (simulation)
     DIR/traces/P01/<phase>_b<block>_<condition>.npz
                             one file per block with trials: every loop cycle of the
@@ -68,7 +71,7 @@ TRIAL_COLUMNS = ("participant", "group", "phase", "block", "condition", "task", 
                  "settled", "travel_time_bound", "itae_bound", "max_output_velocity",
                  "max_handle_velocity", "gain", "impacted", "impact_time", "note")
 BLOCK_COLUMNS = ("participant", "group", "phase", "block", "condition", "trials", "sim_time_s",
-                 "wall_time_s", "source")
+                 "wall_time_s", "source", "halted")
 TRACE_COLUMNS = ("handle_pos", "handle_vel", "handle_torque_cmd", "joint_pos_set", "tool_pos",
                  "tool_vel", "k", "b", "spring_torque")
 
@@ -308,6 +311,11 @@ class StudyDir:
     def done_blocks(self) -> set[tuple[int, str, int]]:
         return {key for key, _ in self._block_rows()}
 
+    def halted_blocks(self) -> dict[tuple[int, str, int], str]:
+        """The blocks whose run halted, with the reason (a participant has at most one: its
+        later blocks are not run)."""
+        return {key: row["halted"] for key, row in self._block_rows() if row.get("halted")}
+
     def blocks_since(self, before: set[tuple[int, str, int]]) -> tuple[int, int, float]:
         """(blocks, trials, bench time in s) of the whole block rows on disk not in ``before``."""
         blocks, trials, sim = 0, 0, 0.0
@@ -340,10 +348,16 @@ class StudyDir:
         _append_lines(self.trials_path, _csv_text([r[c] for c in TRIAL_COLUMNS] for r in rows))
 
     def block_done(self, participant: int, group: int, phase: str, block: int, condition: str,
-                   trials: int, sim_time: float, wall_time: float, source: str) -> None:
-        """A block's row; call it only once the block's trials and trace are on disk."""
+                   trials: int, sim_time: float, wall_time: float, source: str,
+                   halted: str | None = None) -> None:
+        """A block's row; call it only once the block's trials and trace are on disk.
+
+        :param halted: the loop's halt reason for a block whose run halted (none of its
+            trials written).
+        """
         _append_lines(self.blocks_path, _csv_text([[participant, group, phase, block, condition, trials,
-                                                    f"{sim_time:.3f}", f"{wall_time:.3f}", source]]))
+                                                    f"{sim_time:.3f}", f"{wall_time:.3f}", source,
+                                                    halted or ""]]))
 
     def write_participants(self, rows: list[dict[str, Any]]) -> None:
         path = self.root / "participants.csv"

@@ -18,6 +18,13 @@ the earlier trial records, so a resumed study rebuilds it from
 on as an uninterrupted run would. ``jobs > 1`` runs participants in worker
 processes and writes their blocks in plan order, so the files are the same
 as with one process.
+
+Halts. A block whose run the loop halts (motion beyond the safety envelope;
+the batch engines apply the bus path's rule, :mod:`dyrac.loop.supervision`)
+is recorded in ``blocks.csv`` with its reason in ``halted`` and none of its
+trials in ``trials.csv``; its participant's later blocks are not run (they
+would learn from a block that did not run as planned), on resume neither.
+The summary names every halted block (:attr:`StudySummary.halted`).
 """
 
 from __future__ import annotations
@@ -62,6 +69,10 @@ class StudySummary:
     #: a KeyboardInterrupt (Ctrl-C, or a signal handler raising it) ended the run early;
     #: the blocks finished are on disk, the one running is run again on resume
     interrupted: bool = False
+    #: every block of the study (this run's and earlier runs') whose run halted:
+    #: (``P01 reference_b1_PR``, the halt reason), in plan order
+    halted: list[tuple[str, str]] = field(default_factory=list)
+    blocks_not_run: int = 0  #: later blocks of the halted blocks' participants, not run
 
     @property
     def realtime_factor(self) -> float:
@@ -145,28 +156,30 @@ def _clock(s: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
-def _work(args: tuple, learner: Any = None) -> tuple[list, float, float]:
-    """One block in a worker process (or in this one): records, bench time, wall time."""
+def _work(args: tuple, learner: Any = None) -> tuple[list, float, float, str | None]:
+    """One block in a worker process (or in this one): records, bench time, wall time, the
+    halt reason (None: the block ran to its end)."""
     cfg, raw, spec, person, seed, trace_path = args
     protocol = StudyProtocol(raw)
     t0 = time.perf_counter()
     out = run_block(cfg, protocol, spec, person, seed, record_trace=trace_path is not None,
                     dbc=_compiled_dbc(cfg), learner=learner)
-    if trace_path is not None and out.trace is not None and out.records:
+    if trace_path is not None and out.trace is not None and out.records and out.halted is None:
         save_trace(Path(trace_path), out.trace, out.records, out.period)
-    return out.records, out.result.sim_time_s, time.perf_counter() - t0
+    return out.records, out.result.sim_time_s, time.perf_counter() - t0, out.halted
 
 
-def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None = None
-                ) -> list[tuple[int, list, float, float]]:
+def _work_batch(args: tuple, on_block: Callable[[int, list, float, str | None], None] | None = None
+                ) -> list[tuple[int, list, float, float, str | None]]:
     """Participants' blocks on the batch simulator (in a worker process or in this one).
 
     ``args``: (cfg, protocol, chains, width); a chain is one participant's remaining blocks
     in order, with its learner: [(index, spec, person, seed, trace path, learner), ...].
-    The chains run side by side, each chain's blocks one after the other. Returns (index,
-    records, bench time, wall time) per block in the order given; a block's wall time is
-    its share of the whole by bench time (the blocks ran together). In this process,
-    ``on_block(index, records, bench time)`` is also told of every block as it ends.
+    The chains run side by side, each chain's blocks one after the other; a chain ends with
+    a block that halted. Returns (index, records, bench time, wall time, halt reason) per
+    block run, in the order given; a block's wall time is its share of the whole by bench
+    time (the blocks ran together). In this process, ``on_block(index, records, bench time,
+    halt reason)`` is also told of every block as it ends.
     """
     from .batch import BlockJob, run_chains
 
@@ -182,28 +195,34 @@ def _work_batch(args: tuple, on_block: Callable[[int, list, float], None] | None
             jobs[-1].append(BlockJob(spec, person, seed, key=index, record_trace=trace_path is not None,
                                      learner=learner))
             paths[index] = trace_path
-    got: dict[int, tuple[list, float]] = {}
+    got: dict[int, tuple[list, float, str | None]] = {}
 
     def done(run: Any) -> None:
         path = paths[run.job.key]
-        if path is not None and run.trace is not None and run.records:
+        if path is not None and run.trace is not None and run.records and run.halted is None:
             save_trace(Path(path), run.trace, run.records, period)
         run.trace = None  # written: a study's traces would not fit in memory together
-        got[run.job.key] = (run.records, run.sim_time_s)
+        got[run.job.key] = (run.records, run.sim_time_s, run.halted)
         if on_block is not None:
-            on_block(run.job.key, run.records, run.sim_time_s)
+            on_block(run.job.key, run.records, run.sim_time_s, run.halted)
 
     run_chains(cfg, protocol, jobs, width=width, on_done=done)
     wall = time.perf_counter() - t0
-    total = sum(sim for _, sim in got.values()) or 1.0
-    return [(i, got[i][0], got[i][1], wall * got[i][1] / total)
-            for chain in chains for i, *_ in chain]
+    total = sum(sim for _, sim, _ in got.values()) or 1.0
+    return [(i, got[i][0], got[i][1], wall * got[i][1] / total, got[i][2])
+            for chain in chains for i, *_ in chain if i in got]
 
 
-def _work_participant(job: tuple) -> list[tuple[list, float, float]]:
-    """One participant's remaining blocks, in order, with its learner (a worker process)."""
+def _work_participant(job: tuple) -> list[tuple[list, float, float, str | None]]:
+    """One participant's remaining blocks, in order, with its learner (a worker process), up
+    to the first that halted."""
     learner, blocks = job
-    return [_work(args, learner) for args in blocks]
+    out = []
+    for args in blocks:
+        out.append(_work(args, learner))
+        if out[-1][3] is not None:
+            break
+    return out
 
 
 def _learners(store: StudyDir, people: dict[int, Participant], protocol: StudyProtocol,
@@ -263,6 +282,7 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                progress: bool | TextIO,
                telemetry: Callable[[int, BlockSpec], Any] | None) -> StudySummary:
     done = store.done_blocks()
+    halted_before = {p for p, _, _ in store.halted_blocks()}
     people = {p: Participant.draw(p, options.seed) for p in options.participants}
     store.write_participants([people[p].as_dict() for p in options.participants])
     todo: list[tuple[int, int, BlockSpec]] = []
@@ -272,7 +292,7 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
         for spec in protocol.blocks(p, options.phases, options.trials_per_block):
             if (p, spec.phase, spec.block) in done:
                 summary.blocks_skipped += 1
-            else:
+            elif p not in halted_before:  # a participant whose block halted goes no further
                 todo.append((p, g, spec))
     bar = None
     if progress and todo:
@@ -286,9 +306,13 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
             path = str(store.trace_path(p, spec.key))
         return (cfg, protocol.raw, spec, people[p], options.seed, path)
 
-    def record(p: int, g: int, spec: BlockSpec, records: list, sim: float, wall: float) -> None:
+    def record(p: int, g: int, spec: BlockSpec, records: list, sim: float, wall: float,
+               halted: str | None = None) -> None:
+        if halted is not None:
+            records = []  # a halted block's trials are not data
         store.append_trials(p, g, records)
-        store.block_done(p, g, spec.phase, spec.block, spec.condition, len(records), sim, wall, "sim")
+        store.block_done(p, g, spec.phase, spec.block, spec.condition, len(records), sim, wall, "sim",
+                         halted)
         summary.blocks_run += 1
         summary.trials += len(records)
         summary.sim_time_s += sim
@@ -315,27 +339,30 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
             tasks = [(cfg, protocol.raw, g, options.batch_width) for g in groups if g]
 
             def take(out: list) -> None:
-                for i, records, sim, wall in out:
+                for i, records, sim, wall, halted in out:
                     p, g, spec = todo[i]
-                    record(p, g, spec, records, sim, wall)
+                    record(p, g, spec, records, sim, wall, halted)
 
             if options.jobs == 1:
                 # in this process: each block written as soon as every block before it in
                 # the plan is (one participant's blocks end in plan order)
-                pending: dict[int, tuple[list, float, float]] = {}
+                pending: dict[int, tuple[list, float, float, str | None] | None] = {}
                 nxt = [0]  # the next block of the plan to write
                 last = [time.perf_counter()]
 
-                def on_block(i: int, records: list, sim: float) -> None:
+                def on_block(i: int, records: list, sim: float, halted: str | None) -> None:
                     now = time.perf_counter()
-                    pending[i] = (records, sim, now - last[0])
+                    pending[i] = (records, sim, now - last[0], halted)
                     last[0] = now
+                    if halted is not None:  # the participant's later blocks will not come
+                        pending.update((j, None) for j in per[todo[i][0]] if j > i)
                     while nxt[0] in pending:
                         j = nxt[0]
-                        rec, sim_j, wall_j = pending.pop(j)
-                        p, g, spec = todo[j]
-                        record(p, g, spec, rec, sim_j, wall_j)
+                        got = pending.pop(j)
                         nxt[0] += 1
+                        if got is not None:
+                            p, g, spec = todo[j]
+                            record(p, g, spec, *got)
 
                 for t in tasks:
                     _work_batch(t, on_block)
@@ -345,14 +372,18 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
                     for out in pool.imap(_work_batch, tasks, chunksize=1):
                         take(out)
         elif options.jobs == 1:
+            stopped: set[int] = set()  # participants whose block halted in this run
             for p, g, spec in todo:
+                if p in stopped:
+                    continue
                 if telemetry is None:
-                    records, sim, wall = _work(args_of(p, spec), learners[p])
+                    one = _work(args_of(p, spec), learners[p])
                 else:
-                    records, sim, wall = _run_with_telemetry(cfg, protocol, spec, people[p], options,
-                                                             telemetry(p, spec), args_of(p, spec)[-1],
-                                                             learners[p])
-                record(p, g, spec, records, sim, wall)
+                    one = _run_with_telemetry(cfg, protocol, spec, people[p], options, telemetry(p, spec),
+                                              args_of(p, spec)[-1], learners[p])
+                record(p, g, spec, *one)
+                if one[3] is not None:
+                    stopped.add(p)
         else:
             # one participant per worker task (its blocks depend on each other); written in plan
             # order, so the files come out as with one process; on any error or an interruption
@@ -365,20 +396,29 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
             with ctx.Pool(min(options.jobs, len(jobs))) as pool:  # never more workers than participants
                 results = pool.imap(_work_participant, jobs, chunksize=1)
                 for (p, blocks), outs in zip(blocks_of.items(), results):
-                    for (g, spec), (records, sim, wall) in zip(blocks, outs):
-                        record(p, g, spec, records, sim, wall)
+                    for (g, spec), one in zip(blocks, outs):  # up to a halted block
+                        record(p, g, spec, *one)
     except KeyboardInterrupt:
         summary.interrupted = True
         # the signal may land between a block's row reaching the disk and its count here: the
         # summary counts what is on disk
         summary.blocks_run, summary.trials, summary.sim_time_s = store.blocks_since(done)
     summary.wall_time_s = time.perf_counter() - wall0
+    halted = store.halted_blocks()
+    finished, stopped = store.done_blocks(), {p for p, _, _ in halted}
+    for p in options.participants:
+        for spec in protocol.blocks(p, options.phases, options.trials_per_block):
+            key = (p, spec.phase, spec.block)
+            if key in halted:
+                summary.halted.append((f"P{p:02d} {spec.key}", halted[key]))
+            elif p in stopped and key not in finished:
+                summary.blocks_not_run += 1
     return summary
 
 
 def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, person: Participant,
                         options: StudyOptions, session: Any,
-                        trace_path: str | None, learner: Any = None) -> tuple[list, float, float]:
+                        trace_path: str | None, learner: Any = None) -> tuple[list, float, float, str | None]:
     from .display import TaskViewListener
 
     t0 = time.perf_counter()
@@ -391,6 +431,6 @@ def _run_with_telemetry(cfg: dict[str, Any], protocol: StudyProtocol, spec: Bloc
         result = out.result
     finally:
         session.finish(result)
-    if trace_path is not None and out.trace is not None and out.records:
+    if trace_path is not None and out.trace is not None and out.records and out.halted is None:
         save_trace(Path(trace_path), out.trace, out.records, out.period)
-    return out.records, out.result.sim_time_s, time.perf_counter() - t0
+    return out.records, out.result.sim_time_s, time.perf_counter() - t0, out.halted

@@ -24,10 +24,14 @@ The sweep folder (``dyrac sweep --out DIR``)::
 
     DIR/sweep.json   what was asked (points, participants, trials, seed, protocol and
                      configuration); a resumed sweep must match it
-    DIR/units.csv    one row per finished unit, appended and flushed as chunks end
+    DIR/units.csv    one row per finished unit, appended and flushed as chunks end;
+                     ``halted``: the loop's halt reason for a unit whose run halted
+                     (motion beyond the safety envelope), its measures left empty
     DIR/points.csv   one row per point: its law and parameters and the medians over
                      participants of the per-participant medians (travel time, ITAE,
-                     output velocity, gain), the Pareto flag, the marker (paper, H, L)
+                     output velocity, gain) of the units that did not halt, the
+                     Pareto flag (never for a point with a halted unit), the number of
+                     units that halted, the marker (paper, H, L)
     DIR/pareto.png   precision against dynamic performance, the Pareto front drawn,
                      the paper's law and H and L marked
 
@@ -80,11 +84,11 @@ SWEEP_LAWS = ("exponential", "peak_hold")
 TASKS = ("precision", "dynamic")
 CONDITION = {"precision": "PA", "dynamic": "DA"}
 UNIT_COLUMNS = ("point", "participant", "task", "trials", "travel_time", "itae", "output_velocity",
-                "gain", "sim_time_s")
+                "gain", "sim_time_s", "halted")
 MEASURES = ("travel_time", "itae", "output_velocity", "gain")
 POINT_COLUMNS = ("point", "marker", "mode", "law", "a", "v_min", "v_max", "k_min", "hold_decay",
                  "stiffness_cutoff_hz", "participants", "travel_time_ms", "itae_mrad_s2",
-                 "output_velocity", "gain", "pareto", "config")
+                 "output_velocity", "gain", "pareto", "halted", "config")
 
 
 class SweepMismatch(ValueError):
@@ -238,8 +242,10 @@ def run_units(cfgs: dict[str, dict[str, Any]], raw_protocol: dict[str, Any],
     rows = []
     for r in runs:
         key, p, task = r.job.key
+        # a halted unit's trials are no data: its measures stay empty, its reason is kept
+        measures = unit_measures(task, [] if r.halted else r.records)
         rows.append({"point": key, "participant": p, "task": task, "trials": len(r.records),
-                     **unit_measures(task, r.records), "sim_time_s": round(r.sim_time_s, 3)})
+                     **measures, "sim_time_s": round(r.sim_time_s, 3), "halted": r.halted})
     rows.sort(key=lambda d: (d["point"], d["participant"], d["task"]))
     return rows
 
@@ -333,7 +339,8 @@ class SweepDir:
             for line, r in enumerate(csv.DictReader(f), start=2):
                 try:
                     row = {"point": r["point"], "participant": int(r["participant"]), "task": r["task"],
-                           "trials": int(r["trials"]), "sim_time_s": float(r["sim_time_s"])}
+                           "trials": int(r["trials"]), "sim_time_s": float(r["sim_time_s"]),
+                           "halted": r.get("halted") or None}  # a folder from before the column
                     for m in MEASURES:
                         row[m] = float(r[m]) if r[m] else None
                     if row["task"] not in TASKS:
@@ -358,8 +365,12 @@ def summarize(points: list[Point], cfgs: dict[str, dict[str, Any]], rows: list[d
     """One row per point: medians over participants, the Pareto flag, the marker."""
     by: dict[str, dict[str, list[float]]] = {p.key: {m: [] for m in MEASURES} for p in points}
     count: dict[str, set[int]] = {p.key: set() for p in points}
+    halted: dict[str, int] = {p.key: 0 for p in points}
     for r in rows:
         if r["point"] not in by:
+            continue
+        if r.get("halted"):
+            halted[r["point"]] += 1
             continue
         count[r["point"]].add(r["participant"])
         for m in MEASURES:
@@ -372,7 +383,8 @@ def summarize(points: list[Point], cfgs: dict[str, dict[str, Any]], rows: list[d
                "travel_time_ms": None if med["travel_time"] is None else round(med["travel_time"] * 1e3, 3),
                "itae_mrad_s2": None if med["itae"] is None else round(med["itae"] * 1e3, 4),
                "output_velocity": None if med["output_velocity"] is None else round(med["output_velocity"], 4),
-               "gain": None if med["gain"] is None else round(med["gain"], 4)}
+               "gain": None if med["gain"] is None else round(med["gain"], 4),
+               "halted": halted[p.key]}
         row["marker"] = _marker(p, cfgs[p.key], paper_cutoff)
         out.append(row)
     front = pareto(out)
@@ -392,8 +404,10 @@ def _marker(p: Point, cfg: dict[str, Any], paper_cutoff: float) -> str:
 
 
 def pareto(rows: list[dict[str, Any]]) -> set[str]:
-    """Points no other point beats on travel time (lower) and output velocity (higher) at once."""
-    ok = [r for r in rows if r["travel_time_ms"] is not None and r["output_velocity"] is not None]
+    """Points no other point beats on travel time (lower) and output velocity (higher) at once;
+    a point with a unit that halted is no candidate."""
+    ok = [r for r in rows if r["travel_time_ms"] is not None and r["output_velocity"] is not None
+          and not r.get("halted")]
     front = set()
     for r in ok:
         dominated = any(o is not r and o["travel_time_ms"] <= r["travel_time_ms"]
@@ -513,6 +527,9 @@ class SweepSummary:
     points: int = 0
     units_run: int = 0
     units_skipped: int = 0
+    #: every unit of the sweep (this run's and earlier runs') whose run halted:
+    #: (point, participant, task, the halt reason)
+    halted: list[tuple[str, int, str, str]] = field(default_factory=list)
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     table: list[dict[str, Any]] = field(default_factory=list)
@@ -572,7 +589,10 @@ def run_sweep(out: str | Path, base_cfg: dict[str, Any], protocol: StudyProtocol
                      opts.width) for c in chunks]
             map_chunks(run_units, args, jobs=opts.jobs, cluster=opts.cluster, on_result=take)
         summary.wall_time_s = time.perf_counter() - t0
-        table = summarize(points, cfgs, store.rows(), base_cfg["actuator"]["stiffness_cutoff_hz"])
+        rows = store.rows()
+        summary.halted = sorted((r["point"], r["participant"], r["task"], r["halted"]) for r in rows
+                                if r["halted"])
+        table = summarize(points, cfgs, rows, base_cfg["actuator"]["stiffness_cutoff_hz"])
         for i, (p, row) in enumerate(zip(points, table), 1):
             row["config"] = f"laws/p{i:03d}.toml"
             write_law_config(store.root / row["config"], p, cfgs[p.key])

@@ -1,4 +1,4 @@
-"""The batch simulator: many trials of the in-process bench at once, vectorised with numpy.
+"""The numpy batch engine: many runs of the in-process bench at once, as arrays; the reference.
 
 :class:`BatchBench` runs ``width`` lanes side by side in lockstep; each lane
 is one run of the bench (a block of the study, a sweep's trial) and takes
@@ -30,20 +30,39 @@ holds with the safe impedance and the handle's motor is off. An environment
 acts from SYNC k+2, as on the bus. ``tests/test_batch.py`` runs the same
 trials both ways and compares the traces.
 
-What the batch does not have: frames, E2E, lifecycle faults, supervision,
-halts (a lane whose commands turn non-finite ends with ``failed``), and the
-twenty halt cycles a run on the bus sends after its task ended (a lane ends
-with the cycle in which its ``stop`` turned true). It is for simulated
-studies and sweeps; the bus path stays what the bench and every fault test
-use.
+Supervision is the loop's: the safety envelope's ``[motion]`` figures, read
+through :func:`~dyrac.harness.parts.loop_settings` as the bus path reads
+them, judged by the loop's own rule
+(:func:`dyrac.loop.supervision.motion_within`) on the same quantised
+measurements, from the SYNC the nodes enable on (the cycle in which the loop
+sees them ENABLED and begins to supervise). A lane that breaches ends with
+that cycle, whose row holds the halt commands as the loop's does, and its
+:class:`LaneResult` holds the loop's halt reason (``halted``); so does a lane
+whose commands turn non-finite. The loop supervises a cycle before it asks
+``stop()``, so a lane whose ``stop`` turned true is also judged on the
+samples of the cycle after (:meth:`BatchBench._after_stop`).
 
-Why numpy and not a compiler: the numbers are the bus path's only if the
-arithmetic is the same, and numpy's elementwise float64 operations are the
-same IEEE operations Python's floats do, on the same functions (no second
-implementation to keep in step, no fused multiply-adds, no compile step or
-extra dependency). The per-cycle cost is a few dozen array operations
-shared by every lane, so wide batches make it small per trial; what stays
-per lane is the Python of the hooks (tasks and participants).
+What the batch does not have is what exists only in frames: no counter,
+checksum, data id or SYNC cycle travels, so there is no E2E check and no E2E
+window (the window counts anomalous frames: lost, late, repeated or
+corrupted ones, and the batch passes values, not frames), no freshness, no
+missing input and so no stale-input halt, and no node lifecycle beyond the
+start-up (no watchdog, no FAULT). Nor does a lane send the twenty halt
+cycles a run on the bus sends after a halt or after its task ended: a lane
+ends with the cycle in which it halted, or in which its ``stop`` turned
+true. It is for simulated studies and sweeps; the bus path stays what the
+bench and every fault test of frames use.
+
+Why it exists: it is the compiled engine's reference
+(:mod:`dyrac.experiment.batch_kernel`, which runs studies, sweeps and fits).
+It runs any lane (a scripted operator, or a study block with its own task
+and participant objects) through the bus path's own Python functions and
+objects, its hooks called every cycle, without frames, a few times faster
+than the bus path; numpy's elementwise float64 operations are the IEEE
+operations Python's floats do. ``tests/test_batch.py`` holds it to the bus
+path and the compiled engine to it, bit for bit, over more blocks, tasks
+and learners than the bus path could run in the tests' time. No command
+runs on it.
 """
 
 from __future__ import annotations
@@ -61,11 +80,12 @@ from dyrac.loop.controller import ControllerState, Measurements, TeleopControlle
 from dyrac.loop.impedance import Law
 from dyrac.loop.limits import BatchLimiter, Limits
 from dyrac.loop.row import CycleRow
+from dyrac.loop.supervision import motion_reason, motion_within
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import ActuatorBatch, ActuatorParams, handle_step
 from dyrac.sim_ecu.operators import Operator
 
-from .parts import actuator_params, law_from, limiter_from, make_controller, protocol_from
+from .parts import actuator_params, law_from, limiter_from, loop_settings, make_controller, protocol_from
 
 
 @dataclass
@@ -105,7 +125,9 @@ class LaneResult:
     cycles: int  #: cycles run
     sim_time_s: float
     stopped: bool  #: ``stop`` turned true (else the cycle cap ended it)
-    failed: str | None = None  #: why the run could not go on (a non-finite command)
+    #: why the run halted, as the bus path's ``stop_reason`` says it (motion beyond the safety
+    #: envelope, a non-finite command); None: it ran to its stop or its cycle cap
+    halted: str | None = None
 
 
 @dataclass
@@ -157,6 +179,8 @@ class BatchBench:
         self.q_torque_cmd, self.q_wall = q["torque_cmd"], q["wall"]
         self.enable_sync = su.enable_sync  #: SYNC on which the nodes enter ENABLED
         self.first_applied = su.first_applied  #: first SYNC at which the nodes apply commands
+        self.motion = su.motion  #: the envelope's motion figures (:mod:`dyrac.loop.supervision`)
+        self.halt_k, self.halt_b = su.halt_k, su.halt_b
         self.actuator = ActuatorBatch(self.params, period, n)
         z = np.zeros(n)
         self.hx, self.hv, self.htau = z.copy(), z.copy(), z.copy()
@@ -291,6 +315,14 @@ class BatchBench:
             tau_s, q_s, k_s, b_s = (np.where(finite, c, 0.0) for c in (tau_s, q_s, k_s, b_s))
         self.cmd = (quantize(self.q_torque_cmd, tau_s), quantize(self.q_pos_set, q_s),
                     quantize(self.q_k_set, k_s), quantize(self.q_b_set, b_s))
+        # supervision, the loop's rule on the same measurements, from the SYNC the nodes enable on
+        within = motion_within(hp, hv, tp, tv, *self.motion)
+        halt = None
+        if not within.all():
+            halt = ~within & finite & (k >= self.enable_sync)
+            if halt.any():  # a halting cycle's row holds the halt commands, as the loop's does
+                tau_s, q_s = np.where(halt, 0.0, tau_s), np.where(halt, mp, q_s)
+                k_s, b_s = np.where(halt, self.halt_k, k_s), np.where(halt, self.halt_b, b_s)
 
         # 4. each lane's row and hook
         speed = np.abs(self.state.handle_vel_f)
@@ -310,21 +342,41 @@ class BatchBench:
                 ended.append((i, self._end(i, kl[i] + 1, False,
                                            f"controller output not finite at t = {row[0]:.3f} s")))
                 continue
+            if halt is not None and halt[i]:  # ends in this cycle: its hooks see no more rows
+                ended.append((i, self._end(i, kl[i] + 1, False,
+                                           motion_reason(row[2], row[3], row[8], row[9], *self.motion))))
+                continue
             if lane.on_cycle is not None:
                 lane.on_cycle(make_row(row))
             if lane.stop is not None and lane.stop():
-                ended.append((i, self._end(i, kl[i] + 1, True)))
+                ended.append((i, self._end(i, kl[i] + 1, True, self._after_stop(i, kl[i] + 1, lane))))
             elif kl[i] + 1 >= lane.cycles:
                 ended.append((i, self._end(i, kl[i] + 1, False)))
         k += 1
         return ended
 
-    def _end(self, slot: int, cycles: int, stopped: bool, failed: str | None = None) -> LaneResult:
+    def _end(self, slot: int, cycles: int, stopped: bool, halted: str | None = None) -> LaneResult:
         lane = self.lanes[slot]
         assert lane is not None
         self.active[slot] = False
         self.lanes[slot] = None  # the slot idles on (its law kept) until the next lane
-        return LaneResult(lane, cycles, cycles * self.period, stopped, failed)
+        return LaneResult(lane, cycles, cycles * self.period, stopped, halted)
+
+    def _after_stop(self, slot: int, cycles: int, lane: Lane) -> str | None:
+        """The motion halt the loop would give in the cycle after a stop, or None.
+
+        The loop supervises a cycle before it asks ``stop()`` (which a hook turned true in
+        the cycle before), so a run on the bus still halts when that next cycle's samples
+        leave the envelope: they are the nodes' state now, quantised and judged the same way.
+        """
+        if cycles >= lane.cycles or cycles < self.enable_sync:
+            return None  # the run's last cycle, or before the loop supervises
+        act = self.actuator
+        hp, hv = quantize(self.q_hpos, float(self.hx[slot])), quantize(self.q_hvel, float(self.hv[slot]))
+        tp, tv = quantize(self.q_tool, float(act.x[slot])), quantize(self.q_tool_v, float(act.v[slot]))
+        if motion_within(hp, hv, tp, tv, *self.motion):
+            return None
+        return motion_reason(hp, hv, tp, tv, *self.motion)
 
     def _first_cycle(self, m: Any) -> None:
         """Lanes in their cycle 0: the controller's initial state and the limiter's start.
@@ -372,8 +424,13 @@ class BenchSetup:
     limits: Limits  #: the loop's command limits
     controller: TeleopController  #: a controller with the configured gains (its law: the config's)
     signals: dict[str, Any]  #: name -> the DBC signal a value crosses the bus in
-    enable_sync: int  #: SYNC on which the nodes enter ENABLED
+    enable_sync: int  #: SYNC on which the nodes enter ENABLED (and the loop's supervision begins)
     first_applied: int  #: first SYNC at which the nodes apply the loop's commands
+    #: the safety envelope's motion figures as the loop reads them (``LoopSettings``):
+    #: position limit, velocity limit, tracking error
+    motion: tuple[float, float, float]
+    halt_k: float  #: N m/rad, the halt stiffness (``LoopSettings.halt_stiffness``)
+    halt_b: float  #: N m s/rad, the halt damping
 
 
 def bench_setup(cfg: dict[str, Any], p: Protocol) -> BenchSetup:
@@ -389,9 +446,12 @@ def bench_setup(cfg: dict[str, Any], p: Protocol) -> BenchSetup:
                "wall": p.ENV_CFG.signals[0]}
     # start-up: requests one per NODE_CTRL interval (BenchMaster.write)
     gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or period) / period - 1e-9))
+    ls = loop_settings(cfg, realtime=False)  # the loop's own settings: no second copy of a figure
     return BenchSetup(period, params, a["safe_stiffness"], a["safe_damping"], h["inertia"],
                       h["torque_limit"], limiter_from(cfg, period).limits, make_controller(cfg),
-                      signals, gap + 1, gap + 2)
+                      signals, gap + 1, gap + 2,
+                      (ls.position_limit, ls.velocity_limit, ls.tracking_error),
+                      ls.halt_stiffness, ls.halt_damping)
 
 
 class LaneLaws(Law):

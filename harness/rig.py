@@ -17,6 +17,13 @@ Both are context managers; :meth:`Rig.run` runs the loop for a bench time and
 returns its :class:`~dyrac.loop.runner.RunResult`. The simulated bench, a
 vcan bench and the real one differ only in the bus they open and in who
 answers on it.
+
+Why the bus path exists beside the batch engines: it is the one with frames
+(the codec, E2E and freshness, the nodes' lifecycle and watchdogs), so
+everything that has frames runs on it: the bench, ``dyrac sim`` and ``run``,
+the vcan tier, every fault test, Rerun telemetry. The batch engines
+(:mod:`dyrac.experiment.batch_kernel` for studies, sweeps and fits,
+:mod:`dyrac.harness.batch` its reference) are held to its results.
 """
 
 from __future__ import annotations

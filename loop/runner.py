@@ -57,6 +57,7 @@ from .controller import ControllerState, TeleopController
 from .limits import CommandLimiter
 from .listener import LoopListener, overridden
 from .row import CycleRow
+from .supervision import motion_reason, motion_within
 
 _new = tuple.__new__  # a NamedTuple from a tuple without argument parsing (1 kHz path)
 
@@ -218,17 +219,7 @@ class TeleopLoop:
     def _motion_reason(self, meas: tuple[Any, ...]) -> str:
         """Which measurement left the envelope's motion figures (the halt reason)."""
         hp, hv, _, _, tp, tv = meas[:6]
-        pl, vl, te = self._motion
-        for what, value, limit, unit, figure in (
-                ("handle position", hp, pl, "rad", "position_limit"),
-                ("tool position", tp, pl, "rad", "position_limit"),
-                ("handle velocity", hv, vl, "rad/s", "velocity_limit"),
-                ("tool velocity", tv, vl, "rad/s", "velocity_limit"),
-                ("tracking error", hp - tp, te, "rad", "tracking_error")):
-            if not abs(value) <= limit:
-                return (f"motion beyond the safety envelope: {what} {value:+.4f} {unit}, "
-                        f"limit {limit:g} {unit} (motion.{figure})")
-        return "motion beyond the safety envelope"
+        return motion_reason(hp, hv, tp, tv, *self._motion)
 
     def _not_enabled(self) -> str:
         return "; ".join(n.text() for n in self.master.nodes if n.status.state != NodeState.ENABLED)
@@ -340,10 +331,7 @@ class TeleopLoop:
                 self._starting(k, mp)
             elif self.phase is _ACTIVE:
                 pl, vl, te = self._motion
-                e = hp - tp
-                # one chain of comparisons (1 kHz path); a NaN fails them too
-                if not (-pl <= hp <= pl and -pl <= tp <= pl and -vl <= hv <= vl and -vl <= tv <= vl
-                        and -te <= e <= te):
+                if not motion_within(hp, hv, tp, tv, pl, vl, te):  # the batch engines' rule too
                     self.halt(k, self._motion_reason(meas), mp)
             if self._stop is not None and self.phase is not _HALTING:
                 why = self._stop()

@@ -26,6 +26,7 @@ from dyrac.harness.batch import BatchBench, lane_for
 from dyrac.harness.config import load_config
 from dyrac.harness.parts import make_operator_from
 from dyrac.harness.rig import SimRig
+from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import COLUMNS, Trace
 from dyrac.sim_ecu.model import ActuatorBatch
 
@@ -230,25 +231,6 @@ def test_dyrac_experiment_batch_and_bus_write_the_same_trials(tmp_path):
 
 
 @pytest.mark.slow
-def test_without_numba_the_study_runs_on_the_numpy_batch(tmp_path):
-    """numba missing (an import that fails): the same trials on the numpy engine."""
-    import subprocess
-    import sys
-
-    out = {}
-    for name, pre in (("with", ""), ("without", "import sys; sys.modules['numba'] = None; ")):
-        d = tmp_path / name
-        code = (pre + "from dyrac.cli.main import main; sys.exit(main(['experiment', '--out', "
-                f"{str(d)!r}, '--participants', '1', '--phases', 'reference', '--trials-per-block', '2', "
-                "'--no-traces', '--quiet', '--json']))")
-        r = subprocess.run([sys.executable, "-c", "import sys; " + code], capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
-        out[name] = ((d / "trials.csv").read_text(), r.stdout)
-    assert '"batch_engine": "numpy"' in out["without"][1] and '"batch_engine": "compiled"' in out["with"][1]
-    assert out["with"][0] == out["without"][0]
-
-
-@pytest.mark.slow
 def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypatch, tmp_path):
     """Numba checks a cached function against its own file only: the kernel's digest of every file
     it compiles in decides, and a mismatch flushes every cached function of the kernel."""
@@ -321,3 +303,149 @@ def test_an_overlapping_strike_reverses_without_a_stop_and_is_the_bus_paths_on_t
         ref = bus[r.job.key]
         assert [dataclasses.asdict(x) for x in r.records] == [dataclasses.asdict(x) for x in ref.records]
         _assert_same(r.trace.array(), ref.trace.array()[:r.trace.rows])
+
+
+# -- motion supervision: the bus path's halt, cycle and reason, on every engine -----------------
+class _Halts(LoopListener):
+    """Keeps every halt the loop begins: (cycle, reason)."""
+
+    def __init__(self):
+        self.seen = []
+
+    def on_halt(self, cycle, reason):
+        self.seen.append((cycle, reason))
+
+
+def _halted_bus_run(cfg, duration, mode):
+    halts = _Halts()
+    trace = Trace()
+    with SimRig(cfg) as rig:
+        result = rig.run(cfg, duration, mode=mode, trace=trace, listeners=[halts])
+    assert len(halts.seen) == 1 and halts.seen[0][1] == result.stop_reason
+    return halts.seen[0][0], result.stop_reason, trace.array()
+
+
+#: scripted operators that leave the envelope's [motion] figures (as tests/test_safety.py drives
+#: ``dyrac sim``): the handle beyond +-2.8 rad, beyond 60 rad/s, 2 rad ahead of a slow tool
+MOTION_CASES = [
+    ("[operator.step]\namplitude = 3.0\nrise_time = 0.3\n", "A", "(motion.position_limit)"),
+    ("[operator.step]\namplitude = 2.0\nrise_time = 0.01\n", "L", "(motion.velocity_limit)"),
+    ("[operator.step]\namplitude = 2.4\nrise_time = 0.2\n[limits]\njoint_slew_rate = 0.5\n", "H",
+     "(motion.tracking_error)"),
+]
+
+
+@pytest.mark.parametrize("toml,mode,figure", MOTION_CASES)
+def test_a_scripted_operator_beyond_the_envelope_halts_the_batch_at_the_bus_paths_cycle(
+        tmp_path, toml, mode, figure):
+    conf = tmp_path / "c.toml"
+    conf.write_text(toml + '[operator]\nprofile = "step"\n')
+    cfg = load_config(conf)
+    k, reason, bus = _halted_bus_run(cfg, 3.0, mode)
+    assert reason.startswith("motion beyond the safety envelope: ") and reason.endswith(figure)
+    lane = lane_for(cfg, make_operator_from(cfg), 3.0, mode=mode, trace=Trace())
+    (res,) = BatchBench(cfg, 1).run([lane])
+    assert res.halted == reason and res.cycles == k + 1  # ends with the cycle the loop halted in
+    # every row the same, the halting cycle's (its halt commands) included
+    _assert_same(lane.trace.array(), bus[:k + 1])
+
+
+#: a precision block whose first target lies beyond the position limit: the participant reaches
+#: for 2.9 rad (counted pairs +-0.3 rad apart, as the protocol's check asks)
+BEYOND = "[reference]\ntargets = [2.9, 2.6" + ", 0.1, 0.4" * 9 + "]\n"
+
+
+@pytest.mark.slow
+def test_a_block_beyond_the_envelope_halts_at_the_same_cycle_on_every_engine(tmp_path):
+    path = tmp_path / "beyond.toml"
+    path.write_text(BEYOND)
+    cfg, protocol = load_config(), load_study_protocol(path)
+    person = Participant.draw(1, 3)
+    spec = next(s for s in protocol.blocks(1, ("reference",), trials_per_block=2) if s.condition == "PR")
+    halts = _Halts()
+    bus = run_block(cfg, protocol, spec, person, 3, telemetry=halts)
+    assert bus.halted is not None and bus.halted.startswith(
+        "motion beyond the safety envelope: handle position +2.80") and bus.records == []
+    ((k, reason),) = halts.seen
+    assert reason == bus.halted
+    for engine in ("numpy", "compiled"):
+        (run,) = run_blocks(cfg, protocol, [BlockJob(spec, person, 3)], width=1, engine=engine)
+        assert (engine, run.halted) == (engine, bus.halted)
+        assert run.trace.rows == k + 1 and run.records == []
+        _assert_same(run.trace.array(), bus.trace.array()[:k + 1])
+
+
+def _dyrac(*argv):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "dyrac.cli.main", *argv], capture_output=True, text=True)
+
+
+@pytest.mark.slow
+def test_a_study_records_a_halted_block_and_runs_no_later_block_of_its_participant(tmp_path):
+    import csv
+    import json
+
+    path = tmp_path / "beyond.toml"
+    path.write_text(BEYOND)
+    got = {}
+    for engine in ("batch", "bus"):
+        d = tmp_path / engine
+        argv = ["experiment", "--out", str(d), "--protocol", str(path), "--participants", "1",
+                "--phases", "training,reference", "--trials-per-block", "2", "--quiet", "--json"]
+        r = _dyrac(*argv, *(["--bus"] if engine == "bus" else []))
+        assert r.returncode == 1, r.stderr  # halted, as a halted dyrac sim
+        s = json.loads(r.stdout)
+        ((halt,),) = [s["halted"]]
+        assert halt["block"] == "P01 reference_b1_PR"
+        assert halt["reason"].startswith("motion beyond the safety envelope: handle position +2.80")
+        assert s["blocks_run"] == 7 and s["blocks_not_run"] == 5  # six training blocks, then the halt
+        assert f"dyrac experiment: P01 reference_b1_PR halted: {halt['reason']}" in r.stderr
+        with (d / "blocks.csv").open() as f:
+            blocks = list(csv.DictReader(f))
+        assert [b["halted"] for b in blocks] == [""] * 6 + [halt["reason"]]
+        assert blocks[-1]["trials"] == "0"
+        trials = (d / "trials.csv").read_text()
+        assert "reference" not in trials and trials.count("\n") == 1 + 6 * 2  # no halted trial as data
+        assert not (d / "traces" / "P01" / "reference_b1_PR.npz").exists()
+        got[engine] = ([{k: v for k, v in b.items() if k not in ("wall_time_s", "sim_time_s")}
+                        for b in blocks], trials, [float(b["sim_time_s"]) for b in blocks])
+    assert got["batch"][:2] == got["bus"][:2]  # the same halt with the same reason on both paths
+    # and in the same cycle: on the bus a block's run goes on HALT_CYCLES = 20 cycles in its halt
+    # path, begun in the cycle after its script ended (in the halting cycle, for the halted block)
+    after = [0.020] * 6 + [0.019]
+    assert got["bus"][2] == pytest.approx([t + a for t, a in zip(got["batch"][2], after)], abs=1e-9)
+    # resumed: nothing more runs, the halt is still told
+    r = _dyrac("experiment", "--out", str(tmp_path / "batch"), "--protocol", str(path), "--participants", "1",
+               "--phases", "training,reference", "--trials-per-block", "2", "--quiet", "--json")
+    s = json.loads(r.stdout)
+    assert r.returncode == 1 and s["blocks_run"] == 0 and s["blocks_skipped"] == 7
+    assert [h["block"] for h in s["halted"]] == ["P01 reference_b1_PR"] and s["blocks_not_run"] == 5
+
+
+@pytest.mark.slow
+def test_a_sweep_marks_halted_units_and_keeps_them_out_of_its_medians(tmp_path):
+    import csv
+    import json
+
+    path = tmp_path / "beyond.toml"
+    path.write_text(BEYOND)
+    d = tmp_path / "sweep"
+    r = _dyrac("sweep", "--out", str(d), "--protocol", str(path), "--participants", "1", "--trials", "2",
+               "--grid", "a=6", "--jobs", "1", "--quiet", "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    precision = [h for h in s["halted"] if h["task"] == "precision"]
+    assert len(precision) == s["points"]  # every law's precision unit reaches for 2.9 rad
+    assert all(h["reason"].startswith("motion beyond the safety envelope: ") for h in precision)
+    assert f"participant 1, precision: halted: {precision[0]['reason']}" in r.stderr
+    with (d / "units.csv").open() as f:
+        units = list(csv.DictReader(f))
+    for u in units:
+        if u["halted"]:
+            assert u["travel_time"] == u["itae"] == u["output_velocity"] == u["gain"] == ""
+    with (d / "points.csv").open() as f:
+        points = list(csv.DictReader(f))
+    assert all(int(p["halted"]) >= 1 and p["travel_time_ms"] == "" and p["pareto"] == "0" for p in points)
+    assert s["pareto"] == []

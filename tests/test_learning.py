@@ -48,6 +48,21 @@ def test_a_learner_improves_its_score_and_a_non_learner_does_not():
     assert learned["effort"] <= 1.0  # never beyond the participant's fastest swing
 
 
+def test_a_learner_can_learn_to_overlap_its_sub_movements():
+    """A made-up tool that is fastest when the forward swing starts 0.06 s before the backswing
+    ended (a reversal without a stop): a learner that starts with a 0.04 s pause goes there."""
+    def overlap_score(plan: dict[str, float]) -> float:
+        return 20.0 - 2000.0 * (plan["pause"] + 0.06) ** 2
+
+    learner = Learner(START, learning_rate=0.8, explore=0.15, seed=2, participant=1)
+    for trial in range(1, 201):
+        plan = learner.plan("training", 1, "DR", "dynamic", trial)
+        rec = SimpleNamespace(phase="training", block=1, condition="DR", task="dynamic", trial=trial,
+                              max_output_velocity=overlap_score(plan))
+        learner.learn("training", 1, trial, rec)
+    assert learner.strategy("dynamic", "DR")["pause"] == pytest.approx(-0.06, abs=0.025)
+
+
 def test_replay_of_the_records_rebuilds_the_same_learner():
     online = Learner(START, 0.5, 0.12, seed=3, participant=4)
     recs = run_trials(online, 20, "DR", "training", 1) + run_trials(online, 20, "DC", "training", 2)

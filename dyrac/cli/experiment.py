@@ -172,16 +172,18 @@ def run(args: argparse.Namespace) -> int:
                                           telemetry=_telemetry_factory(args, realtime=False))
         except StudyMismatch as exc:
             raise UsageError(str(exc)) from None
-    from dyrac.experiment.batch import default_engine
+    from dyrac.experiment.batch import ENGINES
 
     result = {"out": args.out, "engine": options.engine,
-              "batch_engine": default_engine() if options.engine == "batch" else None,
+              "batch_engine": ENGINES[0] if options.engine == "batch" else None,
               "participants": n, "seed": args.seed, "phases": list(phases),
               "blocks_run": summary.blocks_run, "blocks_skipped": summary.blocks_skipped,
               "trials": summary.trials, "sim_time_s": round(summary.sim_time_s, 3),
               "wall_time_s": round(summary.wall_time_s, 3),
               "realtime_factor": round(summary.realtime_factor, 2) if summary.wall_time_s else None,
-              "interrupted": summary.interrupted, "stop_reason": stop.reason}
+              "interrupted": summary.interrupted, "stop_reason": stop.reason,
+              "halted": [{"block": block, "reason": reason} for block, reason in summary.halted],
+              "blocks_not_run": summary.blocks_not_run}
     if summary.interrupted:
         print(f"dyrac experiment: {stop.reason or 'interrupted'}: {summary.blocks_run} blocks "
               f"finished and kept in {args.out}; run the same command again to resume",
@@ -195,7 +197,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"{summary.blocks_run} blocks, {summary.trials} trials{done}: "
               f"{summary.sim_time_s:.0f} s of bench time in {summary.wall_time_s:.1f} s{speed}; "
               f"trials in {args.out}/trials.csv (analyze with: dyrac analyze {args.out})")
-    return (stop.status or 130) if summary.interrupted else 0
+    for block, reason in summary.halted:  # on stderr too under --json: never only in a file
+        print(f"dyrac experiment: {block} halted: {reason}; its trials are not in trials.csv",
+              file=sys.stderr)
+    if summary.halted:
+        print(f"dyrac experiment: {len(summary.halted)} blocks halted (blocks.csv: halted); their "
+              f"participants' {summary.blocks_not_run} later blocks not run", file=sys.stderr)
+    if summary.interrupted:
+        return stop.status or 130
+    return 1 if summary.halted else 0
 
 
 def _shipped_protocol() -> Any:

@@ -135,8 +135,12 @@ def run(args: argparse.Namespace) -> int:
               "wall_time_s": round(s.wall_time_s, 2), "engine": "dask" if args.cluster else
               ("processes" if args.jobs > 1 else "this process"),
               "pareto": [r["point"] for r in front],
+              "halted": [{"point": pt, "participant": n, "task": task, "reason": why}
+                         for pt, n, task, why in s.halted],
               "marked": {k: {m: v[m] for m in ("point", "travel_time_ms", "itae_mrad_s2",
                                                 "output_velocity", "gain")} for k, v in marked.items()}}
+    for pt, n, task, why in s.halted:  # on stderr under --json too
+        print(f"dyrac sweep: {pt}, participant {n}, {task}: halted: {why}", file=sys.stderr)
     if args.json:
         print_json(result)
         return 0
@@ -144,11 +148,15 @@ def run(args: argparse.Namespace) -> int:
           f"{s.sim_time_s:.0f} s of bench time in {s.wall_time_s:.1f} s on {result['engine']}")
     print(f"  {'point':<58} {'travel ms':>9} {'ITAE':>7} {'v_out':>6} {'gain':>5}")
     for r in sorted(s.table, key=lambda r: (not r["pareto"], r["travel_time_ms"] or 0)):
-        tag = ("*" if r["pareto"] else " ") + (f" [{r['marker']}]" if r["marker"] else "")
+        tag = ("*" if r["pareto"] else " ") + (f" [{r['marker']}]" if r["marker"] else "") + (
+            f" halted in {r['halted']} units" if r["halted"] else "")
         print(f"  {r['point']:<58} {_f(r['travel_time_ms'], 1):>9} {_f(r['itae_mrad_s2'], 2):>7} "
               f"{_f(r['output_velocity'], 2):>6} {_f(r['gain'], 3):>5}{tag}")
     print(f"  (* on the Pareto front of travel time and output velocity)  table: {args.out}/points.csv, "
           f"plot: {args.out}/pareto.png")
+    if s.halted:
+        print(f"  {len(s.halted)} units halted (motion beyond the safety envelope; units.csv: halted): "
+              "their points' medians leave them out and none is on the front")
     return 0
 
 

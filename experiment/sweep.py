@@ -12,10 +12,14 @@ A **unit** is one point, one synthetic participant and one task: the
 participant's reference-phase block of that task (PA or DA, its targets and
 its trials' scatter: every point sees the same participants and the same
 trials), the first ``trials`` trials, with the point's law in place of the
-block's mode. The participants of a sweep do not learn (no learner, see
-:mod:`dyrac.experiment.learning`): every law meets the same strikes and
-reaches, so differences between points are the laws' own; a law that looks
-good here is then worth a study, where the participants learn. Units run on
+block's mode. By default the participants of a sweep do not learn (no
+learner, see :mod:`dyrac.experiment.learning`): every law meets the same
+strikes and reaches, so differences between points are the laws' own. With
+``training`` each unit's participant first runs the task's training-phase
+block of the adaptive condition (all its trials, the study's targets) with
+the point's law, learning from the displayed score as in a study, and then
+the reference block with what it learned (still learning, as in a study):
+what learning participants make of each law, H and L included. Units run on
 the batch simulator (:mod:`dyrac.experiment.batch`),
 a chunk of units per task of the engine: local worker processes, or a Dask
 cluster (:mod:`dyrac.experiment.cluster`).
@@ -29,9 +33,12 @@ The sweep folder (``dyrac sweep --out DIR``)::
                      (motion beyond the safety envelope), its measures left empty
     DIR/points.csv   one row per point: its law and parameters and the medians over
                      participants of the per-participant medians (travel time, ITAE,
-                     output velocity, gain) of the units that did not halt, the
-                     Pareto flag (never for a point with a halted unit), the number of
-                     units that halted, the marker (paper, H, L)
+                     output velocity, gain) of the units that did not halt, each
+                     with its 95 % bootstrap CI over participants and the paired
+                     difference from H at the point's bandwidth (median over
+                     participants, exact Wilcoxon p), the Pareto flag (never for a
+                     point with a halted unit), the number of units that halted,
+                     the marker (paper, H, L)
     DIR/pareto.png   precision against dynamic performance, the Pareto front drawn,
                      the paper's law and H and L marked
 
@@ -86,9 +93,19 @@ CONDITION = {"precision": "PA", "dynamic": "DA"}
 UNIT_COLUMNS = ("point", "participant", "task", "trials", "travel_time", "itae", "output_velocity",
                 "gain", "sim_time_s", "halted")
 MEASURES = ("travel_time", "itae", "output_velocity", "gain")
+#: each measure's column in points.csv and its scale from the units' SI values
+POINT_MEASURES = {"travel_time": ("travel_time_ms", 1e3), "itae": ("itae_mrad_s2", 1e3),
+                  "output_velocity": ("output_velocity", 1.0), "gain": ("gain", 1.0)}
+#: per measure: the CI over participants and the paired difference from H (points.csv)
+STAT_COLUMNS = tuple(f"{col}_{what}" for col, _ in POINT_MEASURES.values()
+                     for what in ("lo", "hi", "vs_h", "vs_h_p"))
 POINT_COLUMNS = ("point", "marker", "mode", "law", "a", "v_min", "v_max", "k_min", "hold_decay",
                  "stiffness_cutoff_hz", "participants", "travel_time_ms", "itae_mrad_s2",
-                 "output_velocity", "gain", "pareto", "halted", "config")
+                 "output_velocity", "gain", *STAT_COLUMNS, "pareto", "halted", "config")
+#: the bootstrap resamples of a point's CI, and its generator's seed (the same CI every run)
+CI_RESAMPLES, CI_SEED = 2000, 0
+#: meta keys a sweep folder written before the key existed holds implicitly
+META_DEFAULTS: dict[str, Any] = {"training": False}
 
 
 class SweepMismatch(ValueError):
@@ -220,32 +237,58 @@ def unit_specs(protocol: StudyProtocol, participant: int, trials: int) -> dict[s
     return out
 
 
+def training_spec(protocol: StudyProtocol, participant: int, task: str) -> Any:
+    """The participant's training-phase block of the task's adaptive condition (every trial)."""
+    for spec in protocol.blocks(participant, ("training",)):
+        if spec.condition == CONDITION[task]:
+            return spec
+    raise ConfigError(f"the study protocol's training phase has no {CONDITION[task]} block")
+
+
 def run_units(cfgs: dict[str, dict[str, Any]], raw_protocol: dict[str, Any],
               units: list[tuple[str, int, str]], seed: int, trials: int,
-              width: int = 64) -> list[dict[str, Any]]:
+              width: int = 64, training: bool = False) -> list[dict[str, Any]]:
     """Run ``units`` (point key, participant, task) on the batch simulator; one row each.
 
     ``cfgs`` maps point keys to their configurations. A pure function of its
     arguments: any process, any machine, any chunking gives the same rows.
+    With ``training`` each unit's participant learns (its own learner, fresh
+    per unit): first through the task's training block with the point's law,
+    then through the counted block.
     """
     import dataclasses
 
     protocol = StudyProtocol(raw_protocol)
     base = next(iter(cfgs.values()))
+    people = {(key, p, task): Participant.draw(p, seed) for key, p, task in units}
+    learners = {u: person.learner(seed) if training else None for u, person in people.items()}
+    batch_width = max(1, min(width, len(units)))
+    if training:
+        warm = [BlockJob(dataclasses.replace(training_spec(protocol, p, task),
+                                             mode=cfgs[key]["impedance"]["mode"]),
+                         people[(key, p, task)], seed, key=(key, p, task), cfg=cfgs[key],
+                         record_trace=False, learner=learners[(key, p, task)])
+                for key, p, task in units]
+        warm_halted = {r.job.key: f"training: {r.halted}" for r in
+                       run_blocks(base, protocol, warm, width=batch_width, record_trace=False) if r.halted}
+    else:
+        warm_halted = {}
     jobs = []
     for key, p, task in units:
         spec = unit_specs(protocol, p, trials)[task]
         spec = dataclasses.replace(spec, mode=cfgs[key]["impedance"]["mode"])
-        jobs.append(BlockJob(spec, Participant.draw(p, seed), seed, key=(key, p, task), cfg=cfgs[key],
-                             record_trace=False))
-    runs = run_blocks(base, protocol, jobs, width=max(1, min(width, len(jobs))), record_trace=False)
+        jobs.append(BlockJob(spec, people[(key, p, task)], seed, key=(key, p, task), cfg=cfgs[key],
+                             record_trace=False, learner=learners[(key, p, task)]))
+    runs = run_blocks(base, protocol, jobs, width=batch_width, record_trace=False)
     rows = []
     for r in runs:
         key, p, task = r.job.key
-        # a halted unit's trials are no data: its measures stay empty, its reason is kept
-        measures = unit_measures(task, [] if r.halted else r.records)
+        # a halted unit's trials are no data (its training's halt included): its measures stay
+        # empty, its reason is kept
+        halted = warm_halted.get(r.job.key) or r.halted
+        measures = unit_measures(task, [] if halted else r.records)
         rows.append({"point": key, "participant": p, "task": task, "trials": len(r.records),
-                     **measures, "sim_time_s": round(r.sim_time_s, 3), "halted": r.halted})
+                     **measures, "sim_time_s": round(r.sim_time_s, 3), "halted": halted})
     rows.sort(key=lambda d: (d["point"], d["participant"], d["task"]))
     return rows
 
@@ -308,7 +351,7 @@ class SweepDir:
             except (OSError, json.JSONDecodeError) as exc:
                 raise SweepMismatch(f"{self.meta_path}: unreadable ({exc})") from None
             for key, value in meta.items():
-                if old.get(key) != value:
+                if old.get(key, META_DEFAULTS.get(key)) != value:
                     raise SweepMismatch(f"{self.root} holds a sweep with another {key}; use the same "
                                         "options or another --out")
         else:
@@ -362,8 +405,11 @@ class SweepDir:
 # -- the table and the plot ---------------------------------------------------------------------
 def summarize(points: list[Point], cfgs: dict[str, dict[str, Any]], rows: list[dict[str, Any]],
               paper_cutoff: float) -> list[dict[str, Any]]:
-    """One row per point: medians over participants, the Pareto flag, the marker."""
-    by: dict[str, dict[str, list[float]]] = {p.key: {m: [] for m in MEASURES} for p in points}
+    """One row per point: medians over participants with their CI, the paired difference from H
+    at the point's bandwidth, the Pareto flag, the marker."""
+    from .analysis import bootstrap_median_ci, wilcoxon_p
+
+    by: dict[str, dict[str, dict[int, float]]] = {p.key: {m: {} for m in MEASURES} for p in points}
     count: dict[str, set[int]] = {p.key: set() for p in points}
     halted: dict[str, int] = {p.key: 0 for p in points}
     for r in rows:
@@ -375,16 +421,29 @@ def summarize(points: list[Point], cfgs: dict[str, dict[str, Any]], rows: list[d
         count[r["point"]].add(r["participant"])
         for m in MEASURES:
             if r[m] is not None:
-                by[r["point"]][m].append(r[m])
+                by[r["point"]][m][r["participant"]] = r[m]
+    h_at = {cfgs[p.key]["actuator"]["stiffness_cutoff_hz"]: p.key for p in points if p.mode == "H"}
     out = []
     for p in points:
-        med = {m: _median(by[p.key][m]) for m in MEASURES}
-        row = {"point": p.key, **p.row(cfgs[p.key]), "participants": len(count[p.key]),
-               "travel_time_ms": None if med["travel_time"] is None else round(med["travel_time"] * 1e3, 3),
-               "itae_mrad_s2": None if med["itae"] is None else round(med["itae"] * 1e3, 4),
-               "output_velocity": None if med["output_velocity"] is None else round(med["output_velocity"], 4),
-               "gain": None if med["gain"] is None else round(med["gain"], 4),
-               "halted": halted[p.key]}
+        row: dict[str, Any] = {"point": p.key, **p.row(cfgs[p.key]), "participants": len(count[p.key]),
+                               "halted": halted[p.key]}
+        h = h_at.get(cfgs[p.key]["actuator"]["stiffness_cutoff_hz"])
+        for m, (col, scale) in POINT_MEASURES.items():
+            vals = by[p.key][m]
+            med = _median(list(vals.values()))
+            row[col] = None if med is None else round(med * scale, 4)
+            lo = hi = diff = pval = None
+            if vals:
+                rng = np.random.default_rng(CI_SEED)
+                lo, hi = (round(x * scale, 4) for x in
+                          bootstrap_median_ci(np.array(list(vals.values())), rng, n=CI_RESAMPLES))
+            if h is not None and h != p.key:
+                both = sorted(set(vals) & set(by[h][m]))
+                if both:
+                    d = np.array([vals[i] - by[h][m][i] for i in both])
+                    diff, pval = round(float(np.median(d)) * scale, 4), wilcoxon_p(d)
+                    pval = None if math.isnan(pval) else round(pval, 4)
+            row.update({f"{col}_lo": lo, f"{col}_hi": hi, f"{col}_vs_h": diff, f"{col}_vs_h_p": pval})
         row["marker"] = _marker(p, cfgs[p.key], paper_cutoff)
         out.append(row)
     front = pareto(out)
@@ -520,6 +579,7 @@ class SweepOptions:
     width: int = 64  #: lanes per batch
     chunk: int = 32  #: units per task of the engine
     cluster: str | None = None  #: Dask scheduler address (None: local processes)
+    training: bool = False  #: each unit's participant learns: a training block with the law first
 
 
 @dataclass
@@ -543,7 +603,7 @@ def sweep_meta(points: list[Point], cfgs: dict[str, dict[str, Any]], protocol: S
     return {"version": 1, "points": [p.key for p in points], "participants": list(opts.participants),
             # keyed on the DBC's content (its identity), not on its path
             "dbc_identity": str(protocol_from(base).identity) if base is not None else None,
-            "trials": opts.trials, "seed": opts.seed, "protocol": protocol.raw,
+            "trials": opts.trials, "seed": opts.seed, "training": opts.training, "protocol": protocol.raw,
             "config": cfgs[points[0].key] if points else {},
             "population": {k: list(v) for k, v in POPULATION.items()}}
 
@@ -586,7 +646,7 @@ def run_sweep(out: str | Path, base_cfg: dict[str, Any], protocol: StudyProtocol
             from .cluster import map_chunks
 
             args = [(({k: cfgs[k] for k in {u[0] for u in c}}), protocol.raw, c, opts.seed, opts.trials,
-                     opts.width) for c in chunks]
+                     opts.width, opts.training) for c in chunks]
             map_chunks(run_units, args, jobs=opts.jobs, cluster=opts.cluster, on_result=take)
         summary.wall_time_s = time.perf_counter() - t0
         rows = store.rows()

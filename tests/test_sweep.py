@@ -74,6 +74,44 @@ def test_sweep_table_plot_markers_and_resume(reference, protocol):
 
 
 @pytest.mark.slow
+def test_each_point_has_its_ci_over_participants_and_its_paired_difference_from_h(protocol, tmp_path):
+    """The CI brackets the median; H's difference from itself is not given; a point's difference
+    from H is the median of the participants' paired differences in units.csv."""
+    opts = SweepOptions(**{**OPTS, "participants": (1, 2, 3, 4, 5)})
+    run_sweep(tmp_path, load_config(), protocol, grid_points(GRID), opts)
+    table = {r["marker"] or r["point"]: r for r in _rows(tmp_path / "points.csv")}
+    units = _rows(tmp_path / "units.csv")
+    for r in table.values():
+        for col in ("travel_time_ms", "output_velocity"):
+            assert float(r[col + "_lo"]) <= float(r[col]) <= float(r[col + "_hi"]), (r["point"], col)
+    assert table["H"]["output_velocity_vs_h"] == "" and table["H"]["output_velocity_vs_h_p"] == ""
+    paper = table["paper"]
+    v = {(u["point"], u["participant"]): float(u["output_velocity"]) for u in units if u["task"] == "dynamic"}
+    h_key = table["H"]["point"]
+    d = sorted(v[(paper["point"], str(i))] - v[(h_key, str(i))] for i in range(1, 6))
+    assert float(paper["output_velocity_vs_h"]) == pytest.approx(d[2], abs=1e-3)
+    assert 0.0 < float(paper["output_velocity_vs_h_p"]) <= 1.0
+
+
+@pytest.mark.slow
+def test_a_sweep_with_training_has_its_participants_learn_and_keeps_its_folder_apart(protocol, tmp_path):
+    """With training the counted blocks differ from the untrained sweep's (the participants learned
+    with each law), a rerun is equal, and a folder of the other kind is refused."""
+    trained = run_sweep(tmp_path / "t", load_config(), protocol, grid_points(GRID),
+                        SweepOptions(**{**OPTS, "training": True}))
+    plain = run_sweep(tmp_path / "p", load_config(), protocol, grid_points(GRID), SweepOptions(**OPTS))
+    assert trained.units_run == plain.units_run == 16
+    t_units, p_units = _rows(tmp_path / "t" / "units.csv"), _rows(tmp_path / "p" / "units.csv")
+    assert [u["output_velocity"] for u in t_units] != [u["output_velocity"] for u in p_units]
+    again = run_sweep(tmp_path / "t2", load_config(), protocol, grid_points(GRID),
+                      SweepOptions(**{**OPTS, "training": True, "chunk": 3}))
+    assert again.units_run == 16 and _rows(tmp_path / "t2" / "units.csv") == t_units
+    with pytest.raises(SweepMismatch, match="another training"):
+        run_sweep(tmp_path / "p", load_config(), protocol, grid_points(GRID),
+                  SweepOptions(**{**OPTS, "training": True}))
+
+
+@pytest.mark.slow
 def test_an_interrupted_sweep_resumes_to_the_same_result(reference, protocol, tmp_path):
     out, _ = reference
     # a sweep cut short: the first five units and half a line

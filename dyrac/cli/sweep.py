@@ -53,6 +53,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cluster", metavar="ADDRESS",
                    help="run on a Dask distributed cluster, e.g. tcp://10.0.0.5:8786 (needs the "
                         "'cluster' extra; workers need this package installed)")
+    p.add_argument("--training", action="store_true",
+                   help="participants learn: each unit first runs the task's training block of the "
+                        "adaptive condition with the point's law, learning from the score, then the "
+                        "counted block (about three times the work)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     add_force(p)
@@ -109,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     points = _points(args)
     opts = SweepOptions(participants=tuple(range(1, args.participants + 1)), trials=args.trials,
                         seed=args.seed, jobs=args.jobs, width=args.batch_width, chunk=args.chunk,
-                        cluster=args.cluster)
+                        cluster=args.cluster, training=args.training)
     tty = sys.stderr.isatty()
 
     def progress(done: int, total: int) -> None:
@@ -146,18 +150,40 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{s.points} points, {s.units_run} units run ({s.units_skipped} already done): "
           f"{s.sim_time_s:.0f} s of bench time in {s.wall_time_s:.1f} s on {result['engine']}")
-    print(f"  {'point':<58} {'travel ms':>9} {'ITAE':>7} {'v_out':>6} {'gain':>5}")
+    w = max([len("point")] + [len(r["point"]) for r in s.table])
+    print(f"  {'point':<{w}} {'travel ms':>9} {'[95 % CI]':>14} {'- H (p)':>15} {'ITAE':>6} "
+          f"{'v_out':>6} {'[95 % CI]':>13} {'- H (p)':>15} {'gain':>5}")
     for r in sorted(s.table, key=lambda r: (not r["pareto"], r["travel_time_ms"] or 0)):
         tag = ("*" if r["pareto"] else " ") + (f" [{r['marker']}]" if r["marker"] else "") + (
             f" halted in {r['halted']} units" if r["halted"] else "")
-        print(f"  {r['point']:<58} {_f(r['travel_time_ms'], 1):>9} {_f(r['itae_mrad_s2'], 2):>7} "
-              f"{_f(r['output_velocity'], 2):>6} {_f(r['gain'], 3):>5}{tag}")
-    print(f"  (* on the Pareto front of travel time and output velocity)  table: {args.out}/points.csv, "
-          f"plot: {args.out}/pareto.png")
+        print(f"  {r['point']:<{w}} {_f(r['travel_time_ms'], 1):>9} {_ci(r, 'travel_time_ms', 0):>14} "
+              f"{_vs(r, 'travel_time_ms', 1):>15} {_f(r['itae_mrad_s2'], 2):>6} "
+              f"{_f(r['output_velocity'], 2):>6} {_ci(r, 'output_velocity', 1):>13} "
+              f"{_vs(r, 'output_velocity', 2):>15} {_f(r['gain'], 3):>5}{tag}")
+    print("  (95 % CI: bootstrap of the median over participants; - H: the median paired difference "
+          "from H at the point's bandwidth, exact Wilcoxon p; * on the Pareto front of travel time "
+          "and output velocity)")
+    print(f"  table: {args.out}/points.csv, plot: {args.out}/pareto.png")
     if s.halted:
         print(f"  {len(s.halted)} units halted (motion beyond the safety envelope; units.csv: halted): "
               "their points' medians leave them out and none is on the front")
     return 0
+
+
+def _ci(r: dict[str, Any], col: str, nd: int) -> str:
+    lo, hi = r.get(f"{col}_lo"), r.get(f"{col}_hi")
+    return "" if lo is None or hi is None else f"[{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def _vs(r: dict[str, Any], col: str, nd: int) -> str:
+    d, p = r.get(f"{col}_vs_h"), r.get(f"{col}_vs_h_p")
+    if d is None:
+        return ""
+    return f"{d:+.{nd}f} ({'<.001' if p is not None and p < 0.001 else _p(p)})"
+
+
+def _p(p: float | None) -> str:
+    return "-" if p is None else f"{p:.3f}".lstrip("0")
 
 
 def _f(v: Any, nd: int) -> str:

@@ -52,10 +52,11 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
         "dyrac_ffi_model_reset": (None, [ctypes.c_void_p, _D, _D, _D]),
         "dyrac_ffi_model_set_wall": (None, [ctypes.c_void_p, ctypes.c_int, _D]),
         "dyrac_ffi_model_run": (None, [ctypes.c_void_p, ctypes.c_int, _PD, _PD, _PD, _PD]),
-        "dyrac_ffi_node_new": (ctypes.c_void_p, [_D, ctypes.c_uint8]),
+        "dyrac_ffi_node_new": (ctypes.c_void_p, [_D, ctypes.c_uint8, _D]),
         "dyrac_ffi_node_boot": (None, [ctypes.c_void_p]),
         "dyrac_ffi_node_frame": (None, [ctypes.c_void_p, ctypes.c_uint32, _PU8, ctypes.c_uint8]),
         "dyrac_ffi_node_sync_lost": (None, [ctypes.c_void_p]),
+        "dyrac_ffi_node_tick": (None, [ctypes.c_void_p, _D]),
         "dyrac_ffi_node_send_status": (None, [ctypes.c_void_p]),
         "dyrac_ffi_node_state": (ctypes.c_int, [ctypes.c_void_p]),
         "dyrac_ffi_node_faults": (ctypes.c_int, [ctypes.c_void_p]),
@@ -164,9 +165,9 @@ class ActuatorModel:
 class ActuatorNode:
     """The C actuator node: feed it frames, take the frames it sent."""
 
-    def __init__(self, watchdog_timeout: float = 0.010, max_delta: int = 2) -> None:
+    def __init__(self, watchdog_timeout: float = 0.010, max_delta: int = 2, sync_timeout: float = 0.010) -> None:
         self._lib = library()
-        self._p = self._lib.dyrac_ffi_node_new(watchdog_timeout, max_delta)
+        self._p = self._lib.dyrac_ffi_node_new(watchdog_timeout, max_delta, sync_timeout)
         if not self._p:
             raise ValueError("bad node configuration")
 
@@ -176,6 +177,11 @@ class ActuatorNode:
 
     def frame(self, frame_id: int, data: bytes) -> list[tuple[int, bytes]]:
         self._lib.dyrac_ffi_node_frame(self._p, frame_id, _bytes(data), len(data))
+        return self.take()
+
+    def tick(self, now: float) -> list[tuple[int, bytes]]:
+        """Its own clock reads ``now`` (s): SYNC supervision, the idle heartbeat."""
+        self._lib.dyrac_ffi_node_tick(self._p, now)
         return self.take()
 
     def take(self) -> list[tuple[int, bytes]]:
@@ -215,3 +221,57 @@ class ActuatorNode:
     def __del__(self) -> None:
         if getattr(self, "_p", None):
             self._lib.dyrac_ffi_free(self._p)
+
+
+class CTarget:
+    """The C actuator node as a conformance target in this process (as conformance.sim.SimTarget
+    is for the simulated ones): the tester gets an in-process bus, every frame on it is fed to
+    the node, what the node sends goes back on it, and the harness owns the node's own clock
+    (``pump``, ``advance``, ``now``, ``power_on``: :class:`dyrac.conformance.Tester`'s harness)."""
+
+    _unique = 0
+
+    def __init__(self, protocol, **node_options) -> None:
+        from dyrac.hal.bus import BusConfig, open_bus
+
+        CTarget._unique += 1
+        bc = BusConfig(interface="inproc", channel=f"c-conformance-{CTarget._unique}")
+        self.protocol = protocol
+        self.tester_bus = open_bus(bc)  # first: it hears the boot
+        self._bus = open_bus(bc)
+        p = protocol
+        self._codecs = {c.frame_id: c for c in (p.JOINT_STATE, p.STIFF_STATE, p.ACTUATOR_STATUS, p.ACTUATOR_IDENTITY)}
+        self._options = node_options
+        self.node: ActuatorNode | None = None
+        self.clock = 0.0
+
+    def _send(self, frames: list[tuple[int, bytes]]) -> None:
+        from dyrac.hal.endpoint import Frame
+
+        for frame_id, data in frames:
+            c = self._codecs[frame_id]
+            self._bus.send(Frame(frame_id, data, c.is_fd, c.brs))
+
+    def power_on(self) -> None:
+        if self.node is None:
+            self.node = ActuatorNode(**self._options)
+            self._send(self.node.boot())
+            self._send(self.node.tick(self.clock))
+
+    def pump(self) -> None:
+        if self.node is None:
+            return
+        while (msg := self._bus.recv(0.0)) is not None:
+            self._send(self.node.frame(msg.arbitration_id, bytes(msg.data)))
+        self._send(self.node.tick(self.clock))
+
+    def advance(self, seconds: float) -> None:
+        self.clock += seconds
+        self.pump()
+
+    def now(self) -> float:
+        return self.clock
+
+    def close(self) -> None:
+        self.tester_bus.shutdown()
+        self._bus.shutdown()

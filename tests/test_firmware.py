@@ -504,3 +504,34 @@ def test_c_node_never_applies_a_set_point_of_another_cycle(back):
     else:  # another cycle's frames: anomalies; three of one message (cycles 5, 6, 7) trip its
         assert c.faults == int(Fault.E2E_ERROR)  # window: FAULT at the next SYNC
         assert faulted_at == 8
+
+
+def _c_suite(**node_options):
+    from dyrac.conformance import Tester, TesterSettings, run_suite
+
+    target = fw.CTarget(PROTOCOL, **node_options)
+    try:
+        return run_suite(Tester(PROTOCOL, target.tester_bus, "actuator", TesterSettings(), harness=target))
+    finally:
+        target.close()
+
+
+def test_the_c_node_passes_the_whole_suite_on_a_simulated_clock():
+    """The C core in this process, its own clock the harness's (as --sim does for the Python node):
+    every check runs and passes, the boot, SYNC supervision and the idle heartbeat with their
+    strict figures (no wall time, so no load can move them)."""
+    results = _c_suite()
+    failed = [f"{r.name}: {r.figure} ({r.detail})" for r in results if not r.passed]
+    assert not failed, failed
+    names = [r.name for r in results]
+    assert len(names) == 60 and not any(r.skipped for r in results)
+    for start in ("boot: the identity frame once", "boot: DISABLED by itself", "status: idle heartbeat",
+                  "sync supervision: FAULT (SYNC_LOST) 10 ms"):
+        assert any(n.startswith(start) for n in names), start
+
+
+def test_a_c_node_with_a_long_sync_timeout_fails_sync_supervision():
+    """The same checks fail the C core when its SYNC timeout is 30 ms, not the protocol's 10 ms."""
+    failed = [r.name for r in _c_suite(sync_timeout=0.03) if not r.passed]
+    assert any(n.startswith("sync supervision: FAULT (SYNC_LOST)") for n in failed), failed
+    assert any(n.startswith("status: idle heartbeat") for n in failed), failed

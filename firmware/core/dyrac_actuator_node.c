@@ -12,6 +12,8 @@ void dyrac_actuator_config_default(struct dyrac_actuator_config *cfg)
     cfg->initial_position = 0.0;
     cfg->max_delta = 2u;
     cfg->firmware_version = 1u;
+    cfg->sync_timeout = 0.010;
+    cfg->idle_heartbeat = 0.010;
 }
 
 static void send(struct dyrac_actuator_node *n, const struct dyrac_frame_desc *msg, uint8_t *counter,
@@ -49,7 +51,9 @@ int dyrac_actuator_node_init(struct dyrac_actuator_node *n, const struct dyrac_a
         || !(cfg->watchdog_timeout <= DYRAC_ENVELOPE_OVERRIDE_WATCHDOG_TIMEOUT)
         || !(cfg->safe_stiffness >= 0.0 && cfg->safe_stiffness <= DYRAC_ENVELOPE_ACTUATOR_SOFT_STIFFNESS)
         || !(cfg->safe_damping >= 0.0 && cfg->safe_damping <= DYRAC_ENVELOPE_ACTUATOR_SOFT_DAMPING)
-        || cfg->max_delta > DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER || tx == NULL) {
+        || cfg->max_delta > DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER || tx == NULL
+        || !(cfg->sync_timeout > 0.0 && cfg->sync_timeout <= DYRAC_ENVELOPE_OVERRIDE_WATCHDOG_TIMEOUT)
+        || !(cfg->idle_heartbeat > 0.0 && cfg->idle_heartbeat <= 1.0)) {
         return -1;
     }
     n->watchdog_cycles = dyrac_watchdog_cycles(cfg->watchdog_timeout, n->period);
@@ -88,6 +92,10 @@ int dyrac_actuator_node_init(struct dyrac_actuator_node *n, const struct dyrac_a
     n->hold = cfg->initial_position;
     n->tracking = false;
     n->seen_joint = n->seen_stiff = 0u;
+    n->syncs = n->clock_syncs = 0u;
+    n->clock_started = false;
+    n->last_sync = 0.0;
+    n->next_beat = -1.0;
     return 0;
 }
 
@@ -173,6 +181,35 @@ void dyrac_actuator_node_sync_lost(struct dyrac_actuator_node *n)
     }
 }
 
+void dyrac_actuator_node_tick(struct dyrac_actuator_node *n, double now)
+{
+    double hb = n->cfg.idle_heartbeat;
+    if (!n->clock_started) { /* powered on: the clock starts */
+        n->clock_started = true;
+        n->last_sync = now;
+    }
+    if (n->syncs != n->clock_syncs) { /* a SYNC came since the last tick */
+        n->clock_syncs = n->syncs;
+        n->last_sync = now;
+        n->next_beat = -1.0;
+        return;
+    }
+    if (now - n->last_sync < n->cfg.sync_timeout - 1e-9) {
+        return;
+    }
+    dyrac_actuator_node_sync_lost(n);
+    if (n->next_beat < 0.0) {
+        n->next_beat = n->last_sync + n->cfg.sync_timeout; /* the grid starts when the timeout expires */
+    }
+    if (now >= n->next_beat - 1e-9) {
+        /* the next slot of that grid: a late beat does not move the next ones, and the slots a
+           stall missed are skipped, not sent in a burst (NODE-ST-4); doubles only, no integer
+           conversion */
+        dyrac_actuator_node_send_status(n);
+        n->next_beat += hb * (floor((now - n->next_beat) / hb + 1e-9) + 1.0);
+    }
+}
+
 static void on_ctrl(struct dyrac_actuator_node *n, const double *v)
 {
     double target = v[DYRAC_NODE_CTRL_TARGET_INDEX];
@@ -251,6 +288,7 @@ static void on_sync(struct dyrac_actuator_node *n, const double *v)
     int64_t cycle = (int64_t)v[DYRAC_SYNC_CYCLE_INDEX];
 
     n->cycle = cycle;
+    n->syncs++;
     /* set points fresh from now on carry this cycle */
     n->rx[DYRAC_ACT_RX_JOINT].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);
     n->rx[DYRAC_ACT_RX_STIFF].e2e.expect = (int32_t)((uint64_t)cycle & 0xffffu);

@@ -20,8 +20,13 @@
  *
  * The integrator calls dyrac_actuator_node_boot() once, then
  * dyrac_actuator_node_on_frame() for every frame received (any id: others
- * are counted and ignored), and, from its own clock, dyrac_actuator_node_sync_lost()
- * when SYNC stopped and dyrac_actuator_node_send_status() for an idle heartbeat.
+ * are counted and ignored), and dyrac_actuator_node_tick() with its own
+ * monotonic clock after each batch of frames and at least every millisecond:
+ * SYNC supervision (ENABLED without SYNC for sync_timeout -> FAULT, SYNC_LOST)
+ * and the idle heartbeat (the status every idle_heartbeat while no SYNC comes,
+ * the first when the SYNC timeout expires, on a fixed grid from there: a late
+ * beat does not move the next ones, slots a stalled clock missed are skipped),
+ * as sim_ecu.node.SimNode.tick.
  */
 #ifndef DYRAC_ACTUATOR_NODE_H
 #define DYRAC_ACTUATOR_NODE_H
@@ -40,6 +45,8 @@ struct dyrac_actuator_config {
     double initial_position;   /* rad */
     uint8_t max_delta;         /* E2E: largest accepted counter jump */
     uint16_t firmware_version; /* reported in the identity frame */
+    double sync_timeout;       /* s of the own clock without SYNC -> SYNC lost (10 ms) */
+    double idle_heartbeat;     /* s between status frames while no SYNC comes (10 ms) */
 };
 
 /* The defaults of harness/defaults.toml and sim_ecu.actuator.ActuatorNodeConfig. */
@@ -77,6 +84,11 @@ struct dyrac_actuator_node {
     double hold;
     bool tracking;
     uint32_t seen_joint, seen_stiff;
+    /* the own clock (dyrac_actuator_node_tick) */
+    uint32_t syncs, clock_syncs; /* valid SYNCs received; as seen by the last tick */
+    bool clock_started;
+    double last_sync;            /* own clock at the last SYNC (or the first tick) */
+    double next_beat;            /* the idle heartbeat's next slot, < 0: no grid yet */
 };
 
 /* Returns 0, or -1 for a configuration the node cannot run with. */
@@ -86,7 +98,9 @@ int dyrac_actuator_node_init(struct dyrac_actuator_node *n, const struct dyrac_a
 void dyrac_actuator_node_boot(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_on_frame(struct dyrac_actuator_node *n, uint32_t frame_id,
                                   const uint8_t *data, uint8_t len);
-/* SYNC stopped (the integrator's clock): ENABLED -> FAULT with SYNC_LOST. */
+/* The own clock reads now (s, monotonic): SYNC supervision and the idle heartbeat. */
+void dyrac_actuator_node_tick(struct dyrac_actuator_node *n, double now);
+/* SYNC stopped (called by the tick): ENABLED -> FAULT with SYNC_LOST. */
 void dyrac_actuator_node_sync_lost(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_send_status(struct dyrac_actuator_node *n);
 void dyrac_actuator_node_send_identity(struct dyrac_actuator_node *n);

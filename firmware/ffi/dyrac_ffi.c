@@ -159,7 +159,7 @@ static int ffi_tx(void *ctx, const struct dyrac_frame_desc *msg, const uint8_t *
     return 0;
 }
 
-struct ffi_node *dyrac_ffi_node_new(double watchdog_timeout, uint8_t max_delta)
+struct ffi_node *dyrac_ffi_node_new(double watchdog_timeout, uint8_t max_delta, double sync_timeout)
 {
     struct dyrac_actuator_config cfg;
     struct ffi_node *f = malloc(sizeof *f);
@@ -169,6 +169,7 @@ struct ffi_node *dyrac_ffi_node_new(double watchdog_timeout, uint8_t max_delta)
     dyrac_actuator_config_default(&cfg);
     cfg.watchdog_timeout = watchdog_timeout;
     cfg.max_delta = max_delta;
+    cfg.sync_timeout = sync_timeout;
     f->n_out = 0;
     if (dyrac_actuator_node_init(&f->node, &cfg, ffi_tx, f) != 0) {
         free(f);
@@ -185,6 +186,7 @@ void dyrac_ffi_node_frame(struct ffi_node *f, uint32_t frame_id, const uint8_t *
 }
 
 void dyrac_ffi_node_sync_lost(struct ffi_node *f) { dyrac_actuator_node_sync_lost(&f->node); }
+void dyrac_ffi_node_tick(struct ffi_node *f, double now) { dyrac_actuator_node_tick(&f->node, now); }
 void dyrac_ffi_node_send_status(struct ffi_node *f) { dyrac_actuator_node_send_status(&f->node); }
 int dyrac_ffi_node_state(const struct ffi_node *f) { return (int)f->node.state; }
 int dyrac_ffi_node_faults(const struct ffi_node *f) { return (int)f->node.faults; }

@@ -3,7 +3,7 @@
  *
  * Only this file knows about the operating system: a raw CAN FD socket
  * (CAN_RAW_FD_FRAMES) with kernel filters for the ids the node receives,
- * a monotonic clock for SYNC supervision and the idle heartbeat, and
+ * a monotonic clock (passed to the core's tick: SYNC supervision and the idle heartbeat), and
  * SIGINT/SIGTERM for a clean exit. The node itself (firmware/core) is what a
  * port to a microcontroller keeps; this file is what it replaces.
  *
@@ -148,8 +148,7 @@ int main(int argc, char **argv)
     struct sigaction sa;
     unsigned int ifindex;
     int enable = 1, i, rc = 0;
-    double t0, last_sync, next_beat = -1.0;
-    int64_t last_cycle;
+    double t0;
     char msg[320];
 
     for (i = 1; i < argc; i++) {
@@ -238,6 +237,8 @@ int main(int argc, char **argv)
 
     dyrac_actuator_config_default(&cfg);
     cfg.max_delta = (uint8_t)max_delta;
+    cfg.sync_timeout = sync_timeout;
+    cfg.idle_heartbeat = idle_heartbeat;
     if (watchdog > 0.0) {
         cfg.watchdog_timeout = watchdog;
     }
@@ -294,8 +295,7 @@ int main(int argc, char **argv)
     dyrac_actuator_node_boot(&node);
 
     t0 = now_s();
-    last_sync = t0;
-    last_cycle = node.cycle;
+    dyrac_actuator_node_tick(&node, t0); /* the own clock starts */
     while (!stop_requested) {
         struct pollfd pfd;
         double now;
@@ -336,22 +336,7 @@ int main(int argc, char **argv)
             }
         }
         now = now_s();
-        if (node.cycle != last_cycle) {
-            last_cycle = node.cycle;
-            last_sync = now;
-            next_beat = -1.0;
-        } else if (now - last_sync >= sync_timeout) {
-            dyrac_actuator_node_sync_lost(&node);
-            if (next_beat < 0.0) {
-                next_beat = last_sync + sync_timeout; /* the grid starts when the timeout expires */
-            }
-            if (now >= next_beat) {
-                /* the next slot of that grid: a late beat does not move the next ones, and
-                   the slots a stall missed are skipped, not sent in a burst (NODE-ST-4) */
-                dyrac_actuator_node_send_status(&node);
-                next_beat += idle_heartbeat * (floor((now - next_beat) / idle_heartbeat) + 1.0);
-            }
-        }
+        dyrac_actuator_node_tick(&node, now); /* SYNC supervision, the idle heartbeat */
         if (duration > 0.0 && now - t0 >= duration) {
             break;
         }

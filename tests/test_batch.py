@@ -449,3 +449,57 @@ def test_a_sweep_marks_halted_units_and_keeps_them_out_of_its_medians(tmp_path):
         points = list(csv.DictReader(f))
     assert all(int(p["halted"]) >= 1 and p["travel_time_ms"] == "" and p["pareto"] == "0" for p in points)
     assert s["pareto"] == []
+
+
+@pytest.mark.slow
+def test_halted_blocks_are_recorded_the_same_with_worker_processes(tmp_path):
+    """Two participants in two processes, on the batch and on the bus path: each halts in its
+    first reference block, and both folders hold the same rows as one process writes."""
+    import csv
+
+    path = tmp_path / "beyond.toml"
+    path.write_text(BEYOND)
+    got = {}
+    for engine, jobs in (("batch", "1"), ("batch", "2"), ("bus", "2")):
+        d = tmp_path / f"{engine}{jobs}"
+        r = _dyrac("experiment", "--out", str(d), "--protocol", str(path), "--participants", "2",
+                   "--phases", "training,reference", "--trials-per-block", "2", "--no-traces", "--quiet",
+                   "--jobs", jobs, *(["--bus"] if engine == "bus" else []))
+        assert r.returncode == 1, r.stderr
+        assert "2 blocks halted (blocks.csv: halted); their participants' 10 later blocks not run" in r.stderr
+        with (d / "blocks.csv").open() as f:
+            blocks = [{k: v for k, v in b.items() if k not in ("wall_time_s", "sim_time_s")}
+                      for b in csv.DictReader(f)]
+        assert [(b["participant"], b["phase"], b["block"]) for b in blocks if b["halted"]] == [
+            ("1", "reference", "1"), ("2", "reference", "1")]
+        got[engine, jobs] = (blocks, (d / "trials.csv").read_text())
+    assert got["batch", "1"] == got["batch", "2"] == got["bus", "2"]
+
+
+class _Seen(LoopListener):
+    """The last cycle a run's rows reached (for a stop that turns true after a given row)."""
+
+    def __init__(self):
+        self.k = -1
+
+    def on_cycle(self, row):
+        self.k = int(row[1])
+
+
+def test_the_cycle_after_a_stop_is_supervised_as_on_the_bus(tmp_path):
+    """The loop supervises a cycle before it asks ``stop()``: a stop that a hook turned true in
+    the cycle just before a breach still ends in the motion halt, on the bus and in the batch."""
+    toml, mode, _ = MOTION_CASES[0]
+    conf = tmp_path / "c.toml"
+    conf.write_text(toml + '[operator]\nprofile = "step"\n')
+    cfg = load_config(conf)
+    k, reason, _ = _halted_bus_run(cfg, 3.0, mode)  # where the breach comes without a stop
+    seen, halts = _Seen(), _Halts()
+    with SimRig(cfg) as rig:  # a stop due after row k - 1, as a task that ended there asks
+        result = rig.run(cfg, 3.0, mode=mode, listeners=[seen, halts], stop=lambda: seen.k >= k - 1)
+    assert halts.seen == [(k, reason)] and result.stop_reason == reason
+    mine = _Seen()
+    lane = lane_for(cfg, make_operator_from(cfg), 3.0, mode=mode, on_cycle=mine.on_cycle,
+                    stop=lambda: mine.k >= k - 1)
+    (res,) = BatchBench(cfg, 1).run([lane])
+    assert (res.stopped, res.cycles, res.halted) == (True, k, reason)  # ended with row k - 1, halted

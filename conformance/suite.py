@@ -973,7 +973,7 @@ class Suite:
         t = self.t
         if t.power_on is None:
             why = ("the boot was not watched (the node was running before the suite): run with "
-                   "--watch-boot SECONDS and power the node on when told, or --sim")
+                   "--launch COMMAND, or --watch-boot SECONDS and power the node on when told, or --sim")
             self.skip(self.BOOT_IDENTITY, why, ("NODE-ID-2",))
             self.skip(self.BOOT_STATE, why, ("NODE-LC-5",))
             return

@@ -103,6 +103,29 @@ def test_the_boot_of_a_node_started_when_told_is_watched_over_a_bus():
     assert "first frame heard: identity" in suite.results[0].figure
 
 
+@pytest.mark.slow
+def test_cli_launches_the_node_and_watches_its_boot(capfd):
+    """--launch: the suite starts the node's process once it listens (here `dyrac sim-ecu` on a
+    unixcan channel, its SYNC timeout relaxed to 2 s and stated), runs every check, the boot's
+    included, and stops the process at the end."""
+    import json
+    import sys
+
+    ch = channel("launch")
+    node = [sys.executable, "-m", "dyrac.cli.main", "sim-ecu", "--interface", "unixcan", "--channel", ch,
+            "--node", "handle", "--relaxed-timing", "--sync-timeout", "2"]
+    code = main(["conformance", "--node", "handle", "--interface", "unixcan", "--channel", ch, "--clock",
+                 "lockstep", "--relaxed-timing", "--sync-timeout", "2", "--timing-slack", "1", "--json",
+                 "--launch", " ".join(node)])
+    out = capfd.readouterr()
+    assert out.out.startswith("{"), (code, out.err)
+    doc = json.loads(out.out)
+    assert code == 0 and doc["passed"], [c for c in doc["checks"] if not c["passed"]]
+    assert not any(c["skipped"] for c in doc["checks"])
+    assert [c["passed"] for c in doc["checks"] if c["name"].startswith("boot: ")] == [True, True]
+    assert "handle ended DISABLED" in out.err  # stopped by the suite, cleanly
+
+
 def test_a_check_not_run_is_said_in_text_json_and_junit():
     from dyrac.conformance.report import as_json, conforms, junit, text
     from dyrac.conformance.suite import CheckResult
@@ -162,6 +185,9 @@ def test_cli_mutation_score(capsys):
      "--safe-stiffness 150 is beyond the safety envelope's actuator.soft_stiffness = 10"),
     (["--node", "actuator", "--sim", "--junit", "/nonexistent/dir/x.xml"], "folder /nonexistent/dir does not exist"),
     (["--node", "actuator", "--sim", "--watch-boot", "5"], "watches its boot itself"),
+    (["--node", "actuator", "--sim", "--launch", "true"], "--launch is for a bus"),
+    (["--node", "actuator", "--interface", "virtual", "--channel", "x", "--launch", "a 'b"], "--launch: No closing"),
+    (["--node", "actuator", "--interface", "virtual", "--channel", "x", "--launch", ""], "--launch needs a command"),
     (["--node", "actuator", "--sim", "--timing-slack", "1"], "takes no --timing-slack"),
     (["--node", "actuator", "--sim", "--sync-timeout", "0.5"], "--sync-timeout 0.5 is beyond the safety envelope's"),
 ])

@@ -176,9 +176,12 @@ def _conformance(tmp_path, *args: str, start=None) -> subprocess.CompletedProces
     return out
 
 
-def test_conformance_passes_against_the_c_node(tmp_path, c_node):
-    out = _conformance(tmp_path, start=lambda: c_node(*RELAXED))
+def test_conformance_passes_against_the_c_node(tmp_path, vcan):
+    # the suite starts the node itself once it listens (--launch), and stops it at the end
+    fw.build()
+    out = _conformance(tmp_path, "--launch", " ".join([str(fw.NODE_BINARY), "--channel", vcan, *RELAXED]))
     print(out.stdout)
+    assert "dyrac-actuator: actuator ended" in out.stderr, out.stderr  # stopped by the suite
     assert out.returncode == 0, out.stdout + out.stderr
     assert 'failures="0"' in out.junit and 'skipped="0"' in out.junit and "checks passed" in out.stdout
     for name in ("boot: the identity frame once", "boot: DISABLED by itself", "status: idle heartbeat",

@@ -69,6 +69,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="over a bus: listen first, then say when to power on (or start) the node, and "
                         "wait up to SECONDS for its first frame, so that the boot checks run (without it "
                         "they are reported as not run; --sim always watches the boot)")
+    p.add_argument("--launch", metavar="COMMAND",
+                   help="over a bus: start the node with COMMAND (split as a shell would, run without "
+                        "one) once the suite listens, so that the boot checks run, and stop it (SIGTERM) "
+                        "when the suite ends; waits --watch-boot s (default 30) for its first frame")
     p.add_argument("--junit", metavar="FILE.xml", help="write the results as JUnit XML")
     add_force(p)
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
@@ -115,8 +119,19 @@ def run(args: argparse.Namespace) -> int:
                          "process; it takes no --interface or --channel")
     if args.mutant and not args.sim:
         raise UsageError("--mutant needs --sim")
-    if simulated and args.watch_boot is not None:
-        raise UsageError("--sim builds the node and watches its boot itself; --watch-boot is for a bus")
+    if simulated and (args.watch_boot is not None or args.launch is not None):
+        raise UsageError("--sim builds the node and watches its boot itself; "
+                         f"{'--launch' if args.launch is not None else '--watch-boot'} is for a bus")
+    launch = None
+    if args.launch is not None:
+        import shlex
+
+        try:
+            launch = shlex.split(args.launch)
+        except ValueError as exc:
+            raise UsageError(f"--launch: {exc}") from None
+        if not launch:
+            raise UsageError("--launch needs a command")
     if simulated and args.timing_slack is not None:
         raise UsageError("--sim owns the node's own clock: it takes no --timing-slack")
     relaxed = {"safety.relaxed_timing": True} if args.relaxed_timing else None
@@ -154,9 +169,9 @@ def run(args: argparse.Namespace) -> int:
         safe_stiffness=args.safe_stiffness or cfg["actuator"]["safe_stiffness"],
         sync_timeout=args.sync_timeout or SuiteSettings.sync_timeout)
     tset = TesterSettings(clock=clock, deadline=deadline, max_delta=cfg["bus"]["max_delta_counter"],
-                          boot_wait=args.watch_boot or 0.0, allowance=args.timing_slack)
+                          boot_wait=args.watch_boot or (30.0 if launch else 0.0), allowance=args.timing_slack)
     protocol = protocol_from(cfg)
-    target = bus = None
+    target = bus = node_proc = None
     if args.sim:
         from dyrac.conformance.sim import SimTarget
 
@@ -168,7 +183,16 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(bc)
         where = f"{args.node} on {bc.interface} {bc.channel}"
         power_on = None
-        if args.watch_boot is not None:
+        if launch is not None:
+            def power_on() -> None:
+                import subprocess
+
+                nonlocal node_proc
+                try:  # its output goes to stderr (file descriptor 2): stdout stays the suite's (--json)
+                    node_proc = subprocess.Popen(launch, stdin=subprocess.DEVNULL, stdout=2)
+                except OSError as exc:
+                    raise UsageError(f"--launch: cannot start {launch[0]}: {exc.strerror or exc}") from None
+        elif args.watch_boot is not None:
             def power_on() -> None:
                 print(f"dyrac conformance: listening on {bc.interface} {bc.channel}: power on (or start) the "
                       f"{args.node} now; waiting up to {args.watch_boot:g} s for its first frame",
@@ -182,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
             suite.leave()
         except (NodeSilent, Exception):  # best effort: the node is left DISABLED when it answers
             pass
+        if node_proc is not None:
+            _stop(node_proc)
         if target is not None:
             target.close()
         if bus is not None:
@@ -203,6 +229,19 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(text(results, title))
     return 0 if conforms(results) else 1
+
+
+def _stop(proc) -> None:
+    """End a node ``--launch`` started: SIGTERM, then SIGKILL after 5 s."""
+    import subprocess
+
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def _mutants(args: argparse.Namespace, cfg: dict, mutants: tuple) -> int:

@@ -485,6 +485,18 @@ def _identity_after_status(base: type) -> type:
     return M
 
 
+def _identity_twice(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Announces its identity at boot, and again on its first SYNC."""
+
+        def _on_sync(self, rx):
+            if self.syncs == 0:
+                self.send_identity()
+            super()._on_sync(rx)
+
+    return M
+
+
 def _boot_stays_boot(base: type) -> type:
     class M(base):  # type: ignore[misc, valid-type]
         """Stays in BOOT until its first request (it does not leave BOOT by itself)."""
@@ -662,6 +674,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "lifecycle: a Target", lambda b: _targets(b, "unknown")),
     *_both("identity-after-status", "at boot the identity frame after the first status frame",
            "boot: the identity frame", _identity_after_status),
+    *_both("identity-twice-at-boot", "the identity frame at boot and again on the first SYNC",
+           "boot: the identity frame", _identity_twice),
     *_both("boot-stays-boot", "stays in BOOT until a request", "boot: DISABLED by itself", _boot_stays_boot),
     *_both("boot-tracks", "set points applied in the first 20 periods after boot", "boot: DISABLED by itself",
            _boot_tracks),

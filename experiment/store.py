@@ -57,7 +57,7 @@ import math
 import os
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator, Self
 
 import numpy as np
 
@@ -179,22 +179,33 @@ def trial_row(participant: int, group: int, rec: TrialRecord) -> dict[str, str]:
     return {c: _fmt(d[c]) for c in TRIAL_COLUMNS}
 
 
-class StudyDir:
-    """A study directory, opened for writing (created, or resumed)."""
+class ResultsFolder:
+    """What every results folder of a run shares (a study's, a sweep's): one writer at a time
+    (an exclusive lock on a file in the folder, refused in one line), a settings file the folder
+    is checked against before anything is written (a resumed run must ask for the same), written
+    synced and renamed into place, and rows appended in one synced write of whole lines per
+    batch (:func:`_append_lines`) with a cut last line removed on opening (:func:`_drop_cut_line`).
+
+    A subclass names its files and its refusals: ``META`` (the settings file), ``LOCK`` (the
+    lock file), ``KIND`` (what the refusals call it), ``Mismatch`` and ``Locked`` (their
+    exception classes).
+    """
+
+    META = "results.json"
+    LOCK = "results.lock"
+    KIND = "results"
+    WRITER = "another run"
+    Mismatch: type[ValueError] = StudyMismatch
+    Locked: type[ValueError] = StudyLocked
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
-        self.trials_path = self.root / "trials.csv"
-        self.blocks_path = self.root / "blocks.csv"
-        self.meta_path = self.root / "study.json"
-        self.lock_path = self.root / "study.lock"
-        self.traces = self.root / "traces"
+        self.meta_path = self.root / self.META
+        self.lock_path = self.root / self.LOCK
         self._lock_fd: int | None = None
-        #: cut last lines dropped by :meth:`open` (file names)
-        self.cut_lines: list[str] = []
 
     def lock(self) -> None:
-        """Take the directory's exclusive lock, or :class:`StudyLocked` (one line)."""
+        """Take the folder's exclusive lock, or refuse in one line."""
         if self._lock_fd is not None:
             return
         fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
@@ -202,7 +213,7 @@ class StudyDir:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             os.close(fd)
-            raise StudyLocked(f"{self.root}: another dyrac experiment is writing this study "
+            raise self.Locked(f"{self.root}: {self.WRITER} is writing this {self.KIND} "
                               f"(it holds {self.lock_path.name}); wait for it or use another --out") from None
         self._lock_fd = fd
 
@@ -213,11 +224,71 @@ class StudyDir:
             os.close(self._lock_fd)
             self._lock_fd = None
 
-    def __enter__(self) -> "StudyDir":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _create(self) -> None:
+        """The folder exists and is ours (locked; an ``open`` that then fails releases it)."""
+        if self.root.exists() and not self.root.is_dir():
+            raise self.Mismatch(f"{self.root}: exists and is not a folder")
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.lock()
+
+    def _old_meta(self) -> dict[str, Any] | None:
+        """The settings the folder already holds, None for a new folder."""
+        if not self.meta_path.exists():
+            return None
+        try:
+            old = json.loads(self.meta_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise self.Mismatch(f"{self.meta_path}: unreadable ({exc})") from None
+        if not isinstance(old, dict):
+            raise self.Mismatch(f"{self.meta_path}: not a {self.KIND}'s settings")
+        return old
+
+    def _check_meta(self, old: dict[str, Any], meta: dict[str, Any], skip: tuple[str, ...] = (),
+                    defaults: dict[str, Any] | None = None) -> None:
+        """Every setting asked for is the one the folder holds (``defaults``: what a folder
+        written before a key existed holds implicitly), or one line naming the first that is not."""
+        for key, value in meta.items():
+            if key in skip:
+                continue
+            held = old.get(key, (defaults or {}).get(key))
+            if held != value:
+                what = key if key not in ("protocol", "config") else f"{key} (file contents)"
+                raise self.Mismatch(f"{self.root} holds a {self.KIND} with another {what}: "
+                                    f"{_short(held)} instead of {_short(value)}; "
+                                    "use the same options or another --out")
+
+    def _write_meta(self, meta: dict[str, Any]) -> None:
+        """The settings file, synced and renamed into place, and the folder synced."""
+        tmp = self.meta_path.with_name(self.meta_path.name + ".tmp")
+        with tmp.open("w") as f:
+            f.write(json.dumps(meta, indent=1, sort_keys=True))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.meta_path)
+        _fsync_dir(self.root)
+
+
+class StudyDir(ResultsFolder):
+    """A study directory, opened for writing (created, or resumed)."""
+
+    META = "study.json"
+    LOCK = "study.lock"
+    KIND = "study"
+    WRITER = "another dyrac experiment"
+
+    def __init__(self, root: str | Path) -> None:
+        super().__init__(root)
+        self.trials_path = self.root / "trials.csv"
+        self.blocks_path = self.root / "blocks.csv"
+        self.traces = self.root / "traces"
+        #: cut last lines dropped by :meth:`open` (file names)
+        self.cut_lines: list[str] = []
 
     # -- the settings ------------------------------------------------------------------
     def open(self, meta: dict[str, Any], keep_partial: bool = False) -> None:
@@ -226,34 +297,24 @@ class StudyDir:
         :param keep_partial: keep the trials of blocks that did not finish
             (the bench: a person's trials are not thrown away).
         """
-        self.root.mkdir(parents=True, exist_ok=True)
-        self.lock()
+        self._create()
+        try:
+            self._open_study(meta, keep_partial)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_study(self, meta: dict[str, Any], keep_partial: bool) -> None:
         # temporary files of a run that was killed (ours to remove: we hold the lock)
         for tmp in [*self.root.glob("*.tmp"), *self.root.glob(".*.tmp.*"), *self.traces.glob("P*/*.tmp.npz"),
                     *self.traces.glob("P*/.*.tmp.npz")]:
             tmp.unlink(missing_ok=True)
-        if self.meta_path.exists():
-            try:
-                old = json.loads(self.meta_path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise StudyMismatch(f"{self.meta_path}: unreadable ({exc})") from None
-            for key, value in meta.items():
-                if key == "participants":
-                    continue
-                if old.get(key) != value:
-                    what = key if key not in ("protocol", "config") else f"{key} (file contents)"
-                    raise StudyMismatch(f"{self.root} holds a study with another {what}: "
-                                        f"{_short(old.get(key))} instead of {_short(value)}; "
-                                        "use the same options or another --out")
+        old = self._old_meta()
+        if old is not None:
+            self._check_meta(old, meta, skip=("participants",))
             meta = {**old, "participants": sorted(set(old.get("participants", []))
                                                   | set(meta.get("participants", [])))}
-        tmp = self.meta_path.with_name(self.meta_path.name + ".tmp")
-        with tmp.open("w") as f:
-            f.write(json.dumps(meta, indent=1, sort_keys=True))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.meta_path)
-        _fsync_dir(self.root)
+        self._write_meta(meta)
         self._reconcile(keep_partial)
 
     def _reconcile(self, keep_partial: bool) -> None:

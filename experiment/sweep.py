@@ -57,16 +57,14 @@ from __future__ import annotations
 
 import copy
 import csv
-import fcntl
 import itertools
-import json
 import math
 import os
 import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, TextIO
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -75,7 +73,7 @@ from dyrac.harness.config import ConfigError, check_config
 
 from .batch import BlockJob, run_blocks
 from .operators import POPULATION, Participant
-from .store import _append_lines, _csv_text, _drop_cut_line, _fsync_dir
+from .store import ResultsFolder, _append_lines, _csv_text, _drop_cut_line, _fsync_dir
 from .study_protocol import StudyProtocol
 
 #: sweep keys: where each lives in the configuration and which laws it applies to
@@ -323,48 +321,36 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-class SweepDir:
-    """A sweep folder opened for writing: checked against what is asked, locked, resumable."""
+class SweepDir(ResultsFolder):
+    """A sweep folder opened for writing: checked against what is asked, locked, resumable
+    (the study's folder rules, :class:`~dyrac.experiment.store.ResultsFolder`)."""
+
+    META = "sweep.json"
+    LOCK = "sweep.lock"
+    KIND = "sweep"
+    WRITER = "another dyrac sweep"
+    Mismatch = SweepMismatch
+    Locked = SweepMismatch
 
     def __init__(self, root: str | Path) -> None:
-        self.root = Path(root)
-        self.meta_path = self.root / "sweep.json"
+        super().__init__(root)
         self.units_path = self.root / "units.csv"
         self.points_path = self.root / "points.csv"
         self.plot_path = self.root / "pareto.png"
-        self._lock: TextIO | None = None
 
     def open(self, meta: dict[str, Any]) -> None:
-        if self.root.exists() and not self.root.is_dir():
-            raise SweepMismatch(f"{self.root}: exists and is not a folder")
-        self.root.mkdir(parents=True, exist_ok=True)
-        lock = (self.root / "sweep.lock").open("a")
+        self._create()
         try:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            raise SweepMismatch(f"{self.root}: another sweep is writing here") from None
-        self._lock = lock
-        if self.meta_path.exists():
-            try:
-                old = json.loads(self.meta_path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise SweepMismatch(f"{self.meta_path}: unreadable ({exc})") from None
-            for key, value in meta.items():
-                if old.get(key, META_DEFAULTS.get(key)) != value:
-                    raise SweepMismatch(f"{self.root} holds a sweep with another {key}; use the same "
-                                        "options or another --out")
-        else:
-            tmp = self.meta_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
-            os.replace(tmp, self.meta_path)
-        _drop_cut_line(self.units_path)  # a kill in the middle of a write: its cut last line
-        self._reconcile()
-
-    def close(self) -> None:
-        if self._lock is not None:
-            self._lock.close()
-            self._lock = None
+            old = self._old_meta()
+            if old is None:
+                self._write_meta(meta)
+            else:
+                self._check_meta(old, meta, defaults=META_DEFAULTS)
+            _drop_cut_line(self.units_path)  # a kill in the middle of a write: its cut last line
+            self._reconcile()
+        except BaseException:
+            self.close()
+            raise
 
     def _reconcile(self) -> None:
         rows = self.rows()

@@ -132,7 +132,7 @@ def test_another_sweep_in_the_same_folder_is_refused(reference, protocol):
     held = SweepDir(out)
     held.open({})  # any meta: only the lock matters here
     try:
-        with pytest.raises(SweepMismatch, match="another sweep is writing"):
+        with pytest.raises(SweepMismatch, match="another dyrac sweep is writing"):
             run_sweep(out, load_config(), protocol, grid_points(GRID), SweepOptions(**OPTS))
     finally:
         held.close()

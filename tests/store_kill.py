@@ -9,8 +9,11 @@ sends itself SIGNAL (``KILL``, ``TERM`` or ``INT``). The points: ``trials``
 them: half of the rows' bytes, synced, then the signal), ``trace`` (after a
 block's trace is renamed into place), ``block`` (after its ``blocks.csv`` row
 is synced); for a sweep, ``units`` (after a batch of units' rows is synced) and
-``units_cut`` (half of those rows' bytes, then the signal). Nothing of this is in the package: the wrappers replace the
-store's functions here only (tests/test_store_crash.py, tests/test_interrupts.py).
+``units_cut`` (half of those rows' bytes, then the signal); for a fit, ``fit`` (after its
+file is renamed into place) and ``fit_cut`` (in the middle of writing it: its bytes synced in
+the temporary file beside it, the signal before the rename). Nothing of this is
+in the package: the wrappers replace the store's functions here only
+(tests/test_store_crash.py, tests/test_interrupts.py).
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-POINTS = ("trials", "trials_cut", "trace", "block", "units", "units_cut")
+POINTS = ("trials", "trials_cut", "trace", "block", "units", "units_cut", "fit", "fit_cut")
 
 
 def arm(spec: str) -> None:
     """Wrap the store's writes for ``POINT:N:SIGNAL``."""
-    from dyrac.experiment import lab_session, store, study, sweep
+    from dyrac.experiment import fit, lab_session, store, study, sweep
 
     point, n, name = spec.split(":")
     if point not in POINTS:
@@ -53,6 +56,24 @@ def arm(spec: str) -> None:
         store.StudyDir.append_trials = after(store.StudyDir.append_trials)
     elif point == "units":
         sweep.SweepDir.append = after(sweep.SweepDir.append)
+    elif point == "fit":
+        fit.write_fit = after(fit.write_fit)
+    elif point == "fit_cut":
+        # the fit's own write, stopped after its bytes are synced in the temporary file and
+        # before the rename: the moment a kill would cut a file written in place
+        real_replace = os.replace
+
+        class _Os:
+            def __getattr__(self, name: str) -> Any:
+                return getattr(os, name)
+
+            @staticmethod
+            def replace(src: Any, dst: Any) -> None:
+                if Path(dst).suffix == ".toml" and due():
+                    fire()
+                real_replace(src, dst)
+
+        fit.files.os = _Os()  # type: ignore[assignment]
     elif point == "block":
         store.StudyDir.block_done = after(store.StudyDir.block_done)
     elif point == "trace":

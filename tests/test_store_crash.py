@@ -224,3 +224,29 @@ def test_a_sweep_killed_at_its_writes_resumes_to_the_same_units(tmp_path: Path) 
             assert r.returncode == 0, r.stderr
             assert _units(out) == _units(ref), (point, sig)
     print(f"\nsweep: {kills} kills at named write points survived, 0 units lost")
+
+
+#: a fit small enough for a test: two samples of two participants, two trials per block
+FIT = ["fit", "--participants", "2", "--trials", "2", "--iterations", "1", "--jobs", "1",
+       "--seeds", "101,102"]
+
+
+@pytest.mark.slow
+def test_a_fit_killed_at_its_writes_leaves_a_whole_fit(tmp_path: Path) -> None:
+    """A fit writes its file after every improvement: a kill right after a write leaves that
+    fit, a kill in the middle of one leaves the one before, whole, never a part; the file is one
+    ``dyrac fit --start`` takes."""
+    from dyrac.experiment.fit import FIT_HEADER, read_fit
+
+    for point, sig in (("fit", "KILL"), ("fit", "TERM"), ("fit_cut", "KILL")):
+        out = tmp_path / f"{point}_{sig}.toml"
+        r = subprocess.run([sys.executable, KILLER, f"{point}:2:{sig}", *FIT, "--out", str(out)],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == (-signal.SIGKILL if sig == "KILL" else 143), (point, sig, r.stderr)
+        assert "Traceback" not in r.stderr
+        text = out.read_text()
+        assert text.startswith(FIT_HEADER) and text.endswith("\n") and "[reached]" in text, (point, sig)
+        assert read_fit(out, strict=True), (point, sig)
+        # which write it is, its cost line says: the first (the second was cut) or the second
+        evaluation = int(text.split("at evaluation ")[1].split()[0].rstrip(","))
+        assert (evaluation == 1) == (point == "fit_cut"), (point, sig, evaluation)

@@ -79,6 +79,38 @@ class _NoWindow(E2EReceiver):
         pass
 
 
+class _NoLoss(E2EReceiver):
+    """Takes a counter step of 1 only: a step of 2 (one frame lost) is WRONG_SEQUENCE."""
+
+    def __init__(self, length: int, data_id: int, max_delta: int = 2, **kw) -> None:
+        super().__init__(length, data_id, 1, **kw)
+
+
+class _StaleHarmless(E2EReceiver):
+    """Refuses a frame of another SYNC cycle, but never counts it as an anomaly."""
+
+    def check(self, data):  # type: ignore[override]
+        window, tripped = self.window, self.tripped
+        status = super().check(data)
+        if status == E2EStatus.STALE:
+            self.window = (window << 1) & ((1 << 8) - 1)
+            self.tripped = tripped
+        return status
+
+
+class _AheadHarmless(E2EReceiver):
+    """Refuses a frame of a cycle not yet begun, but counts it as no anomaly (it measures how
+    far a frame is from the cycle expected in either direction)."""
+
+    def check(self, data):  # type: ignore[override]
+        window, tripped = self.window, self.tripped
+        status = super().check(data)
+        if status == E2EStatus.STALE and 0 < ((data[3] | (data[4] << 8)) - self.expect) & 0xFFFF <= self.late_cycles:
+            self.window = (window << 1) & ((1 << 8) - 1)
+            self.tripped = tripped
+        return status
+
+
 def _swap(rx: RxFrame, kind: type, **kw) -> None:
     rx.e2e = kind(rx.codec.length, rx.codec.data_id, rx.e2e.max_delta, **kw)
     rx._check = rx.e2e.check
@@ -394,6 +426,42 @@ def _ctrl_no_crc(base: type) -> type:
     return M
 
 
+def _ctrl_no_counter(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """NODE_CTRL's CRC checked, its counter not: a replayed request is obeyed."""
+
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            _swap(self._rx_ctrl, _NoCounter)
+
+    return M
+
+
+def _sync_no_crc(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """SYNC taken with any CRC: a corrupted tick is answered and steps the node."""
+
+        def __init__(self, *a, **k) -> None:
+            super().__init__(*a, **k)
+            _swap(self.endpoint._rx[self.protocol.SYNC.frame_id], _NoCrc)
+
+    return M
+
+
+def _identify_any(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Answers IDENTIFY whatever node it is addressed to."""
+
+        def _on_ctrl(self, rx):
+            target, command = rx.values
+            if command == NodeCommand.IDENTIFY and target not in (NodeTarget.ALL, self.target):
+                self.send_identity()
+                return
+            super()._on_ctrl(rx)
+
+    return M
+
+
 def _targets(base: type, how: str) -> type:
     class M(base):  # type: ignore[misc, valid-type]
         """Reads the Target wrongly: ``other`` obeys the other node's requests, ``all`` ignores
@@ -665,9 +733,9 @@ MUTANTS: tuple[Mutant, ...] = (
     *_both("ctrl-crc-unchecked", "NODE_CTRL with any CRC obeyed", "e2e: NODE_CTRL with a bad CRC",
            _ctrl_no_crc),
     Mutant("obeys-other-target", "actuator", "obeys requests for the handle",
-           "lifecycle: a request for HANDLE is ignored", _targets(A, "other")),
+           "lifecycle: a request for HANDLE", _targets(A, "other")),
     Mutant("handle-obeys-other-target", "handle", "obeys requests for the actuator",
-           "lifecycle: a request for ACTUATOR is ignored", _targets(H, "other")),
+           "lifecycle: a request for ACTUATOR", _targets(H, "other")),
     *_both("ignores-all", "ignores requests for ALL", "lifecycle: a request for ALL",
            lambda b: _targets(b, "all")),
     *_both("unknown-target-obeyed", "a Target outside the table taken as its own",
@@ -687,6 +755,21 @@ MUTANTS: tuple[Mutant, ...] = (
            "sync supervision:", lambda b: _sync_supervision(b, 0)),
     *_both("sync-timeout-long", "SYNC supervision at three times the SYNC timeout", "sync supervision:",
            lambda b: _sync_supervision(b, 3)),
+    Mutant("lost-frame-refused", "actuator", "a counter step of 2 (one frame lost) refused",
+           "e2e: JOINT_CMD with a counter step of 2", _e2e_mutant(A, _NoLoss)),
+    Mutant("handle-lost-frame-refused", "handle", "a counter step of 2 (one frame lost) refused",
+           "e2e: HANDLE_CMD with a counter step of 2", _e2e_mutant(H, _NoLoss)),
+    *_both("stale-no-anomaly", "set points of another SYNC cycle refused, never counted as anomalies",
+           "e2e: set points 256 periods late", lambda b: _e2e_mutant(b, _StaleHarmless)),
+    *_both("ahead-no-anomaly", "set points of a cycle not yet begun refused, never counted as anomalies",
+           "e2e: set points of a cycle not yet begun", lambda b: _e2e_mutant(b, _AheadHarmless)),
+    *_both("ctrl-counter-unchecked", "NODE_CTRL with any counter obeyed (a replay too)",
+           "e2e: a replayed NODE_CTRL", _ctrl_no_counter),
+    *_both("sync-crc-unchecked", "SYNC with any CRC taken", "e2e: a SYNC with a bad CRC", _sync_no_crc),
+    Mutant("identify-other-target", "actuator", "answers an IDENTIFY for the handle",
+           "lifecycle: a request for HANDLE", _identify_any(A)),
+    Mutant("handle-identify-other-target", "handle", "answers an IDENTIFY for the actuator",
+           "lifecycle: a request for ACTUATOR", _identify_any(H)),
     *_cells(A, "", skip=((NodeState.DISABLED, NodeCommand.ENABLE), (NodeState.FAULT, NodeCommand.FAULT_RESET))),
     *_cells(H, "handle-"),
 )

@@ -311,11 +311,18 @@ class Suite:
             self.go_to(NodeState.DISABLED)
             k = self.request(NodeCommand.CONFIGURE, t.other)
             t.run(observe)
+            n0 = len(t.identity_log)
+            self.request(NodeCommand.IDENTIFY, t.other)
+            t.run(observe)
             seen = {s for c, _, s, _ in t.status_log if c >= k}
-            ok = seen <= {NodeState.DISABLED}
-            return ok, f"now {getattr(t.state, 'name', t.state)}", "obeyed a request for another node"
+            answers = len(t.identity_log) - n0
+            fig = f"now {getattr(t.state, 'name', t.state)}, {answers} identity frames"
+            if not seen <= {NodeState.DISABLED}:
+                return False, fig, "obeyed a request for another node"
+            return answers == 0, fig, "answered an IDENTIFY for another node"
 
-        self.check(f"lifecycle: a request for {t.other.name} is ignored", other, ("NODE-LC-2",))
+        self.check(f"lifecycle: a request for {t.other.name} (CONFIGURE, IDENTIFY) is ignored", other,
+                   ("NODE-LC-2", "NODE-ID-1"))
 
         def to_all() -> tuple[bool, str, str]:
             self.go_to(NodeState.DISABLED)
@@ -511,9 +518,11 @@ class Suite:
                 self.check(f"watchdog: {codec.name} without {other_codec.name} does not feed it",
                            lambda codec=codec: one_message(codec), ("ACT-WD-1",))
 
-        def anomalies() -> tuple[bool, str, str]:
+        def anomalies(late: int = 0) -> tuple[bool, str, str]:
             """Valid set points every cycle, and with them one frame of the probed message with a
-            bad CRC: the watchdog is fed, yet the anomalies must put the node into its safe state."""
+            bad CRC (or, ``late`` != 0, one of the SYNC ``late`` periods before: after it, when
+            negative), counter in sequence: the watchdog is fed, yet the anomalies must put the
+            node into its safe state."""
             self.go_to(NodeState.ENABLED)
             self.hold_values()
             t.run(5)
@@ -522,7 +531,10 @@ class Suite:
             hit = None
             for _ in range(2 * WINDOW):
                 tx = t.stream(codec)
-                t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), bad_crc=True))
+                if late:
+                    t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), cycle=t.k - late))
+                else:
+                    t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), bad_crc=True))
                 t.cycle()
                 if t.state == NodeState.FAULT:
                     hit = t.status_log[-1]
@@ -539,6 +551,12 @@ class Suite:
 
         self.check(f"e2e: repeated anomalies ({MAX_ANOMALIES} in {WINDOW} frames) put the node in FAULT "
                    "(E2E_ERROR) while it is fed", anomalies, ("NODE-E2E-6", "NODE-ST-5"))
+        self.check(f"e2e: set points {LATE_CYCLES} periods late ({MAX_ANOMALIES} in {WINDOW} frames) put the "
+                   "node in FAULT (E2E_ERROR) while it is fed", lambda: anomalies(late=LATE_CYCLES),
+                   ("NODE-E2E-6", "NODE-FRESH-1"))
+        self.check(f"e2e: set points of a cycle not yet begun (5 ahead, {MAX_ANOMALIES} in {WINDOW} frames) put "
+                   "the node in FAULT (E2E_ERROR) while it is fed", lambda: anomalies(late=-5),
+                   ("NODE-E2E-6", "NODE-FRESH-1"))
 
     def _hold_of(self, codec) -> tuple[float, ...]:
         t = self.t
@@ -678,6 +696,77 @@ class Suite:
 
         self.check(f"e2e: a new {codec.name} counter sequence is taken at its third frame", resync,
                    ("NODE-E2E-5",))
+
+        def lost_one() -> tuple[bool, str, str]:
+            """The control's step again, each frame one counter beyond the next (one frame lost
+            before each): every one is OK_SOME_LOST, applied, and no anomaly."""
+            if ctl.get("onset", -1) < 0:
+                raise SetupFailed("the control showed no effect to compare with")
+            base = self._baseline()
+            start = len(t.history)
+            probe = self._probe_values()
+            tx = t.stream(codec)
+            for _ in range(self.CASE_CYCLES):
+                tx.counter = (tx.counter + 1) & 0xFF  # the frame before this one was lost
+                t.extra.append(t.raw_frame(codec, tx.counter, probe))
+                tx.counter = (tx.counter + 1) & 0xFF
+                self._pause(codec)
+                t.cycle()
+            self._resume(codec)
+            t.run(self.WATCH)
+            dev = float(self._deviation(start, base).max())
+            lim = 0.5 * ctl["dev"]
+            st = getattr(t.state, "name", t.state)
+            fig = f"deviation {dev:.3g} (applied from {lim:.3g}: half the control's), node {st}"
+            if t.state != NodeState.ENABLED:
+                return False, fig, "a counter step of 2 was taken for an anomaly"
+            return dev >= lim, fig, "frames after a lost frame were refused"
+
+        self.check(f"e2e: {codec.name} with a counter step of 2 (one frame lost) is applied", lost_one,
+                   ("NODE-E2E-4",))
+
+        def ctrl_replayed() -> tuple[bool, str, str]:
+            """CONFIGURE, DISABLE, then the CONFIGURE frame again (its old counter): a replay."""
+            self.go_to(NodeState.DISABLED)
+            t.run(5)
+            old = t.tx_ctrl.counter
+            self.request(NodeCommand.CONFIGURE)
+            if self.wait_state(NodeState.READY, 20) is None:
+                raise SetupFailed("CONFIGURE did not reach READY")
+            self.request(NodeCommand.DISABLE)
+            if self.wait_state(NodeState.DISABLED, 20) is None:
+                raise SetupFailed("DISABLE did not reach DISABLED")
+            t.run(6)
+            k = t.k
+            t.extra.append(t.raw_frame(p.NODE_CTRL, old, (int(t.target), int(NodeCommand.CONFIGURE))))
+            t.run(10)
+            seen = {s for c, _, s, _ in t.status_log if c >= k}
+            return seen <= {NodeState.DISABLED}, f"now {getattr(t.state, 'name', t.state)}", \
+                "obeyed a replayed NODE_CTRL (its counter is out of sequence)"
+
+        self.check("e2e: a replayed NODE_CTRL (an old counter) is not obeyed", ctrl_replayed,
+                   ("NODE-E2E-4", "NODE-E2E-7"))
+
+        def sync_bad_crc() -> tuple[bool, str, str]:
+            """Two SYNCs with a bad CRC (each carrying a cycle no valid SYNC carries): never
+            answered. A node answers in order, so once it answered the valid SYNC after a bad one,
+            an answer to the bad one would be in."""
+            self.go_to(NodeState.DISABLED)
+            t.run(3)
+            bad = []
+            for _ in range(2):
+                k = t.corrupt_sync_cycle()
+                bad.append(k & 0xFFFF)
+                after = (k + 1) & 0xFFFF
+                if t.wait_for(lambda after=after: after in t.answered_cycles[-40:], 20) is None:
+                    raise SetupFailed(f"no answer to the valid SYNC {k + 1} after the bad one")
+                t.run(8)  # the bad SYNC's ERROR leaves the node's anomaly window
+            answered = [k for k in bad if k in t.answered_cycles]
+            fig = f"{len(answered)} of {len(bad)} SYNCs with a bad CRC answered"
+            return not answered, fig, "answered a SYNC with a bad CRC (it took the tick)"
+
+        self.check("e2e: a SYNC with a bad CRC is not answered", sync_bad_crc,
+                   ("NODE-E2E-2", "NODE-E2E-4", "NODE-SYNC-1"))
 
         def ctrl_bad_crc() -> tuple[bool, str, str]:
             self.go_to(NodeState.DISABLED)

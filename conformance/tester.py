@@ -119,6 +119,10 @@ class Tester:
         self.rx_status = ep.receiver(self.status_codec, self._on_status)
         self.rx_identity = ep.receiver(self.identity_codec, self._on_identity)
         self.rx_states = [ep.receiver(c, self._on_state) for c in self.state_codecs]
+        #: the SyncCycle of every state frame of the first state message that passed its CRC,
+        #: fresh or not, in arrival order (which SYNCs the node answered)
+        self.answered_cycles: list[int] = []
+        self._watch_cycles(self.rx_states[0])
         ep.install_filters()
         self._ctrl_gap = max(1, math.ceil((p.NODE_CTRL.min_interval_s or self.period) / self.period - 1e-9))
         self._status_every = max(1, round((p.MASTER_STATUS.cycle_time_s or 0.01) / self.period))
@@ -153,6 +157,18 @@ class Tester:
         self._deaf = False  #: lockstep over a bus: the node stopped sending its state frames
         self._deaf_at = 0  #: its state frames received when it was found silent
         self.started = False
+
+    def _watch_cycles(self, rx: RxFrame) -> None:
+        check = rx._check
+        log = self.answered_cycles
+
+        def watched(data: bytes | bytearray) -> E2EStatus:
+            status = check(data)
+            if status != E2EStatus.ERROR:
+                log.append(data[3] | (data[4] << 8))
+            return status
+
+        rx._check = watched
 
     # -- receive handlers ------------------------------------------------------------
     def _on_state(self, rx: RxFrame) -> None:
@@ -358,6 +374,24 @@ class Tester:
         if self._silent >= self.settings.silent_cycles:
             raise NodeSilent(f"the {self.node} sent no state frame within the answer window for "
                              f"{self._silent} SYNC periods ({self.late_frames} came late)")
+
+    def corrupt_sync_cycle(self) -> int:
+        """A cycle whose SYNC has a bad CRC (a corrupted tick): nothing else is sent in it and
+        no answer is awaited (a node must not answer it). Returns the cycle it carried."""
+        if not self.started:
+            self.start()
+        k = self.k
+        self.ep.set_cycle(k)
+        msg = self.tx_sync.message(k & 0xFFFFFFFF)
+        data = bytearray(msg.data)
+        data[0] ^= 0x5A
+        self.ep.send((Frame(msg.arbitration_id, bytes(data), msg.is_fd, msg.bitrate_switch),))
+        if self.pump is not None:
+            self.pump()
+        self.ep.poll(0.0)
+        self.history.append(self.observable())
+        self.k = k + 1
+        return k
 
     def _await_answers(self, before: list[int]) -> None:
         """Lockstep over a bus: the window lasts until a frame of each state message has come.

@@ -66,6 +66,7 @@ DEFECTS = {
     "identify-other-target": "NODE-LC-2: an IDENTIFY addressed to the handle is answered",
     "fault-bits-kept": "NODE-LC-4: FAULT_RESET leaves the fault bits set",
     "stale-no-anomaly": "NODE-E2E-6: STALE frames never count as anomalies",
+    "stale-ahead-harmless": "NODE-E2E-6: a set point of a cycle not yet begun is taken for late, no anomaly",
     "range-clamped": "NODE-SP-2: out-of-range set points are clamped and applied, no FAULT",
     "hold-last-setpoint": "ACT-SAFE-1: the safe state holds the last joint set point, not MotorPos",
     "ready-setpoint-kept": "NODE-SP-1: set points received in READY are applied from the ENABLE on",
@@ -153,9 +154,13 @@ class Receiver:
             if expected_cycle is None:
                 self.window.append(False)
                 return STALE
-            diff = ((expected_cycle - sync_cycle + 0x8000) & 0xFFFF) - 0x8000
-            if diff != 0:
-                far = abs(diff) > self.stale_limit and "stale-no-anomaly" not in self.defects
+            late = (expected_cycle - sync_cycle) & 0xFFFF
+            if late != 0:
+                if "stale-ahead-harmless" in self.defects:  # the first reading: distance either way
+                    far = min(late, 0x10000 - late) > self.stale_limit
+                else:  # NODE-E2E-6: only a frame 1..limit cycles behind is merely late
+                    far = late > self.stale_limit
+                far = far and "stale-no-anomaly" not in self.defects
                 self.window.append(far)
                 return STALE
         counter = data[2]
@@ -689,10 +694,10 @@ def main(argv: list[str] | None = None) -> int:
     node = ActuatorNode(bus, db, envelope, identity, defects, sync_timeout, watchdog,
                         args.verbose)
     end = None if args.duration is None else time.monotonic() + args.duration
-    print(f"actuator node on {args.interface} {args.channel}: identity {major}.{minor} "
-          f"#{identity[2]:08x}, defects: {', '.join(sorted(defects)) or 'none'}", flush=True)
     try:
         node.boot()
+        print(f"actuator node on {args.interface} {args.channel}: identity {major}.{minor} "
+              f"#{identity[2]:08x}, defects: {', '.join(sorted(defects)) or 'none'}", flush=True)
         while not stop:
             now = time.monotonic()
             if end is not None and now >= end:

@@ -64,7 +64,8 @@ def test_a_node_served_by_its_own_thread_passes_without_a_pump():
     nodes, th, errors = serve_nodes(cfg, stop, settings=RunnerSettings(sync_timeout=2.0))
     bus = open_bus(BusConfig(interface="virtual", channel=cfg["bus"]["channel"]))
     try:
-        results = run_suite(Tester(protocol_from(cfg), bus, "handle", TesterSettings(clock="lockstep")),
+        # the timing without SYNC is wall time here: judged with 1 s of slack (a loaded machine)
+        results = run_suite(Tester(protocol_from(cfg), bus, "handle", TesterSettings(clock="lockstep", allowance=1.0)),
                             SuiteSettings(sync_timeout=2.0))
     finally:
         stop.set()

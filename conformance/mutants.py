@@ -327,14 +327,31 @@ class _EitherFeeds(ActuatorNode):
             self.setpoint_received(max(self._joint_cycle, self._stiff_cycle))
 
 
+def _watchdog_signed(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """The watchdog's gap as a signed difference: a SYNC whose Cycle went backwards hides it."""
+
+        def watchdog_gap(self, cycle: int) -> int:
+            return cycle - self._last_setpoint_cycle
+
+    return M
+
+
 def _armed_late(base: type) -> type:
     class M(base):  # type: ignore[misc, valid-type]
         """The watchdog starts with the first set point after ENABLE, not at the ENABLE."""
 
         def _enter(self, state):
-            super()._enter(state)
             if state == NodeState.ENABLED:
-                self._last_setpoint_cycle = 1 << 62
+                self._armed = False
+            super()._enter(state)
+
+        def setpoint_received(self, cycle=None):
+            self._armed = True
+            super().setpoint_received(cycle)
+
+        def watchdog_gap(self, cycle):
+            return super().watchdog_gap(cycle) if getattr(self, "_armed", True) else 0
 
     return M
 
@@ -763,6 +780,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "e2e: set points 256 periods late", lambda b: _e2e_mutant(b, _StaleHarmless)),
     *_both("ahead-no-anomaly", "set points of a cycle not yet begun refused, never counted as anomalies",
            "e2e: set points of a cycle not yet begun", lambda b: _e2e_mutant(b, _AheadHarmless)),
+    *_both("watchdog-signed-gap", "the watchdog waits while SYNC's Cycle is behind the last set point's",
+           "watchdog: fires when SYNC's Cycle goes backwards", _watchdog_signed),
     *_both("ctrl-counter-unchecked", "NODE_CTRL with any counter obeyed (a replay too)",
            "e2e: a replayed NODE_CTRL", _ctrl_no_counter),
     *_both("sync-crc-unchecked", "SYNC with any CRC taken", "e2e: a SYNC with a bad CRC", _sync_no_crc),

@@ -512,6 +512,37 @@ class Suite:
                 return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
             return dt <= limit + 1e-9, fig, f"{codec.name} alone kept the watchdog from firing in time"
 
+        def backwards() -> tuple[bool, str, str]:
+            """SYNC's Cycle jumps back (a master that restarted its count) and no set point comes
+            after it: the watchdog must not wait for the count to catch up."""
+            self.go_to(NodeState.ENABLED)
+            self.hold_values()
+            t.run(5)
+            last = t.k - 1
+            back = min(1000, t.k // 2)
+            if back <= 3 * round(s.watchdog_timeout / self.period):
+                raise SetupFailed("too few cycles run to go back by more than the watchdog")
+            cycles = round(3 * s.watchdog_timeout / self.period) + 10
+            t.feeding = False
+            t.cycle_offset = -back
+            try:
+                n = t.wait_for(lambda: t.state == NodeState.FAULT, cycles)
+            finally:
+                t.feeding = True
+                t.cycle_offset = 0
+            if n is None:
+                return False, f"still {getattr(t.state, 'name', t.state)} {cycles} periods after SYNC's Cycle " \
+                    f"went back by {back}", "the watchdog waits for the cycle count to catch up"
+            hit = t.status_log[-1]
+            dt = (hit[0] - last) * self.period
+            fig = f"FAULT {dt * 1e3:.1f} ms after the last valid set point, Cycle {back} back (limit {limit * 1e3:.1f} ms)"
+            if not hit[3] & Fault.SETPOINT_TIMEOUT:
+                return False, fig, f"FAULT without SETPOINT_TIMEOUT ({hit[3]!r})"
+            return dt <= limit + 1e-9, fig, "the watchdog is too slow when the cycle count goes back"
+
+        self.check("watchdog: fires when SYNC's Cycle goes backwards and no set point comes", backwards,
+                   ("NODE-WD-1",))
+
         if t.node == "actuator":
             for codec in t.setpoint_codecs():
                 other_codec = next(c for c in t.setpoint_codecs() if c is not codec)

@@ -134,6 +134,8 @@ class Tester:
         self.b_set = 0.5  #: N m s/rad
         self.tau = 0.0  #: N m, handle torque
         self.extra: list[can.Message] = []  #: injected frames of the next cycle (sent once)
+        #: added to the cycle every SYNC and SYNC-bound frame carries (a master whose count jumps)
+        self.cycle_offset = 0
         self._requests: list[tuple[int, int]] = []
         self._last_ctrl = -(10**9)
 
@@ -285,7 +287,7 @@ class Tester:
         the cycle it goes out in, the next one run: fresh, so only its own defect is judged)."""
         raws = []
         if codec.fresh:
-            raws.append((self.k if cycle is None else cycle) & 0xFFFF)
+            raws.append(((self.k if cycle is None else cycle) + self.cycle_offset) & 0xFFFF)
         for v, s in zip(values, codec.signals):
             raws.append(round((v - s.offset) / s.scale))
         body = struct.pack("<" + codec.struct_format[2:], counter & 0xFF, *raws) + bytes(extra_bytes)
@@ -323,8 +325,9 @@ class Tester:
         before = [rx.received for rx in self.rx_states]
         self._t_sync = time.perf_counter()
         self.last_sync_at = self.now()
-        ep.set_cycle(k)  # set points of this cycle carry it; only states carrying it are fresh
-        ep.send((self.tx_sync.message(k & 0xFFFFFFFF),))
+        c = k + self.cycle_offset
+        ep.set_cycle(c)  # set points of this cycle carry it; only states carrying it are fresh
+        ep.send((self.tx_sync.message(c & 0xFFFFFFFF),))
         want = len(self.rx_states)
         if self.pump is not None:
             self.pump()
@@ -380,7 +383,7 @@ class Tester:
         no answer is awaited (a node must not answer it). Returns the cycle it carried."""
         if not self.started:
             self.start()
-        k = self.k
+        k = self.k + self.cycle_offset
         self.ep.set_cycle(k)
         msg = self.tx_sync.message(k & 0xFFFFFFFF)
         data = bytearray(msg.data)
@@ -390,7 +393,7 @@ class Tester:
             self.pump()
         self.ep.poll(0.0)
         self.history.append(self.observable())
-        self.k = k + 1
+        self.k += 1
         return k
 
     def _await_answers(self, before: list[int]) -> None:

@@ -210,7 +210,7 @@ class SimNode:
         if self.state == NodeState.ENABLED and self.endpoint.tripped is not None:
             self.fault(Fault.E2E_ERROR)  # repeated E2E anomalies (the endpoint logged which)
         if self.state == NodeState.ENABLED:
-            gap = cycle - self._last_setpoint_cycle
+            gap = self.watchdog_gap(cycle)
             if gap == 2 and self.events is not None:  # the first period without a set point
                 self.events.add("detected", self.target.name.lower(),
                                 "NO_NEW_DATA: set point", self.t)
@@ -221,6 +221,11 @@ class SimNode:
             out.append(self._status_message())
         self.endpoint.send(out)
         self.advance()
+
+    def watchdog_gap(self, cycle: int) -> int:
+        """Periods since the last valid set point: ``Cycle`` - c modulo 2**32 (NODE-WD-1), so a
+        SYNC whose cycle went backwards counts as far beyond the watchdog, never as recent."""
+        return (cycle - self._last_setpoint_cycle) & 0xFFFFFFFF
 
     # -- for subclasses ------------------------------------------------------------
     def sample(self) -> list[can.Message]:

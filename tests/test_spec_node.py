@@ -94,7 +94,7 @@ def test_the_node_from_the_page_passes_every_check():
     doc = _conformance(None)
     failed = [(c["name"], c["detail"]) for c in doc["checks"] if not c["passed"]]
     assert failed == []
-    assert len(doc["checks"]) >= 65  # the boot's included: none is skipped
+    assert len(doc["checks"]) >= 66  # the boot's included: none is skipped
 
 
 @pytest.mark.slow

@@ -301,7 +301,9 @@ static void on_sync(struct dyrac_actuator_node *n, const double *v)
             }
         }
     }
-    if (n->state == DYRAC_STATE_ENABLED && cycle - n->last_setpoint_cycle >= (int64_t)n->watchdog_cycles) {
+    /* Cycle - c modulo 2^32 (NODE-WD-1): a SYNC whose cycle went backwards fires it, never hides it */
+    if (n->state == DYRAC_STATE_ENABLED
+        && (uint32_t)(cycle - n->last_setpoint_cycle) >= (uint32_t)n->watchdog_cycles) {
         fault(n, DYRAC_FAULT_SETPOINT_TIMEOUT);
     }
     js[DYRAC_JOINT_STATE_MOTOR_POS_INDEX] = dyrac_actuator_motor_position(m);

@@ -29,7 +29,8 @@ class ConfigError(ValueError):
 
 # (low, high, low inclusive, high inclusive); keys not listed only need to be finite
 _RANGES: dict[str, tuple[float, float, bool, bool]] = {
-    "bus.max_delta_counter": (1, 127, True, True),
+    # at least 2: a step of 2 (one lost frame) MUST be taken (NODE-E2E-4); at most the envelope's
+    "bus.max_delta_counter": (2, 127, True, True),
     "bus.bitrate": (0, 1_000_000, True, True),
     "bus.data_bitrate": (0, 20_000_000, True, True),
     "bus.sample_point": (50, 95, True, True),

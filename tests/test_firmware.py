@@ -57,9 +57,10 @@ def test_the_build_embeds_the_identity_python_computes():
     (("--channel", "lo", "--duration", "nan"), "--duration needs a positive number"),
     (("--channel", "lo", "--idle-heartbeat", "inf"), "--idle-heartbeat needs a positive number"),
     (("--channel", "lo", "--watchdog-timeout", "0.001"), "at least two SYNC periods"),
-    (("--channel", "lo", "--max-delta-counter", "128"), "--max-delta-counter must be in 1..2 (the safety envelope's"),
+    (("--channel", "lo", "--max-delta-counter", "128"), "--max-delta-counter must be in 2..2 (NODE-E2E-4 and the safety envelope's"),
+    (("--channel", "lo", "--max-delta-counter", "1"), "--max-delta-counter must be in 2..2"),
     (("--channel", "lo", "--max-delta-counter", "3"), "timing.max_delta_counter), got 3"),
-    (("--channel", "lo", "--max-delta-counter", "99999999999999999999"), "--max-delta-counter must be in 1..2"),
+    (("--channel", "lo", "--max-delta-counter", "99999999999999999999"), "--max-delta-counter must be in 2..2"),
     # every time option bounded by the envelope: no value reaches an integer conversion unbounded
     (("--channel", "lo", "--watchdog-timeout", "1e300"), "beyond the safety envelope's timing.watchdog_timeout"),
     (("--channel", "lo", "--sync-timeout", "0.05"), "--sync-timeout 0.05 is beyond the safety envelope's"),

@@ -196,3 +196,10 @@ def test_experiment_refuses_before_touching_the_folder(tmp_path: Path) -> None:
     code, err = _run(["experiment", "--config", str(p), "--out", str(out), "--participants", "1"])
     assert code == 2 and "beyond the safety envelope's actuator.soft_stiffness" in err
     assert not out.exists()
+
+
+def test_a_counter_jump_below_the_protocols_is_refused(protocol) -> None:
+    """NODE-E2E-4: a step of 2 (one lost frame) MUST be taken, so 1 is no stricter setting: a node
+    configured with it would fail conformance. The range refuses it in one line."""
+    with pytest.raises(ConfigError, match=r"^bus\.max_delta_counter: must be >= 2 and <= 127, got 1$"):
+        load_config(None, {"bus.max_delta_counter": 1})

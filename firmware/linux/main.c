@@ -101,7 +101,7 @@ static void usage(FILE *out)
             "  --sync-timeout SECONDS    ENABLED node without SYNC this long -> FAULT (default 0.01)\n"
             "  --idle-heartbeat SECONDS  status period while no SYNC comes (default 0.01)\n"
             "  --watchdog-timeout SECONDS  no valid set point this long -> FAULT (default 0.01)\n"
-            "  --max-delta-counter N     E2E: largest accepted counter jump, 1..2 (default 2)\n"
+            "  --max-delta-counter N     E2E: largest accepted counter jump, 2..2 (default 2)\n"
             "  --relaxed-timing          on a vcan only: --sync-timeout and --watchdog-timeout may\n"
             "                            exceed the safety envelope's 0.01 s, up to 5 s (tests)\n"
             "  --duration SECONDS        stop after this long (default: until SIGINT/SIGTERM)\n"
@@ -191,9 +191,9 @@ int main(int argc, char **argv)
             char *end = NULL;
             errno = 0;
             max_delta = val ? strtol(val, &end, 10) : 0;
-            if (val == NULL || end == val || *end != '\0' || errno != 0 || max_delta < 1
+            if (val == NULL || end == val || *end != '\0' || errno != 0 || max_delta < 2
                 || max_delta > (long)DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER) {
-                snprintf(msg, sizeof msg, "--max-delta-counter must be in 1..%d (the safety envelope's "
+                snprintf(msg, sizeof msg, "--max-delta-counter must be in 2..%d (NODE-E2E-4 and the safety envelope's "
                          "timing.max_delta_counter), got %s", (int)DYRAC_ENVELOPE_TIMING_MAX_DELTA_COUNTER,
                          val ? val : "nothing");
                 return bad_input(msg);

@@ -41,10 +41,12 @@ Tolerances (stated, and printed with each figure):
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import can
 import numpy as np
 
 from dyrac.dbc import Fault, NodeCommand, NodeState, NodeTarget
@@ -102,6 +104,11 @@ class CheckResult:
     @property
     def group(self) -> str:
         return self.name.split(":", 1)[0]
+
+
+def _answered(t: Tester, cycle: int) -> bool:
+    """Whether the node answered the SYNC of ``cycle`` lately (its last 40 answers)."""
+    return cycle in t.answered_cycles[-40:]
 
 
 class SetupFailed(RuntimeError):
@@ -547,7 +554,7 @@ class Suite:
             for codec in t.setpoint_codecs():
                 other_codec = next(c for c in t.setpoint_codecs() if c is not codec)
                 self.check(f"watchdog: {codec.name} without {other_codec.name} does not feed it",
-                           lambda codec=codec: one_message(codec), ("ACT-WD-1",))
+                           functools.partial(one_message, codec), ("ACT-WD-1",))
 
         def anomalies(late: int = 0) -> tuple[bool, str, str]:
             """Valid set points every cycle, and with them one frame of the probed message with a
@@ -661,7 +668,7 @@ class Suite:
 
         self.check(f"e2e: control, a valid {codec.name} is applied", control, ("NODE-SYNC-1",))
 
-        def case(make: Callable[[int, int], object]) -> tuple[bool, str, str]:
+        def case(make: Callable[[int, int], "can.Message | None"]) -> tuple[bool, str, str]:
             if ctl.get("onset", -1) < 0:
                 raise SetupFailed("the control showed no effect to compare with")
             base = self._baseline()
@@ -697,7 +704,7 @@ class Suite:
                      "a wrong length": ("NODE-E2E-3",)}
         for what, make in cases.items():
             reqs = case_reqs.get(what, ("NODE-E2E-4",))
-            self.check(f"e2e: {codec.name} with {what} is never applied", lambda make=make: case(make),
+            self.check(f"e2e: {codec.name} with {what} is never applied", functools.partial(case, make),
                        reqs)
 
         def resync() -> tuple[bool, str, str]:
@@ -789,7 +796,7 @@ class Suite:
                 k = t.corrupt_sync_cycle()
                 bad.append(k & 0xFFFF)
                 after = (k + 1) & 0xFFFF
-                if t.wait_for(lambda after=after: after in t.answered_cycles[-40:], 20) is None:
+                if t.wait_for(functools.partial(_answered, t, after), 20) is None:
                     raise SetupFailed(f"no answer to the valid SYNC {k + 1} after the bad one")
                 t.run(8)  # the bad SYNC's ERROR leaves the node's anomaly window
             answered = [k for k in bad if k in t.answered_cycles]
@@ -833,7 +840,7 @@ class Suite:
             sig_cases = [(p.HANDLE_CMD, 0, "TorqueCmd")]
         for codec, index, name in sig_cases:
             info = codec.signals[index]
-            bits_max = None
+            bits_max = float("inf")  # every DBC signal has a length: set below
             for s_ in t.protocol.database.get_message_by_name(codec.name).signals:
                 if s_.name == name:
                     raw_max = (1 << (s_.length - 1)) - 1 if s_.is_signed else (1 << s_.length) - 1
@@ -858,7 +865,7 @@ class Suite:
                 lim = NOISE[t.node] * (50 if obs == 1 else 1) if codec is p.STIFF_CMD else \
                     max(NOISE[t.node], 0.02 * abs(beyond - base[0]))
                 st = getattr(t.state, "name", t.state)
-                bits = "|".join(f.name for f in Fault if f in t.faults) or "no faults"
+                bits = "|".join(str(f.name) for f in Fault if f in t.faults) or "no faults"
                 fig = f"sent {beyond:g} {info.unit} (DBC max {info.maximum:g}): deviation {dev:.3g} " \
                       f"(applied above {lim:.3g}), node {st} ({bits})"
                 return dev <= lim, fig, "an out-of-range set point was applied"

@@ -56,10 +56,11 @@ def test_ruff_finds_nothing():
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
 
 
-#: the packages mypy checks (the strict ones are listed in pyproject.toml; conformance is not
-#: yet, see there)
+#: the packages mypy checks (the strict ones are listed in pyproject.toml; of conformance, all but
+#: its mutants, see there)
 CHECKED = ("dyrac.dbc", "dyrac.hal", "dyrac.loop", "dyrac.sim_ecu", "dyrac.harness", "dyrac.sysid",
-           "dyrac.telemetry", "dyrac.experiment", "dyrac.cli", "dyrac._mf4", "dyrac.__main__")
+           "dyrac.telemetry", "dyrac.experiment", "dyrac.conformance", "dyrac.cli", "dyrac._mf4",
+           "dyrac.__main__")
 
 
 def test_mypy_finds_nothing():

@@ -44,7 +44,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import can
 import numpy as np
@@ -653,6 +653,14 @@ class Suite:
         onset = int(np.argmax(dev > noise)) if (dev > noise).any() else -1
         return onset, float(dev.max())
 
+    def _e2e_case_start(self, ctl: dict[str, float], codec: Any) -> tuple[Any, int, tuple[float, ...], Any]:
+        """What every E2E case starts from: the control must have shown an effect; the baseline,
+        the history's length, the probe's set point and the tester's stream of ``codec``."""
+        if ctl.get("onset", -1) < 0:
+            raise SetupFailed("the control showed no effect to compare with")
+        t = self.t
+        return self._baseline(), len(t.history), self._probe_values(), t.stream(codec)
+
     def e2e(self) -> None:
         t = self.t
         p = t.protocol
@@ -669,12 +677,7 @@ class Suite:
         self.check(f"e2e: control, a valid {codec.name} is applied", control, ("NODE-SYNC-1",))
 
         def case(make: Callable[[int, int], "can.Message | None"]) -> tuple[bool, str, str]:
-            if ctl.get("onset", -1) < 0:
-                raise SetupFailed("the control showed no effect to compare with")
-            base = self._baseline()
-            start = len(t.history)
-            probe = self._probe_values()
-            tx = t.stream(codec)
+            base, start, probe, tx = self._e2e_case_start(ctl, codec)
             for i in range(self.CASE_CYCLES):
                 last = (tx.counter - 1) & 0xFF
                 # the valid stream of the probed message pauses (the watchdog allows it)
@@ -708,13 +711,8 @@ class Suite:
                        reqs)
 
         def resync() -> tuple[bool, str, str]:
-            if ctl.get("onset", -1) < 0:
-                raise SetupFailed("the control showed no effect to compare with")
-            base = self._baseline()
-            start = len(t.history)
-            tx = t.stream(codec)
+            base, start, values, tx = self._e2e_case_start(ctl, codec)
             first = (tx.counter + 100) & 0xFF  # a new sequence, far from the node's
-            values = self._probe_values()
             for i in range(self.CASE_CYCLES + 3):
                 t.extra.append(t.raw_frame(codec, first + i, values))
                 self._pause(codec)
@@ -738,12 +736,7 @@ class Suite:
         def lost_one() -> tuple[bool, str, str]:
             """The control's step again, each frame one counter beyond the next (one frame lost
             before each): every one is OK_SOME_LOST, applied, and no anomaly."""
-            if ctl.get("onset", -1) < 0:
-                raise SetupFailed("the control showed no effect to compare with")
-            base = self._baseline()
-            start = len(t.history)
-            probe = self._probe_values()
-            tx = t.stream(codec)
+            base, start, probe, tx = self._e2e_case_start(ctl, codec)
             for _ in range(self.CASE_CYCLES):
                 tx.counter = (tx.counter + 1) & 0xFF  # the frame before this one was lost
                 t.extra.append(t.raw_frame(codec, tx.counter, probe))

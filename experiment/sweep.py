@@ -487,13 +487,13 @@ def write_law_config(path: Path, point: Point, cfg: dict[str, Any]) -> None:
 
 
 def write_points(path: Path, table: list[dict[str, Any]]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, POINT_COLUMNS)
-        w.writeheader()
-        for r in table:
-            w.writerow({c: _fmt(r.get(c)) for c in POINT_COLUMNS})
-    os.replace(tmp, path)
+    """``points.csv``, whole (through the output door's temporary file and rename)."""
+    with atomic_path(path) as tmp:
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, POINT_COLUMNS)
+            w.writeheader()
+            for r in table:
+                w.writerow({c: _fmt(r.get(c)) for c in POINT_COLUMNS})
 
 
 def plot_pareto(path: Path, table: list[dict[str, Any]], title: str) -> None:

@@ -30,11 +30,11 @@ import sys
 import tempfile
 import time
 
-from dyrac.experiment.batch import BlockJob, run_blocks
-from dyrac.experiment.operators import Participant
-from dyrac.experiment.simulate import run_block
-from dyrac.experiment.study import StudyOptions, run_simulated_study
-from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.simulation.batch import BlockJob, run_blocks
+from dyrac.experiment.participants.synthetic import Participant
+from dyrac.experiment.simulation.lockstep import run_block
+from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
+from dyrac.experiment.domain.study_protocol import load_study_protocol
 from dyrac.harness.batch import BatchBench, lane_for
 from dyrac.harness.config import load_config
 from dyrac.harness.parts import make_operator_from

@@ -31,8 +31,8 @@ from pathlib import Path
 
 from dyrac.cli.experiment import parse_phases
 from dyrac.harness.config import load_config
-from dyrac.experiment.study_protocol import load_study_protocol
-from dyrac.experiment.study import StudyOptions, run_simulated_study
+from dyrac.experiment.domain.study_protocol import load_study_protocol
+from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
 
 import results_page  # benchmarks/results_page.py: --record
 from results_page import add_record_option

@@ -1,7 +1,7 @@
 """The simulated study on samples the fit never saw, beside the paper.
 
 The participants' parameters are fitted on a few samples of 24 (the seeds in
-``experiment/participant_fit.toml``'s ``[samples]``, H and L only). This runs
+``experiment/participants/participant_fit.toml``'s ``[samples]``, H and L only). This runs
 the whole study (24 participants, every phase, every trial, the compiled
 batch, as ``dyrac experiment --seed N --no-traces``) on other seeds, analyses
 each sample as ``dyrac analyze`` does and prints, beside the paper's value:
@@ -37,14 +37,14 @@ import numpy as np
 
 import results_page  # benchmarks/results_page.py: --record
 
-from dyrac.experiment import analysis as an
+from dyrac.experiment.analysis import report as an
 from dyrac.cli.fit import seeds_arg
-from dyrac.experiment.fit import seen_seeds
-from dyrac.experiment.operators import FIT_PATH
-from dyrac.experiment.paper import PAPER
-from dyrac.experiment.store import read_trials, study_conditions
-from dyrac.experiment.study import StudyOptions, run_simulated_study
-from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.runs.fit import seen_seeds
+from dyrac.experiment.participants.synthetic import FIT_PATH
+from dyrac.experiment.domain.paper import PAPER
+from dyrac.experiment.domain.store import read_trials, study_conditions
+from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
+from dyrac.experiment.domain.study_protocol import load_study_protocol
 from dyrac.harness.config import load_config
 
 PAGE = results_page.ROOT / "docs" / "experiment" / "heldout.md"

@@ -4,7 +4,7 @@ The same scripted strike (one synthetic hand of the population's mean
 parameters, its strategy fixed, no learning, no motor noise in the strike's
 sizes) runs one dynamic block with H (DC), L (DR) and A (DA) on the compiled
 batch, for a grid of strike shapes along the dimensions the participants can
-choose (:mod:`dyrac.experiment.operators`, :mod:`dyrac.experiment.learning`):
+choose (:mod:`dyrac.experiment.participants.synthetic`, :mod:`dyrac.experiment.participants.learning`):
 
 * ``pause``: the forward sub-movement's onset after the backswing's end; a
   negative pause starts it before the backswing ended, the two minimum-jerk
@@ -39,9 +39,9 @@ import numpy as np
 
 import results_page  # benchmarks/results_page.py: --record
 
-from dyrac.experiment.batch import BlockJob, run_blocks
-from dyrac.experiment.operators import POPULATION, Participant
-from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.simulation.batch import BlockJob, run_blocks
+from dyrac.experiment.participants.synthetic import POPULATION, Participant
+from dyrac.experiment.domain.study_protocol import load_study_protocol
 from dyrac.harness.config import load_config
 
 PAGE = results_page.ROOT / "docs" / "experiment" / "strikes.md"
@@ -115,8 +115,8 @@ def learned(seed: int, jobs: int) -> dict[str, dict[str, list[float]]]:
     import tempfile
     from types import SimpleNamespace
 
-    from dyrac.experiment.store import read_trials
-    from dyrac.experiment.study import StudyOptions, run_simulated_study
+    from dyrac.experiment.domain.store import read_trials
+    from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
 
     protocol = load_study_protocol()
     with tempfile.TemporaryDirectory(prefix="dyrac-strikes-") as tmp:

@@ -31,7 +31,7 @@ the interrupt until the file is whole (renamed into place) or removed, and
 raises it then. The stop flag the handler sets is seen at once.
 
 Kinds are registered by the layer that writes them (:func:`register`): the
-trace by ``dyrac.loop.trace``, a fit by ``dyrac.experiment.fit``...
+trace by ``dyrac.loop.trace``, a fit by ``dyrac.experiment.runs.fit``...
 """
 
 from __future__ import annotations

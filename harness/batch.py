@@ -54,7 +54,7 @@ true. It is for simulated studies and sweeps; the bus path stays what the
 bench and every fault test of frames use.
 
 Why it exists: it is the compiled engine's reference
-(:mod:`dyrac.experiment.batch_kernel`, which runs studies, sweeps and fits).
+(:mod:`dyrac.experiment.simulation.kernel`, which runs studies, sweeps and fits).
 It runs any lane (a scripted operator, or a study block with its own task
 and participant objects) through the bus path's own Python functions and
 objects, its hooks called every cycle, without frames, a few times faster

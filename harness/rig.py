@@ -22,7 +22,7 @@ Why the bus path exists beside the batch engines: it is the one with frames
 (the codec, E2E and freshness, the nodes' lifecycle and watchdogs), so
 everything that has frames runs on it: the bench, ``dyrac sim`` and ``run``,
 the vcan tier, every fault test, Rerun telemetry. The batch engines
-(:mod:`dyrac.experiment.batch_kernel` for studies, sweeps and fits,
+(:mod:`dyrac.experiment.simulation.kernel` for studies, sweeps and fits,
 :mod:`dyrac.harness.batch` its reference) are held to its results.
 """
 

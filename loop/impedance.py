@@ -200,7 +200,7 @@ class PeakHoldLaw(ExponentialLaw):
 
 # -- the formulas, written once ------------------------------------------------------------
 # The operations come in as arguments (``ops_for``'s math or numpy, or the compiled batch
-# kernel's own, :mod:`dyrac.experiment.batch_kernel`), so one text of each formula serves
+# kernel's own, :mod:`dyrac.experiment.simulation.kernel`), so one text of each formula serves
 # every path.
 
 def exponential_shape(exp: Any, sqrt: Any, minimum: Any, speed: Any, k_min: float, k_max: float,

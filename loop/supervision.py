@@ -12,7 +12,7 @@ leave any of them halts the run in that cycle.
 :func:`motion_within` is written once and run by all three engines: the
 loop on the bus (:class:`~dyrac.loop.runner.TeleopLoop`) on floats, the
 numpy batch (:class:`~dyrac.harness.batch.BatchBench`) on one array per
-measurement, the compiled batch (:mod:`dyrac.experiment.batch_kernel`)
+measurement, the compiled batch (:mod:`dyrac.experiment.simulation.kernel`)
 compiled from this very function. :func:`motion_reason` is the halt reason
 all three report.
 """

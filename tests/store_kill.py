@@ -29,7 +29,8 @@ POINTS = ("trials", "trials_cut", "trace", "block", "units", "units_cut", "fit",
 
 def arm(spec: str) -> None:
     """Wrap the store's writes for ``POINT:N:SIGNAL``."""
-    from dyrac.experiment import fit, lab_session, store, study, sweep
+    from dyrac.experiment.domain import store
+    from dyrac.experiment.runs import fit, lab_session, study, sweep
 
     point, n, name = spec.split(":")
     if point not in POINTS:

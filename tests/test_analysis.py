@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from dyrac.experiment.analysis import (PAIRS, analyze, markdown, pair_rows, percentile, quantile_ci,
+from dyrac.experiment.analysis.report import (PAIRS, analyze, markdown, pair_rows, percentile, quantile_ci,
                                  write_report)
-from dyrac.experiment.store import TRIAL_COLUMNS, read_trials
+from dyrac.experiment.domain.store import TRIAL_COLUMNS, read_trials
 
 DYRAC = [sys.executable, "-m", "dyrac.cli.main"]
 SETTING_CONDS = {  # (phase, condition) per setting and task
@@ -137,7 +137,7 @@ def test_the_papers_rule_is_blind_to_direction_and_the_directional_rule_is_not()
 
 
 def test_agreement_counts_the_papers_verdicts_and_lists_every_opposite_sign():
-    from dyrac.experiment.analysis import agreement, agreement_lines, opposite_sign
+    from dyrac.experiment.analysis.report import agreement, agreement_lines, opposite_sign
 
     # A slower than H in dynamics, significantly: the paper has A - H > 0, p = 0.34
     rows = make_rows(vel={"High": 12.0, "Low": 15.0, "Adaptive": 10.0, "Adaptive*": 12.0})
@@ -160,21 +160,21 @@ def test_agreement_counts_the_papers_verdicts_and_lists_every_opposite_sign():
 
 
 def _paper_verdict(r):
-    from dyrac.experiment.paper import PAPER
+    from dyrac.experiment.domain.paper import PAPER
 
     return PAPER.pair(r.measure, r.statistic, r.first, r.second)["verdict"]
 
 
 def _paper_diff(r):
-    from dyrac.experiment.paper import PAPER
+    from dyrac.experiment.domain.paper import PAPER
 
     return PAPER.pair(r.measure, r.statistic, r.first, r.second)["median_diff"]
 
 
 def test_the_papers_own_verdicts_follow_its_rule():
     # the shipped paper verdicts are what the rule gives on the paper's own p-values
-    from dyrac.experiment.analysis import EXPECT_DIFFERENCE, _verdict
-    from dyrac.experiment.paper import PAPER
+    from dyrac.experiment.analysis.report import EXPECT_DIFFERENCE, _verdict
+    from dyrac.experiment.domain.paper import PAPER
 
     n = 0
     for m, stats_ in PAPER.raw["pairs"].items():

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from dyrac.cli.main import main
-from dyrac.experiment.store import TRIAL_COLUMNS
+from dyrac.experiment.domain.store import TRIAL_COLUMNS
 
 GOOD = {"participant": "1", "group": "1", "phase": "reference", "block": "1", "condition": "PR",
         "task": "precision", "mode": "H", "trial": "1", "target": "0.3", "counted": "0",

@@ -3,7 +3,7 @@
 The bus path is :class:`dyrac.harness.rig.SimRig` (frames, E2E, nodes on the
 in-process bus); the batch is :class:`dyrac.harness.batch.BatchBench` (all
 trials at once, numpy) and, for the study's blocks, the compiled kernel
-(:mod:`dyrac.experiment.batch_kernel`). Both run the same physics, controller, law and
+(:mod:`dyrac.experiment.simulation.kernel`). Both run the same physics, controller, law and
 limit functions; the batch reproduces quantisation, the one-cycle command
 delay, the start-up and the wall's timing. Laws computed with ``math.exp``
 on the bus and ``numpy.exp`` in the batch may differ in the last bit of
@@ -18,10 +18,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dyrac.experiment.batch import BlockJob, run_blocks
-from dyrac.experiment.operators import Participant
-from dyrac.experiment.simulate import run_block
-from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.simulation.batch import BlockJob, run_blocks
+from dyrac.experiment.participants.synthetic import Participant
+from dyrac.experiment.simulation.lockstep import run_block
+from dyrac.experiment.domain.study_protocol import load_study_protocol
 from dyrac.harness.batch import BatchBench, lane_for
 from dyrac.harness.config import load_config
 from dyrac.harness.parts import make_operator_from
@@ -126,7 +126,7 @@ def test_batch_blocks_give_the_bus_path_trials(block_jobs, engine):
 def test_compiled_engine_buffers_grow_and_give_the_same_trials(block_jobs, monkeypatch):
     """Trace buffers of 100 rows (moved out 100 times a block), room for one sub-movement and a
     two-sample delay line at first (grown as the participants need more): nothing changes."""
-    from dyrac.experiment import batch_compiled
+    from dyrac.experiment.simulation import compiled as batch_compiled
 
     monkeypatch.setattr(batch_compiled, "CHUNK", 100)
     monkeypatch.setattr(batch_compiled, "SEGMENTS", 1)
@@ -146,7 +146,7 @@ def test_compiled_and_numpy_engines_agree_on_every_task_and_learner():
     to block: the two batch engines give the same records and traces, bit for bit."""
     import copy
 
-    from dyrac.experiment.batch import run_chains
+    from dyrac.experiment.simulation.batch import run_chains
 
     cfg = load_config()
     protocol = load_study_protocol()
@@ -183,7 +183,7 @@ def test_learning_participants_in_chains_give_the_bus_path_trials(engine):
     """A participant who learns from block to block: a chain of blocks in the batch, in order."""
     import copy
 
-    from dyrac.experiment.batch import run_chains
+    from dyrac.experiment.simulation.batch import run_chains
 
     cfg = load_config()
     protocol = load_study_protocol()
@@ -236,7 +236,7 @@ def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypat
     it compiles in decides, and a mismatch flushes every cached function of the kernel."""
     from pathlib import Path
 
-    from dyrac.experiment import batch_kernel as K
+    from dyrac.experiment.simulation import kernel as K
 
     stamp = Path(K.advance._cache._cache_path) / "batch_kernel.sources"
     flushed = []
@@ -283,7 +283,7 @@ def test_an_overlapping_strike_reverses_without_a_stop_and_is_the_bus_paths_on_t
     """A negative pause: the forward sub-movement starts inside the backswing, the intent's
     velocity passes through zero without dwelling there; the compiled batch gives the bus path's
     trials and trace for it."""
-    from dyrac.experiment.operators import SyntheticOperator
+    from dyrac.experiment.participants.synthetic import SyntheticOperator
 
     cfg, protocol = load_config(), load_study_protocol()
     person = dataclasses.replace(Participant.draw(2, 3), pause=-0.1, backswing_time=0.3)

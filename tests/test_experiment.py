@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from dyrac.harness.config import ConfigError, load_config
-from dyrac.experiment.lab_session import run_lab_session
-from dyrac.experiment.operators import Participant, SyntheticOperator, trial_rng
-from dyrac.experiment.study_protocol import PHASES, load_study_protocol
-from dyrac.experiment.simulate import run_block
-from dyrac.experiment.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
-from dyrac.experiment.study import StudyOptions, run_simulated_study
-from dyrac.experiment.task import BlockTask
+from dyrac.experiment.runs.lab_session import run_lab_session
+from dyrac.experiment.participants.synthetic import Participant, SyntheticOperator, trial_rng
+from dyrac.experiment.domain.study_protocol import PHASES, load_study_protocol
+from dyrac.experiment.simulation.lockstep import run_block
+from dyrac.experiment.domain.store import TRIAL_COLUMNS, load_trace, read_trials, trial_trace
+from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
+from dyrac.experiment.domain.task import BlockTask
 from dyrac.loop.trace import CycleRow
 
 from .helpers import channel, serve_nodes
@@ -199,7 +199,7 @@ def test_simulated_blocks_are_deterministic_and_seeded(protocol):
 
 
 def test_synthetic_participants_stay_in_their_ranges():
-    from dyrac.experiment.operators import POPULATION
+    from dyrac.experiment.participants.synthetic import POPULATION
 
     for p in range(1, 40):
         person = Participant.draw(p, 1)
@@ -260,7 +260,7 @@ def test_a_reach_is_a_primary_movement_then_a_slow_homing_phase(protocol):
 
 def test_a_hurried_reach_scatters_more(protocol):
     from dataclasses import replace
-    from dyrac.experiment.operators import endpoint_sd
+    from dyrac.experiment.participants.synthetic import endpoint_sd
 
     base = Participant.draw(1, 1)
     assert endpoint_sd(base, 0.3, 0.225) == pytest.approx(2.0 * endpoint_sd(base, 0.3, 0.45))
@@ -292,7 +292,7 @@ def test_study_resumes_after_an_interruption_with_the_same_results(tmp_path, pro
     rows = read_trials(first / "trials.csv")
     assert len(rows) == 40 and {r["condition"] for r in rows} == {"PA", "DA"}
     # another seed in the same folder is refused
-    from dyrac.experiment.store import StudyMismatch
+    from dyrac.experiment.domain.store import StudyMismatch
 
     with pytest.raises(StudyMismatch, match="another seed"):
         run_simulated_study(first, cfg, protocol, StudyOptions(participants=(1,), seed=4,
@@ -320,7 +320,7 @@ def test_trials_csv_and_traces(tmp_path, protocol):
     tr = trial_trace(block, 1)
     assert tr["t"][0] == pytest.approx(0.0) and tr["tool_pos"].max() >= float(block["target"][0])
     # the velocities around every impact, as dyrac analyze plots them
-    from dyrac.experiment.analysis import impact_plots, impact_traces
+    from dyrac.experiment.analysis.report import impact_plots, impact_traces
 
     rows_n = read_trials(out / "trials.csv")
     hits = [r for r in rows_n if r["condition"] == "DR" and r["impacted"]]
@@ -356,7 +356,7 @@ def test_b1_and_b2_come_out_of_a_simulated_study(tmp_path, protocol):
     precision trials, and less training) B1 is not significant for 12 participants (p = 0.18,
     0.79): too few trials for travel times that are either a reach landing in the band at once
     or a corrected one."""
-    from dyrac.experiment.analysis import analyze
+    from dyrac.experiment.analysis.report import analyze
 
     cfg = load_config()
     opts = StudyOptions(participants=tuple(range(1, 25)), seed=1, phases=("training", "reference"),
@@ -537,7 +537,7 @@ def test_each_trial_is_shown_in_the_rerun_task_view(tmp_path):
 
 
 def test_block_prompt_names_the_block_and_where_it_resumes(protocol):
-    from dyrac.experiment.lab_session import block_prompt
+    from dyrac.experiment.runs.lab_session import block_prompt
 
     spec = protocol.blocks(1, ("reference",))[4]
     text = block_prompt(spec, 7)

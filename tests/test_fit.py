@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from dyrac.cli.fit import seeds_arg
-from dyrac.experiment import fit
-from dyrac.experiment.study_protocol import load_study_protocol
+from dyrac.experiment.runs import fit
+from dyrac.experiment.domain.study_protocol import load_study_protocol
 from dyrac.harness.config import load_config
 
 
@@ -23,7 +23,7 @@ def _setup(participants=2, trials=2):
 
 @pytest.mark.slow
 def test_an_evaluation_scores_only_h_and_l_and_is_repeatable(monkeypatch):
-    from dyrac.experiment import batch
+    from dyrac.experiment.simulation import batch
 
     seen = []
     real = batch.run_chains
@@ -165,7 +165,7 @@ def test_every_value_the_fit_can_write_is_the_value_in_effect():
 
 
 def test_the_shipped_fit_is_within_its_bounds():
-    from dyrac.experiment.operators import FIT_PATH
+    from dyrac.experiment.participants.synthetic import FIT_PATH
 
     values = fit.read_fit(FIT_PATH, strict=True)
     assert set(values) == set(fit.FREE)
@@ -175,7 +175,7 @@ def test_the_fit_pools_several_samples_and_refuses_to_fit_one(monkeypatch, tmp_p
     # every sample's participants are simulated in one batch and scored as one population (the
     # batch itself is stood in for: what it computes is the batch tests' business, and a study
     # of four participants would take minutes here)
-    from dyrac.experiment import batch
+    from dyrac.experiment.simulation import batch
 
     people = []
 

@@ -41,9 +41,9 @@ import dyrac.cli.run
 import dyrac.cli.sim
 import dyrac.cli.sim_ecu
 import dyrac.dbc
-import dyrac.experiment.analysis
-import dyrac.experiment.lab_session
-import dyrac.experiment.study
+import dyrac.experiment.analysis.report
+import dyrac.experiment.runs.lab_session
+import dyrac.experiment.runs.study
 import dyrac.harness.parts
 import dyrac.sysid.experiment
 from dyrac.cli.main import main
@@ -92,10 +92,10 @@ def fast_and_contained():
     mp.setattr(dyrac.cli.busload, "load_protocol", cached)
     mp.setattr(dyrac.cli.sim.SimRig, "__init__", _rig_checks)
     mp.setattr(dyrac.cli.run.BusRig, "__init__", _rig_checks)
-    mp.setattr(dyrac.experiment.study, "run_simulated_study", _reached)
-    mp.setattr(dyrac.experiment.lab_session, "run_lab_session", _reached)
+    mp.setattr(dyrac.experiment.runs.study, "run_simulated_study", _reached)
+    mp.setattr(dyrac.experiment.runs.lab_session, "run_lab_session", _reached)
     mp.setattr(dyrac.sysid.experiment, "identify", _reached)
-    mp.setattr(dyrac.experiment.analysis, "analyze", _reached)
+    mp.setattr(dyrac.experiment.analysis.report, "analyze", _reached)
     for mod in (dyrac.cli.monitor, dyrac.cli.replay, dyrac.cli.sim_ecu):
         mp.setattr(mod, "open_bus", _reached)
     shipped = {p: p.stat().st_mtime_ns for p in Path(dyrac.dbc.__file__).parent.parent.rglob("*")
@@ -423,7 +423,7 @@ def test_fuzz_configuration_files() -> None:
 
 @pytest.mark.slow
 def test_fuzz_protocol_files() -> None:
-    from dyrac.experiment.study_protocol import STUDY_PROTOCOL_PATH
+    from dyrac.experiment.domain.study_protocol import STUDY_PROTOCOL_PATH
 
     gen = config_file(_flat(read_toml(STUDY_PROTOCOL_PATH, "protocol")))
 
@@ -538,7 +538,7 @@ def test_fuzz_log_readers() -> None:
 
 @pytest.mark.slow
 def test_fuzz_trials_tables() -> None:
-    from dyrac.experiment.store import TRIAL_COLUMNS
+    from dyrac.experiment.domain.store import TRIAL_COLUMNS
 
     good = (",".join(TRIAL_COLUMNS) + "\n" + "\n".join(
         f"1,1,reference,{b},{c},{t},{m},{k},0.3,{k % 2},0.5,2.5,0.2,0.3,0.01,1,,,,,,,,"

@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dyrac.experiment.learning import NO_SCORE, Learner, displayed_score
-from dyrac.experiment.operators import BASE_POPULATION, POPULATION, Participant, population_with
+from dyrac.experiment.participants.learning import NO_SCORE, Learner, displayed_score
+from dyrac.experiment.participants.synthetic import BASE_POPULATION, POPULATION, Participant, population_with
 
 START = {"dynamic": {"backswing": 0.3, "backswing_time": 0.25, "pause": 0.04, "effort": 0.8,
                      "overshoot": 0.3},
@@ -103,7 +103,7 @@ def test_learning_ability_varies_and_some_barely_learn():
 
 
 def test_the_population_is_the_literature_with_the_fitted_means():
-    from dyrac.experiment.operators import FITTED
+    from dyrac.experiment.participants.synthetic import FITTED
 
     for name, (mean, sd, lo, hi) in POPULATION.items():
         b_mean, b_sd, b_lo, b_hi = BASE_POPULATION[name]

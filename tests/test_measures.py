@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dyrac.experiment.measures import DynamicMeasure, PrecisionMeasure
+from dyrac.experiment.domain.measures import DynamicMeasure, PrecisionMeasure
 
 DT = 0.001
 

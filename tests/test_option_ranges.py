@@ -120,7 +120,7 @@ def test_worker_pools_never_exceed_the_work(tmp_path, monkeypatch):
     """--jobs 4 for one participant starts one worker, not four."""
     import multiprocessing
 
-    from dyrac.experiment import study
+    from dyrac.experiment.runs import study
 
     sizes = []
     real = multiprocessing.get_context

@@ -117,7 +117,7 @@ def _clipped(fig) -> list[str]:
 @pytest.mark.slow
 def test_pareto_plot_keeps_every_label_inside_the_figure():
     pytest.importorskip("matplotlib")
-    from dyrac.experiment.sweep import pareto_figure
+    from dyrac.experiment.runs.sweep import pareto_figure
 
     def row(law, marker, tt, ov, itae, gain, pareto=False):
         return {"law": law, "marker": marker, "travel_time_ms": tt, "output_velocity": ov,

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from dyrac.experiment.study import Progress
+from dyrac.experiment.runs.study import Progress
 from dyrac.harness.progress import ProgressLine
 
 

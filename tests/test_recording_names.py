@@ -57,7 +57,7 @@ def test_monitor_recording_names_its_source(tmp_path):
 @pytest.mark.slow
 def test_experiment_block_recording_names_participant_block_and_condition(tmp_path):
     from dyrac.cli.experiment import _telemetry_factory
-    from dyrac.experiment.study_protocol import load_study_protocol
+    from dyrac.experiment.domain.study_protocol import load_study_protocol
 
     args = argparse.Namespace(viewer=False, connect=None, rrd=str(tmp_path), bench=False)
     protocol = load_study_protocol(None)

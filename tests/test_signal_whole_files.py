@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from dyrac.hal.interrupts import stop_on_signals
-from dyrac.experiment import store
-from dyrac.experiment.task import TrialRecord
+from dyrac.experiment.domain import store
+from dyrac.experiment.domain.task import TrialRecord
 from dyrac.hal.files import atomic_folder, atomic_path
 from dyrac.loop.trace import COLUMNS, Trace
 

@@ -166,8 +166,8 @@ def test_second_run_refused(reference, tmp_path: Path) -> None:
 
 def test_a_cut_line_is_dropped_never_merged(tmp_path: Path) -> None:
     """The bench keeps a block's trials: a cut last row must go before the next is appended."""
-    from dyrac.experiment.store import StudyDir, StudyLocked
-    from dyrac.experiment.task import TrialRecord
+    from dyrac.experiment.domain.store import StudyDir, StudyLocked
+    from dyrac.experiment.domain.task import TrialRecord
 
     def rec(trial: int) -> TrialRecord:
         return TrialRecord("reference", 1, "PR", "precision", "H", trial, 0.3, trial % 2 == 0,
@@ -236,7 +236,7 @@ def test_a_fit_killed_at_its_writes_leaves_a_whole_fit(tmp_path: Path) -> None:
     """A fit writes its file after every improvement: a kill right after a write leaves that
     fit, a kill in the middle of one leaves the one before, whole, never a part; the file is one
     ``dyrac fit --start`` takes."""
-    from dyrac.experiment.fit import FIT_HEADER, read_fit
+    from dyrac.experiment.runs.fit import FIT_HEADER, read_fit
 
     for point, sig in (("fit", "KILL"), ("fit", "TERM"), ("fit_cut", "KILL")):
         out = tmp_path / f"{point}_{sig}.toml"

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from dyrac.experiment.study_protocol import load_study_protocol
-from dyrac.experiment.sweep import (SweepDir, SweepMismatch, SweepOptions, grid_points, run_sweep,
+from dyrac.experiment.domain.study_protocol import load_study_protocol
+from dyrac.experiment.runs.sweep import (SweepDir, SweepMismatch, SweepOptions, grid_points, run_sweep,
                                     search_points)
 from dyrac.harness.config import ConfigError, load_config
 from dyrac.harness.parts import law_from

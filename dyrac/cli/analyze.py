@@ -33,8 +33,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dyrac.experiment.analysis import PAIR_HEAD, agreement, agreement_lines, analyze, pair_line, pair_rows, write_report
-    from dyrac.experiment.store import read_trials, study_conditions
+    from dyrac.experiment.analysis.report import PAIR_HEAD, agreement, agreement_lines, analyze, pair_line, pair_rows, write_report
+    from dyrac.experiment.domain.store import read_trials, study_conditions
 
     if not args.no_plots:
         need("matplotlib", "dyrac analyze's plots (--no-plots for tables only)")

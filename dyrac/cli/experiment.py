@@ -25,7 +25,7 @@ PHASE_ALIASES = {"familiarization": "familiarization", "fam": "familiarization",
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "experiment", help="run the paper's study (simulated participants, or --bench with a person)",
-        description="Run the study protocol (experiment/study_protocol.toml): familiarization, training, "
+        description="Run the study protocol (experiment/domain/study_protocol.toml): familiarization, training, "
                     "reference and task-switch phases of precision and dynamic blocks under high, "
                     "low and self-adapting impedance, with the measures computed on the fly. By "
                     "default synthetic participants run in lockstep simulation; --bench runs one "
@@ -81,7 +81,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_phases(text: str) -> tuple[str, ...]:
-    from dyrac.experiment.study_protocol import PHASES
+    from dyrac.experiment.domain.study_protocol import PHASES
 
     if text.strip().lower() == "all":
         return PHASES
@@ -127,9 +127,9 @@ def _telemetry_factory(args: argparse.Namespace, realtime: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dyrac.experiment.study_protocol import load_study_protocol
-    from dyrac.experiment.store import StudyMismatch
-    from dyrac.experiment.study import StudyOptions, run_simulated_study
+    from dyrac.experiment.domain.study_protocol import load_study_protocol
+    from dyrac.experiment.domain.store import StudyMismatch
+    from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
 
     protocol = load_study_protocol(args.protocol)
     phases = parse_phases(args.phases)
@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
                                           telemetry=_telemetry_factory(args, realtime=False))
         except StudyMismatch as exc:
             raise UsageError(str(exc)) from None
-    from dyrac.experiment.batch import ENGINES
+    from dyrac.experiment.simulation.batch import ENGINES
 
     result = {"out": args.out, "engine": options.engine,
               "batch_engine": ENGINES[0] if options.engine == "batch" else None,
@@ -209,16 +209,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _shipped_protocol() -> Any:
-    from dyrac.experiment.study_protocol import STUDY_PROTOCOL_PATH
+    from dyrac.experiment.domain.study_protocol import STUDY_PROTOCOL_PATH
 
     return STUDY_PROTOCOL_PATH
 
 
 def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...], traces: bool) -> int:
-    from dyrac.experiment.lab_session import run_lab_session
-    from dyrac.experiment.display import ConsoleListener
-    from dyrac.experiment.store import StudyMismatch
-    from dyrac.experiment.study import StudyOptions
+    from dyrac.experiment.runs.lab_session import run_lab_session
+    from dyrac.experiment.runs.display import ConsoleListener
+    from dyrac.experiment.domain.store import StudyMismatch
+    from dyrac.experiment.runs.study import StudyOptions
 
     if args.participant is None or args.participant < 1:
         raise UsageError("--bench needs --participant P (1-based)")

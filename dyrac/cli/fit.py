@@ -1,7 +1,7 @@
 """``dyrac fit``: fit the synthetic participants' free parameters to the paper's H and L results.
 
-The procedure is :mod:`dyrac.experiment.fit`'s; this module is its command
-line. It writes ``experiment/participant_fit.toml`` (or ``--out``) after every
+The procedure is :mod:`dyrac.experiment.runs.fit`'s; this module is its command
+line. It writes ``experiment/participants/participant_fit.toml`` (or ``--out``) after every
 improvement, atomically, so a fit stopped by a signal leaves the best
 evaluation so far in a whole file and ends with 130 (SIGINT) or 143
 (SIGTERM, SIGHUP: 129) like every other command.
@@ -40,8 +40,8 @@ def seeds_arg(text: str) -> tuple[int, ...]:
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    from dyrac.experiment.fit import DEFAULT_SEEDS
-    from dyrac.experiment.operators import FIT_PATH
+    from dyrac.experiment.runs.fit import DEFAULT_SEEDS
+    from dyrac.experiment.participants.synthetic import FIT_PATH
 
     p = sub.add_parser(
         "fit", help="fit the synthetic participants' free parameters to the paper's H and L results",
@@ -76,8 +76,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dyrac.experiment import fit
-    from dyrac.experiment.study_protocol import load_study_protocol
+    from dyrac.experiment.runs import fit
+    from dyrac.experiment.domain.study_protocol import load_study_protocol
     from dyrac.harness.config import load_config
 
     if args.trials is not None and args.trials % 2:

@@ -59,8 +59,8 @@ def shipped_inputs() -> list[tuple[str, Path]]:
     out = []
     for pkg in (dyrac.dbc, dyrac.harness, dyrac.experiment):
         folder = Path(str(pkg.__file__)).parent
-        out += [(_SHIPPED.get(p.name, f"shipped file {p.name}"), p) for p in sorted(folder.iterdir())
-                if p.suffix in (".dbc", ".toml", ".identity")]
+        out += [(_SHIPPED.get(p.name, f"shipped file {p.name}"), p) for p in sorted(folder.rglob("*"))
+                if p.suffix in (".dbc", ".toml", ".identity") and p.is_file()]
     return out
 
 

@@ -64,7 +64,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _points(args: argparse.Namespace) -> list[Any]:
-    from dyrac.experiment.sweep import SWEEP_LAWS, grid_points, parse_range, parse_values, search_points
+    from dyrac.experiment.runs.sweep import SWEEP_LAWS, grid_points, parse_range, parse_values, search_points
 
     laws = [x.strip() for x in args.law.split(",") if x.strip()]
     bad = [x for x in laws if x not in SWEEP_LAWS]
@@ -95,8 +95,8 @@ def _points(args: argparse.Namespace) -> list[Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dyrac.experiment.study_protocol import load_study_protocol
-    from dyrac.experiment.sweep import SweepMismatch, SweepOptions, run_sweep
+    from dyrac.experiment.domain.study_protocol import load_study_protocol
+    from dyrac.experiment.runs.sweep import SweepMismatch, SweepOptions, run_sweep
 
     for name in ("participants", "trials", "jobs", "batch_width", "chunk"):
         v = getattr(args, name)

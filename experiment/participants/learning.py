@@ -20,7 +20,7 @@ Shadmehr 2011, PLoS Comput Biol 7:e1002012, and Dhawale, Smith and Olveczky
 * each trial it executes the strategy plus **exploration** (a deliberate
   variation it knows, s.d. ``explore`` in log units per dimension) on top of
   the motor noise it does not know (the ``*_jitter`` of
-  :mod:`dyrac.experiment.operators`);
+  :mod:`dyrac.experiment.participants.synthetic`);
 * after the trial it reads the **displayed score** (as rounded on the screen:
   travel time to the ms, output velocity to 0.1 rad/s; "not settled" or "no
   impact" count as worse than any score) and compares it with its running
@@ -59,7 +59,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .study_protocol import PHASES
+from dyrac.experiment.domain.study_protocol import PHASES
 
 #: rate of the running expectation of the score (per trial)
 EXPECTATION_RATE = 0.3

@@ -1,6 +1,6 @@
 """The study protocol as configuration, and each participant's plan of blocks.
 
-``experiment/study_protocol.toml`` holds the paper's protocol: the conditions
+``experiment/domain/study_protocol.toml`` holds the paper's protocol: the conditions
 (PR, PC, PA: precision with high, low, adaptive impedance; DR, DC, DA:
 dynamic with low, high, adaptive; FH, FL, FA: free familiarization), the
 four phases and their orders, the target positions and the tasks' timing.

@@ -1,6 +1,6 @@
 """The paper's analysis of a study: per-participant statistics, Wilcoxon tests, hypotheses.
 
-Input: ``trials.csv`` of a study (:mod:`dyrac.experiment.store`), simulated or run
+Input: ``trials.csv`` of a study (:mod:`dyrac.experiment.domain.store`), simulated or run
 on the bench. The paper's "Statistical Evaluation", step by step:
 
 1. **Settings.** Precision: High = PR, Low = PC, Adaptive = PA of the
@@ -11,7 +11,7 @@ on the bench. The paper's "Statistical Evaluation", step by step:
    second of each pair, 0.3 rad from the previous target; 10 per block).
    A counted trial that never settled has no travel time; by default
    (``unsettled="bound"``) it enters with the lower bound it proves
-   (:mod:`dyrac.experiment.measures`), which ranks it among the slowest without
+   (:mod:`dyrac.experiment.domain.measures`), which ranks it among the slowest without
    inventing a value larger than the data show (this understates how bad
    such trials were, so it works against hypothesis B1); ``"drop"`` leaves
    them out. Trials without any movement are left out. Dynamic: maximum
@@ -365,7 +365,7 @@ def _verdict_directional(hyp: str, p: float, diff: float, lower_is_better: bool)
 
 
 def analyze(rows: list[dict[str, Any]], unsettled: str = "bound", seed: int = 0) -> Analysis:
-    """The paper's analysis of ``rows`` (:func:`dyrac.experiment.store.read_trials`)."""
+    """The paper's analysis of ``rows`` (:func:`dyrac.experiment.domain.store.read_trials`)."""
     if unsettled not in ("bound", "drop"):
         raise ValueError(f"unsettled must be 'bound' or 'drop', got {unsettled!r}")
     participants = sorted({r["participant"] for r in rows})
@@ -588,7 +588,7 @@ _UNSETTLED_TEXT = {"bound": "their lower bounds", "drop": "missing"}
 
 
 def _paper():
-    from .paper import PAPER
+    from dyrac.experiment.domain.paper import PAPER
 
     return PAPER
 
@@ -628,7 +628,7 @@ def markdown(a: Analysis, title: str = "Study analysis") -> str:
              f"dynamic trials without impact: {a.counts['no_impact']}. Wilcoxon signed-rank tests "
              f"(two-sided, exact) on per-participant statistics; median of paired differences with "
              f"a 95 % percentile-bootstrap CI; alpha = {ALPHA:g}. Beside every figure: the paper's "
-             f"(from its figure data and tables, experiment/paper_results.toml).", ""]
+             f"(from its figure data and tables, experiment/domain/paper_results.toml).", ""]
     lines += ["## Verdict rules", "",
               f"The paper's rule (its lines 962-963): \"{PAPER_RULE}\" It looks at p only; B1 and "
               "B2 are read the same way (a significant Low - High difference supports them). The "
@@ -847,11 +847,11 @@ def impact_traces(rows: list[dict[str, Any]], traces_dir: Path, phase: str, cond
     """Handle and tool velocity around the impact of every impacting trial of a condition.
 
     :param traces_dir: the study's ``traces/`` folder (one file per block,
-        :func:`dyrac.experiment.store.load_trace`); blocks without a trace file are skipped.
+        :func:`dyrac.experiment.domain.store.load_trace`); blocks without a trace file are skipped.
     :return: per trial: ``t`` (s from the impact), ``handle_vel``, ``tool_vel`` (rad/s) and
         the trial's ``participant``.
     """
-    from .store import load_trace, trial_trace
+    from dyrac.experiment.domain.store import load_trace, trial_trace
 
     out: list[dict[str, np.ndarray]] = []
     cache: dict[Path, dict[str, np.ndarray] | None] = {}

@@ -15,7 +15,7 @@ trial, and the **tool** as a cursor. The cursor reaches the eye late
 system cannot follow a 4.5 Hz oscillation cycle by cycle, it sees its
 middle. The loop feeds the cursor in once per cycle (:meth:`observe`, from
 the task's ``on_cycle`` hook); task events come from
-:class:`dyrac.experiment.task.BlockTask` (:meth:`on_event`).
+:class:`dyrac.experiment.domain.task.BlockTask` (:meth:`on_event`).
 
 Precision trials and the dynamic task's approach to its start position:
 closed-loop, intermittent reaching (Meyer et al. 1988's stochastic optimized
@@ -119,14 +119,14 @@ is what the study draws from. The adaptive conditions' results play no part
 in the fit: their outcome is the model's prediction.
 
 Learning. Each participant adjusts what a person can adjust from the score
-shown after every trial (:mod:`dyrac.experiment.learning`): the strike's
+shown after every trial (:mod:`dyrac.experiment.participants.learning`): the strike's
 backswing size and duration, the pause at the reversal, its effort (a
 fraction ``effort`` of ``strike_speed``, the fastest swing it has) and its aim
 through the target; the reach's duration and how close the cursor must look
 before a correction is skipped. ``learning_rate`` (between participants
 0-1, some at 0: they barely learn) and ``explore`` (the size of the
 deliberate variation) set how. Learning is carried from block to block, so a
-participant's blocks run in order (:mod:`dyrac.experiment.study`). No fatigue.
+participant's blocks run in order (:mod:`dyrac.experiment.runs.study`). No fatigue.
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ SCATTER_DURATION = 0.45
 OVERLAP_MAX = 0.8
 
 #: name: (population mean, between-participant s.d., low clip, high clip): the literature
-#: values above, before the fit (:mod:`dyrac.experiment.fit`)
+#: values above, before the fit (:mod:`dyrac.experiment.runs.fit`)
 BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "reaction_time": (0.25, 0.03, 0.16, 0.40),  # s
     "reaction_jitter": (0.035, 0.008, 0.015, 0.07),  # s, within-participant s.d.
@@ -179,7 +179,7 @@ BASE_POPULATION: dict[str, tuple[float, float, float, float]] = {
     "pause": (0.01, 0.015, 0.0, 0.06),  # s between backswing and strike
     "overshoot": (0.30, 0.07, 0.10, 0.90),  # rad aimed beyond the target
     "effort": (0.85, 0.08, 0.6, 1.0),  # untrained strikes: fraction of strike_speed
-    "learning_rate": (0.35, 0.25, 0.0, 1.0),  # -, see dyrac.experiment.learning
+    "learning_rate": (0.35, 0.25, 0.0, 1.0),  # -, see dyrac.experiment.participants.learning
     "explore": (0.12, 0.04, 0.03, 0.25),  # s.d. of deliberate variation, log units
     "homing_time": (0.25, 0.05, 0.10, 0.60),  # s, the homing phase (drawn last: the others' draws stay)
 }
@@ -266,7 +266,7 @@ class Participant:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def start_strategy(self) -> dict[str, dict[str, float]]:
-        """The untrained strategy per task (:mod:`dyrac.experiment.learning`)."""
+        """The untrained strategy per task (:mod:`dyrac.experiment.participants.learning`)."""
         return {"dynamic": {"backswing": self.backswing, "backswing_time": self.backswing_time,
                             "pause": self.pause, "effort": self.effort, "overshoot": self.overshoot},
                 "precision": {"reach_time": self.reach_time, "tolerance": self.tolerance}}
@@ -298,7 +298,7 @@ class SyntheticOperator:
     :param period: s, the loop period (the cursor arrives once per cycle).
     :param rng_for_trial: trial number -> that trial's generator (trial 0:
         the block's own, used by free motion).
-    :param learner: the participant's :class:`~dyrac.experiment.learning.Learner`: each
+    :param learner: the participant's :class:`~dyrac.experiment.participants.learning.Learner`: each
         trial's strategy comes from it and each trial's result goes to it. Without one,
         every trial uses the participant's untrained strategy.
     """
@@ -369,7 +369,7 @@ class SyntheticOperator:
 
     # -- what the participant sees ------------------------------------------------------
     def on_event(self, ev: Any) -> None:
-        """A task event (:class:`dyrac.experiment.task.TaskEvent`): a target appears, or a block starts."""
+        """A task event (:class:`dyrac.experiment.domain.task.TaskEvent`): a target appears, or a block starts."""
         kind = ev.kind
         t = ev.t
         if kind == "block_start":

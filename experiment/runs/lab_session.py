@@ -7,7 +7,7 @@ Before every block the console names the block and asks the participant to
 bring the handle to zero and press Enter when ready (the paper's key press
 before the first trial of a block; ``s`` skips the block, ``q`` ends the
 session). The block then runs exactly as in simulation
-(:class:`dyrac.experiment.task.BlockTask` as a listener of the loop): it waits for
+(:class:`dyrac.experiment.domain.task.BlockTask` as a listener of the loop): it waits for
 the handle at zero, runs the trials, computes each measure on the fly and
 shows the result after each trial (the Rerun task view with ``--viewer`` or
 ``--connect``, and the console).
@@ -37,10 +37,10 @@ from dyrac.harness.rig import BusRig
 from dyrac.loop.runner import RunResult
 from dyrac.loop.trace import CycleRow, Trace
 
-from .study_protocol import BlockSpec, StudyProtocol
-from .store import StudyDir, save_trace
+from dyrac.experiment.domain.store import StudyDir, save_trace
+from dyrac.experiment.domain.study_protocol import BlockSpec, StudyProtocol
+from dyrac.experiment.domain.task import INSTRUCTIONS, BlockTask, TaskEvent, TrialRecord
 from .study import StudyOptions, study_meta
-from .task import INSTRUCTIONS, BlockTask, TaskEvent, TrialRecord
 
 
 @dataclass
@@ -132,7 +132,7 @@ def run_lab_session(out: str | Path, cfg: dict[str, Any], protocol: StudyProtoco
     :param observers: called with every cycle's row (tests put a synthetic
         operator's eyes here).
     :param telemetry: ``(participant, block) -> session`` as in
-        :func:`dyrac.experiment.study.run_simulated_study`.
+        :func:`dyrac.experiment.runs.study.run_simulated_study`.
     :param realtime: False runs the loop in lockstep (against simulated nodes).
     """
     out_stream = console or sys.stdout

@@ -3,7 +3,7 @@
 Each block runs on a fresh :class:`dyrac.harness.rig.SimRig` (the handle and the
 actuator start at rest at the zero position, where the paper's participants
 brought the handle before every block) with the block's impedance mode, the
-participant's arm on the handle and the block's :class:`~dyrac.experiment.task.BlockTask`
+participant's arm on the handle and the block's :class:`~dyrac.experiment.domain.task.BlockTask`
 as one of the loop's listeners. Lockstep time makes a block a pure function
 of (configuration, protocol, participant, seed, block): the same inputs give
 the same trials, in any process, in any order.
@@ -21,10 +21,10 @@ from dyrac.loop.listener import LoopListener
 from dyrac.loop.runner import RunResult
 from dyrac.loop.trace import Trace
 
-from .learning import Learner
-from .operators import Participant, SyntheticOperator, trial_rng
-from .study_protocol import PHASES, BlockSpec, StudyProtocol
-from .task import BlockTask, Listener, TrialRecord
+from dyrac.experiment.domain.study_protocol import PHASES, BlockSpec, StudyProtocol
+from dyrac.experiment.domain.task import BlockTask, Listener, TrialRecord
+from dyrac.experiment.participants.learning import Learner
+from dyrac.experiment.participants.synthetic import Participant, SyntheticOperator, trial_rng
 
 
 @dataclass
@@ -56,7 +56,7 @@ def run_block(cfg: dict[str, Any], protocol: StudyProtocol, spec: BlockSpec, per
     :param listeners: also told every task event (a task view, a console).
     :param telemetry: a listener of the loop beside the task (the Rerun consumer).
     :param dbc: the compiled DBC (compiled from ``cfg`` when not given).
-    :param learner: the participant's learner (:mod:`dyrac.experiment.learning`), carried
+    :param learner: the participant's learner (:mod:`dyrac.experiment.participants.learning`), carried
         from block to block: it plans every trial and learns from every result. Without
         one the participant does not learn.
     """

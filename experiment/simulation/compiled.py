@@ -1,9 +1,9 @@
-"""Blocks of the study on the compiled batch kernel (:mod:`dyrac.experiment.batch_kernel`).
+"""Blocks of the study on the compiled batch kernel (:mod:`dyrac.experiment.simulation.kernel`).
 
 :class:`CompiledBatch` keeps ``width`` lanes, each one block: the block's
-:class:`~dyrac.experiment.task.BlockTask` and
-:class:`~dyrac.experiment.operators.SyntheticOperator`, built exactly as
-:func:`dyrac.experiment.batch.run_blocks` builds them for the numpy batch,
+:class:`~dyrac.experiment.domain.task.BlockTask` and
+:class:`~dyrac.experiment.participants.synthetic.SyntheticOperator`, built exactly as
+:func:`dyrac.experiment.simulation.batch.run_blocks` builds them for the numpy batch,
 and the lane's row of the kernel's state. The kernel runs the cycles; in a
 cycle it flags, this module copies the kernel's share of the objects' state
 into them (the dwell timer, the measure's running sums, the cursor, the
@@ -30,10 +30,10 @@ from dyrac.loop.supervision import motion_reason, motion_within
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
 
-from . import batch_kernel as K
-from .operators import MAX_WAIT, STILL_SPEED, SyntheticOperator, trial_rng
-from .study_protocol import PHASES, StudyProtocol
-from .task import ZERO_TOLERANCE, BlockTask
+from dyrac.experiment.domain.study_protocol import PHASES, StudyProtocol
+from dyrac.experiment.domain.task import ZERO_TOLERANCE, BlockTask
+from dyrac.experiment.participants.synthetic import MAX_WAIT, STILL_SPEED, SyntheticOperator, trial_rng
+from . import kernel as K
 
 F, G = K.F_, K.G_
 NAN = math.nan

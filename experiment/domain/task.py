@@ -3,11 +3,11 @@
 :class:`BlockTask` is one of the loop's listeners (:class:`dyrac.loop.listener.LoopListener`)
 for one block. Every cycle it gets the cycle's :class:`~dyrac.loop.trace.CycleRow`
 (bench time, handle and tool state), advances the block's script, feeds the trial's measure
-(:mod:`dyrac.experiment.measures`) and, at each step of the script, tells its
+(:mod:`dyrac.experiment.domain.measures`) and, at each step of the script, tells its
 listeners with a :class:`TaskEvent`: what the participant's screen shows
 (target ring, start marker or box, the instruction line, the result line).
 Listeners are plain callables: the synthetic operator in simulation, the
-Rerun task view (:mod:`dyrac.experiment.display`), the bench's console, the trial
+Rerun task view (:mod:`dyrac.experiment.runs.display`), the bench's console, the trial
 writer. The same object runs in lockstep simulation and on the bench.
 
 Scripts (times are bench time, from the block's loop start):

@@ -13,16 +13,16 @@ participant's reference-phase block of that task (PA or DA, its targets and
 its trials' scatter: every point sees the same participants and the same
 trials), the first ``trials`` trials, with the point's law in place of the
 block's mode. By default the participants of a sweep do not learn (no
-learner, see :mod:`dyrac.experiment.learning`): every law meets the same
+learner, see :mod:`dyrac.experiment.participants.learning`): every law meets the same
 strikes and reaches, so differences between points are the laws' own. With
 ``training`` each unit's participant first runs the task's training-phase
 block of the adaptive condition (all its trials, the study's targets) with
 the point's law, learning from the displayed score as in a study, and then
 the reference block with what it learned (still learning, as in a study):
 what learning participants make of each law, H and L included. Units run on
-the batch simulator (:mod:`dyrac.experiment.batch`),
+the batch simulator (:mod:`dyrac.experiment.simulation.batch`),
 a chunk of units per task of the engine: local worker processes, or a Dask
-cluster (:mod:`dyrac.experiment.cluster`).
+cluster (:mod:`dyrac.experiment.runs.cluster`).
 
 The sweep folder (``dyrac sweep --out DIR``)::
 
@@ -71,10 +71,10 @@ import numpy as np
 from dyrac.hal.files import atomic_path
 from dyrac.harness.config import ConfigError, check_config
 
-from .batch import BlockJob, run_blocks
-from .operators import POPULATION, Participant
-from .store import ResultsFolder, _append_lines, _csv_text, _drop_cut_line, _fsync_dir
-from .study_protocol import StudyProtocol
+from dyrac.experiment.domain.store import ResultsFolder, _append_lines, _csv_text, _drop_cut_line, _fsync_dir
+from dyrac.experiment.domain.study_protocol import StudyProtocol
+from dyrac.experiment.participants.synthetic import POPULATION, Participant
+from dyrac.experiment.simulation.batch import BlockJob, run_blocks
 
 #: sweep keys: where each lives in the configuration and which laws it applies to
 KEYS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -323,7 +323,7 @@ def _fmt(v: Any) -> str:
 
 class SweepDir(ResultsFolder):
     """A sweep folder opened for writing: checked against what is asked, locked, resumable
-    (the study's folder rules, :class:`~dyrac.experiment.store.ResultsFolder`)."""
+    (the study's folder rules, :class:`~dyrac.experiment.domain.store.ResultsFolder`)."""
 
     META = "sweep.json"
     LOCK = "sweep.lock"
@@ -393,7 +393,7 @@ def summarize(points: list[Point], cfgs: dict[str, dict[str, Any]], rows: list[d
               paper_cutoff: float) -> list[dict[str, Any]]:
     """One row per point: medians over participants with their CI, the paired difference from H
     at the point's bandwidth, the Pareto flag, the marker."""
-    from .analysis import bootstrap_median_ci, wilcoxon_p
+    from dyrac.experiment.analysis.report import bootstrap_median_ci, wilcoxon_p
 
     by: dict[str, dict[str, dict[int, float]]] = {p.key: {m: {} for m in MEASURES} for p in points}
     count: dict[str, set[int]] = {p.key: set() for p in points}

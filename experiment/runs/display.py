@@ -1,7 +1,7 @@
 """Where the participant's screen goes: the Rerun task view, or a console.
 
-Both are :class:`~dyrac.experiment.task.BlockTask` listeners (a callable per
-:class:`~dyrac.experiment.task.TaskEvent`):
+Both are :class:`~dyrac.experiment.domain.task.BlockTask` listeners (a callable per
+:class:`~dyrac.experiment.domain.task.TaskEvent`):
 
 * :class:`TaskViewListener` drives :class:`dyrac.telemetry.taskview.TaskView` (the
   Rerun task view: target ring or box, instruction line, result line; the
@@ -19,7 +19,7 @@ from __future__ import annotations
 import sys
 from typing import Any, TextIO
 
-from .task import TaskEvent
+from dyrac.experiment.domain.task import TaskEvent
 
 
 class TaskViewListener:

@@ -2,19 +2,19 @@
 
 :func:`run_simulated_study` runs the plan (participants x their blocks, in
 the protocol's order) with synthetic participants
-(:mod:`dyrac.experiment.operators`), writes the study directory
-(:mod:`dyrac.experiment.store`) as blocks finish and skips what a previous run of
+(:mod:`dyrac.experiment.participants.synthetic`), writes the study directory
+(:mod:`dyrac.experiment.domain.store`) as blocks finish and skips what a previous run of
 the same study in the same directory already finished.
 
 Randomness. Participant p is drawn from ``(seed, p)``; every trial's scatter
 comes from ``(seed, p, phase, block, trial)``; the bench is lockstep.
 
 Learning. A participant learns from every trial's displayed result
-(:mod:`dyrac.experiment.learning`), so a block depends on the participant's
+(:mod:`dyrac.experiment.participants.learning`), so a block depends on the participant's
 earlier blocks: each participant's blocks run in order, in one process, with
 one learner carried from block to block. The learner is a pure function of
 the earlier trial records, so a resumed study rebuilds it from
-``trials.csv`` (:meth:`~dyrac.experiment.learning.Learner.replay`) and goes
+``trials.csv`` (:meth:`~dyrac.experiment.participants.learning.Learner.replay`) and goes
 on as an uninterrupted run would. ``jobs > 1`` runs participants in worker
 processes and writes their blocks in plan order, so the files are the same
 as with one process.
@@ -37,10 +37,10 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable, TextIO
 
-from .operators import POPULATION, Participant
-from .study_protocol import PHASES, BlockSpec, StudyProtocol
-from .simulate import run_block
-from .store import StudyDir, read_trials, save_trace
+from dyrac.experiment.domain.store import StudyDir, read_trials, save_trace
+from dyrac.experiment.domain.study_protocol import PHASES, BlockSpec, StudyProtocol
+from dyrac.experiment.participants.synthetic import POPULATION, Participant
+from dyrac.experiment.simulation.lockstep import run_block
 
 #: rough bench seconds per trial, for the progress bar's estimate before the first blocks
 _EST_TRIAL = {"precision": 2.0, "dynamic": 2.3, "free": 0.0}
@@ -181,7 +181,7 @@ def _work_batch(args: tuple, on_block: Callable[[int, list, float, str | None], 
     time (the blocks ran together). In this process, ``on_block(index, records, bench time,
     halt reason)`` is also told of every block as it ends.
     """
-    from .batch import BlockJob, run_chains
+    from dyrac.experiment.simulation.batch import BlockJob, run_chains
 
     cfg, raw, chains, width = args
     protocol = StudyProtocol(raw)

@@ -1,6 +1,6 @@
 """The compiled batch kernel: every lane's cycles in machine code, with Python only at events.
 
-:mod:`dyrac.experiment.batch` drives it; this module holds the state layout
+:mod:`dyrac.experiment.simulation.batch` drives it; this module holds the state layout
 and the compiled cycle. What one call of :func:`advance` does, for every
 active lane, cycle after cycle, is what
 :class:`dyrac.harness.batch.BatchBench` does with numpy (and the bus path
@@ -19,10 +19,10 @@ with frames), in the same order:
    (:func:`dyrac.loop.limits.limit_commands`), the commands quantised;
 4. the cycle's row into the lane's trace buffer, and the block's script:
    the task's per-cycle checks and measures
-   (:class:`~dyrac.experiment.task.BlockTask`,
-   :class:`~dyrac.experiment.measures.PrecisionMeasure`,
-   :class:`~dyrac.experiment.measures.DynamicMeasure`) and the participant's
-   eyes (:meth:`~dyrac.experiment.operators.SyntheticOperator.observe`: the
+   (:class:`~dyrac.experiment.domain.task.BlockTask`,
+   :class:`~dyrac.experiment.domain.measures.PrecisionMeasure`,
+   :class:`~dyrac.experiment.domain.measures.DynamicMeasure`) and the participant's
+   eyes (:meth:`~dyrac.experiment.participants.synthetic.SyntheticOperator.observe`: the
    delayed, smoothed cursor and the folding of finished sub-movements).
 
 **One text of the physics, the controller and the law.** The functions
@@ -38,7 +38,7 @@ planned, a correction is due, the block ends), the kernel leaves that lane's
 script untouched for the cycle and flags it (:data:`EV_HOOK`);
 :func:`advance` returns at the end of that cycle and Python runs the real
 objects' ``on_cycle`` for the row, with the kernel's state copied into them
-and back (:mod:`dyrac.experiment.batch`). The checks are conservative: a
+and back (:mod:`dyrac.experiment.simulation.batch`). The checks are conservative: a
 flag where nothing happens costs time, never a result. Random draws,
 learning and records stay in Python. A lane also returns for a full trace
 buffer (:data:`EV_FLUSH`), a non-finite command (:data:`EV_FAIL`), motion

@@ -2,7 +2,7 @@
 
 ``dyrac fit [--participants N] [--trials N] [--iterations N] [--jobs N]
 [--seeds LIST] [--out FILE]`` (:mod:`dyrac.cli.fit`) writes
-``experiment/participant_fit.toml`` (or ``--out``), which :mod:`dyrac.experiment.operators` reads at import: the
+``experiment/participants/participant_fit.toml`` (or ``--out``), which :mod:`dyrac.experiment.participants.synthetic` reads at import: the
 population means of the free parameters and one spread factor. The adaptive
 conditions' results (PA, DA) are never looked at here: A and A* are
 predictions of the fitted model. Their training blocks are simulated, as
@@ -13,7 +13,7 @@ they score enters the cost.
 
 What is fitted (:data:`FREE`): twelve population means and one spread factor
 (the other parameters keep their literature values,
-:data:`dyrac.experiment.operators.BASE_POPULATION`). Each is listed with the
+:data:`dyrac.experiment.participants.synthetic.BASE_POPULATION`). Each is listed with the
 H/L figure it moves most, though the fit moves them all together:
 
 * ``reach_time`` (the primary reach's duration): travel time with H;
@@ -44,7 +44,7 @@ H/L figure it moves most, though the fit moves them all together:
 Targets: for travel time, ITAE, output velocity and gain with H and with L,
 the paper's median over participants of the per-participant medians and the
 interquartile range of those medians, from the paper's figure data
-(:mod:`dyrac.experiment.paper`). Residuals: the log ratio simulated / paper
+(:mod:`dyrac.experiment.domain.paper`). Residuals: the log ratio simulated / paper
 of each median, and of each IQR with weight :data:`IQR_WEIGHT` (log 1.1 / log 2:
 each residual in units of its goal, a median within 10 %, an IQR within a
 factor of 2).
@@ -52,7 +52,7 @@ factor of 2).
 Procedure (repeatable: fixed seed, common random numbers in every evaluation).
 One evaluation simulates the participants through the training and reference
 phases, every condition in the study's order, learning from trial to trial as
-in the study, on the compiled batch (:mod:`dyrac.experiment.batch`), and
+in the study, on the compiled batch (:mod:`dyrac.experiment.simulation.batch`), and
 scores the reference phase's H and L blocks (PR, PC, DR, DC) by the analysis'
 rules (familiarization shows no score, so nothing is learned there, and the
 task switch comes after the reference phase: neither is simulated). The
@@ -90,8 +90,8 @@ import numpy as np
 
 from dyrac.hal import files
 
-from .operators import BASE_POPULATION, FIT_PATH, Participant, population_with
-from .study_protocol import StudyProtocol
+from dyrac.experiment.domain.study_protocol import StudyProtocol
+from dyrac.experiment.participants.synthetic import BASE_POPULATION, FIT_PATH, Participant, population_with
 
 #: the free parameters: name -> (start, low, high, the figure it moves most, or None); the bounds
 #: lie within the population's clip range (BASE_POPULATION), so every value written is in effect
@@ -126,7 +126,7 @@ DEFAULT_SEEDS = (101, 102, 103, 104)
 
 def paper_targets() -> dict[tuple[str, str], tuple[float, float]]:
     """(measure, condition) -> (paper's median of per-participant medians, their IQR), SI units."""
-    from .paper import PAPER
+    from dyrac.experiment.domain.paper import PAPER
 
     out = {}
     for m, cond in MEASURES:
@@ -156,7 +156,7 @@ def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
     """Every participant through the reduced protocol on the batch; (median, IQR) per target."""
     from dataclasses import asdict
 
-    from .batch import BlockJob, run_chains
+    from dyrac.experiment.simulation.batch import BlockJob, run_chains
 
     setup, x = job
     protocol = StudyProtocol(setup.protocol_raw)
@@ -172,7 +172,7 @@ def _evaluate(job: tuple) -> dict[tuple[str, str], tuple[float, float]]:
     runs = run_chains(setup.cfg, protocol, chains, width=len(chains), record_trace=False)
     for run in runs:  # a halted block leaves a participant without the blocks it scores
         if run.halted is not None:
-            from .simulate import BlockFailed
+            from dyrac.experiment.simulation.lockstep import BlockFailed
 
             raise BlockFailed(f"{run.job.spec.key} (participant {run.job.key}): the loop stopped: "
                               f"{run.halted}")
@@ -197,7 +197,7 @@ def evaluate_many(setup: Setup, xs: list[dict[str, float]], pool: Any = None) ->
 def summarise(rows: list[dict[str, Any]]) -> dict[tuple[str, str], tuple[float, float]]:
     """(measure, condition) -> (median, IQR) of per-participant medians (the analysis' rules:
     counted precision trials, unsettled ones at their lower bound; dynamic trials with an impact)."""
-    from .analysis import MEASURES as AM, _values, percentile
+    from dyrac.experiment.analysis.report import MEASURES as AM, _values, percentile
 
     by_name = {m.name: m for m in AM}
     out = {}
@@ -383,11 +383,12 @@ def check_fit_out(out: Path, start: str | None, force: bool) -> None:
     from dyrac.dbc.protocol import DEFAULT_DBC
     from dyrac.harness.config import DEFAULTS_PATH
 
-    from .study_protocol import STUDY_PROTOCOL_PATH
+    from dyrac.experiment.domain.paper import PATH as PAPER_PATH
+    from dyrac.experiment.domain.study_protocol import STUDY_PROTOCOL_PATH
 
     inputs = [("--start file", start), ("shipped configuration", DEFAULTS_PATH),
               ("shipped DBC", DEFAULT_DBC), ("shipped protocol", STUDY_PROTOCOL_PATH),
-              ("shipped paper results", Path(__file__).with_name("paper_results.toml"))]
+              ("shipped paper results", PAPER_PATH)]
     files.check_outputs([files.Output("--out", out, "fit")], inputs, force)
 
 

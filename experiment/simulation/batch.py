@@ -2,9 +2,9 @@
 
 :func:`run_blocks` runs many blocks at once, each a lane of a
 :class:`~dyrac.harness.batch.BatchBench`, with exactly what
-:func:`dyrac.experiment.simulate.run_block` puts on the in-process bus: the
-block's law, a :class:`~dyrac.experiment.operators.SyntheticOperator` on the
-handle, the block's :class:`~dyrac.experiment.task.BlockTask` as the lane's
+:func:`dyrac.experiment.simulation.lockstep.run_block` puts on the in-process bus: the
+block's law, a :class:`~dyrac.experiment.participants.synthetic.SyntheticOperator` on the
+handle, the block's :class:`~dyrac.experiment.domain.task.BlockTask` as the lane's
 ``on_cycle`` hook with the lane's wall switch. Participants, tasks and
 measures are the same objects, unchanged; each block is still a pure
 function of (configuration, protocol, participant, seed, block), so its
@@ -18,7 +18,7 @@ Two engines run the lanes, with the same results (``tests/test_batch.py``),
 each for one reason:
 
 * ``compiled`` (what studies, sweeps and fits run on):
-  :mod:`dyrac.experiment.batch_kernel`, every lane's cycles in compiled code,
+  :mod:`dyrac.experiment.simulation.kernel`, every lane's cycles in compiled code,
   the task and participant objects called only in the cycles where they
   decide something; a study's lanes are its learning participants, and only
   compiled lanes make so few of them fast;
@@ -37,10 +37,10 @@ from dyrac.harness.batch import BatchBench, Lane, LaneResult, cached_protocol
 from dyrac.harness.parts import law_from, limiter_from
 from dyrac.loop.trace import Trace
 
-from .operators import Participant, SyntheticOperator, trial_rng
-from .simulate import BlockFailed
-from .study_protocol import PHASES, BlockSpec, StudyProtocol
-from .task import BlockTask, TrialRecord
+from dyrac.experiment.domain.study_protocol import PHASES, BlockSpec, StudyProtocol
+from dyrac.experiment.domain.task import BlockTask, TrialRecord
+from dyrac.experiment.participants.synthetic import Participant, SyntheticOperator, trial_rng
+from .lockstep import BlockFailed
 
 #: lanes per batch: wide enough that the per-cycle array work is small per lane
 DEFAULT_WIDTH = 64
@@ -57,7 +57,7 @@ class BlockJob:
     key: Any = None
     cfg: dict[str, Any] | None = None  #: this block's configuration (default: the batch's)
     record_trace: bool | None = None  #: keep this block's trace (default: ``run_blocks``'s)
-    learner: Any = None  #: the participant's learner (:mod:`dyrac.experiment.learning`), or None
+    learner: Any = None  #: the participant's learner (:mod:`dyrac.experiment.participants.learning`), or None
 
 
 @dataclass
@@ -103,8 +103,8 @@ def run_blocks(cfg: dict[str, Any], protocol: StudyProtocol, jobs: Iterable[Bloc
 
     A block whose run halted comes back with :attr:`BlockRun.halted` set, its trials
     those that ended before the halt. Raises
-    :class:`~dyrac.experiment.simulate.BlockFailed` for a block whose script failed or did
-    not end in its time (as :func:`~dyrac.experiment.simulate.run_block`).
+    :class:`~dyrac.experiment.simulation.lockstep.BlockFailed` for a block whose script failed or did
+    not end in its time (as :func:`~dyrac.experiment.simulation.lockstep.run_block`).
     """
     if _engine(engine) == "compiled":
         it = iter(jobs)
@@ -216,7 +216,7 @@ def _engine(engine: str | None) -> str:
 def _compiled(cfg: dict[str, Any], protocol: StudyProtocol, next_job: Callable[[], BlockJob | None],
               after: Callable[[BlockRun], None] | None, width: int, record_trace: bool,
               on_done: Callable[[BlockRun], None] | None) -> list[BlockRun]:
-    from .batch_compiled import CompiledBatch
+    from .compiled import CompiledBatch
 
     out: list[BlockRun] = []
 

@@ -25,6 +25,15 @@ LAYERS = {
 }
 #: same-rank imports that are allowed (none today: sim_ecu and loop never see each other)
 SIDEWAYS: set[tuple[str, str]] = set()
+#: the floors of experiment/ and which of the others each may import (its own always): the study's
+#: domain <- the participants <- the simulation <- the runs; the analysis reads the domain's store
+EXPERIMENT_ROOMS: dict[str, set[str]] = {
+    "domain": set(),
+    "participants": {"domain"},
+    "simulation": {"domain", "participants"},
+    "analysis": {"domain"},
+    "runs": {"domain", "participants", "simulation", "analysis"},
+}
 OLD_NAMES = {"dbc", "hal", "sim_ecu", "loop", "harness", "telemetry", "sysid", "experiment",
              "conformance"}
 
@@ -103,6 +112,32 @@ def test_layers_import_only_downwards():
     assert not bad, "\n".join(bad)
 
 
+def _room_of(module: str) -> str | None:
+    """``dyrac.experiment.runs.study`` -> ``runs``; None outside experiment's floors."""
+    parts = module.split(".")
+    return parts[2] if len(parts) >= 3 and parts[1] == "experiment" else None
+
+
+@pytest.mark.slow
+def test_experiment_floors_import_only_downwards():
+    modules = _modules()
+    rooms = {m for m in (_room_of(n) for n in modules) if m}
+    assert rooms == set(EXPERIMENT_ROOMS), f"experiment/ holds {sorted(rooms)}: name each in EXPERIMENT_ROOMS"
+    loose = [n for n in modules if n.startswith("dyrac.experiment.") and n.count(".") == 2
+             and n.split(".")[2] not in EXPERIMENT_ROOMS]
+    assert not loose, f"modules outside experiment's floors: {loose}"
+    bad = []
+    for name, path in modules.items():
+        here = _room_of(name)
+        if here is None:
+            continue
+        for mod, line in _imports(name, path):
+            there = _room_of(mod) if mod in modules else None
+            if there is not None and there != here and there not in EXPERIMENT_ROOMS[here]:
+                bad.append(f"{path.relative_to(ROOT)}:{line}: experiment.{here} imports {mod} ({there})")
+    assert not bad, "\n".join(bad)
+
+
 #: the module that installs signal handlers: every command's stop flag, and the signals a frame
 #: log's drain holds until its lines are whole; elsewhere a process may only ignore SIGINT (a
 #: worker or consumer process, whose parent decides when it ends)
@@ -176,7 +211,12 @@ def test_the_wheel_installs_only_dyrac(wheel, tmp_path):
     assert len(dist_info) == 1 and tops == {"dyrac", dist_info[0]}, tops
     for layer in ("dbc", "hal", "sim_ecu", "loop", "harness", "telemetry", "sysid", "experiment"):
         assert f"dyrac/{layer}/__init__.py" in names
+    for room in EXPERIMENT_ROOMS:
+        assert f"dyrac/experiment/{room}/__init__.py" in names
     assert "dyrac/dbc/dyrac.dbc" in names and "dyrac/harness/defaults.toml" in names
+    for data in ("domain/study_protocol.toml", "domain/paper_results.toml",
+                 "participants/participant_fit.toml"):
+        assert f"dyrac/experiment/{data}" in names, data
 
     target = tmp_path / "target"
     r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet",
@@ -197,3 +237,13 @@ def test_the_wheel_installs_only_dyrac(wheel, tmp_path):
                        cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert '"cycles": 200' in r.stdout
+
+    # the experiment's data files are found beside their modules in the installed copy
+    code = ("from dyrac.experiment.domain import paper, study_protocol as sp; "
+            "from dyrac.experiment.participants import synthetic; "
+            "paths = [sp.STUDY_PROTOCOL_PATH, paper.PATH, synthetic.FIT_PATH]; "
+            f"assert all(str(p).startswith({str(target)!r}) and p.is_file() for p in paths), paths; "
+            "sp.load_study_protocol(); print(len(paper.PAPER.raw))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]

@@ -29,8 +29,10 @@ start.
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import threading
+import time
 from contextlib import contextmanager
 from typing import Any, Iterator
 
@@ -109,18 +111,37 @@ _active: list["Stop"] = []  # the Stops whose handlers are installed, outermost 
 
 
 class Stop:
-    """The stop flag a signal sets; callable as ``stop.is_set``."""
+    """The stop flag a signal sets; callable as ``stop.is_set``.
+
+    Safe to set from a signal handler. A handler runs in the main thread,
+    between two bytecodes of whatever that thread was doing, possibly inside
+    :meth:`wait` itself; a :class:`threading.Event` there can deadlock (its
+    lock is not reentrant, and ``Event.set`` in the handler waits for the lock
+    ``Event.wait`` holds). The condition here takes a reentrant lock, and a wait
+    re-reads the flag at least every :attr:`SLICE` s, so a wake-up lost to an
+    ill-timed signal costs at most that much.
+    """
+
+    SLICE = 0.05  #: s a wait blocks at most before it reads the flag again
 
     def __init__(self) -> None:
-        self._event = threading.Event()
+        self._cond = threading.Condition(threading.RLock())
+        self._flag = False
         self.signum: int | None = None
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        return self._flag
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Block until set or ``timeout`` s (as :meth:`threading.Event.wait`)."""
-        return self._event.wait(timeout)
+        """Block until set or ``timeout`` s (as :meth:`threading.Event.wait`): the flag."""
+        end = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while not self._flag:
+                left = self.SLICE if end is None else min(self.SLICE, end - time.monotonic())
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+            return self._flag
 
     def set(self, signum: int | None = None) -> None:
         """Set the flag; with ``signum``, as that signal would (its status, its reason)."""
@@ -128,7 +149,9 @@ class Stop:
             if self.signum is None:
                 self.signum = int(signum)
             _last[:] = [int(signum)]
-        self._event.set()
+        with self._cond:
+            self._flag = True
+            self._cond.notify_all()
 
     @property
     def status(self) -> int:
@@ -152,10 +175,16 @@ def clear() -> None:
 
 
 @contextmanager
-def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
+def stop_on_signals(raise_: bool = False, grace: float | None = None) -> Iterator[Stop]:
     """Install SIGINT/SIGTERM/SIGHUP handlers setting a :class:`Stop` for the ``with`` body.
 
     :param raise_: also raise :class:`KeyboardInterrupt` on the first signal.
+    :param grace: s the body has to end after the first signal. Past it the
+        process ends with status 1, after writing every thread's stack to
+        stderr (:func:`faulthandler.dump_traceback_later`, a C thread that
+        needs nothing of the stuck one): for a process that others stop by a
+        signal and must never outlive it (``dyrac sim-ecu``). Cancelled when
+        the body ends.
     Outside the main thread (no handlers can be installed) the flag is only
     set by hand. The previous handlers are put back on the way out.
     """
@@ -165,7 +194,12 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
         raise KeyboardInterrupt
     stop = Stop()
 
+    armed: list[bool] = []
+
     def on_signal(signum: int, frame: object) -> None:
+        if grace is not None and not armed:
+            faulthandler.dump_traceback_later(grace, exit=True)
+            armed.append(True)
         again = stop.is_set()
         stop.set(signum)
         if raise_ or again:
@@ -178,6 +212,8 @@ def stop_on_signals(raise_: bool = False) -> Iterator[Stop]:
     try:
         yield stop
     finally:
+        if armed:
+            faulthandler.cancel_dump_traceback_later()
         for s, h in old.items():
             signal.signal(s, h)
         if old:

@@ -26,6 +26,7 @@ exit status (8 bytes, signed: ``-N`` for signal N, as :attr:`Popen.returncode`).
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import os
 import selectors
@@ -73,6 +74,9 @@ def _child(conn: socket.socket, listener: socket.socket, request: dict[str, Any]
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGPIPE, signal.SIG_IGN)
+        # SIGABRT (and a crash) writes every thread's stack to the child's stderr: the tests send it
+        # to a process that outlived its wait (:func:`end`), so a hang shows where it is
+        faulthandler.enable()
         os.chdir(request["cwd"])
         os.environ.clear()
         os.environ.update(request["env"])
@@ -227,9 +231,28 @@ class Popen(subprocess.Popen):
         self._fs_conn = conn
         self._child_created = True
 
+    def __del__(self, *a: Any, **kw: Any) -> None:
+        # a forked child whose Popen is dropped while it runs (a test that failed before its clean-up)
+        # is killed, not left on the bus for the next test; subprocess would keep polling it
+        # (``subprocess._active``) through a connection that is gone by then
+        if self._fs_conn is not None and self.returncode is None and self.pid:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._fs_collect(10.0)
+            return
+        if self._fs_conn is not None:
+            return
+        super().__del__(*a, **kw)
+
     def _fs_collect(self, timeout: float | None) -> bool:
         conn = self._fs_conn
         assert conn is not None
+        if conn.fileno() == -1:  # collected already, or closed with the object
+            if self.returncode is None:
+                self.returncode = -signal.SIGKILL
+            return True
         conn.settimeout(timeout)
         try:
             data = _recv_exact(conn, _INT.size)
@@ -260,6 +283,29 @@ class Popen(subprocess.Popen):
             if self.returncode is None and not self._fs_collect(timeout):
                 raise subprocess.TimeoutExpired(self.args, timeout)
         return self.returncode  # type: ignore[return-value]
+
+
+def end(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 120) -> tuple[Any, Any]:
+    """Send ``sig`` to ``proc`` (when it still runs) and collect its output, whatever happens.
+
+    A process still there after ``timeout`` s is a hang, not slowness: it gets SIGABRT (a forked
+    child writes every thread's stack to its stderr), then SIGKILL, and the test fails with that
+    stderr, so the process never stays to disturb the next test.
+    """
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        pass
+    try:
+        proc.send_signal(signal.SIGABRT)
+        stdout, stderr = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, stderr = proc.communicate()
+    raise AssertionError(f"{proc.args} did not end within {timeout:g} s of signal {int(sig)}; "
+                         f"its stderr:\n{stderr}")
 
 
 def run(*popenargs: Any, input: Any = None, capture_output: bool = False, timeout: float | None = None,

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -32,11 +35,73 @@ def test_raise_mode() -> None:
     assert interrupted_status() == 143
 
 
+# A signal lands between two bytecodes of the main thread, possibly while it is inside the stop's
+# own wait with that wait's lock held (a busy node thread delays the main thread's wake-ups, so a
+# SIGTERM often arrives there). A profile hook raises SIGTERM the moment Condition.wait's body
+# starts, its lock held: with a threading.Event the handler's set() waited for that lock forever.
+_SIGNAL_INSIDE_WAIT = """
+import os, signal, sys, threading
+from dyrac.hal.interrupts import stop_on_signals
+signal.signal(signal.SIGINT, signal.default_int_handler)
+body = threading.Condition.wait.__code__
+fired = []
+def hook(frame, event, arg):
+    if event == "call" and frame.f_code is body and not fired:
+        fired.append(1)
+        os.kill(os.getpid(), signal.SIGTERM)
+with stop_on_signals() as stop:
+    sys.setprofile(hook)
+    woke = stop.wait(30.0)
+    sys.setprofile(None)
+print(bool(fired), woke, stop.status)
+"""
+
+
+def test_a_signal_inside_the_stops_own_wait_sets_it() -> None:
+    proc = subprocess.Popen([sys.executable, "-c", _SIGNAL_INSIDE_WAIT], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        out, err = proc.communicate(timeout=120)  # a deadlock, not slowness, would reach this
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert out.split() == ["True", "True", "143"]
+
+
+def test_a_body_that_outlives_its_grace_is_ended_with_its_stacks() -> None:
+    code = ("import signal, time\n"
+            "from dyrac.hal.interrupts import stop_on_signals\n"
+            "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+            "with stop_on_signals(grace=0.5) as stop:\n"
+            "    print('ready', flush=True)\n"
+            "    while True:\n"
+            "        time.sleep(0.01)  # a body that never looks at the flag\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline() == "ready\n"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1
+    assert "Timeout (0:00:00.500000)!" in err and "in <module>" in err  # the stuck thread's stack
+
+
+def test_a_body_that_ends_in_its_grace_is_not_ended_later() -> None:
+    with stop_on_signals(grace=0.2) as stop:
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.is_set()
+    time.sleep(0.4)  # the grace was cancelled with the body: this process is still here
+    assert stop.status == 143
+
+
 # -- the commands, as processes -----------------------------------------------------------
 import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 DYRAC = [sys.executable, "-c", "import sys; from dyrac.cli.main import main; sys.exit(main(sys.argv[1:]))"]

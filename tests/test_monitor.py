@@ -254,11 +254,10 @@ def test_monitor_watches_a_run_in_other_processes_over_vcan(vcan, tmp_path):
         assert run.returncode == 0, run.stderr
     finally:
         # on SIGTERM the monitor still takes every frame queued in its socket
-        for p in (ecu, mon):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        ecu.communicate(timeout=600)
-        stdout, stderr = mon.communicate(timeout=600)
+        try:
+            forkserver.end(ecu)
+        finally:
+            stdout, stderr = forkserver.end(mon)
     assert mon.returncode == 143, stderr  # ended by SIGTERM
     s = json.loads(stdout)
     assert s["errors"]["crc_errors"] == 0 and s["errors"]["unknown_ids"] == 0

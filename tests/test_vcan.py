@@ -39,20 +39,16 @@ class SimEcu:
         self.proc = forkserver.Popen(DYRAC + ["sim-ecu", "--interface", "socketcan", "--channel",
                                               channel, *args],
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self._stderr: str | None = None
         line = self.proc.stderr.readline()
         if not line.startswith("dyrac sim-ecu: ") or ": error:" in line:  # its start line, not a refusal
             self.proc.kill()
             raise AssertionError(f"sim-ecu did not start: {line}{self.proc.stderr.read()}")
 
     def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        return self.proc.stderr.read()
+        if self._stderr is None:  # once: a fixture's clean-up may stop a node a test stopped
+            self._stderr = str(forkserver.end(self.proc)[1])
+        return self._stderr
 
 
 def run_watching_boot(cmd: list[str], start, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -17,6 +17,10 @@ from ..harness.parts import (actuator_node, bus_config, handle_node, make_operat
 from .common import DURATION, Range, UsageError, add_bus, add_config, check_duration, load_bus_settings
 from dyrac.hal.interrupts import stop_on_signals
 
+#: s a node process has to end after SIGINT/SIGTERM/SIGHUP; past it the process ends with status 1
+#: and every thread's stack on stderr, so a node never stays on a bus its master has left
+EXIT_GRACE = 10.0
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim-ecu", help="serve simulated nodes on a CAN bus until stopped",
@@ -82,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         for n in nodes.values():
             n.endpoint.install_filters()
             enlarge_receive_buffer(n.endpoint.bus)  # no frame dropped while the node starts
-        with stop_on_signals() as stop:
+        with stop_on_signals(grace=EXIT_GRACE) as stop:
             print(f"dyrac sim-ecu: {', '.join(nodes)} on {bc.interface} {bc.channel}", file=sys.stderr,
                   flush=True)
             errors = run_nodes(nodes, RunnerSettings(sync_timeout=args.sync_timeout), args.duration,

@@ -440,6 +440,86 @@ def test_lab_session_prompts_before_blocks_resumes_and_skips(tmp_path, protocol)
     assert not errors
 
 
+@pytest.mark.slow
+def test_a_halt_at_the_bench_ends_the_session_with_its_reason_and_the_block_resumes(tmp_path):
+    """A precision target beyond the envelope's position limit: the loop halts mid-block; the session
+    says so and ends (no traceback), the trials before it stay, and the next session goes on."""
+    import os
+
+    path = tmp_path / "beyond.toml"
+    # trial 1 reaches for 0.1, trial 3 for 2.9 rad (beyond the 2.8 rad position limit)
+    path.write_text("[reference]\ntargets = [0.1, 0.4, 2.9, 2.6" + ", 0.1, 0.4" * 8 + "]\n")
+    protocol = load_study_protocol(path)
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("halt")})
+    person = Participant.draw(1, 1)
+    op = SyntheticOperator(person, "precision", cfg["handle"]["inertia"], 0.001,
+                           lambda k: trial_rng(1, 1, 2, 1, k))
+    opts = StudyOptions(participants=(1,), phases=("reference",), trials_per_block=4)
+    out = tmp_path / "study"
+    stop = threading.Event()
+    th, errors = serve(cfg, op.operator, stop)
+    try:
+        s = run_lab_session(out, cfg, protocol, 1, opts, prompt=lambda text: "",
+                            listeners=[op.on_event], observers=[op.observe], realtime=False,
+                            console=open(os.devnull, "w"))
+    finally:
+        stop.set()
+        th.join(5)
+    assert not errors
+    assert s.halted is not None and s.halted[0] == "P01 reference_b1_PR"
+    assert s.halted[1].startswith("motion beyond the safety envelope: handle position +2.80")
+    assert s.blocks_run == 0 and not s.interrupted
+    rows = read_trials(out / "trials.csv")
+    assert [(r["condition"], r["trial"]) for r in rows] == [("PR", 1), ("PR", 2)]  # the pair before it
+    assert (out / "blocks.csv").read_text().count("\n") == 1  # the block is not done: it resumes
+    # the next session offers the block again, from the halted trial's pair
+    prompts: list[str] = []
+    stop = threading.Event()
+    th, more = serve(cfg, op.operator, stop)
+    try:
+        s2 = run_lab_session(out, cfg, protocol, 1, opts, prompt=lambda text: prompts.append(text) or "q",
+                             realtime=False, console=open(os.devnull, "w"))
+    finally:
+        stop.set()
+        th.join(5)
+    assert not more and s2.quit and s2.halted is None
+    assert "reference block 1: PR (4 trials, from trial 3)" in prompts[0]
+
+
+@pytest.mark.slow
+def test_dyrac_experiment_bench_reports_a_halt_in_one_line_and_exits_1(tmp_path, monkeypatch, capsys):
+    """The command, in this process (the virtual bus reaches only its own process) against nodes in
+    threads whose scripted hand goes to 3 rad, beyond the envelope's 2.8 rad: the first block halts."""
+    import io
+
+    from dyrac.cli.main import main
+
+    conf = tmp_path / "bench.toml"
+    conf.write_text(f'[bus]\ninterface = "virtual"\nchannel = "{channel("halt")}"\n'
+                    '[operator]\nprofile = "step"\n[operator.step]\namplitude = 3.0\nrise_time = 0.3\n')
+    cfg = load_config(conf)
+    stop = threading.Event()
+    _, th, errors = serve_nodes(cfg, stop)
+    monkeypatch.setattr(sys, "stdin", io.StringIO("\n" * 4))
+    try:
+        code = main(["experiment", "--bench", "--participant", "1", "--out", str(tmp_path / "s"),
+                     "--config", str(conf), "--phases", "reference", "--trials-per-block", "2",
+                     "--json"])
+    finally:
+        stop.set()
+        th.join(5)
+    out, err = capsys.readouterr()
+    assert code == 1, err
+    s = json.loads(out[out.index("{"):])
+    assert s["halted"]["block"] == "P01 reference_b1_PR" and s["stop_reason"] == s["halted"]["reason"]
+    # the hand beyond the envelope halts the block; on a loaded machine the real-time loop may halt
+    # it sooner, its nodes' answers late (the nodes share this process): either is a halt
+    assert s["halted"]["reason"].startswith(("motion beyond the safety envelope: handle position",
+                                             "feedback stale: "))
+    assert f"dyrac experiment: P01 reference_b1_PR halted: {s['halted']['reason']}; the trials" in err
+    assert "Traceback" not in err and not errors
+
+
 # -- the command line ------------------------------------------------------------------------
 def dyrac(*args, timeout=300):
     return subprocess.run(DYRAC + list(args), capture_output=True, text=True, timeout=timeout)

@@ -255,14 +255,22 @@ def _run_bench(args: argparse.Namespace, protocol: Any, phases: tuple[str, ...],
             print_json({"out": args.out, "participant": args.participant, "interrupted": True,
                         "stop_reason": reason})
         return stop.status or 130
-    status = 128 + s.signal if s.signal else (130 if s.interrupted else 0)
+    status = 128 + s.signal if s.signal else (130 if s.interrupted else (1 if s.halted else 0))
     stopped = f"interrupted ({signal.Signals(s.signal).name})" if s.signal else (
         "interrupted" if s.interrupted else None)
+    if s.halted is not None:
+        stopped = stopped or s.halted[1]
+    halted = None if s.halted is None else {"block": s.halted[0], "reason": s.halted[1]}
     if args.json:
         print_json({"out": args.out, "participant": args.participant, "blocks_run": s.blocks_run,
                     "blocks_skipped": s.blocks_skipped, "trials": s.trials,
-                    "interrupted": s.interrupted, "stop_reason": stopped, "quit": s.quit})
+                    "interrupted": s.interrupted, "stop_reason": stopped, "halted": halted,
+                    "quit": s.quit})
     else:
         print(f"participant {args.participant}: {s.blocks_run} blocks, {s.trials} trials this session"
-              f"{', interrupted' if s.interrupted else ''}; trials in {args.out}/trials.csv")
+              f"{', interrupted' if s.interrupted else ''}{', halted' if s.halted else ''}; "
+              f"trials in {args.out}/trials.csv")
+    if s.halted is not None:  # on stderr too under --json
+        print(f"dyrac experiment: {s.halted[0]} halted: {s.halted[1]}; the trials before the halt "
+              "are kept, run again to go on with the block", file=sys.stderr)
     return status

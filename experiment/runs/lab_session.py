@@ -51,6 +51,9 @@ class SessionSummary:
     interrupted: bool = False
     signal: int | None = None  #: the signal that interrupted the session (SIGINT, SIGTERM)
     quit: bool = False
+    #: the block whose run the loop halted, and why (``("P01 reference_b1_PR", reason)``); the
+    #: session ended there and the block resumes in the next one
+    halted: tuple[str, str] | None = None
 
 
 class _TrialWriter:
@@ -203,8 +206,12 @@ def _session(rig: BusRig, store: StudyDir, cfg: dict[str, Any], protocol: StudyP
                   file=out_stream, flush=True)
             break
         if result is not None and result.stop_reason:
-            raise RuntimeError(f"{spec.key}: the loop stopped: {result.stop_reason} "
-                               f"({writer.written} trials kept)")
+            # the loop halted into its safe state (motion beyond the envelope, a node's fault, ...):
+            # the session ends there, as after Ctrl-C, with the reason; the block resumes next time
+            summary.halted = (f"P{participant:02d} {spec.key}", result.stop_reason)
+            print(f"  {spec.key} halted: {result.stop_reason}; {writer.written} trials kept; "
+                  "run again to go on", file=out_stream, flush=True)
+            break
         if task.done():
             store.block_done(participant, group, spec.phase, spec.block, spec.condition,
                              len(set(written) | {r.trial for r in task.records}),

@@ -503,3 +503,21 @@ def test_the_cycle_after_a_stop_is_supervised_as_on_the_bus(tmp_path):
                     stop=lambda: mine.k >= k - 1)
     (res,) = BatchBench(cfg, 1).run([lane])
     assert (res.stopped, res.cycles, res.halted) == (True, k, reason)  # ended with row k - 1, halted
+
+
+@pytest.mark.slow
+def test_the_progress_line_of_a_study_with_a_halt_ends_full(tmp_path):
+    """The halted participant's later blocks leave the total: the last line is whole, not 7/12."""
+    import io
+
+    from dyrac.experiment.runs.study import StudyOptions, run_simulated_study
+
+    path = tmp_path / "beyond.toml"
+    path.write_text(BEYOND)
+    line = io.StringIO()
+    s = run_simulated_study(tmp_path / "s", load_config(), load_study_protocol(path),
+                            StudyOptions(participants=(1,), phases=("training", "reference"),
+                                         trials_per_block=2), progress=line)
+    assert [h for h, _ in s.halted] == ["P01 reference_b1_PR"] and s.blocks_not_run == 5
+    last = line.getvalue().splitlines()[-1]
+    assert f"[{'#' * 24}] 7/7 blocks  P01 reference_b1_PR" in last, line.getvalue()

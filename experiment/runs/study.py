@@ -148,6 +148,11 @@ class Progress:
             self.stream.write(line + "\n")
         self.stream.flush()
 
+    def drop(self, blocks: int, estimate: float) -> None:
+        """``blocks`` of the plan will not run (their participant's block halted): out of the total."""
+        self.total -= blocks
+        self.estimate -= estimate
+
 
 def _clock(s: float) -> str:
     if s != s or s == float("inf"):
@@ -318,6 +323,10 @@ def _run_study(store: StudyDir, cfg: dict[str, Any], protocol: StudyProtocol, op
         summary.sim_time_s += sim
         summary.per_block.append((f"P{p:02d} {spec.key}", sim, wall))
         if bar is not None:
+            if halted is not None:  # the participant's later blocks will not run: the bar ends without them
+                at = next(i for i, (q, _, s) in enumerate(todo) if q == p and s.key == spec.key)
+                rest = [s for q, _, s in todo[at + 1:] if q == p]
+                bar.drop(len(rest), sum(block_estimate(s, protocol) for s in rest))
             bar.update(f"P{p:02d} {spec.key}", sim, block_estimate(spec, protocol))
 
     learners = _learners(store, people, protocol, options, done)

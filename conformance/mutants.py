@@ -639,6 +639,8 @@ def _heartbeat_drifts(base: type) -> type:
             if now - self._last_sync < self.sync_timeout - 1e-9:
                 return
             self.sync_lost()
+            if self._beat is None:
+                self.forget_master()
             if self._beat is None or now - self._beat > self.idle_heartbeat:
                 self.send_status()
                 self._beat = now
@@ -662,6 +664,16 @@ def _sync_supervision(base: type, factor: float) -> type:
 
     return M
 
+
+def _sequences_kept(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """Keeps the last master's counter sequences when SYNC stops: a new master's first two
+        SYNCs are refused (not answered) and its first two NODE_CTRL not obeyed."""
+
+        def forget_master(self) -> None:
+            pass
+
+    return M
 
 
 A, H = ActuatorNode, HandleNode
@@ -770,6 +782,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "status: idle heartbeat", _heartbeat_drifts),
     *_both("sync-supervision-off", "no SYNC supervision (an ENABLED node stays ENABLED without SYNC)",
            "sync supervision:", lambda b: _sync_supervision(b, 0)),
+    *_both("sequences-kept", "the counter sequences kept when SYNC stops (a new master's first SYNCs refused)",
+           "e2e: after the SYNC timeout, a new master's", _sequences_kept),
     *_both("sync-timeout-long", "SYNC supervision at three times the SYNC timeout", "sync supervision:",
            lambda b: _sync_supervision(b, 3)),
     Mutant("lost-frame-refused", "actuator", "a counter step of 2 (one frame lost) refused",

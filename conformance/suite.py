@@ -1084,6 +1084,39 @@ class Suite:
         self.check(f"sync supervision: FAULT (SYNC_LOST) {timeout * 1e3:g} ms after SYNC stops, status at once",
                    run, ("NODE-SYNC-3", "NODE-ST-5"))
 
+    NEW_MASTER_JUMP = 100  #: how far a new master's counters are from the last one's
+
+    def new_master(self) -> None:
+        """A new master on a live node: SYNC stops for the SYNC timeout (and a period, and the
+        slack), then SYNC and a request come with counters far from the node's sequences. The
+        node forgot them at the timeout: the first SYNC is answered, the first request obeyed."""
+        t, s = self.t, self.settings
+
+        def run() -> tuple[bool, str, str]:
+            self.go_to(NodeState.DISABLED)
+            t.run(10)  # beyond NODE_CTRL's spacing: the request goes out with the first SYNC
+            quiet = s.sync_timeout + self.period + t.allowance
+            t.idle(quiet)
+            t.new_counters(self.NEW_MASTER_JUMP)
+            k = t.k
+            t.request(NodeCommand.CONFIGURE)
+            t.cycle()  # its SYNC, then the request
+            if not t.ctrl_sent or t.ctrl_sent[-1][0] != k:
+                raise SetupFailed("the request did not go out with the first SYNC")
+            sync_ok = t.latency[-1] is not None and (k + t.cycle_offset) & 0xFFFF in t.answered_cycles[-40:]
+            n = t.wait_for(lambda: any(c >= k and st == NodeState.READY for c, _, st, _ in t.status_log),
+                           2 * self._slack())
+            fig = (f"after {quiet * 1e3:g} ms without SYNC, counters {self.NEW_MASTER_JUMP} on: its first SYNC "
+                   f"{'answered' if sync_ok else 'not answered'}, its first NODE_CTRL (CONFIGURE) "
+                   + ("not obeyed" if n is None else f"obeyed (READY after {n} periods)"))
+            self.go_to(NodeState.DISABLED)
+            if not sync_ok:
+                return False, fig, "the node kept the last master's SYNC sequence after the SYNC timeout"
+            return n is not None, fig, "the node kept the last master's NODE_CTRL sequence after the SYNC timeout"
+
+        self.check("e2e: after the SYNC timeout, a new master's first SYNC is answered and its first "
+                   "NODE_CTRL obeyed", run, ("NODE-E2E-9",))
+
     BOOT_IDENTITY = "boot: the identity frame once, before the first status frame"
     BOOT_STATE = "boot: DISABLED by itself, no set point applied before"
 
@@ -1195,6 +1228,7 @@ class Suite:
             self.lifecycle()
             self.watchdog()
             self.sync_supervision()
+            self.new_master()
             self.e2e()
             self.ranges()
             self.safe_state()

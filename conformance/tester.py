@@ -297,6 +297,12 @@ class Tester:
             crc ^= 0x5A5A
         return Frame(codec.frame_id, bytes((crc & 0xFF, crc >> 8)) + body, codec.is_fd, codec.brs)
 
+    def new_counters(self, jump: int) -> None:
+        """Move the counter of every message this tester sends by ``jump``: from here on it is a
+        new master, whose sequences are not the ones the node heard."""
+        for tx in self.ep.transmitters():
+            tx.counter = (tx.counter + jump) & 0xFF
+
     def request(self, command: NodeCommand, target: NodeTarget | None = None) -> None:
         """Queue a lifecycle request for this node (or ``target``)."""
         self._requests.append((int(self.target if target is None else target), int(command)))

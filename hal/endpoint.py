@@ -216,6 +216,13 @@ class Endpoint:
             rx.e2e.clear_window()
         self.tripped = None
 
+    def forget_sequences(self) -> None:
+        """Forget every receiver's counter sequence, as a boot does: the next valid frame of each
+        message is OK and starts its sequence (a node whose master went silent, NODE-E2E-9)."""
+        for rx in self._rx.values():
+            rx.e2e.reset()
+        self.tripped = None
+
     def set_late_cycles(self, cycles: int) -> None:
         """How many cycles late a frame is only missing, not an anomaly (at least LATE_CYCLES:
         the owner's stale limit or watchdog, when longer)."""

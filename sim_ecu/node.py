@@ -32,7 +32,9 @@ its monotonic wall clock, the conformance harness a simulated one). From it
 come SYNC supervision (an ENABLED node without SYNC for ``sync_timeout`` goes
 to FAULT with ``SYNC_LOST``, NODE-SYNC-3) and the idle heartbeat (the status
 frame every ``idle_heartbeat`` from the moment the SYNC timeout expires, on a
-fixed grid, NODE-ST-4).
+fixed grid, NODE-ST-4). At that moment the node also forgets the counter sequences
+of what it receives (NODE-E2E-9): the master is gone, and the next one's first
+SYNC and first request are taken, as after a boot.
 """
 
 from __future__ import annotations
@@ -176,9 +178,10 @@ class SimNode:
         """The node's own clock reads ``now`` (s, monotonic), after the frames up to now were taken.
 
         Without SYNC for ``sync_timeout`` (counted from the last SYNC, or from the first tick
-        when none came yet): :meth:`sync_lost`, and the status frame at once and then every
-        ``idle_heartbeat``, on the grid that starts when the timeout expired (a late beat does
-        not move the next ones; beats a stalled clock missed are skipped, not sent in a burst).
+        when none came yet): :meth:`sync_lost` and :meth:`forget_master`, and the status frame
+        at once and then every ``idle_heartbeat``, on the grid that starts when the timeout
+        expired (a late beat does not move the next ones; beats a stalled clock missed are
+        skipped, not sent in a burst).
         A SYNC ends it; the next loss starts a new grid.
         """
         if self._last_sync is None:
@@ -192,10 +195,17 @@ class SimNode:
         self.sync_lost()
         if self._next_beat is None:
             self._next_beat = self._last_sync + self.sync_timeout
+            self.forget_master()
         if now >= self._next_beat - 1e-9:
             self.send_status()
             hb = self.idle_heartbeat
             self._next_beat += hb * (math.floor((now - self._next_beat) / hb + 1e-9) + 1)
+
+    def forget_master(self) -> None:
+        """The SYNC timeout expired (:meth:`tick`): forget the counter sequences of every message
+        received, as a boot does, so the next master's first frames start new ones (NODE-E2E-9).
+        A master that runs sends SYNC every period: this never happens while one does."""
+        self.endpoint.forget_sequences()
 
     def _status_message(self) -> can.Message:
         return self._tx_status.message(int(self.state), int(self.faults))

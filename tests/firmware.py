@@ -237,6 +237,7 @@ class CTarget:
         CTarget._unique += 1
         bc = BusConfig(interface="inproc", channel=f"c-conformance-{CTarget._unique}")
         self.protocol = protocol
+        self._bc = bc
         self.tester_bus = open_bus(bc)  # first: it hears the boot
         self._bus = open_bus(bc)
         p = protocol

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+from typing import Any
 
 import can
 
@@ -77,3 +78,40 @@ def serve_nodes(cfg: dict, stop: threading.Event, operator=None, settings=None):
     th = threading.Thread(target=target, daemon=True)
     th.start()
     return nodes, th, errors
+
+
+class _StillRunning:
+    """A node left running by an earlier run, as the next run finds it: its own clock goes on,
+    and nobody can watch it boot (no ``power_on``)."""
+
+    power_on = None
+
+    def __init__(self, target) -> None:
+        self.target = target
+
+    def pump(self) -> None:
+        self.target.pump()
+
+    def advance(self, seconds: float) -> None:
+        self.target.advance(seconds)
+
+    def now(self) -> float:
+        return self.target.now()
+
+
+def second_run(target, kind: str, gap: float = 1.0) -> tuple[list, list, Any]:
+    """Two whole conformance runs, one after the other, against the one node of ``target``
+    (a conformance harness: SimTarget, or the C node's), ``gap`` s of its clock without SYNC
+    between them (the next process starting): each run with a tester of its own, whose counters
+    start afresh. Returns both runs' results and the second tester."""
+    from dyrac.conformance import Tester, TesterSettings, run_suite
+
+    first = run_suite(Tester(target.protocol, target.tester_bus, kind, TesterSettings(), harness=target))
+    target.advance(gap)
+    bus = open_bus(target._bc)
+    try:
+        tester = Tester(target.protocol, bus, kind, TesterSettings(), harness=_StillRunning(target))
+        second = run_suite(tester)
+    finally:
+        bus.shutdown()
+    return first, second, tester

@@ -11,14 +11,14 @@ import pytest
 
 from dyrac.cli.main import main
 from dyrac.conformance import Suite, SuiteSettings, Tester, TesterSettings, run_suite
-from dyrac.conformance.mutants import MUTANTS
-from dyrac.conformance.sim import run_against_sim
+from dyrac.conformance.mutants import BY_NAME, MUTANTS
+from dyrac.conformance.sim import SimTarget, run_against_sim
 from dyrac.hal.bus import BusConfig, open_bus
 from dyrac.harness.config import load_config
 from dyrac.harness.parts import protocol_from
 from dyrac.sim_ecu.runner import RunnerSettings
 
-from .helpers import channel, serve_nodes
+from .helpers import channel, second_run, serve_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,6 +42,30 @@ def test_every_mutant_fails_the_check_meant_for_it(cfg, mutant):
     results = run_against_sim(mutant.node, cfg, mutant)
     failed = [r.name for r in results if not r.passed]
     assert any(n.startswith(mutant.meant) for n in failed), (mutant.name, failed)
+
+
+@pytest.mark.parametrize("kind", ["actuator", "handle"])
+def test_a_second_conformance_run_against_a_live_node_passes(cfg, kind):
+    """The node forgot the first tester's counters when its SYNC stopped (NODE-E2E-9): the second
+    tester's first SYNC is answered, so nothing is missed, and every check passes again (the boot
+    checks are not run: the node was running before)."""
+    with SimTarget(kind, cfg, powered=False) as target:
+        first, second, tester = second_run(target, kind)
+    assert tester.latency[0] is not None  # its very first SYNC
+    assert all(r.passed for r in first), [r.name for r in first if not r.passed]
+    assert [r.name for r in second if not r.passed and not r.skipped] == []
+    assert [r.name for r in second if r.skipped] == [Suite.BOOT_IDENTITY, Suite.BOOT_STATE]
+    answers = next(r for r in second if r.name.startswith("sync:"))
+    assert answers.passed and "SYNCs answered" in answers.figure, answers.figure
+
+
+def test_a_node_that_keeps_the_last_masters_counters_fails_the_second_run(cfg):
+    """The same with the node of before (its sequences kept across masters): the second tester's
+    first two SYNCs go unanswered."""
+    with SimTarget("actuator", cfg, BY_NAME["sequences-kept"], powered=False) as target:
+        _, second, tester = second_run(target, "actuator")
+    assert tester.latency[:3] == [None, None, tester.latency[2]] and tester.latency[2] is not None
+    assert any(r.name.startswith("sync:") for r in second if not r.passed)
 
 
 def test_the_judge_knows_no_simulated_node():

@@ -28,6 +28,7 @@ from dyrac.sim_ecu.actuator import ActuatorNode as PyNode
 from dyrac.sim_ecu.model import ActuatorModel as PyModel, ActuatorParams
 
 from . import firmware as fw
+from .helpers import second_run
 from .golden.make_traces import case_config
 
 PROTOCOL = load_protocol()
@@ -525,10 +526,23 @@ def test_the_c_node_passes_the_whole_suite_on_a_simulated_clock():
     failed = [f"{r.name}: {r.figure} ({r.detail})" for r in results if not r.passed]
     assert not failed, failed
     names = [r.name for r in results]
-    assert len(names) == 66 and not any(r.skipped for r in results)
+    assert len(names) == 67 and not any(r.skipped for r in results)
     for start in ("boot: the identity frame once", "boot: DISABLED by itself", "status: idle heartbeat",
                   "sync supervision: FAULT (SYNC_LOST) 10 ms"):
         assert any(n.startswith(start) for n in names), start
+
+
+def test_a_second_conformance_run_against_the_live_c_node_passes():
+    """The C core forgets the first tester's counters when its SYNC stops (NODE-E2E-9): a second
+    tester, counters afresh, has its first SYNC answered and every check passes again."""
+    target = fw.CTarget(PROTOCOL)
+    try:
+        first, second, tester = second_run(target, "actuator")
+    finally:
+        target.close()
+    assert all(r.passed for r in first), [r.name for r in first if not r.passed]
+    assert tester.latency[0] is not None
+    assert [r.name for r in second if not r.passed and not r.skipped] == []
 
 
 def test_a_c_node_with_a_long_sync_timeout_fails_sync_supervision():

@@ -20,6 +20,7 @@ from dyrac.harness.config import load_config
 from dyrac.harness.rig import BusRig, SimRig
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.node import SimNode
+from dyrac.sim_ecu.runner import RunnerSettings
 
 from .helpers import channel, serve_nodes
 from .test_cycle import master_and_peer
@@ -218,3 +219,48 @@ def test_held_back_answers_leave_the_lockstep_trace_as_it_is_in_one_process():
     assert set(a) == set(b)
     for key in a:
         assert list(a[key]) == list(b[key]), key
+
+
+def _forgotten(node: SimNode) -> bool:
+    """Whether the node has no SYNC counter sequence (it forgot the last master's, NODE-E2E-9)."""
+    return next(rx for rx in node.endpoint.receivers() if rx.codec is node.protocol.SYNC).e2e.last_counter < 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kept", [False, True], ids=["forgotten", "kept"])
+def test_a_second_lockstep_run_against_live_nodes_starts_at_once(monkeypatch, kept):
+    """Two lockstep runs of the loop, one after the other, against the same nodes still serving
+    on the bus: once SYNC stopped for their SYNC timeout the nodes forgot the first loop's
+    counters, so the second loop's first SYNC is answered and its trace misses nothing. With
+    the sequences kept (the nodes of before: ``kept``), the second loop's first two SYNCs go
+    unanswered, and it waits for them (a node counts as silent only after
+    ``loop.read_timeout_lockstep``, here 1 s)."""
+    if kept:
+        monkeypatch.setattr(SimNode, "forget_master", lambda self: None)
+    cfg = load_config(overrides={"bus.interface": "virtual", "bus.channel": channel("again"),
+                                 "loop.read_timeout_lockstep": 1.0})
+    stop = threading.Event()
+    nodes, th, errors = serve_nodes(cfg, stop, settings=RunnerSettings(sync_timeout=2.0))
+    try:
+        runs = []
+        for _ in range(2):
+            trace = Trace()
+            with BusRig(cfg, realtime=False) as rig:
+                runs.append((rig.run(cfg, 0.2, trace=trace), trace.as_dict()))
+            # the nodes' own clock: SYNC supervision's timeout expires (waited for, not timed)
+            end = time.monotonic() + 60
+            while not kept and not all(_forgotten(n) for n in nodes.values()) and time.monotonic() < end:
+                time.sleep(0.05)
+            if kept:
+                time.sleep(2.5)
+    finally:
+        stop.set()
+        th.join(5)
+    assert not errors
+    (first, _), (second, trace) = runs
+    assert first.missing_inputs == 0 and first.stop_reason is None, first
+    silent = [e["detail"] for e in second.safety_events if "silent" in e["detail"]]
+    if kept:  # "actuator silent: no answer to SYNC for 1 s", and the inputs of those cycles missing
+        assert second.missing_inputs > 0 and len(silent) == 2, second
+    else:
+        assert second.missing_inputs == 0 and second.stop_reason is None and not silent, second

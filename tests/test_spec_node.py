@@ -44,6 +44,7 @@ CAUGHT_BY = {
     "fault-bits-swapped": "watchdog: FAULT within 10 ms without set points",
     "identity-dbc-only": "identity: announced on IDENTIFY and equal to the DBC's",
     "counter-shared": "e2e: the node's own frames pass E2E",
+    "sequences-kept": "e2e: after the SYNC timeout, a new master's first SYNC is answered",
 }
 #: defects against a SHOULD the suite does not judge (ACT-ENV-1, ACT-ENV-2: a hardware
 #: actuator ignores ENV_CFG, and the suite cannot tell it from a simulated one)

@@ -72,3 +72,47 @@ def test_run_refuses_a_sim_ecu_built_from_another_dbc(tmp_path, sim_ecu, protoco
     assert out.returncode == 2
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and "refusing to enable it" in err[0], out.stderr
+
+
+def _idle_heartbeat(frame_id: int, wait: float = 120.0) -> bool:
+    """Listen on vcan0 until the node's status frame comes (none goes out between the end of a run
+    and the SYNC timeout's expiry: the first one heard is the idle heartbeat, sent as the node
+    forgets the last master's counters, NODE-E2E-9)."""
+    import time
+
+    import can
+
+    with can.Bus(interface="socketcan", channel="vcan0", fd=True, can_filters=[
+            {"can_id": frame_id, "can_mask": 0x7FF, "extended": False}]) as bus:
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            msg = bus.recv(1.0)
+            if msg is not None and msg.arbitration_id == frame_id:
+                return True
+    return False
+
+
+def test_a_second_conformance_run_and_a_second_lockstep_run_against_live_nodes(sim_ecu, protocol):
+    """Against one `dyrac sim-ecu` process: `dyrac conformance` twice, then `dyrac run --clock
+    lockstep` twice. Each new master starts once the nodes forgot the last one's counters (their
+    idle heartbeat heard), so its first SYNC is answered: every check passes again, and the second
+    run misses no input (a node that kept them left the first two SYNCs unanswered: a lockstep
+    master waited for them until it called the node silent)."""
+    relaxed = ("--relaxed-timing", "--sync-timeout", "5")
+    sim_ecu("--node", "all", *relaxed)
+    status = protocol.ACTUATOR_STATUS.frame_id
+    for _ in range(2):
+        out = forkserver.run(DYRAC + ["conformance", "--node", "actuator", "--interface", "socketcan", "--channel",
+                                      "vcan0", "--clock", "lockstep", *relaxed, "--timing-slack", "2", "--json"],
+                             capture_output=True, text=True, timeout=900)
+        doc = json.loads(out.stdout)
+        assert out.returncode == 0, [c for c in doc["checks"] if not c["passed"] and not c["skipped"]]
+        assert _idle_heartbeat(status)
+    for _ in range(2):
+        out = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",
+                                      "lockstep", "--duration", "0.3", "--json"],
+                             capture_output=True, text=True, timeout=600)
+        s = json.loads(out.stdout)
+        assert out.returncode == 0 and s["missing_inputs"] == 0 and s["stop_reason"] is None, s["safety_events"]
+        assert not [e for e in s["safety_events"] if "silent" in e["detail"]]
+        assert _idle_heartbeat(status)

@@ -199,7 +199,14 @@ void dyrac_actuator_node_tick(struct dyrac_actuator_node *n, double now)
     }
     dyrac_actuator_node_sync_lost(n);
     if (n->next_beat < 0.0) {
+        int i;
         n->next_beat = n->last_sync + n->cfg.sync_timeout; /* the grid starts when the timeout expires */
+        /* the master is gone: forget its counter sequences, as a boot does, so the next master's
+           first SYNC and first request are taken (NODE-E2E-9); a running master never lets this
+           happen, so one injected frame still cannot move a receiver onto itself (NODE-E2E-5) */
+        for (i = 0; i < (int)DYRAC_ACT_N_RX; i++) {
+            dyrac_e2e_rx_reset(&n->rx[i].e2e);
+        }
     }
     if (now >= n->next_beat - 1e-9) {
         /* the next slot of that grid: a late beat does not move the next ones, and the slots a

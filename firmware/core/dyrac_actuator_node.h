@@ -26,7 +26,9 @@
  * and the idle heartbeat (the status every idle_heartbeat while no SYNC comes,
  * the first when the SYNC timeout expires, on a fixed grid from there: a late
  * beat does not move the next ones, slots a stalled clock missed are skipped),
- * as sim_ecu.node.SimNode.tick.
+ * and, when the SYNC timeout expires, forgetting the counter sequences of every
+ * message received (NODE-E2E-9: the next master's first frames are taken), as
+ * sim_ecu.node.SimNode.tick.
  */
 #ifndef DYRAC_ACTUATOR_NODE_H
 #define DYRAC_ACTUATOR_NODE_H

@@ -74,6 +74,8 @@ DEFECTS = {
     "identity-dbc-only": "NODE-ID-1: the identity hash is taken over the DBC's lines alone (no ENV lines)",
     "counter-shared": "NODE-E2E-1: one transmit counter shared by every message the node sends",
     "wall-pulls": "ACT-ENV-2: the wall also pulls the tool (two-sided spring)",
+    "sequences-kept": "NODE-E2E-9: the counter sequences are kept when SYNC stops (a new master's "
+                      "first two SYNCs are refused)",
 }
 
 # --------------------------------------------------------------------------- E2E
@@ -129,6 +131,13 @@ class Receiver:
         self.counts: collections.Counter[str] = collections.Counter()
 
     def reset_window(self) -> None:
+        self.window.clear()
+
+    def forget(self) -> None:
+        """NODE-E2E-9: forget the sequence, as a boot does (the next frame starts a new one)."""
+        self.last = None
+        self.run_last = None
+        self.run_len = 0
         self.window.clear()
 
     @property
@@ -637,6 +646,9 @@ class ActuatorNode:
         if not self.idle:                         # NODE-ST-4: idle heartbeat
             self.idle = True
             self.next_idle_beat = self.last_sync_wall + self.sync_timeout
+            if "sequences-kept" not in self.defects:
+                for rx in self.rx.values():       # NODE-E2E-9: the master is gone
+                    rx.forget()
         if now >= self.next_idle_beat:
             self.send_status()
             while self.next_idle_beat <= now:

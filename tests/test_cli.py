@@ -59,6 +59,8 @@ def test_sim_default_prints_a_readable_summary():
      "unknown interface 'nosuchbus'"),
     (["busload", "--dbc", "/nonexistent.dbc"], "no such DBC file"),
     (["sim-ecu", "--interface", "virtual"], "interface virtual needs a channel"),
+    (["sweep", "--laws", "x"], "dyrac sweep: error: unrecognized arguments: --laws x (see dyrac sweep --help)"),
+    (["sim", "--duration", "0.1", "extra"], "dyrac sim: error: unrecognized arguments: extra"),
 ])
 @pytest.mark.slow
 def test_bad_input_is_one_line_exit_2(args, needle, no_can_config_files):

@@ -166,8 +166,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             command = f"dyrac {only}" if only else "dyrac"
             if only not in _parsers:
                 _parsers[only] = build_parser(only)
-            args = _parsers[only].parse_args(args_list)
+            args, extra = _parsers[only].parse_known_args(args_list)
             command = f"dyrac {args.command}"
+            if extra:  # argparse would name the top level ("dyrac: error"); the subcommand's they are
+                print(f"{command}: error: unrecognized arguments: {' '.join(extra)} "
+                      f"(see {command} --help)", file=sys.stderr)
+                return 2
             status = int(args.run(args) or 0)
             if stop.is_set():
                 # the signal's KeyboardInterrupt was swallowed on its way (C code that clears a

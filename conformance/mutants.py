@@ -631,12 +631,13 @@ def _heartbeat_drifts(base: type) -> type:
         _beat: float | None = None
 
         def tick(self, now: float) -> None:
-            if self._last_sync is None:
-                self._last_sync = now
-            if self.syncs != self._clock_syncs:
-                self._clock_syncs, self._last_sync, self._beat = self.syncs, now, None
+            own = self._own
+            if own.last_sync is None:
+                own.last_sync = now
+            if self.syncs != own.syncs:
+                own.syncs, own.last_sync, self._beat = self.syncs, now, None
                 return
-            if now - self._last_sync < self.sync_timeout - 1e-9:
+            if now - own.last_sync < own.sync_timeout - 1e-9:
                 return
             self.sync_lost()
             if self._beat is None:
@@ -659,7 +660,7 @@ def _sync_supervision(base: type, factor: float) -> type:
             super().tick(now)
 
         def sync_lost(self) -> None:
-            if factor and self._now - self._last_sync >= factor * self.sync_timeout - 1e-9:
+            if factor and self._now - self._own.last_sync >= factor * self.sync_timeout - 1e-9:
                 super().sync_lost()
 
     return M

@@ -326,13 +326,11 @@ class BenchMaster:
                            for node in self.nodes)
         self._miss_runs = [0] * len(self.cyclic_inputs)  #: consecutive misses per cyclic input
         self.missing_run = 0  #: the longest current run of misses of any cyclic input
-        # the receivers and senders the cycle uses, bound once (1 kHz path)
-        self._rx_h = self.handle.rx_state
-        self._rx_j = self.actuator.rx_joint
-        self._rx_k = self.actuator.rx_stiffness
-        self._tx_h = self.handle._tx_cmd.message
-        self._tx_q = self.actuator._tx_joint.message
-        self._tx_kb = self.actuator._tx_stiffness.message
+        # the receivers and senders the cycle uses, bound once (1 kHz path); one attribute each
+        # for the three, so the master keeps few attributes (tests/test_hot_objects.py)
+        self._rx_hjk = (self.handle.rx_state, self.actuator.rx_joint, self.actuator.rx_stiffness)
+        self._tx_hqkb = (self.handle._tx_cmd.message, self.actuator._tx_joint.message,
+                         self.actuator._tx_stiffness.message)
 
     def _cycles(self, seconds: float | None) -> int:
         return max(1, math.ceil((seconds or self.period) / self.period - 1e-9))
@@ -438,7 +436,8 @@ class BenchMaster:
                 ep.poll(remaining)
                 fresh = self._all_fresh()
         # the decoded tuples side by side are the fields: no per-signal work (1 kHz path)
-        meas = _new(Measurements, self._rx_h.values + self._rx_j.values + self._rx_k.values)
+        rx_h, rx_j, rx_k = self._rx_hjk
+        meas = _new(Measurements, rx_h.values + rx_j.values + rx_k.values)
         missing = () if fresh and not self.missing_run else self._account(cycle)
         changes: tuple[NodeChange, ...] = ()
         for node in self.nodes:
@@ -543,7 +542,8 @@ class BenchMaster:
         """Send this cycle's commands (if any), then due heartbeat, lifecycle and environment frames."""
         if commands is not None:
             tau, q, k, b = commands
-            out = [self._tx_h(tau), self._tx_q(q), self._tx_kb(k, b)]
+            tx_h, tx_q, tx_kb = self._tx_hqkb
+            out = [tx_h(tau), tx_q(q), tx_kb(k, b)]
         else:
             out = []
         self._writes += 1  # counts across runs (a new run restarts the cycle numbers)

@@ -68,6 +68,19 @@ def out_of_range(rx: RxFrame) -> bool:
     return False
 
 
+class _OwnClock:
+    """A node's own clock's state (:meth:`SimNode.tick`)."""
+
+    __slots__ = ("sync_timeout", "idle_heartbeat", "syncs", "last_sync", "next_beat")
+
+    def __init__(self, sync_timeout: float, idle_heartbeat: float) -> None:
+        self.sync_timeout = sync_timeout  #: s without SYNC -> SYNC lost
+        self.idle_heartbeat = idle_heartbeat  #: s between status frames without SYNC
+        self.syncs = 0  #: the node's SYNC count at the last tick
+        self.last_sync: float | None = None  #: own clock at the last SYNC (or at power-on)
+        self.next_beat: float | None = None
+
+
 class SimNode:
     """Base of the simulated nodes. Subclasses implement :meth:`sample` and :meth:`advance`."""
 
@@ -92,17 +105,39 @@ class SimNode:
         self._tx_status = endpoint.transmitter(status)
         self._status_every = max(1, round((status.cycle_time_s or 0.01) / period))
         self._last_setpoint_cycle = -1
-        # the own clock (:meth:`tick`): SYNC supervision and the idle heartbeat
-        self.sync_timeout = SYNC_TIMEOUT  #: s without SYNC -> SYNC lost
-        self.idle_heartbeat = status.cycle_time_s or 0.01  #: s between status frames without SYNC
+        # the own clock (:meth:`tick`): SYNC supervision and the idle heartbeat, in one object
+        self._own = _OwnClock(SYNC_TIMEOUT, status.cycle_time_s or 0.01)
         self.syncs = 0  #: valid SYNC frames received
-        self._clock_syncs = 0
-        self._last_sync: float | None = None  #: own clock at the last SYNC (or at power-on)
-        self._next_beat: float | None = None
         endpoint.receiver(protocol.SYNC, self._on_sync)
-        self._rx_ctrl = endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
+        endpoint.receiver(protocol.NODE_CTRL, self._on_ctrl)
         self._tx_identity = endpoint.transmitter(identity) if identity is not None else None
         self.send_identity()  # at boot
+
+    # the node's attributes are kept few (tests/test_hot_objects.py): what only the own clock
+    # or a conformance mutant needs is reached through these
+    @property
+    def sync_timeout(self) -> float:
+        """s of the own clock without SYNC -> SYNC lost (NODE-SYNC-3)."""
+        return self._own.sync_timeout
+
+    @sync_timeout.setter
+    def sync_timeout(self, value: float) -> None:
+        self._own.sync_timeout = value
+
+    @property
+    def idle_heartbeat(self) -> float:
+        """s between status frames without SYNC (NODE-ST-4)."""
+        return self._own.idle_heartbeat
+
+    @idle_heartbeat.setter
+    def idle_heartbeat(self, value: float) -> None:
+        self._own.idle_heartbeat = value
+
+    @property
+    def _rx_ctrl(self) -> RxFrame:
+        """The NODE_CTRL receiver."""
+        codec = self.protocol.NODE_CTRL
+        return next(rx for rx in self.endpoint.receivers() if rx.codec is codec)
 
     def identity_values(self) -> tuple[int, int, int, int]:
         """(ProtocolMajor, ProtocolMinor, DbcHash, FirmwareVersion) this node announces."""
@@ -184,22 +219,23 @@ class SimNode:
         skipped, not sent in a burst).
         A SYNC ends it; the next loss starts a new grid.
         """
-        if self._last_sync is None:
-            self._last_sync = now  # powered on: the clock starts
-        if self.syncs != self._clock_syncs:
-            self._clock_syncs = self.syncs
-            self._last_sync, self._next_beat = now, None
+        own = self._own
+        if own.last_sync is None:
+            own.last_sync = now  # powered on: the clock starts
+        if self.syncs != own.syncs:
+            own.syncs = self.syncs
+            own.last_sync, own.next_beat = now, None
             return
-        if now - self._last_sync < self.sync_timeout - 1e-9:
+        if now - own.last_sync < own.sync_timeout - 1e-9:
             return
         self.sync_lost()
-        if self._next_beat is None:
-            self._next_beat = self._last_sync + self.sync_timeout
+        if own.next_beat is None:
+            own.next_beat = own.last_sync + own.sync_timeout
             self.forget_master()
-        if now >= self._next_beat - 1e-9:
+        if now >= own.next_beat - 1e-9:
             self.send_status()
-            hb = self.idle_heartbeat
-            self._next_beat += hb * (math.floor((now - self._next_beat) / hb + 1e-9) + 1)
+            hb = own.idle_heartbeat
+            own.next_beat += hb * (math.floor((now - own.next_beat) / hb + 1e-9) + 1)
 
     def forget_master(self) -> None:
         """The SYNC timeout expired (:meth:`tick`): forget the counter sequences of every message

@@ -31,7 +31,9 @@ use :func:`crc16` and nothing else computes or checks a CRC.
 from __future__ import annotations
 
 import enum
+import struct
 from binascii import crc_hqx
+from typing import Callable
 
 CRC_INIT = 0xFFFF
 COUNTER_MODULO = 256
@@ -58,6 +60,8 @@ class E2EStatus(enum.IntEnum):
 #: attribute costs a lookup through the class each time)
 _OK, _OK_SOME_LOST, _REPEATED, _ERROR, _STALE = (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.REPEATED,
                                                  E2EStatus.ERROR, E2EStatus.STALE)
+#: as plain ints, to index ``counts`` (a list indexed by an int subclass takes a slower path)
+_OK_I, _STALE_I = int(E2EStatus.OK), int(E2EStatus.STALE)
 
 
 #: the anomaly window (in AUTOSAR E2E's state machine's spirit): a receiver keeps the outcome of its
@@ -96,6 +100,7 @@ class E2EReceiver:
     __slots__ = (
         "length", "data_id_le", "max_delta", "resync_frames",
         "last_counter", "counts", "_candidate", "_candidate_run", "expect", "window", "tripped", "late_cycles",
+        "_header",
     )
 
     def __init__(self, length: int, data_id: int, max_delta: int = 2, resync_frames: int = 3) -> None:
@@ -117,44 +122,54 @@ class E2EReceiver:
         self.tripped = False  #: MAX_ANOMALIES anomalies within the window (latched until clear_window)
         #: cycles a frame may be late and only missing (its owner's stale limit or watchdog, if longer)
         self.late_cycles = LATE_CYCLES
+        #: (CRC, counter, SyncCycle) of a frame of this length, in one call (SyncCycle -1 where
+        #: the frame is too short to carry it: such a frame is never SYNC-bound)
+        self._header: Callable[[bytes | bytearray], tuple[int, int, int]] = \
+            _HEADER.unpack_from if length >= _HEADER.size else _short_header
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
-        # crc16() inlined: this runs for every frame every node receives
-        if len(data) != self.length or crc_hqx(self.data_id_le, crc_hqx(data[2:], CRC_INIT)) != (
-            data[0] | (data[1] << 8)
-        ):
+        # this runs for every frame every node receives: the header (CRC, counter, SyncCycle)
+        # read in one unpack, crc16() inlined, the common case (fresh, counter + 1) first and
+        # done there
+        if len(data) != self.length:
             status = _ERROR
-        elif self.expect >= 0 and (data[3] | (data[4] << 8)) != self.expect:
-            # another cycle's frame: never applied. Only late (within late_cycles), the sequence
-            # follows its counter, so the next fresh frame is in step; older, it is an anomaly
-            # and the sequence is not touched (a frame whole counter periods late moves nothing)
-            late = ((self.expect - (data[3] | (data[4] << 8))) & 0xFFFF) <= self.late_cycles
-            if late and self.last_counter >= 0:
-                delta = (data[2] - self.last_counter) % COUNTER_MODULO
-                if 0 < delta <= self.max_delta:
-                    self.last_counter = data[2]
-                    self._candidate_run = 0
-            self.counts[_STALE] += 1
-            self._note(not late)
-            return _STALE
-        elif self.last_counter < 0:
-            status = _OK
-            self.last_counter = data[2]
         else:
-            counter = data[2]
-            delta = (counter - self.last_counter) % COUNTER_MODULO
-            if delta == 1:
-                status = _OK
-                self.last_counter = counter
-                self._candidate_run = 0
-            elif delta == 0:
-                status = _REPEATED
-            elif delta <= self.max_delta:
-                status = _OK_SOME_LOST
-                self.last_counter = counter
-                self._candidate_run = 0
+            header = self._header  # a callable in a slot: loaded, then called (a specialised call)
+            crc, counter, cycle = header(data)
+            expect = self.expect
+            if crc_hqx(self.data_id_le, crc_hqx(data[2:], CRC_INIT)) != crc:
+                status = _ERROR
+            elif cycle != expect and expect >= 0:
+                # another cycle's frame: never applied. Only late (within late_cycles), the
+                # sequence follows its counter, so the next fresh frame is in step; older, it is
+                # an anomaly and the sequence is not touched (a frame whole counter periods late
+                # moves nothing)
+                late = ((expect - cycle) & 0xFFFF) <= self.late_cycles
+                if late and self.last_counter >= 0:
+                    delta = (counter - self.last_counter) % COUNTER_MODULO
+                    if 0 < delta <= self.max_delta:
+                        self.last_counter = counter
+                        self._candidate_run = 0
+                self.counts[_STALE_I] += 1
+                self._note(not late)
+                return _STALE
             else:
-                status = self._follow_candidate(counter)
+                delta = (counter - self.last_counter) % COUNTER_MODULO
+                if delta == 1 or self.last_counter < 0:  # in step, or the first frame
+                    self.last_counter = counter
+                    self._candidate_run = 0
+                    self.counts[_OK_I] += 1
+                    if self.window:  # a good frame shifts the anomalies out (none: nothing to do)
+                        self.window = (self.window << 1) & _WINDOW_MASK
+                    return _OK
+                if delta == 0:
+                    status = _REPEATED
+                elif delta <= self.max_delta:
+                    status = _OK_SOME_LOST
+                    self.last_counter = counter
+                    self._candidate_run = 0
+                else:
+                    status = self._follow_candidate(counter)
         self.counts[status] += 1
         if status > 2:  # ERROR, WRONG_SEQUENCE: anomalies (a REPEATED duplicate is none)
             self._note(True)
@@ -198,3 +213,10 @@ class E2EReceiver:
 
 
 _WINDOW_MASK = (1 << WINDOW) - 1
+#: the header of a SYNC-bound frame (the CRC low byte first, the counter, SyncCycle low byte first)
+_HEADER = struct.Struct("<HBH")
+
+
+def _short_header(data: bytes | bytearray) -> tuple[int, int, int]:
+    """The header of a frame shorter than a SYNC-bound one's: its CRC and counter, SyncCycle -1."""
+    return data[0] | (data[1] << 8), data[2], -1

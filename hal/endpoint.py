@@ -73,10 +73,11 @@ class TxFrame:
 
     def message(self, *values: float) -> can.Message:
         """Encode ``values`` (physical units, DBC order) into the next frame."""
+        encode = self._encode  # a callable in a slot: loaded, then called (a specialised call)
         if self._fresh:
-            data = self._encode(self.counter, self.cycle, *values)
+            data = encode(self.counter, self.cycle, *values)
         else:
-            data = self._encode(self.counter, *values)
+            data = encode(self.counter, *values)
         self.counter = (self.counter + 1) & 0xFF
         self.sent += 1
         return Frame(self._id, data, self._fd, self._brs)
@@ -102,18 +103,35 @@ class RxFrame:
         self.refusing = False  #: the last frame was refused (for edge-triggered events)
 
     def accept(self, msg: can.Message) -> E2EStatus:
-        return self.accept_data(msg.data, msg.timestamp)
+        """Check ``msg`` and, if it may be applied, take its values (and call the handler)."""
+        # accept_data's body, not a call to it: one call fewer per frame on the 1 kHz path
+        data = msg.data
+        check = self._check  # a callable in a slot: loaded, then called (a specialised call)
+        status = check(data)
+        self.last_status = status
+        if status <= MAX_APPLICABLE:  # OK or OK_SOME_LOST (dbc.e2e.APPLICABLE), one comparison
+            decode = self._decode
+            self.values = decode(data)
+            self.updates += 1
+            self.timestamp = msg.timestamp
+            handler = self.handler
+            if handler is not None:
+                handler(self)
+        return status
 
     def accept_data(self, data: bytes | bytearray, timestamp: float) -> E2EStatus:
         """:meth:`accept` of a frame's payload and time stamp (s), without its message."""
-        status = self._check(data)
+        check = self._check  # a callable in a slot: loaded, then called (a specialised call)
+        status = check(data)
         self.last_status = status
         if status <= MAX_APPLICABLE:  # OK or OK_SOME_LOST (dbc.e2e.APPLICABLE), one comparison
-            self.values = self._decode(data)
+            decode = self._decode
+            self.values = decode(data)
             self.updates += 1
             self.timestamp = timestamp
-            if self.handler is not None:
-                self.handler(self)
+            handler = self.handler
+            if handler is not None:
+                handler(self)
         return status
 
     @property

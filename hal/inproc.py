@@ -52,6 +52,9 @@ class InProcessBus(can.BusABC):
         self.overflows = 0
         self.sent = 0  #: frames this bus put on the wire
         self._queue_size = queue_size
+        #: threads waiting in recv (each frame sent reads it: an instance attribute, not the
+        #: class's, so the read is a fixed slot)
+        self._waiting = 0
         super().__init__(channel=channel, **kwargs)
         with _channels_lock:
             peers = _channels.setdefault(channel, [])
@@ -68,7 +71,8 @@ class InProcessBus(can.BusABC):
             raise can.CanOperationError("bus is shut down")
         if msg.is_fd and not self._fd:
             raise can.CanOperationError("CAN FD frame on a bus opened without fd=True")
-        msg.timestamp = self._clock()
+        clock = self._clock  # an instance's callable: loaded, then called (a specialised call)
+        msg.timestamp = clock()
         msg.channel = self._channel_name
         self.sent += 1
         frame_id = msg.arbitration_id
@@ -104,8 +108,6 @@ class InProcessBus(can.BusABC):
         if self._waiting:
             with self._ready:
                 self._ready.notify()
-
-    _waiting = 0
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx

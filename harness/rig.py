@@ -211,8 +211,8 @@ class SimRig(Rig):
 
         epoch0 = math.floor(time.time())  # a log's times: epoch seconds, bench time from the start
 
-        def frame_time() -> float:
-            return epoch0 + bench_time()
+        def frame_time() -> float:  # bench_time() inlined: the bus stamps every frame with it
+            return epoch0 + (holder["m"].cycle * period if "m" in holder else 0.0)
 
         extra = {"clock": frame_time} if bc.interface == INPROC else {}
         self.events = SafetyLog(bench_time)

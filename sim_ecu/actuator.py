@@ -28,7 +28,7 @@ from dyrac.hal.endpoint import Endpoint, RxFrame
 from dyrac.hal.events import SafetyLog
 
 from .model import ActuatorModel, ActuatorParams
-from .node import SimNode, out_of_range
+from .node import ENABLED, SimNode, out_of_range
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ class ActuatorNode(SimNode):
         self._stiff_cycle = -1
 
     def _on_setpoint(self, rx: RxFrame) -> None:
-        if self.state == NodeState.ENABLED and not self.in_range(rx):
+        if self.state == ENABLED and not self.in_range(rx):
             self.fault(Fault.SETPOINT_LIMIT)  # never applied: the safe state holds
             return
         # the watchdog needs both set points: it is fed with the older one's arrival
@@ -74,7 +74,7 @@ class ActuatorNode(SimNode):
             self._joint_cycle = self.cycle
         else:
             self._stiff_cycle = self.cycle
-        if self.state == NodeState.ENABLED:
+        if self.state == ENABLED:
             self.setpoint_received(min(self._joint_cycle, self._stiff_cycle))
 
     def _on_env(self, rx: RxFrame) -> None:
@@ -98,7 +98,7 @@ class ActuatorNode(SimNode):
 
     def advance(self) -> None:
         cfg = self.config
-        if self.state == NodeState.ENABLED:
+        if self.state == ENABLED:
             if not self._tracking:
                 # start tracking only once both set points arrived after enabling
                 self._tracking = (self._rx_joint.updates > self._seen_joint

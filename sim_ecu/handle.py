@@ -19,7 +19,7 @@ from dyrac.hal.endpoint import Endpoint, RxFrame
 from dyrac.hal.events import SafetyLog
 
 from .model import HandleModel, HandleParams
-from .node import SimNode
+from .node import ENABLED, SimNode
 from .operators import Operator, hold
 
 
@@ -52,10 +52,10 @@ class HandleNode(SimNode):
         self._ref_next_cycle = -1
 
     def _on_command(self, rx: RxFrame) -> None:
-        if self.state == NodeState.ENABLED and not self.in_range(rx):
+        if self.state == ENABLED and not self.in_range(rx):
             self.fault(Fault.SETPOINT_LIMIT)  # never applied: the torque stays zero
             return
-        if self.state == NodeState.ENABLED:
+        if self.state == ENABLED:
             self.setpoint_received()
 
     def on_state_change(self, old: NodeState, new: NodeState) -> None:
@@ -67,7 +67,7 @@ class HandleNode(SimNode):
 
     def advance(self) -> None:
         tau = 0.0
-        if self.state == NodeState.ENABLED and self._rx_cmd.updates > self._seen_cmd:
+        if self.state == ENABLED and self._rx_cmd.updates > self._seen_cmd:
             (tau,) = self._rx_cmd.values
         op = self.operator
         t = self.t

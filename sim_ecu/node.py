@@ -56,6 +56,10 @@ _TRANSITIONS = {
 }
 
 
+#: the enabled state as a module constant: the 1 kHz path compares with it (an Enum class's
+#: attribute is looked up through the class's metaclass each time)
+ENABLED = NodeState.ENABLED
+
 FIRMWARE_VERSION = 1  #: the simulated nodes' own version number (identity frame)
 SYNC_TIMEOUT = 0.010  #: s of its own clock without SYNC before a node counts SYNC as lost (NODE-SYNC-3)
 
@@ -253,9 +257,9 @@ class SimNode:
         self.syncs += 1
         self.endpoint.set_cycle(cycle)  # set points fresh from now on carry this cycle, as the states
         self.t = cycle * self.period
-        if self.state == NodeState.ENABLED and self.endpoint.tripped is not None:
+        if self.state == ENABLED and self.endpoint.tripped is not None:
             self.fault(Fault.E2E_ERROR)  # repeated E2E anomalies (the endpoint logged which)
-        if self.state == NodeState.ENABLED:
+        if self.state == ENABLED:
             gap = self.watchdog_gap(cycle)
             if gap == 2 and self.events is not None:  # the first period without a set point
                 self.events.add("detected", self.target.name.lower(),

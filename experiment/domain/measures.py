@@ -44,6 +44,14 @@ Dynamic task (:class:`DynamicMeasure`):
   same samples (the paper: "ratio of maximum output velocity over maximum
   handle velocity", after Aiple 2018; forward, because the backswing's speed
   is not what drives the tool into the target). No impact: no measures.
+
+**One text of the per-cycle rule.** A measure's running state is a small
+record (:class:`PrecisionState`, :class:`DynamicState`: named floats and flags,
+NaN for "not yet"), and its per-cycle update is a plain function of that record
+and the cycle's samples (:func:`precision_update`, :func:`dynamic_update`). The
+measure objects call these functions; the compiled batch kernel
+(:mod:`dyrac.experiment.simulation.kernel`) compiles the same functions and runs them
+on the same records, held there as rows of a numpy structured array.
 """
 
 from __future__ import annotations
@@ -67,6 +75,50 @@ class PrecisionResult:
         return asdict(self)
 
 
+@dataclass(slots=True)
+class PrecisionState:
+    """The running state of one precision trial's measure (times: bench time, s)."""
+
+    t_jump: float  #: the target jump (the trial's start)
+    target: float  #: rad, x0
+    h0: float  #: rad, the handle at the jump
+    move_threshold: float  #: rad, onset threshold
+    band: float  #: rad, settling band half-width
+    hold: float  #: s, time the tool must stay in the band
+    t_onset: float = math.nan  #: movement onset (NaN: not yet)
+    t_in: float = math.nan  #: start of the current in-band run after the onset (NaN: none)
+    itae_in: float = 0.0  #: the ITAE integral at ``t_in``
+    itae: float = 0.0  #: running integral of (t - t_onset) |x - x0| dt
+    prev_t: float = 0.0  #: the previous sample's time
+    prev_w: float = 0.0  #: (t - t_onset) |x - x0| at the previous sample
+    settled: bool = False  #: the tool has held in the band: the result is final
+
+
+def precision_update(s: PrecisionState, t: float, handle_pos: float, tool_pos: float) -> bool:
+    """One cycle's sample into a precision measure's state; True once it has settled."""
+    if s.settled:
+        return True
+    err = abs(tool_pos - s.target)
+    if math.isnan(s.t_onset):
+        if abs(handle_pos - s.h0) < s.move_threshold:
+            return False
+        s.t_onset = t
+        s.prev_t, s.prev_w = t, 0.0
+    else:
+        w = (t - s.t_onset) * err
+        s.itae += 0.5 * (s.prev_w + w) * (t - s.prev_t)
+        s.prev_t, s.prev_w = t, w
+    if err < s.band:
+        if math.isnan(s.t_in):
+            s.t_in, s.itae_in = t, s.itae
+        elif t - s.t_in >= s.hold - 1e-9:
+            s.settled = True
+            return True
+    else:
+        s.t_in = math.nan
+    return False
+
+
 class PrecisionMeasure:
     """Travel time and ITAE of one precision trial.
 
@@ -78,71 +130,50 @@ class PrecisionMeasure:
     :param hold: s, time the tool must stay in the band (0.5).
     """
 
-    __slots__ = ("t_jump", "target", "h0", "move_threshold", "band", "hold", "t_onset",
-                 "_t_in", "_itae_in", "_itae", "_prev_t", "_prev_w", "result")
+    __slots__ = ("state", "_result")
 
     def __init__(self, t_jump: float, target: float, handle_at_jump: float,
                  move_threshold: float = 0.03, band: float = 0.03, hold: float = 0.5) -> None:
         if not (move_threshold > 0 and band > 0 and hold > 0):
             raise ValueError("move_threshold, band and hold must be positive")
-        self.t_jump = t_jump
-        self.target = target
-        self.h0 = handle_at_jump
-        self.move_threshold = move_threshold
-        self.band = band
-        self.hold = hold
-        self.t_onset: float | None = None
-        self._t_in: float | None = None  # start of the current in-band run (after onset)
-        self._itae_in = 0.0  # ITAE integral at _t_in
-        self._itae = 0.0  # running integral of (t - t_onset) |x - x0| dt
-        self._prev_t = 0.0
-        self._prev_w = 0.0  # (t - t_onset) |x - x0| at the previous sample
-        self.result: PrecisionResult | None = None
+        #: the running state (:func:`precision_update` advances it)
+        self.state = PrecisionState(t_jump, target, handle_at_jump, move_threshold, band, hold)
+        self._result: PrecisionResult | None = None
 
     def update(self, t: float, handle_pos: float, tool_pos: float) -> bool:
         """Feed one cycle's sample; True once the trial's result is final (settled)."""
-        if self.result is not None:
+        if self._result is not None:
             return True
-        err = abs(tool_pos - self.target)
-        if self.t_onset is None:
-            if abs(handle_pos - self.h0) < self.move_threshold:
-                return False
-            self.t_onset = t
-            self._prev_t, self._prev_w = t, 0.0
-        else:
-            w = (t - self.t_onset) * err
-            self._itae += 0.5 * (self._prev_w + w) * (t - self._prev_t)
-            self._prev_t, self._prev_w = t, w
-        if err < self.band:
-            if self._t_in is None:
-                self._t_in, self._itae_in = t, self._itae
-            elif t - self._t_in >= self.hold - 1e-9:
-                self.result = self.settled_result()
-                return True
-        else:
-            self._t_in = None
-        return False
+        return precision_update(self.state, t, handle_pos, tool_pos)
 
-    def settled_result(self) -> PrecisionResult:
-        """The result once the tool has held in the band (the in-band run began at ``_t_in``)."""
-        assert self.t_onset is not None and self._t_in is not None
-        return PrecisionResult(onset=self.t_onset - self.t_jump, settled=True,
-                               travel_time=self._t_in - self.t_onset, itae=self._itae_in,
+    @property
+    def result(self) -> PrecisionResult | None:
+        """The result once it is final (settled, or :meth:`finish` called), else None."""
+        if self._result is None and self.state.settled:
+            self._result = self._settled()
+        return self._result
+
+    def _settled(self) -> PrecisionResult:
+        s = self.state
+        return PrecisionResult(onset=s.t_onset - s.t_jump, settled=True,
+                               travel_time=s.t_in - s.t_onset, itae=s.itae_in,
                                travel_time_bound=None, itae_bound=None)
 
     def finish(self) -> PrecisionResult:
         """The result at the trial's end (the next jump), settled or not."""
-        if self.result is not None:
-            return self.result
-        if self.t_onset is None:
-            self.result = PrecisionResult(None, False, None, None, None, None)
-        elif self._t_in is not None:
-            self.result = PrecisionResult(self.t_onset - self.t_jump, False, None, None,
-                                          self._t_in - self.t_onset, self._itae_in)
+        r = self.result
+        if r is not None:
+            return r
+        s = self.state
+        if math.isnan(s.t_onset):
+            r = PrecisionResult(None, False, None, None, None, None)
+        elif not math.isnan(s.t_in):
+            r = PrecisionResult(s.t_onset - s.t_jump, False, None, None, s.t_in - s.t_onset, s.itae_in)
         else:
-            self.result = PrecisionResult(self.t_onset - self.t_jump, False, None, None,
-                                          max(0.0, self._prev_t - self.t_onset), self._itae)
-        return self.result
+            r = PrecisionResult(s.t_onset - s.t_jump, False, None, None,
+                                max(0.0, s.prev_t - s.t_onset), s.itae)
+        self._result = r
+        return r
 
 
 @dataclass(frozen=True)
@@ -159,42 +190,61 @@ class DynamicResult:
         return asdict(self)
 
 
+@dataclass(slots=True)
+class DynamicState:
+    """The running state of one strike's measure (times: bench time, s)."""
+
+    t_start: float  #: the target appeared (the trial's start)
+    target: float  #: rad, the wall
+    max_tool_vel: float = -math.inf  #: rad/s, peak forward tool velocity so far
+    max_handle_vel: float = -math.inf  #: rad/s, peak forward handle velocity so far
+    impacted: bool = False  #: the tool has reached the target
+    t_impact: float = math.nan  #: the impact sample's time
+
+
+def dynamic_update(s: DynamicState, t: float, handle_vel: float, tool_pos: float,
+                   tool_vel: float) -> bool:
+    """One cycle's sample into a strike measure's state; True from the impact on."""
+    if s.impacted:
+        return True
+    if tool_pos >= s.target:
+        s.impacted, s.t_impact = True, t
+        return True
+    if tool_vel > s.max_tool_vel:
+        s.max_tool_vel = tool_vel
+    if handle_vel > s.max_handle_vel:
+        s.max_handle_vel = handle_vel
+    return False
+
+
 class DynamicMeasure:
     """Maximum output velocity and gain of one strike at a wall at ``target`` (rad).
 
     :param t_start: s, bench time the target appeared (the trial's start).
     """
 
-    __slots__ = ("t_start", "target", "_vout", "_vhandle", "result")
+    __slots__ = ("state",)
 
     def __init__(self, t_start: float, target: float) -> None:
-        self.t_start = t_start
-        self.target = target
-        self._vout = -math.inf
-        self._vhandle = -math.inf
-        self.result: DynamicResult | None = None
+        #: the running state (:func:`dynamic_update` advances it)
+        self.state = DynamicState(t_start, target)
 
     def update(self, t: float, handle_vel: float, tool_pos: float, tool_vel: float) -> bool:
         """Feed one cycle's sample; True from the impact on."""
-        if self.result is not None:
-            return True
-        if tool_pos >= self.target:
-            self.result = self._result(t - self.t_start)
-            return True
-        if tool_vel > self._vout:
-            self._vout = tool_vel
-        if handle_vel > self._vhandle:
-            self._vhandle = handle_vel
-        return False
+        return dynamic_update(self.state, t, handle_vel, tool_pos, tool_vel)
 
-    def _result(self, impact_time: float) -> DynamicResult:
-        vout = self._vout if self._vout > -math.inf else None
-        vh = self._vhandle if self._vhandle > -math.inf else None
+    @property
+    def result(self) -> DynamicResult | None:
+        """The impact's result, or None before the impact."""
+        s = self.state
+        if not s.impacted:
+            return None
+        vout = s.max_tool_vel if s.max_tool_vel > -math.inf else None
+        vh = s.max_handle_vel if s.max_handle_vel > -math.inf else None
         gain = vout / vh if (vout is not None and vh is not None and vh > 1e-6) else None
-        return DynamicResult(True, impact_time, vout, vh, gain)
+        return DynamicResult(True, s.t_impact - s.t_start, vout, vh, gain)
 
     def finish(self) -> DynamicResult:
         """The result at the trial's end: the impact's, or none (no impact)."""
-        if self.result is None:
-            self.result = DynamicResult(False, None, None, None, None)
-        return self.result
+        r = self.result
+        return r if r is not None else DynamicResult(False, None, None, None, None)

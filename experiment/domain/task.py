@@ -29,6 +29,16 @@ Scripts (times are bench time, from the block's loop start):
 :meth:`done` turns true after the last trial; the loop's ``stop`` then ends
 the run. Nothing raises out of :meth:`on_cycle`: an error ends the block and
 is kept in :attr:`error`.
+
+**One text of the per-cycle rule.** What the script does in a cycle where
+nothing is decided (the dwell timers, the trial's measure, the "time is up"
+checks) is :func:`block_watch`, a plain function of the block's state record
+(:class:`BlockState`) and the measures' records
+(:mod:`dyrac.experiment.domain.measures`); it returns the decision the cycle holds, if
+any, and :meth:`BlockTask.decide` carries that out (events, records, the
+wall). The compiled batch kernel (:mod:`dyrac.experiment.simulation.kernel`)
+compiles the same function and hands the cycles that hold a decision back to
+:meth:`BlockTask.decide`.
 """
 
 from __future__ import annotations
@@ -40,7 +50,8 @@ from typing import Any, Callable
 from dyrac.loop.listener import LoopListener
 from dyrac.loop.trace import CycleRow
 
-from .measures import DynamicMeasure, DynamicResult, PrecisionMeasure, PrecisionResult
+from .measures import (DynamicMeasure, DynamicResult, DynamicState, PrecisionMeasure,
+                       PrecisionResult, PrecisionState, dynamic_update, precision_update)
 from .study_protocol import BlockSpec, StudyProtocol
 
 ZERO_TOLERANCE = 0.03  #: rad: "the handle at the zero position"
@@ -139,6 +150,71 @@ class TaskEvent:
 Listener = Callable[[TaskEvent], None]
 
 
+#: the script's stages (:attr:`BlockState.stage`)
+HOMING, PRECISION, APPROACH, STRIKE, AFTER, FREE, DONE = range(7)
+STAGES = ("homing", "precision", "approach", "strike", "after", "free", "done")
+
+#: what :func:`block_watch` finds a cycle holds: nothing (``NOTHING``), nothing and no
+#: observers either (``IDLE``: the block is over), or the decision due
+(NOTHING, IDLE, DUE_START, DUE_BEGIN, DUE_NEXT_TARGET, DUE_STRIKE, DUE_SKIP, DUE_IMPACT,
+ DUE_END_STRIKE, DUE_END_BLOCK) = range(10)
+
+
+@dataclass(slots=True)
+class BlockState:
+    """The script's per-cycle state (times: bench time, s)."""
+
+    lead_in: float  #: s the handle must be held at zero before the first trial
+    start_tolerance: float  #: rad, dynamic: how near the start mark counts as there
+    start_dwell: float  #: s, dynamic: how long the tool must stay there
+    started: bool = False  #: the block's first cycle has run
+    stage: int = HOMING  #: one of :data:`STAGES`
+    since: float = math.nan  #: start of the current dwell (NaN: not inside)
+    t_next: float = 0.0  #: when the current stage's time is up
+    start_mark: float = 0.0  #: rad, dynamic: the current trial's start mark
+
+
+def dwell(b: BlockState, inside: bool, t: float, need: float) -> bool:
+    """The dwell timer: True once ``inside`` has held for ``need`` s up to ``t``."""
+    if not inside:
+        b.since = math.nan
+        return False
+    if math.isnan(b.since):
+        b.since = t
+    return t - b.since >= need - 1e-9
+
+
+def block_watch(b: BlockState, pm: PrecisionState, dm: DynamicState, t: float, handle_pos: float,
+                handle_vel: float, tool_pos: float, tool_vel: float) -> int:
+    """One cycle of the block's script, up to its next decision: the dwell timers and the
+    trial's measure advance, and the decision the cycle holds is returned (:data:`NOTHING`
+    when none). ``pm`` / ``dm``: the current trial's measure (the other one is not read)."""
+    if not b.started:
+        return DUE_START
+    stage = b.stage
+    if stage == DONE:
+        return IDLE
+    if stage == HOMING:  # the handle held at zero for the lead-in
+        return DUE_BEGIN if dwell(b, abs(handle_pos) < ZERO_TOLERANCE, t, b.lead_in) else NOTHING
+    up = t >= b.t_next - 1e-9
+    if stage == PRECISION:
+        if up:
+            return DUE_NEXT_TARGET
+        precision_update(pm, t, handle_pos, tool_pos)
+        return NOTHING
+    if stage == APPROACH:  # to the start mark
+        if dwell(b, abs(tool_pos - b.start_mark) < b.start_tolerance, t, b.start_dwell):
+            return DUE_STRIKE
+        return DUE_SKIP if up else NOTHING
+    if stage == STRIKE:
+        if dynamic_update(dm, t, handle_vel, tool_pos, tool_vel):
+            return DUE_IMPACT
+        return DUE_END_STRIKE if up else NOTHING
+    if stage == AFTER:
+        return DUE_END_STRIKE if up else NOTHING
+    return DUE_END_BLOCK if up else NOTHING  # free
+
+
 class BlockTask(LoopListener):
     """The script of one block, a listener of the loop (give it to ``Rig.run(listeners=...)``).
 
@@ -165,17 +241,14 @@ class BlockTask(LoopListener):
         self.observers = list(observers or [])
         self.records: list[TrialRecord] = []
         self.error: BaseException | None = None
-        self._done = False
         self._trial = first_trial - 1  # current trial, 1-based; 0 = none yet
-        self._state = "homing"
-        self._since: float | None = None  # s: start of the current condition run
-        self._t_next = 0.0
+        pc, dy = protocol.precision, protocol.dynamic
+        #: the script's per-cycle state (:func:`block_watch` advances it)
+        self.state = BlockState(pc["lead_in"] if spec.task != "dynamic" else dy["lead_in"],
+                                dy["start_tolerance"], dy["start_dwell"])
         self._pm: PrecisionMeasure | None = None
         self._dm: DynamicMeasure | None = None
         self._rec: TrialRecord | None = None
-        pc, dy = protocol.precision, protocol.dynamic
-        self._lead_in = pc["lead_in"] if spec.task != "dynamic" else dy["lead_in"]
-        self._started = False
 
     # -- limits -----------------------------------------------------------------------
     def max_duration(self) -> float:
@@ -183,15 +256,23 @@ class BlockTask(LoopListener):
         s, pc, dy = self.spec, self.protocol.precision, self.protocol.dynamic
         n = s.trials - self._trial
         homing = 60.0  # a person may need a while to find the zero position
+        lead_in = self.state.lead_in
         if s.task == "free":
-            return homing + self._lead_in + s.duration + 1.0
+            return homing + lead_in + s.duration + 1.0
         if s.task == "precision":
-            return homing + self._lead_in + n * pc["jump_interval"] + 1.0
-        return homing + self._lead_in + n * (dy["approach_timeout"] + dy["strike_timeout"]
-                                             + dy["after_impact"]) + 1.0
+            return homing + lead_in + n * pc["jump_interval"] + 1.0
+        return homing + lead_in + n * (dy["approach_timeout"] + dy["strike_timeout"]
+                                       + dy["after_impact"]) + 1.0
 
     def done(self) -> bool:
-        return self._done
+        return self.state.stage == DONE
+
+    @property
+    def measures(self) -> tuple[PrecisionState, DynamicState]:
+        """The current trial's measure records as :func:`block_watch` takes them (a measure
+        not running: an idle record, never read)."""
+        pm, dm = self._pm, self._dm
+        return (_IDLE_PRECISION if pm is None else pm.state, _IDLE_DYNAMIC if dm is None else dm.state)
 
     # -- events -----------------------------------------------------------------------
     def _emit(self, kind: str, t: float, **kw: Any) -> None:
@@ -201,45 +282,75 @@ class BlockTask(LoopListener):
 
     # -- the cycle --------------------------------------------------------------------
     def on_cycle(self, row: CycleRow) -> None:
-        if self._done:
+        if self.done():
             return
         try:
-            self._step(row)
+            pm, dm = self.measures
+            self._rest(block_watch(self.state, pm, dm, row.t, row.handle_pos, row.handle_vel,
+                                   row.tool_pos, row.tool_vel), row)
+        except Exception as exc:  # never out of the cycle: end the block, report after the run
+            self.fail(exc)
+
+    def decide(self, due: int, row: CycleRow) -> None:
+        """The rest of a cycle whose :func:`block_watch` has run (elsewhere: the compiled
+        kernel) and found ``due``: the decision, then the observers."""
+        try:
+            self._rest(due, row)
+        except Exception as exc:
+            self.fail(exc)
+
+    def _rest(self, due: int, row: CycleRow) -> None:
+        self._decide(due, row)
+        if due != IDLE:
             for fn in self.observers:
                 fn(row)
-        except Exception as exc:  # never out of the cycle: end the block, report after the run
-            self.error = exc
-            self._done = True
 
-    def _step(self, row: CycleRow) -> None:
+    def fail(self, exc: BaseException) -> None:
+        """End the block on an error met in its cycle (kept in :attr:`error`)."""
+        self.error = exc
+        self.state.stage = DONE
+
+    def _decide(self, due: int, row: CycleRow) -> None:
         t = row.t
-        if not self._started:
-            self._started = True
+        if due == DUE_START:
+            self.state.started = True
             self._emit("block_start", t, instruction=INSTRUCTIONS[self.spec.task])
-        if self._state == "homing":
-            if abs(row.handle_pos) < ZERO_TOLERANCE:
-                if self._since is None:
-                    self._since = t
-                if t - self._since >= self._lead_in - 1e-9:
-                    self._begin(t, row)
-            else:
-                self._since = None
+            pm, dm = self.measures
+            due = block_watch(self.state, pm, dm, t, row.handle_pos, row.handle_vel,
+                              row.tool_pos, row.tool_vel)
+        if due in (NOTHING, IDLE):
             return
-        task = self.spec.task
-        if task == "precision":
-            self._precision(t, row)
-        elif task == "dynamic":
-            self._dynamic(t, row)
-        elif t >= self._t_next - 1e-9:
+        if due == DUE_BEGIN:
+            self._begin(t, row)
+        elif due == DUE_NEXT_TARGET:
+            if self._pm is not None and self._rec is not None:
+                self._rec.apply_precision(self._pm.finish())
+            self._close_trial(t)
+            self._next_precision(t, row)
+        elif due == DUE_STRIKE:
+            self._strike(t)
+        elif due == DUE_SKIP:
+            rec = self._rec
+            assert rec is not None
+            rec.note = "start not reached"
+            rec.apply_dynamic(DynamicMeasure(t, rec.target).finish())
+            self._close_trial(t)
+            self._next_dynamic(t)
+        elif due == DUE_IMPACT:
+            self.state.stage = AFTER
+            self.state.t_next = t + self.protocol.dynamic["after_impact"]
+        elif due == DUE_END_STRIKE:
+            self._end_strike(t)
+        else:
             self._finish_block(t)
 
     def _begin(self, t: float, row: CycleRow) -> None:
         task = self.spec.task
         if task == "free":
-            self._state = "free"
-            self._t_next = t + self.spec.duration
+            self.state.stage = FREE
+            self.state.t_next = t + self.spec.duration
         elif task == "precision":
-            self._state = "precision"
+            self.state.stage = PRECISION
             self._next_precision(t, row)
         else:
             self._next_dynamic(t)
@@ -261,7 +372,7 @@ class BlockTask(LoopListener):
                    text=rec.result_line(self.protocol))
 
     def _finish_block(self, t: float) -> None:
-        self._done = True
+        self.state.stage = DONE
         self._emit("block_end", t)
 
     # -- precision ----------------------------------------------------------------------
@@ -273,20 +384,10 @@ class BlockTask(LoopListener):
         pc = self.protocol.precision
         rec = self._rec = self._record(t)
         self._pm = PrecisionMeasure(t, rec.target, row.handle_pos, pc["move_threshold"], pc["band"], pc["hold"])
-        self._t_next = t + pc["jump_interval"]
+        self.state.t_next = t + pc["jump_interval"]
         self._emit("target", t, trial=rec.trial, target=rec.target, instruction=FOLLOW,
                    tolerance=pc["band"])
         self._pm.update(t, row.handle_pos, row.tool_pos)
-
-    def _precision(self, t: float, row: CycleRow) -> None:
-        if t >= self._t_next - 1e-9:
-            if self._pm is not None and self._rec is not None:
-                self._rec.apply_precision(self._pm.finish())
-            self._close_trial(t)
-            self._next_precision(t, row)
-            return
-        if self._pm is not None:
-            self._pm.update(t, row.handle_pos, row.tool_pos)
 
     # -- dynamic ------------------------------------------------------------------------
     def _next_dynamic(self, t: float) -> None:
@@ -296,47 +397,22 @@ class BlockTask(LoopListener):
         self._trial += 1
         dy = self.protocol.dynamic
         rec = self._rec = self._record(t)
-        self._state = "approach"
-        self._since = None
-        self._t_next = t + dy["approach_timeout"]
-        self._emit("start", t, trial=rec.trial, marker_position=rec.target - dy["start_offset"],
+        st = self.state
+        st.stage, st.since = APPROACH, math.nan
+        st.t_next = t + dy["approach_timeout"]
+        st.start_mark = rec.target - dy["start_offset"]
+        self._emit("start", t, trial=rec.trial, marker_position=st.start_mark,
                    tolerance=dy["start_tolerance"], instruction=INSTRUCTIONS["dynamic"])
 
-    def _dynamic(self, t: float, row: CycleRow) -> None:
-        dy = self.protocol.dynamic
+    def _strike(self, t: float) -> None:
         rec = self._rec
         assert rec is not None
-        st = self._state
-        if st == "approach":
-            start = rec.target - dy["start_offset"]
-            if abs(row.tool_pos - start) < dy["start_tolerance"]:
-                if self._since is None:
-                    self._since = t
-                if t - self._since >= dy["start_dwell"] - 1e-9:
-                    self._state = "strike"
-                    self.set_wall(rec.target, True)
-                    rec.t_start = t
-                    self._dm = DynamicMeasure(t, rec.target)
-                    self._t_next = t + dy["strike_timeout"]
-                    self._emit("strike", t, trial=rec.trial, target=rec.target, instruction=HIT)
-                    return
-            else:
-                self._since = None
-            if t >= self._t_next - 1e-9:
-                rec.note = "start not reached"
-                rec.apply_dynamic(DynamicMeasure(t, rec.target).finish())
-                self._close_trial(t)
-                self._next_dynamic(t)
-        elif st == "strike":
-            dm = self._dm
-            assert dm is not None
-            if dm.update(t, row.handle_vel, row.tool_pos, row.tool_vel):
-                self._state = "after"
-                self._t_next = t + dy["after_impact"]
-            elif t >= self._t_next - 1e-9:
-                self._end_strike(t)
-        elif st == "after" and t >= self._t_next - 1e-9:
-            self._end_strike(t)
+        self.state.stage = STRIKE
+        self.set_wall(rec.target, True)
+        rec.t_start = t
+        self._dm = DynamicMeasure(t, rec.target)
+        self.state.t_next = t + self.protocol.dynamic["strike_timeout"]
+        self._emit("strike", t, trial=rec.trial, target=rec.target, instruction=HIT)
 
     def _end_strike(self, t: float) -> None:
         rec, dm = self._rec, self._dm
@@ -346,3 +422,8 @@ class BlockTask(LoopListener):
         self._dm = None
         self._close_trial(t)
         self._next_dynamic(t)
+
+
+#: the records :attr:`BlockTask.measures` gives for a measure not running
+_IDLE_PRECISION = PrecisionState(0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+_IDLE_DYNAMIC = DynamicState(0.0, 0.0)

@@ -15,7 +15,9 @@ kernel only repeats what they do in the cycles where nothing is decided.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import operator
 from collections import deque
 from typing import Any, Callable
 
@@ -30,8 +32,9 @@ from dyrac.loop.supervision import motion_reason, motion_within
 from dyrac.loop.trace import Trace
 from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
 
+from dyrac.experiment.domain.measures import DynamicState, PrecisionState
 from dyrac.experiment.domain.study_protocol import PHASES, StudyProtocol
-from dyrac.experiment.domain.task import ZERO_TOLERANCE, BlockTask
+from dyrac.experiment.domain.task import BlockState, BlockTask
 from dyrac.experiment.participants.synthetic import MAX_WAIT, STILL_SPEED, SyntheticOperator, trial_rng
 from . import kernel as K
 
@@ -50,6 +53,29 @@ def _nan(v: float | None) -> float:
 
 def _none(v: float) -> float | None:
     return None if math.isnan(v) else v
+
+
+class RecordRows:
+    """Lane rows of one state record class, held as a numpy structured array for the kernel;
+    a record moves in and out whole (:meth:`put`, :meth:`get`), its fields as the class names
+    them."""
+
+    def __init__(self, cls: type, width: int) -> None:
+        self.dtype = K.record_dtype(cls)
+        self.names = self.dtype.names or ()
+        self.rows = np.zeros(width, dtype=self.dtype)
+        self._values = operator.attrgetter(*self.names)
+        if not all(f.init for f in dataclasses.fields(cls)):
+            raise TypeError(f"{cls.__name__}: every field of a state record is an argument")
+        self._fill: Callable[..., None] = vars(cls)["__init__"]  # every field, in the order of the names
+
+    def put(self, lane: int, record: Any) -> None:
+        """``record`` into lane ``lane``'s row."""
+        self.rows[lane] = self._values(record)
+
+    def get(self, lane: int, record: Any) -> None:
+        """Lane ``lane``'s row into ``record``."""
+        self._fill(record, *self.rows[lane].item())
 
 
 class CompiledBatch:
@@ -81,7 +107,7 @@ class CompiledBatch:
                 "HT": lim.handle_torque, "M": a.inertia, "KW": a.wall_stiffness, "BW": a.wall_damping,
                 "MKMIN": a.stiffness_min, "MKMAX": a.stiffness_max, "MBMAX": a.damping_max,
                 "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
-                "HF": period / a.contact_substeps, "ZT": ZERO_TOLERANCE}
+                "HF": period / a.contact_substeps}
         vals.update(STILL=STILL_SPEED, MAXWAIT=MAX_WAIT)
         self.motion = su.motion  # the envelope's figures, as the loop reads them
         vals.update(PLIM=su.motion[0], VLIM=su.motion[1], TERR=su.motion[2], HALTK=su.halt_k,
@@ -100,6 +126,11 @@ class CompiledBatch:
         self.q_wall = sig["wall"]
         n = width
         self.F = np.zeros((n, K.NF))
+        #: the script's and the measures' records, a row per lane
+        self.block = RecordRows(BlockState, n)
+        self.precision = RecordRows(PrecisionState, n)
+        self.dynamic = RecordRows(DynamicState, n)
+        self.DUE = np.zeros(n, dtype=np.int64)  # the decision a hook is for (dyrac.experiment.domain.task)
         self.SEG = np.zeros((n, SEGMENTS, 3))
         self.DL = np.zeros((n, DELAY))
         self.ENVQ = np.zeros((n, 4, 3))
@@ -145,11 +176,6 @@ class CompiledBatch:
         for j in range(6):
             f[F[f"SC{j}"]] = coarse[j]
             f[F[f"SF{j}"]] = fine[j]
-        f[F["TASK"]] = K.TASKS[spec.task]
-        f[F["LEADIN"]] = task._lead_in
-        dy = self.protocol.dynamic
-        f[F["STARTOFF"]], f[F["STARTTOL"]], f[F["DWELL"]] = (dy["start_offset"], dy["start_tolerance"],
-                                                            dy["start_dwell"])
         f[F["OALPHA"]] = op._alpha
         env = c["environment"]
         # the loop sends the configured environment with its first commands: it acts from SYNC 1
@@ -200,27 +226,10 @@ class CompiledBatch:
         task, op = self.tasks[i], self.ops[i]
         assert task is not None and op is not None
         f = self.F[i]
-        f[F["TST"]] = 6.0 if task._done else K.STATES[task._state]
-        f[F["STARTED"]] = 1.0 if task._started else 0.0
-        f[F["TSINCE"]] = _nan(task._since)
-        f[F["TNEXT"]] = task._t_next
-        rec = task._rec
-        f[F["TTARGET"]] = NAN if rec is None else rec.target
-        pm = task._pm
-        if pm is None:
-            f[F["PMON"]] = 0.0
-        else:
-            f[F["PMON"]], f[F["PMDONE"]] = 1.0, 1.0 if pm.result is not None else 0.0
-            f[F["PTJ"]], f[F["PTG"]], f[F["PH0"]] = pm.t_jump, pm.target, pm.h0
-            f[F["PTHR"]], f[F["PBAND"]], f[F["PHOLD"]] = pm.move_threshold, pm.band, pm.hold
-            f[F["PONS"]], f[F["PTIN"]] = _nan(pm.t_onset), _nan(pm._t_in)
-            f[F["PITIN"]], f[F["PITAE"]], f[F["PPT"]], f[F["PPW"]] = pm._itae_in, pm._itae, pm._prev_t, pm._prev_w
-        dm = task._dm
-        if dm is None:
-            f[F["DMON"]] = 0.0
-        else:
-            f[F["DMON"]], f[F["DMDONE"]] = 1.0, 1.0 if dm.result is not None else 0.0
-            f[F["DTG"]], f[F["DVO"]], f[F["DVH"]] = dm.target, dm._vout, dm._vhandle
+        self.block.put(i, task.state)
+        pm, dm = task.measures
+        self.precision.put(i, pm)
+        self.dynamic.put(i, dm)
         segs = op._segs
         if len(segs) > self.SEG.shape[1]:
             self.SEG = np.concatenate([self.SEG, np.zeros_like(self.SEG)], axis=1)
@@ -245,17 +254,10 @@ class CompiledBatch:
         task, op = self.tasks[i], self.ops[i]
         assert task is not None and op is not None
         f = self.F[i].tolist()
-        task._since = _none(f[F["TSINCE"]])
-        pm = task._pm
-        if pm is not None:
-            pm.t_onset, pm._t_in = _none(f[F["PONS"]]), _none(f[F["PTIN"]])
-            pm._itae_in, pm._itae, pm._prev_t, pm._prev_w = (f[F["PITIN"]], f[F["PITAE"]], f[F["PPT"]],
-                                                             f[F["PPW"]])
-            if f[F["PMDONE"]] and pm.result is None:
-                pm.result = pm.settled_result()
-        dm = task._dm
-        if dm is not None:
-            dm._vout, dm._vhandle = f[F["DVO"]], f[F["DVH"]]
+        self.block.get(i, task.state)
+        pm, dm = task.measures
+        self.precision.get(i, pm)
+        self.dynamic.get(i, dm)
         n = int(f[F["NSEG"]])
         op._base = f[F["OBASE"]]
         op._segs = [tuple(s) for s in self.SEG[i, :n].tolist()]
@@ -276,7 +278,8 @@ class CompiledBatch:
                 break
             self._start(slot, job)
         while self.active.any():
-            K.advance(self.F, self.G, self.Q, self.SEG, self.DL, self.ENVQ, self.ROW, self.TR, self.EV,
+            K.advance(self.F, self.G, self.Q, self.block.rows, self.precision.rows,
+                      self.dynamic.rows, self.DUE, self.SEG, self.DL, self.ENVQ, self.ROW, self.TR, self.EV,
                       self.active, 1 << 30)
             for i in np.flatnonzero(self.EV).tolist():
                 ev = int(self.EV[i])
@@ -303,7 +306,7 @@ class CompiledBatch:
             task = self.tasks[i]
             assert task is not None
             self._push(i)
-            task.on_cycle(CycleRow._make(row))
+            task.decide(int(self.DUE[i]), CycleRow._make(row))
             if row[1] + 1 >= cycles:
                 self._end(i, done, None)
                 return True

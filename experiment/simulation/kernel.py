@@ -59,12 +59,14 @@ the C library's, as in Python.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import types
 from typing import Any, Callable, cast
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 from dyrac.dbc.codec import quantize_scalar
 from dyrac.loop.controller import teleop_step
@@ -73,6 +75,9 @@ from dyrac.loop.limits import _clamp, limit_commands
 from dyrac.loop.supervision import motion_within
 from dyrac.sim_ecu import model
 from dyrac.sim_ecu.operators import min_jerk_segment
+
+from dyrac.experiment.domain import measures, task
+from dyrac.experiment.domain.task import IDLE, NOTHING, block_watch
 
 
 def compiled(fn: Callable[..., Any], **names: Any) -> Any:
@@ -101,6 +106,25 @@ _limit = compiled(limit_commands)
 _mjs = compiled(min_jerk_segment)
 _clamp_c = compiled(_clamp)
 _motion = compiled(motion_within)
+
+# the block's script and the measures: plain functions over state records, compiled where the
+# kernel calls them (Numba's overload of the function object itself, so that the Python objects
+# and the kernel run the one text)
+SHARED_RULES = (task.dwell, task.block_watch, measures.precision_update, measures.dynamic_update)
+for _rule in SHARED_RULES:
+    register_jitable(_rule)
+
+_NUMPY_TYPES = {"float": "f8", "int": "i8", "bool": "?"}
+
+
+def record_dtype(cls: type) -> np.dtype[np.void]:
+    """The numpy structured dtype of a state record class (a dataclass of floats, ints and
+    bools): the kernel holds one row of it per lane, field for field the record."""
+    out = []
+    for f in dataclasses.fields(cls):
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        out.append((f.name, _NUMPY_TYPES[kind]))
+    return np.dtype(out)
 
 
 @numba.njit(cache=True)
@@ -142,16 +166,13 @@ FIELDS = _names("""
     KLO KHI BHI
     SC0 SC1 SC2 SC3 SC4 SC5 SF0 SF1 SF2 SF3 SF4 SF5
     CYCLES ENVN TROWS TREC
-    TASK TST STARTED TSINCE TNEXT LEADIN TTARGET STARTOFF STARTTOL DWELL
-    PMON PMDONE PTJ PTG PH0 PTHR PBAND PHOLD PONS PTIN PITIN PITAE PPT PPW
-    DMON DMDONE DTG DVO DVH
     OBASE NSEG SEEN SEENV OALPHA DLEN DCNT DHEAD GOAL KIND PLANAT DECIDEAT WAITS FREENEXT
 """)
 #: bench-wide constants (``G[name]``)
 GLOBALS = _names("""
     PERIOD ENABLE FIRST SAFEK SAFEB HJ HTLIM KP KI C1 C2 LOWPASS ALPHA
     JMIN JMAX MAXSTEP HT M KW BW MKMIN MKMAX MBMAX SUB MARGIN HC HF
-    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5 ZT STILL MAXWAIT
+    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5 STILL MAXWAIT
     PLIM VLIM TERR HALTK HALTB
 """)
 #: the signals values cross the bus in (``Q[name] = (minimum, maximum, scale, offset)``)
@@ -167,24 +188,19 @@ NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
  F_REFV, F_KOP, F_BOP, F_CTAU, F_CQ, F_CK, F_CB, F_HOLD, F_HVF, F_MVF, F_MPP, F_LAWS, F_LAST,
  F_LKIND, F_LK, F_LB, F_LKMIN, F_LKMAX, F_LDMIN, F_LDMAX, F_LRATE, F_LVMIN, F_LINER, F_LBMAX,
  F_LDECAY, F_KLO, F_KHI, F_BHI, F_SC0, F_SC1, F_SC2, F_SC3, F_SC4, F_SC5, F_SF0, F_SF1, F_SF2,
- F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC, F_TASK, F_TST, F_STARTED, F_TSINCE,
- F_TNEXT, F_LEADIN, F_TTARGET, F_STARTOFF, F_STARTTOL, F_DWELL, F_PMON, F_PMDONE, F_PTJ, F_PTG,
- F_PH0, F_PTHR, F_PBAND, F_PHOLD, F_PONS, F_PTIN, F_PITIN, F_PITAE, F_PPT, F_PPW, F_DMON, F_DMDONE,
- F_DTG, F_DVO, F_DVH, F_OBASE, F_NSEG, F_SEEN, F_SEENV, F_OALPHA, F_DLEN, F_DCNT, F_DHEAD, F_GOAL,
+ F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC, F_OBASE, F_NSEG, F_SEEN, F_SEENV, F_OALPHA, F_DLEN, F_DCNT, F_DHEAD, F_GOAL,
  F_KIND, F_PLANAT, F_DECIDEAT, F_WAITS, F_FREENEXT) = range(NF)
 (G_PERIOD, G_ENABLE, G_FIRST, G_SAFEK, G_SAFEB, G_HJ, G_HTLIM, G_KP, G_KI, G_C1, G_C2, G_LOWPASS,
  G_ALPHA, G_JMIN, G_JMAX, G_MAXSTEP, G_HT, G_M, G_KW, G_BW, G_MKMIN, G_MKMAX, G_MBMAX, G_SUB,
  G_MARGIN, G_HC, G_HF, G_JC0, G_JC1, G_JC2, G_JC3, G_JC4, G_JC5, G_JF0, G_JF1, G_JF2, G_JF3, G_JF4,
- G_JF5, G_ZT, G_STILL, G_MAXWAIT, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
+ G_JF5, G_STILL, G_MAXWAIT, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
 (Q_HPOS, Q_HVEL, Q_HTAUS, Q_MOTOR, Q_TOOL, Q_TOOLV, Q_SPRING, Q_KS, Q_BS, Q_POSSET, Q_KSET, Q_BSET,
  Q_TAUCMD) = range(NQ)
 if any(globals()[f"{p}_{n}"] != i for p, d in (("F", F_), ("G", G_), ("Q", Q_)) for n, i in d.items()):
     raise RuntimeError("a column constant of the batch kernel is out of step with its list")
 
 NCOL = 17  #: the trace's columns (:data:`dyrac.loop.row.COLUMNS`)
-#: task codes (``TASK``), the script's states (``TST``), the cursor's goal kinds (``KIND``)
-TASKS = {"precision": 0, "dynamic": 1, "free": 2}
-STATES = {"homing": 0, "precision": 1, "approach": 2, "strike": 3, "after": 4, "free": 5, "done": 6}
+#: the cursor's goal kinds (``KIND``)
 KINDS = {None: 0, "ring": 1, "start": 2, "box": 3, "free": 4}
 LAW_KINDS = {"fixed": 0, "exponential": 1, "peak_hold": 2}
 
@@ -213,7 +229,7 @@ def _reference(SEG, i, base, nseg, t):
 
 
 @numba.njit(cache=True)
-def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C901
+def advance(F, G, Q, BLOCK, PM, DM, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C901
     """Run every active lane until a lane flags an event (the end of that cycle) or
     ``max_cycles`` have run; returns the cycles run."""
     W = F.shape[0]
@@ -342,7 +358,7 @@ def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C
                 EV[i] |= EV_HALT
                 flagged = True
                 continue
-            if _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):
+            if _script(F, G, BLOCK, PM, DM, DUE, SEG, DL, i, t, hp, hv, tp, tv):
                 EV[i] |= EV_HOOK
             elif k + 1.0 >= F[i, F_CYCLES]:
                 EV[i] |= EV_CAP
@@ -355,85 +371,15 @@ def advance(F, G, Q, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C
 
 
 @numba.njit(cache=True)
-def _dwell(inside, since, t, need):
-    """:class:`BlockTask`'s dwell timer: (its new start, or NaN when outside; whether it has
-    been inside for ``need`` s)."""
-    if not inside:
-        return np.nan, False
-    if math.isnan(since):
-        since = t
-    return since, t - since >= need - 1e-9
-
-
-@numba.njit(cache=True)
-def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
+def _script(F, G, BLOCK, PM, DM, DUE, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
     """The block's script and the participant's eyes for one cycle of lane ``i``. Returns True
-    (and changes nothing) when the cycle holds a decision, for Python to run."""
-    nan = np.nan
-    eps = 1e-9
-    if F[i, F_STARTED] == 0.0:
-        return True
-    st = int(F[i, F_TST])
-    if st == 6:
+    when the cycle holds a decision, for Python to run: the script's (in ``DUE[i]``; the eyes'
+    state then untouched), or the eyes' (the eyes' state untouched)."""
+    due = block_watch(BLOCK[i], PM[i], DM[i], t, hp, hv, tp, tv)
+    if due == IDLE:
         return False
-    task = int(F[i, F_TASK])
-    since = F[i, F_TSINCE]
-    # the measure's state, changed below only if the cycle holds no decision
-    pm_upd = False
-    pons, ptin, pitin, pitae, ppt, ppw, pdone = (F[i, F_PONS], F[i, F_PTIN], F[i, F_PITIN],
-                                                 F[i, F_PITAE], F[i, F_PPT], F[i, F_PPW], F[i, F_PMDONE])
-    dm_upd = False
-    dvo, dvh = F[i, F_DVO], F[i, F_DVH]
-    if st == 0:  # homing: the handle held at zero for the lead-in
-        since, held = _dwell(abs(hp) < G[G_ZT], since, t, F[i, F_LEADIN])
-        if held:
-            return True
-    elif task == 0:  # precision
-        if t >= F[i, F_TNEXT] - eps:
-            return True
-        if F[i, F_PMON] != 0.0 and pdone == 0.0:
-            pm_upd = True
-            err = abs(tp - F[i, F_PTG])
-            moved = True
-            if math.isnan(pons):
-                if abs(hp - F[i, F_PH0]) < F[i, F_PTHR]:
-                    moved = False
-                else:
-                    pons = t
-                    ppt, ppw = t, 0.0
-            else:
-                w = (t - pons) * err
-                pitae += 0.5 * (ppw + w) * (t - ppt)
-                ppt, ppw = t, w
-            if moved:
-                if err < F[i, F_PBAND]:
-                    if math.isnan(ptin):
-                        ptin, pitin = t, pitae
-                    elif t - ptin >= F[i, F_PHOLD] - eps:
-                        pdone = 1.0
-                else:
-                    ptin = nan
-    elif task == 1:  # dynamic
-        if st == 2:  # approach to the start mark
-            since, held = _dwell(abs(tp - (F[i, F_TTARGET] - F[i, F_STARTOFF])) < F[i, F_STARTTOL],
-                                 since, t, F[i, F_DWELL])
-            if held or t >= F[i, F_TNEXT] - eps:
-                return True
-        elif st == 3:  # the strike
-            if F[i, F_DMON] != 0.0 and F[i, F_DMDONE] == 0.0:
-                if tp >= F[i, F_DTG]:
-                    return True
-                dm_upd = True
-                if tv > dvo:
-                    dvo = tv
-                if hv > dvh:
-                    dvh = hv
-            if t >= F[i, F_TNEXT] - eps:
-                return True
-        elif st == 4:
-            if t >= F[i, F_TNEXT] - eps:
-                return True
-    elif t >= F[i, F_TNEXT] - eps:  # free
+    DUE[i] = due
+    if due != NOTHING:
         return True
 
     # the participant's eyes: the cursor, delayed and smoothed
@@ -463,12 +409,6 @@ def _script(F, G, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
             return True
 
     # nothing to decide: keep what this cycle changed
-    F[i, F_TSINCE] = since
-    if pm_upd:
-        F[i, F_PONS], F[i, F_PTIN], F[i, F_PITIN] = pons, ptin, pitin
-        F[i, F_PITAE], F[i, F_PPT], F[i, F_PPW], F[i, F_PMDONE] = pitae, ppt, ppw, pdone
-    if dm_upd:
-        F[i, F_DVO], F[i, F_DVH] = dvo, dvh
     F[i, F_SEEN], F[i, F_SEENV] = seen, seenv
     if cnt < n:
         DL[i, (head + cnt) % n] = tp
@@ -508,7 +448,7 @@ def _refresh_cache() -> None:
     mods = [model, sys.modules[quantize_scalar.__module__], sys.modules[teleop_step.__module__],
             sys.modules[exponential_shape.__module__], sys.modules[limit_commands.__module__],
             sys.modules[min_jerk_segment.__module__], sys.modules[motion_within.__module__],
-            sys.modules[__name__]]
+            *(sys.modules[fn.__module__] for fn in SHARED_RULES), sys.modules[__name__]]
     h = hashlib.sha256()
     for m in mods:
         h.update(Path(str(m.__file__)).read_bytes())

@@ -238,9 +238,13 @@ def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypat
 
     from dyrac.experiment.simulation import kernel as K
 
+    import numba
+
     stamp = Path(K.advance._cache._cache_path) / "batch_kernel.sources"
     flushed = []
-    for name in ("advance", "_script", "_reference", "_substeps"):
+    names = sorted(n for n, v in vars(K).items() if isinstance(v, numba.core.registry.CPUDispatcher))
+    assert {"advance", "_script"} <= set(names)
+    for name in names:
         fn = getattr(K, name)
         monkeypatch.setattr(fn._cache, "flush", lambda name=name: flushed.append(name))
     K._refresh_cache()  # the digest matches: nothing is flushed
@@ -248,7 +252,7 @@ def test_the_kernel_drops_its_cache_when_a_file_it_compiles_in_changed(monkeypat
     digest = stamp.read_text()
     stamp.write_text("a digest of other files")
     K._refresh_cache()
-    assert sorted(flushed) == ["_reference", "_script", "_substeps", "advance"]
+    assert sorted(flushed) == names
     assert stamp.read_text() == digest
 
 
@@ -283,14 +287,14 @@ def test_an_overlapping_strike_reverses_without_a_stop_and_is_the_bus_paths_on_t
     """A negative pause: the forward sub-movement starts inside the backswing, the intent's
     velocity passes through zero without dwelling there; the compiled batch gives the bus path's
     trials and trace for it."""
-    from dyrac.experiment.participants.synthetic import SyntheticOperator
+    from dyrac.experiment.participants.synthetic import BOX, SyntheticOperator
 
     cfg, protocol = load_config(), load_study_protocol()
     person = dataclasses.replace(Participant.draw(2, 3), pause=-0.1, backswing_time=0.3)
     op = SyntheticOperator(person, "dynamic", 0.01, 0.001, lambda trial: np.random.default_rng(trial))
-    op._goal, op._kind = 0.3, "box"
+    op.eye.goal, op.eye.kind = 0.3, BOX
     op._strike(0.0)
-    (t_back, d_back, _), (t_fwd, _, _) = op._segs
+    (t_back, d_back, _), (t_fwd, _, _) = op.segs[:op.eye.nseg]
     assert t_fwd < t_back + d_back  # the forward swing begins before the backswing ended
     ts = np.arange(0.0, t_fwd + 0.3, 0.001)
     v = np.array([op.reference(t)[1] for t in ts])

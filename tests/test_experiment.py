@@ -219,7 +219,7 @@ def _shown_a_target(person, protocol, trial=2, target=0.3):
             self.block = spec
 
     op.on_event(Ev("block_start", 0.0))
-    op._segs, op._base = [], 0.0  # the approach to zero is not looked at
+    op.segs, op.eye.nseg, op.eye.base = [], 0, 0.0  # the approach to zero is not looked at
     op.on_event(Ev("target", 0.0, trial=trial, target=target))
     return op, CycleRow(*([0.0] * len(CycleRow._fields)))
 
@@ -241,7 +241,7 @@ def _planned_reach(person, protocol, trial=2, target=0.3):
     """The sub-movements a participant plans for one precision target: (t0, duration, displacement)."""
     op, row = _shown_a_target(person, protocol, trial, target)
     op.observe(row._replace(t=1.0))  # past the reaction time: the reach is planned
-    return op._segs, op
+    return op.segs[:op.eye.nseg], op
 
 
 def test_a_reach_is_a_primary_movement_then_a_slow_homing_phase(protocol):
@@ -255,7 +255,7 @@ def test_a_reach_is_a_primary_movement_then_a_slow_homing_phase(protocol):
     assert t1 == pytest.approx(t0 + d0)  # the landing starts where the primary ends
     assert d1 == pytest.approx(0.3)
     assert 1.875 * x1 / d1 < 0.5 * 1.875 * x0 / d0  # and is slow beside it
-    assert op._decide_at == pytest.approx(t1 + d1 + person.visual_delay)  # then the eyes judge
+    assert op.eye.decide_at == pytest.approx(t1 + d1 + person.visual_delay)  # then the eyes judge
 
 
 def test_a_hurried_reach_scatters_more(protocol):

@@ -21,6 +21,7 @@ import numba
 import numpy as np
 
 from dyrac.experiment.domain import measures, task
+from dyrac.experiment.participants import synthetic
 from dyrac.experiment.simulation import kernel as K
 from dyrac.experiment.simulation.compiled import RecordRows
 
@@ -31,9 +32,12 @@ PYTHON_ENTRIES: dict[str, tuple[Callable[..., Any], tuple[Callable[..., Any], ..
                                                       measures.dynamic_update)),
     "PrecisionMeasure.update": (measures.PrecisionMeasure.update, (measures.precision_update,)),
     "DynamicMeasure.update": (measures.DynamicMeasure.update, (measures.dynamic_update,)),
+    "SyntheticOperator.observe": (synthetic.SyntheticOperator.observe,
+                                  (synthetic.eyes_watch, synthetic.fold_finished)),
+    "SyntheticOperator.reference": (synthetic.SyntheticOperator.reference, (synthetic.intent_at,)),
 }
 #: the state records the rules work on
-RECORDS = (task.BlockState, measures.PrecisionState, measures.DynamicState)
+RECORDS = (task.BlockState, measures.PrecisionState, measures.DynamicState, synthetic.EyeState)
 
 
 def _plain(fn: Any) -> Any:

@@ -133,10 +133,9 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections import deque
 from pathlib import Path
 from dataclasses import dataclass, fields
-from typing import Any, Callable
+from typing import Any, Callable, MutableSequence, Sequence
 
 import numpy as np
 
@@ -288,6 +287,102 @@ def trial_rng(seed: int, participant: int, phase_index: int, block: int, trial: 
     return np.random.default_rng([seed, participant, phase_index, block, trial])
 
 
+#: what the participant's eyes look at (:attr:`EyeState.kind`)
+NO_GOAL, RING, START, BOX, FREE = range(5)
+#: what :func:`eyes_watch` finds due in a cycle (flags): a free movement, the reaction to a
+#: goal, a correction decision
+SEE_FREE, SEE_PLAN, SEE_CORRECT = 1, 2, 4
+
+
+@dataclass(slots=True)
+class EyeState:
+    """A participant's per-cycle state: the intent's finished part, the cursor as the eye has it
+    and when the next decision is due (times: bench time, s; NaN: none)."""
+
+    period: float  #: s, the loop period (a cursor sample per cycle)
+    alpha: float  #: the perception filter's gain per sample
+    delay_len: int  #: cursor samples between the screen and the eye (``visual_delay``)
+    delay_count: int = 0  #: samples in the delay line (up to ``delay_len``)
+    delay_head: int = 0  #: the oldest sample's place in the delay line, once it is full
+    seen: float = math.nan  #: rad, the perceived cursor
+    seen_vel: float = 0.0  #: rad/s, its rate of change
+    base: float = 0.0  #: rad, the intent of the finished sub-movements
+    nseg: int = 0  #: sub-movements planned and not finished
+    kind: int = NO_GOAL  #: what the goal is (:data:`RING` ...)
+    goal: float = math.nan  #: rad, the goal
+    plan_at: float = math.nan  #: the reaction to the goal is due
+    decide_at: float = math.nan  #: the next correction decision is due
+    waiting_since: float = 0.0  #: when that decision became due
+    free_next: float = 0.0  #: free motion: the next movement is due
+
+
+def intent_at(e: EyeState, segs: Sequence[Sequence[float]], t: float) -> tuple[float, float]:
+    """The intent's position and velocity at ``t``: the finished part and the sum of the
+    planned minimum-jerk sub-movements ``segs[:e.nseg]`` (each ``(t0, duration, displacement)``)."""
+    x, v = e.base, 0.0
+    for j in range(e.nseg):
+        t0, dur, d = segs[j][0], segs[j][1], segs[j][2]
+        if t <= t0:
+            continue
+        if t >= t0 + dur:
+            x += d
+            continue
+        dx, dv = min_jerk_segment((t - t0) / dur, d, dur)
+        x += dx
+        v += dv
+    return x, v
+
+
+def fold_finished(e: EyeState, segs: MutableSequence[Any], t: float) -> None:
+    """The sub-movements that ended by ``t`` into the intent's base (the rest kept in order)."""
+    base = e.base
+    keep = 0
+    for j in range(e.nseg):
+        if segs[j][0] + segs[j][1] <= t:
+            base += segs[j][2]
+        else:
+            if keep != j:
+                segs[keep] = segs[j]
+            keep += 1
+    e.base = base
+    e.nseg = keep
+
+
+def eyes_watch(e: EyeState, delay: MutableSequence[float], segs: MutableSequence[Any], t: float,
+               tool_pos: float) -> int:
+    """One cycle of the participant's eyes, up to its next decision: the cursor ``tool_pos``
+    into the delay line (``delay[:e.delay_len]``, a ring), the delayed sample through the
+    perception filter, the finished sub-movements folded; returns the decisions due (flags
+    :data:`SEE_FREE`, :data:`SEE_PLAN`, :data:`SEE_CORRECT`; 0: none)."""
+    n, count, head = e.delay_len, e.delay_count, e.delay_head
+    if count == n:
+        seen = delay[head]
+        if math.isnan(e.seen):
+            e.seen = seen
+        else:
+            step = e.alpha * (seen - e.seen)
+            e.seen += step
+            e.seen_vel += e.alpha * (step / e.period - e.seen_vel)
+    if count < n:
+        delay[(head + count) % n] = tool_pos
+        e.delay_count = count + 1
+    else:
+        delay[head] = tool_pos
+        e.delay_head = (head + 1) % n
+    fold_finished(e, segs, t)
+    due = 0
+    if e.kind == FREE and t >= e.free_next:
+        due |= SEE_FREE
+    if not math.isnan(e.plan_at) and t >= e.plan_at:
+        due |= SEE_PLAN
+    elif not math.isnan(e.decide_at) and t >= e.decide_at:
+        if math.isnan(e.goal) or math.isnan(e.seen) or (e.kind != RING and e.kind != START):
+            due |= SEE_CORRECT  # nothing to correct: the decision is to stop deciding
+        elif not (abs(e.seen_vel) > STILL_SPEED and t < e.waiting_since + MAX_WAIT):
+            due |= SEE_CORRECT  # the cursor looks still (or the wait is over)
+    return due
+
+
 class SyntheticOperator:
     """A participant on the handle for one block: intent, arm impedance, eyes on the cursor.
 
@@ -317,71 +412,55 @@ class SyntheticOperator:
         b = 2.0 * person.arm_damping_ratio * math.sqrt(k * handle_inertia)
         #: what the simulated handle node needs: intent and arm impedance
         self.operator = Operator(f"participant {person.number}", self.reference, k, b)
-        self._base = 0.0  # intent of the finished sub-movements
-        self._segs: list[tuple[float, float, float]] = []  # (t0, duration, displacement)
         n = max(1, round(person.visual_delay / period))
-        self._delay: deque[float] = deque(maxlen=n)
-        self._alpha = 1.0 - math.exp(-period / person.perception_tau)
-        self._seen: float | None = None  # perceived cursor
-        self._seen_vel = 0.0  # its rate of change, rad/s
-        self._goal: float | None = None
-        self._kind: str | None = None  # ring, start, box, free
+        #: the per-cycle state (:func:`eyes_watch` advances it)
+        self.eye = EyeState(period, 1.0 - math.exp(-period / person.perception_tau), n)
+        #: the cursor samples on their way to the eye (a ring, :attr:`EyeState.delay_head`)
+        self.delay: list[float] = [0.0] * n
+        #: the planned sub-movements ``(t0, duration, displacement)``, the first
+        #: :attr:`EyeState.nseg` of them in use
+        self.segs: list[Sequence[float]] = []
         self._tol = person.tolerance
-        self._plan_at: float | None = None  # s: the reaction to the goal is due
-        self._decide_at: float | None = None  # s: next correction decision
-        self._waiting_since = 0.0  # s: when that decision became due
         self._rng: np.random.Generator = rng_for_trial(0)
-        self._free_next = 0.0
         self._free_count = 0
 
     # -- the intent -------------------------------------------------------------------
     def reference(self, t: float) -> tuple[float, float]:
         """Intent position and velocity at bench time ``t`` (the handle node asks)."""
-        x, v = self._base, 0.0
-        for t0, dur, d in self._segs:
-            if t <= t0:
-                continue
-            if t >= t0 + dur:
-                x += d
-                continue
-            dx, dv = min_jerk_segment((t - t0) / dur, d, dur)
-            x += dx
-            v += dv
-        return x, v
+        return intent_at(self.eye, self.segs, t)
 
     @property
     def intent_end(self) -> float:
         """Where the planned sub-movements end."""
-        return self._base + sum(d for _, _, d in self._segs)
+        e = self.eye
+        return e.base + sum(seg[2] for seg in self.segs[:e.nseg])
 
     def _move(self, t0: float, duration: float, displacement: float) -> None:
-        self._segs.append((t0, max(duration, 0.05), displacement))
-
-    def _fold(self, t: float) -> None:
-        if self._segs and any(t0 + dur <= t for t0, dur, _ in self._segs):
-            keep = []
-            for seg in self._segs:
-                if seg[0] + seg[1] <= t:
-                    self._base += seg[2]
-                else:
-                    keep.append(seg)
-            self._segs = keep
+        e, seg = self.eye, (t0, max(duration, 0.05), displacement)
+        if e.nseg < len(self.segs):
+            self.segs[e.nseg] = seg
+        else:
+            self.segs.append(seg)
+        e.nseg += 1
 
     # -- what the participant sees ------------------------------------------------------
     def on_event(self, ev: Any) -> None:
         """A task event (:class:`dyrac.experiment.domain.task.TaskEvent`): a target appears, or a block starts."""
         kind = ev.kind
         t = ev.t
+        e = self.eye
         if kind == "block_start":
             # a new block is a new run: its clock starts again, so nothing planned carries over
-            self._base, self._segs = self.intent_end, []
+            e.base = self.intent_end
+            e.nseg = 0
+            self.segs = []
             self._rng = self._rng_for(0)
             # every block starts with the handle brought to the zero position
-            self._goal, self._kind, self._tol = 0.0, "start", 0.6 * ZERO_TOLERANCE
-            self._plan_at, self._decide_at = t + self._reaction(), None
+            e.goal, e.kind, self._tol = 0.0, START, 0.6 * ZERO_TOLERANCE
+            e.plan_at, e.decide_at = t + self._reaction(), math.nan
             if ev.task == "free":
-                self._kind = "free"
-                self._free_next = t + 0.5
+                e.kind = FREE
+                e.free_next = t + 0.5
             return
         if kind == "result":
             if self.learner is not None:
@@ -392,12 +471,12 @@ class SyntheticOperator:
             if kind != "start" and self.learner is not None:
                 s = ev.block
                 self._plan = self.learner.plan(s.phase, s.block, s.condition, s.task, ev.trial)
-            self._goal = ev.target if kind != "start" else ev.marker_position
-            self._kind = {"target": "ring", "start": "start", "strike": "box"}[kind]
+            e.goal = ev.target if kind != "start" else ev.marker_position
+            e.kind = {"target": RING, "start": START, "strike": BOX}[kind]
             tol = self._plan.get("tolerance", self.p.tolerance)
             self._tol = tol if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
-            self._plan_at = t + self._reaction()
-            self._decide_at = None
+            e.plan_at = t + self._reaction()
+            e.decide_at = math.nan
 
     def _reaction(self) -> float:
         p = self.p
@@ -405,38 +484,34 @@ class SyntheticOperator:
 
     def observe(self, row: CycleRow) -> None:
         """One loop cycle's row: the cursor (tool position) enters the eye."""
-        t, tool = row.t, row.tool_pos
-        d = self._delay
-        if len(d) == d.maxlen:
-            seen = d[0]
-            if self._seen is None:
-                self._seen = seen
-            else:
-                step = self._alpha * (seen - self._seen)
-                self._seen += step
-                self._seen_vel += self._alpha * (step / self.period - self._seen_vel)
-        d.append(tool)
-        self._fold(t)
-        if self._kind == "free":
+        due = eyes_watch(self.eye, self.delay, self.segs, row.t, row.tool_pos)
+        if due:
+            self.decide(due, row.t)
+
+    def decide(self, due: int, t: float) -> None:
+        """The decisions :func:`eyes_watch` found ``due`` at ``t`` (run elsewhere: the compiled
+        kernel)."""
+        e = self.eye
+        if due & SEE_FREE:
             self._free(t)
-        if self._plan_at is not None and t >= self._plan_at:
-            self._plan_at = None
-            if self._kind == "box":
+        if due & SEE_PLAN:
+            e.plan_at = math.nan
+            if e.kind == BOX:
                 self._strike(t)
             else:
                 self._primary(t)
-        elif self._decide_at is not None and t >= self._decide_at:
+        elif due & SEE_CORRECT:
             self._correct(t)
 
     # -- movements ----------------------------------------------------------------------
     def _primary(self, t: float) -> None:
-        p, rng = self.p, self._rng
-        goal = self._goal if self._goal is not None else self.intent_end
+        p, rng, e = self.p, self._rng, self.eye
+        goal = e.goal if not math.isnan(e.goal) else self.intent_end
         dist = goal - self.intent_end
         start = t + self.period
         if abs(dist) > 1e-3:
             z = rng.standard_normal()
-            reach = self._plan.get("reach_time", p.reach_time) if self._kind == "ring" else p.reach_time
+            reach = self._plan.get("reach_time", p.reach_time) if e.kind == RING else p.reach_time
             dur = reach * (abs(dist) / 0.3) ** 0.33 * math.exp(rng.normal(0.0, p.reach_jitter))
             d = dist * (1.0 - p.undershoot) + z * endpoint_sd(p, dist, dur)
             self._move(start, dur, d)
@@ -444,34 +519,34 @@ class SyntheticOperator:
             rest = dist * p.undershoot
             home = p.homing_time
             self._move(start + dur, home, rest + rng.standard_normal() * endpoint_sd(p, rest, home))
-            self._decide_at = start + dur + home + p.visual_delay
+            e.decide_at = start + dur + home + p.visual_delay
         else:
-            self._decide_at = start + p.visual_delay
-        self._waiting_since = self._decide_at
+            e.decide_at = start + p.visual_delay
+        e.waiting_since = e.decide_at
 
     def _correct(self, t: float) -> None:
-        p = self.p
-        if self._goal is None or self._seen is None or self._kind not in ("ring", "start"):
-            self._decide_at = None
+        p, e = self.p, self.eye
+        if math.isnan(e.goal) or math.isnan(e.seen) or e.kind not in (RING, START):
+            e.decide_at = math.nan
             return
-        if abs(self._seen_vel) > STILL_SPEED and t < self._waiting_since + MAX_WAIT:
-            return  # the cursor still moves: wait until it looks still
-        err = self._goal - self._seen
+        # (a cursor that still moves is waited for: eyes_watch finds the decision due once it
+        # looks still)
+        err = e.goal - e.seen
         if abs(err) <= self._tol:
-            self._decide_at = t + p.check_interval
-            self._waiting_since = self._decide_at
+            e.decide_at = t + p.check_interval
+            e.waiting_since = e.decide_at
             return
         start = t + self.period
         z = self._rng.standard_normal()
         dur = p.correction_time * math.exp(self._rng.normal(0.0, p.reach_jitter))
         d = err + z * endpoint_sd(p, err, dur)
         self._move(start, dur, d)
-        self._decide_at = start + dur + p.visual_delay
-        self._waiting_since = self._decide_at
+        e.decide_at = start + dur + p.visual_delay
+        e.waiting_since = e.decide_at
 
     def _strike(self, t: float) -> None:
-        p, rng = self.p, self._rng
-        goal = self._goal if self._goal is not None else self.intent_end
+        p, rng, e = self.p, self._rng, self.eye
+        goal = e.goal if not math.isnan(e.goal) else self.intent_end
         j = p.strike_jitter
         plan = self._plan
         back = plan["backswing"] * math.exp(rng.normal(0.0, j))
@@ -489,11 +564,9 @@ class SyntheticOperator:
         self._move(start, tb, -back)
         # minimum jerk: peak speed = 1.875 distance / duration
         self._move(start + tb + pause, 1.875 * forward / speed, forward)
-        self._decide_at = None
+        e.decide_at = math.nan
 
     def _free(self, t: float) -> None:
-        if t < self._free_next:
-            return
         rng, p = self._rng, self.p
         self._free_count += 1
         goal = float(rng.uniform(-0.35, 0.5))
@@ -507,4 +580,4 @@ class SyntheticOperator:
         else:
             dist = goal - self.intent_end
             self._move(start, p.reach_time * (max(abs(dist), 0.01) / 0.3) ** 0.33, dist)
-        self._free_next = t + float(rng.uniform(1.5, 2.5))
+        self.eye.free_next = t + float(rng.uniform(1.5, 2.5))

@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import operator
-from collections import deque
 from typing import Any, Callable
 
 import numpy as np
@@ -34,25 +33,16 @@ from dyrac.sim_ecu.model import butterworth_coefficients, mechanism_setpoints
 
 from dyrac.experiment.domain.measures import DynamicState, PrecisionState
 from dyrac.experiment.domain.study_protocol import PHASES, StudyProtocol
-from dyrac.experiment.domain.task import BlockState, BlockTask
-from dyrac.experiment.participants.synthetic import MAX_WAIT, STILL_SPEED, SyntheticOperator, trial_rng
+from dyrac.experiment.domain.task import NOTHING, BlockState, BlockTask
+from dyrac.experiment.participants.synthetic import EyeState, SyntheticOperator, trial_rng
 from . import kernel as K
 
 F, G = K.F_, K.G_
-NAN = math.nan
 CHUNK = 8192  #: trace rows a lane's buffer holds before they are moved out
 SEGMENTS = 16  #: sub-movements a lane holds at first (grown when a participant plans more)
 DELAY = 256  #: cursor samples a lane's delay line holds at first (grown for longer delays)
 
 Done = Callable[[Any, BlockTask, "str | None", float, "Trace | None"], None]
-
-
-def _nan(v: float | None) -> float:
-    return NAN if v is None else v
-
-
-def _none(v: float) -> float | None:
-    return None if math.isnan(v) else v
 
 
 class RecordRows:
@@ -108,7 +98,6 @@ class CompiledBatch:
                 "MKMIN": a.stiffness_min, "MKMAX": a.stiffness_max, "MBMAX": a.damping_max,
                 "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
                 "HF": period / a.contact_substeps}
-        vals.update(STILL=STILL_SPEED, MAXWAIT=MAX_WAIT)
         self.motion = su.motion  # the envelope's figures, as the loop reads them
         vals.update(PLIM=su.motion[0], VLIM=su.motion[1], TERR=su.motion[2], HALTK=su.halt_k,
                     HALTB=su.halt_b)
@@ -130,7 +119,9 @@ class CompiledBatch:
         self.block = RecordRows(BlockState, n)
         self.precision = RecordRows(PrecisionState, n)
         self.dynamic = RecordRows(DynamicState, n)
-        self.DUE = np.zeros(n, dtype=np.int64)  # the decision a hook is for (dyrac.experiment.domain.task)
+        self.eyes = RecordRows(EyeState, n)  # the participants'
+        #: the decisions a hook is for: the script's (dyrac.experiment.domain.task), the eyes'
+        self.DUE = np.zeros((n, 2), dtype=np.int64)
         self.SEG = np.zeros((n, SEGMENTS, 3))
         self.DL = np.zeros((n, DELAY))
         self.ENVQ = np.zeros((n, 4, 3))
@@ -176,7 +167,6 @@ class CompiledBatch:
         for j in range(6):
             f[F[f"SC{j}"]] = coarse[j]
             f[F[f"SF{j}"]] = fine[j]
-        f[F["OALPHA"]] = op._alpha
         env = c["environment"]
         # the loop sends the configured environment with its first commands: it acts from SYNC 1
         self.ENVQ[slot, 0] = (1.0, quantize(self.q_wall, float(env["wall_position"])),
@@ -225,47 +215,33 @@ class CompiledBatch:
         """The task's and the participant's state into lane ``i``'s row of the kernel's."""
         task, op = self.tasks[i], self.ops[i]
         assert task is not None and op is not None
-        f = self.F[i]
         self.block.put(i, task.state)
         pm, dm = task.measures
         self.precision.put(i, pm)
         self.dynamic.put(i, dm)
-        segs = op._segs
-        if len(segs) > self.SEG.shape[1]:
+        e = op.eye
+        self.eyes.put(i, e)
+        if e.nseg > self.SEG.shape[1]:
             self.SEG = np.concatenate([self.SEG, np.zeros_like(self.SEG)], axis=1)
             return self._pull(i)
-        for j, seg in enumerate(segs):
-            self.SEG[i, j] = seg
-        f[F["OBASE"]], f[F["NSEG"]] = op._base, len(segs)
-        f[F["SEEN"]], f[F["SEENV"]], f[F["GOAL"]] = _nan(op._seen), op._seen_vel, _nan(op._goal)
-        f[F["KIND"]] = K.KINDS[op._kind]
-        f[F["PLANAT"]], f[F["DECIDEAT"]] = _nan(op._plan_at), _nan(op._decide_at)
-        f[F["WAITS"]], f[F["FREENEXT"]] = op._waiting_since, op._free_next
-        d = op._delay
-        assert d.maxlen is not None
-        if d.maxlen > self.DL.shape[1]:
-            self.DL = np.concatenate([self.DL, np.zeros((self.width, d.maxlen))], axis=1)
-        f[F["DLEN"]], f[F["DCNT"]], f[F["DHEAD"]] = d.maxlen, len(d), 0.0
-        if len(d):
-            self.DL[i, :len(d)] = list(d)
+        if e.nseg:
+            self.SEG[i, :e.nseg] = op.segs[:e.nseg]
+        if e.delay_len > self.DL.shape[1]:
+            self.DL = np.concatenate([self.DL, np.zeros((self.width, e.delay_len))], axis=1)
+        self.DL[i, :e.delay_len] = op.delay
 
     def _push(self, i: int) -> None:
         """Lane ``i``'s kernel state (what the kernel changes) back into the objects."""
         task, op = self.tasks[i], self.ops[i]
         assert task is not None and op is not None
-        f = self.F[i].tolist()
         self.block.get(i, task.state)
         pm, dm = task.measures
         self.precision.get(i, pm)
         self.dynamic.get(i, dm)
-        n = int(f[F["NSEG"]])
-        op._base = f[F["OBASE"]]
-        op._segs = [tuple(s) for s in self.SEG[i, :n].tolist()]
-        op._seen, op._seen_vel = _none(f[F["SEEN"]]), f[F["SEENV"]]
-        m, cnt, head = int(f[F["DLEN"]]), int(f[F["DCNT"]]), int(f[F["DHEAD"]])
-        ring = self.DL[i, :m].tolist()
-        # the ring's oldest sample is at ``head`` (0 until it is full)
-        op._delay = deque(ring[head:] + ring[:head] if cnt == m else ring[:cnt], maxlen=m)
+        e = op.eye
+        self.eyes.get(i, e)
+        op.segs = self.SEG[i, :e.nseg].tolist()
+        op.delay = self.DL[i, :e.delay_len].tolist()
 
     # -- running --------------------------------------------------------------------------
     def run(self, next_job: Callable[[], Any], done: Done) -> None:
@@ -279,7 +255,7 @@ class CompiledBatch:
             self._start(slot, job)
         while self.active.any():
             K.advance(self.F, self.G, self.Q, self.block.rows, self.precision.rows,
-                      self.dynamic.rows, self.DUE, self.SEG, self.DL, self.ENVQ, self.ROW, self.TR, self.EV,
+                      self.dynamic.rows, self.eyes.rows, self.DUE, self.SEG, self.DL, self.ENVQ, self.ROW, self.TR, self.EV,
                       self.active, 1 << 30)
             for i in np.flatnonzero(self.EV).tolist():
                 ev = int(self.EV[i])
@@ -306,7 +282,16 @@ class CompiledBatch:
             task = self.tasks[i]
             assert task is not None
             self._push(i)
-            task.decide(int(self.DUE[i]), CycleRow._make(row))
+            task_due, eyes_due = self.DUE[i].tolist()
+            if task_due != NOTHING:  # the script decides: the rest of the cycle in Python
+                task.decide(task_due, CycleRow._make(row))
+            else:  # the participant decides
+                op = self.ops[i]
+                assert op is not None
+                try:
+                    op.decide(eyes_due, row[0])
+                except Exception as exc:  # as in the task's cycle: the block ends
+                    task.fail(exc)
             if row[1] + 1 >= cycles:
                 self._end(i, done, None)
                 return True

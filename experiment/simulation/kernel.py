@@ -78,6 +78,8 @@ from dyrac.sim_ecu.operators import min_jerk_segment
 
 from dyrac.experiment.domain import measures, task
 from dyrac.experiment.domain.task import IDLE, NOTHING, block_watch
+from dyrac.experiment.participants import synthetic
+from dyrac.experiment.participants.synthetic import eyes_watch, intent_at
 
 
 def compiled(fn: Callable[..., Any], **names: Any) -> Any:
@@ -110,8 +112,9 @@ _motion = compiled(motion_within)
 # the block's script and the measures: plain functions over state records, compiled where the
 # kernel calls them (Numba's overload of the function object itself, so that the Python objects
 # and the kernel run the one text)
-SHARED_RULES = (task.dwell, task.block_watch, measures.precision_update, measures.dynamic_update)
-for _rule in SHARED_RULES:
+SHARED_RULES = (task.dwell, task.block_watch, measures.precision_update, measures.dynamic_update,
+                synthetic.intent_at, synthetic.fold_finished, synthetic.eyes_watch)
+for _rule in (*SHARED_RULES, min_jerk_segment):
     register_jitable(_rule)
 
 _NUMPY_TYPES = {"float": "f8", "int": "i8", "bool": "?"}
@@ -166,13 +169,12 @@ FIELDS = _names("""
     KLO KHI BHI
     SC0 SC1 SC2 SC3 SC4 SC5 SF0 SF1 SF2 SF3 SF4 SF5
     CYCLES ENVN TROWS TREC
-    OBASE NSEG SEEN SEENV OALPHA DLEN DCNT DHEAD GOAL KIND PLANAT DECIDEAT WAITS FREENEXT
 """)
 #: bench-wide constants (``G[name]``)
 GLOBALS = _names("""
     PERIOD ENABLE FIRST SAFEK SAFEB HJ HTLIM KP KI C1 C2 LOWPASS ALPHA
     JMIN JMAX MAXSTEP HT M KW BW MKMIN MKMAX MBMAX SUB MARGIN HC HF
-    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5 STILL MAXWAIT
+    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5
     PLIM VLIM TERR HALTK HALTB
 """)
 #: the signals values cross the bus in (``Q[name] = (minimum, maximum, scale, offset)``)
@@ -188,20 +190,17 @@ NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
  F_REFV, F_KOP, F_BOP, F_CTAU, F_CQ, F_CK, F_CB, F_HOLD, F_HVF, F_MVF, F_MPP, F_LAWS, F_LAST,
  F_LKIND, F_LK, F_LB, F_LKMIN, F_LKMAX, F_LDMIN, F_LDMAX, F_LRATE, F_LVMIN, F_LINER, F_LBMAX,
  F_LDECAY, F_KLO, F_KHI, F_BHI, F_SC0, F_SC1, F_SC2, F_SC3, F_SC4, F_SC5, F_SF0, F_SF1, F_SF2,
- F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC, F_OBASE, F_NSEG, F_SEEN, F_SEENV, F_OALPHA, F_DLEN, F_DCNT, F_DHEAD, F_GOAL,
- F_KIND, F_PLANAT, F_DECIDEAT, F_WAITS, F_FREENEXT) = range(NF)
+ F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC) = range(NF)
 (G_PERIOD, G_ENABLE, G_FIRST, G_SAFEK, G_SAFEB, G_HJ, G_HTLIM, G_KP, G_KI, G_C1, G_C2, G_LOWPASS,
  G_ALPHA, G_JMIN, G_JMAX, G_MAXSTEP, G_HT, G_M, G_KW, G_BW, G_MKMIN, G_MKMAX, G_MBMAX, G_SUB,
  G_MARGIN, G_HC, G_HF, G_JC0, G_JC1, G_JC2, G_JC3, G_JC4, G_JC5, G_JF0, G_JF1, G_JF2, G_JF3, G_JF4,
- G_JF5, G_STILL, G_MAXWAIT, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
+ G_JF5, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
 (Q_HPOS, Q_HVEL, Q_HTAUS, Q_MOTOR, Q_TOOL, Q_TOOLV, Q_SPRING, Q_KS, Q_BS, Q_POSSET, Q_KSET, Q_BSET,
  Q_TAUCMD) = range(NQ)
 if any(globals()[f"{p}_{n}"] != i for p, d in (("F", F_), ("G", G_), ("Q", Q_)) for n, i in d.items()):
     raise RuntimeError("a column constant of the batch kernel is out of step with its list")
 
 NCOL = 17  #: the trace's columns (:data:`dyrac.loop.row.COLUMNS`)
-#: the cursor's goal kinds (``KIND``)
-KINDS = {None: 0, "ring": 1, "start": 2, "box": 3, "free": 4}
 LAW_KINDS = {"fixed": 0, "exponential": 1, "peak_hold": 2}
 
 EV_HOOK = 1  #: the script or the participant decides something in this cycle: Python runs it
@@ -212,24 +211,7 @@ EV_HALT = 16  #: the cycle's measurements left the safety envelope's motion figu
 
 
 @numba.njit(cache=True)
-def _reference(SEG, i, base, nseg, t):
-    """The intent at ``t``: :meth:`SyntheticOperator.reference`."""
-    x, v = base, 0.0
-    for j in range(nseg):
-        t0, dur, d = SEG[i, j, 0], SEG[i, j, 1], SEG[i, j, 2]
-        if t <= t0:
-            continue
-        if t >= t0 + dur:
-            x += d
-            continue
-        dx, dv = _mjs((t - t0) / dur, d, dur)
-        x += dx
-        v += dv
-    return x, v
-
-
-@numba.njit(cache=True)
-def advance(F, G, Q, BLOCK, PM, DM, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C901
+def advance(F, G, Q, BLOCK, PM, DM, EYE, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max_cycles):  # noqa: C901
     """Run every active lane until a lane flags an event (the end of that cycle) or
     ``max_cycles`` have run; returns the cycles run."""
     W = F.shape[0]
@@ -291,7 +273,7 @@ def advance(F, G, Q, BLOCK, PM, DM, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max
             F[i, F_DY], F[i, F_DYD], F[i, F_X], F[i, F_V] = out[4], out[5], out[6], out[7]
             lim = G[G_HTLIM]
             tau = min(max(tau, -lim), lim)
-            x1, v1 = _reference(SEG, i, F[i, F_OBASE], int(F[i, F_NSEG]), t + period)
+            x1, v1 = intent_at(EYE[i], SEG[i], t + period)
             F[i, F_HTAU] = tau
             F[i, F_HX], F[i, F_HV] = _handle(F[i, F_HX], F[i, F_HV], G[G_HJ], tau, F[i, F_REFX],
                                              F[i, F_REFV], x1, v1, F[i, F_KOP], F[i, F_BOP], period)
@@ -358,7 +340,7 @@ def advance(F, G, Q, BLOCK, PM, DM, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max
                 EV[i] |= EV_HALT
                 flagged = True
                 continue
-            if _script(F, G, BLOCK, PM, DM, DUE, SEG, DL, i, t, hp, hv, tp, tv):
+            if _script(BLOCK, PM, DM, EYE, DUE, SEG, DL, i, t, hp, hv, tp, tv):
                 EV[i] |= EV_HOOK
             elif k + 1.0 >= F[i, F_CYCLES]:
                 EV[i] |= EV_CAP
@@ -371,66 +353,19 @@ def advance(F, G, Q, BLOCK, PM, DM, DUE, SEG, DL, ENVQ, ROW, TR, EV, active, max
 
 
 @numba.njit(cache=True)
-def _script(F, G, BLOCK, PM, DM, DUE, SEG, DL, i, t, hp, hv, tp, tv):  # noqa: C901
-    """The block's script and the participant's eyes for one cycle of lane ``i``. Returns True
-    when the cycle holds a decision, for Python to run: the script's (in ``DUE[i]``; the eyes'
-    state then untouched), or the eyes' (the eyes' state untouched)."""
+def _script(BLOCK, PM, DM, EYE, DUE, SEG, DL, i, t, hp, hv, tp, tv):
+    """The block's script and the participant's eyes for one cycle of lane ``i``, up to their
+    next decision. Returns True when the cycle holds one, for Python to run: the script's
+    (``DUE[i, 0]``; the eyes then not run) or the eyes' (``DUE[i, 1]``)."""
     due = block_watch(BLOCK[i], PM[i], DM[i], t, hp, hv, tp, tv)
     if due == IDLE:
         return False
-    DUE[i] = due
+    DUE[i, 0], DUE[i, 1] = due, 0
     if due != NOTHING:
         return True
-
-    # the participant's eyes: the cursor, delayed and smoothed
-    n = int(F[i, F_DLEN])
-    cnt = int(F[i, F_DCNT])
-    head = int(F[i, F_DHEAD])
-    seen, seenv = F[i, F_SEEN], F[i, F_SEENV]
-    if cnt == n:
-        seen_in = DL[i, head]
-        if math.isnan(seen):
-            seen = seen_in
-        else:
-            a = F[i, F_OALPHA]
-            step = a * (seen_in - seen)
-            seen += step
-            seenv += a * (step / G[G_PERIOD] - seenv)
-    kind = int(F[i, F_KIND])
-    if kind == 4 and t >= F[i, F_FREENEXT]:
-        return True
-    plan_at, decide_at = F[i, F_PLANAT], F[i, F_DECIDEAT]
-    if not math.isnan(plan_at) and t >= plan_at:
-        return True
-    if not math.isnan(decide_at) and t >= decide_at:
-        if math.isnan(F[i, F_GOAL]) or math.isnan(seen) or (kind != 1 and kind != 2):
-            return True
-        if not (abs(seenv) > G[G_STILL] and t < F[i, F_WAITS] + G[G_MAXWAIT]):
-            return True
-
-    # nothing to decide: keep what this cycle changed
-    F[i, F_SEEN], F[i, F_SEENV] = seen, seenv
-    if cnt < n:
-        DL[i, (head + cnt) % n] = tp
-        F[i, F_DCNT] = cnt + 1
-    else:
-        DL[i, head] = tp
-        F[i, F_DHEAD] = (head + 1) % n
-    # fold the sub-movements that ended into the base
-    nseg = int(F[i, F_NSEG])
-    if nseg:
-        base = F[i, F_OBASE]
-        keep = 0
-        for j in range(nseg):
-            if SEG[i, j, 0] + SEG[i, j, 1] <= t:
-                base += SEG[i, j, 2]
-            else:
-                if keep != j:
-                    SEG[i, keep, 0], SEG[i, keep, 1], SEG[i, keep, 2] = SEG[i, j, 0], SEG[i, j, 1], SEG[i, j, 2]
-                keep += 1
-        F[i, F_OBASE] = base
-        F[i, F_NSEG] = keep
-    return False
+    seen = eyes_watch(EYE[i], DL[i], SEG[i], t, tp)
+    DUE[i, 1] = seen
+    return seen != 0
 
 
 def _refresh_cache() -> None:

@@ -299,8 +299,8 @@ class EyeState:
     """A participant's per-cycle state: the intent's finished part, the cursor as the eye has it
     and when the next decision is due (times: bench time, s; NaN: none)."""
 
-    period: float  #: s, the loop period (a cursor sample per cycle)
-    alpha: float  #: the perception filter's gain per sample
+    sample_period: float  #: s, the loop period (a cursor sample per cycle)
+    perception_gain: float  #: the perception filter's gain per sample
     delay_len: int  #: cursor samples between the screen and the eye (``visual_delay``)
     delay_count: int = 0  #: samples in the delay line (up to ``delay_len``)
     delay_head: int = 0  #: the oldest sample's place in the delay line, once it is full
@@ -314,6 +314,8 @@ class EyeState:
     decide_at: float = math.nan  #: the next correction decision is due
     waiting_since: float = 0.0  #: when that decision became due
     free_next: float = 0.0  #: free motion: the next movement is due
+    tolerance: float = 0.0  #: rad, how near the goal the cursor must look to need no correction
+    check_interval: float = 0.25  #: s, how long a cursor near the goal is left before a new look
 
 
 def intent_at(e: EyeState, segs: Sequence[Sequence[float]], t: float) -> tuple[float, float]:
@@ -360,9 +362,9 @@ def eyes_watch(e: EyeState, delay: MutableSequence[float], segs: MutableSequence
         if math.isnan(e.seen):
             e.seen = seen
         else:
-            step = e.alpha * (seen - e.seen)
+            step = e.perception_gain * (seen - e.seen)
             e.seen += step
-            e.seen_vel += e.alpha * (step / e.period - e.seen_vel)
+            e.seen_vel += e.perception_gain * (step / e.sample_period - e.seen_vel)
     if count < n:
         delay[(head + count) % n] = tool_pos
         e.delay_count = count + 1
@@ -377,9 +379,14 @@ def eyes_watch(e: EyeState, delay: MutableSequence[float], segs: MutableSequence
         due |= SEE_PLAN
     elif not math.isnan(e.decide_at) and t >= e.decide_at:
         if math.isnan(e.goal) or math.isnan(e.seen) or (e.kind != RING and e.kind != START):
-            due |= SEE_CORRECT  # nothing to correct: the decision is to stop deciding
+            e.decide_at = math.nan  # nothing to correct: no more decisions
         elif not (abs(e.seen_vel) > STILL_SPEED and t < e.waiting_since + MAX_WAIT):
-            due |= SEE_CORRECT  # the cursor looks still (or the wait is over)
+            # the cursor looks still (or the wait is over): near enough, or a correction
+            if abs(e.goal - e.seen) <= e.tolerance:
+                e.decide_at = t + e.check_interval
+                e.waiting_since = e.decide_at
+            else:
+                due |= SEE_CORRECT
     return due
 
 
@@ -414,13 +421,13 @@ class SyntheticOperator:
         self.operator = Operator(f"participant {person.number}", self.reference, k, b)
         n = max(1, round(person.visual_delay / period))
         #: the per-cycle state (:func:`eyes_watch` advances it)
-        self.eye = EyeState(period, 1.0 - math.exp(-period / person.perception_tau), n)
+        self.eye = EyeState(period, 1.0 - math.exp(-period / person.perception_tau), n,
+                            tolerance=person.tolerance, check_interval=person.check_interval)
         #: the cursor samples on their way to the eye (a ring, :attr:`EyeState.delay_head`)
         self.delay: list[float] = [0.0] * n
         #: the planned sub-movements ``(t0, duration, displacement)``, the first
         #: :attr:`EyeState.nseg` of them in use
         self.segs: list[Sequence[float]] = []
-        self._tol = person.tolerance
         self._rng: np.random.Generator = rng_for_trial(0)
         self._free_count = 0
 
@@ -456,7 +463,7 @@ class SyntheticOperator:
             self.segs = []
             self._rng = self._rng_for(0)
             # every block starts with the handle brought to the zero position
-            e.goal, e.kind, self._tol = 0.0, START, 0.6 * ZERO_TOLERANCE
+            e.goal, e.kind, e.tolerance = 0.0, START, 0.6 * ZERO_TOLERANCE
             e.plan_at, e.decide_at = t + self._reaction(), math.nan
             if ev.task == "free":
                 e.kind = FREE
@@ -474,7 +481,7 @@ class SyntheticOperator:
             e.goal = ev.target if kind != "start" else ev.marker_position
             e.kind = {"target": RING, "start": START, "strike": BOX}[kind]
             tol = self._plan.get("tolerance", self.p.tolerance)
-            self._tol = tol if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
+            e.tolerance = tol if kind == "target" else min(self.p.tolerance, 0.6 * ev.tolerance)
             e.plan_at = t + self._reaction()
             e.decide_at = math.nan
 
@@ -525,17 +532,10 @@ class SyntheticOperator:
         e.waiting_since = e.decide_at
 
     def _correct(self, t: float) -> None:
+        """A corrective sub-movement by the perceived error (:func:`eyes_watch` found one due:
+        the cursor looks still and off the goal by more than the tolerance)."""
         p, e = self.p, self.eye
-        if math.isnan(e.goal) or math.isnan(e.seen) or e.kind not in (RING, START):
-            e.decide_at = math.nan
-            return
-        # (a cursor that still moves is waited for: eyes_watch finds the decision due once it
-        # looks still)
         err = e.goal - e.seen
-        if abs(err) <= self._tol:
-            e.decide_at = t + p.check_interval
-            e.waiting_since = e.decide_at
-            return
         start = t + self.period
         z = self._rng.standard_normal()
         dur = p.correction_time * math.exp(self._rng.normal(0.0, p.reach_jitter))

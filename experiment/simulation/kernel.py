@@ -114,8 +114,11 @@ _motion = compiled(motion_within)
 # and the kernel run the one text)
 SHARED_RULES = (task.dwell, task.block_watch, measures.precision_update, measures.dynamic_update,
                 synthetic.intent_at, synthetic.fold_finished, synthetic.eyes_watch)
-for _rule in (*SHARED_RULES, min_jerk_segment):
-    register_jitable(_rule)
+# (inlined where they are called: a call per lane and cycle would count the references of every
+# array it passes, which costs more than the rule)
+for _rule in SHARED_RULES:
+    register_jitable(inline="always")(_rule)
+register_jitable(min_jerk_segment)
 
 _NUMPY_TYPES = {"float": "f8", "int": "i8", "bool": "?"}
 
@@ -352,7 +355,7 @@ def advance(F, G, Q, BLOCK, PM, DM, EYE, DUE, SEG, DL, ENVQ, ROW, TR, EV, active
     return ran
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _script(BLOCK, PM, DM, EYE, DUE, SEG, DL, i, t, hp, hv, tp, tv):
     """The block's script and the participant's eyes for one cycle of lane ``i``, up to their
     next decision. Returns True when the cycle holds one, for Python to run: the script's

@@ -111,6 +111,18 @@ class _AheadHarmless(E2EReceiver):
         return status
 
 
+class _LateKeepsSequence(E2EReceiver):
+    """Refuses a frame of another SYNC cycle without ever moving the sequence to its counter, even
+    when it is only late (NODE-FRESH-3's SHOULD not followed)."""
+
+    def check(self, data):  # type: ignore[override]
+        last, run = self.last_counter, self._candidate_run
+        status = super().check(data)
+        if status == E2EStatus.STALE:
+            self.last_counter, self._candidate_run = last, run
+        return status
+
+
 def _swap(rx: RxFrame, kind: type, **kw) -> None:
     rx.e2e = kind(rx.codec.length, rx.codec.data_id, rx.e2e.max_delta, **kw)
     rx._check = rx.e2e.check
@@ -666,6 +678,45 @@ def _sync_supervision(base: type, factor: float) -> type:
     return M
 
 
+def _sync_lost_status_late(base: type) -> type:
+    class M(base):  # type: ignore[misc, valid-type]
+        """SYNC supervision's FAULT without its status frame at once: the first idle heartbeat goes
+        out before the FAULT (still ENABLED), which the next heartbeat, 10 ms later, shows first."""
+
+        _deferred = False
+
+        def sync_lost(self) -> None:
+            if self.state != NodeState.ENABLED:
+                return super().sync_lost()
+            if not self._deferred:  # this time round: the heartbeat first
+                self._deferred = True
+                return
+            send = self.endpoint.send
+            self.endpoint.send = lambda msgs: 0  # type: ignore[method-assign]
+            try:
+                super().sync_lost()
+            finally:
+                self.endpoint.send = send  # type: ignore[method-assign]
+
+        def _on_sync(self, rx):
+            self._deferred = False
+            super()._on_sync(rx)
+
+    return M
+
+
+class MechanismLimitFaults(ActuatorNode):
+    """Takes a KSet or BSet beyond the mechanism (within the DBC range) for out of range: FAULT
+    with SETPOINT_LIMIT, instead of the nearest setting the mechanism has."""
+
+    def in_range(self, rx: RxFrame) -> bool:
+        if rx is self._rx_stiff:
+            k, b = rx.values
+            if not 10.0 <= k <= 100.0 or b > 0.8:
+                return False
+        return super().in_range(rx)
+
+
 def _sequences_kept(base: type) -> type:
     class M(base):  # type: ignore[misc, valid-type]
         """Keeps the last master's counter sequences when SYNC stops: a new master's first two
@@ -783,6 +834,14 @@ MUTANTS: tuple[Mutant, ...] = (
            "status: idle heartbeat", _heartbeat_drifts),
     *_both("sync-supervision-off", "no SYNC supervision (an ENABLED node stays ENABLED without SYNC)",
            "sync supervision:", lambda b: _sync_supervision(b, 0)),
+    Mutant("late-keeps-sequence", "actuator", "set points 1 cycle late never move the counter sequence (SHOULD)",
+           "e2e: JOINT_CMD frames 1 cycle late", _e2e_mutant(A, _LateKeepsSequence)),
+    Mutant("handle-late-keeps-sequence", "handle", "set points 1 cycle late never move the counter sequence "
+           "(SHOULD)", "e2e: HANDLE_CMD frames 1 cycle late", _e2e_mutant(H, _LateKeepsSequence)),
+    Mutant("mechanism-limit-faults", "actuator", "KSet/BSet beyond the mechanism taken for out of range (SHOULD)",
+           "range: KSet and BSet beyond the mechanism", MechanismLimitFaults),
+    *_both("sync-lost-status-late", "SYNC supervision's FAULT status left to the next idle heartbeat",
+           "sync supervision: the FAULT's status at once", _sync_lost_status_late),
     *_both("sequences-kept", "the counter sequences kept when SYNC stops (a new master's first SYNCs refused)",
            "e2e: after the SYNC timeout, a new master's", _sequences_kept),
     *_both("sync-timeout-long", "SYNC supervision at three times the SYNC timeout", "sync supervision:",

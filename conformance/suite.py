@@ -96,10 +96,22 @@ class CheckResult:
     seconds: float = 0.0  #: wall time the check took
     reqs: tuple[str, ...] = ()  #: the requirement ids it verifies (dbc/dyrac.requirements.toml)
     skipped: bool = False  #: not run (``figure`` says why and how to run it); never passed
+    #: "MUST", or "SHOULD": a check of a recommendation, whose failure is a warning (WARN): the
+    #: node still conforms
+    level: str = "MUST"
 
     @property
     def verdict(self) -> str:
-        return "SKIP" if self.skipped else "PASS" if self.passed else "FAIL"
+        if self.skipped:
+            return "SKIP"
+        if self.passed:
+            return "PASS"
+        return "WARN" if self.level == "SHOULD" else "FAIL"
+
+    @property
+    def warning(self) -> bool:
+        """A SHOULD check that failed: reported, and the node still conforms."""
+        return self.verdict == "WARN"
 
     @property
     def group(self) -> str:
@@ -135,22 +147,24 @@ class Suite:
         return 2 if self.t.realtime else 1
 
     def add(self, name: str, passed: bool, figure: str, detail: str = "", t0: float = 0.0,
-            reqs: tuple[str, ...] = ()) -> None:
+            reqs: tuple[str, ...] = (), level: str = "MUST") -> None:
         self.results.append(CheckResult(name, bool(passed), figure, "" if passed else detail,
-                                        time.perf_counter() - t0 if t0 else 0.0, tuple(reqs)))
+                                        time.perf_counter() - t0 if t0 else 0.0, tuple(reqs), level=level))
 
     def skip(self, name: str, why: str, reqs: tuple[str, ...]) -> None:
         """A check not run here: reported as such (``why``), neither passed nor failed."""
         self.results.append(CheckResult(name, False, f"skipped: {why}", "", 0.0, tuple(reqs), skipped=True))
 
-    def check(self, name: str, fn: Callable[[], tuple[bool, str, str]], reqs: tuple[str, ...]) -> None:
-        """Run one check; ``reqs`` are the requirement ids it verifies."""
+    def check(self, name: str, fn: Callable[[], tuple[bool, str, str]], reqs: tuple[str, ...],
+              level: str = "MUST") -> None:
+        """Run one check; ``reqs`` are the requirement ids it verifies, ``level`` "SHOULD" for a
+        check of recommendations only (a failure is a warning)."""
         t0 = time.perf_counter()
         try:
             passed, figure, detail = fn()
         except SetupFailed as exc:
             passed, figure, detail = False, "-", f"set-up failed: {exc}"
-        self.add(name, passed, figure, detail, t0, reqs)
+        self.add(name, passed, figure, detail, t0, reqs, level)
 
     def request(self, command: NodeCommand, target: NodeTarget | None = None) -> int:
         """Send one request now (waiting for the NODE_CTRL spacing); returns its cycle."""
@@ -629,6 +643,7 @@ class Suite:
         return self.t.observable()
 
     CASE_CYCLES = 5  #: cycles a bad frame is sent in each E2E case
+    LATE_FRAMES = 2  #: frames one cycle late in the NODE-FRESH-3 case (2: a step of 3 after them)
     WATCH = 6  #: cycles watched after them
 
     def control(self) -> tuple[int, float]:
@@ -652,6 +667,13 @@ class Suite:
         noise = NOISE[t.node]
         onset = int(np.argmax(dev > noise)) if (dev > noise).any() else -1
         return onset, float(dev.max())
+
+    def _set_probe(self, value: float) -> None:
+        """The probed set point the valid stream carries: the joint's, or the handle torque."""
+        if self.t.node == "actuator":
+            self.t.q = value
+        else:
+            self.t.tau = value
 
     def _e2e_case_start(self, ctl: dict[str, float], codec: Any) -> tuple[Any, int, tuple[float, ...], Any]:
         """What every E2E case starts from: the control must have shown an effect; the baseline,
@@ -755,6 +777,38 @@ class Suite:
 
         self.check(f"e2e: {codec.name} with a counter step of 2 (one frame lost) is applied", lost_one,
                    ("NODE-E2E-4",))
+
+        def late_moves() -> tuple[bool, str, str]:
+            """Two frames of the probed message one cycle late (their counters in sequence), then
+            the control's step, fresh: the late frames moved the sequence, so the first fresh
+            frame is in step and applied as the control's was (a node that never moves it
+            refuses the first two fresh frames, counter 3 and 4 beyond its last)."""
+            base, start, probe, tx = self._e2e_case_start(ctl, codec)
+            for _ in range(self.LATE_FRAMES):
+                t.extra.append(t.raw_frame(codec, tx.counter, self._hold_of(codec), cycle=t.k - 1))
+                tx.counter = (tx.counter + 1) & 0xFF
+                self._pause(codec)
+                t.cycle()
+            self._resume(codec)  # the valid stream goes on, its counters after the late frames'
+            step = len(t.history)
+            keep = self._hold_of(codec)[0]
+            self._set_probe(probe[0])
+            t.run(self.CASE_CYCLES)
+            self._set_probe(keep)
+            t.run(self.WATCH)
+            dev = self._deviation(step, base)
+            noise = NOISE[t.node]
+            onset = int(np.argmax(dev > noise)) if (dev > noise).any() else -1
+            want = int(ctl["onset"])
+            fig = (f"after {self.LATE_FRAMES} frames 1 cycle late, the fresh step shows after "
+                   f"{onset if onset >= 0 else '-'} periods (the control's: {want})")
+            if onset < 0:
+                return False, fig, "the fresh frames after late ones were never applied"
+            return onset <= want + 1, fig, "late frames left the sequence behind: the fresh frames after them " \
+                "were refused"
+
+        self.check(f"e2e: {codec.name} frames 1 cycle late move the counter sequence (the fresh one after them "
+                   "is applied)", late_moves, ("NODE-FRESH-3",), level="SHOULD")
 
         def ctrl_replayed() -> tuple[bool, str, str]:
             """CONFIGURE, DISABLE, then the CONFIGURE frame again (its old counter): a replay."""
@@ -864,6 +918,41 @@ class Suite:
                 return dev <= lim, fig, "an out-of-range set point was applied"
 
             self.check(f"range: {codec.name}.{name} above the DBC maximum is never applied", run, ("NODE-SP-2",))
+
+        if t.node == "actuator":
+            self.check("range: KSet and BSet beyond the mechanism (within the DBC range) are applied as its "
+                       "nearest setting, no fault", self._beyond_mechanism, ("ACT-SP-1",), level="SHOULD")
+
+    MECHANISM = ((130.0, 1.5, 100.0, 0.8), (5.0, 0.8, 10.0, 0.8))  #: (KSet, BSet, K, B expected)
+    SETTLE = 0.5  #: s a mechanism setting may take (as the safe state's, ACT-SAFE-2)
+
+    def _beyond_mechanism(self) -> tuple[bool, str, str]:
+        """ENABLED, the joint held; ``KSet`` 130 and ``BSet`` 1.5 N m s/rad (above the mechanism's
+        100 and 0.8, within the DBC's 150 and 2), then ``KSet`` 5 (below its 10): each for 0.5 s,
+        ``K`` and ``B`` at its end within 5 % of the nearest setting, the node ENABLED throughout."""
+        t = self.t
+        self.go_to(NodeState.ENABLED)
+        self.hold_values()
+        t.run(5)
+        k0 = len(t.status_log)
+        got = []
+        try:
+            for k_set, b_set, k_want, b_want in self.MECHANISM:
+                t.k_set, t.b_set = k_set, b_set
+                t.run(round(self.SETTLE / self.period))
+                k, b = (float(v) for v in t.rx_states[1].values[:2])
+                got.append((k_set, b_set, k, b, k_want, b_want))
+        finally:
+            self.hold_values()
+        states = {st for _, _, st, _ in t.status_log[k0:]} | {t.state}
+        fig = "; ".join(f"KSet {ks:g}, BSet {bs:g}: K {k:.1f} (want {kw:g} +-5 %), B {b:.3f} (want {bw:g} +-5 %)"
+                        for ks, bs, k, b, kw, bw in got) + f"; node {getattr(t.state, 'name', t.state)}"
+        t.run(round(self.SETTLE / self.period))  # soft again before the next check
+        if states != {NodeState.ENABLED}:
+            faults = "|".join(str(f.name) for f in Fault if f in t.faults) or "no faults"
+            return False, fig + f" ({faults})", "a setting beyond the mechanism was taken for a fault"
+        near = all(abs(k - kw) <= 0.05 * kw and abs(b - bw) <= 0.05 * bw for _, _, k, b, kw, bw in got)
+        return near, fig, "a setting beyond the mechanism was not applied as its nearest one"
 
     def safe_state(self) -> None:
         t = self.t
@@ -1053,36 +1142,77 @@ class Suite:
                    f"({timeout * 1e3:g} ms) while no SYNC comes", run, ("NODE-ST-4",))
 
     def sync_supervision(self) -> None:
+        """ENABLED and fed, SYNC stops. Two checks on what the status frames tell: the FAULT
+        itself (no FAULT before the SYNC timeout; every status frame from a period after it on
+        says FAULT with SYNC_LOST, the first of them within the idle heartbeat's longest interval,
+        1.5 status cycles and a period), and its status frame at once, from the timeout to a
+        period after it (not left to a later idle heartbeat)."""
         t, s = self.t, self.settings
         nominal = t.status_codec.cycle_time_s or 0.01
         timeout = s.sync_timeout
+        seen: dict[str, Any] = {}
 
-        def run() -> tuple[bool, str, str]:
+        def watch() -> None:
             self.go_to(NodeState.ENABLED)
             self.hold_values()
             t.run(5)
             t0 = t.last_sync_at
             n0 = len(t.status_log)
-            window = timeout + 3 * nominal
-            t.idle(window)
-            log = t.status_log[n0:]
-            t.run(3)  # SYNC again
             a, T = t.allowance, self.period
-            lo, hi = timeout - min(a, T), timeout + T + a  # load only delays
-            hit = next(((w - t0, f) for _, w, st, f in log if st == NodeState.FAULT), None)
-            if hit is None:
-                return False, f"still {getattr(t.state, 'name', t.state)} {window * 1e3:.0f} ms after the last SYNC", \
-                    "no FAULT when SYNC stopped"
-            fig = (f"FAULT ({hit[1].describe()}) {hit[0] * 1e3:.2f} ms after the last SYNC ({lo * 1e3:g}..{hi * 1e3:g})"
-                   + (f"; slack {a * 1e3:g} ms" if a else ""))
-            if not hit[1] & Fault.SYNC_LOST:
+            # to the latest the first heartbeat after that FAULT may come (its longest interval,
+            # NODE-ST-4, widened by the slack), and a status cycle more
+            window = timeout + T + a + 1.5 * nominal + T + a + nominal
+            t.idle(window)
+            seen["log"] = [(w - t0, st, f) for _, w, st, f in t.status_log[n0:]]
+            seen["window"] = window
+            t.run(3)  # SYNC again
+
+        def bounds() -> tuple[float, float, str]:
+            a, T = t.allowance, self.period
+            return timeout - min(a, T), timeout + T + a, (f"; slack {a * 1e3:g} ms" if a else "")  # load only delays
+
+        def state() -> tuple[bool, str, str]:
+            watch()
+            lo, hi, slack = bounds()
+            log = seen["log"]
+            early = [w for w, st, _ in log if st == NodeState.FAULT and w < lo - 1e-9]
+            after = [(w, st, f) for w, st, f in log if w > hi + 1e-9]
+            lost = [x for x in after if x[1] == NodeState.FAULT and x[2] & Fault.SYNC_LOST]
+            first = next(((w, f) for w, st, f in log if st == NodeState.FAULT), None)
+            # the heartbeats tell the state: one comes within their longest interval (NODE-ST-4)
+            by = hi + 1.5 * nominal + self.period + t.allowance
+            fig = (f"{len(lost)} of the {len(after)} status frames {hi * 1e3:g} to {seen['window'] * 1e3:.0f} ms "
+                   f"after the last SYNC say FAULT (SYNC_LOST), the first of them by {by * 1e3:g} ms"
+                   + (f"; the first FAULT ({first[1].describe()}) {first[0] * 1e3:.2f} ms after it" if first else "")
+                   + slack)
+            if early:
+                return False, fig, "FAULT before the SYNC timeout"
+            if not after:
+                return False, fig, "no status frame while SYNC was lost"
+            if first is not None and not first[1] & Fault.SYNC_LOST:
                 return False, fig, "FAULT without SYNC_LOST"
+            if not lost:
+                return False, fig, "no FAULT (SYNC_LOST) when SYNC stopped"
+            return len(lost) == len(after) and lost[0][0] <= by + 1e-9, fig, "SYNC supervision too slow"
+
+        def at_once() -> tuple[bool, str, str]:
+            if "log" not in seen:
+                raise SetupFailed("the SYNC supervision run above did not take place")
+            lo, hi, slack = bounds()
+            hit = next(((w, f) for w, st, f in seen["log"] if st == NodeState.FAULT), None)
+            if hit is None:
+                return False, f"no FAULT status in {seen['window'] * 1e3:.0f} ms without SYNC", \
+                    "no FAULT when SYNC stopped"
+            fig = (f"the first status with FAULT ({hit[1].describe()}) {hit[0] * 1e3:.2f} ms after the last SYNC "
+                   f"({lo * 1e3:g}..{hi * 1e3:g}: the timeout, and a period)" + slack)
             if hit[0] < lo - 1e-9:
                 return False, fig, "FAULT before the SYNC timeout"
-            return hit[0] <= hi + 1e-9, fig, "SYNC supervision too slow"
+            return hit[0] <= hi + 1e-9, fig, "the FAULT's status frame was not sent at once (left to a later heartbeat)"
 
-        self.check(f"sync supervision: FAULT (SYNC_LOST) {timeout * 1e3:g} ms after SYNC stops, status at once",
-                   run, ("NODE-SYNC-3", "NODE-ST-5"))
+        self.check(f"sync supervision: FAULT (SYNC_LOST) {timeout * 1e3:g} ms after SYNC stops", state,
+                   ("NODE-SYNC-3", "NODE-ST-5"))
+        self.check(f"sync supervision: the FAULT's status at once (within {self.period * 1e3:g} ms of the SYNC "
+                   "timeout), not left to a later heartbeat", at_once, ("NODE-SYNC-3", "NODE-ST-3"))
 
     NEW_MASTER_JUMP = 100  #: how far a new master's counters are from the last one's
 

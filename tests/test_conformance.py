@@ -169,6 +169,40 @@ def test_a_check_not_run_is_said_in_text_json_and_junit():
     assert case.find("skipped").get("message").startswith("skipped: ") and case.find("failure") is None
 
 
+def test_a_should_not_met_is_a_warning_in_text_json_and_junit():
+    """A SHOULD check that fails says WARN and why, and the node still conforms: the run's exit
+    status and its JSON ``passed`` stay those of its MUST checks; JUnit counts no failure."""
+    from dyrac.conformance.report import as_json, conforms, junit, text
+    from dyrac.conformance.suite import CheckResult
+
+    res = [CheckResult("status: x", True, "fine", reqs=("NODE-ST-1",)),
+           CheckResult("e2e: late", False, "shows after 4 periods", "refused after late frames",
+                       reqs=("NODE-FRESH-3",), level="SHOULD")]
+    out = text(res, "title")
+    assert "WARN  e2e: late [NODE-FRESH-3]: shows after 4 periods" in out
+    assert "-> falls short of NODE-FRESH-3 (SHOULD): refused after late frames" in out
+    assert out.endswith("1/2 checks passed, 1 SHOULD not met (WARN)")
+    assert conforms(res)
+    assert not conforms([*res, CheckResult("e2e: z", False, "-", "bad", reqs=("NODE-E2E-1",))])
+    doc = as_json(res[1])
+    assert (doc["verdict"], doc["level"], doc["passed"]) == ("WARN", "SHOULD", False)
+    suite = ET.fromstring(junit(res, "conformance.actuator")).find("testsuite")
+    assert suite.get("failures") == "0"
+    case = [c for c in suite.findall("testcase") if c.get("name") == "e2e: late"][0]
+    assert case.find("failure") is None and case.find("skipped") is None
+    props = {p.get("name"): p.get("value") for p in case.iter("property")}
+    assert props["verdict"] == "WARN" and props["level"] == "SHOULD"
+    assert case.find("system-out").text.startswith("WARN: falls short of NODE-FRESH-3 (SHOULD): ")
+
+
+def test_a_node_short_of_a_should_conforms_with_a_warning(cfg, capsys):
+    """`--mutant handle-late-keeps-sequence` (NODE-FRESH-3 not followed): exit 0, WARN in the text."""
+    assert main(["conformance", "--node", "handle", "--sim", "--mutant", "handle-late-keeps-sequence"]) == 0
+    out = capsys.readouterr().out
+    assert "WARN  e2e: HANDLE_CMD frames 1 cycle late move the counter sequence" in out and "FAIL" not in out
+    assert "1 SHOULD not met (WARN)" in out.splitlines()[-1]
+
+
 @pytest.mark.slow
 def test_cli_exit_status_text_and_junit(tmp_path, capsys):
     xml = tmp_path / "c.xml"

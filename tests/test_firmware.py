@@ -526,7 +526,7 @@ def test_the_c_node_passes_the_whole_suite_on_a_simulated_clock():
     failed = [f"{r.name}: {r.figure} ({r.detail})" for r in results if not r.passed]
     assert not failed, failed
     names = [r.name for r in results]
-    assert len(names) == 67 and not any(r.skipped for r in results)
+    assert len(names) == 70 and not any(r.skipped for r in results)
     for start in ("boot: the identity frame once", "boot: DISABLED by itself", "status: idle heartbeat",
                   "sync supervision: FAULT (SYNC_LOST) 10 ms"):
         assert any(n.startswith(start) for n in names), start

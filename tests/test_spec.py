@@ -91,7 +91,8 @@ def test_check_ids_in_text_json_and_junit(tmp_path, capsys):
     cases = ET.parse(xml).getroot().findall(".//testcase")
     failed = [c for c in cases if c.find("failure") is not None]
     assert len(failed) == 1
-    assert [p.get("value") for p in failed[0].iter("property")] == ["ACT-SAFE-3"]
+    props = [(p.get("name"), p.get("value")) for p in failed[0].iter("property")]
+    assert props == [("requirement", "ACT-SAFE-3"), ("level", "MUST"), ("verdict", "FAIL")]
     assert failed[0].find("failure").get("message").startswith("breaks ACT-SAFE-3: ")
     assert all(c.find("properties") is not None for c in cases)
 

@@ -49,6 +49,8 @@ CAUGHT_BY = {
 #: defects against a SHOULD the suite does not judge (ACT-ENV-1, ACT-ENV-2: a hardware
 #: actuator ignores ENV_CFG, and the suite cannot tell it from a simulated one)
 NOT_JUDGED = ("env-cfg-enabled-only", "wall-pulls")
+#: the SHOULDs the node does not follow, as the suite's warnings (WARN) name them
+WARNED = [["NODE-FRESH-3"]]
 
 
 def _defects() -> dict[str, str]:
@@ -93,9 +95,11 @@ def test_every_must_defect_has_its_check():
 @pytest.mark.slow
 def test_the_node_from_the_page_passes_every_check():
     doc = _conformance(None)
-    failed = [(c["name"], c["detail"]) for c in doc["checks"] if not c["passed"]]
-    assert failed == []
-    assert len(doc["checks"]) >= 66  # the boot's included: none is skipped
+    failed = [(c["name"], c["detail"]) for c in doc["checks"] if c["verdict"] == "FAIL"]
+    assert failed == [] and doc["passed"]
+    assert len(doc["checks"]) >= 70  # the boot's included: none is skipped
+    # a SHOULD it does not follow is a warning (README: it never moves the sequence on a late frame)
+    assert [c["requirements"] for c in doc["checks"] if c["verdict"] == "WARN"] == WARNED
 
 
 @pytest.mark.slow
@@ -113,4 +117,4 @@ def test_each_deviation_from_a_must_fails_its_named_check(defect):
 @pytest.mark.parametrize("defect", NOT_JUDGED)
 def test_a_should_the_suite_cannot_observe_is_not_judged(defect):
     doc = _conformance(defect)
-    assert [c["name"] for c in doc["checks"] if not c["passed"]] == []
+    assert [c["name"] for c in doc["checks"] if c["verdict"] == "FAIL"] == [] and doc["passed"]

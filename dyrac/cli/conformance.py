@@ -22,7 +22,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "and judge what it sends back: lifecycle table, status cycle, "
                                    "answers to SYNC, watchdog, SYNC supervision and the idle heartbeat (time "
                                    "without SYNC), E2E, set-point ranges, safe state, boot, "
-                                   "identity. Exit 0 when every check passes, 1 otherwise. "
+                                   "identity. Exit 0 when every check passes, 1 otherwise; a check of a "
+                                   "SHOULD that fails is a warning (WARN), not a failure. "
                                    "The node must be free to move (no hand on the handle).")
     p.add_argument("--node", required=True, choices=("actuator", "handle"), help="the node under test")
     add_bus(p)

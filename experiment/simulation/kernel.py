@@ -25,21 +25,32 @@ with frames), in the same order:
    eyes (:meth:`~dyrac.experiment.participants.synthetic.SyntheticOperator.observe`: the
    delayed, smoothed cursor and the folding of finished sub-movements).
 
-**One text of the physics, the controller and the law.** The functions
-named above are not rewritten here: :func:`compiled` compiles the very
-functions the bus path runs, with the names they call bound to compiled
-versions (and the law's operations to ``math``'s). Only the task's and the
-participant's per-cycle bookkeeping is written again below, a few lines
-each, and ``tests/test_batch.py`` holds it to the Python objects' results.
+**One text of every per-cycle rule.** Nothing above is rewritten here. The
+physics, the controller, the law and the limits are compiled as they are
+(what they call registered with Numba; ``travel_step``, which branches on
+numpy arrays, by an ``overload`` with its float form), and so are the
+per-cycle rules of the block's script
+(:func:`~dyrac.experiment.domain.task.block_watch`), the measures
+(:func:`~dyrac.experiment.domain.measures.precision_update`,
+:func:`~dyrac.experiment.domain.measures.dynamic_update`) and the
+participant's eyes and intent
+(:func:`~dyrac.experiment.participants.synthetic.eyes_watch`,
+:func:`~dyrac.experiment.participants.synthetic.intent_at`): plain functions
+over state records, which the Python objects run; the kernel registers those
+very function objects (``register_jitable``, :data:`SHARED_RULES`) and runs
+them on the same records, held as one row per lane of numpy structured
+arrays (:func:`record_dtype`). ``tests/test_one_text.py`` holds that
+structure.
 
-**Events.** Whenever the script or the participant would *decide*
-something in a cycle (a target appears, a trial ends, a sub-movement is
-planned, a correction is due, the block ends), the kernel leaves that lane's
-script untouched for the cycle and flags it (:data:`EV_HOOK`);
-:func:`advance` returns at the end of that cycle and Python runs the real
-objects' ``on_cycle`` for the row, with the kernel's state copied into them
-and back (:mod:`dyrac.experiment.simulation.batch`). The checks are conservative: a
-flag where nothing happens costs time, never a result. Random draws,
+**Events.** Whenever the script or the participant has a *decision* due in
+a cycle (a target appears, a trial ends, a sub-movement is to be planned,
+the block ends), the kernel has done the cycle's bookkeeping up to it and
+flags the lane (:data:`EV_HOOK`, the decision in ``DUE``); :func:`advance`
+returns at the end of that cycle and Python carries the decision out with
+the real objects (:meth:`~dyrac.experiment.domain.task.BlockTask.decide`,
+:meth:`~dyrac.experiment.participants.synthetic.SyntheticOperator.decide`),
+the records moved into them and back
+(:mod:`dyrac.experiment.simulation.compiled`). Random draws,
 learning and records stay in Python. A lane also returns for a full trace
 buffer (:data:`EV_FLUSH`), a non-finite command (:data:`EV_FAIL`), motion
 beyond the safety envelope (:data:`EV_HALT`, judged by
@@ -61,12 +72,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import types
-from typing import Any, Callable, cast
+from typing import Any, cast
 
 import numba
 import numpy as np
-from numba.extending import register_jitable
+from numba.extending import overload, register_jitable
 
 from dyrac.dbc.codec import quantize_scalar
 from dyrac.loop.controller import teleop_step
@@ -82,32 +92,40 @@ from dyrac.experiment.participants import synthetic
 from dyrac.experiment.participants.synthetic import eyes_watch, intent_at
 
 
-def compiled(fn: Callable[..., Any], **names: Any) -> Any:
-    """``fn`` compiled with numba (no fast-math), the global ``names`` it calls rebound."""
-    g = dict(fn.__globals__)
-    g.update(names)
-    clone = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
-    clone.__qualname__ = fn.__qualname__
-    clone.__module__ = fn.__module__
-    return numba.njit(cache=True)(clone)
+# What the bench's functions call, compiled where they call it (Numba's overload of the function
+# object itself: the functions are not copied, nor their names rebound)
+for _fn in (model.butterworth_step, model.trapezoid_step, model.mechanism_impedance,
+            model.travel_step_scalar):
+    register_jitable(_fn)
 
 
-_butterworth = compiled(model.butterworth_step)
-_trapezoid = compiled(model.trapezoid_step)
-_impedance = compiled(model.mechanism_impedance)
-_travel = compiled(model.travel_step_scalar, butterworth_step=_butterworth)
-_setpoints = compiled(model.mechanism_setpoints_scalar)
-_substeps = compiled(model.actuator_substeps, mechanism_impedance=_impedance,
-                     butterworth_step=_butterworth, travel_step=_travel, trapezoid_step=_trapezoid)
-_handle = compiled(model.handle_step, trapezoid_step=_trapezoid)
-_quantize = compiled(quantize_scalar)
-_teleop = compiled(teleop_step)
-_shape = compiled(exponential_shape)
-_held = compiled(peak_hold_speed)
-_limit = compiled(limit_commands)
-_mjs = compiled(min_jerk_segment)
-_clamp_c = compiled(_clamp)
-_motion = compiled(motion_within)
+@overload(model.travel_step)
+def _travel_step_on_floats(p, y, yd, u):
+    """``travel_step`` branches on numpy arrays; compiled, its arguments are floats: its float
+    form (:func:`~dyrac.sim_ecu.model.travel_step_scalar`) is what it runs."""
+    def on_floats(p, y, yd, u):
+        return model.travel_step_scalar(p, y, yd, u)
+    return on_floats
+
+
+# the bench's functions the kernel calls, each compiled as it is
+_setpoints = numba.njit(cache=True)(model.mechanism_setpoints_scalar)
+_impedance = numba.njit(cache=True)(model.mechanism_impedance)
+_substeps = numba.njit(cache=True)(model.actuator_substeps)
+_handle = numba.njit(cache=True)(model.handle_step)
+_quantize = numba.njit(cache=True)(quantize_scalar)
+_teleop = numba.njit(cache=True)(teleop_step)
+_shape = numba.njit(cache=True)(exponential_shape)
+_held = numba.njit(cache=True)(peak_hold_speed)
+_limit = numba.njit(cache=True)(limit_commands)
+_clamp_c = numba.njit(cache=True)(_clamp)
+_motion = numba.njit(cache=True)(motion_within)
+#: the bench's functions the kernel compiles (their files' digest keeps its cache in step)
+BENCH_FUNCTIONS = (model.butterworth_step, model.trapezoid_step, model.mechanism_impedance,
+                   model.travel_step, model.travel_step_scalar, model.mechanism_setpoints_scalar,
+                   model.actuator_substeps, model.handle_step, quantize_scalar, teleop_step,
+                   exponential_shape, peak_hold_speed, limit_commands, _clamp, motion_within,
+                   min_jerk_segment)
 
 # the block's script and the measures: plain functions over state records, compiled where the
 # kernel calls them (Numba's overload of the function object itself, so that the Python objects
@@ -383,10 +401,8 @@ def _refresh_cache() -> None:
     import sys
     from pathlib import Path
 
-    mods = [model, sys.modules[quantize_scalar.__module__], sys.modules[teleop_step.__module__],
-            sys.modules[exponential_shape.__module__], sys.modules[limit_commands.__module__],
-            sys.modules[min_jerk_segment.__module__], sys.modules[motion_within.__module__],
-            *(sys.modules[fn.__module__] for fn in SHARED_RULES), sys.modules[__name__]]
+    names = sorted({fn.__module__ for fn in (*SHARED_RULES, *BENCH_FUNCTIONS)}) + [__name__]
+    mods = [sys.modules[name] for name in names]
     h = hashlib.sha256()
     for m in mods:
         h.update(Path(str(m.__file__)).read_bytes())

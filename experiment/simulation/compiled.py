@@ -89,27 +89,27 @@ class CompiledBatch:
         g = np.zeros(K.NG)
         jc = butterworth_coefficients(a.joint_cutoff_hz, period)
         jf = butterworth_coefficients(a.joint_cutoff_hz, period / a.contact_substeps)
-        vals = {"PERIOD": period, "ENABLE": su.enable_sync, "FIRST": su.first_applied,
-                "SAFEK": su.safe_k, "SAFEB": su.safe_b, "HJ": su.handle_inertia, "HTLIM": su.torque_limit,
-                "KP": ctl.p.cm_kp, "KI": ctl.p.cm_ki, "C1": ctl.p.c1, "C2": ctl.p.c2,
+        vals = {"PERIOD": period, "ENABLE_SYNC": su.enable_sync, "FIRST_APPLIED": su.first_applied,
+                "SAFE_K": su.safe_k, "SAFE_B": su.safe_b, "HANDLE_INERTIA": su.handle_inertia, "HANDLE_TORQUE_LIMIT": su.torque_limit,
+                "CM_KP": ctl.p.cm_kp, "CM_KI": ctl.p.cm_ki, "C1": ctl.p.c1, "C2": ctl.p.c2,
                 "LOWPASS": float(ctl.p.velocity_filter == "lowpass"), "ALPHA": ctl.alpha(period),
-                "JMIN": lim.joint_min, "JMAX": lim.joint_max, "MAXSTEP": lim.joint_slew_rate * period,
-                "HT": lim.handle_torque, "M": a.inertia, "KW": a.wall_stiffness, "BW": a.wall_damping,
-                "MKMIN": a.stiffness_min, "MKMAX": a.stiffness_max, "MBMAX": a.damping_max,
-                "SUB": a.contact_substeps, "MARGIN": a.contact_margin, "HC": period,
-                "HF": period / a.contact_substeps}
+                "JOINT_MIN": lim.joint_min, "JOINT_MAX": lim.joint_max, "MAX_STEP": lim.joint_slew_rate * period,
+                "TORQUE_CMD_LIMIT": lim.handle_torque, "INERTIA": a.inertia, "WALL_K": a.wall_stiffness, "WALL_B": a.wall_damping,
+                "MECH_K_MIN": a.stiffness_min, "MECH_K_MAX": a.stiffness_max, "MECH_B_MAX": a.damping_max,
+                "SUBSTEPS": a.contact_substeps, "CONTACT_MARGIN": a.contact_margin, "H_COARSE": period,
+                "H_FINE": period / a.contact_substeps}
         self.motion = su.motion  # the envelope's figures, as the loop reads them
-        vals.update(PLIM=su.motion[0], VLIM=su.motion[1], TERR=su.motion[2], HALTK=su.halt_k,
-                    HALTB=su.halt_b)
-        vals.update({f"JC{j}": c for j, c in enumerate(jc)})
-        vals.update({f"JF{j}": c for j, c in enumerate(jf)})
+        vals.update(POSITION_LIMIT=su.motion[0], VELOCITY_LIMIT=su.motion[1], TRACKING_ERROR=su.motion[2], HALT_K=su.halt_k,
+                    HALT_B=su.halt_b)
+        vals.update({f"JOINT_COARSE{j}": c for j, c in enumerate(jc)})
+        vals.update({f"JOINT_FINE{j}": c for j, c in enumerate(jf)})
         for name, v in vals.items():
             g[G[name]] = v
         self.G = g
         sig = su.signals
-        order = {"HPOS": "handle_pos", "HVEL": "handle_vel", "HTAUS": "handle_torque", "MOTOR": "motor",
-                 "TOOL": "tool", "TOOLV": "tool_v", "SPRING": "spring", "KS": "k", "BS": "b",
-                 "POSSET": "pos_set", "KSET": "k_set", "BSET": "b_set", "TAUCMD": "torque_cmd"}
+        order = {"HANDLE_POS": "handle_pos", "HANDLE_VEL": "handle_vel", "HANDLE_TORQUE": "handle_torque", "MOTOR": "motor",
+                 "TOOL_POS": "tool", "TOOL_VEL": "tool_v", "SPRING": "spring", "K": "k", "B": "b",
+                 "POS_SET": "pos_set", "K_SET": "k_set", "B_SET": "b_set", "TORQUE_CMD": "torque_cmd"}
         self.Q = np.array([[sig[order[n]].minimum, sig[order[n]].maximum, sig[order[n]].scale,
                             sig[order[n]].offset] for n in K.SIGNALS], dtype=float)
         self.q_wall = sig["wall"]
@@ -149,29 +149,29 @@ class CompiledBatch:
         keep = self.record_trace if job.record_trace is None else job.record_trace
         f = self.F[slot]
         f[:] = 0.0
-        f[F["TREC"]] = 1.0 if (keep and self.record_trace) else 0.0
-        f[F["CYCLES"]] = max(1, round(task.max_duration() / period))
+        f[F["RECORD_TRACE"]] = 1.0 if (keep and self.record_trace) else 0.0
+        f[F["CYCLE_CAP"]] = max(1, round(task.max_duration() / period))
         s0, d0 = mechanism_setpoints(self.setup.safe_k, self.setup.safe_b, *self._range)
-        f[F["SY"]], f[F["DY"]] = s0, d0
+        f[F["STIFF_POS"]], f[F["DAMPER_POS"]] = s0, d0
         x0, v0 = op.operator.reference(0.0)
-        f[F["HX"]], f[F["REFX"]], f[F["REFV"]] = x0, x0, v0
-        f[F["KOP"]], f[F["BOP"]] = op.operator.stiffness, op.operator.damping
+        f[F["HANDLE_POS"]], f[F["INTENT_POS"]], f[F["INTENT_VEL"]] = x0, x0, v0
+        f[F["ARM_K"]], f[F["ARM_B"]] = op.operator.stiffness, op.operator.damping
         self._set_law(f, law_from(c, spec.mode))
         limits = limiter_from(c, period).limits
         lim = self._lim
         if (limits.joint_min, limits.joint_max, limits.joint_slew_rate, limits.handle_torque) != (
                 lim.joint_min, lim.joint_max, lim.joint_slew_rate, lim.handle_torque):
             raise ValueError("batch lanes share the joint and torque limits")
-        f[F["KLO"]], f[F["KHI"]], f[F["BHI"]] = limits.k_min, limits.k_max, limits.b_max
+        f[F["LIMIT_K_MIN"]], f[F["LIMIT_K_MAX"]], f[F["LIMIT_B_MAX"]] = limits.k_min, limits.k_max, limits.b_max
         coarse, fine = self._coefficients(c["actuator"]["stiffness_cutoff_hz"])
         for j in range(6):
-            f[F[f"SC{j}"]] = coarse[j]
-            f[F[f"SF{j}"]] = fine[j]
+            f[F[f"STIFF_COARSE{j}"]] = coarse[j]
+            f[F[f"STIFF_FINE{j}"]] = fine[j]
         env = c["environment"]
         # the loop sends the configured environment with its first commands: it acts from SYNC 1
         self.ENVQ[slot, 0] = (1.0, quantize(self.q_wall, float(env["wall_position"])),
                               1.0 if env["wall_enabled"] else 0.0)
-        f[F["ENVN"]] = 1.0
+        f[F["WALL_CHANGES"]] = 1.0
         self.jobs[slot], self.tasks[slot], self.ops[slot] = job, task, op
         self.chunks[slot] = []
         self._pull(slot)
@@ -186,29 +186,29 @@ class CompiledBatch:
 
     def _set_law(self, f: np.ndarray, law: Law) -> None:
         if isinstance(law, FixedLaw):
-            f[F["LKIND"]], f[F["LK"]], f[F["LB"]] = 0.0, law.k, law.b
+            f[F["LAW_KIND"]], f[F["LAW_K"]], f[F["LAW_B"]] = 0.0, law.k, law.b
             return
         if not isinstance(law, ExponentialLaw) or type(law) not in (ExponentialLaw, PeakHoldLaw):
             raise ValueError(f"the compiled batch does not know the law {law.name!r}: "
                              "run the study on the bus path (dyrac experiment --bus)")
         p = law.p
-        f[F["LKIND"]] = 2.0 if isinstance(law, PeakHoldLaw) else 1.0
-        f[F["LKMIN"]], f[F["LKMAX"]], f[F["LDMIN"]], f[F["LDMAX"]] = p.k_min, p.k_max, p.d_min, p.d_max
-        f[F["LRATE"]], f[F["LVMIN"]], f[F["LINER"]], f[F["LBMAX"]] = law._rate, p.v_min, p.inertia, p.b_max
+        f[F["LAW_KIND"]] = 2.0 if isinstance(law, PeakHoldLaw) else 1.0
+        f[F["LAW_K_MIN"]], f[F["LAW_K_MAX"]], f[F["LAW_D_MIN"]], f[F["LAW_D_MAX"]] = p.k_min, p.k_max, p.d_min, p.d_max
+        f[F["LAW_RATE"]], f[F["LAW_V_MIN"]], f[F["LAW_INERTIA"]], f[F["LAW_B_MAX"]] = law._rate, p.v_min, p.inertia, p.b_max
         if isinstance(law, PeakHoldLaw):
-            f[F["LDECAY"]] = math.exp(-self.period / p.hold_decay)
+            f[F["LAW_DECAY"]] = math.exp(-self.period / p.hold_decay)
 
     def _set_wall(self, slot: int, pos: float, enabled: bool) -> None:
         """As :meth:`dyrac.harness.batch.LaneControl.set_environment`: acts from the SYNC after next."""
         f = self.F[slot]
         k = self.ROW[slot, 1]
-        n = int(f[F["ENVN"]])
+        n = int(f[F["WALL_CHANGES"]])
         if n and self.ENVQ[slot, n - 1, 0] == k + 2:
             n -= 1  # a second change in the same cycle replaces the first
         if n == self.ENVQ.shape[1]:
             raise RuntimeError("more than four wall changes pending")
         self.ENVQ[slot, n] = (k + 2, quantize(self.q_wall, float(pos)), 1.0 if enabled else 0.0)
-        f[F["ENVN"]] = n + 1
+        f[F["WALL_CHANGES"]] = n + 1
 
     # -- the objects' state in and out of the kernel's ------------------------------------
     def _pull(self, i: int) -> None:
@@ -277,7 +277,7 @@ class CompiledBatch:
         if ev & K.EV_HALT:
             self._end(i, done, motion_reason(row[2], row[3], row[8], row[9], *self.motion))
             return True
-        cycles = self.F[i, F["CYCLES"]]
+        cycles = self.F[i, F["CYCLE_CAP"]]
         if ev & K.EV_HOOK:
             task = self.tasks[i]
             assert task is not None
@@ -309,24 +309,24 @@ class CompiledBatch:
         """As :meth:`dyrac.harness.batch.BatchBench._after_stop`: the loop supervises the cycle
         after the script's end before it sees the stop; that cycle's samples, judged."""
         f = self.F[i]
-        if f[F["K"]] < self.setup.enable_sync:
+        if f[F["CYCLE"]] < self.setup.enable_sync:
             return None
         def sample(signal: int, field: str) -> float:
             lo, hi, scale, offset = self.Q[signal].tolist()
             return quantize_scalar(lo, hi, scale, offset, float(f[F[field]]))
 
-        hp, hv = sample(K.Q_HPOS, "HX"), sample(K.Q_HVEL, "HV")
-        tp, tv = sample(K.Q_TOOL, "X"), sample(K.Q_TOOLV, "V")
+        hp, hv = sample(K.Q_HANDLE_POS, "HANDLE_POS"), sample(K.Q_HANDLE_VEL, "HANDLE_VEL")
+        tp, tv = sample(K.Q_TOOL_POS, "TOOL_POS"), sample(K.Q_TOOL_VEL, "TOOL_VEL")
         if motion_within(hp, hv, tp, tv, *self.motion):
             return None
         return motion_reason(hp, hv, tp, tv, *self.motion)
 
     def _flush(self, i: int) -> None:
-        n = int(self.F[i, F["TROWS"]])
+        n = int(self.F[i, F["TRACE_ROWS"]])
         chunks = self.chunks[i]
         if n and chunks is not None:
             chunks.append(self.TR[i, :n].copy())
-        self.F[i, F["TROWS"]] = 0.0
+        self.F[i, F["TRACE_ROWS"]] = 0.0
 
     def _end(self, i: int, done: Done, halted: str | None) -> None:
         self._flush(i)
@@ -334,8 +334,8 @@ class CompiledBatch:
         job, task, chunks = self.jobs[i], self.tasks[i], self.chunks[i]
         self.jobs[i] = self.tasks[i] = self.ops[i] = self.chunks[i] = None
         trace = None
-        if self.F[i, F["TREC"]] and chunks is not None:
+        if self.F[i, F["RECORD_TRACE"]] and chunks is not None:
             trace = Trace.from_array(np.concatenate(chunks) if chunks else np.empty((0, K.NCOL)))
         assert task is not None
-        done(job, task, halted, float(self.F[i, F["K"]]) * self.period, trace)
+        done(job, task, halted, float(self.F[i, F["CYCLE"]]) * self.period, trace)
 

@@ -182,24 +182,27 @@ def _names(text: str) -> list[str]:
 
 #: per-lane state, one float64 column each (``F[lane, name]``)
 FIELDS = _names("""
-    K QY QYD SY SYD DY DYD X V WPOS WEN
-    HX HV HTAU REFX REFV KOP BOP
-    CTAU CQ CK CB HOLD
-    HVF MVF MPP LAWS LAST
-    LKIND LK LB LKMIN LKMAX LDMIN LDMAX LRATE LVMIN LINER LBMAX LDECAY
-    KLO KHI BHI
-    SC0 SC1 SC2 SC3 SC4 SC5 SF0 SF1 SF2 SF3 SF4 SF5
-    CYCLES ENVN TROWS TREC
+    CYCLE MOTOR_POS MOTOR_VEL STIFF_POS STIFF_VEL DAMPER_POS DAMPER_VEL TOOL_POS TOOL_VEL WALL_POS
+    WALL_ON HANDLE_POS HANDLE_VEL HANDLE_TORQUE INTENT_POS INTENT_VEL ARM_K ARM_B CMD_TORQUE CMD_POS
+    CMD_K CMD_B HELD_POS HANDLE_VEL_FILT MOTOR_VEL_FILT MOTOR_POS_PREV LAW_SPEED LAST_POS_SET
+    LAW_KIND LAW_K LAW_B LAW_K_MIN LAW_K_MAX LAW_D_MIN LAW_D_MAX LAW_RATE LAW_V_MIN LAW_INERTIA
+    LAW_B_MAX LAW_DECAY LIMIT_K_MIN LIMIT_K_MAX LIMIT_B_MAX STIFF_COARSE0 STIFF_COARSE1
+    STIFF_COARSE2 STIFF_COARSE3 STIFF_COARSE4 STIFF_COARSE5 STIFF_FINE0 STIFF_FINE1 STIFF_FINE2
+    STIFF_FINE3 STIFF_FINE4 STIFF_FINE5 CYCLE_CAP WALL_CHANGES TRACE_ROWS RECORD_TRACE
 """)
 #: bench-wide constants (``G[name]``)
 GLOBALS = _names("""
-    PERIOD ENABLE FIRST SAFEK SAFEB HJ HTLIM KP KI C1 C2 LOWPASS ALPHA
-    JMIN JMAX MAXSTEP HT M KW BW MKMIN MKMAX MBMAX SUB MARGIN HC HF
-    JC0 JC1 JC2 JC3 JC4 JC5 JF0 JF1 JF2 JF3 JF4 JF5
-    PLIM VLIM TERR HALTK HALTB
+    PERIOD ENABLE_SYNC FIRST_APPLIED SAFE_K SAFE_B HANDLE_INERTIA HANDLE_TORQUE_LIMIT CM_KP CM_KI C1
+    C2 LOWPASS ALPHA JOINT_MIN JOINT_MAX MAX_STEP TORQUE_CMD_LIMIT INERTIA WALL_K WALL_B MECH_K_MIN
+    MECH_K_MAX MECH_B_MAX SUBSTEPS CONTACT_MARGIN H_COARSE H_FINE JOINT_COARSE0 JOINT_COARSE1
+    JOINT_COARSE2 JOINT_COARSE3 JOINT_COARSE4 JOINT_COARSE5 JOINT_FINE0 JOINT_FINE1 JOINT_FINE2
+    JOINT_FINE3 JOINT_FINE4 JOINT_FINE5 POSITION_LIMIT VELOCITY_LIMIT TRACKING_ERROR HALT_K HALT_B
 """)
 #: the signals values cross the bus in (``Q[name] = (minimum, maximum, scale, offset)``)
-SIGNALS = _names("HPOS HVEL HTAUS MOTOR TOOL TOOLV SPRING KS BS POSSET KSET BSET TAUCMD")
+SIGNALS = _names("""
+    HANDLE_POS HANDLE_VEL HANDLE_TORQUE MOTOR TOOL_POS TOOL_VEL SPRING K B POS_SET K_SET B_SET
+    TORQUE_CMD
+""")
 
 F_ = {n: i for i, n in enumerate(FIELDS)}
 G_ = {n: i for i, n in enumerate(GLOBALS)}
@@ -207,17 +210,24 @@ Q_ = {n: i for i, n in enumerate(SIGNALS)}
 NF, NG, NQ = len(FIELDS), len(GLOBALS), len(SIGNALS)
 # the columns by name, as the compiled code reads them (numba takes module-level ints as constants);
 # written out so that a reader and a type checker see every name, and held to the lists above
-(F_K, F_QY, F_QYD, F_SY, F_SYD, F_DY, F_DYD, F_X, F_V, F_WPOS, F_WEN, F_HX, F_HV, F_HTAU, F_REFX,
- F_REFV, F_KOP, F_BOP, F_CTAU, F_CQ, F_CK, F_CB, F_HOLD, F_HVF, F_MVF, F_MPP, F_LAWS, F_LAST,
- F_LKIND, F_LK, F_LB, F_LKMIN, F_LKMAX, F_LDMIN, F_LDMAX, F_LRATE, F_LVMIN, F_LINER, F_LBMAX,
- F_LDECAY, F_KLO, F_KHI, F_BHI, F_SC0, F_SC1, F_SC2, F_SC3, F_SC4, F_SC5, F_SF0, F_SF1, F_SF2,
- F_SF3, F_SF4, F_SF5, F_CYCLES, F_ENVN, F_TROWS, F_TREC) = range(NF)
-(G_PERIOD, G_ENABLE, G_FIRST, G_SAFEK, G_SAFEB, G_HJ, G_HTLIM, G_KP, G_KI, G_C1, G_C2, G_LOWPASS,
- G_ALPHA, G_JMIN, G_JMAX, G_MAXSTEP, G_HT, G_M, G_KW, G_BW, G_MKMIN, G_MKMAX, G_MBMAX, G_SUB,
- G_MARGIN, G_HC, G_HF, G_JC0, G_JC1, G_JC2, G_JC3, G_JC4, G_JC5, G_JF0, G_JF1, G_JF2, G_JF3, G_JF4,
- G_JF5, G_PLIM, G_VLIM, G_TERR, G_HALTK, G_HALTB) = range(NG)
-(Q_HPOS, Q_HVEL, Q_HTAUS, Q_MOTOR, Q_TOOL, Q_TOOLV, Q_SPRING, Q_KS, Q_BS, Q_POSSET, Q_KSET, Q_BSET,
- Q_TAUCMD) = range(NQ)
+(F_CYCLE, F_MOTOR_POS, F_MOTOR_VEL, F_STIFF_POS, F_STIFF_VEL, F_DAMPER_POS, F_DAMPER_VEL,
+ F_TOOL_POS, F_TOOL_VEL, F_WALL_POS, F_WALL_ON, F_HANDLE_POS, F_HANDLE_VEL, F_HANDLE_TORQUE,
+ F_INTENT_POS, F_INTENT_VEL, F_ARM_K, F_ARM_B, F_CMD_TORQUE, F_CMD_POS, F_CMD_K, F_CMD_B, F_HELD_POS,
+ F_HANDLE_VEL_FILT, F_MOTOR_VEL_FILT, F_MOTOR_POS_PREV, F_LAW_SPEED, F_LAST_POS_SET, F_LAW_KIND,
+ F_LAW_K, F_LAW_B, F_LAW_K_MIN, F_LAW_K_MAX, F_LAW_D_MIN, F_LAW_D_MAX, F_LAW_RATE, F_LAW_V_MIN,
+ F_LAW_INERTIA, F_LAW_B_MAX, F_LAW_DECAY, F_LIMIT_K_MIN, F_LIMIT_K_MAX, F_LIMIT_B_MAX,
+ F_STIFF_COARSE0, F_STIFF_COARSE1, F_STIFF_COARSE2, F_STIFF_COARSE3, F_STIFF_COARSE4,
+ F_STIFF_COARSE5, F_STIFF_FINE0, F_STIFF_FINE1, F_STIFF_FINE2, F_STIFF_FINE3, F_STIFF_FINE4,
+ F_STIFF_FINE5, F_CYCLE_CAP, F_WALL_CHANGES, F_TRACE_ROWS, F_RECORD_TRACE) = range(NF)
+(G_PERIOD, G_ENABLE_SYNC, G_FIRST_APPLIED, G_SAFE_K, G_SAFE_B, G_HANDLE_INERTIA,
+ G_HANDLE_TORQUE_LIMIT, G_CM_KP, G_CM_KI, G_C1, G_C2, G_LOWPASS, G_ALPHA, G_JOINT_MIN, G_JOINT_MAX,
+ G_MAX_STEP, G_TORQUE_CMD_LIMIT, G_INERTIA, G_WALL_K, G_WALL_B, G_MECH_K_MIN, G_MECH_K_MAX,
+ G_MECH_B_MAX, G_SUBSTEPS, G_CONTACT_MARGIN, G_H_COARSE, G_H_FINE, G_JOINT_COARSE0, G_JOINT_COARSE1,
+ G_JOINT_COARSE2, G_JOINT_COARSE3, G_JOINT_COARSE4, G_JOINT_COARSE5, G_JOINT_FINE0, G_JOINT_FINE1,
+ G_JOINT_FINE2, G_JOINT_FINE3, G_JOINT_FINE4, G_JOINT_FINE5, G_POSITION_LIMIT, G_VELOCITY_LIMIT,
+ G_TRACKING_ERROR, G_HALT_K, G_HALT_B) = range(NG)
+(Q_HANDLE_POS, Q_HANDLE_VEL, Q_HANDLE_TORQUE, Q_MOTOR, Q_TOOL_POS, Q_TOOL_VEL, Q_SPRING, Q_K, Q_B,
+ Q_POS_SET, Q_K_SET, Q_B_SET, Q_TORQUE_CMD) = range(NQ)
 if any(globals()[f"{p}_{n}"] != i for p, d in (("F", F_), ("G", G_), ("Q", Q_)) for n, i in d.items()):
     raise RuntimeError("a column constant of the batch kernel is out of step with its list")
 
@@ -244,115 +254,115 @@ def advance(F, G, Q, BLOCK, PM, DM, EYE, DUE, SEG, DL, ENVQ, ROW, TR, EV, active
         for i in range(W):
             if not active[i]:
                 continue
-            k = F[i, F_K]
+            k = F[i, F_CYCLE]
             t = k * period
             # 1. the samples, as the frames carry them
-            hp = _quantize(Q[Q_HPOS, 0], Q[Q_HPOS, 1], Q[Q_HPOS, 2], Q[Q_HPOS, 3], F[i, F_HX])
-            hv = _quantize(Q[Q_HVEL, 0], Q[Q_HVEL, 1], Q[Q_HVEL, 2], Q[Q_HVEL, 3], F[i, F_HV])
-            ht = _quantize(Q[Q_HTAUS, 0], Q[Q_HTAUS, 1], Q[Q_HTAUS, 2], Q[Q_HTAUS, 3], F[i, F_HTAU])
-            qy, qyd, x, v = F[i, F_QY], F[i, F_QYD], F[i, F_X], F[i, F_V]
+            hp = _quantize(Q[Q_HANDLE_POS, 0], Q[Q_HANDLE_POS, 1], Q[Q_HANDLE_POS, 2], Q[Q_HANDLE_POS, 3], F[i, F_HANDLE_POS])
+            hv = _quantize(Q[Q_HANDLE_VEL, 0], Q[Q_HANDLE_VEL, 1], Q[Q_HANDLE_VEL, 2], Q[Q_HANDLE_VEL, 3], F[i, F_HANDLE_VEL])
+            ht = _quantize(Q[Q_HANDLE_TORQUE, 0], Q[Q_HANDLE_TORQUE, 1], Q[Q_HANDLE_TORQUE, 2], Q[Q_HANDLE_TORQUE, 3], F[i, F_HANDLE_TORQUE])
+            qy, qyd, x, v = F[i, F_MOTOR_POS], F[i, F_MOTOR_VEL], F[i, F_TOOL_POS], F[i, F_TOOL_VEL]
             mp = _quantize(Q[Q_MOTOR, 0], Q[Q_MOTOR, 1], Q[Q_MOTOR, 2], Q[Q_MOTOR, 3], qy)
-            tp = _quantize(Q[Q_TOOL, 0], Q[Q_TOOL, 1], Q[Q_TOOL, 2], Q[Q_TOOL, 3], x)
-            tv = _quantize(Q[Q_TOOLV, 0], Q[Q_TOOLV, 1], Q[Q_TOOLV, 2], Q[Q_TOOLV, 3], v)
-            ka, ba = _impedance(F[i, F_SY], F[i, F_DY], G[G_MKMIN], G[G_MKMAX], G[G_MBMAX])
+            tp = _quantize(Q[Q_TOOL_POS, 0], Q[Q_TOOL_POS, 1], Q[Q_TOOL_POS, 2], Q[Q_TOOL_POS, 3], x)
+            tv = _quantize(Q[Q_TOOL_VEL, 0], Q[Q_TOOL_VEL, 1], Q[Q_TOOL_VEL, 2], Q[Q_TOOL_VEL, 3], v)
+            ka, ba = _impedance(F[i, F_STIFF_POS], F[i, F_DAMPER_POS], G[G_MECH_K_MIN], G[G_MECH_K_MAX], G[G_MECH_B_MAX])
             spring = ka * (qy - x) + ba * (qyd - v)
             sp = _quantize(Q[Q_SPRING, 0], Q[Q_SPRING, 1], Q[Q_SPRING, 2], Q[Q_SPRING, 3], spring)
-            kk = _quantize(Q[Q_KS, 0], Q[Q_KS, 1], Q[Q_KS, 2], Q[Q_KS, 3], ka)
-            bb = _quantize(Q[Q_BS, 0], Q[Q_BS, 1], Q[Q_BS, 2], Q[Q_BS, 3], ba)
+            kk = _quantize(Q[Q_K, 0], Q[Q_K, 1], Q[Q_K, 2], Q[Q_K, 3], ka)
+            bb = _quantize(Q[Q_B, 0], Q[Q_B, 1], Q[Q_B, 2], Q[Q_B, 3], ba)
 
             # 2. the nodes apply what arrived before this SYNC and advance one period
-            while F[i, F_ENVN] > 0 and ENVQ[i, 0, 0] <= k:
-                F[i, F_WPOS] = ENVQ[i, 0, 1]
-                F[i, F_WEN] = ENVQ[i, 0, 2]
-                n_env = int(F[i, F_ENVN])
+            while F[i, F_WALL_CHANGES] > 0 and ENVQ[i, 0, 0] <= k:
+                F[i, F_WALL_POS] = ENVQ[i, 0, 1]
+                F[i, F_WALL_ON] = ENVQ[i, 0, 2]
+                n_env = int(F[i, F_WALL_CHANGES])
                 for j in range(n_env - 1):
                     ENVQ[i, j, 0] = ENVQ[i, j + 1, 0]
                     ENVQ[i, j, 1] = ENVQ[i, j + 1, 1]
                     ENVQ[i, j, 2] = ENVQ[i, j + 1, 2]
-                F[i, F_ENVN] = n_env - 1
-            if k == 1.0 or k == G[G_ENABLE]:
-                F[i, F_HOLD] = qy
-            if k >= G[G_FIRST]:
-                q_in, k_in, b_in, tau = F[i, F_CQ], F[i, F_CK], F[i, F_CB], F[i, F_CTAU]
+                F[i, F_WALL_CHANGES] = n_env - 1
+            if k == 1.0 or k == G[G_ENABLE_SYNC]:
+                F[i, F_HELD_POS] = qy
+            if k >= G[G_FIRST_APPLIED]:
+                q_in, k_in, b_in, tau = F[i, F_CMD_POS], F[i, F_CMD_K], F[i, F_CMD_B], F[i, F_CMD_TORQUE]
             else:
-                q_in, k_in, b_in, tau = F[i, F_HOLD], G[G_SAFEK], G[G_SAFEB], 0.0
-            wall_on = F[i, F_WEN] != 0.0
-            xw = F[i, F_WPOS]
-            s_set, d_set = _setpoints(k_in, b_in, G[G_MKMIN], G[G_MKMAX], G[G_MBMAX])
-            if wall_on and x + abs(v) * period > xw - G[G_MARGIN]:
-                jp = (G[G_JF0], G[G_JF1], G[G_JF2], G[G_JF3], G[G_JF4], G[G_JF5])
-                kp = (F[i, F_SF0], F[i, F_SF1], F[i, F_SF2], F[i, F_SF3], F[i, F_SF4], F[i, F_SF5])
-                h, nsub = G[G_HF], int(G[G_SUB])
+                q_in, k_in, b_in, tau = F[i, F_HELD_POS], G[G_SAFE_K], G[G_SAFE_B], 0.0
+            wall_on = F[i, F_WALL_ON] != 0.0
+            xw = F[i, F_WALL_POS]
+            s_set, d_set = _setpoints(k_in, b_in, G[G_MECH_K_MIN], G[G_MECH_K_MAX], G[G_MECH_B_MAX])
+            if wall_on and x + abs(v) * period > xw - G[G_CONTACT_MARGIN]:
+                jp = (G[G_JOINT_FINE0], G[G_JOINT_FINE1], G[G_JOINT_FINE2], G[G_JOINT_FINE3], G[G_JOINT_FINE4], G[G_JOINT_FINE5])
+                kp = (F[i, F_STIFF_FINE0], F[i, F_STIFF_FINE1], F[i, F_STIFF_FINE2], F[i, F_STIFF_FINE3], F[i, F_STIFF_FINE4], F[i, F_STIFF_FINE5])
+                h, nsub = G[G_H_FINE], int(G[G_SUBSTEPS])
             else:
-                jp = (G[G_JC0], G[G_JC1], G[G_JC2], G[G_JC3], G[G_JC4], G[G_JC5])
-                kp = (F[i, F_SC0], F[i, F_SC1], F[i, F_SC2], F[i, F_SC3], F[i, F_SC4], F[i, F_SC5])
-                h, nsub = G[G_HC], 1
-            out = _substeps(jp, kp, kp, h, nsub, G[G_M], G[G_KW], G[G_BW], wall_on, xw,
-                            G[G_MKMIN], G[G_MKMAX], G[G_MBMAX], qy, qyd, F[i, F_SY], F[i, F_SYD],
-                            F[i, F_DY], F[i, F_DYD], x, v, q_in, s_set, d_set)
-            F[i, F_QY], F[i, F_QYD], F[i, F_SY], F[i, F_SYD] = out[0], out[1], out[2], out[3]
-            F[i, F_DY], F[i, F_DYD], F[i, F_X], F[i, F_V] = out[4], out[5], out[6], out[7]
-            lim = G[G_HTLIM]
+                jp = (G[G_JOINT_COARSE0], G[G_JOINT_COARSE1], G[G_JOINT_COARSE2], G[G_JOINT_COARSE3], G[G_JOINT_COARSE4], G[G_JOINT_COARSE5])
+                kp = (F[i, F_STIFF_COARSE0], F[i, F_STIFF_COARSE1], F[i, F_STIFF_COARSE2], F[i, F_STIFF_COARSE3], F[i, F_STIFF_COARSE4], F[i, F_STIFF_COARSE5])
+                h, nsub = G[G_H_COARSE], 1
+            out = _substeps(jp, kp, kp, h, nsub, G[G_INERTIA], G[G_WALL_K], G[G_WALL_B], wall_on, xw,
+                            G[G_MECH_K_MIN], G[G_MECH_K_MAX], G[G_MECH_B_MAX], qy, qyd, F[i, F_STIFF_POS], F[i, F_STIFF_VEL],
+                            F[i, F_DAMPER_POS], F[i, F_DAMPER_VEL], x, v, q_in, s_set, d_set)
+            F[i, F_MOTOR_POS], F[i, F_MOTOR_VEL], F[i, F_STIFF_POS], F[i, F_STIFF_VEL] = out[0], out[1], out[2], out[3]
+            F[i, F_DAMPER_POS], F[i, F_DAMPER_VEL], F[i, F_TOOL_POS], F[i, F_TOOL_VEL] = out[4], out[5], out[6], out[7]
+            lim = G[G_HANDLE_TORQUE_LIMIT]
             tau = min(max(tau, -lim), lim)
             x1, v1 = intent_at(EYE[i], SEG[i], t + period)
-            F[i, F_HTAU] = tau
-            F[i, F_HX], F[i, F_HV] = _handle(F[i, F_HX], F[i, F_HV], G[G_HJ], tau, F[i, F_REFX],
-                                             F[i, F_REFV], x1, v1, F[i, F_KOP], F[i, F_BOP], period)
-            F[i, F_REFX], F[i, F_REFV] = x1, v1
+            F[i, F_HANDLE_TORQUE] = tau
+            F[i, F_HANDLE_POS], F[i, F_HANDLE_VEL] = _handle(F[i, F_HANDLE_POS], F[i, F_HANDLE_VEL], G[G_HANDLE_INERTIA], tau, F[i, F_INTENT_POS],
+                                             F[i, F_INTENT_VEL], x1, v1, F[i, F_ARM_K], F[i, F_ARM_B], period)
+            F[i, F_INTENT_POS], F[i, F_INTENT_VEL] = x1, v1
 
             # 3. the controller, the lane's law, the limits
-            kind = int(F[i, F_LKIND])
+            kind = int(F[i, F_LAW_KIND])
             if k == 0.0:
-                F[i, F_HVF], F[i, F_MVF], F[i, F_MPP] = hv, 0.0, mp
-                F[i, F_LAWS] = abs(hv) if kind == 2 else 0.0
+                F[i, F_HANDLE_VEL_FILT], F[i, F_MOTOR_VEL_FILT], F[i, F_MOTOR_POS_PREV] = hv, 0.0, mp
+                F[i, F_LAW_SPEED] = abs(hv) if kind == 2 else 0.0
                 if math.isfinite(mp):
-                    F[i, F_LAST] = _clamp_c(mp, G[G_JMIN], G[G_JMAX])
-            vm, vs, torque, q_set = _teleop(F[i, F_HVF], F[i, F_MVF], F[i, F_MPP], hp, hv, mp, sp,
-                                            period, G[G_LOWPASS] != 0.0, G[G_ALPHA], G[G_KP],
-                                            G[G_KI], G[G_C1], G[G_C2])
+                    F[i, F_LAST_POS_SET] = _clamp_c(mp, G[G_JOINT_MIN], G[G_JOINT_MAX])
+            vm, vs, torque, q_set = _teleop(F[i, F_HANDLE_VEL_FILT], F[i, F_MOTOR_VEL_FILT], F[i, F_MOTOR_POS_PREV], hp, hv, mp, sp,
+                                            period, G[G_LOWPASS] != 0.0, G[G_ALPHA], G[G_CM_KP],
+                                            G[G_CM_KI], G[G_C1], G[G_C2])
             if kind == 0:
-                k_c, b_c = F[i, F_LK], F[i, F_LB]
+                k_c, b_c = F[i, F_LAW_K], F[i, F_LAW_B]
             else:
                 speed = abs(vm)
                 if kind == 2:
-                    speed = _held(_max, _abs, F[i, F_LAWS], vm, F[i, F_LDECAY])
-                    F[i, F_LAWS] = speed
-                k_c, b_c = _shape(_exp, _sqrt, _min, speed, F[i, F_LKMIN], F[i, F_LKMAX],
-                                  F[i, F_LDMIN], F[i, F_LDMAX], F[i, F_LRATE], F[i, F_LVMIN],
-                                  F[i, F_LINER], F[i, F_LBMAX])
-            F[i, F_HVF], F[i, F_MVF], F[i, F_MPP] = vm, vs, mp
+                    speed = _held(_max, _abs, F[i, F_LAW_SPEED], vm, F[i, F_LAW_DECAY])
+                    F[i, F_LAW_SPEED] = speed
+                k_c, b_c = _shape(_exp, _sqrt, _min, speed, F[i, F_LAW_K_MIN], F[i, F_LAW_K_MAX],
+                                  F[i, F_LAW_D_MIN], F[i, F_LAW_D_MAX], F[i, F_LAW_RATE], F[i, F_LAW_V_MIN],
+                                  F[i, F_LAW_INERTIA], F[i, F_LAW_B_MAX])
+            F[i, F_HANDLE_VEL_FILT], F[i, F_MOTOR_VEL_FILT], F[i, F_MOTOR_POS_PREV] = vm, vs, mp
             finite = (math.isfinite(torque) and math.isfinite(q_set) and math.isfinite(k_c)
                       and math.isfinite(b_c))
-            tau_s, q_s, k_s, b_s = _limit(_clamp_c, torque, q_set, k_c, b_c, F[i, F_LAST],
-                                          G[G_MAXSTEP], G[G_JMIN], G[G_JMAX], G[G_HT],
-                                          F[i, F_KLO], F[i, F_KHI], F[i, F_BHI])
+            tau_s, q_s, k_s, b_s = _limit(_clamp_c, torque, q_set, k_c, b_c, F[i, F_LAST_POS_SET],
+                                          G[G_MAX_STEP], G[G_JOINT_MIN], G[G_JOINT_MAX], G[G_TORQUE_CMD_LIMIT],
+                                          F[i, F_LIMIT_K_MIN], F[i, F_LIMIT_K_MAX], F[i, F_LIMIT_B_MAX])
             if finite:
-                F[i, F_LAST] = q_s
+                F[i, F_LAST_POS_SET] = q_s
             else:
                 tau_s, q_s, k_s, b_s = 0.0, 0.0, 0.0, 0.0
-            F[i, F_CTAU] = _quantize(Q[Q_TAUCMD, 0], Q[Q_TAUCMD, 1], Q[Q_TAUCMD, 2], Q[Q_TAUCMD, 3], tau_s)
-            F[i, F_CQ] = _quantize(Q[Q_POSSET, 0], Q[Q_POSSET, 1], Q[Q_POSSET, 2], Q[Q_POSSET, 3], q_s)
-            F[i, F_CK] = _quantize(Q[Q_KSET, 0], Q[Q_KSET, 1], Q[Q_KSET, 2], Q[Q_KSET, 3], k_s)
-            F[i, F_CB] = _quantize(Q[Q_BSET, 0], Q[Q_BSET, 1], Q[Q_BSET, 2], Q[Q_BSET, 3], b_s)
+            F[i, F_CMD_TORQUE] = _quantize(Q[Q_TORQUE_CMD, 0], Q[Q_TORQUE_CMD, 1], Q[Q_TORQUE_CMD, 2], Q[Q_TORQUE_CMD, 3], tau_s)
+            F[i, F_CMD_POS] = _quantize(Q[Q_POS_SET, 0], Q[Q_POS_SET, 1], Q[Q_POS_SET, 2], Q[Q_POS_SET, 3], q_s)
+            F[i, F_CMD_K] = _quantize(Q[Q_K_SET, 0], Q[Q_K_SET, 1], Q[Q_K_SET, 2], Q[Q_K_SET, 3], k_s)
+            F[i, F_CMD_B] = _quantize(Q[Q_B_SET, 0], Q[Q_B_SET, 1], Q[Q_B_SET, 2], Q[Q_B_SET, 3], b_s)
             # supervision, the loop's rule on the same measurements, from the SYNC the nodes enable on
-            halt = finite and k >= G[G_ENABLE] and not _motion(hp, hv, tp, tv, G[G_PLIM], G[G_VLIM],
-                                                               G[G_TERR])
+            halt = finite and k >= G[G_ENABLE_SYNC] and not _motion(hp, hv, tp, tv, G[G_POSITION_LIMIT], G[G_VELOCITY_LIMIT],
+                                                               G[G_TRACKING_ERROR])
             if halt:  # the halting cycle's row holds the halt commands, as the loop's does
-                tau_s, q_s, k_s, b_s = 0.0, mp, G[G_HALTK], G[G_HALTB]
+                tau_s, q_s, k_s, b_s = 0.0, mp, G[G_HALT_K], G[G_HALT_B]
 
             # 4. the row, the trace, the script
             row = ROW[i]
             row[0], row[1], row[2], row[3], row[4], row[5] = t, k, hp, hv, tau_s, ht
             row[6], row[7], row[8], row[9], row[10], row[11] = q_s, mp, tp, tv, k_s, kk
             row[12], row[13], row[14], row[15], row[16] = b_s, bb, sp, abs(vm), 0.0
-            if F[i, F_TREC] != 0.0:
-                n_rows = int(F[i, F_TROWS])
+            if F[i, F_RECORD_TRACE] != 0.0:
+                n_rows = int(F[i, F_TRACE_ROWS])
                 for j in range(NCOL):
                     TR[i, n_rows, j] = row[j]
-                F[i, F_TROWS] = n_rows + 1
+                F[i, F_TRACE_ROWS] = n_rows + 1
                 if n_rows + 1 == chunk:
                     EV[i] |= EV_FLUSH
-            F[i, F_K] = k + 1.0
+            F[i, F_CYCLE] = k + 1.0
             if not finite:
                 EV[i] |= EV_FAIL
                 flagged = True
@@ -363,7 +373,7 @@ def advance(F, G, Q, BLOCK, PM, DM, EYE, DUE, SEG, DL, ENVQ, ROW, TR, EV, active
                 continue
             if _script(BLOCK, PM, DM, EYE, DUE, SEG, DL, i, t, hp, hv, tp, tv):
                 EV[i] |= EV_HOOK
-            elif k + 1.0 >= F[i, F_CYCLES]:
+            elif k + 1.0 >= F[i, F_CYCLE_CAP]:
                 EV[i] |= EV_CAP
             if EV[i] != 0:
                 flagged = True

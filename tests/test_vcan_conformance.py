@@ -106,7 +106,8 @@ def test_a_second_conformance_run_and_a_second_lockstep_run_against_live_nodes(s
                                       "vcan0", "--clock", "lockstep", *relaxed, "--timing-slack", "2", "--json"],
                              capture_output=True, text=True, timeout=900)
         doc = json.loads(out.stdout)
-        assert out.returncode == 0, [c for c in doc["checks"] if not c["passed"] and not c["skipped"]]
+        assert out.returncode == 0, [(c["name"], c["figure"], c["detail"]) for c in doc["checks"]
+                                     if c["verdict"] == "FAIL"]
         assert _idle_heartbeat(status)
     for _ in range(2):
         out = forkserver.run(DYRAC + ["run", "--interface", "socketcan", "--channel", "vcan0", "--clock",

@@ -1112,9 +1112,13 @@ class Suite:
             n0 = len(t.status_log)
             window = timeout + (self.BEATS + 0.5) * nominal
             t.idle(window)
-            beats = [(w - t0, st) for _, w, st, _ in t.status_log[n0:]]
-            t.run(3)  # SYNC again
             a, T = t.allowance, self.period
+            # the status frame of the last SYNC's status cycle may be taken only now (a lockstep
+            # round waits for the state frames, not for status): one this soon after that SYNC
+            # answers it and is no heartbeat
+            answer = min(T + a, timeout / 2)
+            beats = [(w - t0, st) for _, w, st, _ in t.status_log[n0:] if w - t0 > answer]
+            t.run(3)  # SYNC again
             if len(beats) < 3:
                 return False, f"{len(beats)} status frames in {window * 1e3:.0f} ms without SYNC", \
                     "no idle heartbeat without SYNC"
